@@ -1,0 +1,2 @@
+#![no_std]
+//! halfcar-hil CAN protocol (placeholder; being written).

@@ -1,0 +1,135 @@
+//! Fixed-size records the real-time thread hands to the logger thread.
+//!
+//! Everything here is `Copy` and allocation-free so that building and sending a
+//! record on the 1 kHz path costs a memcpy and a `try_send`.
+
+/// Plant state of one cycle, at the start of the cycle (before the plant step).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PlantStateRecord {
+    /// Body bounce xc, m (up positive).
+    pub xc_m: f64,
+    /// Body pitch φ, rad (nose-down positive).
+    pub pitch_rad: f64,
+    /// Front wheel hop x1, m.
+    pub x1_m: f64,
+    /// Rear wheel hop x2, m.
+    pub x2_m: f64,
+    /// Body bounce velocity, m/s.
+    pub xc_dot_mps: f64,
+    /// Pitch rate, rad/s.
+    pub pitch_rate_radps: f64,
+    /// Front wheel velocity, m/s.
+    pub x1_dot_mps: f64,
+    /// Rear wheel velocity, m/s.
+    pub x2_dot_mps: f64,
+    /// Body (centre of mass) vertical acceleration, m/s².
+    pub body_acc_mps2: f64,
+}
+
+/// Road heights under the two tyres.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RoadRecord {
+    /// Front road input y1, m.
+    pub y1_m: f64,
+    /// Rear road input y2, m.
+    pub y2_m: f64,
+}
+
+/// One corner's controller internals.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CornerControlRecord {
+    /// Error signal e, m/s.
+    pub error_mps: f64,
+    /// Proportional term, N.
+    pub p_n: f64,
+    /// Integral term, N.
+    pub i_n: f64,
+    /// Filtered derivative term, N.
+    pub d_n: f64,
+    /// Command after the safety envelope, N (what was written to the actuator).
+    pub command_n: f64,
+}
+
+/// One actuator's commanded and measured force.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ActuatorRecord {
+    /// Force commanded this cycle, N.
+    pub commanded_n: f64,
+    /// Force measured (fed back) this cycle and applied to the plant, N.
+    pub measured_n: f64,
+    /// Whether the actuator was enabled.
+    pub enabled: bool,
+}
+
+/// Timing of one cycle.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TimingRecord {
+    /// Actual minus scheduled wake-up, ns.
+    pub wake_latency_ns: i64,
+    /// Time from wake-up to the end of the cycle's work, ns.
+    pub exec_ns: u64,
+    /// Time since the previous wake-up, ns (0 on the first cycle).
+    pub period_ns: u64,
+    /// The cycle overran (late wake-up past one period, or work longer than the period).
+    pub overrun: bool,
+}
+
+/// Everything logged once per cycle.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CycleRecord {
+    /// Cycle index from 0.
+    pub cycle: u64,
+    /// CLOCK_MONOTONIC time of the cycle's scheduled wake-up, ns. Used as MCAP log_time.
+    pub t_mono_ns: u64,
+    /// Simulated time at the start of the cycle, s.
+    pub sim_time_s: f64,
+    /// Plant state.
+    pub state: PlantStateRecord,
+    /// Road input.
+    pub road: RoadRecord,
+    /// Controller internals, [front, rear].
+    pub controller: [CornerControlRecord; 2],
+    /// Actuator forces, [front, rear].
+    pub actuator: [ActuatorRecord; 2],
+    /// Cycle timing.
+    pub timing: TimingRecord,
+}
+
+/// A fault or safety event (rare; not per cycle).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FaultRecord {
+    /// CLOCK_MONOTONIC time, ns.
+    pub t_mono_ns: u64,
+    /// Cycle index at which the event was raised.
+    pub cycle: u64,
+    /// Machine-readable kind, e.g. "feedback_lost", "safe_state_entered".
+    pub kind: &'static str,
+    /// Free numeric detail (e.g. the number of consecutive bad cycles, a CAN id).
+    pub detail: i64,
+}
+
+/// A raw CAN frame as seen on the bus.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RawCanRecord {
+    /// CLOCK_MONOTONIC time of transmit or receive, ns.
+    pub t_mono_ns: u64,
+    /// 11-bit identifier.
+    pub id: u16,
+    /// Data length code.
+    pub dlc: u8,
+    /// Payload (first `dlc` bytes valid).
+    pub data: [u8; 8],
+    /// True for a frame the runner transmitted.
+    pub tx: bool,
+}
+
+/// What the real-time thread sends to the logger thread.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum LogMessage {
+    /// One per cycle.
+    Cycle(CycleRecord),
+    /// A fault or safety event.
+    Fault(FaultRecord),
+    /// A raw CAN frame.
+    CanFrame(RawCanRecord),
+}
