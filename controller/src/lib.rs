@@ -1,2 +1,40 @@
-#![no_std]
-//! placeholder
+//! Skyhook-PID active-suspension controller (Section III-K of the reference paper), the
+//! hydraulic actuator model (Section III-L) and the command safety envelope.
+//!
+//! `no_std` and heap-free so the same code can run on an actuator ECU. Enable the `std`
+//! feature for `std::error::Error` impls, `serde` for config (de)serialisation.
+#![cfg_attr(not(feature = "std"), no_std)]
+#![warn(missing_docs)]
+
+pub mod actuator;
+pub mod envelope;
+pub mod pid;
+pub mod skyhook;
+
+pub use actuator::{ActuatorLimits, ActuatorModel};
+pub use envelope::{ActuatorCommand, CommandEnvelope, EnvelopeFlags};
+pub use pid::{Pid, PidGains, PidTerms};
+pub use skyhook::{ControllerMode, ControllerOutput, ErrorSignal, SkyhookPid, SuspensionSensors};
+
+/// A controller or actuator parameter outside its allowed range.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LimitError {
+    /// The parameter's name, as spelled in config files.
+    pub field: &'static str,
+    /// The rejected value.
+    pub value: f64,
+    /// What was expected.
+    pub expected: &'static str,
+}
+
+impl core::fmt::Display for LimitError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "`{}` = {} is invalid: expected {}", self.field, self.value, self.expected)
+    }
+}
+
+#[cfg(feature = "std")]
+extern crate std;
+
+#[cfg(feature = "std")]
+impl std::error::Error for LimitError {}

@@ -1,1 +1,19 @@
-//! placeholder
+//! The 4-DOF half-car plant of the reference paper: parameters (Table 4), equations of
+//! motion (5)–(10), a fixed-step RK4 integrator, road profiles (eq. 11 and more),
+//! modal analysis (Table 5) and ride metrics (Section III-N).
+//!
+//! Pure, deterministic numerics: no I/O, and [`HalfCarPlant::step`] never allocates.
+#![warn(missing_docs)]
+
+pub mod integrator;
+pub mod metrics;
+pub mod modal;
+pub mod model;
+pub mod params;
+pub mod road;
+
+pub use integrator::{HalfCarPlant, PlantOutputs};
+pub use metrics::{MetricSample, MetricsAccumulator, RideMetrics};
+pub use model::{HalfCarModel, StateVector};
+pub use params::{ParamError, VehicleParams};
+pub use road::{Haversine, Iso8608Class, Iso8608Spec, RoadError, RoadInput, RoadProfile, SineSweep, TabulatedRoad};

@@ -1,0 +1,224 @@
+//! Fixed-step RK4 integration of the half-car.
+
+use nalgebra::Vector2;
+
+use crate::model::{idx, HalfCarModel, StateVector};
+use crate::road::RoadInput;
+
+/// The simulated vehicle: model, state and time. Stepping never allocates.
+#[derive(Clone, Debug)]
+pub struct HalfCarPlant {
+    model: HalfCarModel,
+    state: StateVector,
+    time_s: f64,
+    step_count: u64,
+    dt_s: f64,
+}
+
+/// What the plant exposes to sensors and logs at one instant.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PlantOutputs {
+    /// State z = [xc, φ, x1, x2, ẋc, φ̇, ẋ1, ẋ2].
+    pub state: [f64; 8],
+    /// Body (CG) vertical acceleration ẍc, m/s².
+    pub body_acc_mps2: f64,
+    /// Pitch acceleration φ̈, rad/s².
+    pub pitch_acc_radps2: f64,
+    /// Road heights [y1, y2], m.
+    pub road_m: [f64; 2],
+    /// Suspension deflection [δ1, δ2], m.
+    pub suspension_deflection_m: [f64; 2],
+    /// Suspension velocity [δ̇1, δ̇2], m/s.
+    pub suspension_velocity_mps: [f64; 2],
+    /// Absolute body velocity at the front and rear mounts, m/s.
+    pub body_corner_velocity_mps: [f64; 2],
+    /// Dynamic tyre force [front, rear], N (compression positive).
+    pub dynamic_tyre_force_n: [f64; 2],
+}
+
+impl HalfCarPlant {
+    /// A plant at rest at static equilibrium with time 0 and step `dt_s`.
+    ///
+    /// # Panics
+    /// If `dt_s` is not finite and > 0 (configs are validated before this point).
+    pub fn new(model: HalfCarModel, dt_s: f64) -> Self {
+        assert!(dt_s.is_finite() && dt_s > 0.0, "dt_s must be > 0");
+        Self {
+            model,
+            state: StateVector::zeros(),
+            time_s: 0.0,
+            step_count: 0,
+            dt_s,
+        }
+    }
+
+    /// The model the plant integrates.
+    pub fn model(&self) -> &HalfCarModel {
+        &self.model
+    }
+
+    /// Current state vector.
+    pub fn state(&self) -> &StateVector {
+        &self.state
+    }
+
+    /// Replaces the state (initial conditions for free-vibration runs).
+    pub fn set_state(&mut self, z: StateVector) {
+        self.state = z;
+    }
+
+    /// Simulated time, s. Computed as steps × dt so it does not drift by summation.
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    /// Integration step, s.
+    pub fn dt_s(&self) -> f64 {
+        self.dt_s
+    }
+
+    /// Outputs at the current time, with `force_n` the actuator force currently applied
+    /// (it enters the accelerations).
+    pub fn outputs(&self, road: &RoadInput, force_n: [f64; 2]) -> PlantOutputs {
+        let y = road.heights_m(self.time_s);
+        let z = &self.state;
+        let dz = self.model.derivative(z, &Vector2::from(force_n), &Vector2::from(y));
+        let mut state = [0.0; 8];
+        state.copy_from_slice(z.as_slice());
+        PlantOutputs {
+            state,
+            body_acc_mps2: dz[idx::XC_DOT],
+            pitch_acc_radps2: dz[idx::PITCH_RATE],
+            road_m: y,
+            suspension_deflection_m: self.model.suspension_deflection_m(z),
+            suspension_velocity_mps: self.model.suspension_velocity_mps(z),
+            body_corner_velocity_mps: self.model.body_corner_velocity_mps(z),
+            dynamic_tyre_force_n: self.model.dynamic_tyre_force_n(z, &y),
+        }
+    }
+
+    /// Advances one step of RK4 with the actuator force held (zero-order hold) over the
+    /// step and the road evaluated at the sub-step times t, t + dt/2 and t + dt.
+    #[inline]
+    pub fn step(&mut self, road: &RoadInput, force_n: [f64; 2]) {
+        let dt = self.dt_s;
+        let t = self.time_s;
+        let u = Vector2::from(force_n);
+        let y0 = Vector2::from(road.heights_m(t));
+        let yh = Vector2::from(road.heights_m(t + 0.5 * dt));
+        let y1 = Vector2::from(road.heights_m(t + dt));
+        let m = &self.model;
+        let z = &self.state;
+        let k1 = m.derivative(z, &u, &y0);
+        let k2 = m.derivative(&(z + k1 * (0.5 * dt)), &u, &yh);
+        let k3 = m.derivative(&(z + k2 * (0.5 * dt)), &u, &yh);
+        let k4 = m.derivative(&(z + k3 * dt), &u, &y1);
+        self.state += (k1 + (k2 + k3) * 2.0 + k4) * (dt / 6.0);
+        self.step_count += 1;
+        self.time_s = self.step_count as f64 * dt;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::VehicleParams;
+    use crate::road::{Haversine, RoadProfile};
+
+    fn flat() -> RoadInput {
+        RoadInput::new(RoadProfile::Flat, 10.0, 2.776).unwrap()
+    }
+
+    fn free_vibration_error(dt: f64) -> f64 {
+        // Undamped model has an exact solution via the matrix exponential; compare with
+        // a very fine RK4 run instead, which converges to it at O(dt^4).
+        let mut p = VehicleParams::default();
+        p.front_damper_ns_per_m = 0.0;
+        p.rear_damper_ns_per_m = 0.0;
+        let run = |dt: f64| {
+            let mut plant = HalfCarPlant::new(HalfCarModel::new(&p), dt);
+            let mut z = StateVector::zeros();
+            z[idx::XC] = 0.01;
+            z[idx::PITCH] = 0.005;
+            z[idx::X1] = 0.002;
+            plant.set_state(z);
+            let n = (0.5 / dt).round() as usize;
+            for _ in 0..n {
+                plant.step(&flat(), [0.0, 0.0]);
+            }
+            *plant.state()
+        };
+        let reference = run(dt / 16.0);
+        (run(dt) - reference).norm()
+    }
+
+    #[test]
+    fn rk4_error_falls_about_16x_when_dt_halves() {
+        let e1 = free_vibration_error(2e-3);
+        let e2 = free_vibration_error(1e-3);
+        let ratio = e1 / e2;
+        assert!((12.0..20.0).contains(&ratio), "error ratio {ratio} (e1 {e1}, e2 {e2}) not ~16");
+    }
+
+    #[test]
+    fn stays_at_rest_with_zero_input() {
+        let mut plant = HalfCarPlant::new(HalfCarModel::new(&VehicleParams::default()), 1e-3);
+        for _ in 0..10_000 {
+            plant.step(&flat(), [0.0, 0.0]);
+        }
+        assert_eq!(plant.state().norm(), 0.0);
+        assert!((plant.time_s() - 10.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn passive_free_vibration_loses_energy_monotonically() {
+        let model = HalfCarModel::new(&VehicleParams::default());
+        let mut plant = HalfCarPlant::new(model.clone(), 1e-3);
+        let mut z = StateVector::zeros();
+        z[idx::XC] = 0.02;
+        z[idx::PITCH] = -0.01;
+        z[idx::X2_DOT] = 0.3;
+        plant.set_state(z);
+        let mut e_prev = model.energy_j(plant.state());
+        let e0 = e_prev;
+        for k in 0..5_000 {
+            plant.step(&flat(), [0.0, 0.0]);
+            let e = model.energy_j(plant.state());
+            assert!(e <= e_prev * (1.0 + 1e-12), "energy rose at step {k}: {e_prev} -> {e}");
+            e_prev = e;
+        }
+        assert!(e_prev < 0.01 * e0, "5 s of damping should remove >99% of the energy");
+    }
+
+    #[test]
+    fn pothole_pulls_front_wheel_down_first_then_rear_after_tau() {
+        let v = 40.0 / 3.6;
+        let road = RoadInput::new(
+            RoadProfile::Pothole(Haversine {
+                start_m: 1.0 * v,
+                depth_m: 0.1,
+                width_m: 0.3,
+            }),
+            v,
+            2.776,
+        )
+        .unwrap();
+        let mut plant = HalfCarPlant::new(HalfCarModel::new(&VehicleParams::default()), 1e-3);
+        let threshold = -1e-3;
+        let (mut t_front, mut t_rear) = (None, None);
+        for _ in 0..3_000 {
+            plant.step(&road, [0.0, 0.0]);
+            let z = plant.state();
+            if t_front.is_none() && z[idx::X1] < threshold {
+                t_front = Some(plant.time_s());
+            }
+            if t_rear.is_none() && z[idx::X2] < threshold {
+                t_rear = Some(plant.time_s());
+            }
+        }
+        let (tf, tr) = (t_front.unwrap(), t_rear.unwrap());
+        assert!(tf > 1.0 && tf < 1.03, "front wheel drops at {tf}");
+        let tau = road.rear_delay_s();
+        assert!(((tr - tf) - tau).abs() < 2e-3, "rear lag {} vs tau {tau}", tr - tf);
+    }
+}

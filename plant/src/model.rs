@@ -1,0 +1,246 @@
+//! Equations of motion (5)–(8) in matrix form (9) and state space (10).
+
+use nalgebra::{Matrix4, Matrix4x2, SMatrix, SVector, Vector2, Vector4};
+
+use crate::params::VehicleParams;
+
+/// 8-state vector z = [xc, φ, x1, x2, ẋc, φ̇, ẋ1, ẋ2].
+pub type StateVector = SVector<f64, 8>;
+/// 8×8 system matrix.
+pub type SystemMatrix = SMatrix<f64, 8, 8>;
+/// 8×2 input matrix.
+pub type InputMatrix = SMatrix<f64, 8, 2>;
+
+/// Index of each state in [`StateVector`].
+pub mod idx {
+    /// Body bounce xc, m.
+    pub const XC: usize = 0;
+    /// Pitch φ, rad.
+    pub const PITCH: usize = 1;
+    /// Front wheel hop x1, m.
+    pub const X1: usize = 2;
+    /// Rear wheel hop x2, m.
+    pub const X2: usize = 3;
+    /// Body bounce velocity, m/s.
+    pub const XC_DOT: usize = 4;
+    /// Pitch rate, rad/s.
+    pub const PITCH_RATE: usize = 5;
+    /// Front wheel velocity, m/s.
+    pub const X1_DOT: usize = 6;
+    /// Rear wheel velocity, m/s.
+    pub const X2_DOT: usize = 7;
+}
+
+/// The linear half-car model: M q̈ + C q̇ + K q = E_m y + B_m u with q = [xc, φ, x1, x2].
+///
+/// Sign conventions (Section III-D): displacements up positive, pitch nose-down positive,
+/// road input up positive (a pothole is negative), actuator force u positive upward on
+/// the body and downward on the wheel. Suspension deflections are
+/// δ1 = xc − x1 − L1·φ and δ2 = xc − x2 + L2·φ (eqs. 2–3).
+///
+/// K and C are built as k·g·gᵀ from the deflection gradients g1 = [1, −L1, −1, 0] and
+/// g2 = [1, L2, 0, −1]: this is eqs. (5)–(8) term by term, and it makes both matrices
+/// symmetric by construction, which the modal analysis relies on.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HalfCarModel {
+    /// Vehicle parameters the matrices were built from.
+    pub params: VehicleParams,
+    /// Mass matrix M = diag(m, Iy, m1, m2).
+    pub mass: Matrix4<f64>,
+    /// Damping matrix C.
+    pub damping: Matrix4<f64>,
+    /// Stiffness matrix K (suspension plus tyres).
+    pub stiffness: Matrix4<f64>,
+    /// Road-input matrix E_m (tyre stiffness onto the wheels).
+    pub road_input: Matrix4x2<f64>,
+    /// Control-input matrix B_m (actuator force pairs).
+    pub control_input: Matrix4x2<f64>,
+    /// State matrix A = [[0, I], [−M⁻¹K, −M⁻¹C]].
+    pub a: SystemMatrix,
+    /// Control matrix B = [0; M⁻¹B_m].
+    pub b: InputMatrix,
+    /// Disturbance matrix E = [0; M⁻¹E_m].
+    pub e: InputMatrix,
+    /// Lower half of A (accelerations from the state), kept for the integrator.
+    accel_from_state: SMatrix<f64, 4, 8>,
+    /// Lower half of B.
+    accel_from_force: SMatrix<f64, 4, 2>,
+    /// Lower half of E.
+    accel_from_road: SMatrix<f64, 4, 2>,
+}
+
+impl HalfCarModel {
+    /// Assembles M, C, K, E_m, B_m and the state-space matrices.
+    ///
+    /// `params` must already be validated ([`VehicleParams::validate`]); a zero mass
+    /// here would give an infinite A.
+    pub fn new(params: &VehicleParams) -> Self {
+        let p = params;
+        let (l1, l2) = (p.cg_to_front_axle_m, p.cg_to_rear_axle_m);
+        let g1 = Vector4::new(1.0, -l1, -1.0, 0.0);
+        let g2 = Vector4::new(1.0, l2, 0.0, -1.0);
+
+        let mass = Matrix4::from_diagonal(&Vector4::new(
+            p.sprung_mass_kg,
+            p.pitch_inertia_kgm2,
+            p.front_unsprung_mass_kg,
+            p.rear_unsprung_mass_kg,
+        ));
+        let mut stiffness =
+            g1 * g1.transpose() * p.front_spring_n_per_m + g2 * g2.transpose() * p.rear_spring_n_per_m;
+        stiffness[(2, 2)] += p.front_tyre_n_per_m;
+        stiffness[(3, 3)] += p.rear_tyre_n_per_m;
+        let damping = g1 * g1.transpose() * p.front_damper_ns_per_m
+            + g2 * g2.transpose() * p.rear_damper_ns_per_m;
+
+        let mut road_input = Matrix4x2::zeros();
+        road_input[(2, 0)] = p.front_tyre_n_per_m;
+        road_input[(3, 1)] = p.rear_tyre_n_per_m;
+        let mut control_input = Matrix4x2::zeros();
+        control_input.set_column(0, &g1);
+        control_input.set_column(1, &g2);
+
+        let m_inv = Matrix4::from_diagonal(&mass.diagonal().map(|m| 1.0 / m));
+        let mk = -(m_inv * stiffness);
+        let mc = -(m_inv * damping);
+        let mb = m_inv * control_input;
+        let me = m_inv * road_input;
+
+        let mut a = SystemMatrix::zeros();
+        a.fixed_view_mut::<4, 4>(0, 4).copy_from(&Matrix4::identity());
+        a.fixed_view_mut::<4, 4>(4, 0).copy_from(&mk);
+        a.fixed_view_mut::<4, 4>(4, 4).copy_from(&mc);
+        let mut b = InputMatrix::zeros();
+        b.fixed_view_mut::<4, 2>(4, 0).copy_from(&mb);
+        let mut e = InputMatrix::zeros();
+        e.fixed_view_mut::<4, 2>(4, 0).copy_from(&me);
+
+        let accel_from_state = a.fixed_view::<4, 8>(4, 0).into_owned();
+        Self {
+            params: *p,
+            mass,
+            damping,
+            stiffness,
+            road_input,
+            control_input,
+            a,
+            b,
+            e,
+            accel_from_state,
+            accel_from_force: mb,
+            accel_from_road: me,
+        }
+    }
+
+    /// ż = A z + B u + E y, exploiting that the upper half of A is [0 I].
+    #[inline]
+    pub fn derivative(&self, z: &StateVector, force_n: &Vector2<f64>, road_m: &Vector2<f64>) -> StateVector {
+        let acc = self.accel_from_state * z + self.accel_from_force * force_n + self.accel_from_road * road_m;
+        let mut dz = StateVector::zeros();
+        dz.fixed_rows_mut::<4>(0).copy_from(&z.fixed_rows::<4>(4));
+        dz.fixed_rows_mut::<4>(4).copy_from(&acc);
+        dz
+    }
+
+    /// Suspension deflections [δ1, δ2], m: the change of the body-to-wheel gap at each
+    /// corner. Negative means the gap has closed (spring compressed beyond static).
+    pub fn suspension_deflection_m(&self, z: &StateVector) -> [f64; 2] {
+        let (l1, l2) = (self.params.cg_to_front_axle_m, self.params.cg_to_rear_axle_m);
+        [
+            z[idx::XC] - z[idx::X1] - l1 * z[idx::PITCH],
+            z[idx::XC] - z[idx::X2] + l2 * z[idx::PITCH],
+        ]
+    }
+
+    /// Suspension deflection rates [δ̇1, δ̇2], m/s (eqs. 2–3).
+    pub fn suspension_velocity_mps(&self, z: &StateVector) -> [f64; 2] {
+        let (l1, l2) = (self.params.cg_to_front_axle_m, self.params.cg_to_rear_axle_m);
+        [
+            z[idx::XC_DOT] - z[idx::X1_DOT] - l1 * z[idx::PITCH_RATE],
+            z[idx::XC_DOT] - z[idx::X2_DOT] + l2 * z[idx::PITCH_RATE],
+        ]
+    }
+
+    /// Absolute vertical body velocity at the front and rear suspension mounts, m/s.
+    pub fn body_corner_velocity_mps(&self, z: &StateVector) -> [f64; 2] {
+        let (l1, l2) = (self.params.cg_to_front_axle_m, self.params.cg_to_rear_axle_m);
+        [
+            z[idx::XC_DOT] - l1 * z[idx::PITCH_RATE],
+            z[idx::XC_DOT] + l2 * z[idx::PITCH_RATE],
+        ]
+    }
+
+    /// Dynamic tyre forces kt·(y − x) [front, rear], N, positive when the tyre is
+    /// compressed beyond its static load.
+    pub fn dynamic_tyre_force_n(&self, z: &StateVector, road_m: &[f64; 2]) -> [f64; 2] {
+        [
+            self.params.front_tyre_n_per_m * (road_m[0] - z[idx::X1]),
+            self.params.rear_tyre_n_per_m * (road_m[1] - z[idx::X2]),
+        ]
+    }
+
+    /// Total mechanical energy ½q̇ᵀMq̇ + ½qᵀKq for zero road input, J.
+    pub fn energy_j(&self, z: &StateVector) -> f64 {
+        let q = z.fixed_rows::<4>(0);
+        let v = z.fixed_rows::<4>(4);
+        0.5 * (v.transpose() * self.mass * v)[(0, 0)] + 0.5 * (q.transpose() * self.stiffness * q)[(0, 0)]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model() -> HalfCarModel {
+        HalfCarModel::new(&VehicleParams::default())
+    }
+
+    #[test]
+    fn matrices_are_symmetric() {
+        let m = model();
+        assert_eq!(m.stiffness, m.stiffness.transpose());
+        assert_eq!(m.damping, m.damping.transpose());
+    }
+
+    /// Check the assembled matrices against eqs. (5)–(8) written out by hand.
+    #[test]
+    fn derivative_matches_printed_equations() {
+        let p = VehicleParams::default();
+        let m = model();
+        let z = StateVector::from_column_slice(&[0.01, -0.02, 0.003, -0.004, 0.3, -0.1, 0.7, -0.5]);
+        let u = Vector2::new(1200.0, -800.0);
+        let y = Vector2::new(-0.03, 0.01);
+        let dz = m.derivative(&z, &u, &y);
+
+        let (xc, ph, x1, x2, xcd, phd, x1d, x2d) = (z[0], z[1], z[2], z[3], z[4], z[5], z[6], z[7]);
+        let (l1, l2) = (p.cg_to_front_axle_m, p.cg_to_rear_axle_m);
+        let d1 = xc - x1 - l1 * ph;
+        let d1d = xcd - x1d - l1 * phd;
+        let d2 = xc - x2 + l2 * ph;
+        let d2d = xcd - x2d + l2 * phd;
+        let (k1, k2, c1, c2) = (
+            p.front_spring_n_per_m,
+            p.rear_spring_n_per_m,
+            p.front_damper_ns_per_m,
+            p.rear_damper_ns_per_m,
+        );
+        let eq5 = (-k1 * d1 - c1 * d1d - k2 * d2 - c2 * d2d + u[0] + u[1]) / p.sprung_mass_kg;
+        let eq6 = (l1 * (k1 * d1 + c1 * d1d - u[0]) - l2 * (k2 * d2 + c2 * d2d - u[1])) / p.pitch_inertia_kgm2;
+        let eq7 = (-p.front_tyre_n_per_m * (x1 - y[0]) + k1 * d1 + c1 * d1d - u[0]) / p.front_unsprung_mass_kg;
+        let eq8 = (-p.rear_tyre_n_per_m * (x2 - y[1]) + k2 * d2 + c2 * d2d - u[1]) / p.rear_unsprung_mass_kg;
+
+        for (i, expected) in [xcd, phd, x1d, x2d, eq5, eq6, eq7, eq8].into_iter().enumerate() {
+            let err = (dz[i] - expected).abs();
+            assert!(err <= 1e-9 * expected.abs().max(1.0), "state {i}: {} vs {expected}", dz[i]);
+        }
+    }
+
+    #[test]
+    fn positive_pitch_compresses_front_and_extends_rear() {
+        let m = model();
+        let mut z = StateVector::zeros();
+        z[idx::PITCH] = 0.01;
+        let [d1, d2] = m.suspension_deflection_m(&z);
+        assert!(d1 < 0.0 && d2 > 0.0, "δ1 = {d1}, δ2 = {d2}");
+    }
+}

@@ -1,0 +1,459 @@
+//! Road profiles: height as a function of distance travelled, and the two-wheel input.
+
+use core::f64::consts::PI;
+use core::fmt;
+
+/// A road height profile h(s), m, over distance s, m (up positive).
+#[derive(Clone, Debug, PartialEq)]
+pub enum RoadProfile {
+    /// Flat road.
+    Flat,
+    /// Haversine pothole, eq. (11): h = −(d/2)(1 − cos(2π(s − s0)/w)) for s0 ≤ s ≤ s0 + w.
+    Pothole(Haversine),
+    /// Haversine bump: the pothole's shape with a positive sign.
+    Bump(Haversine),
+    /// A step of `height_m` at `start_m` (a kerb).
+    Step {
+        /// Distance at which the step occurs, m.
+        start_m: f64,
+        /// Step height, m (negative for a step down).
+        height_m: f64,
+    },
+    /// A sinusoid whose spatial frequency sweeps linearly with distance.
+    SineSweep(SineSweep),
+    /// Tabulated heights, linearly interpolated (ISO 8608 realisations and CSV files).
+    Tabulated(TabulatedRoad),
+}
+
+/// Haversine-shaped event (pothole or bump).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Haversine {
+    /// Distance at which the front tyre reaches the event, m.
+    pub start_m: f64,
+    /// Depth (pothole) or height (bump), m, > 0.
+    pub depth_m: f64,
+    /// Length along the road, m, > 0.
+    pub width_m: f64,
+}
+
+impl Haversine {
+    #[inline]
+    fn shape(&self, s_m: f64) -> f64 {
+        let x = s_m - self.start_m;
+        if x <= 0.0 || x >= self.width_m {
+            0.0
+        } else {
+            0.5 * self.depth_m * (1.0 - (2.0 * PI * x / self.width_m).cos())
+        }
+    }
+}
+
+/// Linear spatial-frequency sweep between `start_m` and `start_m + length_m`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SineSweep {
+    /// Distance where the sweep starts, m.
+    pub start_m: f64,
+    /// Sweep length, m.
+    pub length_m: f64,
+    /// Amplitude, m.
+    pub amplitude_m: f64,
+    /// Spatial frequency at the start, cycles/m.
+    pub start_cycles_per_m: f64,
+    /// Spatial frequency at the end, cycles/m.
+    pub end_cycles_per_m: f64,
+}
+
+impl SineSweep {
+    #[inline]
+    fn height(&self, s_m: f64) -> f64 {
+        let x = s_m - self.start_m;
+        if x <= 0.0 || x >= self.length_m {
+            return 0.0;
+        }
+        let k = (self.end_cycles_per_m - self.start_cycles_per_m) / self.length_m;
+        let phase = 2.0 * PI * (self.start_cycles_per_m * x + 0.5 * k * x * x);
+        self.amplitude_m * phase.sin()
+    }
+}
+
+/// Heights sampled on a uniform distance grid, linearly interpolated; zero outside.
+///
+/// Uniform spacing keeps a lookup O(1) and branch-light on the real-time path.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TabulatedRoad {
+    /// Distance of the first sample, m.
+    pub start_m: f64,
+    /// Sample spacing, m.
+    pub spacing_m: f64,
+    /// Heights, m.
+    pub heights_m: Vec<f64>,
+}
+
+impl TabulatedRoad {
+    #[inline]
+    fn height(&self, s_m: f64) -> f64 {
+        let x = (s_m - self.start_m) / self.spacing_m;
+        if !(x >= 0.0) || self.heights_m.len() < 2 {
+            return 0.0;
+        }
+        let i = x as usize;
+        if i + 1 >= self.heights_m.len() {
+            return 0.0;
+        }
+        let frac = x - i as f64;
+        self.heights_m[i] + frac * (self.heights_m[i + 1] - self.heights_m[i])
+    }
+
+    /// Builds a uniform table from (distance, height) points given in increasing distance,
+    /// resampling at the smallest spacing in the data. Used for CSV profiles.
+    pub fn from_points(points: &[(f64, f64)]) -> Result<Self, RoadError> {
+        if points.len() < 2 {
+            return Err(RoadError::new("road profile needs at least 2 points"));
+        }
+        let mut min_ds = f64::INFINITY;
+        for (i, w) in points.windows(2).enumerate() {
+            let ds = w[1].0 - w[0].0;
+            if !(ds > 0.0) || !w[1].1.is_finite() || !w[0].1.is_finite() {
+                return Err(RoadError::new(format!(
+                    "road profile point {} (distance {} m): distances must increase strictly and heights be finite",
+                    i + 2,
+                    w[1].0
+                )));
+            }
+            min_ds = min_ds.min(ds);
+        }
+        let start = points[0].0;
+        let length = points[points.len() - 1].0 - start;
+        let n = (length / min_ds).round() as usize + 1;
+        if n > 50_000_000 {
+            return Err(RoadError::new("road profile too finely sampled (over 5e7 points after resampling)"));
+        }
+        let mut heights = Vec::with_capacity(n);
+        let mut j = 0;
+        for i in 0..n {
+            let s = start + i as f64 * min_ds;
+            while j + 2 < points.len() && points[j + 1].0 < s {
+                j += 1;
+            }
+            let (s0, h0) = points[j];
+            let (s1, h1) = points[j + 1];
+            let t = ((s - s0) / (s1 - s0)).clamp(0.0, 1.0);
+            heights.push(h0 + t * (h1 - h0));
+        }
+        Ok(Self {
+            start_m: start,
+            spacing_m: min_ds,
+            heights_m: heights,
+        })
+    }
+
+    /// Parses a CSV of `distance_m,height_m` rows. A header line and `#` comments are allowed.
+    pub fn from_csv(text: &str) -> Result<Self, RoadError> {
+        let mut pts = Vec::new();
+        for (lineno, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let mut cols = line.split(',').map(str::trim);
+            let (a, b) = (cols.next().unwrap_or(""), cols.next().unwrap_or(""));
+            match (a.parse::<f64>(), b.parse::<f64>()) {
+                (Ok(s), Ok(h)) => pts.push((s, h)),
+                _ if pts.is_empty() && lineno == 0 => continue, // header
+                _ => {
+                    return Err(RoadError::new(format!(
+                        "road CSV line {}: expected `distance_m,height_m` as two numbers, got `{line}`",
+                        lineno + 1
+                    )))
+                }
+            }
+        }
+        Self::from_points(&pts)
+    }
+}
+
+/// ISO 8608 road roughness class.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub enum Iso8608Class {
+    /// Gd(n0) = 16e-6 m³.
+    A,
+    /// 64e-6 m³.
+    B,
+    /// 256e-6 m³.
+    C,
+    /// 1024e-6 m³.
+    D,
+    /// 4096e-6 m³.
+    E,
+    /// 16384e-6 m³.
+    F,
+    /// 65536e-6 m³.
+    G,
+    /// 262144e-6 m³.
+    H,
+}
+
+impl Iso8608Class {
+    /// Geometric-mean displacement PSD at n0 = 0.1 cycles/m, m³: 16e-6 · 4^k.
+    pub fn gd_n0_m3(self) -> f64 {
+        16e-6 * 4f64.powi(self as i32)
+    }
+}
+
+/// Parameters of an ISO 8608 random road realisation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Iso8608Spec {
+    /// Roughness class.
+    pub class: Iso8608Class,
+    /// Seed: the same seed gives the same road.
+    pub seed: u64,
+    /// Length of road generated, m.
+    pub length_m: f64,
+    /// Sample spacing, m.
+    pub spacing_m: f64,
+    /// Distance where the rough section starts, m.
+    pub start_m: f64,
+}
+
+impl Iso8608Spec {
+    /// Generates the road as a sum of cosines (Gd(n) = Gd(n0)(n/n0)^−w, w = 2, n0 = 0.1
+    /// cycles/m) over 0.011–2.83 cycles/m, the band ISO 8608 tabulates, with seeded phases.
+    pub fn generate(&self) -> Result<TabulatedRoad, RoadError> {
+        if !(self.length_m > 0.0 && self.spacing_m > 0.0 && self.length_m / self.spacing_m <= 5e7) {
+            return Err(RoadError::new("iso8608: length_m and spacing_m must be > 0 (and at most 5e7 samples)"));
+        }
+        const N0: f64 = 0.1;
+        const WAVINESS: f64 = 2.0;
+        const N_MIN: f64 = 0.011;
+        const N_MAX: f64 = 2.83;
+        const BANDS: usize = 400;
+        let gd0 = self.class.gd_n0_m3();
+        let dn = (N_MAX - N_MIN) / BANDS as f64;
+        let mut rng = SplitMix64(self.seed);
+        let comps: Vec<(f64, f64, f64)> = (0..BANDS)
+            .map(|i| {
+                let n = N_MIN + (i as f64 + 0.5) * dn;
+                let gd = gd0 * (n / N0).powf(-WAVINESS);
+                let amp = (2.0 * gd * dn).sqrt();
+                (2.0 * PI * n, amp, 2.0 * PI * rng.next_f64())
+            })
+            .collect();
+        let samples = (self.length_m / self.spacing_m) as usize + 1;
+        let heights = (0..samples)
+            .map(|i| {
+                let s = i as f64 * self.spacing_m;
+                comps.iter().map(|(k, a, ph)| a * (k * s + ph).cos()).sum::<f64>()
+            })
+            .collect();
+        Ok(TabulatedRoad {
+            start_m: self.start_m,
+            spacing_m: self.spacing_m,
+            heights_m: heights,
+        })
+    }
+}
+
+/// Small deterministic PRNG so a seed reproduces a road on every platform.
+struct SplitMix64(u64);
+
+impl SplitMix64 {
+    fn next_f64(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+impl RoadProfile {
+    /// Road height at distance `s_m`, m.
+    #[inline]
+    pub fn height_m(&self, s_m: f64) -> f64 {
+        match self {
+            RoadProfile::Flat => 0.0,
+            RoadProfile::Pothole(h) => -h.shape(s_m),
+            RoadProfile::Bump(h) => h.shape(s_m),
+            RoadProfile::Step { start_m, height_m } => {
+                if s_m >= *start_m {
+                    *height_m
+                } else {
+                    0.0
+                }
+            }
+            RoadProfile::SineSweep(sw) => sw.height(s_m),
+            RoadProfile::Tabulated(t) => t.height(s_m),
+        }
+    }
+}
+
+/// The road as the two tyres see it at constant speed: the rear tyre runs the same
+/// profile `wheelbase_m` behind the front, so it lags by τ = wheelbase / v (eq. 12).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RoadInput {
+    /// The profile.
+    pub profile: RoadProfile,
+    /// Forward speed v, m/s.
+    pub speed_mps: f64,
+    /// Front-to-rear contact distance, m.
+    pub wheelbase_m: f64,
+}
+
+impl RoadInput {
+    /// Builds the input; speed must be > 0 and finite, wheelbase > 0.
+    pub fn new(profile: RoadProfile, speed_mps: f64, wheelbase_m: f64) -> Result<Self, RoadError> {
+        if !(speed_mps.is_finite() && speed_mps > 0.0) {
+            return Err(RoadError::new(format!("speed must be a finite number > 0 m/s, got {speed_mps}")));
+        }
+        if !(wheelbase_m.is_finite() && wheelbase_m > 0.0) {
+            return Err(RoadError::new(format!("wheelbase must be > 0 m, got {wheelbase_m}")));
+        }
+        Ok(Self {
+            profile,
+            speed_mps,
+            wheelbase_m,
+        })
+    }
+
+    /// Rear-wheel delay τ = wheelbase / v, s.
+    pub fn rear_delay_s(&self) -> f64 {
+        self.wheelbase_m / self.speed_mps
+    }
+
+    /// Road heights [y1, y2] under the front and rear tyres at time `t_s`, m.
+    #[inline]
+    pub fn heights_m(&self, t_s: f64) -> [f64; 2] {
+        let s_front = self.speed_mps * t_s;
+        [
+            self.profile.height_m(s_front),
+            self.profile.height_m(s_front - self.wheelbase_m),
+        ]
+    }
+}
+
+/// An invalid road definition.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RoadError(pub String);
+
+impl RoadError {
+    fn new(msg: impl Into<String>) -> Self {
+        Self(msg.into())
+    }
+}
+
+impl fmt::Display for RoadError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for RoadError {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper_pothole(v: f64) -> RoadInput {
+        RoadInput::new(
+            RoadProfile::Pothole(Haversine {
+                start_m: 2.1 * v,
+                depth_m: 0.1,
+                width_m: 0.3,
+            }),
+            v,
+            2.776,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn pothole_is_negative_with_full_depth_at_its_centre() {
+        let v = 40.0 / 3.6;
+        let r = paper_pothole(v);
+        let t_mid = 2.1 + 0.15 / v;
+        let [y1, y2] = r.heights_m(t_mid);
+        assert!((y1 + 0.1).abs() < 1e-12, "y1 = {y1}");
+        assert_eq!(y2, 0.0);
+        assert_eq!(r.heights_m(2.0), [0.0, 0.0]);
+    }
+
+    #[test]
+    fn rear_follows_front_after_tau() {
+        let v = 20.0 / 3.6;
+        let r = paper_pothole(v);
+        let tau = r.rear_delay_s();
+        assert!((tau - 0.4997).abs() < 1e-3, "Table 6 gives 0.500 s at 20 km/h, got {tau}");
+        for k in 0..200 {
+            let t = 2.1 + k as f64 * 0.0005;
+            let front = r.heights_m(t)[0];
+            let rear = r.heights_m(t + tau)[1];
+            assert!((front - rear).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn iso8608_is_seeded_and_has_the_class_variance() {
+        let spec = Iso8608Spec {
+            class: Iso8608Class::C,
+            seed: 7,
+            length_m: 2000.0,
+            spacing_m: 0.05,
+            start_m: 0.0,
+        };
+        let a = spec.generate().unwrap();
+        let b = spec.generate().unwrap();
+        assert_eq!(a, b);
+        let c = Iso8608Spec { seed: 8, ..spec }.generate().unwrap();
+        assert_ne!(a, c);
+        // Variance = ∫Gd(n)dn = Gd(n0)·n0²·(1/n_min − 1/n_max) for w = 2.
+        let expected_var = Iso8608Class::C.gd_n0_m3() * 0.01 * (1.0 / 0.011 - 1.0 / 2.83);
+        let n = a.heights_m.len() as f64;
+        let mean = a.heights_m.iter().sum::<f64>() / n;
+        let var = a.heights_m.iter().map(|h| (h - mean).powi(2)).sum::<f64>() / n;
+        assert!((var / expected_var - 1.0).abs() < 0.25, "var {var} vs {expected_var}");
+        // Each class step multiplies Gd(n0) by 4.
+        assert_eq!(Iso8608Class::A.gd_n0_m3(), 16e-6);
+        assert!((Iso8608Class::H.gd_n0_m3() - 262144e-6).abs() < 1e-12);
+    }
+
+    #[test]
+    fn csv_profile_interpolates_and_rejects_bad_rows() {
+        let t = TabulatedRoad::from_csv("distance_m,height_m\n0,0\n1,0.1\n2,0\n").unwrap();
+        assert!((t.height(0.5) - 0.05).abs() < 1e-12);
+        assert!((t.height(1.5) - 0.05).abs() < 1e-12);
+        assert_eq!(t.height(3.0), 0.0);
+        let e = TabulatedRoad::from_csv("0,0\n1,abc\n").unwrap_err();
+        assert!(e.0.contains("line 2"), "{e}");
+        let e = TabulatedRoad::from_csv("0,0\n0,1\n").unwrap_err();
+        assert!(e.0.contains("increase"), "{e}");
+    }
+
+    #[test]
+    fn bump_step_and_sweep() {
+        let bump = RoadProfile::Bump(Haversine {
+            start_m: 1.0,
+            depth_m: 0.05,
+            width_m: 0.5,
+        });
+        assert!((bump.height_m(1.25) - 0.05).abs() < 1e-12);
+        let step = RoadProfile::Step {
+            start_m: 1.0,
+            height_m: 0.02,
+        };
+        assert_eq!(step.height_m(0.99), 0.0);
+        assert_eq!(step.height_m(1.0), 0.02);
+        let sweep = RoadProfile::SineSweep(SineSweep {
+            start_m: 0.0,
+            length_m: 10.0,
+            amplitude_m: 0.01,
+            start_cycles_per_m: 0.1,
+            end_cycles_per_m: 1.0,
+        });
+        let peak = (0..10_000)
+            .map(|i| sweep.height_m(i as f64 * 1e-3))
+            .fold(0.0f64, |a, h| a.max(h.abs()));
+        assert!((peak - 0.01).abs() < 1e-4);
+    }
+}
