@@ -78,8 +78,8 @@ impl CommandEnvelope {
     #[inline]
     pub fn apply(&mut self, request_n: [f64; 2]) -> ([f64; 2], EnvelopeFlags) {
         let mut flags = EnvelopeFlags::default();
-        for i in 0..2 {
-            let mut r = request_n[i];
+        for (i, &requested) in request_n.iter().enumerate() {
+            let mut r = requested;
             if !r.is_finite() {
                 flags.non_finite[i] = true;
                 r = 0.0;

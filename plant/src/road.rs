@@ -93,7 +93,7 @@ impl TabulatedRoad {
     #[inline]
     fn height(&self, s_m: f64) -> f64 {
         let x = (s_m - self.start_m) / self.spacing_m;
-        if !(x >= 0.0) || self.heights_m.len() < 2 {
+        if x.is_nan() || x < 0.0 || self.heights_m.len() < 2 {
             return 0.0;
         }
         let i = x as usize;
@@ -113,7 +113,7 @@ impl TabulatedRoad {
         let mut min_ds = f64::INFINITY;
         for (i, w) in points.windows(2).enumerate() {
             let ds = w[1].0 - w[0].0;
-            if !(ds > 0.0) || !w[1].1.is_finite() || !w[0].1.is_finite() {
+            if ds.is_nan() || ds <= 0.0 || !w[1].1.is_finite() || !w[0].1.is_finite() {
                 return Err(RoadError::new(format!(
                     "road profile point {} (distance {} m): distances must increase strictly and heights be finite",
                     i + 2,

@@ -2,4 +2,14 @@
 //!
 //! See ARCHITECTURE.md for the codemap.
 
+pub mod bench;
+pub mod cli;
+pub mod config;
+pub mod jitter;
+pub mod mcap_log;
+pub mod offline;
+pub mod paper;
 pub mod record;
+pub mod sched;
+pub mod timing;
+pub mod transport;

@@ -124,6 +124,10 @@ pub struct RawCanRecord {
 }
 
 /// What the real-time thread sends to the logger thread.
+///
+/// Nearly every message is a `Cycle`, and boxing it would allocate on the real-time
+/// path, so the size difference between variants is accepted.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum LogMessage {
     /// One per cycle.

@@ -1,0 +1,432 @@
+//! Offline (unpaced) runs: the paper's test matrix, the sensitivity sweep and modal
+//! analysis. They run the same [`Bench`] cycle as the real-time loop.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use controller::{ControllerMode, ErrorSignal};
+use plant::{modal, HalfCarModel, RideMetrics, VehicleParams};
+use serde::Serialize;
+
+use crate::bench::{Bench, BenchCounters, SafetyLimits};
+use crate::config::{BenchConfig, ConfigError, ModelSetup};
+use crate::paper;
+use crate::record::CycleRecord;
+
+/// One simulated case.
+#[derive(Debug, Clone, Serialize)]
+pub struct CaseResult {
+    /// Speed, km/h.
+    pub speed_kmh: f64,
+    /// "passive" or "active".
+    pub controller: &'static str,
+    /// Error signal ("relative"/"absolute"; "none" when passive).
+    pub error_signal: &'static str,
+    /// RMS body acceleration, m/s².
+    pub rms_acc_mps2: f64,
+    /// Peak |body acceleration|, m/s².
+    pub peak_acc_mps2: f64,
+    /// Peak |body displacement|, mm.
+    pub peak_disp_mm: f64,
+    /// RMS pitch, degrees.
+    pub rms_pitch_deg: f64,
+    /// Peak |pitch|, degrees.
+    pub peak_pitch_deg: f64,
+    /// Settling time (last |a| > 5% of peak), s.
+    pub settling_s: f64,
+    /// Peak |actuator force| [front, rear], N.
+    pub peak_force_n: [f64; 2],
+    /// A tyre's total force went below zero (linear tyre model invalid from then on).
+    pub wheel_lift_off: bool,
+    /// Every metric.
+    pub metrics: RideMetrics,
+    /// Envelope and link counters.
+    pub counters: BenchCounters,
+}
+
+fn mode_name(mode: ControllerMode) -> &'static str {
+    match mode {
+        ControllerMode::Passive => "passive",
+        ControllerMode::Active => "active",
+    }
+}
+
+/// Name of an error signal as in config.
+pub fn signal_name(s: ErrorSignal) -> &'static str {
+    match s {
+        ErrorSignal::Relative => "relative",
+        ErrorSignal::Absolute => "absolute",
+    }
+}
+
+/// Runs one case in process for `horizon_s`, calling `on_cycle` with every record.
+pub fn run_case(setup: &ModelSetup, horizon_s: f64, speed_kmh: f64, mut on_cycle: impl FnMut(&CycleRecord)) -> CaseResult {
+    let mut bench = Bench::in_process(setup, SafetyLimits::default());
+    let cycles = (horizon_s / setup.dt_s).round() as u64;
+    for _ in 0..cycles {
+        let r = bench.cycle(0, u64::MAX);
+        on_cycle(&r);
+    }
+    let m = bench.metrics();
+    CaseResult {
+        speed_kmh,
+        controller: mode_name(setup.mode),
+        error_signal: if setup.mode == ControllerMode::Passive {
+            "none"
+        } else {
+            signal_name(setup.error_signal)
+        },
+        rms_acc_mps2: m.rms_acc_mps2,
+        peak_acc_mps2: m.peak_acc_mps2,
+        peak_disp_mm: m.peak_disp_m * 1e3,
+        rms_pitch_deg: m.rms_pitch_rad.to_degrees(),
+        peak_pitch_deg: m.peak_pitch_rad.to_degrees(),
+        settling_s: m.settling_s,
+        peak_force_n: m.peak_force_n,
+        wheel_lift_off: m.wheel_lift_off,
+        metrics: m,
+        counters: *bench.counters(),
+    }
+}
+
+/// The cases of the matrix: per speed, passive then active for each error signal.
+pub fn matrix_setups(cfg: &BenchConfig) -> Result<Vec<(f64, ModelSetup)>, ConfigError> {
+    let mut out = Vec::new();
+    for &v in &cfg.matrix.speeds_kmh {
+        let base = cfg.model_setup_at(v, cfg.matrix.horizon_s)?;
+        out.push((v, ModelSetup { mode: ControllerMode::Passive, ..base.clone() }));
+        for &s in &cfg.matrix.error_signals {
+            out.push((v, ModelSetup { mode: ControllerMode::Active, error_signal: s, ..base.clone() }));
+        }
+    }
+    Ok(out)
+}
+
+/// Runs the matrix; with `csv_dir`, writes every time history there.
+pub fn run_matrix(cfg: &BenchConfig, csv_dir: Option<&Path>) -> Result<Vec<CaseResult>, String> {
+    let setups = matrix_setups(cfg).map_err(|e| e.to_string())?;
+    if let Some(dir) = csv_dir {
+        std::fs::create_dir_all(dir).map_err(|e| format!("cannot create CSV directory {}: {e}", dir.display()))?;
+    }
+    let mut results = Vec::with_capacity(setups.len());
+    for (v, setup) in &setups {
+        let mut csv = csv_dir.map(|_| String::with_capacity(1 << 20));
+        if let Some(buf) = csv.as_mut() {
+            buf.push_str("t_s,xc_m,pitch_rad,x1_m,x2_m,xc_dot_mps,pitch_rate_radps,x1_dot_mps,x2_dot_mps,body_acc_mps2,y1_m,y2_m,error_front_mps,error_rear_mps,command_front_n,command_rear_n,force_front_n,force_rear_n\n");
+        }
+        let r = run_case(setup, cfg.matrix.horizon_s, *v, |rec| {
+            if let Some(buf) = csv.as_mut() {
+                let s = &rec.state;
+                let _ = writeln!(
+                    buf,
+                    "{:.3},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e},{:e}",
+                    rec.sim_time_s, s.xc_m, s.pitch_rad, s.x1_m, s.x2_m, s.xc_dot_mps, s.pitch_rate_radps, s.x1_dot_mps,
+                    s.x2_dot_mps, s.body_acc_mps2, rec.road.y1_m, rec.road.y2_m, rec.controller[0].error_mps,
+                    rec.controller[1].error_mps, rec.actuator[0].commanded_n, rec.actuator[1].commanded_n,
+                    rec.actuator[0].measured_n, rec.actuator[1].measured_n
+                );
+            }
+        });
+        if let (Some(dir), Some(buf)) = (csv_dir, csv) {
+            let name = format!("{:.0}kmh_{}_{}.csv", v, r.controller, r.error_signal);
+            let path = dir.join(name);
+            std::fs::write(&path, buf).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        }
+        results.push(r);
+    }
+    Ok(results)
+}
+
+fn dev(ours: f64, theirs: f64) -> String {
+    format!("{:+.1}%", (ours / theirs - 1.0) * 100.0)
+}
+
+/// Table 10/11-style text report: ours next to the paper's.
+pub fn matrix_report(results: &[CaseResult]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "Test matrix (paper Table 6/10): 100 mm x 300 mm haversine pothole, 10 s, dt = 1 ms, RK4");
+    let _ = writeln!(
+        s,
+        "{:>5} {:<8} {:<8} | {:>8} {:>8} {:>7} | {:>7} {:>7} {:>7} | {:>7} {:>8} {:>8} {:>6} {:>13} {:>5}",
+        "km/h", "ctrl", "signal", "RMS a", "paper", "dev", "peak a", "paper", "dev", "disp mm", "RMSpitch", "pk pitch", "settle", "peak F f/r N", "lift"
+    );
+    for r in results {
+        let reference = paper::table_10(r.speed_kmh).map(|(rp, ra, pp, pa)| {
+            if r.controller == "passive" {
+                (rp, pp)
+            } else {
+                (ra, pa)
+            }
+        });
+        let (rms_ref, rms_dev, pk_ref, pk_dev) = match reference {
+            Some((rr, pr)) => (format!("{rr:.4}"), dev(r.rms_acc_mps2, rr), format!("{pr:.2}"), dev(r.peak_acc_mps2, pr)),
+            None => ("-".into(), "-".into(), "-".into(), "-".into()),
+        };
+        let _ = writeln!(
+            s,
+            "{:>5.0} {:<8} {:<8} | {:>8.4} {:>8} {:>7} | {:>7.2} {:>7} {:>7} | {:>7.2} {:>7.3}° {:>7.3}° {:>5.2}s {:>6.0}/{:<6.0} {:>5}",
+            r.speed_kmh,
+            r.controller,
+            r.error_signal,
+            r.rms_acc_mps2,
+            rms_ref,
+            rms_dev,
+            r.peak_acc_mps2,
+            pk_ref,
+            pk_dev,
+            r.peak_disp_mm,
+            r.rms_pitch_deg,
+            r.peak_pitch_deg,
+            r.settling_s,
+            r.peak_force_n[0],
+            r.peak_force_n[1],
+            if r.wheel_lift_off { "YES" } else { "no" }
+        );
+    }
+    let _ = writeln!(s, "\nRMS reduction vs passive (paper Table 10: 21.0 / 17.0 / 17.9 % at 20 / 40 / 60 km/h):");
+    for p in results.iter().filter(|r| r.controller == "passive") {
+        for a in results.iter().filter(|r| r.controller == "active" && r.speed_kmh == p.speed_kmh) {
+            let _ = writeln!(
+                s,
+                "  {:>3.0} km/h {:<8}: RMS {:+.1}%, peak {:+.1}%, RMS pitch {:+.1}%",
+                p.speed_kmh,
+                a.error_signal,
+                (1.0 - a.rms_acc_mps2 / p.rms_acc_mps2) * 100.0,
+                (1.0 - a.peak_acc_mps2 / p.peak_acc_mps2) * 100.0,
+                (1.0 - a.rms_pitch_deg / p.rms_pitch_deg) * 100.0
+            );
+        }
+    }
+    if results.iter().any(|r| r.wheel_lift_off) {
+        let _ = writeln!(
+            s,
+            "\nWARNING: wheel lift-off in the cases marked YES: the total tyre force (static load + kt·(y − x)) went below\n\
+             zero, i.e. the tyre would leave the road. The linear tyre model pulls the wheel down instead, so those\n\
+             responses are outside the model's validity after the lift-off instant."
+        );
+    }
+    s
+}
+
+/// `--json` output of the matrix.
+pub fn matrix_json(results: &[CaseResult]) -> serde_json::Value {
+    let cases: Vec<_> = results
+        .iter()
+        .map(|r| {
+            serde_json::json!({
+                "speed_kmh": r.speed_kmh,
+                "controller": r.controller,
+                "error_signal": r.error_signal,
+                "rms_acc_mps2": r.rms_acc_mps2,
+                "peak_acc_mps2": r.peak_acc_mps2,
+                "peak_disp_mm": r.peak_disp_mm,
+                "rms_pitch_deg": r.rms_pitch_deg,
+                "peak_pitch_deg": r.peak_pitch_deg,
+                "settling_s": r.settling_s,
+                "peak_force_n": r.peak_force_n,
+                "wheel_lift_off": r.wheel_lift_off,
+                "metrics": r.metrics,
+                "counters": r.counters,
+            })
+        })
+        .collect();
+    serde_json::json!({ "cases": cases })
+}
+
+/// One sensitivity case result.
+#[derive(Debug, Clone, Serialize)]
+pub struct SweepCase {
+    /// e.g. "mass +10%".
+    pub name: String,
+    /// Error signal.
+    pub error_signal: &'static str,
+    /// Passive RMS, m/s².
+    pub rms_passive_mps2: f64,
+    /// Active RMS, m/s².
+    pub rms_active_mps2: f64,
+    /// 1 − active/passive.
+    pub rms_improvement: f64,
+    /// All states stayed finite and bounded.
+    pub stable: bool,
+    /// improvement > criterion and stable.
+    pub pass: bool,
+}
+
+/// A named change to the vehicle.
+type Perturbation = (String, Box<dyn Fn(&mut VehicleParams) + Send + Sync>);
+
+fn perturbations(cfg: &BenchConfig) -> Vec<Perturbation> {
+    let s = &cfg.sweep;
+    let (m, k, c) = (s.mass_fraction, s.stiffness_fraction, s.damping_fraction);
+    let pct = |f: f64| format!("{:+.0}%", f * 100.0);
+    let mut v: Vec<Perturbation> = vec![("nominal".into(), Box::new(|_| {}))];
+    for sign in [1.0, -1.0] {
+        v.push((format!("mass {}", pct(sign * m)), Box::new(move |p| p.sprung_mass_kg *= 1.0 + sign * m)));
+    }
+    for sign in [1.0, -1.0] {
+        v.push((
+            format!("stiffness {}", pct(sign * k)),
+            Box::new(move |p| {
+                p.front_spring_n_per_m *= 1.0 + sign * k;
+                p.rear_spring_n_per_m *= 1.0 + sign * k;
+            }),
+        ));
+    }
+    for sign in [1.0, -1.0] {
+        v.push((
+            format!("damping {}", pct(sign * c)),
+            Box::new(move |p| {
+                p.front_damper_ns_per_m *= 1.0 + sign * c;
+                p.rear_damper_ns_per_m *= 1.0 + sign * c;
+            }),
+        ));
+    }
+    v
+}
+
+/// Runs the Table 9 sensitivity study on both cores.
+pub fn run_sweep(cfg: &BenchConfig) -> Result<Vec<SweepCase>, ConfigError> {
+    let sw = &cfg.sweep;
+    let base = cfg.model_setup_at(sw.speed_kmh, sw.horizon_s)?;
+    let mut jobs = Vec::new();
+    for (name, f) in perturbations(cfg) {
+        let mut vehicle = base.vehicle;
+        f(&mut vehicle);
+        vehicle
+            .validate()
+            .map_err(|e| ConfigError::new(format!("sweep ({name}): vehicle.{}", e.field), e.to_string()))?;
+        for &sig in &sw.error_signals {
+            jobs.push((name.clone(), sig, ModelSetup { vehicle, error_signal: sig, ..base.clone() }));
+        }
+    }
+    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).clamp(1, 8);
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let mut results: Vec<Option<SweepCase>> = vec![None; jobs.len()];
+    let slots = std::sync::Mutex::new(&mut results);
+    std::thread::scope(|s| {
+        for _ in 0..threads {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some((name, sig, setup)) = jobs.get(i) else { break };
+                let passive = run_case(&ModelSetup { mode: ControllerMode::Passive, ..setup.clone() }, sw.horizon_s, sw.speed_kmh, |_| {});
+                let mut bounded = true;
+                let active = run_case(&ModelSetup { mode: ControllerMode::Active, ..setup.clone() }, sw.horizon_s, sw.speed_kmh, |r| {
+                    let s = &r.state;
+                    bounded &= [s.xc_m, s.pitch_rad, s.x1_m, s.x2_m, s.body_acc_mps2].iter().all(|v| v.is_finite() && v.abs() < 1e3);
+                });
+                // Divergence also shows as a response that has not decayed by the end.
+                let stable = bounded && active.metrics.settling_s < sw.horizon_s - 0.5;
+                let improvement = 1.0 - active.rms_acc_mps2 / passive.rms_acc_mps2;
+                let case = SweepCase {
+                    name: name.clone(),
+                    error_signal: signal_name(*sig),
+                    rms_passive_mps2: passive.rms_acc_mps2,
+                    rms_active_mps2: active.rms_acc_mps2,
+                    rms_improvement: improvement,
+                    stable,
+                    pass: stable && improvement > sw.min_rms_improvement,
+                };
+                slots.lock().unwrap()[i] = Some(case);
+            });
+        }
+    });
+    Ok(results.into_iter().flatten().collect())
+}
+
+/// Text report of the sweep.
+pub fn sweep_report(cfg: &BenchConfig, cases: &[SweepCase]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "Sensitivity (paper Table 9), active at {:.0} km/h; PASS = RMS improvement > {:.0}% and no divergence",
+        cfg.sweep.speed_kmh,
+        cfg.sweep.min_rms_improvement * 100.0
+    );
+    let _ = writeln!(s, "{:<16} {:<9} {:>10} {:>10} {:>9} {:>7} {:>5}", "case", "signal", "RMS pass", "RMS act", "improve", "stable", "");
+    for c in cases {
+        let _ = writeln!(
+            s,
+            "{:<16} {:<9} {:>10.4} {:>10.4} {:>8.1}% {:>7} {:>5}",
+            c.name,
+            c.error_signal,
+            c.rms_passive_mps2,
+            c.rms_active_mps2,
+            c.rms_improvement * 100.0,
+            if c.stable { "yes" } else { "NO" },
+            if c.pass { "PASS" } else { "FAIL" }
+        );
+    }
+    s
+}
+
+/// `rt-runner modes` report: our modal analysis next to Table 5.
+pub fn modes_report(vehicle: &VehicleParams, vehicle_name: &str, dt_s: f64) -> String {
+    let model = HalfCarModel::new(vehicle);
+    let m = modal::analyse(&model);
+    let mut s = String::new();
+    let _ = writeln!(s, "Modal analysis of {vehicle_name}");
+    let _ = writeln!(s, "\nUndamped modes (K φ = ω² M φ) next to paper Table 5:");
+    let _ = writeln!(
+        s,
+        "{:>4} {:>9} {:>9} {:<17} | {:>9} {:>9} {:<20} {:>8} | shape [xc, φ·1m, x1, x2]",
+        "mode", "f Hz", "ω rad/s", "dominant", "paper Hz", "paper ω", "paper label", "dev"
+    );
+    for (i, u) in m.undamped.iter().enumerate() {
+        let (_, pf, pw, label) = paper::TABLE_5[i];
+        let _ = writeln!(
+            s,
+            "{:>4} {:>9.3} {:>9.2} {:<17} | {:>9.2} {:>9.1} {:<20} {:>8} | [{:+.3}, {:+.3}, {:+.3}, {:+.3}]",
+            i + 1,
+            u.freq_hz,
+            u.omega_radps,
+            u.dominant.describe(),
+            pf,
+            pw,
+            label,
+            dev(u.freq_hz, pf),
+            u.shape[0],
+            u.shape[1],
+            u.shape[2],
+            u.shape[3]
+        );
+    }
+    let _ = writeln!(s, "\nDamped eigenvalues of A:");
+    let _ = writeln!(s, "{:>4} {:>12} {:>12} {:>10} {:>10}", "mode", "Re λ 1/s", "Im λ rad/s", "fn Hz", "ζ");
+    for (i, d) in m.damped.iter().enumerate() {
+        let _ = writeln!(
+            s,
+            "{:>4} {:>12.4} {:>12.4} {:>10.3} {:>10.4}",
+            i + 1,
+            d.real,
+            d.imag,
+            d.omega_n_radps / (2.0 * std::f64::consts::PI),
+            d.damping_ratio
+        );
+    }
+    if !m.overdamped_real.is_empty() {
+        let _ = writeln!(s, "overdamped real eigenvalues: {:?}", m.overdamped_real);
+    }
+    let _ = writeln!(s, "\nTime-domain check (paper Table 8: RK4 free vibration vs eigenvalues, < 0.1%), dt = {} ms:", dt_s * 1e3);
+    for (i, u) in modal::analyse(&HalfCarModel::new(&VehicleParams {
+        front_damper_ns_per_m: 0.0,
+        rear_damper_ns_per_m: 0.0,
+        ..*vehicle
+    }))
+    .undamped
+    .iter()
+    .enumerate()
+    {
+        let f_sim = modal::simulated_mode_frequency_hz(&model, i, dt_s, 10.0);
+        let rel = (f_sim / u.freq_hz - 1.0) * 100.0;
+        let _ = writeln!(
+            s,
+            "  mode {}: eigen {:.4} Hz, simulated {:.4} Hz, deviation {:+.4}% {}",
+            i + 1,
+            u.freq_hz,
+            f_sim,
+            rel,
+            if rel.abs() < 0.1 { "OK" } else { "EXCEEDS 0.1%" }
+        );
+    }
+    s
+}
