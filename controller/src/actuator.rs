@@ -96,7 +96,9 @@ impl ActuatorModel {
     #[inline]
     pub fn step(&mut self, command_n: f64) -> f64 {
         self.lag_state_n += self.lag_coeff * (command_n - self.lag_state_n);
-        let saturated = self.lag_state_n.clamp(-self.limits.max_force_n, self.limits.max_force_n);
+        let saturated = self
+            .lag_state_n
+            .clamp(-self.limits.max_force_n, self.limits.max_force_n);
         self.force_n += (saturated - self.force_n).clamp(-self.max_step_n, self.max_step_n);
         self.force_n
     }
@@ -122,14 +124,23 @@ mod tests {
                 1 => -1e6,
                 2 => 3000.0,
                 3 => 8000.0 * libm::sin(2.0 * core::f64::consts::PI * 80.0 * t),
-                _ => if k % 2 == 0 { 7000.0 } else { -7000.0 },
+                _ => {
+                    if k % 2 == 0 {
+                        7000.0
+                    } else {
+                        -7000.0
+                    }
+                }
             };
             let f = a.step(cmd);
             max_step = max_step.max((f - prev).abs());
             max_abs = max_abs.max(f.abs());
             prev = f;
         }
-        assert!(max_step <= lim.max_slew_n_per_s * dt * (1.0 + 1e-12), "step {max_step}");
+        assert!(
+            max_step <= lim.max_slew_n_per_s * dt * (1.0 + 1e-12),
+            "step {max_step}"
+        );
         assert!(max_abs <= lim.max_force_n, "force {max_abs}");
         // And it does reach the limits (the test would be vacuous otherwise).
         assert!(max_abs == lim.max_force_n);

@@ -166,6 +166,9 @@ mod tests {
 
     #[test]
     fn rejects_bad_limits() {
-        assert_eq!(CommandEnvelope::new(5000.0, -1.0, 1e-3).unwrap_err().field, "max_slew_n_per_s");
+        assert_eq!(
+            CommandEnvelope::new(5000.0, -1.0, 1e-3).unwrap_err().field,
+            "max_slew_n_per_s"
+        );
     }
 }

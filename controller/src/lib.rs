@@ -29,7 +29,11 @@ pub struct LimitError {
 
 impl core::fmt::Display for LimitError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        write!(f, "`{}` = {} is invalid: expected {}", self.field, self.value, self.expected)
+        write!(
+            f,
+            "`{}` = {} is invalid: expected {}",
+            self.field, self.value, self.expected
+        )
     }
 }
 

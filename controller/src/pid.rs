@@ -46,7 +46,9 @@ impl PidGains {
                 });
             }
         }
-        if self.kd > 0.0 && !(self.derivative_filter_n > 0.0 && self.derivative_filter_n * dt_s < 2.0) {
+        if self.kd > 0.0
+            && !(self.derivative_filter_n > 0.0 && self.derivative_filter_n * dt_s < 2.0)
+        {
             return Err(crate::LimitError {
                 field: "derivative_filter_n",
                 value: self.derivative_filter_n,
@@ -215,7 +217,13 @@ mod tests {
         let limit = 5000.0;
         let e = 10.0; // Kp·e = 12 kN: saturated from the first sample.
         let mut with_aw = Pid::new(g, 1e-3);
-        let mut without = Pid::new(PidGains { anti_windup_kb: 0.0, ..g }, 1e-3);
+        let mut without = Pid::new(
+            PidGains {
+                anti_windup_kb: 0.0,
+                ..g
+            },
+            1e-3,
+        );
         let mut max_i: f64 = 0.0;
         for _ in 0..200_000 {
             with_aw.update(e, limit);
@@ -224,7 +232,11 @@ mod tests {
         }
         // Equilibrium of I' = Ki·e + Kb·(limit − (Kp·e + I)): I* = limit − Kp·e + Ki·e/Kb.
         let i_star = limit - g.kp * e + g.ki * e / g.anti_windup_kb;
-        assert!((with_aw.integral() - i_star).abs() < 1.0, "{} vs {i_star}", with_aw.integral());
+        assert!(
+            (with_aw.integral() - i_star).abs() < 1.0,
+            "{} vs {i_star}",
+            with_aw.integral()
+        );
         assert!(max_i <= i_star.abs() + 1.0);
         // Without back-calculation the integrator grows without bound (Ki·e·t).
         assert!(without.integral() > 800_000.0);

@@ -58,7 +58,13 @@ pub struct SkyhookPid {
 impl SkyhookPid {
     /// A controller at rest. `force_limit_n` is the PID output saturation (the paper's
     /// ±5 kN saturation block, which is also what anti-windup back-calculates against).
-    pub fn new(mode: ControllerMode, error_signal: ErrorSignal, gains: PidGains, dt_s: f64, force_limit_n: f64) -> Self {
+    pub fn new(
+        mode: ControllerMode,
+        error_signal: ErrorSignal,
+        gains: PidGains,
+        dt_s: f64,
+        force_limit_n: f64,
+    ) -> Self {
         Self {
             mode,
             error_signal,
@@ -123,19 +129,37 @@ mod tests {
 
     #[test]
     fn relative_error_is_minus_suspension_velocity() {
-        let c = SkyhookPid::new(ControllerMode::Active, ErrorSignal::Relative, PidGains::PAPER, 1e-3, 5000.0);
+        let c = SkyhookPid::new(
+            ControllerMode::Active,
+            ErrorSignal::Relative,
+            PidGains::PAPER,
+            1e-3,
+            5000.0,
+        );
         assert_eq!(c.errors(&sensors()), [-0.05, -0.3]);
     }
 
     #[test]
     fn absolute_error_is_minus_body_corner_velocity() {
-        let c = SkyhookPid::new(ControllerMode::Active, ErrorSignal::Absolute, PidGains::PAPER, 1e-3, 5000.0);
+        let c = SkyhookPid::new(
+            ControllerMode::Active,
+            ErrorSignal::Absolute,
+            PidGains::PAPER,
+            1e-3,
+            5000.0,
+        );
         assert_eq!(c.errors(&sensors()), [-0.2, 0.1]);
     }
 
     #[test]
     fn body_moving_up_gets_a_downward_force() {
-        let mut c = SkyhookPid::new(ControllerMode::Active, ErrorSignal::Absolute, PidGains::PAPER, 1e-3, 5000.0);
+        let mut c = SkyhookPid::new(
+            ControllerMode::Active,
+            ErrorSignal::Absolute,
+            PidGains::PAPER,
+            1e-3,
+            5000.0,
+        );
         let out = c.update(&SuspensionSensors {
             body_corner_velocity_mps: [0.1, 0.1],
             suspension_velocity_mps: [0.0, 0.0],
@@ -145,7 +169,13 @@ mod tests {
 
     #[test]
     fn passive_mode_commands_nothing() {
-        let mut c = SkyhookPid::new(ControllerMode::Passive, ErrorSignal::Relative, PidGains::PAPER, 1e-3, 5000.0);
+        let mut c = SkyhookPid::new(
+            ControllerMode::Passive,
+            ErrorSignal::Relative,
+            PidGains::PAPER,
+            1e-3,
+            5000.0,
+        );
         for _ in 0..10 {
             assert_eq!(c.update(&sensors()).force_request_n, [0.0, 0.0]);
         }
@@ -153,7 +183,13 @@ mod tests {
 
     #[test]
     fn output_is_saturated_at_the_force_limit() {
-        let mut c = SkyhookPid::new(ControllerMode::Active, ErrorSignal::Relative, PidGains::PAPER, 1e-3, 5000.0);
+        let mut c = SkyhookPid::new(
+            ControllerMode::Active,
+            ErrorSignal::Relative,
+            PidGains::PAPER,
+            1e-3,
+            5000.0,
+        );
         let out = c.update(&SuspensionSensors {
             body_corner_velocity_mps: [0.0; 2],
             suspension_velocity_mps: [-100.0, 100.0],

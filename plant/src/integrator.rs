@@ -82,7 +82,9 @@ impl HalfCarPlant {
     pub fn outputs(&self, road: &RoadInput, force_n: [f64; 2]) -> PlantOutputs {
         let y = road.heights_m(self.time_s);
         let z = &self.state;
-        let dz = self.model.derivative(z, &Vector2::from(force_n), &Vector2::from(y));
+        let dz = self
+            .model
+            .derivative(z, &Vector2::from(force_n), &Vector2::from(y));
         let mut state = [0.0; 8];
         state.copy_from_slice(z.as_slice());
         PlantOutputs {
@@ -157,7 +159,10 @@ mod tests {
         let e1 = free_vibration_error(2e-3);
         let e2 = free_vibration_error(1e-3);
         let ratio = e1 / e2;
-        assert!((12.0..20.0).contains(&ratio), "error ratio {ratio} (e1 {e1}, e2 {e2}) not ~16");
+        assert!(
+            (12.0..20.0).contains(&ratio),
+            "error ratio {ratio} (e1 {e1}, e2 {e2}) not ~16"
+        );
     }
 
     #[test]
@@ -184,10 +189,16 @@ mod tests {
         for k in 0..5_000 {
             plant.step(&flat(), [0.0, 0.0]);
             let e = model.energy_j(plant.state());
-            assert!(e <= e_prev * (1.0 + 1e-12), "energy rose at step {k}: {e_prev} -> {e}");
+            assert!(
+                e <= e_prev * (1.0 + 1e-12),
+                "energy rose at step {k}: {e_prev} -> {e}"
+            );
             e_prev = e;
         }
-        assert!(e_prev < 0.01 * e0, "5 s of damping should remove >99% of the energy");
+        assert!(
+            e_prev < 0.01 * e0,
+            "5 s of damping should remove >99% of the energy"
+        );
     }
 
     #[test]
@@ -219,6 +230,10 @@ mod tests {
         let (tf, tr) = (t_front.unwrap(), t_rear.unwrap());
         assert!(tf > 1.0 && tf < 1.03, "front wheel drops at {tf}");
         let tau = road.rear_delay_s();
-        assert!(((tr - tf) - tau).abs() < 2e-3, "rear lag {} vs tau {tau}", tr - tf);
+        assert!(
+            ((tr - tf) - tau).abs() < 2e-3,
+            "rear lag {} vs tau {tau}",
+            tr - tf
+        );
     }
 }

@@ -16,4 +16,7 @@ pub use integrator::{HalfCarPlant, PlantOutputs};
 pub use metrics::{MetricSample, MetricsAccumulator, RideMetrics};
 pub use model::{HalfCarModel, StateVector};
 pub use params::{ParamError, VehicleParams};
-pub use road::{Haversine, Iso8608Class, Iso8608Spec, RoadError, RoadInput, RoadProfile, SineSweep, TabulatedRoad};
+pub use road::{
+    Haversine, Iso8608Class, Iso8608Spec, RoadError, RoadInput, RoadProfile, SineSweep,
+    TabulatedRoad,
+};

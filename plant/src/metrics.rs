@@ -154,9 +154,16 @@ impl MetricsAccumulator {
             rms_pitch_rad: (self.sum_pitch2 / n).sqrt(),
             peak_pitch_rad: self.peak_pitch,
             peak_wheel_hop_m: self.peak_wheel,
-            settling_s: if self.peak_acc > 0.0 { self.last_exceed_t } else { 0.0 },
+            settling_s: if self.peak_acc > 0.0 {
+                self.last_exceed_t
+            } else {
+                0.0
+            },
             peak_force_n: self.peak_force,
-            force_utilisation: [self.peak_force[0] / self.force_limit_n, self.peak_force[1] / self.force_limit_n],
+            force_utilisation: [
+                self.peak_force[0] / self.force_limit_n,
+                self.peak_force[1] / self.force_limit_n,
+            ],
             peak_suspension_deflection_m: self.peak_defl,
             peak_dynamic_tyre_force_n: self.peak_dyn_tyre,
             min_total_tyre_force_n: self.min_total_tyre,
@@ -194,7 +201,15 @@ mod tests {
         let mut m = MetricsAccumulator::new([3000.0, 3000.0], 5000.0);
         // A small early bump, then the peak at t=2, a tail above 5% (0.6 > 0.5) at t=4,
         // then values below 5% of 10.
-        let data = [(0.0, 1.0), (1.0, 0.9), (2.0, -10.0), (3.0, 2.0), (4.0, 0.6), (5.0, 0.4), (6.0, 0.49)];
+        let data = [
+            (0.0, 1.0),
+            (1.0, 0.9),
+            (2.0, -10.0),
+            (3.0, 2.0),
+            (4.0, 0.6),
+            (5.0, 0.4),
+            (6.0, 0.49),
+        ];
         for (t, a) in data {
             m.push(&sample(t, a));
         }

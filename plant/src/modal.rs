@@ -86,7 +86,9 @@ pub fn analyse(model: &HalfCarModel) -> ModalAnalysis {
         let i = order[k];
         let omega = eig.eigenvalues[i].max(0.0).sqrt();
         let phi: Vector4<f64> = m_inv_sqrt * eig.eigenvectors.column(i);
-        let max = phi.iter().fold(0.0f64, |a, v| if v.abs() > a.abs() { *v } else { a });
+        let max = phi
+            .iter()
+            .fold(0.0f64, |a, v| if v.abs() > a.abs() { *v } else { a });
         let shape_v = phi / max;
         let ke: Vector4<f64> = phi.component_mul(&phi).component_mul(&m_diag);
         let total = ke.sum();
@@ -121,7 +123,11 @@ pub fn analyse(model: &HalfCarModel) -> ModalAnalysis {
         })
         .collect();
     damped.sort_by(|a, b| a.omega_n_radps.total_cmp(&b.omega_n_radps));
-    let mut overdamped_real: Vec<f64> = eigs.iter().filter(|l| l.im.abs() <= 1e-9).map(|l| l.re).collect();
+    let mut overdamped_real: Vec<f64> = eigs
+        .iter()
+        .filter(|l| l.im.abs() <= 1e-9)
+        .map(|l| l.re)
+        .collect();
     overdamped_real.sort_by(f64::total_cmp);
     ModalAnalysis {
         undamped,
@@ -135,7 +141,12 @@ pub fn analyse(model: &HalfCarModel) -> ModalAnalysis {
 ///
 /// This is the paper's Table 8 check: if the integrator and the eigen-solution agree,
 /// a pure mode oscillates at exactly its eigenfrequency.
-pub fn simulated_mode_frequency_hz(model: &HalfCarModel, mode: usize, dt_s: f64, duration_s: f64) -> f64 {
+pub fn simulated_mode_frequency_hz(
+    model: &HalfCarModel,
+    mode: usize,
+    dt_s: f64,
+    duration_s: f64,
+) -> f64 {
     let mut p = model.params;
     p.front_damper_ns_per_m = 0.0;
     p.rear_damper_ns_per_m = 0.0;
@@ -198,12 +209,22 @@ mod tests {
         let find = |d: DominantDof| m.undamped.iter().find(|u| u.dominant == d).unwrap();
         assert_eq!(m.undamped[0].dominant, DominantDof::BodyBounce);
         assert_eq!(m.undamped[1].dominant, DominantDof::BodyPitch);
-        let front_est = ((p.front_spring_n_per_m + p.front_tyre_n_per_m) / p.front_unsprung_mass_kg).sqrt() / (2.0 * PI);
-        let rear_est = ((p.rear_spring_n_per_m + p.rear_tyre_n_per_m) / p.rear_unsprung_mass_kg).sqrt() / (2.0 * PI);
+        let front_est =
+            ((p.front_spring_n_per_m + p.front_tyre_n_per_m) / p.front_unsprung_mass_kg).sqrt()
+                / (2.0 * PI);
+        let rear_est = ((p.rear_spring_n_per_m + p.rear_tyre_n_per_m) / p.rear_unsprung_mass_kg)
+            .sqrt()
+            / (2.0 * PI);
         let front = find(DominantDof::FrontWheelHop).freq_hz;
         let rear = find(DominantDof::RearWheelHop).freq_hz;
-        assert!((front / front_est - 1.0).abs() < 0.01, "front hop {front} vs {front_est}");
-        assert!((rear / rear_est - 1.0).abs() < 0.01, "rear hop {rear} vs {rear_est}");
+        assert!(
+            (front / front_est - 1.0).abs() < 0.01,
+            "front hop {front} vs {front_est}"
+        );
+        assert!(
+            (rear / rear_est - 1.0).abs() < 0.01,
+            "rear hop {rear} vs {rear_est}"
+        );
         assert_eq!(m.damped.len(), 4);
         for d in &m.damped {
             assert!(d.damping_ratio > 0.0 && d.damping_ratio < 1.0);
@@ -233,7 +254,11 @@ mod tests {
             let f_sim = simulated_mode_frequency_hz(&model, mode, 1e-3, 10.0);
             let f_eig = eig.undamped[mode].freq_hz;
             let rel = (f_sim / f_eig - 1.0).abs();
-            assert!(rel < 1e-3, "mode {mode}: simulated {f_sim} Hz vs eigen {f_eig} Hz ({:.4}%)", rel * 100.0);
+            assert!(
+                rel < 1e-3,
+                "mode {mode}: simulated {f_sim} Hz vs eigen {f_eig} Hz ({:.4}%)",
+                rel * 100.0
+            );
         }
     }
 }

@@ -61,12 +61,24 @@ pub struct HalfCarModel {
     pub b: InputMatrix,
     /// Disturbance matrix E = [0; M⁻¹E_m].
     pub e: InputMatrix,
-    /// Lower half of A (accelerations from the state), kept for the integrator.
-    accel_from_state: SMatrix<f64, 4, 8>,
-    /// Lower half of B.
-    accel_from_force: SMatrix<f64, 4, 2>,
-    /// Lower half of E.
-    accel_from_road: SMatrix<f64, 4, 2>,
+    coeffs: Coeffs,
+}
+
+/// Scalar coefficients for the fast derivative.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Coeffs {
+    l1: f64,
+    l2: f64,
+    k1: f64,
+    k2: f64,
+    c1: f64,
+    c2: f64,
+    kt1: f64,
+    kt2: f64,
+    inv_m: f64,
+    inv_iy: f64,
+    inv_m1: f64,
+    inv_m2: f64,
 }
 
 impl HalfCarModel {
@@ -86,8 +98,8 @@ impl HalfCarModel {
             p.front_unsprung_mass_kg,
             p.rear_unsprung_mass_kg,
         ));
-        let mut stiffness =
-            g1 * g1.transpose() * p.front_spring_n_per_m + g2 * g2.transpose() * p.rear_spring_n_per_m;
+        let mut stiffness = g1 * g1.transpose() * p.front_spring_n_per_m
+            + g2 * g2.transpose() * p.rear_spring_n_per_m;
         stiffness[(2, 2)] += p.front_tyre_n_per_m;
         stiffness[(3, 3)] += p.rear_tyre_n_per_m;
         let damping = g1 * g1.transpose() * p.front_damper_ns_per_m
@@ -107,7 +119,8 @@ impl HalfCarModel {
         let me = m_inv * road_input;
 
         let mut a = SystemMatrix::zeros();
-        a.fixed_view_mut::<4, 4>(0, 4).copy_from(&Matrix4::identity());
+        a.fixed_view_mut::<4, 4>(0, 4)
+            .copy_from(&Matrix4::identity());
         a.fixed_view_mut::<4, 4>(4, 0).copy_from(&mk);
         a.fixed_view_mut::<4, 4>(4, 4).copy_from(&mc);
         let mut b = InputMatrix::zeros();
@@ -115,7 +128,20 @@ impl HalfCarModel {
         let mut e = InputMatrix::zeros();
         e.fixed_view_mut::<4, 2>(4, 0).copy_from(&me);
 
-        let accel_from_state = a.fixed_view::<4, 8>(4, 0).into_owned();
+        let coeffs = Coeffs {
+            l1,
+            l2,
+            k1: p.front_spring_n_per_m,
+            k2: p.rear_spring_n_per_m,
+            c1: p.front_damper_ns_per_m,
+            c2: p.rear_damper_ns_per_m,
+            kt1: p.front_tyre_n_per_m,
+            kt2: p.rear_tyre_n_per_m,
+            inv_m: 1.0 / p.sprung_mass_kg,
+            inv_iy: 1.0 / p.pitch_inertia_kgm2,
+            inv_m1: 1.0 / p.front_unsprung_mass_kg,
+            inv_m2: 1.0 / p.rear_unsprung_mass_kg,
+        };
         Self {
             params: *p,
             mass,
@@ -126,26 +152,59 @@ impl HalfCarModel {
             a,
             b,
             e,
-            accel_from_state,
-            accel_from_force: mb,
-            accel_from_road: me,
+            coeffs,
         }
     }
 
-    /// ż = A z + B u + E y, exploiting that the upper half of A is [0 I].
+    /// ż = A z + B u + E y, evaluated term by term from eqs. (5)–(8).
+    ///
+    /// Equal to the matrix product (a test checks it) but about half the arithmetic,
+    /// since A is mostly zeros; this runs four times per RK4 step on the 1 kHz path.
     #[inline]
-    pub fn derivative(&self, z: &StateVector, force_n: &Vector2<f64>, road_m: &Vector2<f64>) -> StateVector {
-        let acc = self.accel_from_state * z + self.accel_from_force * force_n + self.accel_from_road * road_m;
-        let mut dz = StateVector::zeros();
-        dz.fixed_rows_mut::<4>(0).copy_from(&z.fixed_rows::<4>(4));
-        dz.fixed_rows_mut::<4>(4).copy_from(&acc);
-        dz
+    pub fn derivative(
+        &self,
+        z: &StateVector,
+        force_n: &Vector2<f64>,
+        road_m: &Vector2<f64>,
+    ) -> StateVector {
+        let c = &self.coeffs;
+        let (xc, ph, x1, x2, vc, w, v1, v2) = (z[0], z[1], z[2], z[3], z[4], z[5], z[6], z[7]);
+        let d1 = xc - x1 - c.l1 * ph;
+        let d2 = xc - x2 + c.l2 * ph;
+        let dd1 = vc - v1 - c.l1 * w;
+        let dd2 = vc - v2 + c.l2 * w;
+        // Net force the front/rear suspension+actuator pair exerts on the wheel (up).
+        let f1 = c.k1 * d1 + c.c1 * dd1 - force_n[0];
+        let f2 = c.k2 * d2 + c.c2 * dd2 - force_n[1];
+        StateVector::from([
+            vc,
+            w,
+            v1,
+            v2,
+            -(f1 + f2) * c.inv_m,
+            (c.l1 * f1 - c.l2 * f2) * c.inv_iy,
+            (f1 - c.kt1 * (x1 - road_m[0])) * c.inv_m1,
+            (f2 - c.kt2 * (x2 - road_m[1])) * c.inv_m2,
+        ])
+    }
+
+    /// ż = A z + B u + E y by the matrices (reference for [`Self::derivative`]).
+    pub fn derivative_by_matrices(
+        &self,
+        z: &StateVector,
+        force_n: &Vector2<f64>,
+        road_m: &Vector2<f64>,
+    ) -> StateVector {
+        self.a * z + self.b * force_n + self.e * road_m
     }
 
     /// Suspension deflections [δ1, δ2], m: the change of the body-to-wheel gap at each
     /// corner. Negative means the gap has closed (spring compressed beyond static).
     pub fn suspension_deflection_m(&self, z: &StateVector) -> [f64; 2] {
-        let (l1, l2) = (self.params.cg_to_front_axle_m, self.params.cg_to_rear_axle_m);
+        let (l1, l2) = (
+            self.params.cg_to_front_axle_m,
+            self.params.cg_to_rear_axle_m,
+        );
         [
             z[idx::XC] - z[idx::X1] - l1 * z[idx::PITCH],
             z[idx::XC] - z[idx::X2] + l2 * z[idx::PITCH],
@@ -154,7 +213,10 @@ impl HalfCarModel {
 
     /// Suspension deflection rates [δ̇1, δ̇2], m/s (eqs. 2–3).
     pub fn suspension_velocity_mps(&self, z: &StateVector) -> [f64; 2] {
-        let (l1, l2) = (self.params.cg_to_front_axle_m, self.params.cg_to_rear_axle_m);
+        let (l1, l2) = (
+            self.params.cg_to_front_axle_m,
+            self.params.cg_to_rear_axle_m,
+        );
         [
             z[idx::XC_DOT] - z[idx::X1_DOT] - l1 * z[idx::PITCH_RATE],
             z[idx::XC_DOT] - z[idx::X2_DOT] + l2 * z[idx::PITCH_RATE],
@@ -163,7 +225,10 @@ impl HalfCarModel {
 
     /// Absolute vertical body velocity at the front and rear suspension mounts, m/s.
     pub fn body_corner_velocity_mps(&self, z: &StateVector) -> [f64; 2] {
-        let (l1, l2) = (self.params.cg_to_front_axle_m, self.params.cg_to_rear_axle_m);
+        let (l1, l2) = (
+            self.params.cg_to_front_axle_m,
+            self.params.cg_to_rear_axle_m,
+        );
         [
             z[idx::XC_DOT] - l1 * z[idx::PITCH_RATE],
             z[idx::XC_DOT] + l2 * z[idx::PITCH_RATE],
@@ -183,7 +248,8 @@ impl HalfCarModel {
     pub fn energy_j(&self, z: &StateVector) -> f64 {
         let q = z.fixed_rows::<4>(0);
         let v = z.fixed_rows::<4>(4);
-        0.5 * (v.transpose() * self.mass * v)[(0, 0)] + 0.5 * (q.transpose() * self.stiffness * q)[(0, 0)]
+        0.5 * (v.transpose() * self.mass * v)[(0, 0)]
+            + 0.5 * (q.transpose() * self.stiffness * q)[(0, 0)]
     }
 }
 
@@ -225,13 +291,41 @@ mod tests {
             p.rear_damper_ns_per_m,
         );
         let eq5 = (-k1 * d1 - c1 * d1d - k2 * d2 - c2 * d2d + u[0] + u[1]) / p.sprung_mass_kg;
-        let eq6 = (l1 * (k1 * d1 + c1 * d1d - u[0]) - l2 * (k2 * d2 + c2 * d2d - u[1])) / p.pitch_inertia_kgm2;
-        let eq7 = (-p.front_tyre_n_per_m * (x1 - y[0]) + k1 * d1 + c1 * d1d - u[0]) / p.front_unsprung_mass_kg;
-        let eq8 = (-p.rear_tyre_n_per_m * (x2 - y[1]) + k2 * d2 + c2 * d2d - u[1]) / p.rear_unsprung_mass_kg;
+        let eq6 = (l1 * (k1 * d1 + c1 * d1d - u[0]) - l2 * (k2 * d2 + c2 * d2d - u[1]))
+            / p.pitch_inertia_kgm2;
+        let eq7 = (-p.front_tyre_n_per_m * (x1 - y[0]) + k1 * d1 + c1 * d1d - u[0])
+            / p.front_unsprung_mass_kg;
+        let eq8 = (-p.rear_tyre_n_per_m * (x2 - y[1]) + k2 * d2 + c2 * d2d - u[1])
+            / p.rear_unsprung_mass_kg;
 
-        for (i, expected) in [xcd, phd, x1d, x2d, eq5, eq6, eq7, eq8].into_iter().enumerate() {
+        for (i, expected) in [xcd, phd, x1d, x2d, eq5, eq6, eq7, eq8]
+            .into_iter()
+            .enumerate()
+        {
             let err = (dz[i] - expected).abs();
-            assert!(err <= 1e-9 * expected.abs().max(1.0), "state {i}: {} vs {expected}", dz[i]);
+            assert!(
+                err <= 1e-9 * expected.abs().max(1.0),
+                "state {i}: {} vs {expected}",
+                dz[i]
+            );
+        }
+    }
+
+    #[test]
+    fn fast_derivative_equals_the_state_space_matrices() {
+        let m = model();
+        let z = StateVector::from_column_slice(&[0.02, 0.01, -0.01, 0.005, -0.4, 0.2, 1.1, -0.9]);
+        let u = Vector2::new(-2500.0, 4000.0);
+        let y = Vector2::new(0.05, -0.07);
+        let fast = m.derivative(&z, &u, &y);
+        let slow = m.derivative_by_matrices(&z, &u, &y);
+        for i in 0..8 {
+            assert!(
+                (fast[i] - slow[i]).abs() <= 1e-9 * slow[i].abs().max(1.0),
+                "state {i}: {} vs {}",
+                fast[i],
+                slow[i]
+            );
         }
     }
 

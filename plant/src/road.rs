@@ -126,7 +126,9 @@ impl TabulatedRoad {
         let length = points[points.len() - 1].0 - start;
         let n = (length / min_ds).round() as usize + 1;
         if n > 50_000_000 {
-            return Err(RoadError::new("road profile too finely sampled (over 5e7 points after resampling)"));
+            return Err(RoadError::new(
+                "road profile too finely sampled (over 5e7 points after resampling)",
+            ));
         }
         let mut heights = Vec::with_capacity(n);
         let mut j = 0;
@@ -160,12 +162,10 @@ impl TabulatedRoad {
             match (a.parse::<f64>(), b.parse::<f64>()) {
                 (Ok(s), Ok(h)) => pts.push((s, h)),
                 _ if pts.is_empty() && lineno == 0 => continue, // header
-                _ => {
-                    return Err(RoadError::new(format!(
-                        "road CSV line {}: expected `distance_m,height_m` as two numbers, got `{line}`",
-                        lineno + 1
-                    )))
-                }
+                _ => return Err(RoadError::new(format!(
+                    "road CSV line {}: expected `distance_m,height_m` as two numbers, got `{line}`",
+                    lineno + 1
+                ))),
             }
         }
         Self::from_points(&pts)
@@ -221,7 +221,9 @@ impl Iso8608Spec {
     /// cycles/m) over 0.011–2.83 cycles/m, the band ISO 8608 tabulates, with seeded phases.
     pub fn generate(&self) -> Result<TabulatedRoad, RoadError> {
         if !(self.length_m > 0.0 && self.spacing_m > 0.0 && self.length_m / self.spacing_m <= 5e7) {
-            return Err(RoadError::new("iso8608: length_m and spacing_m must be > 0 (and at most 5e7 samples)"));
+            return Err(RoadError::new(
+                "iso8608: length_m and spacing_m must be > 0 (and at most 5e7 samples)",
+            ));
         }
         const N0: f64 = 0.1;
         const WAVINESS: f64 = 2.0;
@@ -243,7 +245,10 @@ impl Iso8608Spec {
         let heights = (0..samples)
             .map(|i| {
                 let s = i as f64 * self.spacing_m;
-                comps.iter().map(|(k, a, ph)| a * (k * s + ph).cos()).sum::<f64>()
+                comps
+                    .iter()
+                    .map(|(k, a, ph)| a * (k * s + ph).cos())
+                    .sum::<f64>()
             })
             .collect();
         Ok(TabulatedRoad {
@@ -305,10 +310,14 @@ impl RoadInput {
     /// Builds the input; speed must be > 0 and finite, wheelbase > 0.
     pub fn new(profile: RoadProfile, speed_mps: f64, wheelbase_m: f64) -> Result<Self, RoadError> {
         if !(speed_mps.is_finite() && speed_mps > 0.0) {
-            return Err(RoadError::new(format!("speed must be a finite number > 0 m/s, got {speed_mps}")));
+            return Err(RoadError::new(format!(
+                "speed must be a finite number > 0 m/s, got {speed_mps}"
+            )));
         }
         if !(wheelbase_m.is_finite() && wheelbase_m > 0.0) {
-            return Err(RoadError::new(format!("wheelbase must be > 0 m, got {wheelbase_m}")));
+            return Err(RoadError::new(format!(
+                "wheelbase must be > 0 m, got {wheelbase_m}"
+            )));
         }
         Ok(Self {
             profile,
@@ -384,7 +393,10 @@ mod tests {
         let v = 20.0 / 3.6;
         let r = paper_pothole(v);
         let tau = r.rear_delay_s();
-        assert!((tau - 0.4997).abs() < 1e-3, "Table 6 gives 0.500 s at 20 km/h, got {tau}");
+        assert!(
+            (tau - 0.4997).abs() < 1e-3,
+            "Table 6 gives 0.500 s at 20 km/h, got {tau}"
+        );
         for k in 0..200 {
             let t = 2.1 + k as f64 * 0.0005;
             let front = r.heights_m(t)[0];
@@ -412,7 +424,10 @@ mod tests {
         let n = a.heights_m.len() as f64;
         let mean = a.heights_m.iter().sum::<f64>() / n;
         let var = a.heights_m.iter().map(|h| (h - mean).powi(2)).sum::<f64>() / n;
-        assert!((var / expected_var - 1.0).abs() < 0.25, "var {var} vs {expected_var}");
+        assert!(
+            (var / expected_var - 1.0).abs() < 0.25,
+            "var {var} vs {expected_var}"
+        );
         // Each class step multiplies Gd(n0) by 4.
         assert_eq!(Iso8608Class::A.gd_n0_m3(), 16e-6);
         assert!((Iso8608Class::H.gd_n0_m3() - 262144e-6).abs() < 1e-12);

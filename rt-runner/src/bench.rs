@@ -2,12 +2,18 @@
 //! log record — and the safety supervisor that wraps it. Used unchanged by the offline
 //! matrix (unpaced) and the real-time loop (paced).
 
-use controller::{ActuatorCommand, CommandEnvelope, ControllerOutput, SkyhookPid, SuspensionSensors};
+use controller::{
+    ActuatorCommand, CommandEnvelope, ControllerOutput, SkyhookPid, SuspensionSensors,
+};
 use plant::{HalfCarModel, HalfCarPlant, MetricSample, MetricsAccumulator, RideMetrics, RoadInput};
 
 use crate::config::ModelSetup;
-use crate::record::{ActuatorRecord, CornerControlRecord, CycleRecord, PlantStateRecord, RoadRecord};
-use crate::transport::{ActuatorLink, ControllerLink, InProcessActuators, InProcessController, LinkFault};
+use crate::record::{
+    ActuatorRecord, CornerControlRecord, CycleRecord, PlantStateRecord, RoadRecord,
+};
+use crate::transport::{
+    ActuatorLink, ControllerLink, InProcessActuators, InProcessController, LinkFault,
+};
 
 /// Where the bench is in its life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -126,7 +132,12 @@ impl InProcessBench {
             setup.dt_s,
             setup.actuator.max_force_n,
         ));
-        Bench::new(setup, InProcessActuators::new(setup.actuator, setup.dt_s), controller, safety)
+        Bench::new(
+            setup,
+            InProcessActuators::new(setup.actuator, setup.dt_s),
+            controller,
+            safety,
+        )
     }
 }
 
@@ -134,10 +145,17 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
     /// Builds a bench with the given links. The setup must be validated.
     pub fn new(setup: &ModelSetup, actuators: A, controller: C, safety: SafetyLimits) -> Self {
         let model = HalfCarModel::new(&setup.vehicle);
-        let envelope = CommandEnvelope::new(setup.actuator.max_force_n, setup.actuator.max_slew_n_per_s, setup.dt_s)
-            .expect("actuator limits validated with the config");
+        let envelope = CommandEnvelope::new(
+            setup.actuator.max_force_n,
+            setup.actuator.max_slew_n_per_s,
+            setup.dt_s,
+        )
+        .expect("actuator limits validated with the config");
         Self {
-            metrics: MetricsAccumulator::new(setup.vehicle.static_tyre_load_n(), setup.actuator.max_force_n),
+            metrics: MetricsAccumulator::new(
+                setup.vehicle.static_tyre_load_n(),
+                setup.actuator.max_force_n,
+            ),
             plant: HalfCarPlant::new(model, setup.dt_s),
             road: setup.road.clone(),
             actuators,
@@ -224,7 +242,9 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
                 }
                 self.bad_feedback_run += 1;
                 // Holding the last measured force keeps the plant continuous meanwhile.
-                if self.bad_feedback_run > self.safety.feedback_timeout_cycles || fault == LinkFault::PeerLost {
+                if self.bad_feedback_run > self.safety.feedback_timeout_cycles
+                    || fault == LinkFault::PeerLost
+                {
                     self.request_safe_state(SafeReason::FeedbackLost(fault));
                 }
             }
@@ -246,7 +266,9 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
                 Err(fault) => {
                     self.counters.controller_missed += 1;
                     self.missed_controller_run += 1;
-                    if self.missed_controller_run > self.safety.controller_timeout_cycles || fault == LinkFault::PeerLost {
+                    if self.missed_controller_run > self.safety.controller_timeout_cycles
+                        || fault == LinkFault::PeerLost
+                    {
                         self.request_safe_state(SafeReason::ControllerLost(fault));
                     }
                 }
@@ -340,7 +362,11 @@ mod tests {
 
     struct SilentRig;
     impl ActuatorLink for SilentRig {
-        fn read_feedback(&mut self, _c: u64, _d: u64) -> Result<crate::transport::ActuatorFeedback, LinkFault> {
+        fn read_feedback(
+            &mut self,
+            _c: u64,
+            _d: u64,
+        ) -> Result<crate::transport::ActuatorFeedback, LinkFault> {
             Err(LinkFault::NoNewData)
         }
         fn write_command(&mut self, _c: u64, _cmd: &ActuatorCommand) -> Result<(), LinkFault> {
@@ -355,7 +381,13 @@ mod tests {
     fn lost_feedback_ramps_to_zero_then_disables_within_the_timeout() {
         let cfg = BenchConfig::paper_default();
         let setup = cfg.model_setup().unwrap();
-        let controller = InProcessController(SkyhookPid::new(setup.mode, setup.error_signal, setup.gains, setup.dt_s, 5000.0));
+        let controller = InProcessController(SkyhookPid::new(
+            setup.mode,
+            setup.error_signal,
+            setup.gains,
+            setup.dt_s,
+            5000.0,
+        ));
         let safety = SafetyLimits {
             feedback_timeout_cycles: 3,
             controller_timeout_cycles: 3,
@@ -377,7 +409,10 @@ mod tests {
         // Cycles 0..=2 are tolerated; the 4th bad cycle (index 3) trips the supervisor.
         assert_eq!(entered_at, Some(3));
         assert_eq!(bench.phase(), BenchPhase::Safe);
-        assert_eq!(bench.safe_reason(), Some(SafeReason::FeedbackLost(LinkFault::NoNewData)));
+        assert_eq!(
+            bench.safe_reason(),
+            Some(SafeReason::FeedbackLost(LinkFault::NoNewData))
+        );
         assert!(bench.safe_reason().unwrap().is_fault());
     }
 }

@@ -5,7 +5,10 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use controller::{ActuatorLimits, ControllerMode, ErrorSignal, PidGains};
-use plant::{Haversine, Iso8608Class, Iso8608Spec, RoadInput, RoadProfile, SineSweep, TabulatedRoad, VehicleParams};
+use plant::{
+    Haversine, Iso8608Class, Iso8608Spec, RoadInput, RoadProfile, SineSweep, TabulatedRoad,
+    VehicleParams,
+};
 use serde::Deserialize;
 
 /// A configuration error: which key, and what was wrong with it. Exit code 2.
@@ -41,10 +44,16 @@ impl fmt::Display for ConfigError {
         if let Some(file) = &self.file {
             write!(f, " in {}", file.display())?;
         }
-        if !self.key.is_empty() {
-            write!(f, ": `{}`", self.key)?;
+        if self.key.is_empty() {
+            return write!(f, ": {}", self.message);
         }
-        write!(f, ": {}", self.message)
+        // "`key` = value: expected …" reads as one sentence; other messages follow a colon.
+        let sep = if self.message.starts_with("= ") || self.message.starts_with("is ") {
+            " "
+        } else {
+            ": "
+        };
+        write!(f, ": `{}`{sep}{}", self.key, self.message)
     }
 }
 
@@ -214,8 +223,12 @@ impl VehicleSpec {
             };
         }
         let p = vehicle_fields!(build);
-        p.validate()
-            .map_err(|e| ConfigError::new(format!("vehicle.{}", e.field), format!("= {}: expected {}", e.value, e.expected)))?;
+        p.validate().map_err(|e| {
+            ConfigError::new(
+                format!("vehicle.{}", e.field),
+                format!("= {}: expected {}", e.value, e.expected),
+            )
+        })?;
         Ok(p)
     }
 }
@@ -609,7 +622,9 @@ pub struct ShmSection {
 
 impl Default for ShmSection {
     fn default() -> Self {
-        Self { answer_budget_us: 400 }
+        Self {
+            answer_budget_us: 400,
+        }
     }
 }
 
@@ -646,7 +661,10 @@ fn positive(key: &str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        Err(ConfigError::new(key, format!("= {v}: expected a finite number > 0")))
+        Err(ConfigError::new(
+            key,
+            format!("= {v}: expected a finite number > 0"),
+        ))
     }
 }
 
@@ -688,11 +706,19 @@ impl BenchConfig {
             Some(f) => {
                 let path = self.base_dir.join(f);
                 let text = std::fs::read_to_string(&path).map_err(|e| {
-                    ConfigError::new("vehicle.file", format!("cannot read vehicle file {}: {e}", path.display()))
+                    ConfigError::new(
+                        "vehicle.file",
+                        format!("cannot read vehicle file {}: {e}", path.display()),
+                    )
                 })?;
-                let file: VehicleSpec = toml::from_str(&text).map_err(|e| toml_error(&e).in_file(&path))?;
+                let file: VehicleSpec =
+                    toml::from_str(&text).map_err(|e| toml_error(&e).in_file(&path))?;
                 if file.file.is_some() {
-                    return Err(ConfigError::new("file", "a vehicle file cannot reference another vehicle file").in_file(&path));
+                    return Err(ConfigError::new(
+                        "file",
+                        "a vehicle file cannot reference another vehicle file",
+                    )
+                    .in_file(&path));
                 }
                 self.vehicle.overlay(&file)
             }
@@ -700,7 +726,12 @@ impl BenchConfig {
             None => self.vehicle.clone(),
         };
         let params = spec.to_params()?;
-        Ok((params, spec.name.clone().unwrap_or_else(|| "unnamed vehicle".into())))
+        Ok((
+            params,
+            spec.name
+                .clone()
+                .unwrap_or_else(|| "unnamed vehicle".into()),
+        ))
     }
 
     fn vehicle_is_empty(&self) -> bool {
@@ -712,7 +743,12 @@ impl BenchConfig {
     }
 
     /// Builds the road for `speed_kmh` and `wheelbase_m`, generating or loading data.
-    pub fn road_for(&self, speed_kmh: f64, wheelbase_m: f64, horizon_s: f64) -> Result<RoadInput, ConfigError> {
+    pub fn road_for(
+        &self,
+        speed_kmh: f64,
+        wheelbase_m: f64,
+        horizon_s: f64,
+    ) -> Result<RoadInput, ConfigError> {
         let v = speed_kmh / 3.6;
         let profile = match &self.road.profile {
             ProfileSpec::Flat => RoadProfile::Flat,
@@ -770,15 +806,18 @@ impl BenchConfig {
             ProfileSpec::Csv { file } => {
                 let path = self.base_dir.join(file);
                 let text = std::fs::read_to_string(&path).map_err(|e| {
-                    ConfigError::new("road.profile.file", format!("cannot read {}: {e}", path.display()))
+                    ConfigError::new(
+                        "road.profile.file",
+                        format!("cannot read {}: {e}", path.display()),
+                    )
                 })?;
-                RoadProfile::Tabulated(
-                    TabulatedRoad::from_csv(&text)
-                        .map_err(|e| ConfigError::new("road.profile.file", format!("{}: {e}", path.display())))?,
-                )
+                RoadProfile::Tabulated(TabulatedRoad::from_csv(&text).map_err(|e| {
+                    ConfigError::new("road.profile.file", format!("{}: {e}", path.display()))
+                })?)
             }
         };
-        RoadInput::new(profile, v, wheelbase_m).map_err(|e| ConfigError::new("road.speed_kmh", e.to_string()))
+        RoadInput::new(profile, v, wheelbase_m)
+            .map_err(|e| ConfigError::new("road.speed_kmh", e.to_string()))
     }
 
     /// Resolves everything for a run at the configured speed.
@@ -787,7 +826,11 @@ impl BenchConfig {
     }
 
     /// Resolves everything for a run at `speed_kmh` over `horizon_s`.
-    pub fn model_setup_at(&self, speed_kmh: f64, horizon_s: f64) -> Result<ModelSetup, ConfigError> {
+    pub fn model_setup_at(
+        &self,
+        speed_kmh: f64,
+        horizon_s: f64,
+    ) -> Result<ModelSetup, ConfigError> {
         let (vehicle, vehicle_name) = self.vehicle()?;
         let road = self.road_for(speed_kmh, vehicle.wheelbase_m, horizon_s)?;
         Ok(ModelSetup {
@@ -805,34 +848,68 @@ impl BenchConfig {
     /// Checks every value; the first problem is returned, naming its key.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let r = &self.run;
-        finite_in("run.duration_s", r.duration_s, 1e-3, 1e7, "a duration in seconds, 0.001 to 1e7")?;
+        finite_in(
+            "run.duration_s",
+            r.duration_s,
+            1e-3,
+            1e7,
+            "a duration in seconds, 0.001 to 1e7",
+        )?;
         if !(1..=1_000_000).contains(&r.period_us) {
-            return Err(ConfigError::new("run.period_us", format!("= {}: expected 1 to 1000000 µs", r.period_us)));
+            return Err(ConfigError::new(
+                "run.period_us",
+                format!("= {}: expected 1 to 1000000 µs", r.period_us),
+            ));
         }
-        if r.bench_id.is_empty() || !r.bench_id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
-            return Err(ConfigError::new("run.bench_id", format!("= {:?}: expected a non-empty name of letters, digits, '-' and '_'", r.bench_id)));
+        if r.bench_id.is_empty()
+            || !r
+                .bench_id
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err(ConfigError::new(
+                "run.bench_id",
+                format!(
+                    "= {:?}: expected a non-empty name of letters, digits, '-' and '_'",
+                    r.bench_id
+                ),
+            ));
         }
         if r.controller == Placement::Can {
             return Err(ConfigError::new("run.controller", "= \"can\": the controller runs \"in-process\" or over \"shm\"; CAN carries the actuators"));
         }
         positive("road.speed_kmh", self.road.speed_kmh)?;
-        finite_in("road.speed_kmh", self.road.speed_kmh, 0.0, 400.0, "a speed in km/h, > 0 and at most 400")?;
+        finite_in(
+            "road.speed_kmh",
+            self.road.speed_kmh,
+            0.0,
+            400.0,
+            "a speed in km/h, > 0 and at most 400",
+        )?;
         self.validate_profile()?;
 
         let (vehicle, _) = self.vehicle()?;
         let c = &self.controller;
         c.gains().validate(self.dt_s()).map_err(|e| {
-            ConfigError::new(format!("controller.{}", e.field), format!("= {}: expected {}", e.value, e.expected))
+            ConfigError::new(
+                format!("controller.{}", e.field),
+                format!("= {}: expected {}", e.value, e.expected),
+            )
         })?;
-        self.actuator
-            .limits()
-            .validate()
-            .map_err(|e| ConfigError::new(format!("actuator.{}", e.field), format!("= {}: expected {}", e.value, e.expected)))?;
+        self.actuator.limits().validate().map_err(|e| {
+            ConfigError::new(
+                format!("actuator.{}", e.field),
+                format!("= {}: expected {}", e.value, e.expected),
+            )
+        })?;
         let _ = vehicle;
 
         let s = &self.scheduling;
         if !(1..=99).contains(&s.priority) {
-            return Err(ConfigError::new("scheduling.priority", format!("= {}: expected 1 to 99 (SCHED_FIFO)", s.priority)));
+            return Err(ConfigError::new(
+                "scheduling.priority",
+                format!("= {}: expected 1 to 99 (SCHED_FIFO)", s.priority),
+            ));
         }
         if s.policy == PolicyName::Deadline {
             let period = r.period_us;
@@ -848,42 +925,95 @@ impl BenchConfig {
             }
         }
         if let Some(cpu) = s.cpu {
-            let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+            let n = std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1);
             if cpu >= n {
-                return Err(ConfigError::new("scheduling.cpu", format!("= {cpu}: expected a CPU index below {n}")));
+                return Err(ConfigError::new(
+                    "scheduling.cpu",
+                    format!("= {cpu}: expected a CPU index below {n}"),
+                ));
             }
         }
         if s.overrun == OverrunName::Abort && s.abort_after == 0 {
-            return Err(ConfigError::new("scheduling.abort_after", "= 0: expected at least 1 consecutive overrun"));
+            return Err(ConfigError::new(
+                "scheduling.abort_after",
+                "= 0: expected at least 1 consecutive overrun",
+            ));
         }
         if self.log.enabled {
             if self.log.path.is_empty() {
-                return Err(ConfigError::new("log.path", "is empty: expected a file path for the MCAP log"));
+                return Err(ConfigError::new(
+                    "log.path",
+                    "is empty: expected a file path for the MCAP log",
+                ));
             }
             if !(1..=1000).contains(&self.log.flush_interval_ms) {
-                return Err(ConfigError::new("log.flush_interval_ms", format!("= {}: expected 1 to 1000 ms", self.log.flush_interval_ms)));
+                return Err(ConfigError::new(
+                    "log.flush_interval_ms",
+                    format!("= {}: expected 1 to 1000 ms", self.log.flush_interval_ms),
+                ));
             }
             if self.log.channel_capacity < 16 {
-                return Err(ConfigError::new("log.channel_capacity", format!("= {}: expected at least 16 records", self.log.channel_capacity)));
+                return Err(ConfigError::new(
+                    "log.channel_capacity",
+                    format!(
+                        "= {}: expected at least 16 records",
+                        self.log.channel_capacity
+                    ),
+                ));
             }
         }
         if self.safety.feedback_timeout_cycles == 0 {
-            return Err(ConfigError::new("safety.feedback_timeout_cycles", "= 0: expected at least 1 cycle"));
+            return Err(ConfigError::new(
+                "safety.feedback_timeout_cycles",
+                "= 0: expected at least 1 cycle",
+            ));
         }
         if self.safety.controller_timeout_cycles == 0 {
-            return Err(ConfigError::new("safety.controller_timeout_cycles", "= 0: expected at least 1 cycle"));
+            return Err(ConfigError::new(
+                "safety.controller_timeout_cycles",
+                "= 0: expected at least 1 cycle",
+            ));
         }
         let m = &self.matrix;
         if m.speeds_kmh.is_empty() {
-            return Err(ConfigError::new("matrix.speeds_kmh", "is empty: expected at least one speed"));
+            return Err(ConfigError::new(
+                "matrix.speeds_kmh",
+                "is empty: expected at least one speed",
+            ));
         }
         for (i, v) in m.speeds_kmh.iter().enumerate() {
-            finite_in(&format!("matrix.speeds_kmh[{i}]"), *v, 1e-3, 400.0, "a speed in km/h, > 0 and at most 400")?;
+            finite_in(
+                &format!("matrix.speeds_kmh[{i}]"),
+                *v,
+                1e-3,
+                400.0,
+                "a speed in km/h, > 0 and at most 400",
+            )?;
         }
-        finite_in("matrix.horizon_s", m.horizon_s, 1e-3, 1e5, "a horizon in seconds, 0.001 to 1e5")?;
+        finite_in(
+            "matrix.horizon_s",
+            m.horizon_s,
+            1e-3,
+            1e5,
+            "a horizon in seconds, 0.001 to 1e5",
+        )?;
         let sw = &self.sweep;
-        finite_in("sweep.speed_kmh", sw.speed_kmh, 1e-3, 400.0, "a speed in km/h, > 0 and at most 400")?;
-        finite_in("sweep.horizon_s", sw.horizon_s, 1e-3, 1e5, "a horizon in seconds, 0.001 to 1e5")?;
+        finite_in(
+            "sweep.speed_kmh",
+            sw.speed_kmh,
+            1e-3,
+            400.0,
+            "a speed in km/h, > 0 and at most 400",
+        )?;
+        finite_in(
+            "sweep.horizon_s",
+            sw.horizon_s,
+            1e-3,
+            1e5,
+            "a horizon in seconds, 0.001 to 1e5",
+        )?;
         for (key, v) in [
             ("sweep.mass_fraction", sw.mass_fraction),
             ("sweep.stiffness_fraction", sw.stiffness_fraction),
@@ -891,15 +1021,40 @@ impl BenchConfig {
         ] {
             finite_in(key, v, 0.0, 0.9, "a fraction from 0 to 0.9")?;
         }
-        finite_in("sweep.min_rms_improvement", sw.min_rms_improvement, -1.0, 1.0, "a fraction from -1 to 1")?;
+        finite_in(
+            "sweep.min_rms_improvement",
+            sw.min_rms_improvement,
+            -1.0,
+            1.0,
+            "a fraction from -1 to 1",
+        )?;
         if self.can.iface.is_empty() || self.can.iface.len() > 15 {
-            return Err(ConfigError::new("can.iface", format!("= {:?}: expected an interface name of 1 to 15 characters", self.can.iface)));
+            return Err(ConfigError::new(
+                "can.iface",
+                format!(
+                    "= {:?}: expected an interface name of 1 to 15 characters",
+                    self.can.iface
+                ),
+            ));
         }
         if self.can.base_id > 0x7FF - 0x40 {
-            return Err(ConfigError::new("can.base_id", format!("= {:#x}: expected at most {:#x} so every frame id fits in 11 bits", self.can.base_id, 0x7FF - 0x40)));
+            return Err(ConfigError::new(
+                "can.base_id",
+                format!(
+                    "= {:#x}: expected at most {:#x} so every frame id fits in 11 bits",
+                    self.can.base_id,
+                    0x7FF - 0x40
+                ),
+            ));
         }
         if self.shm.answer_budget_us == 0 || self.shm.answer_budget_us >= r.period_us {
-            return Err(ConfigError::new("shm.answer_budget_us", format!("= {}: expected 1 to less than the period ({} µs)", self.shm.answer_budget_us, r.period_us)));
+            return Err(ConfigError::new(
+                "shm.answer_budget_us",
+                format!(
+                    "= {}: expected 1 to less than the period ({} µs)",
+                    self.shm.answer_budget_us, r.period_us
+                ),
+            ));
         }
         Ok(())
     }
@@ -913,22 +1068,70 @@ impl BenchConfig {
                 depth_m,
                 width_m,
             } => {
-                finite_in(&key("start_s"), *start_s, 0.0, 1e7, "a time in seconds >= 0")?;
-                finite_in(&key("depth_m"), *depth_m, 1e-6, 1.0, "a depth in metres, > 0 and at most 1")?;
-                finite_in(&key("width_m"), *width_m, 1e-3, 100.0, "a width in metres, 0.001 to 100")?;
+                finite_in(
+                    &key("start_s"),
+                    *start_s,
+                    0.0,
+                    1e7,
+                    "a time in seconds >= 0",
+                )?;
+                finite_in(
+                    &key("depth_m"),
+                    *depth_m,
+                    1e-6,
+                    1.0,
+                    "a depth in metres, > 0 and at most 1",
+                )?;
+                finite_in(
+                    &key("width_m"),
+                    *width_m,
+                    1e-3,
+                    100.0,
+                    "a width in metres, 0.001 to 100",
+                )?;
             }
             ProfileSpec::Bump {
                 start_s,
                 height_m,
                 width_m,
             } => {
-                finite_in(&key("start_s"), *start_s, 0.0, 1e7, "a time in seconds >= 0")?;
-                finite_in(&key("height_m"), *height_m, 1e-6, 1.0, "a height in metres, > 0 and at most 1")?;
-                finite_in(&key("width_m"), *width_m, 1e-3, 100.0, "a width in metres, 0.001 to 100")?;
+                finite_in(
+                    &key("start_s"),
+                    *start_s,
+                    0.0,
+                    1e7,
+                    "a time in seconds >= 0",
+                )?;
+                finite_in(
+                    &key("height_m"),
+                    *height_m,
+                    1e-6,
+                    1.0,
+                    "a height in metres, > 0 and at most 1",
+                )?;
+                finite_in(
+                    &key("width_m"),
+                    *width_m,
+                    1e-3,
+                    100.0,
+                    "a width in metres, 0.001 to 100",
+                )?;
             }
             ProfileSpec::Step { start_s, height_m } => {
-                finite_in(&key("start_s"), *start_s, 0.0, 1e7, "a time in seconds >= 0")?;
-                finite_in(&key("height_m"), *height_m, -1.0, 1.0, "a height in metres from -1 to 1")?;
+                finite_in(
+                    &key("start_s"),
+                    *start_s,
+                    0.0,
+                    1e7,
+                    "a time in seconds >= 0",
+                )?;
+                finite_in(
+                    &key("height_m"),
+                    *height_m,
+                    -1.0,
+                    1.0,
+                    "a height in metres from -1 to 1",
+                )?;
             }
             ProfileSpec::SineSweep {
                 start_s,
@@ -937,16 +1140,48 @@ impl BenchConfig {
                 start_hz,
                 end_hz,
             } => {
-                finite_in(&key("start_s"), *start_s, 0.0, 1e7, "a time in seconds >= 0")?;
+                finite_in(
+                    &key("start_s"),
+                    *start_s,
+                    0.0,
+                    1e7,
+                    "a time in seconds >= 0",
+                )?;
                 positive(&key("duration_s"), *duration_s)?;
-                finite_in(&key("amplitude_m"), *amplitude_m, 0.0, 1.0, "an amplitude in metres from 0 to 1")?;
+                finite_in(
+                    &key("amplitude_m"),
+                    *amplitude_m,
+                    0.0,
+                    1.0,
+                    "an amplitude in metres from 0 to 1",
+                )?;
                 let nyquist = 0.5 / self.dt_s();
-                finite_in(&key("start_hz"), *start_hz, 0.0, nyquist, &format!("a frequency from 0 to the Nyquist frequency {nyquist} Hz"))?;
-                finite_in(&key("end_hz"), *end_hz, 0.0, nyquist, &format!("a frequency from 0 to the Nyquist frequency {nyquist} Hz"))?;
+                finite_in(
+                    &key("start_hz"),
+                    *start_hz,
+                    0.0,
+                    nyquist,
+                    &format!("a frequency from 0 to the Nyquist frequency {nyquist} Hz"),
+                )?;
+                finite_in(
+                    &key("end_hz"),
+                    *end_hz,
+                    0.0,
+                    nyquist,
+                    &format!("a frequency from 0 to the Nyquist frequency {nyquist} Hz"),
+                )?;
             }
-            ProfileSpec::Iso8608 { spacing_m, start_s, .. } => {
+            ProfileSpec::Iso8608 {
+                spacing_m, start_s, ..
+            } => {
                 if let Some(s) = spacing_m {
-                    finite_in(&key("spacing_m"), *s, 1e-3, 10.0, "a spacing in metres, 0.001 to 10")?;
+                    finite_in(
+                        &key("spacing_m"),
+                        *s,
+                        1e-3,
+                        10.0,
+                        "a spacing in metres, 0.001 to 10",
+                    )?;
                 }
                 if let Some(s) = start_s {
                     finite_in(&key("start_s"), *s, 0.0, 1e7, "a time in seconds >= 0")?;

@@ -10,6 +10,7 @@ pub mod mcap_log;
 pub mod offline;
 pub mod paper;
 pub mod record;
+pub mod rt_loop;
 pub mod sched;
 pub mod timing;
 pub mod transport;

@@ -60,7 +60,12 @@ pub fn signal_name(s: ErrorSignal) -> &'static str {
 }
 
 /// Runs one case in process for `horizon_s`, calling `on_cycle` with every record.
-pub fn run_case(setup: &ModelSetup, horizon_s: f64, speed_kmh: f64, mut on_cycle: impl FnMut(&CycleRecord)) -> CaseResult {
+pub fn run_case(
+    setup: &ModelSetup,
+    horizon_s: f64,
+    speed_kmh: f64,
+    mut on_cycle: impl FnMut(&CycleRecord),
+) -> CaseResult {
     let mut bench = Bench::in_process(setup, SafetyLimits::default());
     let cycles = (horizon_s / setup.dt_s).round() as u64;
     for _ in 0..cycles {
@@ -94,9 +99,22 @@ pub fn matrix_setups(cfg: &BenchConfig) -> Result<Vec<(f64, ModelSetup)>, Config
     let mut out = Vec::new();
     for &v in &cfg.matrix.speeds_kmh {
         let base = cfg.model_setup_at(v, cfg.matrix.horizon_s)?;
-        out.push((v, ModelSetup { mode: ControllerMode::Passive, ..base.clone() }));
+        out.push((
+            v,
+            ModelSetup {
+                mode: ControllerMode::Passive,
+                ..base.clone()
+            },
+        ));
         for &s in &cfg.matrix.error_signals {
-            out.push((v, ModelSetup { mode: ControllerMode::Active, error_signal: s, ..base.clone() }));
+            out.push((
+                v,
+                ModelSetup {
+                    mode: ControllerMode::Active,
+                    error_signal: s,
+                    ..base.clone()
+                },
+            ));
         }
     }
     Ok(out)
@@ -106,7 +124,8 @@ pub fn matrix_setups(cfg: &BenchConfig) -> Result<Vec<(f64, ModelSetup)>, Config
 pub fn run_matrix(cfg: &BenchConfig, csv_dir: Option<&Path>) -> Result<Vec<CaseResult>, String> {
     let setups = matrix_setups(cfg).map_err(|e| e.to_string())?;
     if let Some(dir) = csv_dir {
-        std::fs::create_dir_all(dir).map_err(|e| format!("cannot create CSV directory {}: {e}", dir.display()))?;
+        std::fs::create_dir_all(dir)
+            .map_err(|e| format!("cannot create CSV directory {}: {e}", dir.display()))?;
     }
     let mut results = Vec::with_capacity(setups.len());
     for (v, setup) in &setups {
@@ -130,7 +149,8 @@ pub fn run_matrix(cfg: &BenchConfig, csv_dir: Option<&Path>) -> Result<Vec<CaseR
         if let (Some(dir), Some(buf)) = (csv_dir, csv) {
             let name = format!("{:.0}kmh_{}_{}.csv", v, r.controller, r.error_signal);
             let path = dir.join(name);
-            std::fs::write(&path, buf).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+            std::fs::write(&path, buf)
+                .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
         }
         results.push(r);
     }
@@ -144,7 +164,10 @@ fn dev(ours: f64, theirs: f64) -> String {
 /// Table 10/11-style text report: ours next to the paper's.
 pub fn matrix_report(results: &[CaseResult]) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "Test matrix (paper Table 6/10): 100 mm x 300 mm haversine pothole, 10 s, dt = 1 ms, RK4");
+    let _ = writeln!(
+        s,
+        "Test matrix (paper Table 6/10): 100 mm x 300 mm haversine pothole, 10 s, dt = 1 ms, RK4"
+    );
     let _ = writeln!(
         s,
         "{:>5} {:<8} {:<8} | {:>8} {:>8} {:>7} | {:>7} {:>7} {:>7} | {:>7} {:>8} {:>8} {:>6} {:>13} {:>5}",
@@ -159,7 +182,12 @@ pub fn matrix_report(results: &[CaseResult]) -> String {
             }
         });
         let (rms_ref, rms_dev, pk_ref, pk_dev) = match reference {
-            Some((rr, pr)) => (format!("{rr:.4}"), dev(r.rms_acc_mps2, rr), format!("{pr:.2}"), dev(r.peak_acc_mps2, pr)),
+            Some((rr, pr)) => (
+                format!("{rr:.4}"),
+                dev(r.rms_acc_mps2, rr),
+                format!("{pr:.2}"),
+                dev(r.peak_acc_mps2, pr),
+            ),
             None => ("-".into(), "-".into(), "-".into(), "-".into()),
         };
         let _ = writeln!(
@@ -183,9 +211,15 @@ pub fn matrix_report(results: &[CaseResult]) -> String {
             if r.wheel_lift_off { "YES" } else { "no" }
         );
     }
-    let _ = writeln!(s, "\nRMS reduction vs passive (paper Table 10: 21.0 / 17.0 / 17.9 % at 20 / 40 / 60 km/h):");
+    let _ = writeln!(
+        s,
+        "\nRMS reduction vs passive (paper Table 10: 21.0 / 17.0 / 17.9 % at 20 / 40 / 60 km/h):"
+    );
     for p in results.iter().filter(|r| r.controller == "passive") {
-        for a in results.iter().filter(|r| r.controller == "active" && r.speed_kmh == p.speed_kmh) {
+        for a in results
+            .iter()
+            .filter(|r| r.controller == "active" && r.speed_kmh == p.speed_kmh)
+        {
             let _ = writeln!(
                 s,
                 "  {:>3.0} km/h {:<8}: RMS {:+.1}%, peak {:+.1}%, RMS pitch {:+.1}%",
@@ -261,7 +295,10 @@ fn perturbations(cfg: &BenchConfig) -> Vec<Perturbation> {
     let pct = |f: f64| format!("{:+.0}%", f * 100.0);
     let mut v: Vec<Perturbation> = vec![("nominal".into(), Box::new(|_| {}))];
     for sign in [1.0, -1.0] {
-        v.push((format!("mass {}", pct(sign * m)), Box::new(move |p| p.sprung_mass_kg *= 1.0 + sign * m)));
+        v.push((
+            format!("mass {}", pct(sign * m)),
+            Box::new(move |p| p.sprung_mass_kg *= 1.0 + sign * m),
+        ));
     }
     for sign in [1.0, -1.0] {
         v.push((
@@ -292,14 +329,28 @@ pub fn run_sweep(cfg: &BenchConfig) -> Result<Vec<SweepCase>, ConfigError> {
     for (name, f) in perturbations(cfg) {
         let mut vehicle = base.vehicle;
         f(&mut vehicle);
-        vehicle
-            .validate()
-            .map_err(|e| ConfigError::new(format!("sweep ({name}): vehicle.{}", e.field), e.to_string()))?;
+        vehicle.validate().map_err(|e| {
+            ConfigError::new(
+                format!("sweep ({name}): vehicle.{}", e.field),
+                e.to_string(),
+            )
+        })?;
         for &sig in &sw.error_signals {
-            jobs.push((name.clone(), sig, ModelSetup { vehicle, error_signal: sig, ..base.clone() }));
+            jobs.push((
+                name.clone(),
+                sig,
+                ModelSetup {
+                    vehicle,
+                    error_signal: sig,
+                    ..base.clone()
+                },
+            ));
         }
     }
-    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).clamp(1, 8);
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .clamp(1, 8);
     let next = std::sync::atomic::AtomicUsize::new(0);
     let mut results: Vec<Option<SweepCase>> = vec![None; jobs.len()];
     let slots = std::sync::Mutex::new(&mut results);
@@ -307,13 +358,33 @@ pub fn run_sweep(cfg: &BenchConfig) -> Result<Vec<SweepCase>, ConfigError> {
         for _ in 0..threads {
             s.spawn(|| loop {
                 let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                let Some((name, sig, setup)) = jobs.get(i) else { break };
-                let passive = run_case(&ModelSetup { mode: ControllerMode::Passive, ..setup.clone() }, sw.horizon_s, sw.speed_kmh, |_| {});
+                let Some((name, sig, setup)) = jobs.get(i) else {
+                    break;
+                };
+                let passive = run_case(
+                    &ModelSetup {
+                        mode: ControllerMode::Passive,
+                        ..setup.clone()
+                    },
+                    sw.horizon_s,
+                    sw.speed_kmh,
+                    |_| {},
+                );
                 let mut bounded = true;
-                let active = run_case(&ModelSetup { mode: ControllerMode::Active, ..setup.clone() }, sw.horizon_s, sw.speed_kmh, |r| {
-                    let s = &r.state;
-                    bounded &= [s.xc_m, s.pitch_rad, s.x1_m, s.x2_m, s.body_acc_mps2].iter().all(|v| v.is_finite() && v.abs() < 1e3);
-                });
+                let active = run_case(
+                    &ModelSetup {
+                        mode: ControllerMode::Active,
+                        ..setup.clone()
+                    },
+                    sw.horizon_s,
+                    sw.speed_kmh,
+                    |r| {
+                        let s = &r.state;
+                        bounded &= [s.xc_m, s.pitch_rad, s.x1_m, s.x2_m, s.body_acc_mps2]
+                            .iter()
+                            .all(|v| v.is_finite() && v.abs() < 1e3);
+                    },
+                );
                 // Divergence also shows as a response that has not decayed by the end.
                 let stable = bounded && active.metrics.settling_s < sw.horizon_s - 0.5;
                 let improvement = 1.0 - active.rms_acc_mps2 / passive.rms_acc_mps2;
@@ -342,7 +413,11 @@ pub fn sweep_report(cfg: &BenchConfig, cases: &[SweepCase]) -> String {
         cfg.sweep.speed_kmh,
         cfg.sweep.min_rms_improvement * 100.0
     );
-    let _ = writeln!(s, "{:<16} {:<9} {:>10} {:>10} {:>9} {:>7} {:>5}", "case", "signal", "RMS pass", "RMS act", "improve", "stable", "");
+    let _ = writeln!(
+        s,
+        "{:<16} {:<9} {:>10} {:>10} {:>9} {:>7} {:>5}",
+        "case", "signal", "RMS pass", "RMS act", "improve", "stable", ""
+    );
     for c in cases {
         let _ = writeln!(
             s,
@@ -391,7 +466,11 @@ pub fn modes_report(vehicle: &VehicleParams, vehicle_name: &str, dt_s: f64) -> S
         );
     }
     let _ = writeln!(s, "\nDamped eigenvalues of A:");
-    let _ = writeln!(s, "{:>4} {:>12} {:>12} {:>10} {:>10}", "mode", "Re λ 1/s", "Im λ rad/s", "fn Hz", "ζ");
+    let _ = writeln!(
+        s,
+        "{:>4} {:>12} {:>12} {:>10} {:>10}",
+        "mode", "Re λ 1/s", "Im λ rad/s", "fn Hz", "ζ"
+    );
     for (i, d) in m.damped.iter().enumerate() {
         let _ = writeln!(
             s,
@@ -425,7 +504,11 @@ pub fn modes_report(vehicle: &VehicleParams, vehicle_name: &str, dt_s: f64) -> S
             u.freq_hz,
             f_sim,
             rel,
-            if rel.abs() < 0.1 { "OK" } else { "EXCEEDS 0.1%" }
+            if rel.abs() < 0.1 {
+                "OK"
+            } else {
+                "EXCEEDS 0.1%"
+            }
         );
     }
     s

@@ -1,7 +1,9 @@
 //! The I/O boundary of a cycle: small traits that the in-process, SocketCAN and iceoryx2
 //! transports implement. Everything behind them is plain structs.
 
-use controller::{ActuatorCommand, ActuatorLimits, ActuatorModel, ControllerOutput, SkyhookPid, SuspensionSensors};
+use controller::{
+    ActuatorCommand, ActuatorLimits, ActuatorModel, ControllerOutput, SkyhookPid, SuspensionSensors,
+};
 
 /// Why a transport could not deliver this cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -39,7 +41,11 @@ pub struct ActuatorFeedback {
 pub trait ActuatorLink {
     /// Feedback for the previous cycle's command. Must return by `deadline_ns`
     /// (CLOCK_MONOTONIC); `Err(NoNewData)` if nothing arrived.
-    fn read_feedback(&mut self, cycle: u64, deadline_ns: u64) -> Result<ActuatorFeedback, LinkFault>;
+    fn read_feedback(
+        &mut self,
+        cycle: u64,
+        deadline_ns: u64,
+    ) -> Result<ActuatorFeedback, LinkFault>;
     /// Sends this cycle's command (already inside the safety envelope).
     fn write_command(&mut self, cycle: u64, command: &ActuatorCommand) -> Result<(), LinkFault>;
     /// Human name for reports.
@@ -49,7 +55,12 @@ pub trait ActuatorLink {
 /// Where the control law runs.
 pub trait ControllerLink {
     /// One controller update for `sensors`, answered by `deadline_ns`.
-    fn update(&mut self, cycle: u64, sensors: &SuspensionSensors, deadline_ns: u64) -> Result<ControllerOutput, LinkFault>;
+    fn update(
+        &mut self,
+        cycle: u64,
+        sensors: &SuspensionSensors,
+        deadline_ns: u64,
+    ) -> Result<ControllerOutput, LinkFault>;
     /// Human name for reports.
     fn name(&self) -> &'static str;
 }
@@ -69,21 +80,34 @@ impl InProcessActuators {
     /// Two actuators with `limits`, stepped every `dt_s`.
     pub fn new(limits: ActuatorLimits, dt_s: f64) -> Self {
         Self {
-            models: [ActuatorModel::new(limits, dt_s), ActuatorModel::new(limits, dt_s)],
+            models: [
+                ActuatorModel::new(limits, dt_s),
+                ActuatorModel::new(limits, dt_s),
+            ],
             pending: ActuatorCommand::default(),
         }
     }
 }
 
 impl ActuatorLink for InProcessActuators {
-    fn read_feedback(&mut self, _cycle: u64, _deadline_ns: u64) -> Result<ActuatorFeedback, LinkFault> {
+    fn read_feedback(
+        &mut self,
+        _cycle: u64,
+        _deadline_ns: u64,
+    ) -> Result<ActuatorFeedback, LinkFault> {
         let mut f = [0.0; 2];
         for (i, m) in self.models.iter_mut().enumerate() {
             // A disabled actuator produces no force command.
-            let cmd = if self.pending.enabled[i] { self.pending.force_n[i] } else { 0.0 };
+            let cmd = if self.pending.enabled[i] {
+                self.pending.force_n[i]
+            } else {
+                0.0
+            };
             f[i] = m.step(cmd);
         }
-        Ok(ActuatorFeedback { measured_force_n: f })
+        Ok(ActuatorFeedback {
+            measured_force_n: f,
+        })
     }
 
     fn write_command(&mut self, _cycle: u64, command: &ActuatorCommand) -> Result<(), LinkFault> {
@@ -102,7 +126,12 @@ pub struct InProcessController(pub SkyhookPid);
 
 impl ControllerLink for InProcessController {
     #[inline]
-    fn update(&mut self, _cycle: u64, sensors: &SuspensionSensors, _deadline_ns: u64) -> Result<ControllerOutput, LinkFault> {
+    fn update(
+        &mut self,
+        _cycle: u64,
+        sensors: &SuspensionSensors,
+        _deadline_ns: u64,
+    ) -> Result<ControllerOutput, LinkFault> {
         Ok(self.0.update(sensors))
     }
 
