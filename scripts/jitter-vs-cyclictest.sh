@@ -12,6 +12,11 @@
 # `--duration Ns --policy fifo --priority P --json` and prints the jitter JSON);
 # by default `target/release/rt-runner jitter`, or the jitter_demo example while
 # the CLI has no jitter subcommand. Needs root (cyclictest -p, apt-get).
+#
+# JITTER_MODE=concurrent runs both at the same time instead of back to back: on a
+# noisy VM the load changes from one 20 s window to the next by more than the
+# tools differ, while two 1 kHz threads on separate CPUs barely disturb each other.
+# The steal and busy time of each window is printed to judge how quiet it was.
 set -euo pipefail
 
 DURATION_S=${1:-20}
@@ -49,16 +54,45 @@ fi
 
 CT_ARGS=(-m -p "$PRIO" -i "$INTERVAL_US" -l "$LOOPS" -q -h "$HIST_US")
 CT_JSON=$WORK/cyclictest.json
-if cyclictest --help 2>&1 | grep -q -- '--json'; then
+# Not `cyclictest --help | grep -q`: grep's early exit makes pipefail see SIGPIPE.
+CT_HELP=$(cyclictest --help 2>&1 || true)
+if [[ $CT_HELP == *--json* ]]; then
     CT_ARGS+=("--json=$CT_JSON")
 fi
+# "<ns-now> <busy-jiffies> <steal-jiffies>", busy = user+nice+system+irq+softirq over all CPUs.
+cpu_sample() { echo "$(date +%s%N) $(awk '/^cpu /{print $2+$3+$4+$7+$8, $9}' /proc/stat)"; }
+window() { # NAME START_SAMPLE: how busy the machine was since START_SAMPLE
+    local t0 busy0 steal0 t1 busy1 steal1 hz ncpu
+    read -r t0 busy0 steal0 <<<"$2"
+    read -r t1 busy1 steal1 <<<"$(cpu_sample)"
+    hz=$(getconf CLK_TCK)
+    ncpu=$(nproc)
+    echo "# $1 window: CPUs $(((busy1 - busy0) * 100000000000 / hz / ncpu / (t1 - t0 + 1)))% busy" \
+        "(all $ncpu, incl. the tools), steal $(((steal1 - steal0) * 1000 / hz)) ms" >&2
+}
+run_cyclictest() { cyclictest "${CT_ARGS[@]}" >"$WORK/cyclictest.out"; }
+run_rt_runner() {
+    # shellcheck disable=SC2086 # RT_RUNNER_JITTER is a command line on purpose
+    $RT_RUNNER_JITTER --duration "${DURATION_S}s" --policy fifo --priority "$PRIO" --json \
+        >"$WORK/rt-runner.json"
+}
 echo "# cyclictest ${CT_ARGS[*]}" >&2
-cyclictest "${CT_ARGS[@]}" >"$WORK/cyclictest.out"
-
 echo "# $RT_RUNNER_JITTER --duration ${DURATION_S}s --policy fifo --priority $PRIO --json" >&2
-# shellcheck disable=SC2086 # RT_RUNNER_JITTER is a command line on purpose
-$RT_RUNNER_JITTER --duration "${DURATION_S}s" --policy fifo --priority "$PRIO" --json \
-    >"$WORK/rt-runner.json"
+if [ "${JITTER_MODE:-sequential}" = concurrent ]; then
+    start=$(cpu_sample)
+    run_cyclictest &
+    ct_pid=$!
+    run_rt_runner
+    wait "$ct_pid"
+    window "shared" "$start"
+else
+    start=$(cpu_sample)
+    run_cyclictest
+    window "cyclictest" "$start"
+    start=$(cpu_sample)
+    run_rt_runner
+    window "rt-runner" "$start"
+fi
 
 python3 - "$WORK/cyclictest.out" "$CT_JSON" "$WORK/rt-runner.json" \
     "$P99_LIMIT" "$MAX_LIMIT" "$HIST_US" <<'PY'

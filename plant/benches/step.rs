@@ -58,7 +58,7 @@ impl Loop {
 
     #[inline]
     fn cycle(&mut self) {
-        let out = self.plant.outputs(&self.road, self.force);
+        let out = self.plant.observe(&self.road, self.force);
         let sensors = SuspensionSensors {
             body_corner_velocity_mps: out.body_corner_velocity_mps,
             suspension_velocity_mps: out.suspension_velocity_mps,

@@ -13,6 +13,15 @@ pub struct HalfCarPlant {
     time_s: f64,
     step_count: u64,
     dt_s: f64,
+    /// ż and y at the current time for the force last observed: the loop calls
+    /// `observe` and then `step` with the same force, so RK4's first stage is reused.
+    first_stage: Option<FirstStage>,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct FirstStage {
+    force_n: [f64; 2],
+    dz: StateVector,
 }
 
 /// What the plant exposes to sensors and logs at one instant.
@@ -49,6 +58,7 @@ impl HalfCarPlant {
             time_s: 0.0,
             step_count: 0,
             dt_s,
+            first_stage: None,
         }
     }
 
@@ -65,6 +75,7 @@ impl HalfCarPlant {
     /// Replaces the state (initial conditions for free-vibration runs).
     pub fn set_state(&mut self, z: StateVector) {
         self.state = z;
+        self.first_stage = None;
     }
 
     /// Simulated time, s. Computed as steps × dt so it does not drift by summation.
@@ -78,13 +89,15 @@ impl HalfCarPlant {
     }
 
     /// Outputs at the current time, with `force_n` the actuator force currently applied
-    /// (it enters the accelerations).
-    pub fn outputs(&self, road: &RoadInput, force_n: [f64; 2]) -> PlantOutputs {
+    /// (it enters the accelerations). A following [`Self::step`] with the same force
+    /// reuses the derivative computed here (so pass the same road to both).
+    pub fn observe(&mut self, road: &RoadInput, force_n: [f64; 2]) -> PlantOutputs {
         let y = road.heights_m(self.time_s);
         let z = &self.state;
         let dz = self
             .model
             .derivative(z, &Vector2::from(force_n), &Vector2::from(y));
+        self.first_stage = Some(FirstStage { force_n, dz });
         let mut state = [0.0; 8];
         state.copy_from_slice(z.as_slice());
         PlantOutputs {
@@ -106,12 +119,14 @@ impl HalfCarPlant {
         let dt = self.dt_s;
         let t = self.time_s;
         let u = Vector2::from(force_n);
-        let y0 = Vector2::from(road.heights_m(t));
         let yh = Vector2::from(road.heights_m(t + 0.5 * dt));
         let y1 = Vector2::from(road.heights_m(t + dt));
         let m = &self.model;
         let z = &self.state;
-        let k1 = m.derivative(z, &u, &y0);
+        let k1 = match self.first_stage.take() {
+            Some(f) if f.force_n == force_n => f.dz,
+            _ => m.derivative(z, &u, &Vector2::from(road.heights_m(t))),
+        };
         let k2 = m.derivative(&(z + k1 * (0.5 * dt)), &u, &yh);
         let k3 = m.derivative(&(z + k2 * (0.5 * dt)), &u, &yh);
         let k4 = m.derivative(&(z + k3 * dt), &u, &y1);

@@ -250,7 +250,7 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
             }
         }
 
-        let out = self.plant.outputs(&self.road, self.applied_force_n);
+        let out = self.plant.observe(&self.road, self.applied_force_n);
         let sensors = SuspensionSensors {
             body_corner_velocity_mps: out.body_corner_velocity_mps,
             suspension_velocity_mps: out.suspension_velocity_mps,
