@@ -18,7 +18,7 @@ use plant::RideMetrics;
 use serde_json::json;
 
 use crate::bench::{Bench, BenchCounters, BenchPhase, SafeReason, SafetyLimits};
-use crate::config::{BenchConfig, OverrunName, Placement, PolicyName, WakeName};
+use crate::config::{BenchConfig, ModelSetup, OverrunName, Placement, PolicyName, WakeName};
 use crate::mcap_log::{LogSink, LoggerOptions, McapLogger};
 use crate::record::{FaultRecord, LogMessage, TimingRecord};
 use crate::sched::{
@@ -112,6 +112,8 @@ pub struct RunReport {
     pub topology: (String, String),
     /// Loop period, ns.
     pub period_ns: u64,
+    /// Transport statistics of the controller and actuator links.
+    pub links: serde_json::Value,
 }
 
 impl RunReport {
@@ -135,6 +137,7 @@ impl RunReport {
             "metrics": self.metrics,
             "counters": self.counters,
             "log": { "path": self.log_path, "dropped": self.log_dropped },
+            "links": self.links,
         })
     }
 
@@ -435,56 +438,84 @@ fn wake_mode(cfg: &BenchConfig) -> WakeMode {
     }
 }
 
-/// Runs the configured bench in real time. `on_started` is called once the loop thread
-/// has its scheduling policy (the main thread prints it).
+/// Runs the configured bench in real time, with the transports the config names.
 pub fn run(cfg: &BenchConfig, progress: bool) -> Result<RunReport, RunError> {
     let setup = cfg
         .model_setup()
         .map_err(|e| RunError::Config(e.to_string()))?;
+    match cfg.run.actuators {
+        Placement::InProcess => with_controller(cfg, &setup, progress, |_| {
+            Ok(InProcessActuators::new(setup.actuator, setup.dt_s))
+        }),
+        Placement::Can => with_controller(cfg, &setup, progress, |_sink| crate::can::open(cfg)),
+        Placement::Shm => Err(RunError::Config(
+            "`run.actuators` = \"shm\" is not available in this build".into(),
+        )),
+    }
+}
+
+/// Second half of the topology dispatch: picks the controller link.
+fn with_controller<A, FA>(
+    cfg: &BenchConfig,
+    setup: &ModelSetup,
+    progress: bool,
+    make_actuators: FA,
+) -> Result<RunReport, RunError>
+where
+    A: ActuatorLink,
+    FA: FnOnce(Option<LogSink>) -> Result<A, String> + Send,
+{
     let safety = SafetyLimits {
         feedback_timeout_cycles: cfg.safety.feedback_timeout_cycles,
         controller_timeout_cycles: cfg.safety.controller_timeout_cycles,
     };
-    let controller = || {
-        InProcessController(SkyhookPid::new(
-            setup.mode,
-            setup.error_signal,
-            setup.gains,
-            setup.dt_s,
-            setup.actuator.max_force_n,
-        ))
-    };
-    match (cfg.run.controller, cfg.run.actuators) {
-        (Placement::InProcess, Placement::InProcess) => {
-            let bench = Bench::new(
-                &setup,
-                InProcessActuators::new(setup.actuator, setup.dt_s),
-                controller(),
-                safety,
-            );
-            run_bench(cfg, bench, progress)
-        }
-        // Transports added by the CAN and iceoryx2 work plug in here.
-        (c, a) => Err(RunError::Config(format!(
-            "`run.controller` = {c:?} with `run.actuators` = {a:?} is not available in this build"
-        ))),
+    match cfg.run.controller {
+        Placement::InProcess | Placement::Can => run_bench(cfg, progress, move |sink| {
+            let controller = InProcessController(SkyhookPid::new(
+                setup.mode,
+                setup.error_signal,
+                setup.gains,
+                setup.dt_s,
+                setup.actuator.max_force_n,
+            ));
+            Ok(Bench::new(setup, make_actuators(sink)?, controller, safety))
+        }),
+        Placement::Shm => Err(RunError::Config(
+            "`run.controller` = \"shm\" is not available in this build".into(),
+        )),
     }
 }
 
-/// Runs an assembled bench in real time: logger, loop thread, progress, report.
-pub fn run_bench<A, C>(
+/// What the loop thread hands back: plain data, so the links themselves may be
+/// thread-bound (iceoryx2 ports are `!Send`).
+struct LoopOutcome {
+    rt: RtObtained,
+    wake_mode: WakeMode,
+    timing: TimingSummary,
+    metrics: RideMetrics,
+    counters: BenchCounters,
+    end_reason: SafeReason,
+    cycles: u64,
+    topology: (String, String),
+    links: serde_json::Value,
+}
+
+/// Runs a bench in real time: logger, loop thread, progress, report.
+///
+/// `make_bench` runs on the loop thread after its scheduling policy and memory lock are
+/// in place, so everything the loop touches is allocated there and thread-bound links
+/// stay on their thread. Its error (a missing interface, a bench id in use) is reported
+/// as a refusal to start: nothing has been commanded.
+pub fn run_bench<A, C, F>(
     cfg: &BenchConfig,
-    bench: Bench<A, C>,
     progress: bool,
+    make_bench: F,
 ) -> Result<RunReport, RunError>
 where
-    A: ActuatorLink + Send,
-    C: ControllerLink + Send,
+    A: ActuatorLink,
+    C: ControllerLink,
+    F: FnOnce(Option<LogSink>) -> Result<Bench<A, C>, String> + Send,
 {
-    let topology = (
-        bench.controller_link().name().to_string(),
-        bench.actuator_link().name().to_string(),
-    );
     // The log file is created before the loop starts, so an unwritable path is refused
     // with nothing run.
     let logger = if cfg.log.enabled {
@@ -518,7 +549,7 @@ where
     let stop = stop_flag();
     let started = Instant::now();
 
-    let (tx_started, rx_started) = std::sync::mpsc::channel::<Result<RtObtained, String>>();
+    let (tx_started, rx_started) = std::sync::mpsc::channel::<Result<RtObtained, RunError>>();
     let loop_live = live.clone();
     let result = std::thread::scope(|scope| {
         let handle = std::thread::Builder::new()
@@ -528,11 +559,22 @@ where
                 let rt = match apply_rt(&req) {
                     Ok(rt) => rt,
                     Err(e) => {
-                        let _ = tx_started.send(Err(e.to_string()));
+                        let _ = tx_started.send(Err(RunError::Config(format!("scheduling: {e}"))));
+                        return None;
+                    }
+                };
+                let bench = match make_bench(sink.clone()) {
+                    Ok(b) => b,
+                    Err(e) => {
+                        let _ = tx_started.send(Err(RunError::Config(e)));
                         return None;
                     }
                 };
                 let _ = tx_started.send(Ok(rt.clone()));
+                let topology = (
+                    bench.controller_link().name().to_string(),
+                    bench.actuator_link().name().to_string(),
+                );
                 let mut lp = RtLoop::new(bench, cfg, sink, loop_live);
                 let mut pacer = CyclePacer::new(period_ns, wake);
                 loop {
@@ -541,7 +583,21 @@ where
                         break;
                     }
                 }
-                Some((rt, pacer.wake_mode(), lp))
+                let b = &lp.bench;
+                Some(LoopOutcome {
+                    wake_mode: pacer.wake_mode(),
+                    timing: lp.timing(),
+                    metrics: b.metrics(),
+                    counters: *b.counters(),
+                    end_reason: b.safe_reason().unwrap_or(SafeReason::Completed),
+                    cycles: b.cycles(),
+                    links: json!({
+                        "controller": b.controller_link().stats_json(),
+                        "actuators": b.actuator_link().stats_json(),
+                    }),
+                    topology,
+                    rt,
+                })
             })
             .map_err(|e| RunError::Runtime(format!("cannot spawn the real-time thread: {e}")))?;
 
@@ -549,7 +605,7 @@ where
             Ok(Ok(rt)) => eprintln!("rt-runner: {rt}"),
             Ok(Err(e)) => {
                 let _ = handle.join();
-                return Err(RunError::Config(format!("scheduling: {e}")));
+                return Err(e);
             }
             Err(_) => {}
         }
@@ -576,25 +632,26 @@ where
             .join()
             .map_err(|_| RunError::Runtime("the real-time thread panicked".into()))
     })?;
-    let Some((rt, wake_mode, lp)) = result else {
+    let Some(o) = result else {
         return Err(RunError::Runtime(
             "the real-time thread did not start".into(),
         ));
     };
-    let end_reason = lp.bench.safe_reason().unwrap_or(SafeReason::Completed);
     let mut report = RunReport {
-        rt,
-        wake_mode,
-        timing: lp.timing(),
-        metrics: lp.bench.metrics(),
-        counters: *lp.bench.counters(),
-        end_reason,
-        cycles: lp.bench.cycles(),
+        rt: o.rt,
+        wake_mode: o.wake_mode,
+        timing: o.timing,
+        metrics: o.metrics,
+        counters: o.counters,
+        end_reason: o.end_reason,
+        cycles: o.cycles,
         log_dropped: 0,
         log_path: None,
-        topology,
+        topology: o.topology,
         period_ns,
+        links: o.links,
     };
+    let end_reason = report.end_reason;
     if let Some(logger) = logger {
         let dropped = logger.sink().dropped();
         report.log_dropped = dropped;

@@ -50,6 +50,10 @@ pub trait ActuatorLink {
     fn write_command(&mut self, cycle: u64, command: &ActuatorCommand) -> Result<(), LinkFault>;
     /// Human name for reports.
     fn name(&self) -> &'static str;
+    /// Transport statistics for the end-of-run summary (not called per cycle).
+    fn stats_json(&self) -> serde_json::Value {
+        serde_json::Value::Null
+    }
 }
 
 /// Where the control law runs.
@@ -63,6 +67,10 @@ pub trait ControllerLink {
     ) -> Result<ControllerOutput, LinkFault>;
     /// Human name for reports.
     fn name(&self) -> &'static str;
+    /// Transport statistics for the end-of-run summary (not called per cycle).
+    fn stats_json(&self) -> serde_json::Value {
+        serde_json::Value::Null
+    }
 }
 
 /// The actuators simulated inside the runner (the default topology).
