@@ -152,6 +152,7 @@ impl TabulatedRoad {
     /// Parses a CSV of `distance_m,height_m` rows. A header line and `#` comments are allowed.
     pub fn from_csv(text: &str) -> Result<Self, RoadError> {
         let mut pts = Vec::new();
+        let mut header_seen = false;
         for (lineno, line) in text.lines().enumerate() {
             let line = line.trim();
             if line.is_empty() || line.starts_with('#') {
@@ -161,7 +162,8 @@ impl TabulatedRoad {
             let (a, b) = (cols.next().unwrap_or(""), cols.next().unwrap_or(""));
             match (a.parse::<f64>(), b.parse::<f64>()) {
                 (Ok(s), Ok(h)) => pts.push((s, h)),
-                _ if pts.is_empty() && lineno == 0 => continue, // header
+                // One header line is allowed before the first data row.
+                _ if pts.is_empty() && !header_seen => header_seen = true,
                 _ => return Err(RoadError::new(format!(
                     "road CSV line {}: expected `distance_m,height_m` as two numbers, got `{line}`",
                     lineno + 1
