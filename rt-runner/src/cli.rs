@@ -59,6 +59,25 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Emulate the hydraulic rig on a CAN interface (actuator model, fault injection).
+    RigSim(crate::can::rig_sim::RigSimArgs),
+    /// Measure command → rig → feedback round trips over CAN against a raw-socket baseline.
+    Latency(crate::can::latency::LatencyArgs),
+    /// Characterise the rig with step, ramp and chirp commands; PASS/FAIL per limit.
+    SlewVerify(crate::can::slew_verify::SlewVerifyArgs),
+    /// Run the skyhook-PID controller in its own process for `run.controller = "shm"` (iceoryx2).
+    ///
+    /// Start it with the runner's config, before or after `rt-runner run`. Exit codes: 0 the
+    /// runner finished, 1 the runner died or never came, 2 refused (bench id in use, config
+    /// mismatch), 130 stopped by SIGINT/SIGTERM.
+    Controller(crate::shm::controller_proc::ControllerArgs),
+    /// Emulate the hydraulic rig over iceoryx2 for a runner with `run.actuators = "shm"`.
+    ShmRig(crate::shm::rig_proc::ShmRigArgs),
+    /// Measure the runner ↔ controller round trip over iceoryx2 against a bare ping-pong.
+    ShmBench(crate::shm::roundtrip::ShmBenchArgs),
+    /// The echo peer of `shm-bench` (started by it).
+    #[command(hide = true)]
+    ShmEcho(crate::shm::roundtrip::ShmEchoArgs),
 }
 
 /// Options of `rt-runner run`.
@@ -311,5 +330,12 @@ fn run(cli: Cli) -> Result<ExitCode, ExitCode> {
                 ExitCode::from(EXIT_FAULT)
             })
         }
+        Command::RigSim(args) => Ok(crate::can::rig_sim::main(&args)),
+        Command::Latency(args) => Ok(crate::can::latency::main(&args)),
+        Command::SlewVerify(args) => Ok(crate::can::slew_verify::main(&args)),
+        Command::Controller(args) => Ok(crate::shm::controller_proc::main(&args)),
+        Command::ShmRig(args) => Ok(crate::shm::rig_proc::main(&args)),
+        Command::ShmBench(args) => Ok(crate::shm::roundtrip::main(&args)),
+        Command::ShmEcho(args) => Ok(crate::shm::roundtrip::echo_main(&args)),
     }
 }

@@ -505,6 +505,22 @@ pub struct LogSection {
     pub channel_capacity: usize,
     /// Chunk flush interval, ms (≤ 1000 so a SIGKILL loses at most ~1 s).
     pub flush_interval_ms: u64,
+    /// Chunk compression: `zstd` (default, smallest files), `lz4`, or `none` (least logger
+    /// CPU: the only one that keeps 100× the 1 kHz rate on a loaded 2-core machine).
+    pub compression: CompressionName,
+}
+
+/// MCAP chunk compression in config.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CompressionName {
+    /// zstd level 1.
+    #[default]
+    Zstd,
+    /// LZ4.
+    Lz4,
+    /// Uncompressed chunks.
+    None,
 }
 
 impl Default for LogSection {
@@ -514,6 +530,7 @@ impl Default for LogSection {
             path: "out/run.mcap".into(),
             channel_capacity: 16384,
             flush_interval_ms: 500,
+            compression: CompressionName::Zstd,
         }
     }
 }
@@ -618,12 +635,26 @@ impl Default for CanSection {
 pub struct ShmSection {
     /// Budget for the controller's answer within a cycle, µs.
     pub answer_budget_us: u64,
+    /// How long `read_feedback` waits for the shm rig's answer to the previous command,
+    /// µs (the rig had a whole period, so it is normally there already).
+    pub feedback_budget_us: u64,
+    /// How long the runner waits for its peers to answer the hello, and a peer for the
+    /// runner's first hello, ms.
+    pub connect_timeout_ms: u64,
+    /// Silence after which a peer process checks whether the runner is still alive, ms.
+    pub peer_timeout_ms: u64,
+    /// How long before the expected sample the controller starts spinning, µs.
+    pub spin_lead_us: u64,
 }
 
 impl Default for ShmSection {
     fn default() -> Self {
         Self {
             answer_budget_us: 400,
+            feedback_budget_us: 200,
+            connect_timeout_ms: 30_000,
+            peer_timeout_ms: 50,
+            spin_lead_us: 150,
         }
     }
 }
@@ -1037,13 +1068,13 @@ impl BenchConfig {
                 ),
             ));
         }
-        if self.can.base_id > 0x7FF - 0x40 {
+        if can_protocol::CanIdMap::new(self.can.base_id).is_err() {
             return Err(ConfigError::new(
                 "can.base_id",
                 format!(
                     "= {:#x}: expected at most {:#x} so every frame id fits in 11 bits",
                     self.can.base_id,
-                    0x7FF - 0x40
+                    can_protocol::CanIdMap::MAX_BASE_ID
                 ),
             ));
         }
@@ -1053,6 +1084,44 @@ impl BenchConfig {
                 format!(
                     "= {}: expected 1 to less than the period ({} µs)",
                     self.shm.answer_budget_us, r.period_us
+                ),
+            ));
+        }
+        if self.shm.feedback_budget_us == 0 || self.shm.feedback_budget_us >= r.period_us {
+            return Err(ConfigError::new(
+                "shm.feedback_budget_us",
+                format!(
+                    "= {}: expected 1 to less than the period ({} µs)",
+                    self.shm.feedback_budget_us, r.period_us
+                ),
+            ));
+        }
+        if !(1..=3_600_000).contains(&self.shm.connect_timeout_ms) {
+            return Err(ConfigError::new(
+                "shm.connect_timeout_ms",
+                format!(
+                    "= {}: expected 1 to 3600000 ms",
+                    self.shm.connect_timeout_ms
+                ),
+            ));
+        }
+        // Below a few periods a normal ramp-down would look like a dead runner.
+        let min_peer_timeout_ms = (r.period_us * 5).div_ceil(1000).max(5);
+        if !(min_peer_timeout_ms..=60_000).contains(&self.shm.peer_timeout_ms) {
+            return Err(ConfigError::new(
+                "shm.peer_timeout_ms",
+                format!(
+                    "= {}: expected {min_peer_timeout_ms} to 60000 ms (at least 5 periods)",
+                    self.shm.peer_timeout_ms
+                ),
+            ));
+        }
+        if self.shm.spin_lead_us >= r.period_us {
+            return Err(ConfigError::new(
+                "shm.spin_lead_us",
+                format!(
+                    "= {}: expected 0 to less than the period ({} µs)",
+                    self.shm.spin_lead_us, r.period_us
                 ),
             ));
         }

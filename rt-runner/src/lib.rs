@@ -3,6 +3,7 @@
 //! See ARCHITECTURE.md for the codemap.
 
 pub mod bench;
+pub mod can;
 pub mod cli;
 pub mod config;
 pub mod jitter;
@@ -12,5 +13,6 @@ pub mod paper;
 pub mod record;
 pub mod rt_loop;
 pub mod sched;
+pub mod shm;
 pub mod timing;
 pub mod transport;

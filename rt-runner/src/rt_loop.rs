@@ -443,14 +443,28 @@ pub fn run(cfg: &BenchConfig, progress: bool) -> Result<RunReport, RunError> {
     let setup = cfg
         .model_setup()
         .map_err(|e| RunError::Config(e.to_string()))?;
+    // Shared-memory links: the dead-node sweep and the single-instance lock come before
+    // anything else (a refused second runner must not touch the first one's log), and
+    // the liveness watcher lives on this thread for the whole run.
+    let shm = crate::shm::RunnerSession::open(cfg).map_err(|e| RunError::Config(e.to_string()))?;
+    let peer = |slot| shm.as_ref().map(|s| s.peer(slot));
+    let controller_peer = peer(crate::shm::PeerSlot::Controller);
     match cfg.run.actuators {
-        Placement::InProcess => with_controller(cfg, &setup, progress, |_| {
+        Placement::InProcess => with_controller(cfg, &setup, controller_peer, progress, |_| {
             Ok(InProcessActuators::new(setup.actuator, setup.dt_s))
         }),
-        Placement::Can => with_controller(cfg, &setup, progress, |_sink| crate::can::open(cfg)),
-        Placement::Shm => Err(RunError::Config(
-            "`run.actuators` = \"shm\" is not available in this build".into(),
-        )),
+        Placement::Can => with_controller(cfg, &setup, controller_peer, progress, |sink| {
+            let mut link = crate::can::open(cfg)?;
+            // Raw frames go to the MCAP `/can/frames` channel.
+            link.set_frame_sink(sink);
+            Ok(link)
+        }),
+        Placement::Shm => {
+            let rig_peer = peer(crate::shm::PeerSlot::Rig).expect("shm session for shm actuators");
+            with_controller(cfg, &setup, controller_peer, progress, |_sink| {
+                crate::shm::ShmActuators::connect(cfg, &setup, rig_peer)
+            })
+        }
     }
 }
 
@@ -458,6 +472,7 @@ pub fn run(cfg: &BenchConfig, progress: bool) -> Result<RunReport, RunError> {
 fn with_controller<A, FA>(
     cfg: &BenchConfig,
     setup: &ModelSetup,
+    shm_peer: Option<crate::shm::PeerHandle>,
     progress: bool,
     make_actuators: FA,
 ) -> Result<RunReport, RunError>
@@ -480,9 +495,16 @@ where
             ));
             Ok(Bench::new(setup, make_actuators(sink)?, controller, safety))
         }),
-        Placement::Shm => Err(RunError::Config(
-            "`run.controller` = \"shm\" is not available in this build".into(),
-        )),
+        Placement::Shm => {
+            let peer = shm_peer.expect("shm session for an shm controller");
+            run_bench(cfg, progress, move |sink| {
+                // Rig first: its hello proves the actuators answer before any controller
+                // output could be commanded.
+                let actuators = make_actuators(sink)?;
+                let controller = crate::shm::ShmController::connect(cfg, setup, peer)?;
+                Ok(Bench::new(setup, actuators, controller, safety))
+            })
+        }
     }
 }
 
@@ -532,6 +554,11 @@ where
             channel_capacity: cfg.log.channel_capacity,
             config_toml: cfg.source_text.clone(),
             flush_interval: Duration::from_millis(cfg.log.flush_interval_ms),
+            compression: match cfg.log.compression {
+                crate::config::CompressionName::Zstd => crate::mcap_log::LogCompression::Zstd,
+                crate::config::CompressionName::Lz4 => crate::mcap_log::LogCompression::Lz4,
+                crate::config::CompressionName::None => crate::mcap_log::LogCompression::None,
+            },
             ..LoggerOptions::new(path)
         };
         Some(

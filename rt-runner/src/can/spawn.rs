@@ -1,0 +1,160 @@
+//! Starting `rt-runner rig-sim` as a child process (for `latency --spawn-rig`,
+//! `slew-verify --spawn-rig` and the vcan tests).
+
+use std::ffi::OsString;
+use std::io::{BufRead, BufReader};
+use std::os::unix::process::CommandExt as _;
+use std::path::Path;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{mpsc, Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use super::rig_sim::READY_PREFIX;
+
+/// A running rig-sim child. Dropping it stops it (SIGTERM, then SIGKILL).
+pub struct RigProcess {
+    child: Child,
+    /// The child's `ready` line.
+    pub ready_line: String,
+    output: Arc<Mutex<String>>,
+}
+
+impl RigProcess {
+    /// Runs `exe rig-sim ARGS…` and waits up to `timeout` for its ready line. The child
+    /// gets SIGTERM if this process dies, so a crashed test never leaves a rig running.
+    pub fn spawn<I, A>(exe: &Path, args: I, timeout: Duration) -> Result<Self, String>
+    where
+        I: IntoIterator<Item = A>,
+        A: Into<OsString>,
+    {
+        let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
+        let mut cmd = Command::new(exe);
+        cmd.arg("rig-sim")
+            .args(&args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit());
+        // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                Ok(())
+            });
+        }
+        let shown = || {
+            format!(
+                "{} rig-sim {}",
+                exe.display(),
+                args.iter()
+                    .map(|a| a.to_string_lossy())
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            )
+        };
+        let mut child = cmd
+            .spawn()
+            .map_err(|e| format!("cannot start `{}`: {e}", shown()))?;
+        let stdout = child.stdout.take().expect("stdout is piped");
+        let output = Arc::new(Mutex::new(String::new()));
+        let (tx, rx) = mpsc::channel::<String>();
+        let sink = output.clone();
+        // Keeps reading after the ready line so the child never blocks on a full pipe.
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines() {
+                let Ok(line) = line else { break };
+                if line.starts_with(READY_PREFIX) {
+                    let _ = tx.send(line.clone());
+                }
+                if let Ok(mut o) = sink.lock() {
+                    o.push_str(&line);
+                    o.push('\n');
+                }
+            }
+        });
+        let t0 = Instant::now();
+        loop {
+            match rx.recv_timeout(Duration::from_millis(50)) {
+                Ok(line) => {
+                    return Ok(Self {
+                        child,
+                        ready_line: line,
+                        output,
+                    })
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => {
+                    if let Ok(Some(status)) = child.try_wait() {
+                        return Err(format!(
+                            "`{}` exited ({status}) before it was ready",
+                            shown()
+                        ));
+                    }
+                    if t0.elapsed() > timeout {
+                        let _ = child.kill();
+                        let _ = child.wait();
+                        return Err(format!(
+                            "`{}` not ready after {:.1} s",
+                            shown(),
+                            timeout.as_secs_f64()
+                        ));
+                    }
+                }
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    let status = child.wait().map(|s| s.to_string()).unwrap_or_default();
+                    return Err(format!(
+                        "`{}` exited ({status}) before it was ready",
+                        shown()
+                    ));
+                }
+            }
+        }
+    }
+
+    /// The child's process id.
+    pub fn id(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Everything the child printed on stdout so far.
+    pub fn output(&self) -> String {
+        self.output.lock().map(|o| o.clone()).unwrap_or_default()
+    }
+
+    /// True if the child has exited.
+    pub fn has_exited(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(Some(_)))
+    }
+
+    /// Waits up to `timeout` for the child to exit on its own (e.g. `--max-frames`).
+    pub fn wait_timeout(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let t0 = Instant::now();
+        loop {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                return Some(s);
+            }
+            if t0.elapsed() > timeout {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// SIGTERM, up to 2 s to exit, then SIGKILL. Returns the exit status.
+    pub fn stop(&mut self) -> Option<ExitStatus> {
+        if let Ok(Some(s)) = self.child.try_wait() {
+            return Some(s);
+        }
+        // SAFETY: signalling our own child by its pid.
+        unsafe { libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM) };
+        if let Some(s) = self.wait_timeout(Duration::from_secs(2)) {
+            return Some(s);
+        }
+        let _ = self.child.kill();
+        self.child.wait().ok()
+    }
+}
+
+impl Drop for RigProcess {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}

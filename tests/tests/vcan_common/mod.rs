@@ -1,0 +1,287 @@
+//! Shared helpers of the vcan suite (`tests/vcan_*.rs`).
+//!
+//! Every test uses its own base CAN ID, so the tests of one binary can also run in
+//! parallel on one vcan interface (natively) without answering each other's frames.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use can_protocol::{
+    ActuatorCommand as CommandMsg, ActuatorMode, Axle, CanFrame, CanIdMap, FrameKind,
+};
+use controller::SkyhookPid;
+use rt_runner::bench::{Bench, BenchCounters, BenchPhase, SafeReason, SafetyLimits};
+use rt_runner::can::spawn::RigProcess;
+use rt_runner::can::{CanCounters, FrameIo, RawCanSocket, RecvEvent};
+use rt_runner::config::{BenchConfig, ProfileSpec};
+use rt_runner::sched::monotonic_now_ns;
+use rt_runner::transport::InProcessController;
+
+/// The rt-runner CLI built for this suite.
+pub fn exe() -> &'static Path {
+    Path::new(env!("CARGO_BIN_EXE_vcan-rt-runner"))
+}
+
+/// True inside the qemu guest (timing is slow and noisy there).
+pub fn guest() -> bool {
+    std::env::var_os("VCAN_GUEST").is_some()
+}
+
+/// The vcan interface; panics loudly if it does not exist (never a silent pass).
+pub fn iface() -> String {
+    let name = std::env::var("HALFCAR_VCAN_IFACE").unwrap_or_else(|_| "vcan0".into());
+    assert!(
+        Path::new(&format!("/sys/class/net/{name}")).exists(),
+        "vcan interface `{name}` does not exist: the vcan suite needs SocketCAN \
+         (run it with .ci/vcan-suite.sh, or create it: modprobe vcan; ip link add dev {name} type vcan; ip link set up {name})"
+    );
+    name
+}
+
+/// Per-cycle answer budget of the test loops: generous, so that a scheduling hiccup of
+/// the (emulated) machine is not mistaken for a fault.
+pub fn budget_ns() -> u64 {
+    if guest() {
+        100_000_000
+    } else {
+        20_000_000
+    }
+}
+
+/// Supervisor timeout of the test benches, cycles.
+pub const TIMEOUT_CYCLES: u32 = 10;
+
+/// A bench config on `iface` with base ID `base_id`: paper vehicle and controller, a
+/// sine-sweep road that demands kN forces from the start.
+pub fn config(base_id: u16) -> BenchConfig {
+    let mut cfg = BenchConfig::paper_default();
+    cfg.can.iface = iface();
+    cfg.can.base_id = base_id;
+    cfg.road.profile = ProfileSpec::SineSweep {
+        start_s: 0.0,
+        duration_s: 5.0,
+        amplitude_m: 0.03,
+        start_hz: 1.0,
+        end_hz: 8.0,
+    };
+    cfg.safety.feedback_timeout_cycles = TIMEOUT_CYCLES;
+    cfg.validate().expect("test config is valid");
+    cfg
+}
+
+/// Starts `rig-sim` for `cfg`'s interface and base ID with extra `args`.
+pub fn rig(cfg: &BenchConfig, args: &[&str]) -> RigProcess {
+    let mut a: Vec<String> = vec![
+        "--iface".into(),
+        cfg.can.iface.clone(),
+        "--base-id".into(),
+        format!("{:#x}", cfg.can.base_id),
+        "--quiet".into(),
+    ];
+    a.extend(args.iter().map(|s| s.to_string()));
+    RigProcess::spawn(exe(), &a, Duration::from_secs(30)).expect("rig-sim starts")
+}
+
+/// Captures every frame on the interface in a thread (a third socket).
+pub struct Capture {
+    frames: Arc<Mutex<Vec<CanFrame>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Capture {
+    /// Starts capturing (the socket is open when this returns).
+    pub fn start(iface: &str) -> Self {
+        let mut sock = RawCanSocket::open_monitor(iface).expect("monitor socket");
+        sock.set_recv_buffer(8 << 20);
+        let frames = Arc::new(Mutex::new(Vec::with_capacity(1 << 16)));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (f, s) = (frames.clone(), stop.clone());
+        let thread = std::thread::spawn(move || loop {
+            match sock.recv_until(monotonic_now_ns() + 20_000_000) {
+                RecvEvent::Frame(fr, _) => f.lock().unwrap().push(fr),
+                RecvEvent::Timeout if s.load(Ordering::Relaxed) => break,
+                _ => {}
+            }
+        });
+        Self {
+            frames,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stops and returns everything captured.
+    pub fn finish(mut self) -> Vec<CanFrame> {
+        // Let the last frames arrive before stopping.
+        std::thread::sleep(Duration::from_millis(50));
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            t.join().unwrap();
+        }
+        std::mem::take(&mut *self.frames.lock().unwrap())
+    }
+}
+
+/// What `check_commands` saw.
+#[derive(Debug, Default)]
+pub struct CommandCheck {
+    /// Command frames per axle.
+    pub frames: [usize; 2],
+    /// Largest |F| commanded, N.
+    pub max_abs_n: f64,
+    /// |F| of the last Force command before the first Disabled, per axle.
+    pub disabled_after_n: [usize; 2],
+}
+
+/// Checks every ActuatorCommand frame of `ids` in `frames`: |F| ≤ max, |ΔF| ≤ max step
+/// (plus encoding resolution), counters consecutive (the capture is complete), Disabled
+/// only at zero and never followed by Force, and Disabled reached in the end.
+pub fn check_commands(
+    frames: &[CanFrame],
+    ids: &CanIdMap,
+    max_force_n: f64,
+    max_step_n: f64,
+) -> CommandCheck {
+    let mut prev = [0.0f64; 2];
+    let mut prev_counter: [Option<u8>; 2] = [None; 2];
+    let mut disabled = [false; 2];
+    let mut out = CommandCheck::default();
+    let cmd_ids = Axle::ALL.map(|a| ids.id(FrameKind::ActuatorCommand(a)));
+    for f in frames.iter().filter(|f| cmd_ids.contains(&f.id)) {
+        let (c, counter) = CommandMsg::decode(ids, f)
+            .unwrap_or_else(|e| panic!("runner sent an undecodable command {f:?}: {e}"));
+        let i = c.axle.index();
+        if let Some(p) = prev_counter[i] {
+            assert_eq!(
+                counter.value(),
+                (p + 1) & 0x0F,
+                "axle {i}: command counter gap (capture incomplete or runner skipped a frame)"
+            );
+        }
+        prev_counter[i] = Some(counter.value());
+        out.frames[i] += 1;
+        let f_n = c.force_setpoint_n;
+        assert!(
+            f_n.abs() <= max_force_n,
+            "axle {i} frame {}: |F| = {f_n} N > {max_force_n} N",
+            out.frames[i]
+        );
+        assert!(
+            (f_n - prev[i]).abs() <= max_step_n + 0.011,
+            "axle {i} frame {}: step {} N > {max_step_n} N ({} -> {f_n})",
+            out.frames[i],
+            (f_n - prev[i]).abs(),
+            prev[i]
+        );
+        out.max_abs_n = out.max_abs_n.max(f_n.abs());
+        match c.mode {
+            ActuatorMode::Disabled => {
+                assert_eq!(f_n, 0.0, "axle {i}: Disabled with a non-zero setpoint");
+                if !disabled[i] {
+                    out.disabled_after_n[i] = out.frames[i];
+                }
+                disabled[i] = true;
+            }
+            ActuatorMode::Force => assert!(!disabled[i], "axle {i}: Force after Disabled"),
+            ActuatorMode::SafeRamp => {}
+        }
+        prev[i] = f_n;
+    }
+    assert!(
+        out.frames.iter().all(|&n| n > 0),
+        "no command frames captured"
+    );
+    assert!(
+        disabled.iter().all(|&d| d),
+        "the actuators were never disabled"
+    );
+    out
+}
+
+/// Result of a bench run over CAN.
+#[derive(Debug)]
+pub struct Outcome {
+    /// First cycle not `Running`.
+    pub entered: Option<u64>,
+    /// Cycles run.
+    pub cycles: u64,
+    /// Why the bench went safe.
+    pub reason: Option<SafeReason>,
+    /// Bench counters.
+    pub bench: BenchCounters,
+    /// Link counters.
+    pub can: CanCounters,
+    /// Largest |measured force| while running, N.
+    pub max_measured_n: f64,
+}
+
+/// Runs the paper controller over `CanActuators::open(cfg)` for up to `max_cycles`, each
+/// cycle waiting at most [`budget_ns`] for its answers (not paced: the rig steps per
+/// command, so wall time does not matter), then ramps down if still running. `each` runs
+/// before every cycle.
+pub fn run_bench(cfg: &BenchConfig, max_cycles: u64, mut each: impl FnMut(u64)) -> Outcome {
+    let setup = cfg.model_setup().unwrap();
+    let link = rt_runner::can::open(cfg).unwrap_or_else(|e| panic!("{e}"));
+    let controller = InProcessController(SkyhookPid::new(
+        setup.mode,
+        setup.error_signal,
+        setup.gains,
+        setup.dt_s,
+        setup.actuator.max_force_n,
+    ));
+    let safety = SafetyLimits {
+        feedback_timeout_cycles: cfg.safety.feedback_timeout_cycles,
+        controller_timeout_cycles: cfg.safety.controller_timeout_cycles,
+    };
+    let mut bench = Bench::new(&setup, link, controller, safety);
+    let mut entered = None;
+    let mut max_measured_n = 0.0f64;
+    let budget = budget_ns();
+    let mut k = 0;
+    // Ramp-down at 200 N per cycle from 5 kN takes 25 cycles; 200 is plenty.
+    while k < max_cycles + 200 {
+        if k == max_cycles {
+            bench.request_safe_state(SafeReason::Completed);
+        }
+        each(k);
+        let rec = bench.cycle(monotonic_now_ns(), monotonic_now_ns() + budget);
+        if entered.is_none() && bench.phase() != BenchPhase::Running {
+            entered = Some(k);
+        }
+        if bench.phase() == BenchPhase::Running {
+            max_measured_n = max_measured_n
+                .max(rec.actuator[0].measured_n.abs())
+                .max(rec.actuator[1].measured_n.abs());
+        }
+        k += 1;
+        if bench.phase() == BenchPhase::Safe {
+            // A few more Disabled frames, as the real loop keeps sending until it exits.
+            for _ in 0..3 {
+                bench.cycle(monotonic_now_ns(), monotonic_now_ns() + budget);
+            }
+            break;
+        }
+    }
+    Outcome {
+        entered,
+        cycles: bench.cycles(),
+        reason: bench.safe_reason(),
+        bench: *bench.counters(),
+        can: *bench.actuator_link().counters(),
+        max_measured_n,
+    }
+}
+
+/// A scratch directory under the target dir (exists in the guest: it is the path of
+/// the test binaries' parent).
+pub fn scratch(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().unwrap().join("vcan-scratch").join(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}

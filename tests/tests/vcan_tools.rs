@@ -1,0 +1,336 @@
+//! vcan suite, tools: `rt-runner latency`, `rt-runner slew-verify` and the closed loop
+//! `rt-runner run` over CAN, all through the CLI with rig-sim as a child process. Needs a
+//! vcan interface: built only with `--features vcan`, run in the qemu guest by
+//! `.ci/vcan-suite.sh`.
+#![cfg(feature = "vcan")]
+
+mod vcan_common;
+
+use std::io::Read as _;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use vcan_common::*;
+
+/// Base IDs, one per test.
+mod base {
+    pub const LATENCY: u16 = 0x080;
+    pub const LATENCY_ECHO: u16 = 0x100;
+    pub const SLEW_OK: u16 = 0x180;
+    pub const SLEW_BAD: u16 = 0x200;
+    pub const CLOSED_LOOP: u16 = 0x280;
+}
+
+struct CliOutput {
+    code: Option<i32>,
+    stdout: String,
+    stderr: String,
+}
+
+/// Runs the CLI with `args`, killing it after `timeout`.
+fn cli(args: &[&str], timeout: Duration) -> CliOutput {
+    let mut child = Command::new(exe())
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start rt-runner");
+    let mut out = child.stdout.take().unwrap();
+    let mut err = child.stderr.take().unwrap();
+    let t_out = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = out.read_to_string(&mut s);
+        s
+    });
+    let t_err = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = err.read_to_string(&mut s);
+        s
+    });
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break Some(s);
+        }
+        if t0.elapsed() > timeout {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let o = CliOutput {
+        code: status.and_then(|s| s.code()),
+        stdout: t_out.join().unwrap(),
+        stderr: t_err.join().unwrap(),
+    };
+    assert!(
+        status.is_some(),
+        "rt-runner {args:?} did not finish in {timeout:?}\nstdout:\n{}\nstderr:\n{}",
+        o.stdout,
+        o.stderr
+    );
+    o
+}
+
+#[test]
+fn latency_completes_against_a_spawned_rig() {
+    let iface = iface();
+    let frames = if guest() { "400" } else { "2000" };
+    let b = format!("{:#x}", base::LATENCY);
+    let e = format!("{:#x}", base::LATENCY_ECHO);
+    let mut args = vec![
+        "latency",
+        "--iface",
+        &iface,
+        "--base-id",
+        &b,
+        "--echo-base-id",
+        &e,
+        "--spawn-rig",
+        "--frames",
+        frames,
+        "--json",
+    ];
+    // The guest's timing is too noisy for the ratio to decide anything; on a real
+    // machine set HALFCAR_LATENCY_STRICT=1 to enforce it.
+    let strict = std::env::var_os("HALFCAR_LATENCY_STRICT").is_some();
+    if !strict {
+        args.push("--ratio-informational");
+    }
+    let o = cli(&args, Duration::from_secs(120));
+    assert_eq!(
+        o.code,
+        Some(0),
+        "stdout:\n{}\nstderr:\n{}",
+        o.stdout,
+        o.stderr
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(o.stdout.trim()).unwrap_or_else(|e| panic!("{e}: {}", o.stdout));
+    eprintln!("latency: {v}");
+    let n: u64 = frames.parse().unwrap();
+    for path in ["protocol", "raw"] {
+        let p = &v[path];
+        let count = p["count"].as_u64().unwrap();
+        let lost = p["lost"].as_u64().unwrap();
+        assert_eq!(count + lost, n, "{path}: {p}");
+        assert!(
+            lost <= if guest() { n / 100 } else { 0 },
+            "{path} lost {lost}: {p}"
+        );
+        let (p50, p99, max) = (
+            p["p50_us"].as_f64().unwrap(),
+            p["p99_us"].as_f64().unwrap(),
+            p["max_us"].as_f64().unwrap(),
+        );
+        assert!(0.0 < p50 && p50 <= p99 && p99 <= max, "{path}: {p}");
+    }
+    let ratio = v["ratio_p99"].as_f64().unwrap();
+    assert!(ratio.is_finite() && ratio > 0.0, "{v}");
+    assert_eq!(v["pass"].as_bool().unwrap(), ratio <= 1.3);
+    if strict {
+        assert!(v["pass"].as_bool().unwrap(), "p99 ratio {ratio} > 1.3");
+    }
+    assert_eq!(v["can"]["e2e_feedback"]["wrong_crc"].as_u64(), Some(0));
+}
+
+fn slew_verify(base_id: u16, rig_args: &[&str], name: &str) -> (CliOutput, String) {
+    let iface = iface();
+    let junit = scratch("slew-verify").join(format!("{name}.xml"));
+    let _ = std::fs::remove_file(&junit);
+    let b = format!("{base_id:#x}");
+    let j = junit.display().to_string();
+    let mut args = vec![
+        "slew-verify",
+        "--iface",
+        &iface,
+        "--base-id",
+        &b,
+        "--spawn-rig",
+        "--junit",
+        &j,
+    ];
+    // Round trips take milliseconds in the emulated guest: a shorter chirp keeps the
+    // test under half a minute and still resolves the bandwidth to a few percent.
+    if guest() {
+        args.extend(["--chirp-s", "2"]);
+    }
+    let joined: Vec<String> = rig_args.iter().map(|a| format!("--rig-arg={a}")).collect();
+    args.extend(joined.iter().map(String::as_str));
+    let o = cli(&args, Duration::from_secs(300));
+    let xml = std::fs::read_to_string(&junit).unwrap_or_else(|e| {
+        panic!(
+            "no JUnit file {j}: {e}\nstdout:\n{}\nstderr:\n{}",
+            o.stdout, o.stderr
+        )
+    });
+    eprintln!("slew-verify {rig_args:?}:\n{}", o.stdout);
+    (o, xml)
+}
+
+#[test]
+fn slew_verify_passes_against_the_nominal_rig() {
+    let (o, xml) = slew_verify(base::SLEW_OK, &[], "nominal");
+    assert_eq!(
+        o.code,
+        Some(0),
+        "stdout:\n{}\nstderr:\n{}",
+        o.stdout,
+        o.stderr
+    );
+    assert!(xml.contains(r#"failures="0""#), "{xml}");
+    for name in [
+        "slew_rate",
+        "peak_force",
+        "ramp_tracking",
+        "bandwidth",
+        "feedback",
+    ] {
+        assert!(
+            xml.contains(&format!(r#"name="{name}""#)),
+            "{name} missing: {xml}"
+        );
+    }
+    assert!(!o.stdout.contains("FAIL"), "{}", o.stdout);
+}
+
+#[test]
+fn slew_verify_fails_against_a_400_kn_per_s_rig() {
+    let (o, xml) = slew_verify(base::SLEW_BAD, &["--slew-n-per-s", "400000"], "slew-400k");
+    assert_eq!(
+        o.code,
+        Some(1),
+        "stdout:\n{}\nstderr:\n{}",
+        o.stdout,
+        o.stderr
+    );
+    assert!(!xml.contains(r#"failures="0""#), "{xml}");
+    let slew_lines: Vec<&str> = o
+        .stdout
+        .lines()
+        .filter(|l| l.contains("slew_rate"))
+        .collect();
+    assert!(
+        slew_lines.len() == 2
+            && slew_lines
+                .iter()
+                .all(|l| l.trim_start().starts_with("FAIL")),
+        "{}",
+        o.stdout
+    );
+    // Only the slew limiter is wrong: the other criteria still pass.
+    for l in o
+        .stdout
+        .lines()
+        .filter(|l| l.contains("peak_force") || l.contains("bandwidth"))
+    {
+        assert!(l.trim_start().starts_with("PASS"), "{l}");
+    }
+}
+
+/// `rt-runner run CONFIG --json` → `metrics.rms_acc_mps2`.
+fn run_rms(config: &std::path::Path) -> (f64, serde_json::Value) {
+    let c = config.display().to_string();
+    let o = cli(&["run", &c, "--json", "--no-log"], Duration::from_secs(120));
+    assert_eq!(
+        o.code,
+        Some(0),
+        "rt-runner run {c}\nstdout:\n{}\nstderr:\n{}",
+        o.stdout,
+        o.stderr
+    );
+    let line = o
+        .stdout
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .unwrap_or_else(|| panic!("no JSON: {}", o.stdout));
+    let v: serde_json::Value = serde_json::from_str(line).unwrap();
+    let rms = v["metrics"]["rms_acc_mps2"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no metrics.rms_acc_mps2: {v}"));
+    (rms, v)
+}
+
+#[test]
+fn closed_loop_over_can_matches_in_process() {
+    let iface = iface();
+    let text = include_str!("../../bench-configs/can-closed-loop.toml");
+    let dir = scratch("closed-loop");
+    let can_cfg = dir.join("can.toml");
+    let ref_cfg = dir.join("in-process.toml");
+    let base_line = format!("base_id = {:#x}", base::CLOSED_LOOP);
+    let mut can_text = text
+        .replace("iface = \"vcan0\"", &format!("iface = \"{iface}\""))
+        .replace("base_id = 0x100", &base_line);
+    let mut rig_args = vec![can_cfg.display().to_string()];
+    if guest() {
+        // Measured in the guest. The emulator translates code on first use, so the first
+        // ~10 ms of a run are slow: at 1 kHz the first answers miss their cycles and the
+        // 10-cycle feedback timeout can trip at start-up, which a real machine never
+        // sees. At 5 ms the same 10 cycles cover it. Each late answer then makes the
+        // plant hold a force that is a 5 ms slew step (1 kN) stale, worth several % of
+        // RMS, and late answers come from the host descheduling qemu. So rig-sim runs
+        // on the loop's CPU at a priority above it, and answers inside the runner's
+        // send. Measured: 0 late answers, RMS equal to 6 digits, 4 runs of 4.
+        can_text = can_text.replace("period_us = 1000", "period_us = 5000");
+        assert!(can_text.contains("period_us = 5000"));
+        let cpu = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
+        can_text.push_str(&format!("\n[scheduling]\ncpu = {cpu}\n"));
+        rig_args.extend([
+            "--cpu".to_string(),
+            cpu.to_string(),
+            "--rt-priority".into(),
+            "90".into(),
+        ]);
+    }
+    assert!(can_text.contains(&base_line) && can_text.contains("actuators = \"can\""));
+    std::fs::write(&can_cfg, &can_text).unwrap();
+    std::fs::write(
+        &ref_cfg,
+        can_text.replace("actuators = \"can\"", "actuators = \"in-process\""),
+    )
+    .unwrap();
+
+    let (rms_ref, _) = run_rms(&ref_cfg);
+    let cfg = rt_runner::config::BenchConfig::load(&can_cfg).unwrap();
+    let rig_args: Vec<&str> = rig_args.iter().map(String::as_str).collect();
+    // A late answer makes the plant hold the previous force for a cycle, which can move
+    // the RMS by several % at 5 ms. Late answers in the guest come from the host
+    // descheduling qemu, not from the code under test. So the guest gets up to three
+    // attempts, and the one with the fewest late answers is judged.
+    let attempts = if guest() { 3 } else { 1 };
+    let mut best: Option<(f64, f64, serde_json::Value)> = None;
+    for attempt in 1..=attempts {
+        let rig = rig(&cfg, &rig_args);
+        let (rms_can, v) = run_rms(&can_cfg);
+        drop(rig);
+        assert_eq!(v["end_reason"], "completed", "{v}");
+        let c = &v["counters"];
+        let missed =
+            c["feedback_missing"].as_f64().unwrap() + c["feedback_invalid"].as_f64().unwrap();
+        eprintln!(
+            "closed loop attempt {attempt}: RMS body acceleration {rms_can:.5} m/s² over CAN, {rms_ref:.5} m/s² in \
+             process, {missed} of {} cycles without feedback",
+            v["cycles"]
+        );
+        if best.as_ref().is_none_or(|b| missed < b.0) {
+            best = Some((missed, rms_can, v));
+        }
+        if missed == 0.0 {
+            break;
+        }
+    }
+    let (missed, rms_can, v) = best.unwrap();
+    let cycles = v["cycles"].as_f64().unwrap();
+    assert!(
+        missed <= 0.01 * cycles,
+        "{missed} of {cycles} cycles without feedback: {v}"
+    );
+    assert!(
+        (rms_can / rms_ref - 1.0).abs() <= 0.02,
+        "RMS over CAN {rms_can} vs in-process {rms_ref}: more than 2% apart ({missed} cycles without feedback): {v}"
+    );
+}
