@@ -164,10 +164,12 @@ impl TabulatedRoad {
                 (Ok(s), Ok(h)) => pts.push((s, h)),
                 // One header line is allowed before the first data row.
                 _ if pts.is_empty() && !header_seen => header_seen = true,
-                _ => return Err(RoadError::new(format!(
+                _ => {
+                    return Err(RoadError::new(format!(
                     "road CSV line {}: expected `distance_m,height_m` as two numbers, got `{line}`",
                     lineno + 1
-                ))),
+                )))
+                }
             }
         }
         Self::from_points(&pts)
