@@ -654,7 +654,7 @@ impl Default for ShmSection {
             feedback_budget_us: 200,
             connect_timeout_ms: 30_000,
             peer_timeout_ms: 50,
-            spin_lead_us: 150,
+            spin_lead_us: 300,
         }
     }
 }

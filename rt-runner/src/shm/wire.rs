@@ -1,0 +1,156 @@
+//! The payloads both sides of a shared-memory link put into iceoryx2 samples.
+//!
+//! `#[repr(C)]` plain data only: a peer process writes these bytes, so every field must be
+//! valid for any bit pattern (hence `u8` instead of `bool` for enable flags). iceoryx2
+//! checks the `type_name` together with size and alignment when a second process opens a
+//! service, so a layout change must bump the `.vN` suffix or old peers would read garbage.
+
+use iceoryx2::prelude::*;
+
+use crate::config::ModelSetup;
+
+/// Runner → peer: the first exchange of a run. Carries no cycle data; the answer proves
+/// the round trip works and carries the peer's configuration fingerprint.
+pub const FLAG_HELLO: u32 = 1 << 0;
+/// Runner → peer: the run is over, answer with `FLAG_STOP` and exit. Peer → runner: ack.
+pub const FLAG_STOP: u32 = 1 << 1;
+/// Sensor sample: `body_acc_mps2` holds a measurement (the bench interface does not pass
+/// one to controller links today, so the runner leaves this clear and the field NaN).
+pub const FLAG_BODY_ACC_VALID: u32 = 1 << 2;
+/// Rig → runner: the command violated the rig's own force/slew envelope check.
+pub const FLAG_ENVELOPE_VIOLATION: u32 = 1 << 3;
+
+/// `seq` of hello samples: far above any cycle number, so a late hello echo can never be
+/// taken for a cycle's answer.
+pub const HELLO_SEQ_BASE: u64 = 1 << 62;
+/// `seq` of the stop sample.
+pub const STOP_SEQ: u64 = u64::MAX;
+
+/// Runner → controller, once per cycle while the bench is running.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("halfcar::SensorFeedbackSample.v1")]
+pub struct SensorFeedbackSample {
+    /// Bench cycle number (or a hello/stop sequence number).
+    pub seq: u64,
+    /// CLOCK_MONOTONIC when the runner published this sample, ns.
+    pub runner_mono_ns: u64,
+    /// [`controller_fingerprint`] of the runner's configuration.
+    pub config_fingerprint: u64,
+    /// Absolute vertical body velocity at each suspension mount [front, rear], m/s.
+    pub body_corner_velocity_mps: [f64; 2],
+    /// Relative suspension velocity at each corner [front, rear], m/s.
+    pub suspension_velocity_mps: [f64; 2],
+    /// Body (CG) vertical acceleration, m/s²; NaN unless `FLAG_BODY_ACC_VALID`.
+    pub body_acc_mps2: f64,
+    /// Body pitch rate, rad/s (rigid-body estimate from the two corner velocities).
+    pub pitch_rate_radps: f64,
+    /// `FLAG_*` bits.
+    pub flags: u32,
+    /// Explicit padding, zero.
+    pub reserved: u32,
+}
+
+/// Controller → runner (answer to the sensor sample with the same `seq`), and runner →
+/// rig (the command after the safety envelope; PID fields zero).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("halfcar::ActuatorCommandSample.v1")]
+pub struct ActuatorCommandSample {
+    /// Echo of the request's `seq` (controller) or the bench cycle (runner → rig).
+    pub seq: u64,
+    /// Echo of the request's `runner_mono_ns` (controller) or send time (runner → rig), ns.
+    pub runner_mono_ns: u64,
+    /// CLOCK_MONOTONIC when the controller received the request, ns (0 from the runner).
+    pub peer_rx_mono_ns: u64,
+    /// CLOCK_MONOTONIC when the controller published the answer, ns (0 from the runner).
+    pub peer_tx_mono_ns: u64,
+    /// Sender's configuration fingerprint.
+    pub config_fingerprint: u64,
+    /// Force request (controller) or force setpoint (runner → rig) [front, rear], N.
+    pub force_n: [f64; 2],
+    /// Actuator enable [front, rear], 0 or 1 (only meaningful runner → rig).
+    pub enabled: [u8; 2],
+    /// Explicit padding, zero.
+    pub reserved: [u8; 2],
+    /// `FLAG_*` bits.
+    pub flags: u32,
+    /// PID error per corner, m/s.
+    pub error_mps: [f64; 2],
+    /// Proportional term per corner, N.
+    pub p_n: [f64; 2],
+    /// Integral term per corner, N.
+    pub i_n: [f64; 2],
+    /// Derivative term per corner, N.
+    pub d_n: [f64; 2],
+    /// p + i + d before saturation per corner, N.
+    pub unsaturated_n: [f64; 2],
+}
+
+/// Rig → runner: measured force after applying the command with the same `seq`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("halfcar::ActuatorFeedbackSample.v1")]
+pub struct ActuatorFeedbackSample {
+    /// Echo of the command's `seq`.
+    pub seq: u64,
+    /// Echo of the command's `runner_mono_ns`, ns.
+    pub runner_mono_ns: u64,
+    /// CLOCK_MONOTONIC when the rig published this sample, ns.
+    pub rig_mono_ns: u64,
+    /// [`rig_fingerprint`] of the rig's configuration.
+    pub config_fingerprint: u64,
+    /// Measured force [front, rear], N.
+    pub measured_force_n: [f64; 2],
+    /// `FLAG_*` bits.
+    pub flags: u32,
+    /// Explicit padding, zero.
+    pub reserved: u32,
+}
+
+const _: () = assert!(core::mem::size_of::<SensorFeedbackSample>() == 80);
+const _: () = assert!(core::mem::size_of::<ActuatorCommandSample>() == 144);
+const _: () = assert!(core::mem::size_of::<ActuatorFeedbackSample>() == 56);
+
+/// FNV-1a over 64-bit words: stable across processes and builds, unlike `DefaultHasher`.
+fn fnv1a(words: &[u64]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for w in words {
+        for b in w.to_le_bytes() {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    h
+}
+
+/// Everything that makes a remote controller compute something different from the
+/// in-process one: mode, error signal, gains, force limit and period. Both sides compare
+/// it at the hello exchange, so a controller started with another config is refused.
+pub fn controller_fingerprint(setup: &ModelSetup) -> u64 {
+    let g = &setup.gains;
+    fnv1a(&[
+        1,
+        setup.mode as u64,
+        setup.error_signal as u64,
+        g.kp.to_bits(),
+        g.ki.to_bits(),
+        g.kd.to_bits(),
+        g.derivative_filter_n.to_bits(),
+        g.anti_windup_kb.to_bits(),
+        setup.actuator.max_force_n.to_bits(),
+        setup.dt_s.to_bits(),
+    ])
+}
+
+/// The rig's counterpart of [`controller_fingerprint`]: actuator limits and period.
+pub fn rig_fingerprint(setup: &ModelSetup) -> u64 {
+    let a = &setup.actuator;
+    fnv1a(&[
+        2,
+        a.max_force_n.to_bits(),
+        a.max_slew_n_per_s.to_bits(),
+        a.bandwidth_hz.to_bits(),
+        setup.dt_s.to_bits(),
+    ])
+}

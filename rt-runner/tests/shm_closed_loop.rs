@@ -1,0 +1,80 @@
+//! The controller in its own process (`run.controller = "shm"` + `rt-runner controller`)
+//! computes what the in-process controller computes: without missed answers the two runs
+//! of one config are identical, with a few (held commands) `metrics.rms_acc_mps2` agrees
+//! within 0.5 %.
+
+mod shm_common;
+
+use std::time::Duration;
+
+use shm_common::{judge, peer_cpu_args, run_json, runner_cpu_args, Cfg, Proc, WorkDir};
+
+/// Attempts before giving up: a run spoiled by a burst of vCPU stalls is repeated, a
+/// wrong controller fails every attempt.
+const ATTEMPTS: usize = 3;
+
+#[test]
+fn two_process_closed_loop_matches_in_process() {
+    let dir = WorkDir::new("closed-loop");
+    let in_process =
+        Cfg::new("in-process", "in-process", "shmtest-closed-loop").write(&dir, "inproc.toml");
+    let shm = Cfg::new("shm", "in-process", "shmtest-closed-loop").write(&dir, "shm.toml");
+
+    let (st, reference, err) = run_json(&in_process, &["--duration", "4", "--no-log"]);
+    assert!(st.success(), "in-process run failed: {err}");
+
+    let mut failures = Vec::new();
+    for attempt in 1..=ATTEMPTS {
+        let mut args = vec!["controller", shm.to_str().unwrap()];
+        args.extend(peer_cpu_args());
+        let mut ctrl = Proc::spawn(&args);
+        let mut args = vec!["--duration", "4", "--no-log"];
+        args.extend(runner_cpu_args());
+        let (st, v, err) = run_json(&shm, &args);
+        if v["end_reason"] == "controller_lost" && v["links"]["controller"]["peer_state"] == "alive"
+        {
+            // A vCPU stall longer than the miss limit: the supervisor did its job.
+            let why = format!(
+                "safe state after {} misses (stall)",
+                v["counters"]["controller_missed"]
+            );
+            eprintln!("attempt {attempt} failed: {why}");
+            failures.push(why);
+            continue;
+        }
+        assert!(st.success(), "shm run failed ({st}):\n{err}\n{v}");
+        assert_eq!(v["end_reason"], "completed", "{v}");
+        assert_eq!(v["topology"]["controller"], "shm");
+        let c = &v["links"]["controller"];
+        let answers = c["answers"].as_u64().unwrap();
+        let missed = v["counters"]["controller_missed"].as_u64().unwrap();
+        assert_eq!(c["missed"].as_u64().unwrap(), missed, "{c}");
+        assert_eq!(answers + missed, 4000, "{c}");
+        // A broken link cannot pass: nearly all answers must arrive in time.
+        assert!(
+            answers >= 3800,
+            "only {answers} in-time answers in 4000 cycles: {c}"
+        );
+
+        let (st, _, err) = ctrl.wait(Duration::from_secs(10));
+        assert!(
+            st.success(),
+            "the controller should exit 0 when the runner finishes: {err}"
+        );
+        assert!(
+            err.contains("the runner finished; served 4000 cycles"),
+            "{err}"
+        );
+        match judge(&v, &reference, 0.005) {
+            Ok(what) => {
+                eprintln!("attempt {attempt}: {what}; rtt {}", c["rtt_us"]);
+                return;
+            }
+            Err(why) => {
+                eprintln!("attempt {attempt} failed: {why}");
+                failures.push(why);
+            }
+        }
+    }
+    panic!("the shm closed loop never matched the in-process run: {failures:#?}");
+}
