@@ -322,6 +322,8 @@ pub struct RtLoop<A: ActuatorLink, C: ControllerLink> {
     consecutive_overruns: u32,
     prev_wake_ns: Option<u64>,
     reported_reason: bool,
+    /// Counters at the previous cycle, to log each new transport event once.
+    seen: BenchCounters,
     answer_budget_ns: u64,
 }
 
@@ -346,6 +348,7 @@ impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
             consecutive_overruns: 0,
             prev_wake_ns: None,
             reported_reason: false,
+            seen: BenchCounters::default(),
             answer_budget_ns: (period_ns * 8) / 10,
         }
     }
@@ -403,6 +406,7 @@ impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
                 self.bench.request_safe_state(SafeReason::Overruns);
             }
         }
+        self.log_new_link_events();
         if !self.reported_reason {
             if let Some(reason) = self.bench.safe_reason() {
                 self.reported_reason = true;
@@ -423,6 +427,41 @@ impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
             return false;
         }
         true
+    }
+
+    /// Writes one `/fault` record per missed controller answer or missing/invalid
+    /// feedback cycle. These are rare by design, so this is not per-cycle logging; the
+    /// counts also go into the summary.
+    #[inline]
+    fn log_new_link_events(&mut self) {
+        let now = *self.bench.counters();
+        let seen = self.seen;
+        if now == seen {
+            return;
+        }
+        for (kind, before, after) in [
+            (
+                "controller_answer_missed",
+                seen.controller_missed,
+                now.controller_missed,
+            ),
+            (
+                "feedback_missing",
+                seen.feedback_missing,
+                now.feedback_missing,
+            ),
+            (
+                "feedback_invalid",
+                seen.feedback_invalid,
+                now.feedback_invalid,
+            ),
+            ("tx_failed", seen.tx_failed, now.tx_failed),
+        ] {
+            if after > before {
+                self.fault(kind, after as i64);
+            }
+        }
+        self.seen = now;
     }
 
     /// Timing so far.
