@@ -6,6 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 bash scripts/install-test-deps.sh
+mkdir -p target
 
 echo "== host suite: cargo test --workspace"
 cargo test --workspace --all-targets 2>&1 | tee target/host-tests.log
