@@ -58,3 +58,14 @@ pub fn load_config_arg(path: &Path, bench_id: Option<&str>) -> Result<BenchConfi
     }
     Ok(cfg)
 }
+
+/// [`load_config_arg`] plus the resolved model, as both peer processes need; any error
+/// is a refusal to start.
+pub fn load_peer_config(
+    path: &Path,
+    bench_id: Option<&str>,
+) -> Result<(BenchConfig, crate::config::ModelSetup), String> {
+    let cfg = load_config_arg(path, bench_id)?;
+    let setup = cfg.model_setup().map_err(|e| e.to_string())?;
+    Ok((cfg, setup))
+}

@@ -43,15 +43,8 @@ pub struct ShmRigArgs {
 /// Runs `rt-runner shm-rig`. Exit codes as `rt-runner controller`.
 pub fn main(args: &ShmRigArgs) -> ExitCode {
     let tag = "rt-runner shm-rig";
-    let cfg = match super::load_config_arg(&args.config, args.bench_id.as_deref()) {
+    let (cfg, setup) = match super::load_peer_config(&args.config, args.bench_id.as_deref()) {
         Ok(c) => c,
-        Err(e) => {
-            eprintln!("{tag}: {e}");
-            return ExitCode::from(EXIT_REFUSED);
-        }
-    };
-    let setup = match cfg.model_setup() {
-        Ok(s) => s,
         Err(e) => {
             eprintln!("{tag}: {e}");
             return ExitCode::from(EXIT_REFUSED);
