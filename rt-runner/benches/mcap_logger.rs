@@ -13,8 +13,9 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use hdrhistogram::Histogram;
-use rt_runner::mcap_log::{synthetic_cycle, LogCompression, LoggerOptions, McapLogger};
-use rt_runner::record::LogMessage;
+use rt_runner::log::mcap::{LogCompression, LoggerOptions, McapLogger};
+use rt_runner::log::record::LogMessage;
+use rt_runner::testing::synthetic_cycle;
 
 /// Records per 1 ms batch: 100 × the 1 kHz cycle rate.
 const BATCH: u64 = 100;

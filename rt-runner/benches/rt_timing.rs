@@ -4,47 +4,18 @@
 //! `cargo bench -p rt-runner --bench rt_timing`. The allocation check runs
 //! first and panics on any allocation, so `cargo test --benches` also guards it.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use rt_runner::sched::{monotonic_now_ns, CyclePacer, WakeMode};
-use rt_runner::timing::TimingStats;
-
-/// Counts allocations per thread so other threads (criterion's) don't interfere.
-struct CountingAlloc;
-
-thread_local! {
-    // const-initialised: accessing it from inside the allocator never allocates.
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-// SAFETY: forwards to the system allocator unchanged; the counter is a plain Cell.
-unsafe impl GlobalAlloc for CountingAlloc {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use rt_runner::rt::timing::TimingStats;
+use rt_runner::rt::{monotonic_now_ns, CyclePacer, WakeMode};
+use rt_runner::testing::{count_allocations, CountingAllocator};
 
 #[global_allocator]
-static GLOBAL: CountingAlloc = CountingAlloc;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 fn allocations_during(f: impl FnOnce()) -> u64 {
-    let before = ALLOCS.with(Cell::get);
-    f();
-    ALLOCS.with(Cell::get) - before
+    count_allocations(f).1
 }
 
 /// Panics if the loop-side API allocates; includes out-of-range and negative values.

@@ -6,8 +6,8 @@ use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
-use rt_runner::jitter::{run_jitter, JitterOptions};
-use rt_runner::sched::{RtRequest, SchedPolicy, WakeMode, DEFAULT_PREFAULT_STACK_BYTES};
+use rt_runner::cmd::jitter::{run_jitter, JitterOptions};
+use rt_runner::rt::{RtRequest, SchedPolicy, WakeMode, DEFAULT_PREFAULT_STACK_BYTES};
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
 enum Policy {

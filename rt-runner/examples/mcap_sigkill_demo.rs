@@ -12,8 +12,9 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use rt_runner::mcap_log::{synthetic_cycle, LoggerOptions, McapLogger};
-use rt_runner::record::{FaultRecord, LogMessage, RawCanRecord};
+use rt_runner::log::mcap::{LoggerOptions, McapLogger};
+use rt_runner::log::record::{FaultRecord, LogMessage, RawCanRecord};
+use rt_runner::testing::synthetic_cycle;
 
 fn main() {
     let mut args = std::env::args().skip(1);

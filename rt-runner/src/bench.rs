@@ -8,7 +8,7 @@ use controller::{
 use plant::{HalfCarModel, HalfCarPlant, MetricSample, MetricsAccumulator, RideMetrics, RoadInput};
 
 use crate::config::ModelSetup;
-use crate::record::{
+use crate::log::record::{
     ActuatorRecord, CornerControlRecord, CycleRecord, PlantStateRecord, RoadRecord,
 };
 use crate::transport::{
@@ -212,6 +212,13 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
     /// The controller link (for transport statistics).
     pub fn controller_link(&self) -> &C {
         &self.controller
+    }
+
+    /// Ends both links once the bench is safe (tells peer processes the run is over).
+    /// Call once, after reading their statistics.
+    pub fn shutdown_links(&mut self) {
+        self.actuators.shutdown();
+        self.controller.shutdown();
     }
 
     /// Starts the ramp to zero (idempotent; the first reason is kept).

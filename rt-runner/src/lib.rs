@@ -3,16 +3,16 @@
 //! See ARCHITECTURE.md for the codemap.
 
 pub mod bench;
-pub mod can;
 pub mod cli;
+pub mod cmd;
 pub mod config;
-pub mod jitter;
-pub mod mcap_log;
+pub mod log;
 pub mod offline;
-pub mod paper;
-pub mod record;
+pub(crate) mod paper;
+pub mod process;
+pub mod report;
+pub mod rt;
 pub mod rt_loop;
-pub mod sched;
-pub mod shm;
-pub mod timing;
+#[cfg(any(test, feature = "testing"))]
+pub mod testing;
 pub mod transport;

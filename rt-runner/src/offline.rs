@@ -10,8 +10,8 @@ use serde::Serialize;
 
 use crate::bench::{Bench, BenchCounters, SafetyLimits};
 use crate::config::{BenchConfig, ConfigError, ModelSetup};
+use crate::log::record::CycleRecord;
 use crate::paper;
-use crate::record::CycleRecord;
 
 /// One simulated case.
 #[derive(Debug, Clone, Serialize)]

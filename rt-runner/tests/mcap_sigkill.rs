@@ -10,8 +10,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use rt_runner::mcap_log::{synthetic_cycle, LoggerOptions, McapLogger, TOPIC_PLANT_STATE};
-use rt_runner::record::{LogMessage, RawCanRecord};
+use rt_runner::log::mcap::{LoggerOptions, McapLogger, TOPIC_PLANT_STATE};
+use rt_runner::log::record::{LogMessage, RawCanRecord};
+use rt_runner::testing::synthetic_cycle;
 
 const CHILD_ENV: &str = "HALFCAR_SIGKILL_CHILD";
 const PATH_ENV: &str = "HALFCAR_SIGKILL_PATH";

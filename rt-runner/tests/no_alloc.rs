@@ -2,49 +2,15 @@
 //! watches the loop thread while it runs the real cycle (bench, pacer, statistics and
 //! MCAP hand-off) and fails on any allocation.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use rt_runner::bench::{Bench, SafetyLimits};
 use rt_runner::config::BenchConfig;
-use rt_runner::mcap_log::{LoggerOptions, McapLogger};
+use rt_runner::log::mcap::{LoggerOptions, McapLogger};
+use rt_runner::rt::{CyclePacer, WakeMode};
 use rt_runner::rt_loop::{LiveStats, RtLoop};
-use rt_runner::sched::{CyclePacer, WakeMode};
-
-struct CountingAllocator;
-
-thread_local! {
-    static WATCHED: Cell<bool> = const { Cell::new(false) };
-    // Per thread, so tests running in parallel cannot add to each other's count.
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    // try_with: the TLS slots may be gone during thread teardown.
-    if WATCHED.try_with(Cell::get).unwrap_or(false) {
-        let _ = ALLOCATIONS.try_with(|a| a.set(a.get() + 1));
-    }
-}
-
-fn allocations() -> u64 {
-    ALLOCATIONS.with(Cell::get)
-}
-
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use rt_runner::testing::{start_counting, stop_counting, CountingAllocator};
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
@@ -69,15 +35,14 @@ fn steady_state_cycle_does_not_allocate() {
                 let w = pacer.wait_next();
                 assert!(lp.step(&w, &stop));
             }
-            WATCHED.with(|w| w.set(true));
+            start_counting();
             // Through the pothole (t ≈ 2.1 s is cycle 2100) so the controller, the
             // envelope and the lift-off branch all run.
             for _ in 0..3000 {
                 let w = pacer.wait_next();
                 assert!(lp.step(&w, &stop));
             }
-            WATCHED.with(|w| w.set(false));
-            allocations()
+            stop_counting()
         })
         .join()
         .unwrap()
@@ -96,11 +61,10 @@ fn steady_state_cycle_does_not_allocate() {
 fn the_allocation_counter_sees_allocations() {
     // Guards the test above against a counter that never counts.
     let counted = std::thread::spawn(move || {
-        WATCHED.with(|w| w.set(true));
+        start_counting();
         let v: Vec<u64> = std::hint::black_box(Vec::with_capacity(16));
         drop(v);
-        WATCHED.with(|w| w.set(false));
-        allocations()
+        stop_counting()
     })
     .join()
     .unwrap();

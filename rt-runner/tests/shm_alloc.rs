@@ -8,47 +8,19 @@
 
 mod shm_common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Duration;
 
 use rt_runner::bench::{Bench, SafetyLimits};
 use rt_runner::config::BenchConfig;
-use rt_runner::mcap_log::{LoggerOptions, McapLogger};
+use rt_runner::log::mcap::{LoggerOptions, McapLogger};
+use rt_runner::rt::{CyclePacer, WakeMode};
 use rt_runner::rt_loop::{LiveStats, RtLoop};
-use rt_runner::sched::{CyclePacer, WakeMode};
-use rt_runner::shm::{PeerSlot, RunnerSession, ShmActuators, ShmController};
+use rt_runner::testing::{start_counting, stop_counting, CountingAllocator};
+use rt_runner::transport::shm::{PeerSlot, RunnerSession, ShmActuators, ShmController};
 use rt_runner::transport::{ActuatorLink, ControllerLink, InProcessActuators};
 use shm_common::{Cfg, Proc, WorkDir};
-
-struct CountingAllocator;
-
-thread_local! {
-    static WATCHED: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    if WATCHED.try_with(Cell::get).unwrap_or(false) {
-        let _ = ALLOCATIONS.try_with(|a| a.set(a.get() + 1));
-    }
-}
-
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
@@ -75,8 +47,7 @@ fn count<A: ActuatorLink, C: ControllerLink>(
                 let w = pacer.wait_next();
                 assert!(lp.step(&w, &stop));
             }
-            ALLOCATIONS.with(|a| a.set(0));
-            WATCHED.with(|w| w.set(true));
+            start_counting();
             // Through the pothole (t ≈ 2.1 s), so the controller works for real.
             for _ in 0..MEASURED {
                 let w = pacer.wait_next();
@@ -86,12 +57,12 @@ fn count<A: ActuatorLink, C: ControllerLink>(
                     lp.bench.safe_reason()
                 );
             }
-            WATCHED.with(|w| w.set(false));
-            let n = ALLOCATIONS.with(Cell::get);
+            let n = stop_counting();
             let links = serde_json::json!({
-                "controller": lp.bench.controller_link().stats_json(),
-                "actuators": lp.bench.actuator_link().stats_json(),
+                "controller": lp.bench.controller_link().stats(),
+                "actuators": lp.bench.actuator_link().stats(),
             });
+            lp.bench.shutdown_links();
             (n, links)
         })
         .join()

@@ -11,8 +11,8 @@ use std::sync::Arc;
 
 use can_protocol::{CanIdMap, FrameKind, Node};
 use rt_runner::bench::SafeReason;
-use rt_runner::can::{ErrorFrame, RawCanSocket, ALL_ERRORS_MASK};
 use rt_runner::config::BenchConfig;
+use rt_runner::transport::can::{ErrorFrame, RawCanSocket, ALL_ERRORS_MASK};
 use rt_runner::transport::LinkFault;
 use vcan_common::*;
 
@@ -94,7 +94,7 @@ fn vcan_interface_exists_and_opens() {
 fn open_error_names_the_missing_interface() {
     let mut cfg = config(base::NOMINAL);
     cfg.can.iface = "nosuchcan9".into();
-    let e = rt_runner::can::open(&cfg)
+    let e = rt_runner::transport::can::open(&cfg)
         .err()
         .expect("opening a missing interface fails");
     assert!(

@@ -5,43 +5,13 @@
 
 mod vcan_common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use controller::{ActuatorCommand, CommandEnvelope};
-use rt_runner::can::CanActuators;
-use rt_runner::record::RawCanRecord;
-use rt_runner::sched::monotonic_now_ns;
+use rt_runner::log::record::RawCanRecord;
+use rt_runner::rt::monotonic_now_ns;
+use rt_runner::testing::{start_counting, stop_counting, CountingAllocator};
+use rt_runner::transport::can::CanActuators;
 use rt_runner::transport::ActuatorLink;
 use vcan_common::*;
-
-struct CountingAllocator;
-
-thread_local! {
-    static WATCHED: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    if WATCHED.try_with(Cell::get).unwrap_or(false) {
-        let _ = ALLOCATIONS.try_with(|a| a.set(a.get() + 1));
-    }
-}
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
@@ -77,12 +47,11 @@ fn link_cycle_does_not_allocate() {
     for k in 0..200 {
         cycle(k, &mut link);
     }
-    WATCHED.with(|w| w.set(true));
+    start_counting();
     for k in 200..1200 {
         cycle(k, &mut link);
     }
-    WATCHED.with(|w| w.set(false));
-    let n = ALLOCATIONS.with(Cell::get);
+    let n = stop_counting();
     assert_eq!(n, 0, "{n} allocations in 1000 link cycles");
     assert!(
         ok >= 1150,

@@ -15,10 +15,10 @@ use can_protocol::{
 };
 use controller::SkyhookPid;
 use rt_runner::bench::{Bench, BenchCounters, BenchPhase, SafeReason, SafetyLimits};
-use rt_runner::can::spawn::RigProcess;
-use rt_runner::can::{CanCounters, FrameIo, RawCanSocket, RecvEvent};
+use rt_runner::cmd::child::RigProcess;
 use rt_runner::config::{BenchConfig, ProfileSpec};
-use rt_runner::sched::monotonic_now_ns;
+use rt_runner::rt::monotonic_now_ns;
+use rt_runner::transport::can::{CanCounters, FrameIo, RawCanSocket, RecvEvent};
 use rt_runner::transport::InProcessController;
 
 /// The rt-runner CLI built for this suite.
@@ -226,7 +226,7 @@ pub struct Outcome {
 /// before every cycle.
 pub fn run_bench(cfg: &BenchConfig, max_cycles: u64, mut each: impl FnMut(u64)) -> Outcome {
     let setup = cfg.model_setup().unwrap();
-    let link = rt_runner::can::open(cfg).unwrap_or_else(|e| panic!("{e}"));
+    let link = rt_runner::transport::can::open(cfg).unwrap_or_else(|e| panic!("{e}"));
     let controller = InProcessController(SkyhookPid::new(
         setup.mode,
         setup.error_signal,

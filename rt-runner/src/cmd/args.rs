@@ -1,0 +1,273 @@
+//! Argument groups and parsers shared by several commands (`#[command(flatten)]`).
+
+use std::io::Read as _;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use crate::cmd::child::RigProcess;
+use crate::config::{BenchConfig, ModelSetup, PolicyName};
+use crate::process::{self, CmdError};
+use crate::rt::{apply_rt, RtObtained, RtRequest, SchedulingOverrides};
+use crate::transport::shm::exchange::Wire;
+use crate::transport::shm::peer::{serve, PeerSpec, ServeEnd, ServeStats};
+use crate::transport::shm::service::{PeerWait, Role};
+
+/// Parses `60s`, `500ms`, `2m`, `1.5` (seconds).
+pub fn parse_duration(s: &str) -> Result<Duration, String> {
+    let s = s.trim();
+    let (num, scale) = if let Some(n) = s.strip_suffix("ms") {
+        (n, 1e-3)
+    } else if let Some(n) = s.strip_suffix("us") {
+        (n, 1e-6)
+    } else if let Some(n) = s.strip_suffix('s') {
+        (n, 1.0)
+    } else if let Some(n) = s.strip_suffix('m') {
+        (n, 60.0)
+    } else if let Some(n) = s.strip_suffix('h') {
+        (n, 3600.0)
+    } else {
+        (s, 1.0)
+    };
+    let v: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}`: expected a duration like 60s, 500ms or 2m"))?;
+    if !(v.is_finite() && v > 0.0) {
+        return Err(format!("`{s}`: expected a positive duration"));
+    }
+    Ok(Duration::from_secs_f64(v * scale))
+}
+
+/// Parses a CAN ID or base ID given as `0x100` or `256`.
+pub fn parse_id(s: &str) -> Result<u16, String> {
+    let t = s.trim();
+    let r = match t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
+        Some(h) => u16::from_str_radix(h, 16),
+        None => t.parse(),
+    };
+    r.map_err(|e| format!("`{s}`: expected a CAN id like 0x100: {e}"))
+}
+
+/// Loads `path` or, without one, the built-in paper configuration.
+pub fn load_config(path: Option<&Path>) -> Result<BenchConfig, CmdError> {
+    match path {
+        Some(p) => BenchConfig::load(p).map_err(|e| CmdError::refused(e.to_string())),
+        None => Ok(BenchConfig::paper_default()),
+    }
+}
+
+/// Which rig a CAN tool talks to, and how to start an emulated one
+/// (`latency`, `slew-verify`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct CanTargetArgs {
+    /// Bench config: `[can]`, the `[actuator]` limits and `run.period_us` (default: the
+    /// built-in paper config).
+    pub config: Option<PathBuf>,
+    /// CAN interface (overrides `can.iface`).
+    #[arg(long)]
+    pub iface: Option<String>,
+    /// Base CAN id, e.g. 0x100 (overrides `can.base_id`).
+    #[arg(long, value_parser = parse_id)]
+    pub base_id: Option<u16>,
+    /// Start `rig-sim` (same config) as a child process.
+    #[arg(long)]
+    pub spawn_rig: bool,
+    /// Extra argument for the spawned rig-sim (repeatable), e.g. `--rig-arg=--noise-n=5`.
+    #[arg(long = "rig-arg", allow_hyphen_values = true)]
+    pub rig_args: Vec<String>,
+    /// Longest wait for one answer, ms.
+    #[arg(long, default_value_t = 100)]
+    pub timeout_ms: u64,
+}
+
+impl CanTargetArgs {
+    /// The config with `--iface` and `--base-id` applied.
+    pub fn resolve(&self) -> Result<BenchConfig, CmdError> {
+        let mut cfg = load_config(self.config.as_deref())?;
+        if let Some(i) = &self.iface {
+            cfg.can.iface = i.clone();
+        }
+        if let Some(b) = self.base_id {
+            cfg.can.base_id = b;
+        }
+        Ok(cfg)
+    }
+
+    /// With `--spawn-rig`, starts `rig-sim` on the resolved interface and base id with
+    /// the same config and the `--rig-arg`s, and waits until it listens.
+    pub fn spawn_rig(&self, cfg: &BenchConfig) -> Result<Option<RigProcess>, CmdError> {
+        if !self.spawn_rig {
+            return Ok(None);
+        }
+        let mut rig_args: Vec<String> = Vec::new();
+        if let Some(c) = &self.config {
+            rig_args.push(c.display().to_string());
+        }
+        rig_args.extend([
+            "--iface".into(),
+            cfg.can.iface.clone(),
+            "--base-id".into(),
+            format!("{:#x}", cfg.can.base_id),
+            "--quiet".into(),
+        ]);
+        rig_args.extend(self.rig_args.iter().cloned());
+        spawn_self_rig(&rig_args).map(Some)
+    }
+}
+
+/// Starts `rt-runner rig-sim ARGS…` from this executable and waits for its ready line.
+pub fn spawn_self_rig(args: &[String]) -> Result<RigProcess, CmdError> {
+    let exe = std::env::current_exe()
+        .map_err(|e| CmdError::fault(format!("cannot find my own executable: {e}")))?;
+    RigProcess::spawn(&exe, args, Duration::from_secs(20)).map_err(CmdError::fault)
+}
+
+/// The options of a process that answers a runner over iceoryx2 (`controller`,
+/// `shm-rig`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct PeerArgs {
+    /// Bench config (TOML): the same file the runner uses (`-` reads it from stdin).
+    pub config: PathBuf,
+    /// Bench id, overriding `run.bench_id`.
+    #[arg(long)]
+    pub bench_id: Option<String>,
+    /// Scheduling policy (default: the config's; `deadline` runs as `fifo`).
+    #[arg(long, value_enum)]
+    pub policy: Option<PolicyName>,
+    /// SCHED_FIFO priority (default: one below `scheduling.priority`, so the runner
+    /// always wins a CPU).
+    #[arg(long)]
+    pub priority: Option<i32>,
+    /// Pin to this CPU.
+    #[arg(long)]
+    pub cpu: Option<usize>,
+}
+
+impl PeerArgs {
+    /// The config (a file, or `-` for TOML on stdin; relative paths then resolve against
+    /// the working directory) with `--bench-id` applied, and its resolved model. Any
+    /// error is a refusal to start.
+    pub fn load(&self) -> Result<(BenchConfig, ModelSetup), CmdError> {
+        let cfg =
+            load_config_arg(&self.config, self.bench_id.as_deref()).map_err(CmdError::refused)?;
+        let setup = cfg
+            .model_setup()
+            .map_err(|e| CmdError::refused(e.to_string()))?;
+        Ok((cfg, setup))
+    }
+
+    /// The scheduling a peer asks for: FIFO one priority below the runner's, so a peer
+    /// spinning in its window can never keep the runner off a CPU; SCHED_OTHER when the
+    /// runner is configured so. A peer never insists on real time: the runner does.
+    pub fn rt_request(&self, cfg: &BenchConfig) -> RtRequest {
+        peer_rt_request(cfg, self.policy, self.priority, self.cpu)
+    }
+
+    /// What this peer serves for `role`, with the config's timeouts and wait windows.
+    pub fn spec(
+        &self,
+        cfg: &BenchConfig,
+        role: Role,
+        services: (String, String),
+        fingerprint: u64,
+        spin: bool,
+    ) -> PeerSpec {
+        PeerSpec {
+            bench_id: cfg.run.bench_id.clone(),
+            role,
+            request_service: services.0,
+            answer_service: services.1,
+            fingerprint,
+            connect_timeout_ns: cfg.shm.connect_timeout_ms * 1_000_000,
+            runner_timeout_ns: cfg.shm.peer_timeout_ms * 1_000_000,
+            wait: PeerWait::new(
+                spin,
+                cfg.run.period_us * 1000,
+                cfg.shm.spin_lead_us * 1000,
+                cfg.shm.answer_budget_us * 1000,
+            ),
+        }
+    }
+
+    /// Serves `spec` until the runner stops us, dies, or a signal arrives: the stop
+    /// handlers, the scheduling of this thread, then [`serve`].
+    pub fn serve<Req: Wire, Ans: Wire>(
+        &self,
+        tag: &str,
+        cfg: &BenchConfig,
+        spec: &PeerSpec,
+        answer: impl FnMut(&Req, u64) -> Ans,
+    ) -> (ServeEnd, ServeStats) {
+        let rt_req = self.rt_request(cfg);
+        process::install_stop_handlers();
+        serve(
+            spec,
+            || {
+                let rt = apply_peer_rt(&rt_req)?;
+                eprintln!(
+                    "{tag}: bench '{}', waiting for the runner; {rt}",
+                    spec.bench_id
+                );
+                Ok(())
+            },
+            process::stop_flag(),
+            answer,
+        )
+    }
+}
+
+/// Loads a peer's config: a file, or `-` for TOML on stdin (relative paths then resolve
+/// against the working directory); `bench_id` overrides `run.bench_id`.
+pub fn load_config_arg(path: &Path, bench_id: Option<&str>) -> Result<BenchConfig, String> {
+    let mut cfg = if path == Path::new("-") {
+        let mut text = String::new();
+        std::io::stdin()
+            .read_to_string(&mut text)
+            .map_err(|e| format!("cannot read the config from stdin: {e}"))?;
+        BenchConfig::from_toml(&text, Path::new(".")).map_err(|e| e.to_string())?
+    } else {
+        BenchConfig::load(path).map_err(|e| e.to_string())?
+    };
+    if let Some(id) = bench_id {
+        cfg.run.bench_id = id.to_string();
+        cfg.validate().map_err(|e| e.to_string())?;
+    }
+    Ok(cfg)
+}
+
+/// The scheduling of a peer process (see [`PeerArgs::rt_request`]).
+pub fn peer_rt_request(
+    cfg: &BenchConfig,
+    policy: Option<PolicyName>,
+    priority: Option<i32>,
+    cpu: Option<usize>,
+) -> RtRequest {
+    let policy = match policy.unwrap_or(cfg.scheduling.policy) {
+        // A controller spinning in its window would overrun a SCHED_DEADLINE runtime.
+        PolicyName::Deadline => PolicyName::Fifo,
+        p => p,
+    };
+    let section = crate::config::SchedulingSection {
+        require_rt: false,
+        cpu: None,
+        ..cfg.scheduling.clone()
+    };
+    RtRequest::from_scheduling(
+        &section,
+        cfg.run.period_us,
+        &SchedulingOverrides {
+            policy: Some(policy),
+            priority: Some(priority.unwrap_or((cfg.scheduling.priority - 1).max(1))),
+            cpu,
+            require_rt: false,
+        },
+    )
+}
+
+/// Applies `req` to the calling thread and sets a 1 ns timer slack, so the spin window
+/// opens when planned even under SCHED_OTHER (default slack 50 µs).
+pub fn apply_peer_rt(req: &RtRequest) -> Result<RtObtained, String> {
+    // SAFETY: prctl with an integer argument; no memory involved.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
+    apply_rt(req).map_err(|e| format!("scheduling: {e}"))
+}

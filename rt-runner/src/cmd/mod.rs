@@ -1,0 +1,29 @@
+//! One file per subcommand, named after it. Each parses nothing itself (clap does, in
+//! `cli.rs`), runs, prints its own report and returns a [`crate::process::CmdResult`].
+//!
+//! | file | command |
+//! | --- | --- |
+//! | `run.rs` | `run`: the closed loop in real time, and the topology dispatch |
+//! | `jitter.rs` | `jitter`: the paced loop alone, against cyclictest |
+//! | `matrix.rs`, `sweep.rs`, `modes.rs` | the offline studies (`crate::offline` computes them) |
+//! | `rig_sim.rs` | `rig-sim`: the emulated rig on a CAN interface |
+//! | `latency.rs` | `latency`: command → feedback round trip against a raw baseline |
+//! | `slew_verify.rs` | `slew-verify`: step, ramp and chirp characterisation of a rig |
+//! | `controller.rs`, `shm_rig.rs` | the shm peer processes |
+//! | `shm_bench.rs` | `shm-bench` and its hidden echo peer |
+//! | `args.rs` | argument groups shared by several commands |
+//! | `child.rs` | starting `rig-sim` as a child process |
+
+pub mod args;
+pub mod child;
+pub mod controller;
+pub mod jitter;
+pub mod latency;
+pub mod matrix;
+pub mod modes;
+pub mod rig_sim;
+pub mod run;
+pub mod shm_bench;
+pub mod shm_rig;
+pub mod slew_verify;
+pub mod sweep;

@@ -1,0 +1,23 @@
+//! `rt-runner modes`: natural frequencies, mode shapes and damping next to Table 5.
+
+use std::path::PathBuf;
+
+use crate::config::BenchConfig;
+use crate::offline;
+use crate::process::{CmdError, CmdResult, Exit};
+
+/// Options of `rt-runner modes`.
+#[derive(Debug, clap::Args)]
+pub struct ModesArgs {
+    /// Bench config (its vehicle is analysed).
+    pub config: PathBuf,
+}
+
+/// `rt-runner modes`.
+pub fn main(args: &ModesArgs) -> CmdResult {
+    let refused = |e: crate::config::ConfigError| CmdError::refused(e.to_string());
+    let cfg = BenchConfig::load(&args.config).map_err(refused)?;
+    let (vehicle, name) = cfg.vehicle().map_err(refused)?;
+    print!("{}", offline::modes_report(&vehicle, &name, cfg.dt_s()));
+    Ok(Exit::Completed)
+}

@@ -1,0 +1,378 @@
+//! `rt-runner run`: the closed loop paced in real time (the main job).
+//!
+//! Threads: the real-time loop thread (policy from config, memory locked), the MCAP
+//! logger thread (fed by a bounded channel, never blocking the loop), and the main
+//! thread (progress line, signals, final report). The topology (`run.controller`,
+//! `run.actuators`) picks the links; the loop itself is [`crate::rt_loop::run_loop`].
+
+use std::collections::BTreeMap;
+use std::io::{IsTerminal, Write as _};
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use controller::SkyhookPid;
+
+use crate::bench::{Bench, SafeReason, SafetyLimits};
+use crate::config::{BenchConfig, ModelSetup, Placement, PolicyName, WakeName};
+use crate::log::mcap::{LogSink, LoggerOptions, McapLogger};
+use crate::process::{self, CmdError, CmdResult, Exit};
+use crate::report::RunReport;
+use crate::rt::{apply_rt, CyclePacer, RtObtained, RtRequest, WakeMode};
+use crate::rt_loop::{run_loop, LiveStats, RtLoop};
+use crate::transport::{ActuatorLink, ControllerLink, InProcessActuators, InProcessController};
+
+/// Options of `rt-runner run`.
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// Bench config (TOML), e.g. bench-configs/pothole-40kmh.toml.
+    pub config: PathBuf,
+    /// Scheduling policy, overriding `scheduling.policy`.
+    #[arg(long, value_enum)]
+    pub policy: Option<PolicyName>,
+    /// SCHED_FIFO priority 1–99, overriding `scheduling.priority`.
+    #[arg(long)]
+    pub priority: Option<i32>,
+    /// Refuse to run unless a real-time policy (deadline or fifo) is obtained.
+    #[arg(long)]
+    pub require_rt: bool,
+    /// Run length in seconds, overriding `run.duration_s`.
+    #[arg(long, value_name = "SECONDS")]
+    pub duration: Option<f64>,
+    /// MCAP log path, overriding `log.path`.
+    #[arg(long, value_name = "FILE")]
+    pub log: Option<PathBuf>,
+    /// Do not write an MCAP log.
+    #[arg(long)]
+    pub no_log: bool,
+    /// Pin the loop thread to this CPU, overriding `scheduling.cpu`.
+    #[arg(long)]
+    pub cpu: Option<usize>,
+    /// Print the end-of-run summary as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `rt-runner run`. Exit codes: 0 completed, 1 fault (after the safe state), 2 refused
+/// (nothing ran), 130 stopped by a signal (after the safe state).
+pub fn main(args: &RunArgs) -> CmdResult {
+    let mut cfg = BenchConfig::load(&args.config).map_err(|e| CmdError::refused(e.to_string()))?;
+    let overrides = RunOverrides {
+        policy: args.policy,
+        priority: args.priority,
+        require_rt: args.require_rt,
+        duration_s: args.duration,
+        log_path: args.log.clone(),
+        no_log: args.no_log,
+        cpu: args.cpu,
+    };
+    apply_overrides(&mut cfg, &overrides)?;
+    process::install_stop_handlers();
+    let report = run(&cfg, !args.json)?;
+    if args.json {
+        println!("{}", report.to_json());
+    } else {
+        print!("{}", report.to_text());
+    }
+    let reason = report.end_reason;
+    if reason.is_fault() {
+        eprintln!(
+            "rt-runner: run ended in the safe state after a fault: {}",
+            reason.as_str()
+        );
+        return Ok(Exit::Fault);
+    }
+    if reason == SafeReason::Stopped {
+        return Ok(Exit::Interrupted);
+    }
+    Ok(Exit::Completed)
+}
+
+/// Command-line overrides of the config.
+#[derive(Debug, Clone, Default)]
+pub struct RunOverrides {
+    /// Scheduling policy.
+    pub policy: Option<PolicyName>,
+    /// FIFO priority.
+    pub priority: Option<i32>,
+    /// Fail without real time.
+    pub require_rt: bool,
+    /// Run length, s.
+    pub duration_s: Option<f64>,
+    /// MCAP path.
+    pub log_path: Option<PathBuf>,
+    /// Disable MCAP logging.
+    pub no_log: bool,
+    /// CPU to pin to.
+    pub cpu: Option<usize>,
+}
+
+/// Applies overrides and checks them the same way the config is checked.
+pub fn apply_overrides(cfg: &mut BenchConfig, o: &RunOverrides) -> Result<(), CmdError> {
+    if let Some(p) = o.policy {
+        cfg.scheduling.policy = p;
+    }
+    if let Some(p) = o.priority {
+        cfg.scheduling.priority = p;
+    }
+    if o.require_rt {
+        cfg.scheduling.require_rt = true;
+    }
+    if let Some(d) = o.duration_s {
+        cfg.run.duration_s = d;
+    }
+    if let Some(p) = &o.log_path {
+        cfg.log.path = p.display().to_string();
+    }
+    if o.no_log {
+        cfg.log.enabled = false;
+    }
+    if o.cpu.is_some() {
+        cfg.scheduling.cpu = o.cpu;
+    }
+    cfg.validate().map_err(|e| CmdError::refused(e.to_string()))
+}
+
+fn wake_mode(cfg: &BenchConfig) -> WakeMode {
+    match cfg.scheduling.wake {
+        WakeName::AbsoluteSleep => WakeMode::AbsoluteSleep,
+        WakeName::DeadlineYield => WakeMode::DeadlineYield,
+    }
+}
+
+/// Runs the configured bench in real time, with the transports the config names.
+pub fn run(cfg: &BenchConfig, progress: bool) -> Result<RunReport, CmdError> {
+    let setup = cfg
+        .model_setup()
+        .map_err(|e| CmdError::refused(e.to_string()))?;
+    // Shared-memory links: the dead-node sweep and the single-instance lock come before
+    // anything else (a refused second runner must not touch the first one's log), and
+    // the liveness watcher lives on this thread for the whole run.
+    let shm = crate::transport::shm::RunnerSession::open(cfg)
+        .map_err(|e| CmdError::refused(e.to_string()))?;
+    let peer = |slot| shm.as_ref().map(|s| s.peer(slot));
+    let controller_peer = peer(crate::transport::shm::PeerSlot::Controller);
+    match cfg.run.actuators {
+        Placement::InProcess => with_controller(cfg, &setup, controller_peer, progress, |_| {
+            Ok(InProcessActuators::new(setup.actuator, setup.dt_s))
+        }),
+        Placement::Can => with_controller(cfg, &setup, controller_peer, progress, |sink| {
+            let mut link = crate::transport::can::open(cfg)?;
+            // Raw frames go to the MCAP `/can/frames` channel.
+            link.set_frame_sink(sink);
+            Ok(link)
+        }),
+        Placement::Shm => {
+            let rig_peer =
+                peer(crate::transport::shm::PeerSlot::Rig).expect("shm session for shm actuators");
+            with_controller(cfg, &setup, controller_peer, progress, |_sink| {
+                crate::transport::shm::ShmActuators::connect(cfg, &setup, rig_peer)
+            })
+        }
+    }
+}
+
+/// Second half of the topology dispatch: picks the controller link.
+fn with_controller<A, FA>(
+    cfg: &BenchConfig,
+    setup: &ModelSetup,
+    shm_peer: Option<crate::transport::shm::PeerHandle>,
+    progress: bool,
+    make_actuators: FA,
+) -> Result<RunReport, CmdError>
+where
+    A: ActuatorLink,
+    FA: FnOnce(Option<LogSink>) -> Result<A, String> + Send,
+{
+    let safety = SafetyLimits {
+        feedback_timeout_cycles: cfg.safety.feedback_timeout_cycles,
+        controller_timeout_cycles: cfg.safety.controller_timeout_cycles,
+    };
+    match cfg.run.controller {
+        Placement::InProcess | Placement::Can => run_bench(cfg, progress, move |sink| {
+            let controller = InProcessController(SkyhookPid::new(
+                setup.mode,
+                setup.error_signal,
+                setup.gains,
+                setup.dt_s,
+                setup.actuator.max_force_n,
+            ));
+            Ok(Bench::new(setup, make_actuators(sink)?, controller, safety))
+        }),
+        Placement::Shm => {
+            let peer = shm_peer.expect("shm session for an shm controller");
+            run_bench(cfg, progress, move |sink| {
+                // Rig first: its hello proves the actuators answer before any controller
+                // output could be commanded.
+                let actuators = make_actuators(sink)?;
+                let controller = crate::transport::shm::ShmController::connect(cfg, setup, peer)?;
+                Ok(Bench::new(setup, actuators, controller, safety))
+            })
+        }
+    }
+}
+
+/// Runs a bench in real time: logger, loop thread, progress, report.
+///
+/// `make_bench` runs on the loop thread after its scheduling policy and memory lock are
+/// in place, so everything the loop touches is allocated there and thread-bound links
+/// stay on their thread. Its error (a missing interface, a bench id in use) is reported
+/// as a refusal to start: nothing has been commanded.
+pub fn run_bench<A, C, F>(
+    cfg: &BenchConfig,
+    progress: bool,
+    make_bench: F,
+) -> Result<RunReport, CmdError>
+where
+    A: ActuatorLink,
+    C: ControllerLink,
+    F: FnOnce(Option<LogSink>) -> Result<Bench<A, C>, String> + Send,
+{
+    // The log file is created before the loop starts, so an unwritable path is refused
+    // with nothing run.
+    let logger = if cfg.log.enabled {
+        let path = PathBuf::from(&cfg.log.path);
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| {
+                CmdError::refused(format!(
+                    "config error: `log.path`: cannot create directory {}: {e}",
+                    dir.display()
+                ))
+            })?;
+        }
+        let opts = LoggerOptions {
+            channel_capacity: cfg.log.channel_capacity,
+            config_toml: cfg.source_text.clone(),
+            flush_interval: Duration::from_millis(cfg.log.flush_interval_ms),
+            compression: match cfg.log.compression {
+                crate::config::CompressionName::Zstd => crate::log::mcap::LogCompression::Zstd,
+                crate::config::CompressionName::Lz4 => crate::log::mcap::LogCompression::Lz4,
+                crate::config::CompressionName::None => crate::log::mcap::LogCompression::None,
+            },
+            ..LoggerOptions::new(path)
+        };
+        Some(
+            McapLogger::start(opts)
+                .map_err(|e| CmdError::refused(format!("config error: `log.path`: {e}")))?,
+        )
+    } else {
+        None
+    };
+    let sink = logger.as_ref().map(McapLogger::sink);
+    let live = Arc::new(LiveStats::default());
+    let req = RtRequest::from_scheduling(&cfg.scheduling, cfg.run.period_us, &Default::default());
+    let wake = wake_mode(cfg);
+    let period_ns = cfg.run.period_us * 1000;
+    let stop = process::stop_flag();
+    let started = Instant::now();
+
+    let (tx_started, rx_started) = std::sync::mpsc::channel::<Result<RtObtained, CmdError>>();
+    let loop_live = live.clone();
+    let result = std::thread::scope(|scope| {
+        let handle = std::thread::Builder::new()
+            .name("halfcar-rt".into())
+            .stack_size(8 << 20)
+            .spawn_scoped(scope, move || {
+                let rt = match apply_rt(&req) {
+                    Ok(rt) => rt,
+                    Err(e) => {
+                        let _ = tx_started.send(Err(CmdError::refused(format!("scheduling: {e}"))));
+                        return None;
+                    }
+                };
+                let bench = match make_bench(sink.clone()) {
+                    Ok(b) => b,
+                    Err(e) => {
+                        let _ = tx_started.send(Err(CmdError::refused(e)));
+                        return None;
+                    }
+                };
+                let _ = tx_started.send(Ok(rt.clone()));
+                let mut lp = RtLoop::new(bench, cfg, sink, loop_live);
+                let mut pacer = CyclePacer::new(period_ns, wake);
+                Some(run_loop(&mut pacer, &mut lp, stop, rt))
+            })
+            .map_err(|e| CmdError::fault(format!("cannot spawn the real-time thread: {e}")))?;
+
+        match rx_started.recv() {
+            Ok(Ok(rt)) => eprintln!("rt-runner: {rt}"),
+            Ok(Err(e)) => {
+                let _ = handle.join();
+                return Err(e);
+            }
+            Err(_) => {}
+        }
+        let tty = progress && std::io::stderr().is_terminal();
+        while !handle.is_finished() {
+            std::thread::sleep(Duration::from_millis(if tty { 200 } else { 20 }));
+            if tty {
+                let mut err = std::io::stderr().lock();
+                let _ = write!(
+                    err,
+                    "\r{:7.2} s  cycles {:8}  overruns {:5}  worst latency {:7.1} µs   ",
+                    started.elapsed().as_secs_f64(),
+                    live.cycles.load(Ordering::Relaxed),
+                    live.overruns.load(Ordering::Relaxed),
+                    live.worst_latency_ns.load(Ordering::Relaxed) as f64 / 1e3
+                );
+                let _ = err.flush();
+            }
+        }
+        if tty {
+            eprintln!();
+        }
+        handle
+            .join()
+            .map_err(|_| CmdError::fault("the real-time thread panicked"))
+    })?;
+    let Some(o) = result else {
+        return Err(CmdError::fault("the real-time thread did not start"));
+    };
+    let mut report = RunReport {
+        rt: o.rt,
+        wake_mode: o.wake_mode,
+        timing: o.timing,
+        metrics: o.metrics,
+        counters: o.counters,
+        end_reason: o.end_reason,
+        cycles: o.cycles,
+        log_dropped: 0,
+        log_path: None,
+        topology: o.topology,
+        period_ns,
+        links: o.links,
+    };
+    let end_reason = report.end_reason;
+    if let Some(logger) = logger {
+        let dropped = logger.sink().dropped();
+        report.log_dropped = dropped;
+        let mut md = BTreeMap::new();
+        md.insert("version".into(), env!("CARGO_PKG_VERSION").into());
+        md.insert("host".into(), hostname());
+        md.insert("kernel".into(), kernel_release());
+        md.insert("policy_requested".into(), report.rt.requested.to_string());
+        md.insert("policy_obtained".into(), report.rt.policy.to_string());
+        md.insert("scheduling".into(), report.rt.to_string());
+        md.insert("end_reason".into(), end_reason.as_str().into());
+        let path = logger.path().to_path_buf();
+        let stats = logger
+            .finish(report.to_json(), md)
+            .map_err(|e| CmdError::fault(format!("finishing the MCAP log: {e}")))?;
+        report.log_dropped = stats.dropped;
+        report.log_path = Some(path);
+    }
+    Ok(report)
+}
+
+fn hostname() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|s| s.trim().to_string())
+        .unwrap_or_default()
+}
+
+fn kernel_release() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/osrelease")
+        .map(|s| s.trim().to_string())
+        .unwrap_or_default()
+}

@@ -1,0 +1,432 @@
+//! `rt-runner shm-bench`: round-trip latency of the runner ↔ controller exchange (the real
+//! [`ShmController`] against a real `rt-runner controller` process), measured in the same
+//! run as a bare iceoryx2 ping-pong of the same payloads against a trivial echo process.
+//!
+//! The two alternate in blocks, so a change of machine load during the run hits both
+//! alike; only one peer is ever active, so the two never compete for a CPU.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use controller::SuspensionSensors;
+use serde_json::json;
+
+use crate::cmd::args::PeerArgs;
+use crate::cmd::controller::report;
+use crate::config::{BenchConfig, PolicyName};
+use crate::process::{CmdError, CmdResult, Exit};
+use crate::rt::{apply_rt, monotonic_now_ns, CyclePacer, RtRequest, WakeMode};
+use crate::transport::shm::exchange::{Exchange, ExchangeSpec};
+use crate::transport::shm::service::{Role, ServiceNames};
+use crate::transport::shm::session::RunnerSession;
+use crate::transport::shm::watch::PeerSlot;
+use crate::transport::shm::wire::{
+    controller_fingerprint, ActuatorCommandSample, SensorFeedbackSample,
+};
+use crate::transport::shm::ShmController;
+use crate::transport::ControllerLink;
+
+/// Target for the p99 round trip, µs.
+pub const TARGET_P99_US: f64 = 10.0;
+/// Target for the exchange/bare ratio at p99.
+pub const TARGET_RATIO: f64 = 1.5;
+
+/// Options of `rt-runner shm-bench`.
+#[derive(Debug, clap::Args)]
+pub struct ShmBenchArgs {
+    /// Bench config (default: the built-in paper configuration).
+    pub config: Option<PathBuf>,
+    /// Measured exchanges per transport.
+    #[arg(long, default_value_t = 20_000)]
+    pub exchanges: u64,
+    /// Exchanges per block; the transports alternate block by block. The first 20 of a
+    /// block wake a blocked peer and are not measured.
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..))]
+    pub block: u64,
+    /// Bench id, overriding the config's (default `shm-bench` without a config).
+    #[arg(long)]
+    pub bench_id: Option<String>,
+    /// Pin the runner side to this CPU.
+    #[arg(long)]
+    pub cpu: Option<usize>,
+    /// Pin the controller and the echo to this CPU.
+    #[arg(long)]
+    pub peer_cpu: Option<usize>,
+    /// SCHED_FIFO priority of the runner side (peers run one below).
+    #[arg(long)]
+    pub priority: Option<i32>,
+    /// Scheduling policy of all three processes.
+    #[arg(long, value_enum)]
+    pub policy: Option<PolicyName>,
+    /// Print one JSON object on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Options of the hidden `rt-runner shm-echo` (the peer of the bare ping-pong).
+#[derive(Debug, clap::Args)]
+pub struct ShmEchoArgs {
+    /// Config, bench id and scheduling.
+    #[command(flatten)]
+    pub peer: PeerArgs,
+}
+
+/// Runs the echo: answers each ping with a pong of the same `seq`, nothing else.
+pub fn echo_main(args: &ShmEchoArgs) -> CmdResult {
+    let tag = "rt-runner shm-echo";
+    let (cfg, setup) = args.peer.load()?;
+    let names = ServiceNames::new(&cfg.run.bench_id);
+    let spec = args.peer.spec(
+        &cfg,
+        Role::Echo,
+        (names.bench_ping, names.bench_pong),
+        controller_fingerprint(&setup),
+        true,
+    );
+    let (end, stats) = args
+        .peer
+        .serve(tag, &cfg, &spec, |s: &SensorFeedbackSample, _| {
+            ActuatorCommandSample {
+                seq: s.seq,
+                ..Default::default()
+            }
+        });
+    report(
+        tag,
+        &cfg.run.bench_id,
+        &end,
+        &format!("echoed {}", stats.served),
+    )
+}
+
+/// Latency summary of one transport, µs.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct Latency {
+    /// Measured exchanges.
+    pub n: u64,
+    /// Exchanges with no answer inside the budget (not in the percentiles).
+    pub missed: u64,
+    /// Median, µs.
+    pub p50_us: f64,
+    /// 90th percentile, µs.
+    pub p90_us: f64,
+    /// 99th percentile, µs.
+    pub p99_us: f64,
+    /// 99.9th percentile, µs.
+    pub p999_us: f64,
+    /// Maximum, µs.
+    pub max_us: f64,
+}
+
+impl Latency {
+    fn of(h: &hdrhistogram::Histogram<u64>, missed: u64) -> Self {
+        let q = |x: f64| h.value_at_quantile(x) as f64 / 1e3;
+        Self {
+            n: h.len(),
+            missed,
+            p50_us: q(0.5),
+            p90_us: q(0.9),
+            p99_us: q(0.99),
+            p999_us: q(0.999),
+            max_us: h.max() as f64 / 1e3,
+        }
+    }
+
+    fn row(&self, label: &str) -> String {
+        format!(
+            "{label:<24}{:>8}{:>9.2}{:>9.2}{:>9.2}{:>9.2}{:>9.2}{:>8}",
+            self.n, self.p50_us, self.p90_us, self.p99_us, self.p999_us, self.max_us, self.missed
+        )
+    }
+}
+
+struct Peers {
+    children: Vec<(&'static str, Child)>,
+}
+
+impl Peers {
+    fn spawn(
+        what: &'static str,
+        sub: &str,
+        config_arg: &Path,
+        stdin_text: Option<&str>,
+        extra: &[String],
+    ) -> Result<(&'static str, Child), String> {
+        let exe = std::env::current_exe().map_err(|e| format!("own executable: {e}"))?;
+        let mut c = Command::new(exe);
+        c.arg(sub).arg(config_arg).args(extra);
+        c.stdin(if stdin_text.is_some() {
+            Stdio::piped()
+        } else {
+            Stdio::null()
+        });
+        c.stdout(Stdio::null()).stderr(Stdio::piped());
+        let mut child = c
+            .spawn()
+            .map_err(|e| format!("cannot start `rt-runner {sub}`: {e}"))?;
+        if let (Some(text), Some(mut stdin)) = (stdin_text, child.stdin.take()) {
+            let _ = stdin.write_all(text.as_bytes());
+        }
+        Ok((what, child))
+    }
+
+    /// Waits for the peers to exit (they do once stopped); kills stragglers.
+    fn finish(mut self) -> Vec<String> {
+        let mut problems = Vec::new();
+        let t0 = Instant::now();
+        for (what, c) in &mut self.children {
+            loop {
+                match c.try_wait() {
+                    Ok(Some(st)) if st.success() => break,
+                    Ok(Some(st)) => {
+                        let mut err = String::new();
+                        if let Some(mut e) = c.stderr.take() {
+                            let _ = std::io::Read::read_to_string(&mut e, &mut err);
+                        }
+                        problems.push(format!("{what} exited with {st}: {}", err.trim()));
+                        break;
+                    }
+                    Ok(None) if t0.elapsed() < Duration::from_secs(3) => {
+                        std::thread::sleep(Duration::from_millis(10));
+                    }
+                    _ => {
+                        let _ = c.kill();
+                        let _ = c.wait();
+                        problems.push(format!("{what} did not exit; killed"));
+                        break;
+                    }
+                }
+            }
+        }
+        self.children.clear();
+        problems
+    }
+}
+
+impl Drop for Peers {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Runs `rt-runner shm-bench`.
+pub fn main(args: &ShmBenchArgs) -> CmdResult {
+    let refused = CmdError::refused;
+    let (mut cfg, config_arg, stdin_text) = match &args.config {
+        Some(p) => (
+            BenchConfig::load(p).map_err(|e| refused(e.to_string()))?,
+            p.clone(),
+            None,
+        ),
+        None => {
+            let text = "[run]\nbench_id = \"shm-bench\"\n[log]\nenabled = false\n".to_string();
+            (
+                BenchConfig::from_toml(&text, Path::new("."))
+                    .map_err(|e| refused(e.to_string()))?,
+                PathBuf::from("-"),
+                Some(text),
+            )
+        }
+    };
+    if let Some(id) = &args.bench_id {
+        cfg.run.bench_id = id.clone();
+    }
+    if let Some(p) = args.policy {
+        cfg.scheduling.policy = p;
+    }
+    if let Some(p) = args.priority {
+        cfg.scheduling.priority = p;
+    }
+    cfg.scheduling.cpu = args.cpu;
+    cfg.validate().map_err(|e| refused(e.to_string()))?;
+    let setup = cfg.model_setup().map_err(|e| refused(e.to_string()))?;
+    let bench_id = cfg.run.bench_id.clone();
+
+    let session = RunnerSession::open_for(&bench_id, cfg.scheduling.policy != PolicyName::Other)
+        .map_err(|e| refused(e.to_string()))?;
+    let mut extra = vec!["--bench-id".to_string(), bench_id.clone()];
+    let peer_prio = (cfg.scheduling.priority - 1).max(1);
+    extra.extend(["--priority".to_string(), peer_prio.to_string()]);
+    if let Some(p) = args.policy {
+        extra.extend([
+            "--policy".to_string(),
+            match p {
+                PolicyName::Other => "other",
+                _ => "fifo",
+            }
+            .to_string(),
+        ]);
+    }
+    if let Some(c) = args.peer_cpu {
+        extra.extend(["--cpu".to_string(), c.to_string()]);
+    }
+    let text = stdin_text.as_deref();
+    let peers = Peers {
+        children: vec![
+            Peers::spawn("controller", "controller", &config_arg, text, &extra)
+                .map_err(CmdError::fault)?,
+            Peers::spawn("echo", "shm-echo", &config_arg, text, &extra).map_err(CmdError::fault)?,
+        ],
+    };
+
+    let names = ServiceNames::new(&bench_id);
+    let ping_spec = ExchangeSpec {
+        bench_id: bench_id.clone(),
+        request_service: names.bench_ping,
+        answer_service: names.bench_pong,
+        peer: Role::Echo,
+        fingerprint: controller_fingerprint(&setup),
+        connect_timeout_ns: cfg.shm.connect_timeout_ms * 1_000_000,
+        peer_command: "rt-runner shm-echo",
+    };
+    let controller_peer = session.peer(PeerSlot::Controller);
+    let echo_peer = session.peer(PeerSlot::Rig);
+    let req = RtRequest::from_scheduling(&cfg.scheduling, cfg.run.period_us, &Default::default());
+    let period_ns = cfg.run.period_us * 1000;
+    let budget_ns = cfg.shm.answer_budget_us * 1000;
+    let (n, block) = (args.exchanges.max(1), args.block);
+    let outcome = std::thread::scope(|s| {
+        s.spawn(|| -> Result<_, String> {
+            let rt = apply_rt(&req).map_err(|e| format!("scheduling: {e}"))?;
+            let mut ctrl = ShmController::connect(&cfg, &setup, controller_peer)?;
+            let mut ping: Exchange<SensorFeedbackSample, ActuatorCommandSample> =
+                Exchange::connect(ping_spec, echo_peer)?;
+            let new_hist = || {
+                hdrhistogram::Histogram::<u64>::new_with_bounds(1, 1_000_000_000, 3)
+                    .expect("static histogram bounds")
+            };
+            let (mut h_full, mut h_bare) = (new_hist(), new_hist());
+            let (mut miss_full, mut miss_bare) = (0u64, 0u64);
+            let (mut seq_full, mut seq_bare) = (0u64, 0u64);
+            let warm = 20;
+            let mut pacer = CyclePacer::new(period_ns, WakeMode::AbsoluteSleep);
+            let mut phase_full = true;
+            while h_full.len() + miss_full < n || h_bare.len() + miss_bare < n {
+                for k in 0..block {
+                    let w = pacer.wait_next();
+                    let measured = k >= warm;
+                    if phase_full {
+                        let x = seq_full as f64 * 1e-3;
+                        let sensors = SuspensionSensors {
+                            body_corner_velocity_mps: [0.1 * x.sin(), 0.1 * x.cos()],
+                            suspension_velocity_mps: [0.05 * x.cos(), 0.05 * x.sin()],
+                        };
+                        let t0 = monotonic_now_ns();
+                        let r = ctrl.update(seq_full, &sensors, w.scheduled_ns + budget_ns * 2);
+                        let dt = monotonic_now_ns() - t0;
+                        seq_full += 1;
+                        if measured && h_full.len() + miss_full < n {
+                            match r {
+                                Ok(_) => {
+                                    let _ = h_full.record(dt.max(1));
+                                }
+                                Err(_) => miss_full += 1,
+                            }
+                        }
+                    } else {
+                        let t0 = monotonic_now_ns();
+                        let sample = SensorFeedbackSample {
+                            seq: seq_bare,
+                            runner_mono_ns: t0,
+                            ..Default::default()
+                        };
+                        let mut ok = ping.publisher.send_copy(sample).is_ok();
+                        let _ = ping.notifier.notify();
+                        if ok {
+                            ok = false;
+                            loop {
+                                if let Ok(Some(a)) = ping.subscriber.receive() {
+                                    if a.seq == seq_bare {
+                                        ok = true;
+                                        break;
+                                    }
+                                    continue;
+                                }
+                                if monotonic_now_ns() - t0 > budget_ns {
+                                    break;
+                                }
+                                core::hint::spin_loop();
+                            }
+                        }
+                        let dt = monotonic_now_ns() - t0;
+                        seq_bare += 1;
+                        if measured && h_bare.len() + miss_bare < n {
+                            if ok {
+                                let _ = h_bare.record(dt.max(1));
+                            } else {
+                                miss_bare += 1;
+                            }
+                        }
+                    }
+                }
+                phase_full = !phase_full;
+            }
+            ctrl.stop();
+            ping.stop();
+            Ok((
+                rt,
+                Latency::of(&h_full, miss_full),
+                Latency::of(&h_bare, miss_bare),
+                *ctrl.counters(),
+            ))
+        })
+        .join()
+        .map_err(|_| "the benchmark thread panicked".to_string())?
+    });
+    let problems = peers.finish();
+    drop(session);
+    let (rt, full, bare, counters) = outcome.map_err(CmdError::fault)?;
+    let ratio_p50 = full.p50_us / bare.p50_us;
+    let ratio_p99 = full.p99_us / bare.p99_us;
+    let p99_pass = full.p99_us <= TARGET_P99_US;
+    let ratio_pass = ratio_p99 <= TARGET_RATIO;
+    if args.json {
+        println!(
+            "{}",
+            json!({
+                "bench_id": bench_id,
+                "exchanges": n,
+                "block": block,
+                "period_us": cfg.run.period_us,
+                "answer_budget_us": cfg.shm.answer_budget_us,
+                "scheduling": rt.to_string(),
+                "controller_exchange": full,
+                "bare_ping_pong": bare,
+                "controller_counters": counters,
+                "ratio": { "p50": ratio_p50, "p99": ratio_p99 },
+                "targets": {
+                    "p99_us": TARGET_P99_US, "p99_pass": p99_pass,
+                    "ratio_p99": TARGET_RATIO, "ratio_pass": ratio_pass,
+                },
+                "peer_problems": problems,
+            })
+        );
+    } else {
+        println!(
+            "shm round trip, bench '{bench_id}': {n} exchanges per transport in blocks of {block}, period {} µs, budget {} µs",
+            cfg.run.period_us, cfg.shm.answer_budget_us
+        );
+        println!("scheduling: {rt}");
+        println!(
+            "{:<24}{:>8}{:>9}{:>9}{:>9}{:>9}{:>9}{:>8}",
+            "µs", "n", "p50", "p90", "p99", "p99.9", "max", "missed"
+        );
+        println!("{}", full.row("controller exchange"));
+        println!("{}", bare.row("bare iceoryx2 ping-pong"));
+        println!("ratio exchange/bare: p50 {ratio_p50:.2}, p99 {ratio_p99:.2}");
+        println!(
+            "targets: p99 <= {TARGET_P99_US} µs {}; p99 ratio <= {TARGET_RATIO} {}",
+            if p99_pass { "PASS" } else { "FAIL" },
+            if ratio_pass { "PASS" } else { "FAIL" }
+        );
+        for p in &problems {
+            println!("peer: {p}");
+        }
+    }
+    Ok(Exit::Completed)
+}

@@ -1,0 +1,33 @@
+//! `rt-runner sweep`: the Table 9 sensitivity study on all cores, PASS/FAIL per case.
+
+use std::path::PathBuf;
+
+use crate::config::BenchConfig;
+use crate::offline;
+use crate::process::{CmdError, CmdResult, Exit};
+
+/// Options of `rt-runner sweep`.
+#[derive(Debug, clap::Args)]
+pub struct SweepArgs {
+    /// Sweep config, e.g. bench-configs/sensitivity.toml.
+    pub config: PathBuf,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `rt-runner sweep`: exit 1 when any case fails the robustness criterion.
+pub fn main(args: &SweepArgs) -> CmdResult {
+    let cfg = BenchConfig::load(&args.config).map_err(|e| CmdError::refused(e.to_string()))?;
+    let cases = offline::run_sweep(&cfg).map_err(|e| CmdError::refused(e.to_string()))?;
+    if args.json {
+        println!("{}", serde_json::json!({ "cases": cases }));
+    } else {
+        print!("{}", offline::sweep_report(&cfg, &cases));
+    }
+    Ok(if cases.iter().all(|c| c.pass) {
+        Exit::Completed
+    } else {
+        Exit::Fault
+    })
+}

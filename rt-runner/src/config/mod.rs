@@ -1,0 +1,165 @@
+//! TOML bench configuration: parsing (unknown keys are errors), resolution of referenced
+//! files, and validation with errors that name the key and the allowed range.
+//!
+//! | file | what |
+//! | --- | --- |
+//! | `mod.rs` | [`BenchConfig`], [`ConfigError`], loading |
+//! | `sections.rs` | the serde types of every `[section]` |
+//! | `resolve.rs` | the file I/O: the vehicle file, CSV roads, the resolved [`ModelSetup`] |
+//! | `validate.rs` | every range check, without file I/O |
+
+mod resolve;
+mod sections;
+mod validate;
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+pub use resolve::ModelSetup;
+pub use sections::*;
+
+/// A configuration error: which key, and what was wrong with it. Exit code 2.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    /// File the error is in (if any).
+    pub file: Option<PathBuf>,
+    /// Dotted key path, e.g. `controller.kp` (empty for syntax errors).
+    pub key: String,
+    /// What was expected / what went wrong.
+    pub message: String,
+}
+
+impl ConfigError {
+    /// An error about `key`.
+    pub fn new(key: impl Into<String>, message: impl Into<String>) -> Self {
+        Self {
+            file: None,
+            key: key.into(),
+            message: message.into(),
+        }
+    }
+
+    pub(crate) fn in_file(mut self, file: &Path) -> Self {
+        self.file.get_or_insert_with(|| file.to_path_buf());
+        self
+    }
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("config error")?;
+        if let Some(file) = &self.file {
+            write!(f, " in {}", file.display())?;
+        }
+        if self.key.is_empty() {
+            return write!(f, ": {}", self.message);
+        }
+        // "`key` = value: expected …" reads as one sentence; other messages follow a colon.
+        let sep = if self.message.starts_with("= ") || self.message.starts_with("is ") {
+            " "
+        } else {
+            ": "
+        };
+        write!(f, ": `{}`{sep}{}", self.key, self.message)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// The whole bench configuration file. Every section is optional and defaults to the
+/// paper's 40 km/h pothole case, in process, real time at 1 kHz.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BenchConfig {
+    /// Free-form description shown in reports.
+    #[serde(default)]
+    pub description: Option<String>,
+    /// Run length, period, topology.
+    #[serde(default)]
+    pub run: RunSection,
+    /// Vehicle (inline, or `file = "vehicles/….toml"`).
+    #[serde(default)]
+    pub vehicle: VehicleSpec,
+    /// Road and speed.
+    #[serde(default)]
+    pub road: RoadSection,
+    /// Controller mode, error signal and gains.
+    #[serde(default)]
+    pub controller: ControllerSection,
+    /// Actuator limits (also the command envelope).
+    #[serde(default)]
+    pub actuator: ActuatorSection,
+    /// Real-time scheduling.
+    #[serde(default)]
+    pub scheduling: SchedulingSection,
+    /// MCAP logging.
+    #[serde(default)]
+    pub log: LogSection,
+    /// Fault handling.
+    #[serde(default)]
+    pub safety: SafetySection,
+    /// Offline test matrix (`rt-runner matrix`).
+    #[serde(default)]
+    pub matrix: MatrixSection,
+    /// Sensitivity study (`rt-runner sweep`).
+    #[serde(default)]
+    pub sweep: SweepSection,
+    /// SocketCAN transport.
+    #[serde(default)]
+    pub can: CanSection,
+    /// iceoryx2 shared-memory transport.
+    #[serde(default)]
+    pub shm: ShmSection,
+    /// Directory of the config file, for resolving relative paths (not a TOML key).
+    #[serde(skip)]
+    pub base_dir: PathBuf,
+    /// The config file's text, attached to logs (not a TOML key).
+    #[serde(skip)]
+    pub source_text: String,
+    /// The referenced vehicle file, read at load time so that validation needs no I/O
+    /// (not a TOML key).
+    #[serde(skip)]
+    pub vehicle_file: Option<VehicleSpec>,
+}
+
+impl BenchConfig {
+    /// Reads, parses, resolves and validates a config file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            ConfigError::new("", format!("cannot read config file: {e}")).in_file(path)
+        })?;
+        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        Self::from_toml(&text, &base).map_err(|e| e.in_file(path))
+    }
+
+    /// Parses TOML text; relative paths resolve against `base_dir`.
+    pub fn from_toml(text: &str, base_dir: &Path) -> Result<Self, ConfigError> {
+        let mut cfg: BenchConfig = toml::from_str(text).map_err(|e| toml_error(&e))?;
+        cfg.base_dir = base_dir.to_path_buf();
+        cfg.source_text = text.to_string();
+        cfg.vehicle_file = cfg.read_vehicle_file()?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The default configuration (paper, 40 km/h pothole, active).
+    pub fn paper_default() -> Self {
+        Self {
+            vehicle: camry_spec(),
+            ..Default::default()
+        }
+    }
+
+    /// Loop period, s.
+    pub fn dt_s(&self) -> f64 {
+        self.run.period_us as f64 * 1e-6
+    }
+}
+
+pub(crate) fn toml_error(e: &toml::de::Error) -> ConfigError {
+    // toml's message already names the key ("unknown field `kpp`, expected one of …")
+    // and the span; keep it whole but on one line for logs.
+    ConfigError::new("", e.to_string().trim().replace('\n', " | "))
+}

@@ -1,0 +1,572 @@
+//! The serde types of every `[section]` of a bench config. Unknown keys are errors.
+
+use controller::{ActuatorLimits, ControllerMode, ErrorSignal, PidGains};
+use plant::{Iso8608Class, VehicleParams};
+use serde::Deserialize;
+
+use super::ConfigError;
+
+/// Where the controller and the actuators run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Placement {
+    /// Inside the runner process.
+    #[default]
+    InProcess,
+    /// Over SocketCAN (actuators only).
+    Can,
+    /// Over iceoryx2 shared memory.
+    Shm,
+}
+
+/// `[run]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// Run length, s.
+    pub duration_s: f64,
+    /// Loop period and plant step, µs.
+    pub period_us: u64,
+    /// Where the controller runs.
+    pub controller: Placement,
+    /// Where the actuators (rig) are.
+    pub actuators: Placement,
+    /// Bench id: namespaces shared-memory services so two benches never cross.
+    pub bench_id: String,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            duration_s: 10.0,
+            period_us: 1000,
+            controller: Placement::InProcess,
+            actuators: Placement::InProcess,
+            bench_id: "bench0".into(),
+        }
+    }
+}
+
+/// `[vehicle]`: a file reference and/or inline values (inline values override the file).
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)]
+pub struct VehicleSpec {
+    /// Vehicle file, relative to the config file's directory.
+    pub file: Option<String>,
+    /// Display name.
+    pub name: Option<String>,
+    /// Free text.
+    pub description: Option<String>,
+    pub sprung_mass_kg: Option<f64>,
+    pub pitch_inertia_kgm2: Option<f64>,
+    pub front_unsprung_mass_kg: Option<f64>,
+    pub rear_unsprung_mass_kg: Option<f64>,
+    pub cg_to_front_axle_m: Option<f64>,
+    pub cg_to_rear_axle_m: Option<f64>,
+    pub front_spring_n_per_m: Option<f64>,
+    pub rear_spring_n_per_m: Option<f64>,
+    pub front_tyre_n_per_m: Option<f64>,
+    pub rear_tyre_n_per_m: Option<f64>,
+    pub front_damper_ns_per_m: Option<f64>,
+    pub rear_damper_ns_per_m: Option<f64>,
+    pub wheelbase_m: Option<f64>,
+}
+
+macro_rules! vehicle_fields {
+    ($m:ident) => {
+        $m!(
+            sprung_mass_kg,
+            pitch_inertia_kgm2,
+            front_unsprung_mass_kg,
+            rear_unsprung_mass_kg,
+            cg_to_front_axle_m,
+            cg_to_rear_axle_m,
+            front_spring_n_per_m,
+            rear_spring_n_per_m,
+            front_tyre_n_per_m,
+            rear_tyre_n_per_m,
+            front_damper_ns_per_m,
+            rear_damper_ns_per_m,
+            wheelbase_m
+        )
+    };
+}
+
+impl VehicleSpec {
+    /// True when no vehicle value is given inline.
+    pub(crate) fn is_empty(&self) -> bool {
+        macro_rules! none {
+            ($($f:ident),*) => { true $( && self.$f.is_none() )* };
+        }
+        vehicle_fields!(none)
+    }
+
+    /// Overlays `self`'s inline values on `base`.
+    pub(crate) fn overlay(&self, base: &VehicleSpec) -> VehicleSpec {
+        let mut out = base.clone();
+        macro_rules! take {
+            ($($f:ident),*) => { $( if self.$f.is_some() { out.$f = self.$f; } )* };
+        }
+        vehicle_fields!(take);
+        if self.name.is_some() {
+            out.name = self.name.clone();
+        }
+        out
+    }
+
+    /// All values present → params; otherwise names the first missing key.
+    pub(crate) fn to_params(&self) -> Result<VehicleParams, ConfigError> {
+        macro_rules! build {
+            ($($f:ident),*) => {
+                VehicleParams { $( $f: self.$f.ok_or_else(|| ConfigError::new(
+                    concat!("vehicle.", stringify!($f)),
+                    "missing: give every vehicle parameter inline or reference a vehicle file with `file = \"vehicles/camry-2009.toml\"`",
+                ))?, )* }
+            };
+        }
+        let p = vehicle_fields!(build);
+        p.validate().map_err(|e| {
+            ConfigError::new(
+                format!("vehicle.{}", e.field),
+                format!("= {}: expected {}", e.value, e.expected),
+            )
+        })?;
+        Ok(p)
+    }
+}
+
+/// `[road]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RoadSection {
+    /// Forward speed, km/h.
+    pub speed_kmh: f64,
+    /// The profile.
+    pub profile: ProfileSpec,
+}
+
+impl Default for RoadSection {
+    fn default() -> Self {
+        Self {
+            speed_kmh: 40.0,
+            profile: ProfileSpec::default(),
+        }
+    }
+}
+
+/// `[road.profile]`, selected by `kind`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ProfileSpec {
+    /// Flat road.
+    Flat,
+    /// Haversine pothole (eq. 11).
+    Pothole {
+        /// Time at which the front tyre reaches the pothole, s.
+        start_s: f64,
+        /// Depth, m.
+        depth_m: f64,
+        /// Width along the road, m.
+        width_m: f64,
+    },
+    /// Haversine bump.
+    Bump {
+        /// Time at which the front tyre reaches the bump, s.
+        start_s: f64,
+        /// Height, m.
+        height_m: f64,
+        /// Length along the road, m.
+        width_m: f64,
+    },
+    /// Step (kerb).
+    Step {
+        /// Time at which the front tyre reaches the step, s.
+        start_s: f64,
+        /// Step height, m (negative: step down).
+        height_m: f64,
+    },
+    /// Sine sweep, specified in the time domain at the configured speed.
+    SineSweep {
+        /// Start time, s.
+        start_s: f64,
+        /// Sweep duration, s.
+        duration_s: f64,
+        /// Amplitude, m.
+        amplitude_m: f64,
+        /// Start frequency, Hz.
+        start_hz: f64,
+        /// End frequency, Hz.
+        end_hz: f64,
+    },
+    /// ISO 8608 random road.
+    Iso8608 {
+        /// Class A–H.
+        class: Iso8608Class,
+        /// Seed (same seed → same road).
+        seed: u64,
+        /// Sample spacing, m (default 0.05).
+        #[serde(default)]
+        spacing_m: Option<f64>,
+        /// Time at which the rough section starts, s (default 0).
+        #[serde(default)]
+        start_s: Option<f64>,
+    },
+    /// CSV `distance_m,height_m`, relative to the config's directory.
+    Csv {
+        /// The CSV file.
+        file: String,
+    },
+}
+
+impl Default for ProfileSpec {
+    /// The paper's pothole: 100 mm deep, 300 mm wide, reached at t = 2.1 s.
+    fn default() -> Self {
+        ProfileSpec::Pothole {
+            start_s: PAPER_POTHOLE_START_S,
+            depth_m: 0.1,
+            width_m: 0.3,
+        }
+    }
+}
+
+/// Time at which the front tyre reaches the pothole in the default cases, s. The paper
+/// does not state t0; its Section IV-A puts the front-impact acceleration peak at
+/// t ≈ 2.12 s at 20 km/h, which a pothole entered at 2.1 s reproduces (the peak falls
+/// mid-traverse). It only shifts the response in time within the 10 s window.
+pub const PAPER_POTHOLE_START_S: f64 = 2.1;
+
+/// `[controller]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerSection {
+    /// `active` or `passive`.
+    pub mode: ControllerMode,
+    /// `relative` (eqs. 15–16, default) or `absolute`.
+    pub error_signal: ErrorSignal,
+    /// Kp, N/(m/s).
+    pub kp: f64,
+    /// Ki, N/m.
+    pub ki: f64,
+    /// Kd, N·s²/m.
+    pub kd: f64,
+    /// Derivative filter N, rad/s.
+    pub derivative_filter_n: f64,
+    /// Anti-windup back-calculation Kb, 1/s.
+    pub anti_windup_kb: f64,
+}
+
+impl Default for ControllerSection {
+    fn default() -> Self {
+        let g = PidGains::PAPER;
+        Self {
+            mode: ControllerMode::Active,
+            error_signal: ErrorSignal::Relative,
+            kp: g.kp,
+            ki: g.ki,
+            kd: g.kd,
+            derivative_filter_n: g.derivative_filter_n,
+            anti_windup_kb: g.anti_windup_kb,
+        }
+    }
+}
+
+impl ControllerSection {
+    /// The PID gains.
+    pub fn gains(&self) -> PidGains {
+        PidGains {
+            kp: self.kp,
+            ki: self.ki,
+            kd: self.kd,
+            derivative_filter_n: self.derivative_filter_n,
+            anti_windup_kb: self.anti_windup_kb,
+        }
+    }
+}
+
+/// `[actuator]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActuatorSection {
+    /// Force limit, N (saturation and command envelope).
+    pub max_force_n: f64,
+    /// Slew limit, N/s (actuator and command envelope).
+    pub max_slew_n_per_s: f64,
+    /// Bandwidth, Hz.
+    pub bandwidth_hz: f64,
+}
+
+impl Default for ActuatorSection {
+    fn default() -> Self {
+        let l = ActuatorLimits::PAPER;
+        Self {
+            max_force_n: l.max_force_n,
+            max_slew_n_per_s: l.max_slew_n_per_s,
+            bandwidth_hz: l.bandwidth_hz,
+        }
+    }
+}
+
+impl ActuatorSection {
+    /// As actuator limits.
+    pub fn limits(&self) -> ActuatorLimits {
+        ActuatorLimits {
+            max_force_n: self.max_force_n,
+            max_slew_n_per_s: self.max_slew_n_per_s,
+            bandwidth_hz: self.bandwidth_hz,
+        }
+    }
+}
+
+/// Scheduling policy name in config and on the CLI.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum PolicyName {
+    /// SCHED_DEADLINE.
+    Deadline,
+    /// SCHED_FIFO.
+    #[default]
+    Fifo,
+    /// SCHED_OTHER.
+    Other,
+}
+
+/// How the loop waits for the next cycle.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WakeName {
+    /// clock_nanosleep(TIMER_ABSTIME) on an absolute grid.
+    #[default]
+    AbsoluteSleep,
+    /// sched_yield at the end of each SCHED_DEADLINE job.
+    DeadlineYield,
+}
+
+/// What to do on overruns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OverrunName {
+    /// Stay on the grid and count missed cycles.
+    #[default]
+    Skip,
+    /// Stop (safe state) after `abort_after` consecutive overruns.
+    Abort,
+}
+
+/// `[scheduling]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SchedulingSection {
+    /// Policy to request.
+    pub policy: PolicyName,
+    /// SCHED_FIFO priority 1–99.
+    pub priority: i32,
+    /// SCHED_DEADLINE runtime, µs.
+    pub runtime_us: u64,
+    /// SCHED_DEADLINE relative deadline, µs (default: the period).
+    pub deadline_us: Option<u64>,
+    /// CPU to pin the loop thread to.
+    pub cpu: Option<usize>,
+    /// mlockall and pre-fault.
+    pub lock_memory: bool,
+    /// Fail instead of running without a real-time policy.
+    pub require_rt: bool,
+    /// Wake-up method.
+    pub wake: WakeName,
+    /// Overrun policy.
+    pub overrun: OverrunName,
+    /// Consecutive overruns before `abort` stops the run.
+    pub abort_after: u32,
+}
+
+impl Default for SchedulingSection {
+    fn default() -> Self {
+        Self {
+            policy: PolicyName::Fifo,
+            priority: 80,
+            runtime_us: 200,
+            deadline_us: None,
+            cpu: None,
+            lock_memory: true,
+            require_rt: false,
+            wake: WakeName::AbsoluteSleep,
+            overrun: OverrunName::Skip,
+            abort_after: 10,
+        }
+    }
+}
+
+/// `[log]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LogSection {
+    /// Write an MCAP file.
+    pub enabled: bool,
+    /// MCAP path, relative to the working directory.
+    pub path: String,
+    /// Logger channel capacity, records.
+    pub channel_capacity: usize,
+    /// Chunk flush interval, ms (≤ 1000 so a SIGKILL loses at most ~1 s).
+    pub flush_interval_ms: u64,
+    /// Chunk compression: `zstd` (default, smallest files), `lz4`, or `none` (least logger
+    /// CPU: the only one that keeps 100× the 1 kHz rate on a loaded 2-core machine).
+    pub compression: CompressionName,
+}
+
+/// MCAP chunk compression in config.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CompressionName {
+    /// zstd level 1.
+    #[default]
+    Zstd,
+    /// LZ4.
+    Lz4,
+    /// Uncompressed chunks.
+    None,
+}
+
+impl Default for LogSection {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            path: "out/run.mcap".into(),
+            channel_capacity: 16384,
+            flush_interval_ms: 500,
+            compression: CompressionName::Zstd,
+        }
+    }
+}
+
+/// `[safety]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetySection {
+    /// Cycles of lost or invalid feedback tolerated before the safe state.
+    pub feedback_timeout_cycles: u32,
+    /// Cycles a remote controller may miss (last command held) before the safe state.
+    pub controller_timeout_cycles: u32,
+}
+
+impl Default for SafetySection {
+    fn default() -> Self {
+        Self {
+            feedback_timeout_cycles: 10,
+            controller_timeout_cycles: 5,
+        }
+    }
+}
+
+/// `[matrix]`: the paper's Table 6 test matrix.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MatrixSection {
+    /// Speeds, km/h.
+    pub speeds_kmh: Vec<f64>,
+    /// Error signals for the active cases.
+    pub error_signals: Vec<ErrorSignal>,
+    /// Horizon, s.
+    pub horizon_s: f64,
+}
+
+impl Default for MatrixSection {
+    fn default() -> Self {
+        Self {
+            speeds_kmh: vec![20.0, 40.0, 60.0],
+            error_signals: vec![ErrorSignal::Relative, ErrorSignal::Absolute],
+            horizon_s: 10.0,
+        }
+    }
+}
+
+/// `[sweep]`: the paper's Table 9 sensitivity study.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SweepSection {
+    /// Speed, km/h.
+    pub speed_kmh: f64,
+    /// Horizon, s.
+    pub horizon_s: f64,
+    /// Sprung mass perturbation, fraction (0.10 = ±10%).
+    pub mass_fraction: f64,
+    /// Spring stiffness perturbation, fraction.
+    pub stiffness_fraction: f64,
+    /// Damping perturbation, fraction.
+    pub damping_fraction: f64,
+    /// Minimum RMS improvement over passive for PASS, fraction.
+    pub min_rms_improvement: f64,
+    /// Error signals to study.
+    pub error_signals: Vec<ErrorSignal>,
+}
+
+impl Default for SweepSection {
+    fn default() -> Self {
+        Self {
+            speed_kmh: 40.0,
+            horizon_s: 10.0,
+            mass_fraction: 0.10,
+            stiffness_fraction: 0.10,
+            damping_fraction: 0.25,
+            min_rms_improvement: 0.05,
+            error_signals: vec![ErrorSignal::Relative, ErrorSignal::Absolute],
+        }
+    }
+}
+
+/// `[can]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CanSection {
+    /// Interface (vcan0 in tests, can0 on a rig).
+    pub iface: String,
+    /// Base CAN id of the frame map.
+    pub base_id: u16,
+}
+
+impl Default for CanSection {
+    fn default() -> Self {
+        Self {
+            iface: "vcan0".into(),
+            base_id: 0x100,
+        }
+    }
+}
+
+/// `[shm]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ShmSection {
+    /// Budget for the controller's answer within a cycle, µs.
+    pub answer_budget_us: u64,
+    /// How long `read_feedback` waits for the shm rig's answer to the previous command,
+    /// µs (the rig had a whole period, so it is normally there already).
+    pub feedback_budget_us: u64,
+    /// How long the runner waits for its peers to answer the hello, and a peer for the
+    /// runner's first hello, ms.
+    pub connect_timeout_ms: u64,
+    /// Silence after which a peer process checks whether the runner is still alive, ms.
+    pub peer_timeout_ms: u64,
+    /// How long before the expected sample the controller starts spinning, µs.
+    pub spin_lead_us: u64,
+}
+
+impl Default for ShmSection {
+    fn default() -> Self {
+        Self {
+            answer_budget_us: 400,
+            feedback_budget_us: 200,
+            connect_timeout_ms: 30_000,
+            peer_timeout_ms: 50,
+            spin_lead_us: 300,
+        }
+    }
+}
+
+/// The paper's Camry as an inline spec (used when no vehicle is configured at all).
+pub fn camry_spec() -> VehicleSpec {
+    let p = VehicleParams::CAMRY_2009;
+    macro_rules! spec {
+        ($($f:ident),*) => { VehicleSpec { file: None, name: Some("2009 Toyota Camry (paper Table 4)".into()), description: None, $( $f: Some(p.$f), )* } };
+    }
+    vehicle_fields!(spec)
+}

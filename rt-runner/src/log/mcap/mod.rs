@@ -1,0 +1,1194 @@
+//! MCAP run log: a logger thread that turns [`LogMessage`]s into JSON messages in an MCAP file.
+//!
+//! # Threads
+//!
+//! The real-time thread only ever calls [`LogSink::push`]: a `try_send` of a `Copy` record into a
+//! bounded [`crossbeam_channel`]. JSON formatting, chunk compression and file I/O all happen on
+//! the logger thread that owns the [`mcap::Writer`]. When the channel is full the record is
+//! dropped and counted; the count is written into the file (periodic `/logger/status` messages,
+//! the `/summary` message and the `halfcar-hil` metadata record).
+//!
+//! The logger thread never blocks on the channel: it polls with `try_recv` and sleeps
+//! [`POLL_INTERVAL`] when idle. A blocking receiver would register itself in the channel's waker,
+//! and every `try_send` from the real-time thread would then take the waker's mutex and issue a
+//! futex wake; with a polling receiver `push` is a few atomics and a memcpy.
+//!
+//! # Channels
+//!
+//! Every channel has a JSON Schema (schema encoding `jsonschema`, message encoding `json`).
+//! The five per-cycle channels ([`PER_CYCLE_TOPICS`]) get exactly one message per
+//! [`CycleRecord`], each with a `cycle` field and `log_time = publish_time = t_mono_ns`.
+//!
+//! | topic | content |
+//! |---|---|
+//! | `/plant/state` | body/wheel positions and velocities, body acceleration, `sim_time_s` |
+//! | `/road/input` | `y1_m`, `y2_m` |
+//! | `/controller` | `front`/`rear`: `error_mps`, `p_n`, `i_n`, `d_n`, `command_n` |
+//! | `/actuator` | `front`/`rear`: `commanded_n`, `measured_n`, `enabled` |
+//! | `/timing` | `wake_latency_ns`, `exec_ns`, `period_ns`, `overrun` |
+//! | `/fault` | [`FaultRecord`] |
+//! | `/can/frames` | [`RawCanRecord`], `data` holds only the first `dlc` bytes |
+//! | `/logger/status` | drop and write counters, written just before each periodic flush |
+//! | `/summary` | one message at [`McapLogger::finish`] |
+//!
+//! Floats are written in shortest round-trip form; NaN and ±∞ have no JSON representation and
+//! are written as `null`, which is why every float property has type `["number", "null"]`.
+//!
+//! # Crash safety
+//!
+//! The logger closes the current chunk (and hands it to the OS) at least once per
+//! [`LoggerOptions::flush_interval`] whenever anything was written, and whenever a chunk reaches
+//! [`LoggerOptions::chunk_size`]. Chunks are only closed between records, so a chunk always holds
+//! whole cycles. After a SIGKILL everything up to the last closed chunk is readable by a
+//! streaming reader (the file then lacks the summary section, `/summary` and the metadata
+//! record); `tests/python/check_mcap.py --truncated` checks such a file. Data reaches the page
+//! cache, not the disk, before [`McapLogger::finish`] (which `fsync`s): a kernel crash or power
+//! loss can lose more.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{self, BufWriter};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::{self, JoinHandle};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use crossbeam_channel::{Receiver, Sender, TryRecvError, TrySendError};
+use serde_json::Value;
+
+mod json;
+mod schema;
+
+use self::json::{
+    encode_actuator, encode_can, encode_controller, encode_fault, encode_plant_state, encode_road,
+    encode_timing, JsonBuf,
+};
+use self::schema::schema_for;
+use crate::log::record::LogMessage;
+use crate::rt::clock::{clock_ns, monotonic_now_ns as mono_now_ns};
+
+/// Topic of the per-cycle plant state.
+pub const TOPIC_PLANT_STATE: &str = "/plant/state";
+/// Topic of the per-cycle road input.
+pub const TOPIC_ROAD_INPUT: &str = "/road/input";
+/// Topic of the per-cycle controller internals.
+pub const TOPIC_CONTROLLER: &str = "/controller";
+/// Topic of the per-cycle actuator forces.
+pub const TOPIC_ACTUATOR: &str = "/actuator";
+/// Topic of the per-cycle timing.
+pub const TOPIC_TIMING: &str = "/timing";
+/// Topic of fault and safety events.
+pub const TOPIC_FAULT: &str = "/fault";
+/// Topic of raw CAN frames.
+pub const TOPIC_CAN_FRAMES: &str = "/can/frames";
+/// Topic of the logger's own periodic counters.
+pub const TOPIC_LOGGER_STATUS: &str = "/logger/status";
+/// Topic of the single end-of-run summary message.
+pub const TOPIC_SUMMARY: &str = "/summary";
+/// Topics that carry exactly one message per logged cycle.
+pub const PER_CYCLE_TOPICS: [&str; 5] = [
+    TOPIC_PLANT_STATE,
+    TOPIC_ROAD_INPUT,
+    TOPIC_CONTROLLER,
+    TOPIC_ACTUATOR,
+    TOPIC_TIMING,
+];
+/// Name of the metadata record written by [`McapLogger::finish`].
+pub const METADATA_NAME: &str = "halfcar-hil";
+/// Name of the attachment holding [`LoggerOptions::config_toml`].
+pub const CONFIG_ATTACHMENT_NAME: &str = "config.toml";
+
+/// Default [`LoggerOptions::channel_capacity`]: about 5 MB of records, several seconds of
+/// 1 kHz cycles plus CAN traffic, so a slow disk write does not drop records.
+pub const DEFAULT_CHANNEL_CAPACITY: usize = 16_384;
+/// Default and maximum [`LoggerOptions::flush_interval`]: the most data a SIGKILL may lose.
+pub const MAX_FLUSH_INTERVAL: Duration = Duration::from_secs(1);
+/// Default [`LoggerOptions::chunk_size`] (uncompressed bytes).
+pub const DEFAULT_CHUNK_SIZE: u64 = 1024 * 1024;
+/// How long the idle logger thread sleeps between polls of the channel.
+pub const POLL_INTERVAL: Duration = Duration::from_millis(2);
+
+/// Records drained between two looks at the clock; bounds how late a flush can be under load.
+const DRAIN_BATCH: usize = 512;
+/// zstd level 1: on this JSON the default level 3 measured ~15 % more logger CPU and no smaller
+/// files (`cargo bench --bench mcap_logger`).
+const ZSTD_LEVEL: u32 = 1;
+
+/// Chunk compression of the MCAP file.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum LogCompression {
+    /// No compression: largest files, least CPU.
+    None,
+    /// LZ4: fast, roughly 2–3× larger files than zstd on this data.
+    Lz4,
+    /// zstd (level 1, single-threaded): the default, and what Foxglove writes.
+    #[default]
+    Zstd,
+}
+
+/// How to open and run an [`McapLogger`].
+#[derive(Clone, Debug)]
+pub struct LoggerOptions {
+    /// File to create; an existing file is truncated.
+    pub path: PathBuf,
+    /// Capacity of the real-time → logger channel, in records (≥ 1).
+    pub channel_capacity: usize,
+    /// Run configuration, stored as the `config.toml` attachment.
+    pub config_toml: String,
+    /// Longest time between chunk flushes while data is arriving; in (0, 1 s].
+    pub flush_interval: Duration,
+    /// Chunk compression.
+    pub compression: LogCompression,
+    /// Uncompressed bytes after which a chunk is closed early (> 0).
+    pub chunk_size: u64,
+}
+
+impl LoggerOptions {
+    /// Options with the defaults: [`DEFAULT_CHANNEL_CAPACITY`], a 1 s flush interval, zstd,
+    /// [`DEFAULT_CHUNK_SIZE`], and an empty `config.toml`.
+    pub fn new(path: impl Into<PathBuf>) -> Self {
+        LoggerOptions {
+            path: path.into(),
+            channel_capacity: DEFAULT_CHANNEL_CAPACITY,
+            config_toml: String::new(),
+            flush_interval: MAX_FLUSH_INTERVAL,
+            compression: LogCompression::default(),
+            chunk_size: DEFAULT_CHUNK_SIZE,
+        }
+    }
+
+    fn validate(&self) -> Result<(), LogError> {
+        let reason = if self.channel_capacity == 0 {
+            // crossbeam's bounded(0) is a rendezvous channel: every try_send would fail.
+            "channel_capacity must be at least 1"
+        } else if self.flush_interval.is_zero() || self.flush_interval > MAX_FLUSH_INTERVAL {
+            "flush_interval must be in (0, 1 s]"
+        } else if self.chunk_size == 0 {
+            "chunk_size must be positive"
+        } else {
+            return Ok(());
+        };
+        Err(LogError::InvalidOptions {
+            path: self.path.clone(),
+            reason,
+        })
+    }
+}
+
+/// Why the logger could not start, write or finish; always names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum LogError {
+    /// The file could not be created (missing directory, permissions, read-only file system…).
+    #[error("cannot create MCAP log `{}`: {source}", path.display())]
+    Create {
+        /// The log file.
+        path: PathBuf,
+        /// The OS error.
+        source: io::Error,
+    },
+    /// Writing or finishing the file failed (disk full, I/O error…).
+    #[error("cannot write MCAP log `{}`: {}", path.display(), describe(source))]
+    Write {
+        /// The log file.
+        path: PathBuf,
+        /// The MCAP or I/O error.
+        source: mcap::McapError,
+    },
+    /// The options are out of range.
+    #[error("invalid options for MCAP log `{}`: {reason}", path.display())]
+    InvalidOptions {
+        /// The log file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// The logger thread could not be spawned.
+    #[error("cannot start the logger thread for MCAP log `{}`: {source}", path.display())]
+    Spawn {
+        /// The log file.
+        path: PathBuf,
+        /// The OS error.
+        source: io::Error,
+    },
+    /// The logger thread panicked; the file is probably truncated.
+    #[error("the logger thread for MCAP log `{}` panicked", path.display())]
+    WriterPanicked {
+        /// The log file.
+        path: PathBuf,
+    },
+}
+
+/// The OS reason when there is one: mcap's own text for I/O errors does not include it.
+fn describe(e: &mcap::McapError) -> String {
+    match e {
+        mcap::McapError::Io(io) => io.to_string(),
+        other => other.to_string(),
+    }
+}
+
+/// What [`McapLogger::finish`] wrote.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct LogStats {
+    /// The log file.
+    pub path: PathBuf,
+    /// Cycle records written (each one message on every [`PER_CYCLE_TOPICS`] topic).
+    pub written_cycles: u64,
+    /// Fault records written.
+    pub written_faults: u64,
+    /// CAN frame records written.
+    pub written_can_frames: u64,
+    /// Records not logged: channel full, logger thread gone, or pushed after `finish` began.
+    pub dropped: u64,
+    /// MCAP messages in the file, including `/logger/status` and `/summary`.
+    pub messages: u64,
+    /// MCAP chunks in the file.
+    pub chunks: u32,
+    /// File size in bytes.
+    pub bytes: u64,
+    /// CPU time the logger thread used (formatting, compression, writes), for load reports.
+    pub writer_cpu_time: Duration,
+}
+
+/// Items on the real-time → logger channel.
+// Boxing the record would allocate on the real-time thread; the slots are record-sized anyway.
+#[allow(clippy::large_enum_variant)]
+enum Item {
+    Log(LogMessage),
+    /// Sent by `finish`; everything queued before it is written.
+    Finish,
+}
+
+/// The real-time thread's handle on the logger: cheap to clone, never blocks in [`push`].
+///
+/// [`push`]: LogSink::push
+#[derive(Clone, Debug)]
+pub struct LogSink {
+    tx: Sender<Item>,
+    dropped: Arc<AtomicU64>,
+}
+
+impl std::fmt::Debug for Item {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Item::Log(m) => m.fmt(f),
+            Item::Finish => f.write_str("Finish"),
+        }
+    }
+}
+
+impl LogSink {
+    /// Queues a record without blocking or allocating; `false` means it was dropped (channel
+    /// full, or the logger has finished or failed) and counted in [`dropped`](Self::dropped).
+    #[inline]
+    pub fn push(&self, msg: LogMessage) -> bool {
+        match self.tx.try_send(Item::Log(msg)) {
+            Ok(()) => true,
+            Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+
+    /// Queues a record, waiting for room; `false` only if the logger is gone (counted as
+    /// dropped). For non-real-time producers such as replays and benchmarks: the wait takes the
+    /// channel's internal lock, so never call this on the real-time thread.
+    pub fn push_blocking(&self, msg: LogMessage) -> bool {
+        if self.tx.send(Item::Log(msg)).is_ok() {
+            true
+        } else {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            false
+        }
+    }
+
+    /// Records dropped so far, by every clone of this sink.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    /// Records queued and not yet taken by the logger thread.
+    pub fn queued(&self) -> usize {
+        self.tx.len()
+    }
+}
+
+/// An MCAP file being written by a background thread. See the [module docs](self).
+///
+/// Call [`finish`](Self::finish) to complete the file. Dropping the logger instead still
+/// completes it, with a `null` run summary and without reporting errors.
+pub struct McapLogger {
+    path: PathBuf,
+    sink: LogSink,
+    thread: Option<JoinHandle<Result<WriterState, LogError>>>,
+}
+
+impl std::fmt::Debug for McapLogger {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("McapLogger")
+            .field("path", &self.path)
+            .field("dropped", &self.sink.dropped())
+            .finish_non_exhaustive()
+    }
+}
+
+impl McapLogger {
+    /// Creates the file, writes the header, schemas, channels and the `config.toml` attachment,
+    /// flushes them, and spawns the logger thread.
+    ///
+    /// Every error that depends on the path happens here, before the run starts. The thread
+    /// inherits the caller's scheduling policy and CPU affinity: start the logger before the
+    /// caller makes itself real-time.
+    ///
+    /// # Errors
+    ///
+    /// [`LogError::InvalidOptions`], [`LogError::Create`] (the file cannot be created),
+    /// [`LogError::Write`] (the first records cannot be written), [`LogError::Spawn`].
+    pub fn start(opts: LoggerOptions) -> Result<McapLogger, LogError> {
+        Self::start_with_gate(opts, None)
+    }
+
+    /// `gate`: if given, the logger thread waits for a message (or disconnection) on it before
+    /// draining anything, which lets tests fill the channel deterministically.
+    fn start_with_gate(
+        opts: LoggerOptions,
+        gate: Option<Receiver<()>>,
+    ) -> Result<McapLogger, LogError> {
+        opts.validate()?;
+        let state = WriterState::create(&opts)?;
+        let (tx, rx) = crossbeam_channel::bounded(opts.channel_capacity);
+        let dropped = Arc::new(AtomicU64::new(0));
+        let thread_dropped = Arc::clone(&dropped);
+        let interval = opts.flush_interval;
+        let thread = thread::Builder::new()
+            .name("mcap-logger".into())
+            .spawn(move || {
+                if let Some(gate) = gate {
+                    let _ = gate.recv();
+                }
+                run_writer(state, &rx, &thread_dropped, interval)
+            })
+            .map_err(|source| LogError::Spawn {
+                path: opts.path.clone(),
+                source,
+            })?;
+        Ok(McapLogger {
+            path: opts.path,
+            sink: LogSink { tx, dropped },
+            thread: Some(thread),
+        })
+    }
+
+    /// A sink for the real-time thread (or any other producer).
+    pub fn sink(&self) -> LogSink {
+        self.sink.clone()
+    }
+
+    /// The log file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Writes everything queued so far, then the `/summary` message, the `halfcar-hil`
+    /// metadata record and the summary section, and `fsync`s the file.
+    ///
+    /// `summary` goes into the `/summary` message under `"run"`, next to the logger's counters.
+    /// `metadata` goes into the metadata record, plus the keys `dropped`, `cycles_written`,
+    /// `faults_written`, `can_frames_written` and `compression`, which override caller keys of
+    /// the same name. Stop the producers first: records pushed after this is called count as
+    /// dropped.
+    ///
+    /// # Errors
+    ///
+    /// [`LogError::Write`] if any write since [`start`](Self::start) failed (the logger thread
+    /// stops at the first failure, and later records count as dropped) or the file cannot be
+    /// completed; [`LogError::WriterPanicked`].
+    pub fn finish(
+        mut self,
+        summary: Value,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<LogStats, LogError> {
+        self.finish_inner(summary, metadata)
+    }
+
+    fn finish_inner(
+        &mut self,
+        summary: Value,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<LogStats, LogError> {
+        let Some(thread) = self.thread.take() else {
+            unreachable!("finish_inner runs once: from finish() or from drop()")
+        };
+        // A failed send means the thread already exited; join() reports why.
+        let _ = self.sink.tx.send(Item::Finish);
+        let state = match thread.join() {
+            Ok(result) => result?,
+            Err(_) => {
+                return Err(LogError::WriterPanicked {
+                    path: self.path.clone(),
+                })
+            }
+        };
+        state.finish(summary, metadata, self.sink.dropped())
+    }
+}
+
+impl Drop for McapLogger {
+    fn drop(&mut self) {
+        if self.thread.is_some() {
+            let _ = self.finish_inner(Value::Null, BTreeMap::new());
+        }
+    }
+}
+
+/// The logger thread's loop: drain, write, flush on time, until `Finish` or an error.
+fn run_writer(
+    mut state: WriterState,
+    rx: &Receiver<Item>,
+    dropped: &AtomicU64,
+    interval: Duration,
+) -> Result<WriterState, LogError> {
+    let result = drain_until_finish(&mut state, rx, dropped, interval);
+    // Whatever is still queued will never be written: count it, so that every push is either
+    // in the file or in the drop count. Bounded, because producers may still be pushing.
+    let mut late = 0;
+    while late < rx.capacity().unwrap_or(0) as u64 {
+        match rx.try_recv() {
+            Ok(Item::Log(_)) => late += 1,
+            Ok(Item::Finish) => {}
+            Err(_) => break,
+        }
+    }
+    dropped.fetch_add(late, Ordering::Relaxed);
+    state.cpu_time = Duration::from_nanos(clock_ns(libc::CLOCK_THREAD_CPUTIME_ID));
+    result.map(|()| state)
+}
+
+fn drain_until_finish(
+    state: &mut WriterState,
+    rx: &Receiver<Item>,
+    dropped: &AtomicU64,
+    interval: Duration,
+) -> Result<(), LogError> {
+    let mut next_flush = Instant::now() + interval;
+    loop {
+        let mut drained = 0;
+        while drained < DRAIN_BATCH {
+            match rx.try_recv() {
+                Ok(Item::Log(msg)) => {
+                    state.write_record(&msg)?;
+                    drained += 1;
+                }
+                Ok(Item::Finish) | Err(TryRecvError::Disconnected) => return Ok(()),
+                Err(TryRecvError::Empty) => break,
+            }
+        }
+        let now = Instant::now();
+        if now >= next_flush {
+            state.periodic_flush(dropped.load(Ordering::Relaxed))?;
+            next_flush = now + interval;
+        }
+        if drained < DRAIN_BATCH {
+            thread::sleep(POLL_INTERVAL.min(next_flush.saturating_duration_since(now)));
+        }
+    }
+}
+
+/// Indexes into [`WriterState::channel_ids`] and `sequence`.
+#[derive(Clone, Copy)]
+enum Topic {
+    PlantState,
+    RoadInput,
+    Controller,
+    Actuator,
+    Timing,
+    Fault,
+    CanFrames,
+    LoggerStatus,
+    Summary,
+}
+
+const TOPICS: [(Topic, &str); 9] = [
+    (Topic::PlantState, TOPIC_PLANT_STATE),
+    (Topic::RoadInput, TOPIC_ROAD_INPUT),
+    (Topic::Controller, TOPIC_CONTROLLER),
+    (Topic::Actuator, TOPIC_ACTUATOR),
+    (Topic::Timing, TOPIC_TIMING),
+    (Topic::Fault, TOPIC_FAULT),
+    (Topic::CanFrames, TOPIC_CAN_FRAMES),
+    (Topic::LoggerStatus, TOPIC_LOGGER_STATUS),
+    (Topic::Summary, TOPIC_SUMMARY),
+];
+
+/// Everything the logger thread owns.
+struct WriterState {
+    writer: mcap::Writer<BufWriter<File>>,
+    path: PathBuf,
+    compression: LogCompression,
+    channel_ids: [u16; TOPICS.len()],
+    sequence: [u32; TOPICS.len()],
+    json: JsonBuf,
+    cycles: u64,
+    faults: u64,
+    can_frames: u64,
+    /// Latest log_time written on any channel; status and summary messages are stamped with it
+    /// so they sit on the data's time axis whatever clock the records use.
+    max_log_time: u64,
+    last_status_time: Option<u64>,
+    dropped_in_last_status: u64,
+    /// Uncompressed bytes in the open chunk (approximate: JSON plus message header).
+    chunk_bytes: u64,
+    chunk_size: u64,
+    /// The logger thread's CPU time, set when it stops.
+    cpu_time: Duration,
+}
+
+impl WriterState {
+    fn create(opts: &LoggerOptions) -> Result<WriterState, LogError> {
+        let file = File::create(&opts.path).map_err(|source| LogError::Create {
+            path: opts.path.clone(),
+            source,
+        })?;
+        let write_err = |source| LogError::Write {
+            path: opts.path.clone(),
+            source,
+        };
+        let compression = match opts.compression {
+            LogCompression::None => None,
+            LogCompression::Lz4 => Some(mcap::Compression::Lz4),
+            LogCompression::Zstd => Some(mcap::Compression::Zstd),
+        };
+        let mut writer = mcap::WriteOptions::new()
+            .library(concat!("halfcar-hil rt-runner ", env!("CARGO_PKG_VERSION")))
+            .compression(compression)
+            .compression_level(if opts.compression == LogCompression::Zstd {
+                ZSTD_LEVEL
+            } else {
+                0
+            })
+            // zstd worker threads would compete with the real-time thread for the same cores.
+            .compression_threads(0)
+            // We close chunks ourselves, between records, so a chunk never splits a cycle.
+            .chunk_size(None)
+            .create(BufWriter::with_capacity(64 * 1024, file))
+            .map_err(write_err)?;
+
+        let mut channel_ids = [0; TOPICS.len()];
+        let no_metadata = BTreeMap::new();
+        for (topic, name) in TOPICS {
+            let schema = schema_for(topic);
+            let schema_bytes = serde_json::to_vec_pretty(&schema).expect("schemas are plain JSON");
+            let schema_name = schema["title"].as_str().expect("every schema has a title");
+            let schema_id = writer
+                .add_schema(schema_name, "jsonschema", &schema_bytes)
+                .map_err(write_err)?;
+            channel_ids[topic as usize] = writer
+                .add_channel(schema_id, name, "json", &no_metadata)
+                .map_err(write_err)?;
+        }
+        writer
+            .attach(&mcap::Attachment {
+                log_time: mono_now_ns(),
+                create_time: SystemTime::now()
+                    .duration_since(UNIX_EPOCH)
+                    .map_or(0, |d| d.as_nanos() as u64),
+                name: CONFIG_ATTACHMENT_NAME.into(),
+                media_type: "application/toml".into(),
+                data: opts.config_toml.as_bytes().into(),
+            })
+            .map_err(write_err)?;
+        // Make the file readable (header, schemas, channels, config) before any data arrives.
+        writer.flush().map_err(write_err)?;
+
+        Ok(WriterState {
+            writer,
+            path: opts.path.clone(),
+            compression: opts.compression,
+            channel_ids,
+            sequence: [0; TOPICS.len()],
+            json: JsonBuf::new(),
+            cycles: 0,
+            faults: 0,
+            can_frames: 0,
+            max_log_time: 0,
+            last_status_time: None,
+            dropped_in_last_status: 0,
+            chunk_bytes: 0,
+            chunk_size: opts.chunk_size,
+            cpu_time: Duration::ZERO,
+        })
+    }
+
+    fn write_err(&self, source: mcap::McapError) -> LogError {
+        LogError::Write {
+            path: self.path.clone(),
+            source,
+        }
+    }
+
+    /// Writes the JSON in `self.json` as the next message on `topic`.
+    fn emit(&mut self, topic: Topic, log_time: u64) -> Result<(), LogError> {
+        let i = topic as usize;
+        let header = mcap::records::MessageHeader {
+            channel_id: self.channel_ids[i],
+            sequence: self.sequence[i],
+            log_time,
+            publish_time: log_time,
+        };
+        self.sequence[i] = self.sequence[i].wrapping_add(1);
+        let data = self.json.bytes();
+        if let Err(e) = self.writer.write_to_known_channel(&header, data) {
+            return Err(self.write_err(e));
+        }
+        // 31 bytes: the message record's opcode, length and header inside the chunk.
+        self.chunk_bytes += data.len() as u64 + 31;
+        self.max_log_time = self.max_log_time.max(log_time);
+        Ok(())
+    }
+
+    fn write_record(&mut self, msg: &LogMessage) -> Result<(), LogError> {
+        match msg {
+            LogMessage::Cycle(c) => {
+                let t = c.t_mono_ns;
+                encode_plant_state(&mut self.json, c);
+                self.emit(Topic::PlantState, t)?;
+                encode_road(&mut self.json, c);
+                self.emit(Topic::RoadInput, t)?;
+                encode_controller(&mut self.json, c);
+                self.emit(Topic::Controller, t)?;
+                encode_actuator(&mut self.json, c);
+                self.emit(Topic::Actuator, t)?;
+                encode_timing(&mut self.json, c);
+                self.emit(Topic::Timing, t)?;
+                self.cycles += 1;
+            }
+            LogMessage::Fault(f) => {
+                encode_fault(&mut self.json, f);
+                self.emit(Topic::Fault, f.t_mono_ns)?;
+                self.faults += 1;
+            }
+            LogMessage::CanFrame(frame) => {
+                encode_can(&mut self.json, frame);
+                self.emit(Topic::CanFrames, frame.t_mono_ns)?;
+                self.can_frames += 1;
+            }
+        }
+        if self.chunk_bytes >= self.chunk_size {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<(), LogError> {
+        if let Err(e) = self.writer.flush() {
+            return Err(self.write_err(e));
+        }
+        self.chunk_bytes = 0;
+        Ok(())
+    }
+
+    /// Writes a `/logger/status` message and closes the chunk, unless nothing happened since
+    /// the last one (an idle logger then writes nothing at all).
+    fn periodic_flush(&mut self, dropped: u64) -> Result<(), LogError> {
+        if self.chunk_bytes == 0 && dropped == self.dropped_in_last_status {
+            return Ok(());
+        }
+        let t = match self.last_status_time {
+            Some(last) => self.max_log_time.max(last + 1),
+            None => self.max_log_time,
+        };
+        self.encode_counters(dropped, None);
+        self.emit(Topic::LoggerStatus, t)?;
+        self.last_status_time = Some(t);
+        self.dropped_in_last_status = dropped;
+        self.flush()
+    }
+
+    /// The counter object shared by `/logger/status` and `/summary`.
+    fn encode_counters(&mut self, dropped: u64, run: Option<&Value>) {
+        let j = &mut self.json;
+        j.begin();
+        j.u64("cycles_written", self.cycles);
+        j.u64("faults_written", self.faults);
+        j.u64("can_frames_written", self.can_frames);
+        j.u64("dropped", dropped);
+        if let Some(run) = run {
+            j.key("run");
+            // Writing a Value into a Vec cannot fail, and serde_json maps non-finite to null.
+            serde_json::to_writer(&mut j.buf, run).expect("serializing a Value cannot fail");
+        }
+        j.end();
+    }
+
+    fn finish(
+        mut self,
+        summary: Value,
+        mut metadata: BTreeMap<String, String>,
+        dropped: u64,
+    ) -> Result<LogStats, LogError> {
+        self.encode_counters(dropped, Some(&summary));
+        self.emit(Topic::Summary, self.max_log_time)?;
+        for (key, value) in [
+            ("dropped", dropped),
+            ("cycles_written", self.cycles),
+            ("faults_written", self.faults),
+            ("can_frames_written", self.can_frames),
+        ] {
+            metadata.insert(key.into(), value.to_string());
+        }
+        metadata.insert("compression".into(), format!("{:?}", self.compression));
+        let metadata = mcap::records::Metadata {
+            name: METADATA_NAME.into(),
+            metadata,
+        };
+        if let Err(e) = self.writer.write_metadata(&metadata) {
+            return Err(self.write_err(e));
+        }
+        let mcap_summary = match self.writer.finish() {
+            Ok(s) => s,
+            Err(e) => return Err(self.write_err(e)),
+        };
+        let io_err = |source: io::Error| LogError::Write {
+            path: self.path.clone(),
+            source: source.into(),
+        };
+        let file = self
+            .writer
+            .into_inner()
+            .into_inner()
+            .map_err(|e| io_err(e.into_error()))?;
+        file.sync_all().map_err(io_err)?;
+        let bytes = file.metadata().map_err(io_err)?.len();
+        let stats = mcap_summary.stats.unwrap_or_default();
+        Ok(LogStats {
+            path: self.path,
+            written_cycles: self.cycles,
+            written_faults: self.faults,
+            written_can_frames: self.can_frames,
+            dropped,
+            messages: stats.message_count,
+            chunks: stats.chunk_count,
+            bytes,
+            writer_cpu_time: self.cpu_time,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::log::record::{FaultRecord, RawCanRecord};
+    use crate::testing::synthetic_cycle;
+    use serde_json::json;
+    use std::collections::HashMap;
+    use std::sync::atomic::AtomicUsize;
+
+    fn temp_path(name: &str) -> PathBuf {
+        static N: AtomicUsize = AtomicUsize::new(0);
+        let n = N.fetch_add(1, Ordering::Relaxed);
+        std::env::temp_dir().join(format!(
+            "halfcar-mcap-{}-{n}-{name}.mcap",
+            std::process::id()
+        ))
+    }
+
+    fn options(path: &Path) -> LoggerOptions {
+        LoggerOptions {
+            config_toml: "[run]\ncycles = 10\n".into(),
+            ..LoggerOptions::new(path)
+        }
+    }
+
+    /// Minimal structural JSON Schema check: the subset of keywords our schemas use.
+    fn conforms(schema: &Value, v: &Value) -> Result<(), String> {
+        if let Some(ty) = schema.get("type") {
+            let types: Vec<&str> = match ty {
+                Value::String(s) => vec![s.as_str()],
+                Value::Array(a) => a.iter().map(|t| t.as_str().unwrap()).collect(),
+                _ => panic!("bad type keyword"),
+            };
+            let ok = types.iter().any(|t| match *t {
+                "number" => v.is_number(),
+                "integer" => v.is_i64() || v.is_u64(),
+                "boolean" => v.is_boolean(),
+                "string" => v.is_string(),
+                "null" => v.is_null(),
+                "array" => v.is_array(),
+                "object" => v.is_object(),
+                _ => panic!("unknown type {t}"),
+            });
+            if !ok {
+                return Err(format!("{v} is not {types:?}"));
+            }
+        }
+        if let (Some(props), Some(obj)) = (schema.get("properties"), v.as_object()) {
+            for req in schema["required"].as_array().unwrap() {
+                if !obj.contains_key(req.as_str().unwrap()) {
+                    return Err(format!("missing {req}"));
+                }
+            }
+            for (k, val) in obj {
+                match props.get(k) {
+                    Some(s) => conforms(s, val).map_err(|e| format!("{k}: {e}"))?,
+                    None if schema["additionalProperties"] == json!(false) => {
+                        return Err(format!("unexpected property {k}"))
+                    }
+                    None => {}
+                }
+            }
+        }
+        if let (Some(items), Some(arr)) = (schema.get("items"), v.as_array()) {
+            for x in arr {
+                conforms(items, x)?;
+            }
+        }
+        Ok(())
+    }
+
+    struct Readback {
+        by_topic: HashMap<String, Vec<(u64, Value)>>,
+        summary: mcap::Summary,
+        bytes: Vec<u8>,
+    }
+
+    fn read_back(path: &Path) -> Readback {
+        let bytes = std::fs::read(path).unwrap();
+        let mut by_topic: HashMap<String, Vec<(u64, Value)>> = HashMap::new();
+        for msg in mcap::MessageStream::new(&bytes).unwrap() {
+            let msg = msg.unwrap();
+            let schema = msg
+                .channel
+                .schema
+                .as_ref()
+                .expect("every channel has a schema");
+            assert_eq!(schema.encoding, "jsonschema");
+            assert_eq!(msg.channel.message_encoding, "json");
+            assert_eq!(msg.log_time, msg.publish_time);
+            let schema: Value = serde_json::from_slice(&schema.data).unwrap();
+            let value: Value = serde_json::from_slice(&msg.data)
+                .unwrap_or_else(|e| panic!("{}: invalid JSON: {e}", msg.channel.topic));
+            conforms(&schema, &value)
+                .unwrap_or_else(|e| panic!("{}: {e} in {value}", msg.channel.topic));
+            by_topic
+                .entry(msg.channel.topic.clone())
+                .or_default()
+                .push((msg.log_time, value));
+        }
+        let summary = mcap::Summary::read(&bytes)
+            .unwrap()
+            .expect("summary section");
+        Readback {
+            by_topic,
+            summary,
+            bytes,
+        }
+    }
+
+    #[test]
+    fn writes_and_reads_back_cycles_faults_and_frames() {
+        const N: u64 = 2_500;
+        let path = temp_path("roundtrip");
+        let logger = McapLogger::start(options(&path)).unwrap();
+        let sink = logger.sink();
+        for i in 0..N {
+            let t = 1_000_000_000 + i * 1_000_000;
+            assert!(sink.push_blocking(LogMessage::Cycle(synthetic_cycle(i, t))));
+            if i.is_multiple_of(500) {
+                assert!(sink.push_blocking(LogMessage::CanFrame(RawCanRecord {
+                    t_mono_ns: t,
+                    id: 0x123,
+                    dlc: 3,
+                    data: [1, 2, 3, 4, 5, 6, 7, 8],
+                    tx: true,
+                })));
+            }
+        }
+        assert!(sink.push_blocking(LogMessage::Fault(FaultRecord {
+            t_mono_ns: 5_000_000_000,
+            cycle: N,
+            kind: "feedback_lost \"quoted\"\n",
+            detail: -3,
+        })));
+        let metadata = BTreeMap::from([("host".to_owned(), "test".to_owned())]);
+        let stats = logger
+            .finish(json!({ "cycles": N, "result": "pass" }), metadata)
+            .unwrap();
+        assert_eq!(stats.written_cycles, N);
+        assert_eq!(stats.written_faults, 1);
+        assert_eq!(stats.written_can_frames, 5);
+        assert_eq!(stats.dropped, 0);
+        assert_eq!(stats.messages, N * 5 + 1 + 5 + 1);
+        assert_eq!(stats.bytes, std::fs::metadata(&path).unwrap().len());
+
+        let rb = read_back(&path);
+        for topic in PER_CYCLE_TOPICS {
+            let msgs = &rb.by_topic[topic];
+            assert_eq!(msgs.len() as u64, N, "{topic}");
+            for (i, (t, v)) in msgs.iter().enumerate() {
+                assert_eq!(v["cycle"], json!(i), "{topic} out of order");
+                assert_eq!(*t, 1_000_000_000 + i as u64 * 1_000_000);
+            }
+        }
+        let state = &rb.by_topic[TOPIC_PLANT_STATE][7].1;
+        let expected = synthetic_cycle(7, 0);
+        assert_eq!(state["xc_m"].as_f64().unwrap(), expected.state.xc_m);
+        let can = &rb.by_topic[TOPIC_CAN_FRAMES][1].1;
+        assert_eq!(can["data"], json!([1, 2, 3]));
+        assert_eq!(can["id"], json!(0x123));
+        let fault = &rb.by_topic[TOPIC_FAULT][0].1;
+        assert_eq!(fault["kind"], json!("feedback_lost \"quoted\"\n"));
+
+        let summary = &rb.by_topic[TOPIC_SUMMARY];
+        assert_eq!(summary.len(), 1);
+        assert_eq!(summary[0].1["cycles_written"], json!(N));
+        assert_eq!(summary[0].1["dropped"], json!(0));
+        assert_eq!(summary[0].1["run"]["result"], json!("pass"));
+
+        let stats = rb.summary.stats.as_ref().unwrap();
+        assert_eq!(stats.message_count, N * 5 + 7);
+        assert_eq!(stats.attachment_count, 1);
+        assert_eq!(rb.summary.metadata_indexes.len(), 1);
+        let md = mcap::read::metadata(&rb.bytes, &rb.summary.metadata_indexes[0]).unwrap();
+        assert_eq!(md.name, METADATA_NAME);
+        assert_eq!(md.metadata["host"], "test");
+        assert_eq!(md.metadata["dropped"], "0");
+        assert_eq!(md.metadata["cycles_written"], N.to_string());
+        let att = mcap::read::attachment(&rb.bytes, &rb.summary.attachment_indexes[0]).unwrap();
+        assert_eq!(att.name, CONFIG_ATTACHMENT_NAME);
+        assert_eq!(&*att.data, b"[run]\ncycles = 10\n");
+        std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn small_chunks_hold_whole_cycles() {
+        let path = temp_path("chunks");
+        let opts = LoggerOptions {
+            chunk_size: 4096,
+            compression: LogCompression::Lz4,
+            ..options(&path)
+        };
+        let logger = McapLogger::start(opts).unwrap();
+        let sink = logger.sink();
+        for i in 0..1000 {
+            sink.push_blocking(LogMessage::Cycle(synthetic_cycle(i, i + 1)));
+        }
+        let stats = logger.finish(Value::Null, BTreeMap::new()).unwrap();
+        assert!(stats.chunks > 50, "{stats:?}");
+        let rb = read_back(&path);
+        let mut per_chunk: HashMap<u64, Vec<u16>> = HashMap::new();
+        // The first chunk holds only the schema and channel records.
+        for chunk in rb
+            .summary
+            .chunk_indexes
+            .iter()
+            .filter(|c| !c.message_index_offsets.is_empty())
+        {
+            for (_, entries) in rb.summary.read_message_indexes(&rb.bytes, chunk).unwrap() {
+                per_chunk
+                    .entry(chunk.chunk_start_offset)
+                    .or_default()
+                    .push(entries.len() as u16);
+            }
+        }
+        for counts in per_chunk.values() {
+            // Five per-cycle channels with equal counts; the summary chunk has one channel.
+            if counts.len() == 5 {
+                assert!(counts.iter().all(|&c| c == counts[0]), "{counts:?}");
+            }
+        }
+        std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn unwritable_path_is_an_error_naming_the_path() {
+        // Root ignores permission bits, so use a path whose parent is a regular file.
+        let file = temp_path("not-a-dir");
+        std::fs::write(&file, b"").unwrap();
+        let path = file.join("run.mcap");
+        let err = McapLogger::start(LoggerOptions::new(&path)).unwrap_err();
+        let text = err.to_string();
+        assert!(matches!(err, LogError::Create { .. }), "{err:?}");
+        assert!(
+            text.starts_with(&format!("cannot create MCAP log `{}`: ", path.display())),
+            "{text}"
+        );
+        assert!(text.to_lowercase().contains("not a directory"), "{text}");
+        std::fs::remove_file(&file).unwrap();
+
+        let missing = Path::new("/nonexistent-halfcar-dir/run.mcap");
+        let text = McapLogger::start(LoggerOptions::new(missing))
+            .unwrap_err()
+            .to_string();
+        assert!(text.contains("/nonexistent-halfcar-dir/run.mcap"), "{text}");
+    }
+
+    #[test]
+    fn write_errors_name_the_path_and_the_os_reason() {
+        // /dev/full accepts open() and fails every write with ENOSPC.
+        let err = McapLogger::start(LoggerOptions::new("/dev/full")).unwrap_err();
+        assert!(matches!(err, LogError::Write { .. }), "{err:?}");
+        assert_eq!(
+            err.to_string(),
+            "cannot write MCAP log `/dev/full`: No space left on device (os error 28)"
+        );
+    }
+
+    #[test]
+    fn invalid_options_are_rejected() {
+        let path = temp_path("invalid");
+        for opts in [
+            LoggerOptions {
+                channel_capacity: 0,
+                ..LoggerOptions::new(&path)
+            },
+            LoggerOptions {
+                flush_interval: Duration::from_secs(2),
+                ..LoggerOptions::new(&path)
+            },
+            LoggerOptions {
+                flush_interval: Duration::ZERO,
+                ..LoggerOptions::new(&path)
+            },
+        ] {
+            let err = McapLogger::start(opts).unwrap_err();
+            assert!(matches!(err, LogError::InvalidOptions { .. }), "{err}");
+        }
+        assert!(
+            !path.exists(),
+            "validation happens before the file is created"
+        );
+    }
+
+    #[test]
+    fn full_channel_drops_and_counts() {
+        let path = temp_path("drops");
+        let (open_gate, gate) = crossbeam_channel::bounded(1);
+        let opts = LoggerOptions {
+            channel_capacity: 4,
+            ..options(&path)
+        };
+        let logger = McapLogger::start_with_gate(opts, Some(gate)).unwrap();
+        let sink = logger.sink();
+        let pushed: Vec<bool> = (0..10)
+            .map(|i| sink.push(LogMessage::Cycle(synthetic_cycle(i, i + 1))))
+            .collect();
+        assert_eq!(
+            pushed,
+            [true, true, true, true, false, false, false, false, false, false]
+        );
+        assert_eq!(sink.dropped(), 6);
+        assert_eq!(logger.sink().dropped(), 6, "clones share the counter");
+        open_gate.send(()).unwrap();
+
+        let stats = logger.finish(json!({}), BTreeMap::new()).unwrap();
+        assert_eq!(stats.written_cycles, 4);
+        assert_eq!(stats.dropped, 6);
+        assert!(!sink.push(LogMessage::Cycle(synthetic_cycle(10, 11))));
+        assert_eq!(sink.dropped(), 7, "pushes after finish are counted too");
+
+        let rb = read_back(&path);
+        assert_eq!(rb.by_topic[TOPIC_SUMMARY][0].1["dropped"], json!(6));
+        let md = mcap::read::metadata(&rb.bytes, &rb.summary.metadata_indexes[0]).unwrap();
+        assert_eq!(md.metadata["dropped"], "6");
+        std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn periodic_flush_makes_data_readable_while_running() {
+        let path = temp_path("flush");
+        let opts = LoggerOptions {
+            flush_interval: Duration::from_millis(50),
+            ..options(&path)
+        };
+        let logger = McapLogger::start(opts).unwrap();
+        let sink = logger.sink();
+        for i in 0..100 {
+            assert!(sink.push(LogMessage::Cycle(synthetic_cycle(i, i + 1))));
+        }
+        thread::sleep(Duration::from_millis(300));
+        // The file is still open: read it as a truncated stream.
+        let bytes = std::fs::read(&path).unwrap();
+        let mut n = 0;
+        for msg in mcap::MessageStream::new(&bytes).unwrap() {
+            match msg {
+                Ok(m) if m.channel.topic == TOPIC_PLANT_STATE => n += 1,
+                Ok(_) => {}
+                Err(_) => break,
+            }
+        }
+        assert_eq!(n, 100);
+        logger.finish(Value::Null, BTreeMap::new()).unwrap();
+        std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn dropping_the_logger_still_completes_the_file() {
+        let path = temp_path("drop");
+        {
+            let logger = McapLogger::start(options(&path)).unwrap();
+            logger
+                .sink()
+                .push_blocking(LogMessage::Cycle(synthetic_cycle(0, 1)));
+        }
+        let rb = read_back(&path);
+        assert_eq!(rb.by_topic[TOPIC_PLANT_STATE].len(), 1);
+        assert_eq!(rb.by_topic[TOPIC_SUMMARY][0].1["run"], Value::Null);
+        std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn non_finite_floats_become_null_and_numbers_round_trip() {
+        let mut j = JsonBuf::new();
+        let values = [
+            0.0,
+            -0.0,
+            1.0,
+            -1.5e-300,
+            1e300,
+            f64::MIN_POSITIVE,
+            f64::MAX,
+            5e-324,
+            0.1 + 0.2,
+            123_456_789.125,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for v in values {
+            j.begin();
+            j.f64("x", v);
+            j.end();
+            let text = std::str::from_utf8(j.bytes()).unwrap();
+            let parsed: Value =
+                serde_json::from_str(text).unwrap_or_else(|e| panic!("{text}: {e}"));
+            if v.is_finite() {
+                // serde_json's default float parser may be 1 ULP off; std's is exact.
+                let number = &text["{\"x\":".len()..text.len() - 1];
+                assert_eq!(
+                    number.parse::<f64>().unwrap().to_bits(),
+                    v.to_bits(),
+                    "{text}"
+                );
+            } else {
+                assert!(parsed["x"].is_null());
+            }
+        }
+        let mut record = synthetic_cycle(3, 4);
+        record.state.xc_m = f64::NAN;
+        encode_plant_state(&mut j, &record);
+        let parsed: Value = serde_json::from_slice(j.bytes()).unwrap();
+        assert!(parsed["xc_m"].is_null());
+        conforms(&schema_for(Topic::PlantState), &parsed).unwrap();
+    }
+
+    #[test]
+    fn strings_are_escaped() {
+        let mut j = JsonBuf::new();
+        j.begin();
+        j.str("kind", "a\"b\\c\u{1}\té");
+        j.end();
+        let parsed: Value = serde_json::from_slice(j.bytes()).unwrap();
+        assert_eq!(parsed["kind"], json!("a\"b\\c\u{1}\té"));
+    }
+}

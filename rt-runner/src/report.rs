@@ -1,0 +1,169 @@
+//! The end-of-run report of `rt-runner run`: the paper's ride metrics next to
+//! cyclictest-style timing, as text for a person and as JSON for `--json` and the MCAP
+//! `/summary`.
+
+use std::path::PathBuf;
+
+use plant::RideMetrics;
+use serde_json::json;
+
+use crate::bench::{BenchCounters, SafeReason};
+use crate::rt::timing::TimingSummary;
+use crate::rt::{RtObtained, WakeMode};
+use crate::transport::LinkStats;
+
+/// Everything a finished run reports.
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    /// What the scheduler gave the loop thread.
+    pub rt: RtObtained,
+    /// Wake mode in use.
+    pub wake_mode: WakeMode,
+    /// Timing statistics.
+    pub timing: TimingSummary,
+    /// Ride metrics of the run.
+    pub metrics: RideMetrics,
+    /// Abnormal-event counters.
+    pub counters: BenchCounters,
+    /// Why the run ended.
+    pub end_reason: SafeReason,
+    /// Cycles run (including the ramp-down).
+    pub cycles: u64,
+    /// Records the logger dropped.
+    pub log_dropped: u64,
+    /// MCAP file written, if any.
+    pub log_path: Option<PathBuf>,
+    /// Names of the controller and actuator links.
+    pub topology: (String, String),
+    /// Loop period, ns.
+    pub period_ns: u64,
+    /// Transport statistics of the controller and actuator links.
+    pub links: [LinkStats; 2],
+}
+
+impl RunReport {
+    /// The end-of-run summary as JSON (also written into the MCAP `/summary`).
+    pub fn to_json(&self) -> serde_json::Value {
+        json!({
+            "end_reason": self.end_reason.as_str(),
+            "fault": self.end_reason.is_fault(),
+            "cycles": self.cycles,
+            "period_ns": self.period_ns,
+            "topology": { "controller": self.topology.0, "actuators": self.topology.1 },
+            "scheduling": {
+                "requested": self.rt.requested.to_string(),
+                "obtained": self.rt.policy.to_string(),
+                "realtime": self.rt.is_realtime(),
+                "fallbacks": self.rt.fallbacks,
+                "wake_mode": self.wake_mode.as_str(),
+                "summary": self.rt.to_string(),
+            },
+            "timing": self.timing,
+            "metrics": self.metrics,
+            "counters": self.counters,
+            "log": { "path": self.log_path, "dropped": self.log_dropped },
+            "links": { "controller": self.links[0], "actuators": self.links[1] },
+        })
+    }
+
+    /// Human-readable end-of-run summary: paper metrics next to timing statistics.
+    pub fn to_text(&self) -> String {
+        let m = &self.metrics;
+        let t = &self.timing;
+        let mut s = String::new();
+        use std::fmt::Write as _;
+        let _ = writeln!(
+            s,
+            "run ended: {} after {} cycles ({:.3} s)",
+            self.end_reason.as_str(),
+            self.cycles,
+            self.cycles as f64 * self.period_ns as f64 * 1e-9
+        );
+        let _ = writeln!(
+            s,
+            "topology: controller {}, actuators {}",
+            self.topology.0, self.topology.1
+        );
+        let _ = writeln!(s, "scheduling: {}; wake {}", self.rt, self.wake_mode);
+        let _ = writeln!(s, "\nride metrics (paper Section III-N):");
+        let _ = writeln!(
+            s,
+            "  RMS body acceleration   {:8.4} m/s²   peak {:7.3} m/s²",
+            m.rms_acc_mps2, m.peak_acc_mps2
+        );
+        let _ = writeln!(
+            s,
+            "  peak body displacement  {:8.2} mm",
+            m.peak_disp_m * 1e3
+        );
+        let _ = writeln!(
+            s,
+            "  RMS pitch               {:8.4} °      peak {:7.4} °",
+            m.rms_pitch_rad.to_degrees(),
+            m.peak_pitch_rad.to_degrees()
+        );
+        let _ = writeln!(
+            s,
+            "  peak wheel hop f/r      {:8.2} / {:.2} mm",
+            m.peak_wheel_hop_m[0] * 1e3,
+            m.peak_wheel_hop_m[1] * 1e3
+        );
+        let _ = writeln!(s, "  settling (5% of peak)   {:8.3} s", m.settling_s);
+        let _ = writeln!(
+            s,
+            "  peak force f/r          {:8.0} / {:.0} N ({:.0}% / {:.0}% of limit)",
+            m.peak_force_n[0],
+            m.peak_force_n[1],
+            m.force_utilisation[0] * 100.0,
+            m.force_utilisation[1] * 100.0
+        );
+        let _ = writeln!(
+            s,
+            "  peak susp. deflection   {:8.2} / {:.2} mm",
+            m.peak_suspension_deflection_m[0] * 1e3,
+            m.peak_suspension_deflection_m[1] * 1e3
+        );
+        let _ = writeln!(
+            s,
+            "  peak dyn. tyre force    {:8.0} / {:.0} N",
+            m.peak_dynamic_tyre_force_n[0], m.peak_dynamic_tyre_force_n[1]
+        );
+        if let Some(t_lift) = m.lift_off_t_s {
+            let _ = writeln!(s, "  WHEEL LIFT-OFF at t = {t_lift:.3} s: total tyre force < 0; the linear tyre model is not valid after this");
+        }
+        let _ = writeln!(s, "\ntiming (cyclictest-comparable, µs):");
+        let prio = match self.rt.policy.priority() {
+            p if p > 0 => p,
+            _ => 0,
+        };
+        let _ = writeln!(
+            s,
+            "{}",
+            t.cyclictest_line(0, self.rt.tid, prio, self.period_ns)
+        );
+        s.push_str(&t.percentile_table());
+        if !s.ends_with('\n') {
+            s.push('\n');
+        }
+        let c = &self.counters;
+        let _ = writeln!(
+            s,
+            "events: feedback missing {} invalid {}, controller missed {}, commands clipped {} slew-limited {}, non-finite {}, tx failed {}",
+            c.feedback_missing, c.feedback_invalid, c.controller_missed, c.force_clipped, c.slew_limited, c.non_finite, c.tx_failed
+        );
+        match &self.log_path {
+            Some(p) => {
+                let _ = writeln!(
+                    s,
+                    "log: {} ({} records dropped)",
+                    p.display(),
+                    self.log_dropped
+                );
+            }
+            None => {
+                let _ = writeln!(s, "log: disabled");
+            }
+        }
+        s
+    }
+}

@@ -1,0 +1,23 @@
+//! Real time: the scheduling policy of a thread (with its fallbacks and the reasons
+//! for them), the cycle pacer, the one monotonic clock, and the timing statistics.
+//!
+//! | file | what |
+//! | --- | --- |
+//! | `sched.rs` | [`RtRequest`], [`apply_rt`]: deadline → FIFO → OTHER, mlockall, affinity, explained fallbacks |
+//! | `pacer.rs` | [`CyclePacer`]: the absolute `clock_nanosleep` grid, or `sched_yield` under deadline |
+//! | `clock.rs` | [`monotonic_now_ns`], [`sleep_until_ns`] |
+//! | `timing.rs` | HDR histograms and the cyclictest-style summary |
+
+pub mod clock;
+pub mod pacer;
+pub mod sched;
+pub mod timing;
+
+pub use clock::{monotonic_now_ns, sleep_until_ns};
+pub use pacer::{CyclePacer, Wake, WakeMode};
+pub use sched::{
+    apply_rt, current_tid, format_cpu_list, CpuDmaLatencyGuard, ObtainedPolicy, RtObtained,
+    RtRequest, SchedError, SchedPolicy, SchedulingOverrides, StepOutcome,
+    DEFAULT_FALLBACK_FIFO_PRIORITY, DEFAULT_PREFAULT_STACK_BYTES,
+};
+pub use timing::{TimingStats, TimingSummary};

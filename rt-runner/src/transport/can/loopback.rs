@@ -1,0 +1,140 @@
+//! An in-memory rig behind the [`FrameIo`] trait: [`CanActuators`](super::CanActuators)
+//! talks to a [`RigCore`] without a socket, so the link logic, the E2E handling and
+//! every injected fault can be tested on a host without SocketCAN (and without real
+//! time: waits end as soon as nothing is queued). A [`LoopbackHandle`] reaches the rig
+//! while the link is owned by a bench.
+
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use can_protocol::CanFrame;
+
+use super::rig_core::{RigCore, RigStats};
+use super::socket::{ErrorFrame, FrameIo, RecvEvent, SendError};
+
+struct Shared {
+    core: RigCore,
+    queue: VecDeque<(u64, RecvEvent)>,
+    /// Receive waits that found nothing (≈ cycles: every `read_feedback` ends with one).
+    timeouts: u64,
+    delay_cycles: u64,
+    sent: Option<Vec<CanFrame>>,
+    queue_full_next: u32,
+    down: bool,
+}
+
+/// A rig answering synchronously, with an optional answer delay in cycles.
+pub struct LoopbackRig {
+    shared: Arc<Mutex<Shared>>,
+}
+
+/// Controls a [`LoopbackRig`] from outside the link.
+#[derive(Clone)]
+pub struct LoopbackHandle {
+    shared: Arc<Mutex<Shared>>,
+}
+
+fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl LoopbackRig {
+    /// A loopback around `core`, capturing the frames the runner sends if `capture`.
+    pub fn new(core: RigCore, capture: bool) -> Self {
+        Self {
+            shared: Arc::new(Mutex::new(Shared {
+                core,
+                queue: VecDeque::with_capacity(1024),
+                timeouts: 0,
+                delay_cycles: 0,
+                sent: capture.then(|| Vec::with_capacity(1 << 16)),
+                queue_full_next: 0,
+                down: false,
+            })),
+        }
+    }
+
+    /// A handle to steer the rig while a bench owns the link.
+    pub fn handle(&self) -> LoopbackHandle {
+        LoopbackHandle {
+            shared: self.shared.clone(),
+        }
+    }
+}
+
+impl LoopbackHandle {
+    /// Answers become visible this many cycles after their command (0: at once).
+    pub fn set_delay_cycles(&self, n: u64) {
+        lock(&self.shared).delay_cycles = n;
+    }
+
+    /// The interface is gone: every call fails with `ENETDOWN`.
+    pub fn set_down(&self, down: bool) {
+        lock(&self.shared).down = down;
+    }
+
+    /// The next `n` sends find the transmit queue full.
+    pub fn set_queue_full_next(&self, n: u32) {
+        lock(&self.shared).queue_full_next = n;
+    }
+
+    /// Queues an error frame for the runner.
+    pub fn inject_error(&self, e: ErrorFrame) {
+        lock(&self.shared).queue.push_back((0, RecvEvent::Error(e)));
+    }
+
+    /// Queues an arbitrary frame for the runner (foreign IDs, forged feedback).
+    pub fn inject_frame(&self, f: CanFrame) {
+        lock(&self.shared)
+            .queue
+            .push_back((0, RecvEvent::Frame(f, 0)));
+    }
+
+    /// Every frame the runner sent so far (empty unless capturing).
+    pub fn sent(&self) -> Vec<CanFrame> {
+        lock(&self.shared).sent.clone().unwrap_or_default()
+    }
+
+    /// The rig's counters.
+    pub fn rig_stats(&self) -> RigStats {
+        *lock(&self.shared).core.stats()
+    }
+}
+
+impl FrameIo for LoopbackRig {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), SendError> {
+        let mut s = lock(&self.shared);
+        if s.down {
+            return Err(SendError::Down(libc::ENETDOWN));
+        }
+        if s.queue_full_next > 0 {
+            s.queue_full_next -= 1;
+            return Err(SendError::QueueFull);
+        }
+        if let Some(sent) = &mut s.sent {
+            sent.push(*frame);
+        }
+        if let Some((_, answer)) = s.core.on_frame(frame) {
+            let visible = s.timeouts + s.delay_cycles;
+            s.queue.push_back((visible, RecvEvent::Frame(answer, 0)));
+        }
+        Ok(())
+    }
+
+    fn recv_until(&mut self, _deadline_ns: u64) -> RecvEvent {
+        let mut s = lock(&self.shared);
+        if s.down {
+            return RecvEvent::Down(libc::ENETDOWN);
+        }
+        match s.queue.front() {
+            Some(&(visible, ev)) if visible <= s.timeouts => {
+                s.queue.pop_front();
+                ev
+            }
+            _ => {
+                s.timeouts += 1;
+                RecvEvent::Timeout
+            }
+        }
+    }
+}

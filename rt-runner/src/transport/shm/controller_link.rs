@@ -1,0 +1,289 @@
+//! [`ShmController`]: the control law runs in another process (`rt-runner controller`).
+
+use controller::{ControllerOutput, PidTerms, SuspensionSensors};
+
+use super::exchange::{Exchange, ExchangeSpec, PeerStats};
+use super::service::{Role, ServiceNames};
+use super::watch::PeerHandle;
+use super::wire::{
+    controller_fingerprint, ActuatorCommandSample, SensorFeedbackSample, FLAG_HELLO,
+};
+use crate::config::{BenchConfig, ModelSetup};
+use crate::rt::monotonic_now_ns;
+use crate::transport::{ControllerLink, LinkFault, LinkStats};
+
+/// Counters of the controller exchange (reported at the end, never logged per cycle).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ShmControllerCounters {
+    /// Answers with the right `seq` inside the budget.
+    pub answers: u64,
+    /// Answers that arrived after their cycle's deadline (drained in a later cycle).
+    pub late: u64,
+    /// Other old answers drained: duplicates, hello echoes, answers older than 64 cycles.
+    pub stale: u64,
+    /// Cycles without an in-time answer (the bench held the last command).
+    pub missed: u64,
+    /// Misses reported as `PeerLost` because the controller process was dead or gone.
+    pub peer_lost: u64,
+    /// Answers with a `seq` from the future (a peer bug).
+    pub invalid: u64,
+    /// Publish failures.
+    pub tx_failed: u64,
+    /// Receive failures.
+    pub rx_failed: u64,
+}
+
+/// The controller over iceoryx2: publish the sensors, notify, busy-poll for the answer
+/// with the same `seq` until the deadline.
+///
+/// Busy-polling is the only wait precise enough here: iceoryx2's timed waits round a
+/// 400 µs request up to 1–8 ms, and a blocking wake-up across cores costs 25–30 µs on
+/// top of the ~7 µs round trip. The spin is bounded by `[shm] answer_budget_us`.
+pub struct ShmController {
+    x: Exchange<SensorFeedbackSample, ActuatorCommandSample>,
+    budget_ns: u64,
+    wheelbase_m: f64,
+    counters: ShmControllerCounters,
+    /// Bit j set: cycle `last_cycle - j` missed its answer (for telling late from stale).
+    miss_mask: u64,
+    last_cycle: u64,
+    rtt_ns: hdrhistogram::Histogram<u64>,
+}
+
+impl ShmController {
+    /// Connects to the controller of `cfg.run.bench_id` (waiting up to
+    /// `[shm] connect_timeout_ms` for it) and checks it runs the same configuration.
+    pub fn connect(
+        cfg: &BenchConfig,
+        setup: &ModelSetup,
+        peer: PeerHandle,
+    ) -> Result<Self, String> {
+        let names = ServiceNames::new(&cfg.run.bench_id);
+        let spec = ExchangeSpec {
+            bench_id: cfg.run.bench_id.clone(),
+            request_service: names.controller_sensor,
+            answer_service: names.controller_command,
+            peer: Role::Controller,
+            fingerprint: controller_fingerprint(setup),
+            connect_timeout_ns: cfg.shm.connect_timeout_ms * 1_000_000,
+            peer_command: "rt-runner controller CONFIG",
+        };
+        let x = Exchange::connect(spec, peer)?;
+        Ok(Self {
+            x,
+            budget_ns: cfg.shm.answer_budget_us * 1000,
+            wheelbase_m: setup.vehicle.cg_to_front_axle_m + setup.vehicle.cg_to_rear_axle_m,
+            counters: ShmControllerCounters::default(),
+            miss_mask: 0,
+            last_cycle: 0,
+            rtt_ns: hdrhistogram::Histogram::new_with_bounds(1, 1_000_000_000, 3)
+                .expect("static histogram bounds"),
+        })
+    }
+
+    /// Counters so far.
+    pub fn counters(&self) -> &ShmControllerCounters {
+        &self.counters
+    }
+
+    /// Round trips of in-time answers, ns.
+    pub fn rtt_histogram(&self) -> &hdrhistogram::Histogram<u64> {
+        &self.rtt_ns
+    }
+
+    /// Sends the stop sample now instead of on drop.
+    pub fn stop(&mut self) {
+        self.x.stop();
+    }
+
+    #[inline]
+    fn advance_mask(&mut self, cycle: u64) {
+        let shift = cycle.wrapping_sub(self.last_cycle);
+        self.miss_mask = if shift >= 64 {
+            0
+        } else {
+            self.miss_mask << shift
+        };
+        self.last_cycle = cycle;
+    }
+
+    #[inline]
+    fn classify_old(&mut self, cycle: u64, seq: u64) {
+        if seq > cycle {
+            self.counters.invalid += 1;
+            return;
+        }
+        let age = cycle - seq;
+        if age < 64 && self.miss_mask & (1 << age) != 0 {
+            self.counters.late += 1;
+            self.miss_mask &= !(1 << age);
+        } else {
+            self.counters.stale += 1;
+        }
+    }
+}
+
+#[inline]
+fn output_of(a: &ActuatorCommandSample) -> ControllerOutput {
+    let t = |i: usize| PidTerms {
+        error: a.error_mps[i],
+        p: a.p_n[i],
+        i: a.i_n[i],
+        d: a.d_n[i],
+        unsaturated: a.unsaturated_n[i],
+        output: a.force_n[i],
+    };
+    ControllerOutput {
+        force_request_n: a.force_n,
+        terms: [t(0), t(1)],
+    }
+}
+
+impl ControllerLink for ShmController {
+    #[inline]
+    fn update(
+        &mut self,
+        cycle: u64,
+        sensors: &SuspensionSensors,
+        deadline_ns: u64,
+    ) -> Result<ControllerOutput, LinkFault> {
+        self.advance_mask(cycle);
+        let v = sensors.body_corner_velocity_mps;
+        let t_send = monotonic_now_ns();
+        let sample = SensorFeedbackSample {
+            seq: cycle,
+            runner_mono_ns: t_send,
+            config_fingerprint: self.x.spec.fingerprint,
+            body_corner_velocity_mps: v,
+            suspension_velocity_mps: sensors.suspension_velocity_mps,
+            // The bench hands controller links only the corner velocities.
+            body_acc_mps2: f64::NAN,
+            // Rigid body: front = ẋc − L1·φ̇, rear = ẋc + L2·φ̇.
+            pitch_rate_radps: (v[1] - v[0]) / self.wheelbase_m,
+            flags: 0,
+            reserved: 0,
+        };
+        // The loan is iceoryx2's one unavoidable heap allocation per send (docs/shm.md).
+        let sent = match self.x.publisher.loan_uninit() {
+            Ok(s) => s.write_payload(sample).send().is_ok(),
+            Err(_) => false,
+        };
+        if !sent {
+            self.counters.tx_failed += 1;
+            self.counters.missed += 1;
+            self.miss_mask |= 1;
+            return Err(LinkFault::TxFailed);
+        }
+        // Cheap when the controller is spinning; wakes it when it fell back to blocking.
+        let _ = self.x.notifier.notify();
+        let until = deadline_ns.min(t_send + self.budget_ns);
+        loop {
+            match self.x.subscriber.receive() {
+                Ok(Some(a)) => {
+                    if a.seq == cycle {
+                        let out = output_of(&a);
+                        drop(a);
+                        self.counters.answers += 1;
+                        self.x.answer_pending = false;
+                        let _ = self
+                            .rtt_ns
+                            .record(monotonic_now_ns().saturating_sub(t_send).max(1));
+                        return Ok(out);
+                    }
+                    let (seq, flags) = (a.seq, a.flags);
+                    drop(a);
+                    if flags & FLAG_HELLO != 0 {
+                        self.counters.stale += 1;
+                    } else {
+                        self.classify_old(cycle, seq);
+                    }
+                    continue;
+                }
+                Ok(None) => {}
+                Err(_) => self.counters.rx_failed += 1,
+            }
+            if monotonic_now_ns() >= until {
+                break;
+            }
+            core::hint::spin_loop();
+        }
+        self.counters.missed += 1;
+        self.miss_mask |= 1;
+        self.x.answer_pending = true;
+        self.x.peer.poke();
+        if self.x.peer.is_lost() {
+            self.counters.peer_lost += 1;
+            return Err(LinkFault::PeerLost);
+        }
+        Err(LinkFault::NoNewData)
+    }
+
+    fn name(&self) -> &'static str {
+        "shm"
+    }
+
+    fn stats(&self) -> LinkStats {
+        let h = &self.rtt_ns;
+        let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+        let c = &self.counters;
+        LinkStats::ShmController(ShmControllerStats {
+            peer: self.x.peer_stats(),
+            answer_budget_us: self.budget_ns / 1000,
+            answers: c.answers,
+            late: c.late,
+            stale: c.stale,
+            missed: c.missed,
+            peer_lost: c.peer_lost,
+            invalid: c.invalid,
+            tx_failed: c.tx_failed,
+            rx_failed: c.rx_failed,
+            rtt_us: RttStats {
+                n: h.len(),
+                p50: us(0.5),
+                p99: us(0.99),
+                max: h.max() as f64 / 1e3,
+            },
+            heap_allocations_per_cycle: 1,
+        })
+    }
+
+    fn shutdown(&mut self) {
+        self.x.stop();
+    }
+}
+
+/// Round-trip times of the answers, µs.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct RttStats {
+    /// Answers measured.
+    pub n: u64,
+    /// Median, µs.
+    pub p50: f64,
+    /// 99th percentile, µs.
+    pub p99: f64,
+    /// Maximum, µs.
+    pub max: f64,
+}
+
+/// End-of-run statistics of [`ShmController`].
+#[derive(Debug, Clone, serde::Serialize)]
+#[allow(missing_docs)] // the counters are documented on ShmControllerCounters
+pub struct ShmControllerStats {
+    /// The exchange and its peer.
+    #[serde(flatten)]
+    pub peer: PeerStats,
+    /// How long a cycle waits for the controller's answer, µs.
+    pub answer_budget_us: u64,
+    pub answers: u64,
+    pub late: u64,
+    pub stale: u64,
+    pub missed: u64,
+    pub peer_lost: u64,
+    pub invalid: u64,
+    pub tx_failed: u64,
+    pub rx_failed: u64,
+    /// Round trips.
+    pub rtt_us: RttStats,
+    /// iceoryx2's loan per published sample.
+    pub heap_allocations_per_cycle: u32,
+}

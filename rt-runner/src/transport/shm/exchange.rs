@@ -1,0 +1,290 @@
+//! The runner's end of one request/answer pair of services: ports, the hello handshake
+//! and the stop handshake. [`super::ShmController`] and [`super::ShmActuators`] are thin
+//! cycle logic on top.
+
+use core::fmt::Debug;
+use std::time::Duration;
+
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+
+use super::service::{
+    acquire_publisher, create_node, node_name, open_event, open_pubsub, peer_state,
+    publisher_identity, Ipc, PubSub, Role,
+};
+use super::watch::PeerHandle;
+use super::wire::{
+    ActuatorCommandSample, ActuatorFeedbackSample, SensorFeedbackSample, FLAG_HELLO, FLAG_STOP,
+    HELLO_SEQ_BASE, STOP_SEQ,
+};
+use crate::rt::monotonic_now_ns;
+
+/// Access to the header fields every payload has.
+pub trait Wire: Copy + Debug + Default + ZeroCopySend + 'static {
+    /// Sequence number.
+    fn seq(&self) -> u64;
+    /// `FLAG_*` bits.
+    fn flags(&self) -> u32;
+    /// Sender's configuration fingerprint.
+    fn fingerprint(&self) -> u64;
+    /// The runner's publish stamp (echoed by peers), ns.
+    fn runner_stamp_ns(&self) -> u64;
+    /// A control sample (hello or stop) from the runner with `fingerprint`.
+    fn control(seq: u64, flags: u32, fingerprint: u64) -> Self;
+}
+
+macro_rules! impl_wire {
+    ($t:ty) => {
+        impl Wire for $t {
+            #[inline]
+            fn seq(&self) -> u64 {
+                self.seq
+            }
+            #[inline]
+            fn flags(&self) -> u32 {
+                self.flags
+            }
+            #[inline]
+            fn fingerprint(&self) -> u64 {
+                self.config_fingerprint
+            }
+            #[inline]
+            fn runner_stamp_ns(&self) -> u64 {
+                self.runner_mono_ns
+            }
+            fn control(seq: u64, flags: u32, fingerprint: u64) -> Self {
+                Self {
+                    seq,
+                    runner_mono_ns: monotonic_now_ns(),
+                    config_fingerprint: fingerprint,
+                    flags,
+                    ..Default::default()
+                }
+            }
+        }
+    };
+}
+impl_wire!(SensorFeedbackSample);
+impl_wire!(ActuatorCommandSample);
+impl_wire!(ActuatorFeedbackSample);
+
+/// Names and limits of one exchange.
+#[derive(Debug, Clone)]
+pub struct ExchangeSpec {
+    /// Bench id.
+    pub bench_id: String,
+    /// Service the runner publishes requests on (and notifies).
+    pub request_service: String,
+    /// Service the peer answers on.
+    pub answer_service: String,
+    /// Who answers.
+    pub peer: Role,
+    /// Configuration fingerprint both sides must share.
+    pub fingerprint: u64,
+    /// How long to wait for the peer's hello answer, ns.
+    pub connect_timeout_ns: u64,
+    /// The command that starts the peer, for the error message.
+    pub peer_command: &'static str,
+}
+
+/// Ports of one exchange, created on (and bound to) the calling thread.
+pub struct Exchange<Req: Wire, Ans: Wire> {
+    /// Request publisher.
+    pub publisher: Publisher<Ipc, Req, ()>,
+    /// Answer subscriber.
+    pub subscriber: Subscriber<Ipc, Ans, ()>,
+    /// Wakes a blocked peer.
+    pub notifier: Notifier<Ipc>,
+    /// The answer service (liveness queries and cleanup).
+    pub answer_svc: PubSub<Ans>,
+    _event: EventFactory<Ipc>,
+    _request_svc: PubSub<Req>,
+    _node: Node<Ipc>,
+    /// Names and limits.
+    pub spec: ExchangeSpec,
+    /// Liveness verdicts from the watcher thread.
+    pub peer: PeerHandle,
+    /// Set by the link while its last request is unanswered.
+    pub answer_pending: bool,
+    stopped: bool,
+}
+
+impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
+    /// Opens the services, takes the request publisher and runs the hello handshake:
+    /// returns once the peer answered with the same configuration fingerprint.
+    pub fn connect(spec: ExchangeSpec, peer: PeerHandle) -> Result<Self, String> {
+        let node = create_node(Role::Runner, &spec.bench_id)?;
+        let request_svc = open_pubsub::<Req>(&node, &spec.request_service)?;
+        let answer_svc = open_pubsub::<Ans>(&node, &spec.answer_service)?;
+        let publisher = acquire_publisher(&request_svc, Role::Runner, &spec.bench_id)
+            .map_err(|e| e.to_string())?;
+        let subscriber = answer_svc
+            .subscriber_builder()
+            .buffer_size(4)
+            .create()
+            .map_err(|e| format!("cannot subscribe to {}: {e:?}", spec.answer_service))?;
+        let event = open_event(&node, &spec.request_service)?;
+        let notifier = event
+            .notifier_builder()
+            .create()
+            .map_err(|e| format!("cannot notify on {}: {e:?}", spec.request_service))?;
+        let mut x = Self {
+            publisher,
+            subscriber,
+            notifier,
+            answer_svc,
+            _event: event,
+            _request_svc: request_svc,
+            _node: node,
+            spec,
+            peer,
+            answer_pending: false,
+            stopped: false,
+        };
+        x.hello()?;
+        Ok(x)
+    }
+
+    fn send_control(&self, seq: u64, flags: u32) -> Result<(), String> {
+        self.publisher
+            .send_copy(Req::control(seq, flags, self.spec.fingerprint))
+            .map_err(|e| format!("cannot publish on {}: {e:?}", self.spec.request_service))?;
+        let _ = self.notifier.notify();
+        Ok(())
+    }
+
+    fn hello(&mut self) -> Result<(), String> {
+        let s = &self.spec;
+        let t0 = monotonic_now_ns();
+        let mut n = 0u64;
+        let mut last_sent = 0u64;
+        let mut told = false;
+        loop {
+            let now = monotonic_now_ns();
+            if !told && now.saturating_sub(t0) > 1_000_000_000 {
+                told = true;
+                eprintln!(
+                    "rt-runner: shm: waiting for the {} of bench '{}' (start `{}`)",
+                    s.peer.as_str(),
+                    s.bench_id,
+                    s.peer_command
+                );
+            }
+            if now.saturating_sub(t0) > s.connect_timeout_ns {
+                return Err(format!(
+                    "no {} answered for bench '{}' within {:.1} s (service {}); start `{}` with the same config",
+                    s.peer.as_str(),
+                    s.bench_id,
+                    s.connect_timeout_ns as f64 * 1e-9,
+                    s.request_service,
+                    s.peer_command,
+                ));
+            }
+            // One hello per millisecond: the peer may not be subscribed yet, and with
+            // history 0 an early hello is simply lost.
+            if now.saturating_sub(last_sent) >= 1_000_000 {
+                self.send_control(HELLO_SEQ_BASE + n, FLAG_HELLO)?;
+                n += 1;
+                last_sent = now;
+            }
+            while let Ok(Some(a)) = self.subscriber.receive() {
+                if a.flags() & FLAG_HELLO == 0 {
+                    continue;
+                }
+                if a.fingerprint() != s.fingerprint {
+                    let pid = publisher_identity(&self.answer_svc).map_or(0, |(_, p)| p);
+                    return Err(format!(
+                        "the {} of bench '{}' (pid {pid}) runs with a different configuration (fingerprint {:016x}, ours {:016x}); start it with the same config file",
+                        s.peer.as_str(),
+                        s.bench_id,
+                        a.fingerprint(),
+                        s.fingerprint
+                    ));
+                }
+                let (id, pid) = publisher_identity(&self.answer_svc).ok_or_else(|| {
+                    format!(
+                        "the {} of bench '{}' answered but left",
+                        s.peer.as_str(),
+                        s.bench_id
+                    )
+                })?;
+                self.peer.register(id, pid);
+                // Let the echoes of the other hellos arrive, then drop them before cycle 0.
+                std::thread::sleep(Duration::from_millis(3));
+                while let Ok(Some(_)) = self.subscriber.receive() {}
+                return Ok(());
+            }
+            std::thread::sleep(Duration::from_micros(100));
+        }
+    }
+
+    /// Ends the exchange: a stop sample, and up to 200 ms for the peer's ack so it exits
+    /// cleanly; a dead peer's stale resources are removed afterwards. Idempotent.
+    pub fn stop(&mut self) {
+        if self.stopped {
+            return;
+        }
+        self.stopped = true;
+        let name = node_name(self.spec.peer, &self.spec.bench_id);
+        if !self.peer.is_lost() && self.answer_pending {
+            // The run ended while answers were missing (e.g. the miss limit tripped
+            // before the watcher's verdict): classify now, off the loop, so the reason
+            // is stated.
+            self.peer
+                .set_lost(peer_state(&self.answer_svc, &name, false));
+        }
+        self.peer.retire();
+        if !self.peer.is_lost() {
+            let _ = self.send_control(STOP_SEQ, FLAG_STOP);
+            let t0 = monotonic_now_ns();
+            'wait: while monotonic_now_ns() - t0 < 200_000_000 {
+                while let Ok(Some(a)) = self.subscriber.receive() {
+                    if a.flags() & FLAG_STOP != 0 {
+                        break 'wait;
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+        if self.peer.is_lost() {
+            let _ = peer_state(&self.answer_svc, &name, true);
+        }
+    }
+}
+
+/// The exchange and its peer, for a link's end-of-run statistics.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PeerStats {
+    /// Always "iceoryx2".
+    pub transport: &'static str,
+    /// Bench id.
+    pub bench_id: String,
+    /// Request and answer service names.
+    pub services: [String; 2],
+    /// The peer process.
+    pub peer_pid: u32,
+    /// The peer's liveness verdict.
+    pub peer_state: &'static str,
+    /// Liveness queries made.
+    pub liveness_queries: u64,
+}
+
+impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
+    /// The statistics every shm link reports.
+    pub fn peer_stats(&self) -> PeerStats {
+        PeerStats {
+            transport: "iceoryx2",
+            bench_id: self.spec.bench_id.clone(),
+            services: [
+                self.spec.request_service.clone(),
+                self.spec.answer_service.clone(),
+            ],
+            peer_pid: self.peer.pid(),
+            peer_state: self.peer.state().as_str(),
+            liveness_queries: self.peer.queries(),
+        }
+    }
+}
