@@ -2,9 +2,7 @@
 //! log record — and the safety supervisor that wraps it. Used unchanged by the offline
 //! matrix (unpaced) and the real-time loop (paced).
 
-use controller::{
-    ActuatorCommand, CommandEnvelope, ControllerOutput, SkyhookPid, SuspensionSensors,
-};
+use controller::{ActuatorCommand, CommandEnvelope, ControllerOutput, SuspensionSensors};
 use plant::{HalfCarModel, HalfCarPlant, MetricSample, MetricsAccumulator, RideMetrics, RoadInput};
 
 use crate::config::ModelSetup;
@@ -125,13 +123,7 @@ pub type InProcessBench = Bench<InProcessActuators, InProcessController>;
 impl InProcessBench {
     /// An in-process bench for a resolved model.
     pub fn in_process(setup: &ModelSetup, safety: SafetyLimits) -> Self {
-        let controller = InProcessController(SkyhookPid::new(
-            setup.mode,
-            setup.error_signal,
-            setup.gains,
-            setup.dt_s,
-            setup.actuator.max_force_n,
-        ));
+        let controller = InProcessController(setup.skyhook());
         Bench::new(
             setup,
             InProcessActuators::new(setup.actuator, setup.dt_s),
@@ -388,13 +380,7 @@ mod tests {
     fn lost_feedback_ramps_to_zero_then_disables_within_the_timeout() {
         let cfg = BenchConfig::paper_default();
         let setup = cfg.model_setup().unwrap();
-        let controller = InProcessController(SkyhookPid::new(
-            setup.mode,
-            setup.error_signal,
-            setup.gains,
-            setup.dt_s,
-            5000.0,
-        ));
+        let controller = InProcessController(setup.skyhook());
         let safety = SafetyLimits {
             feedback_timeout_cycles: 3,
             controller_timeout_cycles: 3,

@@ -4,87 +4,71 @@
 
 use std::path::PathBuf;
 
-use plant::RideMetrics;
 use serde_json::json;
 
-use crate::bench::{BenchCounters, SafeReason};
-use crate::rt::timing::TimingSummary;
-use crate::rt::{RtObtained, WakeMode};
-use crate::transport::LinkStats;
+use crate::rt_loop::LoopOutcome;
 
 /// Everything a finished run reports.
 #[derive(Debug, Clone)]
 pub struct RunReport {
-    /// What the scheduler gave the loop thread.
-    pub rt: RtObtained,
-    /// Wake mode in use.
-    pub wake_mode: WakeMode,
-    /// Timing statistics.
-    pub timing: TimingSummary,
-    /// Ride metrics of the run.
-    pub metrics: RideMetrics,
-    /// Abnormal-event counters.
-    pub counters: BenchCounters,
-    /// Why the run ended.
-    pub end_reason: SafeReason,
-    /// Cycles run (including the ramp-down).
-    pub cycles: u64,
+    /// What the loop thread measured and counted.
+    pub run: LoopOutcome,
     /// Records the logger dropped.
     pub log_dropped: u64,
     /// MCAP file written, if any.
     pub log_path: Option<PathBuf>,
-    /// Names of the controller and actuator links.
-    pub topology: (String, String),
     /// Loop period, ns.
     pub period_ns: u64,
-    /// Transport statistics of the controller and actuator links.
-    pub links: [LinkStats; 2],
 }
 
 impl RunReport {
     /// The end-of-run summary as JSON (also written into the MCAP `/summary`).
     pub fn to_json(&self) -> serde_json::Value {
         json!({
-            "end_reason": self.end_reason.as_str(),
-            "fault": self.end_reason.is_fault(),
-            "cycles": self.cycles,
+            "end_reason": self.run.end_reason.as_str(),
+            "fault": self.run.end_reason.is_fault(),
+            "cycles": self.run.cycles,
             "period_ns": self.period_ns,
-            "topology": { "controller": self.topology.0, "actuators": self.topology.1 },
+            "topology": { "controller": self.run.topology.0, "actuators": self.run.topology.1 },
             "scheduling": {
-                "requested": self.rt.requested.to_string(),
-                "obtained": self.rt.policy.to_string(),
-                "realtime": self.rt.is_realtime(),
-                "fallbacks": self.rt.fallbacks,
-                "wake_mode": self.wake_mode.as_str(),
-                "summary": self.rt.to_string(),
+                "requested": self.run.rt.requested.to_string(),
+                "obtained": self.run.rt.policy.to_string(),
+                "realtime": self.run.rt.is_realtime(),
+                "fallbacks": self.run.rt.fallbacks,
+                "wake_mode": self.run.wake_mode.as_str(),
+                "summary": self.run.rt.to_string(),
             },
-            "timing": self.timing,
-            "metrics": self.metrics,
-            "counters": self.counters,
+            "timing": self.run.timing,
+            "metrics": self.run.metrics,
+            "counters": self.run.counters,
             "log": { "path": self.log_path, "dropped": self.log_dropped },
-            "links": { "controller": self.links[0], "actuators": self.links[1] },
+            "links": { "controller": self.run.links[0], "actuators": self.run.links[1] },
         })
     }
 
     /// Human-readable end-of-run summary: paper metrics next to timing statistics.
     pub fn to_text(&self) -> String {
-        let m = &self.metrics;
-        let t = &self.timing;
+        let m = &self.run.metrics;
+        let t = &self.run.timing;
         let mut s = String::new();
         use std::fmt::Write as _;
         let _ = writeln!(
             s,
             "run ended: {} after {} cycles ({:.3} s)",
-            self.end_reason.as_str(),
-            self.cycles,
-            self.cycles as f64 * self.period_ns as f64 * 1e-9
+            self.run.end_reason.as_str(),
+            self.run.cycles,
+            self.run.cycles as f64 * self.period_ns as f64 * 1e-9
         );
         let _ = writeln!(
             s,
             "topology: controller {}, actuators {}",
-            self.topology.0, self.topology.1
+            self.run.topology.0, self.run.topology.1
         );
-        let _ = writeln!(s, "scheduling: {}; wake {}", self.rt, self.wake_mode);
+        let _ = writeln!(
+            s,
+            "scheduling: {}; wake {}",
+            self.run.rt, self.run.wake_mode
+        );
         let _ = writeln!(s, "\nride metrics (paper Section III-N):");
         let _ = writeln!(
             s,
@@ -132,20 +116,20 @@ impl RunReport {
             let _ = writeln!(s, "  WHEEL LIFT-OFF at t = {t_lift:.3} s: total tyre force < 0; the linear tyre model is not valid after this");
         }
         let _ = writeln!(s, "\ntiming (cyclictest-comparable, µs):");
-        let prio = match self.rt.policy.priority() {
+        let prio = match self.run.rt.policy.priority() {
             p if p > 0 => p,
             _ => 0,
         };
         let _ = writeln!(
             s,
             "{}",
-            t.cyclictest_line(0, self.rt.tid, prio, self.period_ns)
+            t.cyclictest_line(0, self.run.rt.tid, prio, self.period_ns)
         );
         s.push_str(&t.percentile_table());
         if !s.ends_with('\n') {
             s.push('\n');
         }
-        let c = &self.counters;
+        let c = &self.run.counters;
         let _ = writeln!(
             s,
             "events: feedback missing {} invalid {}, controller missed {}, commands clipped {} slew-limited {}, non-finite {}, tx failed {}",

@@ -191,6 +191,7 @@ impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
 
 /// What the loop thread hands back: plain data, so the links themselves may be
 /// thread-bound (iceoryx2 ports are `!Send`).
+#[derive(Debug, Clone)]
 pub struct LoopOutcome {
     /// What the scheduler gave the loop thread.
     pub rt: RtObtained,

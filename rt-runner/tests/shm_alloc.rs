@@ -18,7 +18,9 @@ use rt_runner::log::mcap::{LoggerOptions, McapLogger};
 use rt_runner::rt::{CyclePacer, WakeMode};
 use rt_runner::rt_loop::{LiveStats, RtLoop};
 use rt_runner::testing::{start_counting, stop_counting, CountingAllocator};
-use rt_runner::transport::shm::{PeerSlot, RunnerSession, ShmActuators, ShmController};
+use rt_runner::transport::shm::{
+    PeerSlot, RunnerSession, ShmActuators, ShmController, ShmLinkConfig,
+};
 use rt_runner::transport::{ActuatorLink, ControllerLink, InProcessActuators};
 use shm_common::{Cfg, Proc, WorkDir};
 
@@ -91,8 +93,8 @@ fn shm_cycle_allocates_exactly_once_per_loaned_sample() {
     let mut ctrl = Proc::spawn(&["controller", path.to_str().unwrap()]);
     let mut rig = Proc::spawn(&["shm-rig", path.to_str().unwrap()]);
     let (n, links) = count(&cfg, &dir, || {
-        let a = ShmActuators::connect(&cfg, &setup, pr).unwrap();
-        let c = ShmController::connect(&cfg, &setup, pc).unwrap();
+        let a = ShmActuators::connect(&ShmLinkConfig::rig(&cfg), &setup, pr).unwrap();
+        let c = ShmController::connect(&ShmLinkConfig::controller(&cfg), &setup, pc).unwrap();
         Bench::new(
             &setup,
             a,
@@ -124,7 +126,7 @@ fn shm_cycle_allocates_exactly_once_per_loaned_sample() {
     let pc = session.peer(PeerSlot::Controller);
     let mut ctrl = Proc::spawn(&["controller", path.to_str().unwrap()]);
     let (n, links) = count(&cfg, &dir, || {
-        let c = ShmController::connect(&cfg, &setup, pc).unwrap();
+        let c = ShmController::connect(&ShmLinkConfig::controller(&cfg), &setup, pc).unwrap();
         let a = InProcessActuators::new(setup.actuator, setup.dt_s);
         Bench::new(
             &setup,

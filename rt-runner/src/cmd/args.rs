@@ -56,10 +56,9 @@ pub fn load_config(path: Option<&Path>) -> Result<BenchConfig, CmdError> {
     }
 }
 
-/// Which rig a CAN tool talks to, and how to start an emulated one
-/// (`latency`, `slew-verify`).
-#[derive(Debug, Clone, clap::Args)]
-pub struct CanTargetArgs {
+/// The bus side of every CAN command: the config and where on the bus the rig is.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct CanBusArgs {
     /// Bench config: `[can]`, the `[actuator]` limits and `run.period_us` (default: the
     /// built-in paper config).
     pub config: Option<PathBuf>,
@@ -69,6 +68,29 @@ pub struct CanTargetArgs {
     /// Base CAN id, e.g. 0x100 (overrides `can.base_id`).
     #[arg(long, value_parser = parse_id)]
     pub base_id: Option<u16>,
+}
+
+impl CanBusArgs {
+    /// The config with `--iface` and `--base-id` applied.
+    pub fn resolve(&self) -> Result<BenchConfig, CmdError> {
+        let mut cfg = load_config(self.config.as_deref())?;
+        if let Some(i) = &self.iface {
+            cfg.can.iface = i.clone();
+        }
+        if let Some(b) = self.base_id {
+            cfg.can.base_id = b;
+        }
+        Ok(cfg)
+    }
+}
+
+/// Which rig a CAN tool talks to, and how to start an emulated one
+/// (`latency`, `slew-verify`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct CanTargetArgs {
+    /// Config, interface and base id.
+    #[command(flatten)]
+    pub bus: CanBusArgs,
     /// Start `rig-sim` (same config) as a child process.
     #[arg(long)]
     pub spawn_rig: bool,
@@ -83,14 +105,7 @@ pub struct CanTargetArgs {
 impl CanTargetArgs {
     /// The config with `--iface` and `--base-id` applied.
     pub fn resolve(&self) -> Result<BenchConfig, CmdError> {
-        let mut cfg = load_config(self.config.as_deref())?;
-        if let Some(i) = &self.iface {
-            cfg.can.iface = i.clone();
-        }
-        if let Some(b) = self.base_id {
-            cfg.can.base_id = b;
-        }
-        Ok(cfg)
+        self.bus.resolve()
     }
 
     /// With `--spawn-rig`, starts `rig-sim` on the resolved interface and base id with
@@ -100,7 +115,7 @@ impl CanTargetArgs {
             return Ok(None);
         }
         let mut rig_args: Vec<String> = Vec::new();
-        if let Some(c) = &self.config {
+        if let Some(c) = &self.bus.config {
             rig_args.push(c.display().to_string());
         }
         rig_args.extend([

@@ -1,7 +1,7 @@
 //! `rt-runner controller CONFIG`: the skyhook-PID controller in its own process,
 //! answering the runner's sensor samples over iceoryx2.
 
-use controller::{SkyhookPid, SuspensionSensors};
+use controller::SuspensionSensors;
 
 use crate::cmd::args::PeerArgs;
 use crate::process::CmdResult;
@@ -45,13 +45,7 @@ pub fn main(args: &ControllerArgs) -> CmdResult {
         controller_fingerprint(&setup),
         !args.no_spin,
     );
-    let mut pid = SkyhookPid::new(
-        setup.mode,
-        setup.error_signal,
-        setup.gains,
-        setup.dt_s,
-        setup.actuator.max_force_n,
-    );
+    let mut pid = setup.skyhook();
     let fingerprint = spec.fingerprint;
     let (delay_ns, every) = (args.answer_delay_us * 1000, args.delay_every);
     let mut delayed = 0u64;

@@ -23,12 +23,11 @@
 //! | `--inject-from S` | the `--*-every` faults and `--delay-us` apply only from answer S on |
 
 use std::io::Write as _;
-use std::path::PathBuf;
 
 use can_protocol::{Axle, CanFrame, CanIdMap, FrameKind, Node};
 use controller::ActuatorLimits;
 
-use crate::cmd::args::{load_config, parse_id};
+use crate::cmd::args::CanBusArgs;
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::rt::monotonic_now_ns;
 use crate::transport::can::rig_core::{FaultPlan, RigBehaviour, RigCore, RigStats};
@@ -40,15 +39,9 @@ pub const READY_PREFIX: &str = "rig-sim: ready";
 /// `rt-runner rig-sim` options.
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct RigSimArgs {
-    /// Bench config: `[can]` iface/base_id, `[actuator]` limits, `run.period_us`
-    /// (default: the built-in paper configuration).
-    pub config: Option<PathBuf>,
-    /// CAN interface (overrides `can.iface`).
-    #[arg(long)]
-    pub iface: Option<String>,
-    /// Base CAN id, e.g. 0x100 (overrides `can.base_id`).
-    #[arg(long, value_parser = parse_id)]
-    pub base_id: Option<u16>,
+    /// Config (the rig's `[actuator]` limits), interface and base id.
+    #[command(flatten)]
+    pub bus: CanBusArgs,
     /// Rig force limit, N (overrides `actuator.max_force_n`).
     #[arg(long)]
     pub max_force_n: Option<f64>,
@@ -212,9 +205,8 @@ pub struct RigSetup {
 
 /// Resolves config + CLI.
 pub fn setup(args: &RigSimArgs) -> Result<RigSetup, String> {
-    let cfg = load_config(args.config.as_deref()).map_err(|e| e.msg)?;
-    let ids = CanIdMap::new(args.base_id.unwrap_or(cfg.can.base_id))
-        .map_err(|e| format!("--base-id: {e}"))?;
+    let cfg = args.bus.resolve().map_err(|e| e.msg)?;
+    let ids = CanIdMap::new(cfg.can.base_id).map_err(|e| format!("--base-id: {e}"))?;
     let mut limits = cfg.actuator.limits();
     if let Some(v) = args.max_force_n {
         limits.max_force_n = v;
@@ -243,7 +235,7 @@ pub fn setup(args: &RigSimArgs) -> Result<RigSetup, String> {
     };
     faults.validate()?;
     Ok(RigSetup {
-        iface: args.iface.clone().unwrap_or(cfg.can.iface.clone()),
+        iface: cfg.can.iface.clone(),
         ids,
         limits,
         dt_s: cfg.dt_s(),

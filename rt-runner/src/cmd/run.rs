@@ -12,8 +12,6 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use controller::SkyhookPid;
-
 use crate::bench::{Bench, SafeReason, SafetyLimits};
 use crate::config::{BenchConfig, ModelSetup, Placement, PolicyName, WakeName};
 use crate::log::mcap::{LogSink, LoggerOptions, McapLogger};
@@ -75,7 +73,7 @@ pub fn main(args: &RunArgs) -> CmdResult {
     } else {
         print!("{}", report.to_text());
     }
-    let reason = report.end_reason;
+    let reason = report.run.end_reason;
     if reason.is_fault() {
         eprintln!(
             "rt-runner: run ended in the safe state after a fault: {}",
@@ -167,7 +165,11 @@ pub fn run(cfg: &BenchConfig, progress: bool) -> Result<RunReport, CmdError> {
             let rig_peer =
                 peer(crate::transport::shm::PeerSlot::Rig).expect("shm session for shm actuators");
             with_controller(cfg, &setup, controller_peer, progress, |_sink| {
-                crate::transport::shm::ShmActuators::connect(cfg, &setup, rig_peer)
+                crate::transport::shm::ShmActuators::connect(
+                    &crate::transport::shm::ShmLinkConfig::rig(cfg),
+                    &setup,
+                    rig_peer,
+                )
             })
         }
     }
@@ -191,13 +193,7 @@ where
     };
     match cfg.run.controller {
         Placement::InProcess | Placement::Can => run_bench(cfg, progress, move |sink| {
-            let controller = InProcessController(SkyhookPid::new(
-                setup.mode,
-                setup.error_signal,
-                setup.gains,
-                setup.dt_s,
-                setup.actuator.max_force_n,
-            ));
+            let controller = InProcessController(setup.skyhook());
             Ok(Bench::new(setup, make_actuators(sink)?, controller, safety))
         }),
         Placement::Shm => {
@@ -206,7 +202,11 @@ where
                 // Rig first: its hello proves the actuators answer before any controller
                 // output could be commanded.
                 let actuators = make_actuators(sink)?;
-                let controller = crate::transport::shm::ShmController::connect(cfg, setup, peer)?;
+                let controller = crate::transport::shm::ShmController::connect(
+                    &crate::transport::shm::ShmLinkConfig::controller(cfg),
+                    setup,
+                    peer,
+                )?;
                 Ok(Bench::new(setup, actuators, controller, safety))
             })
         }
@@ -330,20 +330,12 @@ where
         return Err(CmdError::fault("the real-time thread did not start"));
     };
     let mut report = RunReport {
-        rt: o.rt,
-        wake_mode: o.wake_mode,
-        timing: o.timing,
-        metrics: o.metrics,
-        counters: o.counters,
-        end_reason: o.end_reason,
-        cycles: o.cycles,
+        run: o,
         log_dropped: 0,
         log_path: None,
-        topology: o.topology,
         period_ns,
-        links: o.links,
     };
-    let end_reason = report.end_reason;
+    let end_reason = report.run.end_reason;
     if let Some(logger) = logger {
         let dropped = logger.sink().dropped();
         report.log_dropped = dropped;
@@ -351,9 +343,12 @@ where
         md.insert("version".into(), env!("CARGO_PKG_VERSION").into());
         md.insert("host".into(), hostname());
         md.insert("kernel".into(), kernel_release());
-        md.insert("policy_requested".into(), report.rt.requested.to_string());
-        md.insert("policy_obtained".into(), report.rt.policy.to_string());
-        md.insert("scheduling".into(), report.rt.to_string());
+        md.insert(
+            "policy_requested".into(),
+            report.run.rt.requested.to_string(),
+        );
+        md.insert("policy_obtained".into(), report.run.rt.policy.to_string());
+        md.insert("scheduling".into(), report.run.rt.to_string());
         md.insert("end_reason".into(), end_reason.as_str().into());
         let path = logger.path().to_path_buf();
         let stats = logger

@@ -25,7 +25,7 @@ use crate::transport::shm::watch::PeerSlot;
 use crate::transport::shm::wire::{
     controller_fingerprint, ActuatorCommandSample, SensorFeedbackSample,
 };
-use crate::transport::shm::ShmController;
+use crate::transport::shm::{ShmController, ShmLinkConfig};
 use crate::transport::ControllerLink;
 
 /// Target for the p99 round trip, µs.
@@ -293,7 +293,8 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
     let outcome = std::thread::scope(|s| {
         s.spawn(|| -> Result<_, String> {
             let rt = apply_rt(&req).map_err(|e| format!("scheduling: {e}"))?;
-            let mut ctrl = ShmController::connect(&cfg, &setup, controller_peer)?;
+            let mut ctrl =
+                ShmController::connect(&ShmLinkConfig::controller(&cfg), &setup, controller_peer)?;
             let mut ping: Exchange<SensorFeedbackSample, ActuatorCommandSample> =
                 Exchange::connect(ping_spec, echo_peer)?;
             let new_hist = || {

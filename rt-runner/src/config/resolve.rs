@@ -8,6 +8,19 @@ use plant::{
 
 use super::{camry_spec, toml_error, BenchConfig, ConfigError, ProfileSpec, VehicleSpec};
 
+impl ModelSetup {
+    /// The skyhook-PID controller this setup configures.
+    pub fn skyhook(&self) -> controller::SkyhookPid {
+        controller::SkyhookPid::new(
+            self.mode,
+            self.error_signal,
+            self.gains,
+            self.dt_s,
+            self.actuator.max_force_n,
+        )
+    }
+}
+
 /// Everything needed to build the plant, road, controller and actuators, resolved.
 #[derive(Debug, Clone)]
 pub struct ModelSetup {
@@ -56,18 +69,19 @@ impl BenchConfig {
     /// The vehicle: inline values over the vehicle file read at load, or the paper's
     /// Camry when nothing is configured. No file I/O.
     pub fn vehicle(&self) -> Result<(VehicleParams, String), ConfigError> {
-        let spec =
-            match (&self.vehicle_file, &self.vehicle.file) {
-                (Some(file), _) => self.vehicle.overlay(file),
-                (None, Some(f)) => return Err(ConfigError::new(
+        let spec = match (&self.vehicle_file, &self.vehicle.file) {
+            (Some(file), _) => self.vehicle.overlay(file),
+            (None, Some(f)) => {
+                return Err(ConfigError::new(
                     "vehicle.file",
                     format!(
                         "`{f}` was not read: load the config with BenchConfig::load or from_toml"
                     ),
-                )),
-                (None, None) if self.vehicle.is_empty() => camry_spec(),
-                (None, None) => self.vehicle.clone(),
-            };
+                ))
+            }
+            (None, None) if self.vehicle.is_empty() => camry_spec(),
+            (None, None) => self.vehicle.clone(),
+        };
         let params = spec.to_params()?;
         Ok((
             params,

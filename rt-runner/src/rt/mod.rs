@@ -9,6 +9,9 @@
 //! | `timing.rs` | HDR histograms and the cyclictest-style summary |
 
 pub mod clock;
+mod explain;
+mod memory;
+mod obtained;
 pub mod pacer;
 pub mod sched;
 pub mod timing;

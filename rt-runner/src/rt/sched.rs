@@ -37,6 +37,9 @@ use std::fmt;
 use std::fs;
 use std::io;
 
+use super::explain::*;
+use super::memory::*;
+pub use super::obtained::{ObtainedPolicy, RtObtained, StepOutcome};
 use crate::config::{PolicyName, SchedulingSection};
 
 /// `SCHED_DEADLINE` from `<linux/sched.h>`; the `libc` crate does not export it.
@@ -46,7 +49,7 @@ pub(super) const SCHED_RESET_ON_FORK: libc::c_int = 0x4000_0000;
 /// `sched_attr.sched_flags` bit with the same meaning as [`SCHED_RESET_ON_FORK`].
 const SCHED_FLAG_RESET_ON_FORK: u64 = 0x01;
 /// The kernel rejects deadline runtimes below `1 << DL_SCALE` ns.
-const DL_MIN_RUNTIME_NS: u64 = 1 << 10;
+pub(super) const DL_MIN_RUNTIME_NS: u64 = 1 << 10;
 const CPU_SETSIZE: usize = libc::CPU_SETSIZE as usize;
 /// Priority used when a deadline request falls back to FIFO and the request
 /// does not say otherwise; same as the `cyclictest -p 80` used for comparison.
@@ -60,15 +63,15 @@ pub const DEFAULT_PREFAULT_STACK_BYTES: usize = 256 * 1024;
 /// the utilisation-clamp fields added later are of no use for a fixed-rate loop.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default)]
-struct SchedAttr {
-    size: u32,
-    sched_policy: u32,
-    sched_flags: u64,
-    sched_nice: i32,
-    sched_priority: u32,
-    sched_runtime: u64,
-    sched_deadline: u64,
-    sched_period: u64,
+pub(super) struct SchedAttr {
+    pub(super) size: u32,
+    pub(super) sched_policy: u32,
+    pub(super) sched_flags: u64,
+    pub(super) sched_nice: i32,
+    pub(super) sched_priority: u32,
+    pub(super) sched_runtime: u64,
+    pub(super) sched_deadline: u64,
+    pub(super) sched_period: u64,
 }
 
 const SCHED_ATTR_SIZE_VER0: u32 = std::mem::size_of::<SchedAttr>() as u32;
@@ -125,7 +128,7 @@ impl fmt::Display for SchedPolicy {
 }
 
 /// Formats a duration in ns as whole µs when exact, so summaries stay short.
-struct Ns(u64);
+pub(super) struct Ns(pub(super) u64);
 
 impl fmt::Display for Ns {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -261,231 +264,6 @@ impl RtRequest {
             fallback_fifo_priority: s.priority,
             ..base
         }
-    }
-}
-
-/// Policy the kernel reports for the thread (read back after setup).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ObtainedPolicy {
-    /// `SCHED_DEADLINE` with the kernel's view of the parameters.
-    Deadline {
-        /// CPU budget per period, ns.
-        runtime_ns: u64,
-        /// Relative deadline, ns.
-        deadline_ns: u64,
-        /// Period, ns.
-        period_ns: u64,
-    },
-    /// `SCHED_FIFO`.
-    Fifo {
-        /// Static priority.
-        priority: i32,
-    },
-    /// `SCHED_RR`, only seen when inherited from the parent.
-    RoundRobin {
-        /// Static priority.
-        priority: i32,
-    },
-    /// `SCHED_OTHER`.
-    Other {
-        /// Nice value.
-        nice: i32,
-    },
-    /// `SCHED_BATCH`.
-    Batch {
-        /// Nice value.
-        nice: i32,
-    },
-    /// `SCHED_IDLE`.
-    Idle,
-    /// A policy number this code does not know.
-    Unknown(u32),
-}
-
-impl ObtainedPolicy {
-    /// Whether the thread now preempts ordinary tasks.
-    pub fn is_realtime(&self) -> bool {
-        matches!(
-            self,
-            ObtainedPolicy::Deadline { .. }
-                | ObtainedPolicy::Fifo { .. }
-                | ObtainedPolicy::RoundRobin { .. }
-        )
-    }
-
-    /// Static priority for FIFO/RR, 0 otherwise (what cyclictest prints as `P:`).
-    pub fn priority(&self) -> i32 {
-        match *self {
-            ObtainedPolicy::Fifo { priority } | ObtainedPolicy::RoundRobin { priority } => priority,
-            _ => 0,
-        }
-    }
-
-    fn matches_request(&self, req: &SchedPolicy) -> bool {
-        match (req, self) {
-            (
-                SchedPolicy::Deadline {
-                    runtime_ns,
-                    deadline_ns,
-                    period_ns,
-                },
-                ObtainedPolicy::Deadline {
-                    runtime_ns: r,
-                    deadline_ns: d,
-                    period_ns: p,
-                },
-            ) => runtime_ns == r && deadline_ns == d && period_ns == p,
-            (SchedPolicy::Fifo { priority }, ObtainedPolicy::Fifo { priority: p }) => priority == p,
-            (SchedPolicy::Other, ObtainedPolicy::Other { .. }) => true,
-            _ => false,
-        }
-    }
-
-    fn from_attr(attr: &SchedAttr) -> Self {
-        let nice = attr.sched_nice;
-        let priority = attr.sched_priority as i32;
-        match attr.sched_policy {
-            SCHED_DEADLINE => ObtainedPolicy::Deadline {
-                runtime_ns: attr.sched_runtime,
-                deadline_ns: attr.sched_deadline,
-                period_ns: attr.sched_period,
-            },
-            p if p == libc::SCHED_FIFO as u32 => ObtainedPolicy::Fifo { priority },
-            p if p == libc::SCHED_RR as u32 => ObtainedPolicy::RoundRobin { priority },
-            p if p == libc::SCHED_OTHER as u32 => ObtainedPolicy::Other { nice },
-            p if p == libc::SCHED_BATCH as u32 => ObtainedPolicy::Batch { nice },
-            p if p == libc::SCHED_IDLE as u32 => ObtainedPolicy::Idle,
-            p => ObtainedPolicy::Unknown(p),
-        }
-    }
-}
-
-impl fmt::Display for ObtainedPolicy {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match *self {
-            ObtainedPolicy::Deadline {
-                runtime_ns,
-                deadline_ns,
-                period_ns,
-            } => write!(
-                f,
-                "SCHED_DEADLINE runtime={} deadline={} period={}",
-                Ns(runtime_ns),
-                Ns(deadline_ns),
-                Ns(period_ns)
-            ),
-            ObtainedPolicy::Fifo { priority } => write!(f, "SCHED_FIFO {priority}"),
-            ObtainedPolicy::RoundRobin { priority } => write!(f, "SCHED_RR {priority}"),
-            ObtainedPolicy::Other { nice: 0 } => f.write_str("SCHED_OTHER"),
-            ObtainedPolicy::Other { nice } => write!(f, "SCHED_OTHER nice={nice}"),
-            ObtainedPolicy::Batch { nice } => write!(f, "SCHED_BATCH nice={nice}"),
-            ObtainedPolicy::Idle => f.write_str("SCHED_IDLE"),
-            ObtainedPolicy::Unknown(p) => write!(f, "policy #{p}"),
-        }
-    }
-}
-
-/// Result of one optional setup step.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum StepOutcome {
-    /// The request did not ask for this step.
-    NotRequested,
-    /// Done as asked.
-    Done,
-    /// Tried and refused or only partly done; the text says why.
-    Failed(String),
-}
-
-impl StepOutcome {
-    /// True only for [`StepOutcome::Done`].
-    pub fn is_done(&self) -> bool {
-        matches!(self, StepOutcome::Done)
-    }
-
-    /// The failure text, if any.
-    pub fn failure(&self) -> Option<&str> {
-        match self {
-            StepOutcome::Failed(why) => Some(why),
-            _ => None,
-        }
-    }
-}
-
-/// What [`apply_rt`] actually got, as read back from the kernel.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct RtObtained {
-    /// The policy that was asked for.
-    pub requested: SchedPolicy,
-    /// The policy the kernel reports for the thread now.
-    pub policy: ObtainedPolicy,
-    /// Whether children of this thread start as `SCHED_OTHER`.
-    pub reset_on_fork: bool,
-    /// One entry per refused attempt, `"<attempt>: <ERRNO>: <why>"`, in the
-    /// order tried. Empty when the requested policy was obtained.
-    pub fallbacks: Vec<String>,
-    /// `mlockall` result.
-    pub memory_locked: StepOutcome,
-    /// Stack pre-fault result; failed if it had to be clamped.
-    pub stack_prefault: StepOutcome,
-    /// Bytes of stack actually touched.
-    pub stack_prefaulted_bytes: usize,
-    /// Affinity the kernel reports now (`None` if it could not be read).
-    pub affinity: Option<Vec<usize>>,
-    /// Result of applying [`RtRequest::cpu_affinity`].
-    pub affinity_outcome: StepOutcome,
-    /// Kernel thread id (what `ps -L`, `chrt -p` and cyclictest's `T:` line show).
-    pub tid: i32,
-}
-
-impl RtObtained {
-    /// Whether the thread runs under a real-time policy.
-    pub fn is_realtime(&self) -> bool {
-        self.policy.is_realtime()
-    }
-
-    /// Whether the requested policy (with its parameters) is in force.
-    pub fn got_requested(&self) -> bool {
-        self.policy.matches_request(&self.requested)
-    }
-}
-
-impl fmt::Display for RtObtained {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let requested = self.requested.to_string();
-        write!(f, "policy: {} (requested {requested}", self.policy)?;
-        for (i, why) in self.fallbacks.iter().enumerate() {
-            // Each entry names its attempt; don't repeat the requested policy.
-            match why
-                .strip_prefix(&requested)
-                .and_then(|r| r.strip_prefix(": "))
-            {
-                Some(rest) if i == 0 => write!(f, ": {rest}")?,
-                _ => write!(f, "; {why}")?,
-            }
-        }
-        f.write_str(")")?;
-        match &self.memory_locked {
-            StepOutcome::NotRequested => f.write_str("; memory not locked (not requested)")?,
-            StepOutcome::Done => f.write_str("; memory locked")?,
-            StepOutcome::Failed(why) => write!(f, "; memory NOT locked: {why}")?,
-        }
-        match &self.stack_prefault {
-            StepOutcome::NotRequested => {}
-            StepOutcome::Done => write!(
-                f,
-                "; stack prefaulted {} KiB",
-                self.stack_prefaulted_bytes / 1024
-            )?,
-            StepOutcome::Failed(why) => write!(f, "; stack prefault: {why}")?,
-        }
-        match &self.affinity {
-            Some(cpus) => write!(f, "; affinity CPUs {}", format_cpu_list(cpus))?,
-            None => f.write_str("; affinity unknown")?,
-        }
-        if let StepOutcome::Failed(why) = &self.affinity_outcome {
-            write!(f, " ({why})")?;
-        }
-        Ok(())
     }
 }
 
@@ -658,7 +436,7 @@ fn validate(req: &RtRequest) -> Result<(), SchedError> {
     Ok(())
 }
 
-fn last_errno() -> i32 {
+pub(super) fn last_errno() -> i32 {
     io::Error::last_os_error().raw_os_error().unwrap_or(0)
 }
 
@@ -770,7 +548,7 @@ fn set_affinity(cpus: &[usize]) -> Result<(), i32> {
     }
 }
 
-fn get_affinity() -> io::Result<Vec<usize>> {
+pub(super) fn get_affinity() -> io::Result<Vec<usize>> {
     // SAFETY: see `set_affinity`.
     let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
     // SAFETY: the kernel fills at most size_of::<cpu_set_t>() bytes.
@@ -783,348 +561,6 @@ fn get_affinity() -> io::Result<Vec<usize>> {
     Ok((0..CPU_SETSIZE)
         .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
         .collect())
-}
-
-fn lock_memory() -> StepOutcome {
-    // SAFETY: no pointers involved.
-    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
-        return StepOutcome::Done;
-    }
-    let errno = last_errno();
-    let limit = rlimit(libc::RLIMIT_MEMLOCK)
-        .map(|l| format!("{} KiB", l / 1024))
-        .unwrap_or_else(|| "unlimited".into());
-    StepOutcome::Failed(match errno {
-        libc::ENOMEM => format!(
-            "mlockall: ENOMEM: RLIMIT_MEMLOCK ({limit}) is smaller than the process and there \
-             is no CAP_IPC_LOCK; run as root or raise `ulimit -l`"
-        ),
-        libc::EPERM => "mlockall: EPERM: needs CAP_IPC_LOCK (or a non-zero RLIMIT_MEMLOCK)".into(),
-        e => format!("mlockall: {}", errno_name(e)),
-    })
-}
-
-/// Soft limit of `resource`, `None` when unlimited or unreadable.
-fn rlimit(resource: libc::__rlimit_resource_t) -> Option<u64> {
-    let mut lim = libc::rlimit {
-        rlim_cur: 0,
-        rlim_max: 0,
-    };
-    // SAFETY: valid out-pointer.
-    if unsafe { libc::getrlimit(resource, &mut lim) } != 0 || lim.rlim_cur == libc::RLIM_INFINITY {
-        None
-    } else {
-        Some(lim.rlim_cur)
-    }
-}
-
-/// Lowest usable address of the calling thread's stack, if glibc can tell.
-fn stack_low_addr() -> Option<usize> {
-    // SAFETY: attr is initialised by pthread_getattr_np and destroyed after use.
-    unsafe {
-        let mut attr: libc::pthread_attr_t = std::mem::zeroed();
-        if libc::pthread_getattr_np(libc::pthread_self(), &mut attr) != 0 {
-            return None;
-        }
-        let mut addr: *mut libc::c_void = std::ptr::null_mut();
-        let mut size: libc::size_t = 0;
-        let rc = libc::pthread_attr_getstack(&attr, &mut addr, &mut size);
-        libc::pthread_attr_destroy(&mut attr);
-        (rc == 0).then_some(addr as usize)
-    }
-}
-
-/// Touches up to `bytes` of stack below the caller, clamped to what is left.
-fn prefault_stack(bytes: usize) -> (StepOutcome, usize) {
-    // Leave room for the frames of whatever the loop calls after setup and for
-    // the guard page; a prefault that overflows would abort the process.
-    const HEADROOM_BYTES: usize = 64 * 1024;
-    let marker = 0u8;
-    let sp = std::hint::black_box(&marker) as *const u8 as usize;
-    let available = stack_low_addr()
-        .and_then(|low| sp.checked_sub(low))
-        .map(|left| left.saturating_sub(HEADROOM_BYTES));
-    let (n, outcome) = match available {
-        Some(left) if left < bytes => (
-            left,
-            StepOutcome::Failed(format!(
-                "clamped to {} KiB of {} KiB requested: the thread stack is too small",
-                left / 1024,
-                bytes / 1024
-            )),
-        ),
-        Some(_) => (bytes, StepOutcome::Done),
-        None => (
-            0,
-            StepOutcome::Failed("stack bounds unknown (pthread_getattr_np failed)".into()),
-        ),
-    };
-    touch_stack(n);
-    (outcome, n)
-}
-
-/// One frame of [`touch_stack`]; small enough that a frame never skips a guard page.
-const STACK_CHUNK_BYTES: usize = 16 * 1024;
-
-/// Writes one byte per page into a local array, recursing for more; never
-/// inlined so each call really gets a fresh frame below the previous one.
-#[inline(never)]
-fn touch_stack(bytes: usize) {
-    const PAGE: usize = 4096;
-    let mut frame = [0u8; STACK_CHUNK_BYTES];
-    let mut i = 0;
-    while i < STACK_CHUNK_BYTES.min(bytes) {
-        // SAFETY: i < STACK_CHUNK_BYTES; volatile so the write is not elided.
-        unsafe { std::ptr::write_volatile(frame.as_mut_ptr().add(i), 1) };
-        i += PAGE;
-    }
-    if bytes > STACK_CHUNK_BYTES {
-        touch_stack(bytes - STACK_CHUNK_BYTES);
-    }
-    // Using the frame after the recursive call keeps it from becoming a tail call.
-    std::hint::black_box(&frame);
-}
-
-/// Facts about the system that turn an errno into an actionable reason.
-#[derive(Clone, Debug, Default)]
-struct SchedContext {
-    /// euid 0 or CAP_SYS_NICE in the effective set.
-    privileged: bool,
-    /// RLIMIT_RTPRIO soft limit, `None` = unlimited.
-    rtprio_limit: Option<u64>,
-    /// /proc/sys/kernel/sched_rt_runtime_us (-1 = unlimited).
-    rt_runtime_us: Option<i64>,
-    /// /proc/sys/kernel/sched_rt_period_us.
-    rt_period_us: Option<i64>,
-    /// cgroup-v1 cpu controller path of this thread and its cpu.rt_runtime_us.
-    cgroup_rt_runtime: Option<(String, i64)>,
-    /// Current affinity of the thread.
-    affinity: Option<Vec<usize>>,
-    /// Online CPUs.
-    online: Option<Vec<usize>>,
-    /// sched_deadline_period_{min,max}_us.
-    dl_period_bounds_us: Option<(u64, u64)>,
-}
-
-impl SchedContext {
-    fn probe() -> Self {
-        let read_i64 = |path: &str| fs::read_to_string(path).ok()?.trim().parse::<i64>().ok();
-        let dl_min = read_i64("/proc/sys/kernel/sched_deadline_period_min_us");
-        let dl_max = read_i64("/proc/sys/kernel/sched_deadline_period_max_us");
-        SchedContext {
-            // SAFETY: geteuid cannot fail.
-            privileged: unsafe { libc::geteuid() } == 0 || has_capability(CAP_SYS_NICE),
-            rtprio_limit: rlimit(libc::RLIMIT_RTPRIO),
-            rt_runtime_us: read_i64("/proc/sys/kernel/sched_rt_runtime_us"),
-            rt_period_us: read_i64("/proc/sys/kernel/sched_rt_period_us"),
-            cgroup_rt_runtime: cgroup_rt_runtime(),
-            affinity: get_affinity().ok(),
-            online: fs::read_to_string("/sys/devices/system/cpu/online")
-                .ok()
-                .and_then(|s| parse_cpu_list(&s)),
-            dl_period_bounds_us: dl_min.zip(dl_max).map(|(a, b)| (a as u64, b as u64)),
-        }
-    }
-
-    fn affinity_covers_online(&self) -> Option<bool> {
-        let (aff, online) = (self.affinity.as_ref()?, self.online.as_ref()?);
-        Some(online.iter().all(|c| aff.contains(c)))
-    }
-
-    fn cpu_count(&self) -> usize {
-        self.online.as_ref().map_or(1, |o| o.len().max(1))
-    }
-}
-
-const CAP_SYS_NICE: u32 = 23;
-
-fn has_capability(cap: u32) -> bool {
-    let Ok(status) = fs::read_to_string("/proc/thread-self/status") else {
-        return false;
-    };
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("CapEff:"))
-        .and_then(|hex| u64::from_str_radix(hex.trim(), 16).ok())
-        .is_some_and(|bits| bits & (1 << cap) != 0)
-}
-
-/// cgroup-v1 `cpu.rt_runtime_us` of this thread's group (only exists with
-/// CONFIG_RT_GROUP_SCHED, where a group with 0 refuses real-time tasks).
-fn cgroup_rt_runtime() -> Option<(String, i64)> {
-    let cgroups = fs::read_to_string("/proc/thread-self/cgroup").ok()?;
-    let path = cgroups.lines().find_map(|line| {
-        let mut parts = line.splitn(3, ':');
-        let (_, controllers, path) = (parts.next()?, parts.next()?, parts.next()?);
-        controllers
-            .split(',')
-            .any(|c| c == "cpu")
-            .then(|| (controllers.to_string(), path.to_string()))
-    })?;
-    let (controllers, rel) = path;
-    for mount in [
-        format!("/sys/fs/cgroup/{controllers}"),
-        "/sys/fs/cgroup/cpu".into(),
-    ] {
-        let file = format!("{}{}/cpu.rt_runtime_us", mount, rel.trim_end_matches('/'));
-        if let Some(v) = fs::read_to_string(&file)
-            .ok()
-            .and_then(|s| s.trim().parse().ok())
-        {
-            return Some((file, v));
-        }
-    }
-    None
-}
-
-/// Short symbolic name of an errno value.
-fn errno_name(errno: i32) -> String {
-    let name = match errno {
-        libc::EPERM => "EPERM",
-        libc::EBUSY => "EBUSY",
-        libc::EINVAL => "EINVAL",
-        libc::ENOSYS => "ENOSYS",
-        libc::E2BIG => "E2BIG",
-        libc::ESRCH => "ESRCH",
-        libc::EAGAIN => "EAGAIN",
-        libc::ENOMEM => "ENOMEM",
-        libc::EACCES => "EACCES",
-        libc::EFAULT => "EFAULT",
-        e => return format!("errno {e}"),
-    };
-    name.to_string()
-}
-
-/// `"<attempt>: <ERRNO>: <human reason>"` for a refused policy switch.
-fn explain(attempt: &SchedPolicy, errno: i32, ctx: &SchedContext) -> String {
-    format!(
-        "{attempt}: {}: {}",
-        errno_name(errno),
-        explain_reason(attempt, errno, ctx)
-    )
-}
-
-fn explain_reason(attempt: &SchedPolicy, errno: i32, ctx: &SchedContext) -> String {
-    let rt_group_zero = ctx
-        .cgroup_rt_runtime
-        .as_ref()
-        .filter(|(_, v)| *v == 0)
-        .map(|(file, _)| file.clone());
-    match (attempt, errno) {
-        (SchedPolicy::Deadline { .. }, libc::EPERM) => {
-            if !ctx.privileged {
-                "SCHED_DEADLINE needs root or CAP_SYS_NICE (RLIMIT_RTPRIO does not grant it)".into()
-            } else if ctx.affinity_covers_online() == Some(false) {
-                format!(
-                    "the thread's CPU affinity ({}) does not cover the whole root domain \
-                     (online CPUs {}); SCHED_DEADLINE needs it all, e.g. drop taskset/cpuset \
-                     pinning or give the thread an exclusive cpuset partition",
-                    format_cpu_list(ctx.affinity.as_deref().unwrap_or(&[])),
-                    format_cpu_list(ctx.online.as_deref().unwrap_or(&[]))
-                )
-            } else if ctx.rt_runtime_us == Some(0) {
-                "no deadline bandwidth: /proc/sys/kernel/sched_rt_runtime_us is 0".into()
-            } else {
-                "refused although privileged: a container, seccomp or LSM policy may forbid \
-                 SCHED_DEADLINE, or the affinity is narrower than the root domain"
-                    .into()
-            }
-        }
-        (
-            SchedPolicy::Deadline {
-                runtime_ns,
-                period_ns,
-                ..
-            },
-            libc::EBUSY,
-        ) => {
-            let share = *runtime_ns as f64 / (*period_ns).max(1) as f64;
-            let limit = match (ctx.rt_runtime_us, ctx.rt_period_us) {
-                (Some(r), Some(p)) if r >= 0 && p > 0 => format!(
-                    "{:.2} CPU ({} CPUs x sched_rt_runtime_us/sched_rt_period_us = {r}/{p})",
-                    ctx.cpu_count() as f64 * r as f64 / p as f64,
-                    ctx.cpu_count()
-                ),
-                _ => "the root domain's deadline bandwidth".into(),
-            };
-            format!(
-                "deadline admission control refused: runtime/period = {share:.2} CPU on top of \
-                 the deadline tasks and servers already admitted exceeds {limit}; lower the \
-                 runtime or stop other deadline tasks"
-            )
-        }
-        (SchedPolicy::Deadline { .. }, libc::EINVAL) => {
-            let bounds = ctx
-                .dl_period_bounds_us
-                .map(|(lo, hi)| format!("{lo}..={hi} us"))
-                .unwrap_or_else(|| "sched_deadline_period_{min,max}_us".into());
-            format!(
-                "invalid deadline parameters: need {DL_MIN_RUNTIME_NS} ns <= runtime <= deadline \
-                 <= period and a period within {bounds}"
-            )
-        }
-        (SchedPolicy::Deadline { .. }, libc::ENOSYS | libc::E2BIG) => {
-            "this kernel has no usable sched_setattr (SCHED_DEADLINE needs Linux 3.14+)".into()
-        }
-        (SchedPolicy::Fifo { priority }, libc::EPERM) => {
-            if !ctx.privileged {
-                let limit = ctx
-                    .rtprio_limit
-                    .map_or_else(|| "unlimited".to_string(), |l| l.to_string());
-                format!(
-                    "need root or CAP_SYS_NICE, or RLIMIT_RTPRIO >= {priority} (now {limit}; \
-                     raise it with `ulimit -r` or rtprio in /etc/security/limits.conf)"
-                )
-            } else if let Some(file) = rt_group_zero {
-                format!(
-                    "RT group scheduling: {file} is 0, so the kernel admits no real-time task \
-                     in this cgroup; write a runtime there (and in its parents) or move the \
-                     process to a cgroup that has one"
-                )
-            } else if ctx.rt_runtime_us == Some(0) {
-                "RT throttling: /proc/sys/kernel/sched_rt_runtime_us is 0, no real-time runtime \
-                 is available"
-                    .into()
-            } else {
-                "refused although privileged: a container, seccomp or LSM policy may forbid \
-                 real-time scheduling"
-                    .into()
-            }
-        }
-        (SchedPolicy::Fifo { priority }, libc::EINVAL) => {
-            format!("priority {priority} outside the SCHED_FIFO range 1..=99")
-        }
-        (_, libc::ESRCH) => "thread not found".into(),
-        (_, e) => format!("unexpected error ({})", io::Error::from_raw_os_error(e)),
-    }
-}
-
-fn explain_affinity(cpus: &[usize], errno: i32) -> String {
-    let list = format_cpu_list(cpus);
-    match errno {
-        libc::EBUSY | libc::EPERM => format!(
-            "affinity {list} not applied: {}: a SCHED_DEADLINE thread must be allowed on every \
-             CPU of its root domain; pin it with an exclusive cpuset partition instead",
-            errno_name(errno)
-        ),
-        libc::EINVAL => format!(
-            "affinity {list} not applied: EINVAL: none of these CPUs is online or allowed by \
-             the cpuset"
-        ),
-        e => format!("affinity {list} not applied: {}", errno_name(e)),
-    }
-}
-
-/// Parses a kernel CPU list such as `0-3,6,8-9`.
-fn parse_cpu_list(s: &str) -> Option<Vec<usize>> {
-    let mut out = Vec::new();
-    for part in s.trim().split(',').filter(|p| !p.is_empty()) {
-        match part.split_once('-') {
-            Some((a, b)) => out.extend(a.parse::<usize>().ok()?..=b.parse::<usize>().ok()?),
-            None => out.push(part.parse().ok()?),
-        }
-    }
-    Some(out)
 }
 
 /// Formats sorted CPU numbers the way the kernel does (`0-3,6`).

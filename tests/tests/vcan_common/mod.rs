@@ -13,7 +13,6 @@ use std::time::Duration;
 use can_protocol::{
     ActuatorCommand as CommandMsg, ActuatorMode, Axle, CanFrame, CanIdMap, FrameKind,
 };
-use controller::SkyhookPid;
 use rt_runner::bench::{Bench, BenchCounters, BenchPhase, SafeReason, SafetyLimits};
 use rt_runner::cmd::child::RigProcess;
 use rt_runner::config::{BenchConfig, ProfileSpec};
@@ -227,13 +226,7 @@ pub struct Outcome {
 pub fn run_bench(cfg: &BenchConfig, max_cycles: u64, mut each: impl FnMut(u64)) -> Outcome {
     let setup = cfg.model_setup().unwrap();
     let link = rt_runner::transport::can::open(cfg).unwrap_or_else(|e| panic!("{e}"));
-    let controller = InProcessController(SkyhookPid::new(
-        setup.mode,
-        setup.error_signal,
-        setup.gains,
-        setup.dt_s,
-        setup.actuator.max_force_n,
-    ));
+    let controller = InProcessController(setup.skyhook());
     let safety = SafetyLimits {
         feedback_timeout_cycles: cfg.safety.feedback_timeout_cycles,
         controller_timeout_cycles: cfg.safety.controller_timeout_cycles,

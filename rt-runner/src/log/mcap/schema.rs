@@ -2,7 +2,7 @@
 
 use serde_json::{json, Value};
 
-use super::Topic;
+use super::writer::Topic;
 
 /// A float that may be `null` (written for NaN and ±∞).
 fn number(description: &str) -> Value {

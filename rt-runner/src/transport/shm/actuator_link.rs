@@ -3,10 +3,11 @@
 use controller::ActuatorCommand;
 
 use super::exchange::{Exchange, ExchangeSpec, PeerStats};
-use super::service::{Role, ServiceNames};
+use super::service::Role;
 use super::watch::PeerHandle;
 use super::wire::{rig_fingerprint, ActuatorCommandSample, ActuatorFeedbackSample};
-use crate::config::{BenchConfig, ModelSetup};
+use super::ShmLinkConfig;
+use crate::config::ModelSetup;
 use crate::rt::monotonic_now_ns;
 use crate::transport::{ActuatorFeedback, ActuatorLink, LinkFault, LinkStats};
 
@@ -49,27 +50,18 @@ pub struct ShmActuators {
 }
 
 impl ShmActuators {
-    /// Connects to the shm rig of `cfg.run.bench_id` (waiting up to
-    /// `[shm] connect_timeout_ms`) and checks it models the same actuators.
+    /// Connects to the shm rig of `link.bench_id` (waiting up to
+    /// `link.connect_timeout_ms`) and checks it models the same actuators.
     pub fn connect(
-        cfg: &BenchConfig,
+        link: &ShmLinkConfig,
         setup: &ModelSetup,
         peer: PeerHandle,
     ) -> Result<Self, String> {
-        let names = ServiceNames::new(&cfg.run.bench_id);
-        let spec = ExchangeSpec {
-            bench_id: cfg.run.bench_id.clone(),
-            request_service: names.rig_command,
-            answer_service: names.rig_feedback,
-            peer: Role::Rig,
-            fingerprint: rig_fingerprint(setup),
-            connect_timeout_ns: cfg.shm.connect_timeout_ms * 1_000_000,
-            peer_command: "rt-runner shm-rig CONFIG",
-        };
+        let spec = ExchangeSpec::to_peer(link, Role::Rig, rig_fingerprint(setup));
         let a = &setup.actuator;
         Ok(Self {
             x: Exchange::connect(spec, peer)?,
-            budget_ns: cfg.shm.feedback_budget_us * 1000,
+            budget_ns: link.budget_us * 1000,
             max_force_n: a.max_force_n,
             max_step_n: a.max_slew_n_per_s * setup.dt_s,
             last_command_seq: None,

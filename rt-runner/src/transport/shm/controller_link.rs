@@ -3,12 +3,13 @@
 use controller::{ControllerOutput, PidTerms, SuspensionSensors};
 
 use super::exchange::{Exchange, ExchangeSpec, PeerStats};
-use super::service::{Role, ServiceNames};
+use super::service::Role;
 use super::watch::PeerHandle;
 use super::wire::{
     controller_fingerprint, ActuatorCommandSample, SensorFeedbackSample, FLAG_HELLO,
 };
-use crate::config::{BenchConfig, ModelSetup};
+use super::ShmLinkConfig;
+use crate::config::ModelSetup;
 use crate::rt::monotonic_now_ns;
 use crate::transport::{ControllerLink, LinkFault, LinkStats};
 
@@ -51,27 +52,18 @@ pub struct ShmController {
 }
 
 impl ShmController {
-    /// Connects to the controller of `cfg.run.bench_id` (waiting up to
-    /// `[shm] connect_timeout_ms` for it) and checks it runs the same configuration.
+    /// Connects to the controller of `link.bench_id` (waiting up to
+    /// `link.connect_timeout_ms` for it) and checks it runs the same configuration.
     pub fn connect(
-        cfg: &BenchConfig,
+        link: &ShmLinkConfig,
         setup: &ModelSetup,
         peer: PeerHandle,
     ) -> Result<Self, String> {
-        let names = ServiceNames::new(&cfg.run.bench_id);
-        let spec = ExchangeSpec {
-            bench_id: cfg.run.bench_id.clone(),
-            request_service: names.controller_sensor,
-            answer_service: names.controller_command,
-            peer: Role::Controller,
-            fingerprint: controller_fingerprint(setup),
-            connect_timeout_ns: cfg.shm.connect_timeout_ms * 1_000_000,
-            peer_command: "rt-runner controller CONFIG",
-        };
+        let spec = ExchangeSpec::to_peer(link, Role::Controller, controller_fingerprint(setup));
         let x = Exchange::connect(spec, peer)?;
         Ok(Self {
             x,
-            budget_ns: cfg.shm.answer_budget_us * 1000,
+            budget_ns: link.budget_us * 1000,
             wheelbase_m: setup.vehicle.cg_to_front_axle_m + setup.vehicle.cg_to_rear_axle_m,
             counters: ShmControllerCounters::default(),
             miss_mask: 0,
@@ -225,18 +217,10 @@ impl ControllerLink for ShmController {
     fn stats(&self) -> LinkStats {
         let h = &self.rtt_ns;
         let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
-        let c = &self.counters;
         LinkStats::ShmController(ShmControllerStats {
             peer: self.x.peer_stats(),
             answer_budget_us: self.budget_ns / 1000,
-            answers: c.answers,
-            late: c.late,
-            stale: c.stale,
-            missed: c.missed,
-            peer_lost: c.peer_lost,
-            invalid: c.invalid,
-            tx_failed: c.tx_failed,
-            rx_failed: c.rx_failed,
+            counters: self.counters,
             rtt_us: RttStats {
                 n: h.len(),
                 p50: us(0.5),
@@ -267,21 +251,15 @@ pub struct RttStats {
 
 /// End-of-run statistics of [`ShmController`].
 #[derive(Debug, Clone, serde::Serialize)]
-#[allow(missing_docs)] // the counters are documented on ShmControllerCounters
 pub struct ShmControllerStats {
     /// The exchange and its peer.
     #[serde(flatten)]
     pub peer: PeerStats,
     /// How long a cycle waits for the controller's answer, µs.
     pub answer_budget_us: u64,
-    pub answers: u64,
-    pub late: u64,
-    pub stale: u64,
-    pub missed: u64,
-    pub peer_lost: u64,
-    pub invalid: u64,
-    pub tx_failed: u64,
-    pub rx_failed: u64,
+    /// Every counter of the link (flattened into the summary, as before).
+    #[serde(flatten)]
+    pub counters: ShmControllerCounters,
     /// Round trips.
     pub rtt_us: RttStats,
     /// iceoryx2's loan per published sample.

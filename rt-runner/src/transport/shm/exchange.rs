@@ -13,13 +13,14 @@ use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 
 use super::service::{
     acquire_publisher, create_node, node_name, open_event, open_pubsub, peer_state,
-    publisher_identity, Ipc, PubSub, Role,
+    publisher_identity, Ipc, PubSub, Role, ServiceNames,
 };
 use super::watch::PeerHandle;
 use super::wire::{
     ActuatorCommandSample, ActuatorFeedbackSample, SensorFeedbackSample, FLAG_HELLO, FLAG_STOP,
     HELLO_SEQ_BASE, STOP_SEQ,
 };
+use super::ShmLinkConfig;
 use crate::rt::monotonic_now_ns;
 
 /// Access to the header fields every payload has.
@@ -88,6 +89,34 @@ pub struct ExchangeSpec {
     pub connect_timeout_ns: u64,
     /// The command that starts the peer, for the error message.
     pub peer_command: &'static str,
+}
+
+impl ExchangeSpec {
+    /// The exchange of a runner link with its `peer` (the controller or the rig).
+    pub fn to_peer(link: &ShmLinkConfig, peer: Role, fingerprint: u64) -> Self {
+        let names = ServiceNames::new(&link.bench_id);
+        let (request_service, answer_service, peer_command) = match peer {
+            Role::Rig => (
+                names.rig_command,
+                names.rig_feedback,
+                "rt-runner shm-rig CONFIG",
+            ),
+            _ => (
+                names.controller_sensor,
+                names.controller_command,
+                "rt-runner controller CONFIG",
+            ),
+        };
+        Self {
+            bench_id: link.bench_id.clone(),
+            request_service,
+            answer_service,
+            peer,
+            fingerprint,
+            connect_timeout_ns: link.connect_timeout_ms * 1_000_000,
+            peer_command,
+        }
+    }
 }
 
 /// Ports of one exchange, created on (and bound to) the calling thread.

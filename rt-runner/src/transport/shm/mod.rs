@@ -28,3 +28,35 @@ pub use exchange::PeerStats;
 pub use service::{PeerState, Role, ServiceNames};
 pub use session::RunnerSession;
 pub use watch::{PeerHandle, PeerSlot};
+
+use crate::config::BenchConfig;
+
+/// What a runner's shm link needs from the config (its slice of `[run]` and `[shm]`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ShmLinkConfig {
+    /// Bench id: the service names and the single-instance locks.
+    pub bench_id: String,
+    /// How long to wait for the peer's hello answer, ms.
+    pub connect_timeout_ms: u64,
+    /// How long a cycle waits for the peer's answer, µs.
+    pub budget_us: u64,
+}
+
+impl ShmLinkConfig {
+    /// The controller link of `cfg` (budget `shm.answer_budget_us`).
+    pub fn controller(cfg: &BenchConfig) -> Self {
+        Self {
+            bench_id: cfg.run.bench_id.clone(),
+            connect_timeout_ms: cfg.shm.connect_timeout_ms,
+            budget_us: cfg.shm.answer_budget_us,
+        }
+    }
+
+    /// The rig link of `cfg` (budget `shm.feedback_budget_us`).
+    pub fn rig(cfg: &BenchConfig) -> Self {
+        Self {
+            budget_us: cfg.shm.feedback_budget_us,
+            ..Self::controller(cfg)
+        }
+    }
+}

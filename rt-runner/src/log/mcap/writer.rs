@@ -1,0 +1,285 @@
+//! [`WriterState`]: everything the logger thread owns, the MCAP writer and its
+//! channels, and how a record becomes messages, chunks and the summary.
+
+use super::schema::schema_for;
+use super::*;
+
+/// Indexes into [`WriterState::channel_ids`] and `sequence`.
+#[derive(Clone, Copy)]
+pub(super) enum Topic {
+    PlantState,
+    RoadInput,
+    Controller,
+    Actuator,
+    Timing,
+    Fault,
+    CanFrames,
+    LoggerStatus,
+    Summary,
+}
+
+pub(super) const TOPICS: [(Topic, &str); 9] = [
+    (Topic::PlantState, TOPIC_PLANT_STATE),
+    (Topic::RoadInput, TOPIC_ROAD_INPUT),
+    (Topic::Controller, TOPIC_CONTROLLER),
+    (Topic::Actuator, TOPIC_ACTUATOR),
+    (Topic::Timing, TOPIC_TIMING),
+    (Topic::Fault, TOPIC_FAULT),
+    (Topic::CanFrames, TOPIC_CAN_FRAMES),
+    (Topic::LoggerStatus, TOPIC_LOGGER_STATUS),
+    (Topic::Summary, TOPIC_SUMMARY),
+];
+
+/// Everything the logger thread owns.
+pub(super) struct WriterState {
+    writer: mcap::Writer<BufWriter<File>>,
+    path: PathBuf,
+    compression: LogCompression,
+    channel_ids: [u16; TOPICS.len()],
+    sequence: [u32; TOPICS.len()],
+    json: JsonBuf,
+    cycles: u64,
+    faults: u64,
+    can_frames: u64,
+    /// Latest log_time written on any channel; status and summary messages are stamped with it
+    /// so they sit on the data's time axis whatever clock the records use.
+    max_log_time: u64,
+    last_status_time: Option<u64>,
+    dropped_in_last_status: u64,
+    /// Uncompressed bytes in the open chunk (approximate: JSON plus message header).
+    chunk_bytes: u64,
+    chunk_size: u64,
+    /// The logger thread's CPU time, set when it stops.
+    pub(super) cpu_time: Duration,
+}
+
+impl WriterState {
+    pub(super) fn create(opts: &LoggerOptions) -> Result<WriterState, LogError> {
+        let file = File::create(&opts.path).map_err(|source| LogError::Create {
+            path: opts.path.clone(),
+            source,
+        })?;
+        let write_err = |source| LogError::Write {
+            path: opts.path.clone(),
+            source,
+        };
+        let compression = match opts.compression {
+            LogCompression::None => None,
+            LogCompression::Lz4 => Some(mcap::Compression::Lz4),
+            LogCompression::Zstd => Some(mcap::Compression::Zstd),
+        };
+        let mut writer = mcap::WriteOptions::new()
+            .library(concat!("halfcar-hil rt-runner ", env!("CARGO_PKG_VERSION")))
+            .compression(compression)
+            .compression_level(if opts.compression == LogCompression::Zstd {
+                ZSTD_LEVEL
+            } else {
+                0
+            })
+            // zstd worker threads would compete with the real-time thread for the same cores.
+            .compression_threads(0)
+            // We close chunks ourselves, between records, so a chunk never splits a cycle.
+            .chunk_size(None)
+            .create(BufWriter::with_capacity(64 * 1024, file))
+            .map_err(write_err)?;
+
+        let mut channel_ids = [0; TOPICS.len()];
+        let no_metadata = BTreeMap::new();
+        for (topic, name) in TOPICS {
+            let schema = schema_for(topic);
+            let schema_bytes = serde_json::to_vec_pretty(&schema).expect("schemas are plain JSON");
+            let schema_name = schema["title"].as_str().expect("every schema has a title");
+            let schema_id = writer
+                .add_schema(schema_name, "jsonschema", &schema_bytes)
+                .map_err(write_err)?;
+            channel_ids[topic as usize] = writer
+                .add_channel(schema_id, name, "json", &no_metadata)
+                .map_err(write_err)?;
+        }
+        writer
+            .attach(&mcap::Attachment {
+                log_time: mono_now_ns(),
+                create_time: SystemTime::now()
+                    .duration_since(UNIX_EPOCH)
+                    .map_or(0, |d| d.as_nanos() as u64),
+                name: CONFIG_ATTACHMENT_NAME.into(),
+                media_type: "application/toml".into(),
+                data: opts.config_toml.as_bytes().into(),
+            })
+            .map_err(write_err)?;
+        // Make the file readable (header, schemas, channels, config) before any data arrives.
+        writer.flush().map_err(write_err)?;
+
+        Ok(WriterState {
+            writer,
+            path: opts.path.clone(),
+            compression: opts.compression,
+            channel_ids,
+            sequence: [0; TOPICS.len()],
+            json: JsonBuf::new(),
+            cycles: 0,
+            faults: 0,
+            can_frames: 0,
+            max_log_time: 0,
+            last_status_time: None,
+            dropped_in_last_status: 0,
+            chunk_bytes: 0,
+            chunk_size: opts.chunk_size,
+            cpu_time: Duration::ZERO,
+        })
+    }
+
+    pub(super) fn write_err(&self, source: mcap::McapError) -> LogError {
+        LogError::Write {
+            path: self.path.clone(),
+            source,
+        }
+    }
+
+    /// Writes the JSON in `self.json` as the next message on `topic`.
+    pub(super) fn emit(&mut self, topic: Topic, log_time: u64) -> Result<(), LogError> {
+        let i = topic as usize;
+        let header = mcap::records::MessageHeader {
+            channel_id: self.channel_ids[i],
+            sequence: self.sequence[i],
+            log_time,
+            publish_time: log_time,
+        };
+        self.sequence[i] = self.sequence[i].wrapping_add(1);
+        let data = self.json.bytes();
+        if let Err(e) = self.writer.write_to_known_channel(&header, data) {
+            return Err(self.write_err(e));
+        }
+        // 31 bytes: the message record's opcode, length and header inside the chunk.
+        self.chunk_bytes += data.len() as u64 + 31;
+        self.max_log_time = self.max_log_time.max(log_time);
+        Ok(())
+    }
+
+    pub(super) fn write_record(&mut self, msg: &LogMessage) -> Result<(), LogError> {
+        match msg {
+            LogMessage::Cycle(c) => {
+                let t = c.t_mono_ns;
+                encode_plant_state(&mut self.json, c);
+                self.emit(Topic::PlantState, t)?;
+                encode_road(&mut self.json, c);
+                self.emit(Topic::RoadInput, t)?;
+                encode_controller(&mut self.json, c);
+                self.emit(Topic::Controller, t)?;
+                encode_actuator(&mut self.json, c);
+                self.emit(Topic::Actuator, t)?;
+                encode_timing(&mut self.json, c);
+                self.emit(Topic::Timing, t)?;
+                self.cycles += 1;
+            }
+            LogMessage::Fault(f) => {
+                encode_fault(&mut self.json, f);
+                self.emit(Topic::Fault, f.t_mono_ns)?;
+                self.faults += 1;
+            }
+            LogMessage::CanFrame(frame) => {
+                encode_can(&mut self.json, frame);
+                self.emit(Topic::CanFrames, frame.t_mono_ns)?;
+                self.can_frames += 1;
+            }
+        }
+        if self.chunk_bytes >= self.chunk_size {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    pub(super) fn flush(&mut self) -> Result<(), LogError> {
+        if let Err(e) = self.writer.flush() {
+            return Err(self.write_err(e));
+        }
+        self.chunk_bytes = 0;
+        Ok(())
+    }
+
+    /// Writes a `/logger/status` message and closes the chunk, unless nothing happened since
+    /// the last one (an idle logger then writes nothing at all).
+    pub(super) fn periodic_flush(&mut self, dropped: u64) -> Result<(), LogError> {
+        if self.chunk_bytes == 0 && dropped == self.dropped_in_last_status {
+            return Ok(());
+        }
+        let t = match self.last_status_time {
+            Some(last) => self.max_log_time.max(last + 1),
+            None => self.max_log_time,
+        };
+        self.encode_counters(dropped, None);
+        self.emit(Topic::LoggerStatus, t)?;
+        self.last_status_time = Some(t);
+        self.dropped_in_last_status = dropped;
+        self.flush()
+    }
+
+    /// The counter object shared by `/logger/status` and `/summary`.
+    pub(super) fn encode_counters(&mut self, dropped: u64, run: Option<&Value>) {
+        let j = &mut self.json;
+        j.begin();
+        j.u64("cycles_written", self.cycles);
+        j.u64("faults_written", self.faults);
+        j.u64("can_frames_written", self.can_frames);
+        j.u64("dropped", dropped);
+        if let Some(run) = run {
+            j.key("run");
+            // Writing a Value into a Vec cannot fail, and serde_json maps non-finite to null.
+            serde_json::to_writer(&mut j.buf, run).expect("serializing a Value cannot fail");
+        }
+        j.end();
+    }
+
+    pub(super) fn finish(
+        mut self,
+        summary: Value,
+        mut metadata: BTreeMap<String, String>,
+        dropped: u64,
+    ) -> Result<LogStats, LogError> {
+        self.encode_counters(dropped, Some(&summary));
+        self.emit(Topic::Summary, self.max_log_time)?;
+        for (key, value) in [
+            ("dropped", dropped),
+            ("cycles_written", self.cycles),
+            ("faults_written", self.faults),
+            ("can_frames_written", self.can_frames),
+        ] {
+            metadata.insert(key.into(), value.to_string());
+        }
+        metadata.insert("compression".into(), format!("{:?}", self.compression));
+        let metadata = mcap::records::Metadata {
+            name: METADATA_NAME.into(),
+            metadata,
+        };
+        if let Err(e) = self.writer.write_metadata(&metadata) {
+            return Err(self.write_err(e));
+        }
+        let mcap_summary = match self.writer.finish() {
+            Ok(s) => s,
+            Err(e) => return Err(self.write_err(e)),
+        };
+        let io_err = |source: io::Error| LogError::Write {
+            path: self.path.clone(),
+            source: source.into(),
+        };
+        let file = self
+            .writer
+            .into_inner()
+            .into_inner()
+            .map_err(|e| io_err(e.into_error()))?;
+        file.sync_all().map_err(io_err)?;
+        let bytes = file.metadata().map_err(io_err)?.len();
+        let stats = mcap_summary.stats.unwrap_or_default();
+        Ok(LogStats {
+            path: self.path,
+            written_cycles: self.cycles,
+            written_faults: self.faults,
+            written_can_frames: self.can_frames,
+            dropped,
+            messages: stats.message_count,
+            chunks: stats.chunk_count,
+            bytes,
+            writer_cpu_time: self.cpu_time,
+        })
+    }
+}
