@@ -92,6 +92,23 @@ impl ActuatorModel {
         self.force_n
     }
 
+    /// Puts the actuator at rest at `force_n`, as if that force had been commanded long
+    /// enough for the lag to settle. A monitor that models the rig needs this at enable,
+    /// when the rig is not at zero (preload) and a model started at zero would report a
+    /// following error that the rig never had.
+    ///
+    /// The force is clamped to ±Fmax, so the output bound the model guarantees still
+    /// holds; a non-finite force is taken as zero so the state can never become NaN.
+    pub fn reset_to(&mut self, force_n: f64) {
+        let f = if force_n.is_finite() {
+            force_n.clamp(-self.limits.max_force_n, self.limits.max_force_n)
+        } else {
+            0.0
+        };
+        self.lag_state_n = f;
+        self.force_n = f;
+    }
+
     /// Advances one step with `command_n` held; returns the new output force.
     #[inline]
     pub fn step(&mut self, command_n: f64) -> f64 {
@@ -160,6 +177,20 @@ mod tests {
         }
         let expected = 100.0 * (1.0 - libm::exp(-10.0 * dt / tau));
         assert!((f - expected).abs() < 1e-9, "{f} vs {expected}");
+    }
+
+    #[test]
+    fn reset_to_holds_the_force_at_rest() {
+        let mut a = ActuatorModel::new(ActuatorLimits::PAPER, 1e-3);
+        a.reset_to(800.0);
+        assert_eq!(a.force_n(), 800.0);
+        // At rest: holding the same command keeps the force exactly.
+        assert_eq!(a.step(800.0), 800.0);
+        a.reset_to(1e9);
+        assert_eq!(a.force_n(), 5000.0);
+        a.reset_to(f64::NAN);
+        assert_eq!(a.force_n(), 0.0);
+        assert_eq!(a.step(0.0), 0.0);
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! Skyhook-PID active-suspension controller (Section III-K of the reference paper), the
-//! hydraulic actuator model (Section III-L) and the command safety envelope.
+//! hydraulic actuator model (Section III-L), the command safety envelope and the pure
+//! logic of the rig interlocks.
 //!
 //! `no_std` and heap-free so the same code can run on an actuator ECU. Enable the `std`
 //! feature for `std::error::Error` impls, `serde` for config (de)serialisation.
@@ -8,11 +9,16 @@
 
 pub mod actuator;
 pub mod envelope;
+pub mod interlock;
 pub mod pid;
 pub mod skyhook;
 
 pub use actuator::{ActuatorLimits, ActuatorModel};
 pub use envelope::{ActuatorCommand, CommandEnvelope, EnvelopeFlags};
+pub use interlock::{
+    check_enable_force, persistence_cycles_from_ms, BumplessEnable, FollowingErrorMonitor,
+    FollowingErrorTrip, HydraulicPressure, LimitDetector, TripAction,
+};
 pub use pid::{Pid, PidGains, PidTerms};
 pub use skyhook::{ControllerMode, ControllerOutput, ErrorSignal, SkyhookPid, SuspensionSensors};
 
