@@ -104,8 +104,41 @@ impl TabulatedRoad {
         self.heights_m[i] + frac * (self.heights_m[i + 1] - self.heights_m[i])
     }
 
+    /// Largest |height| a CSV road may have, m.
+    ///
+    /// A road profile is a height about the datum the car's static equilibrium is
+    /// measured from; measured ride profiles are detrended and stay within centimetres,
+    /// and the pothole of the paper is 0.1 m deep. ±0.5 m is also the displacement limit
+    /// of the default [`PhysicalEnvelope`](crate::PhysicalEnvelope): a road beyond it
+    /// would push a correct simulation outside the envelope. A value of hundreds usually
+    /// means the column is in millimetres.
+    pub const CSV_MAX_ABS_HEIGHT_M: f64 = 0.5;
+
+    /// Largest |dh/dx| between consecutive CSV rows (2.0, a 63° ramp).
+    ///
+    /// The tyre is a point follower, so a slope s at speed v drives the tyre spring with
+    /// a road velocity s·v. The paper's pothole has flanks of slope π·depth/width =
+    /// π·0.1/0.3 = 1.05 (a 45° limit would refuse it sampled finely), and a linear
+    /// segment between samples of a smooth profile is never steeper than the profile
+    /// itself, so 2.0 accepts it at any sampling with margin. Steeper rows are mostly
+    /// spikes: a glitch, or a height jump over a millimetre of distance that would also
+    /// force a huge resampled table. A kerb is the `step` profile, not a CSV.
+    pub const CSV_MAX_ABS_SLOPE: f64 = 2.0;
+
+    /// Largest |distance| in a CSV road, m (10 000 km). Keeps every difference of two
+    /// distances finite.
+    pub const CSV_MAX_ABS_DISTANCE_M: f64 = 1e7;
+
+    /// Most data rows a CSV road may have (10 million, 160 MB of points before
+    /// resampling). A 1 kHz run of an hour at 60 km/h covers 60 km, 600 000 rows at a
+    /// 0.1 m spacing; a file with more rows than this is not a road profile.
+    pub const CSV_MAX_ROWS: usize = 10_000_000;
+
     /// Builds a uniform table from (distance, height) points given in increasing distance,
     /// resampling at the smallest spacing in the data. Used for CSV profiles.
+    ///
+    /// Checks that distances are finite and increase strictly and heights are finite; the
+    /// range checks of [`Self::from_csv`] are not applied here.
     pub fn from_points(points: &[(f64, f64)]) -> Result<Self, RoadError> {
         if points.len() < 2 {
             return Err(RoadError::new("road profile needs at least 2 points"));
@@ -113,7 +146,7 @@ impl TabulatedRoad {
         let mut min_ds = f64::INFINITY;
         for (i, w) in points.windows(2).enumerate() {
             let ds = w[1].0 - w[0].0;
-            if ds.is_nan() || ds <= 0.0 || !w[1].1.is_finite() || !w[0].1.is_finite() {
+            if !(ds.is_finite() && ds > 0.0 && w[1].1.is_finite() && w[0].1.is_finite()) {
                 return Err(RoadError::new(format!(
                     "road profile point {} (distance {} m): distances must increase strictly and heights be finite",
                     i + 2,
@@ -124,12 +157,13 @@ impl TabulatedRoad {
         }
         let start = points[0].0;
         let length = points[points.len() - 1].0 - start;
-        let n = (length / min_ds).round() as usize + 1;
-        if n > 50_000_000 {
+        let n = length / min_ds + 1.0;
+        if !(n.is_finite() && n <= 50_000_000.0) {
             return Err(RoadError::new(
                 "road profile too finely sampled (over 5e7 points after resampling)",
             ));
         }
+        let n = (length / min_ds).round() as usize + 1;
         let mut heights = Vec::with_capacity(n);
         let mut j = 0;
         for i in 0..n {
@@ -149,30 +183,165 @@ impl TabulatedRoad {
         })
     }
 
-    /// Parses a CSV of `distance_m,height_m` rows. A header line and `#` comments are allowed.
+    /// Parses a CSV of `distance_m,height_m` rows from text already read into memory. A
+    /// header line (before the first data row) and `#` comments are allowed.
+    ///
+    /// Refused, with the line number, the column, the value and the allowed range:
+    /// - a line with other than two columns (three or more is never silently accepted);
+    /// - a field that is not a number, or is not finite;
+    /// - |distance| > [`Self::CSV_MAX_ABS_DISTANCE_M`], or distances that do not
+    ///   increase strictly;
+    /// - |height| > [`Self::CSV_MAX_ABS_HEIGHT_M`];
+    /// - |dh/dx| between consecutive rows > [`Self::CSV_MAX_ABS_SLOPE`];
+    /// - more than [`Self::CSV_MAX_ROWS`] data rows (checked while reading, so an absurd
+    ///   file costs no more than that many points of memory);
+    /// - fewer than 2 rows, or a table over 5e7 samples after resampling
+    ///   ([`Self::from_points`]).
+    ///
+    /// Never panics, whatever the input; on success every height and slope is in range.
     pub fn from_csv(text: &str) -> Result<Self, RoadError> {
-        let mut pts = Vec::new();
+        Self::from_csv_with_max_rows(text, Self::CSV_MAX_ROWS)
+    }
+
+    fn from_csv_with_max_rows(text: &str, max_rows: usize) -> Result<Self, RoadError> {
+        const NAMES: [&str; 2] = ["distance_m", "height_m"];
+        let err = |line: usize, col: usize, what: String| {
+            RoadError::new(format!(
+                "road CSV line {line}, column {} ({}): {what}",
+                col + 1,
+                NAMES[col]
+            ))
+        };
+        let mut pts: Vec<(f64, f64)> = Vec::new();
+        // (line number, distance, height) of the previous data row.
+        let mut prev: Option<(usize, f64, f64)> = None;
         let mut header_seen = false;
         for (lineno, line) in text.lines().enumerate() {
+            let lineno = lineno + 1;
             let line = line.trim();
             if line.is_empty() || line.starts_with('#') {
                 continue;
             }
+            let columns = line.split(',').count();
+            if columns > 2 {
+                return Err(RoadError::new(format!(
+                    "road CSV line {lineno}: found {columns} columns, expected 2 \
+                     (`distance_m,height_m`); extra columns are not allowed"
+                )));
+            }
             let mut cols = line.split(',').map(str::trim);
             let (a, b) = (cols.next().unwrap_or(""), cols.next().unwrap_or(""));
-            match (a.parse::<f64>(), b.parse::<f64>()) {
-                (Ok(s), Ok(h)) => pts.push((s, h)),
+            let (s, h) = match (a.parse::<f64>(), b.parse::<f64>()) {
+                (Ok(s), Ok(h)) => (s, h),
                 // One header line is allowed before the first data row.
-                _ if pts.is_empty() && !header_seen => header_seen = true,
+                _ if pts.is_empty() && !header_seen => {
+                    header_seen = true;
+                    continue;
+                }
                 _ => {
                     return Err(RoadError::new(format!(
-                    "road CSV line {}: expected `distance_m,height_m` as two numbers, got `{line}`",
-                    lineno + 1
-                )))
+                        "road CSV line {lineno}: expected `distance_m,height_m` as two numbers, got `{}`",
+                        line.chars().take(80).collect::<String>()
+                    )))
+                }
+            };
+            for (col, v) in [(0, s), (1, h)] {
+                if !v.is_finite() {
+                    return Err(err(lineno, col, format!("{v} is not a finite number")));
                 }
             }
+            let dmax = Self::CSV_MAX_ABS_DISTANCE_M;
+            if s.abs() > dmax {
+                return Err(err(
+                    lineno,
+                    0,
+                    format!(
+                        "{} is outside the allowed range -{dmax:e} to {dmax:e} m",
+                        num(s)
+                    ),
+                ));
+            }
+            if let Some((pline, ps, _)) = prev {
+                let ds = s - ps;
+                if ds <= 0.0 {
+                    return Err(err(
+                        lineno,
+                        0,
+                        format!(
+                            "{} m after {} m on line {pline}: distances must increase strictly",
+                            num(s),
+                            num(ps)
+                        ),
+                    ));
+                }
+            }
+            let hmax = Self::CSV_MAX_ABS_HEIGHT_M;
+            if h.abs() > hmax {
+                return Err(err(
+                    lineno,
+                    1,
+                    format!(
+                        "{} is outside the allowed range -{hmax} to {hmax} m",
+                        num(h)
+                    ),
+                ));
+            }
+            if let Some((pline, ps, ph)) = prev {
+                let slope = (h - ph) / (s - ps);
+                let smax = Self::CSV_MAX_ABS_SLOPE;
+                // Finite over positive: never NaN, infinite for a tiny step.
+                if slope.abs() > smax {
+                    return Err(err(
+                        lineno,
+                        1,
+                        format!(
+                            "slope dh/dx = {} from line {pline} ({} m at {} m to {} m at {} m) \
+                             is outside the allowed range -{smax} to {smax}",
+                            short(slope),
+                            num(ph),
+                            num(ps),
+                            num(h),
+                            num(s)
+                        ),
+                    ));
+                }
+            }
+            if pts.len() >= max_rows {
+                return Err(RoadError::new(format!(
+                    "road CSV line {lineno}: more than {max_rows} data rows; not a road profile"
+                )));
+            }
+            pts.push((s, h));
+            prev = Some((lineno, s, h));
         }
         Self::from_points(&pts)
+    }
+}
+
+/// Is `x` printed readably in plain decimal notation?
+fn plain_range(x: f64) -> bool {
+    x == 0.0 || (1e-4..1e9).contains(&x.abs())
+}
+
+/// `x` exactly (shortest round-trip form), in exponent notation if very large or small.
+fn num(x: f64) -> String {
+    if plain_range(x) {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}
+
+/// `x` with at most 4 decimals, trailing zeros dropped (for messages).
+fn short(x: f64) -> String {
+    if !plain_range(x) {
+        return format!("{x:.4e}");
+    }
+    let s = format!("{x:.4}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
     }
 }
 
@@ -447,6 +616,109 @@ mod tests {
         assert!(e.0.contains("line 2"), "{e}");
         let e = TabulatedRoad::from_csv("0,0\n0,1\n").unwrap_err();
         assert!(e.0.contains("increase"), "{e}");
+    }
+
+    fn csv_err(text: &str) -> String {
+        TabulatedRoad::from_csv(text).unwrap_err().0
+    }
+
+    #[test]
+    fn csv_heights_outside_half_a_metre_are_refused_with_line_and_column() {
+        TabulatedRoad::from_csv("0,0\n1,0.5\n2,-0.5\n3,0\n")
+            .expect("the limits themselves are allowed");
+        let e = csv_err("distance_m,height_m\n0,0\n1,0.2\n2,-0.7\n");
+        assert!(e.contains("line 4, column 2 (height_m)"), "{e}");
+        assert!(e.contains("-0.7"), "{e}");
+        assert!(e.contains("-0.5 to 0.5 m"), "{e}");
+        // Millimetres in a metres column.
+        let e = csv_err("0,0\n100,-100\n");
+        assert!(e.contains("line 2, column 2"), "{e}");
+    }
+
+    #[test]
+    fn csv_slopes_steeper_than_two_are_refused() {
+        // The paper's pothole sampled finely passes (max slope 1.05).
+        let pts: String = (0..=300)
+            .map(|i| {
+                let s = i as f64 * 1e-3;
+                let h = -0.05 * (1.0 - (2.0 * PI * s / 0.3).cos());
+                format!("{s},{h}\n")
+            })
+            .collect();
+        TabulatedRoad::from_csv(&pts).unwrap();
+        TabulatedRoad::from_csv("0,0\n0.1,0.2\n0.2,0\n").expect("slope exactly 2");
+        let e = csv_err("# kerb\n0,0\n1,0\n1.01,0.1\n");
+        assert!(e.contains("line 4, column 2 (height_m)"), "{e}");
+        assert!(e.contains("slope dh/dx = 10"), "{e}");
+        assert!(e.contains("from line 3"), "{e}");
+        assert!(e.contains("-2 to 2"), "{e}");
+        let e = csv_err("0,0.1\n0.01,-0.1\n");
+        assert!(e.contains("slope dh/dx = -20"), "{e}");
+    }
+
+    #[test]
+    fn bundled_speed_bump_csv_passes_the_range_checks() {
+        let t = TabulatedRoad::from_csv(include_str!("../../bench-configs/roads/speed-bump.csv"))
+            .unwrap();
+        assert!((t.height(22.0) - 0.075).abs() < 1e-12);
+    }
+
+    #[test]
+    fn csv_with_three_or_more_columns_is_refused() {
+        let e = csv_err("0,0,1\n1,0,1\n");
+        assert!(e.contains("line 1: found 3 columns, expected 2"), "{e}");
+        let e = csv_err("distance_m,height_m\n0,0\n1,0,\n");
+        assert!(e.contains("line 3: found 3 columns"), "{e}");
+        let e = csv_err("distance_m,height_m,comment\n0,0,a\n");
+        assert!(e.contains("line 1: found 3 columns"), "{e}");
+        let e = csv_err("0,0\n1,0\n2,0,0,0\n");
+        assert!(e.contains("line 3: found 4 columns"), "{e}");
+    }
+
+    #[test]
+    fn csv_non_finite_and_far_distances_are_refused() {
+        let e = csv_err("0,0\n1,NaN\n");
+        assert!(
+            e.contains("line 2, column 2 (height_m): NaN is not a finite number"),
+            "{e}"
+        );
+        let e = csv_err("0,0\ninf,0\n");
+        assert!(
+            e.contains("line 2, column 1 (distance_m): inf is not a finite number"),
+            "{e}"
+        );
+        let e = csv_err("0,0\n1e400,0\n");
+        assert!(e.contains("column 1"), "{e}");
+        let e = csv_err("0,0\n2e7,0\n");
+        assert!(
+            e.contains("line 2, column 1 (distance_m): 20000000 is outside"),
+            "{e}"
+        );
+        let e = csv_err("0,0\n2,0\n1,0\n");
+        assert!(
+            e.contains("line 3, column 1 (distance_m): 1 m after 2 m on line 2"),
+            "{e}"
+        );
+        assert!(e.contains("increase strictly"), "{e}");
+    }
+
+    #[test]
+    fn csv_row_limit_and_degenerate_inputs() {
+        assert_eq!(TabulatedRoad::CSV_MAX_ROWS, 10_000_000);
+        // The same code path with a small limit (10 million rows would take 250 MB here).
+        let text = "# comment\n0,0\n1,0\n2,0\n3,0\n";
+        TabulatedRoad::from_csv_with_max_rows(text, 4).unwrap();
+        let e = TabulatedRoad::from_csv_with_max_rows(&format!("{text}4,0\n"), 4)
+            .unwrap_err()
+            .0;
+        assert!(e.contains("line 6: more than 4 data rows"), "{e}");
+        assert!(csv_err("").contains("at least 2 points"));
+        assert!(csv_err("header\n").contains("at least 2 points"));
+        assert!(csv_err("0,0\n").contains("at least 2 points"));
+        let e = csv_err("0,0\n1e-7,0\n1000,0\n");
+        assert!(e.contains("too finely sampled"), "{e}");
+        // CRLF line endings and blank lines are fine.
+        TabulatedRoad::from_csv("distance_m,height_m\r\n0,0\r\n\r\n1,0.01\r\n").unwrap();
     }
 
     #[test]
