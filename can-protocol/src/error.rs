@@ -186,6 +186,23 @@ pub enum DecodeError {
         /// Physical unit.
         unit: &'static str,
     },
+    /// Each signal is in range, but their combination is undefined (e.g.
+    /// `pressure_off` = 1 with `pressure_low` = 0, see
+    /// [`crate::HydraulicPressure`]).
+    InvalidCombination {
+        /// The received CAN ID.
+        id: u16,
+        /// Frame kind of the ID.
+        kind: FrameKind,
+        /// Signal whose value is invalid given `other`.
+        field: &'static str,
+        /// Received raw value of `field`.
+        raw: i64,
+        /// The signal it conflicts with.
+        other: &'static str,
+        /// Received raw value of `other`.
+        other_raw: i64,
+    },
 }
 
 impl DecodeError {
@@ -196,7 +213,8 @@ impl DecodeError {
             | DecodeError::UnexpectedKind { id, .. }
             | DecodeError::WrongDlc { id, .. }
             | DecodeError::WrongCrc { id, .. }
-            | DecodeError::FieldOutOfRange { id, .. } => *id,
+            | DecodeError::FieldOutOfRange { id, .. }
+            | DecodeError::InvalidCombination { id, .. } => *id,
         }
     }
 
@@ -207,7 +225,17 @@ impl DecodeError {
             DecodeError::UnexpectedKind { kind, .. }
             | DecodeError::WrongDlc { kind, .. }
             | DecodeError::WrongCrc { kind, .. }
-            | DecodeError::FieldOutOfRange { kind, .. } => Some(*kind),
+            | DecodeError::FieldOutOfRange { kind, .. }
+            | DecodeError::InvalidCombination { kind, .. } => Some(*kind),
+        }
+    }
+
+    /// Name of the offending signal, for errors about one.
+    pub fn field(&self) -> Option<&'static str> {
+        match self {
+            DecodeError::FieldOutOfRange { field, .. }
+            | DecodeError::InvalidCombination { field, .. } => Some(field),
+            _ => None,
         }
     }
 }
@@ -263,6 +291,18 @@ impl fmt::Display for DecodeError {
                      outside declared range [{min}, {max}] {unit}"
                 )
             }
+            DecodeError::InvalidCombination {
+                id,
+                kind,
+                field,
+                raw,
+                other,
+                other_raw,
+            } => write!(
+                f,
+                "frame {id:#05x} ({kind}): field `{field}` = {raw} is invalid together with \
+                 `{other}` = {other_raw}"
+            ),
         }
     }
 }

@@ -100,6 +100,13 @@ pub struct MessageSpec {
     pub signals: &'static [SignalSpec],
 }
 
+impl MessageSpec {
+    /// The signal called `name`, `None` if this message has none.
+    pub fn signal(&self, name: &str) -> Option<&'static SignalSpec> {
+        self.signals.iter().find(|s| s.name == name)
+    }
+}
+
 /// Payload length of every frame (classic CAN, DLC 8).
 pub const DLC: u8 = 8;
 
@@ -182,8 +189,13 @@ pub const SLEW_LIMITED: SignalSpec = flag("slew_limited", 58);
 pub const FAULT: SignalSpec = flag("fault", 59);
 /// Status flag: piston near or beyond its travel limit.
 pub const OVERTRAVEL: SignalSpec = flag("overtravel", 60);
-/// Status flag: hydraulic supply pressure below its operating threshold.
+/// Hydraulic pressure bit 1 of 2: supply pressure below its operating
+/// threshold (set for both [`crate::HydraulicPressure::Low`] and
+/// [`crate::HydraulicPressure::Off`]).
 pub const PRESSURE_LOW: SignalSpec = flag("pressure_low", 61);
+/// Hydraulic pressure bit 2 of 2: supply off ([`crate::HydraulicPressure::Off`];
+/// only valid together with `pressure_low` = 1).
+pub const PRESSURE_OFF: SignalSpec = flag("pressure_off", 62);
 
 /// Absolute vertical body velocity at the corner, m/s (16-bit, 0.1 mm/s).
 pub const BODY_VELOCITY_MPS: SignalSpec = scaled_full("body_velocity_mps", 16, 16, 10_000, "m/s");
@@ -201,11 +213,14 @@ pub const PITCH_RATE_RADPS: SignalSpec = scaled_full("pitch_rate_radps", 32, 16,
 /// Vertical (heave) body velocity at the centre of gravity, m/s (16-bit, 0.1 mm/s).
 pub const HEAVE_VELOCITY_MPS: SignalSpec = scaled_full("heave_velocity_mps", 48, 16, 10_000, "m/s");
 
-/// Node state (high nibble of byte 1) in status frames.
+/// Node state (bits 12..15 of byte 1) in status frames.
 pub const NODE_STATE: SignalSpec = SignalSpec {
     choices: &[(0, "Init"), (1, "Running"), (2, "SafeState"), (3, "Fault")],
-    ..unsigned("state", 12, 4, 3)
+    ..unsigned("state", 12, 3, 3)
 };
+/// Rig e-stop chain open (bit 15, MSB of byte 1), `RigStatus` only; in
+/// `RunnerStatus` the bit is reserved.
+pub const ESTOP: SignalSpec = flag("estop", 15);
 /// Node fault code (0 = none), 16-bit unsigned.
 pub const FAULT_CODE: SignalSpec = unsigned("fault_code", 16, 16, 0xFFFF);
 /// Node uptime, ms (32-bit unsigned, wraps after ~49.7 days).
@@ -227,6 +242,7 @@ const ACTUATOR_FEEDBACK_SIGNALS: &[SignalSpec] = &[
     FAULT,
     OVERTRAVEL,
     PRESSURE_LOW,
+    PRESSURE_OFF,
 ];
 const SENSOR_CORNER_SIGNALS: &[SignalSpec] = &[
     CRC,
@@ -242,7 +258,10 @@ const SENSOR_BODY_SIGNALS: &[SignalSpec] = &[
     PITCH_RATE_RADPS,
     HEAVE_VELOCITY_MPS,
 ];
-const STATUS_SIGNALS: &[SignalSpec] = &[CRC, ALIVE_COUNTER, NODE_STATE, FAULT_CODE, UPTIME_MS];
+const RUNNER_STATUS_SIGNALS: &[SignalSpec] =
+    &[CRC, ALIVE_COUNTER, NODE_STATE, FAULT_CODE, UPTIME_MS];
+const RIG_STATUS_SIGNALS: &[SignalSpec] =
+    &[CRC, ALIVE_COUNTER, NODE_STATE, ESTOP, FAULT_CODE, UPTIME_MS];
 
 const fn msg(
     kind: FrameKind,
@@ -317,14 +336,14 @@ pub const MESSAGES: [MessageSpec; 9] = [
         "RunnerStatus",
         0x70,
         Node::Runner,
-        STATUS_SIGNALS,
+        RUNNER_STATUS_SIGNALS,
     ),
     msg(
         FrameKind::Status(Node::Rig),
         "RigStatus",
         0x71,
         Node::Rig,
-        STATUS_SIGNALS,
+        RIG_STATUS_SIGNALS,
     ),
 ];
 

@@ -49,17 +49,26 @@
 //! |                     | `measured_force_n`        | 16..40 | s24  | 0.01    | −20000 .. 20000     | N       |
 //! |                     | `displacement_m`          | 40..56 | s16  | 0.00001 | −0.32768 .. 0.32767 | m       |
 //! |                     | `enabled` … `pressure_low`| 56..62 | 6×u1 | 1       | 0..1 ([`ActuatorFlags`]) |    |
+//! |                     | `pressure_off`            | 62     | u1   | 1       | 0..1 (with `pressure_low`: [`HydraulicPressure`]) | |
 //! | `SensorFeedbackFront/Rear` | `body_velocity_mps` | 16..32 | s16 | 0.0001 | −3.2768 .. 3.2767 | m/s  |
 //! |                     | `suspension_velocity_mps` | 32..48 | s16  | 0.0001  | −3.2768 .. 3.2767   | m/s     |
 //! |                     | `suspension_deflection_m` | 48..64 | s16  | 0.00001 | −0.32768 .. 0.32767 | m       |
 //! | `SensorFeedbackBody`| `body_accel_mps2`         | 16..32 | s16  | 0.002   | −65.536 .. 65.534   | m/s^2   |
 //! |                     | `pitch_rate_radps`        | 32..48 | s16  | 0.0002  | −6.5536 .. 6.5534   | rad/s   |
 //! |                     | `heave_velocity_mps`      | 48..64 | s16  | 0.0001  | −3.2768 .. 3.2767   | m/s     |
-//! | `RunnerStatus`/`RigStatus` | `state`            | 12..16 | u4   | 1       | 0..3 ([`NodeState`]) |        |
+//! | `RunnerStatus`/`RigStatus` | `state`            | 12..15 | u3   | 1       | 0..3 ([`NodeState`]) |        |
+//! | `RigStatus` only    | `estop`                   | 15     | u1   | 1       | 0..1 (`RunnerStatus`: reserved) |  |
 //! |                     | `fault_code`              | 16..32 | u16  | 1       | 0 .. 65535          |         |
 //! |                     | `uptime_ms`               | 32..64 | u32  | 1       | 0 .. 2³²−1          | ms      |
 //!
 //! The machine-readable version of this table is [`layout::MESSAGES`].
+//!
+//! `pressure_low`/`pressure_off` = (0, 0) High, (1, 0) Low, (1, 1) Off;
+//! (0, 1) is invalid and fails to decode with
+//! [`DecodeError::InvalidCombination`] naming the frame and `pressure_off`.
+//! `estop` = 1 in `RigStatus` reports an open e-stop chain; the runner must
+//! treat it as an immediate Disable, latched for the rest of the run (see
+//! `docs/can.md` for what rt-runner implements).
 //!
 //! # DBC mapping
 //!
@@ -88,7 +97,11 @@
 //!     mode: ActuatorMode::Force,
 //!     measured_force_n: -1234.56,
 //!     displacement_m: 0.012,
-//!     flags: ActuatorFlags { enabled: true, ..Default::default() },
+//!     flags: ActuatorFlags {
+//!         enabled: true,
+//!         pressure: HydraulicPressure::High,
+//!         ..Default::default()
+//!     },
 //! };
 //! let frame = fb.encode(&ids, tx_counter.post_inc())?;
 //! assert_eq!(frame.id, 0x110);
@@ -126,5 +139,5 @@ pub use frame::CanFrame;
 pub use ids::{Axle, CanIdMap, FrameKind, IdList, Node, DEFAULT_BASE_ID, MAX_STANDARD_ID};
 pub use messages::{
     ActuatorCommand, ActuatorFeedback, ActuatorFlags, ActuatorMode, BodySensorFeedback,
-    CornerSensorFeedback, Message, NodeState, NodeStatus,
+    CornerSensorFeedback, HydraulicPressure, Message, NodeState, NodeStatus,
 };

@@ -71,7 +71,79 @@ impl NodeState {
     }
 }
 
-/// Status bits of one actuator (bits 56..62 of `ActuatorFeedback`).
+/// Hydraulic supply pressure of one actuator, carried in `ActuatorFeedback`
+/// by the two flag bits `pressure_low` (bit 61) and `pressure_off` (bit 62):
+///
+/// | state  | `pressure_low` | `pressure_off` | [`raw`](Self::raw) |
+/// |--------|:--------------:|:--------------:|:---:|
+/// | `High` | 0              | 0              | 0   |
+/// | `Low`  | 1              | 0              | 1   |
+/// | `Off`  | 1              | 1              | 3   |
+/// | —      | 0              | 1              | 2: invalid, decoding fails with [`DecodeError::InvalidCombination`] |
+///
+/// `raw = pressure_low | pressure_off << 1`. `pressure_low` keeps its old
+/// meaning (below the operating threshold), so a receiver that only knows
+/// that bit still sees `Off` as "not enough pressure".
+///
+/// [`Default`] is `Off`, the safe value: `ActuatorFlags::default()` (and so
+/// `ActuatorFeedback::default()`) is what an encoder sends for every status
+/// bit it does not set explicitly. A rig or emulator that fills in nothing
+/// meaningful must therefore claim *no* pressure, never a `High` it has not
+/// measured; a receiver must not count on actuator force unless it sees
+/// `High`.
+///
+/// [`DecodeError::InvalidCombination`]: crate::DecodeError::InvalidCombination
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum HydraulicPressure {
+    /// Supply off or depressurised (`pressure_low` 1, `pressure_off` 1;
+    /// raw 3). The default (see the type docs).
+    #[default]
+    Off = 3,
+    /// Supply on but below its operating threshold (`pressure_low` 1,
+    /// `pressure_off` 0; raw 1).
+    Low = 1,
+    /// Supply at operating pressure (both bits 0; raw 0).
+    High = 0,
+}
+
+impl HydraulicPressure {
+    /// Raw 2-bit value `pressure_low | pressure_off << 1` (0, 1 or 3).
+    pub const fn raw(self) -> u8 {
+        self as u8
+    }
+
+    /// State for a raw 2-bit value, `None` for 2 (`pressure_off` without
+    /// `pressure_low`) and anything above 3.
+    pub const fn from_raw(raw: u8) -> Option<Self> {
+        match raw {
+            0 => Some(HydraulicPressure::High),
+            1 => Some(HydraulicPressure::Low),
+            3 => Some(HydraulicPressure::Off),
+            _ => None,
+        }
+    }
+
+    /// State for the two wire bits, `None` for the invalid
+    /// `pressure_low = false, pressure_off = true`.
+    pub const fn from_bits(pressure_low: bool, pressure_off: bool) -> Option<Self> {
+        Self::from_raw(pressure_low as u8 | (pressure_off as u8) << 1)
+    }
+
+    /// Value of the `pressure_low` bit (`true` for `Low` and `Off`).
+    pub const fn pressure_low(self) -> bool {
+        self.raw() & 1 != 0
+    }
+
+    /// Value of the `pressure_off` bit (`true` for `Off` only).
+    pub const fn pressure_off(self) -> bool {
+        self.raw() & 2 != 0
+    }
+}
+
+/// Status bits of one actuator (bits 56..63 of `ActuatorFeedback`).
+///
+/// The [`Default`] has every flag clear and the pressure at
+/// [`HydraulicPressure::Off`] (the safe value, see there).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub struct ActuatorFlags {
     /// Output stage enabled (signal `enabled`).
@@ -84,8 +156,9 @@ pub struct ActuatorFlags {
     pub fault: bool,
     /// Piston at/near its travel limit (`overtravel`).
     pub overtravel: bool,
-    /// Hydraulic supply pressure low (`pressure_low`).
-    pub pressure_low: bool,
+    /// Hydraulic supply pressure (signals `pressure_low` and
+    /// `pressure_off`).
+    pub pressure: HydraulicPressure,
 }
 
 /// Runner → rig force command for one actuator.
@@ -159,6 +232,11 @@ pub struct NodeStatus {
     pub fault_code: u16,
     /// Time since node start, ms (wraps).
     pub uptime_ms: u32,
+    /// The rig's e-stop chain is open (signal `estop`, `RigStatus` bit 15).
+    /// Only the rig reports it: in `RunnerStatus` the bit is reserved, so for
+    /// `node == Node::Runner` it is encoded as 0 whatever this field says and
+    /// decoded as `false`.
+    pub estop: bool,
 }
 
 /// Payload under construction.
@@ -220,6 +298,15 @@ impl Enc {
 
     fn flag(&mut self, spec: &SignalSpec, value: bool) -> &mut Self {
         self.int(spec, i64::from(value))
+    }
+
+    /// Writes flag `spec` if this frame has it (the layout table decides);
+    /// otherwise the bit stays reserved (0).
+    fn flag_if_present(&mut self, spec: &SignalSpec, value: bool) -> &mut Self {
+        match self.kind.spec().signal(spec.name) {
+            Some(s) => self.flag(s, value),
+            None => self,
+        }
     }
 
     fn finish(&mut self) -> CanFrame {
@@ -309,6 +396,27 @@ impl<'a> Dec<'a> {
         Ok(self.raw(spec)? != 0)
     }
 
+    /// Flag `spec` if this frame has it, `false` for a reserved bit.
+    fn flag_if_present(&self, spec: &SignalSpec) -> Result<bool, DecodeError> {
+        match self.kind.spec().signal(spec.name) {
+            Some(s) => self.flag(s),
+            None => Ok(false),
+        }
+    }
+
+    fn pressure(&self) -> Result<HydraulicPressure, DecodeError> {
+        let low = self.flag(&layout::PRESSURE_LOW)?;
+        let off = self.flag(&layout::PRESSURE_OFF)?;
+        HydraulicPressure::from_bits(low, off).ok_or(DecodeError::InvalidCombination {
+            id: self.id,
+            kind: self.kind,
+            field: layout::PRESSURE_OFF.name,
+            raw: i64::from(off),
+            other: layout::PRESSURE_LOW.name,
+            other_raw: i64::from(low),
+        })
+    }
+
     fn mode(&self) -> Result<ActuatorMode, DecodeError> {
         // The declared range is exactly the defined values.
         let raw = self.raw(&layout::MODE)?;
@@ -370,7 +478,8 @@ impl ActuatorFeedback {
             .flag(&layout::SLEW_LIMITED, f.slew_limited)
             .flag(&layout::FAULT, f.fault)
             .flag(&layout::OVERTRAVEL, f.overtravel)
-            .flag(&layout::PRESSURE_LOW, f.pressure_low)
+            .flag(&layout::PRESSURE_LOW, f.pressure.pressure_low())
+            .flag(&layout::PRESSURE_OFF, f.pressure.pressure_off())
             .finish())
     }
 
@@ -395,7 +504,7 @@ impl ActuatorFeedback {
                     slew_limited: d.flag(&layout::SLEW_LIMITED)?,
                     fault: d.flag(&layout::FAULT)?,
                     overtravel: d.flag(&layout::OVERTRAVEL)?,
-                    pressure_low: d.flag(&layout::PRESSURE_LOW)?,
+                    pressure: d.pressure()?,
                 },
             },
             counter,
@@ -486,10 +595,12 @@ impl NodeStatus {
     }
 
     /// Encodes with the given alive counter (cannot fail: every field value
-    /// is representable; `Result` for API uniformity).
+    /// is representable; `Result` for API uniformity). `estop` is written
+    /// only where the frame has the signal (`RigStatus`).
     pub fn encode(&self, ids: &CanIdMap, counter: AliveCounter) -> Result<CanFrame, EncodeError> {
         Ok(Enc::new(ids, self.kind(), counter)
             .int(&layout::NODE_STATE, i64::from(self.state.raw()))
+            .flag_if_present(&layout::ESTOP, self.estop)
             .int(&layout::FAULT_CODE, i64::from(self.fault_code))
             .int(&layout::UPTIME_MS, i64::from(self.uptime_ms))
             .finish())
@@ -511,6 +622,7 @@ impl NodeStatus {
                 state: NodeState::from_raw(state as u8).unwrap_or_default(),
                 fault_code: d.raw(&layout::FAULT_CODE)? as u16,
                 uptime_ms: d.raw(&layout::UPTIME_MS)? as u32,
+                estop: d.flag_if_present(&layout::ESTOP)?,
             },
             counter,
         ))
@@ -612,6 +724,16 @@ impl fmt::Display for ActuatorMode {
     }
 }
 
+impl fmt::Display for HydraulicPressure {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            HydraulicPressure::Off => "Off",
+            HydraulicPressure::Low => "Low",
+            HydraulicPressure::High => "High",
+        })
+    }
+}
+
 impl fmt::Display for NodeState {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
@@ -650,6 +772,31 @@ mod tests {
             NodeState::from_raw(layout::NODE_STATE.raw_max as u8 + 1),
             None
         );
+    }
+
+    #[test]
+    fn hydraulic_pressure_bits() {
+        use HydraulicPressure::*;
+        assert_eq!(HydraulicPressure::default(), Off);
+        assert_eq!(ActuatorFlags::default().pressure, Off);
+        for (p, low, off, raw) in [
+            (High, false, false, 0),
+            (Low, true, false, 1),
+            (Off, true, true, 3),
+        ] {
+            assert_eq!(
+                (p.pressure_low(), p.pressure_off(), p.raw()),
+                (low, off, raw)
+            );
+            assert_eq!(HydraulicPressure::from_bits(low, off), Some(p));
+            assert_eq!(HydraulicPressure::from_raw(raw), Some(p));
+        }
+        assert_eq!(HydraulicPressure::from_bits(false, true), None);
+        for raw in [2, 4, 0xFF] {
+            assert_eq!(HydraulicPressure::from_raw(raw), None);
+        }
+        let mut buf = [0u8; 16];
+        assert_eq!(fmt_to(&mut buf, &Low), "Low");
     }
 
     /// Formats into a stack buffer (no alloc in this no_std crate).

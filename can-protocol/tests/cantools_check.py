@@ -21,6 +21,9 @@ Usage:
    to PY_FRAMES.txt as `name id hexdata sig=value ...` for the Rust side to
    decode and compare.
 
+Always prints one line `cantools_check: counts rust_frames=T rust_frames_ok=N
+py_frames=M` (T frames read, N of them decoded by cantools without any
+mismatch, M frames encoded and written) for the Rust side to assert on.
 Exits non-zero with a list of every mismatch.
 """
 
@@ -40,6 +43,10 @@ except ImportError:  # pragma: no cover - reported to the Rust test
     sys.exit(3)
 
 E2E_SIGNALS = ("crc", "alive_counter")
+
+# Flag pairs (a, b) where a = 1 requires b = 1: HydraulicPressure in Rust
+# (pressure_off without pressure_low is undefined and fails to decode).
+REQUIRES = (("pressure_off", "pressure_low"),)
 
 
 def crc8_sae_j1850(data, reg=0xFF):
@@ -93,6 +100,11 @@ def check_layout(db, layout, ck):
         sorted(n.name for n in db.nodes) == ["Rig", "Runner"],
         f"DBC nodes {[n.name for n in db.nodes]} != [Rig, Runner]",
     )
+    for a, b in REQUIRES:
+        with_a = [m for m in db.messages if a in {s.name for s in m.signals}]
+        ck.expect(with_a, f"constraint {a} -> {b}: no DBC message has {a} (renamed?)")
+        for m in with_a:
+            ck.expect(b in {s.name for s in m.signals}, f"{m.name}: has {a} but not {b}")
     for rm in layout:
         name = rm["name"]
         try:
@@ -154,8 +166,10 @@ def check_layout(db, layout, ck):
 
 
 def check_rust_frames(db, frames, ck):
+    """Returns how many frames cantools decoded with no mismatch at all."""
     n = 0
     for line_no, fr in enumerate(frames, 1):
+        errors_before = len(ck.errors)
         where = f"rust frame #{line_no} ({fr['name']} {fr['id']:#x}, data {fr['data']})"
         try:
             m = db.get_message_by_frame_id(fr["id"])
@@ -197,7 +211,8 @@ def check_rust_frames(db, frames, ck):
                 f"{where}: CRC byte {data[0]:#04x} (cantools crc={decoded.get('crc')}) "
                 f"!= Python CRC-8 SAE J1850 {crc:#04x} over E2E_DataID {did:#06x}",
             )
-        n += 1
+        if len(ck.errors) == errors_before:
+            n += 1
     return n
 
 
@@ -234,6 +249,9 @@ def make_py_frames(db, cases, ck):
                 if s.name in E2E_SIGNALS:
                     continue
                 values[s.name] = gen_value(s, mode, rng)
+            for a, b in REQUIRES:
+                if values.get(a) == 1 and b in values:
+                    values[b] = 1
             values["alive_counter"] = (15 if mode == "max" else i) % 16
             values["crc"] = 0
             try:
@@ -271,6 +289,7 @@ def main():
     py_lines = make_py_frames(db, args.cases, ck)
     with open(args.out, "w", encoding="utf-8") as f:
         f.write("\n".join(py_lines) + "\n")
+    print(f"cantools_check: counts rust_frames={len(frames)} rust_frames_ok={n_rust} py_frames={len(py_lines)}")
 
     if ck.errors:
         for e in ck.errors:

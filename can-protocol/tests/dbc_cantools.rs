@@ -115,7 +115,8 @@ fn signal_values(
             ("slew_limited", b(m.flags.slew_limited)),
             ("fault", b(m.flags.fault)),
             ("overtravel", b(m.flags.overtravel)),
-            ("pressure_low", b(m.flags.pressure_low)),
+            ("pressure_low", b(m.flags.pressure.pressure_low())),
+            ("pressure_off", b(m.flags.pressure.pressure_off())),
         ]),
         Message::CornerSensor(m) => v.extend([
             ("body_velocity_mps", m.body_velocity_mps),
@@ -127,11 +128,16 @@ fn signal_values(
             ("pitch_rate_radps", m.pitch_rate_radps),
             ("heave_velocity_mps", m.heave_velocity_mps),
         ]),
-        Message::Status(m) => v.extend([
-            ("state", f64::from(m.state.raw())),
-            ("fault_code", f64::from(m.fault_code)),
-            ("uptime_ms", f64::from(m.uptime_ms)),
-        ]),
+        Message::Status(m) => {
+            v.extend([
+                ("state", f64::from(m.state.raw())),
+                ("fault_code", f64::from(m.fault_code)),
+                ("uptime_ms", f64::from(m.uptime_ms)),
+            ]);
+            if m.node == Node::Rig {
+                v.push(("estop", b(m.estop)));
+            }
+        }
     }
     v
 }
@@ -157,7 +163,12 @@ fn build(kind: FrameKind, g: &mut dyn FnMut(&SignalSpec) -> f64) -> Message {
                 slew_limited: int(g, &layout::SLEW_LIMITED) != 0,
                 fault: int(g, &layout::FAULT) != 0,
                 overtravel: int(g, &layout::OVERTRAVEL) != 0,
-                pressure_low: int(g, &layout::PRESSURE_LOW) != 0,
+                // The invalid (low 0, off 1) becomes Off.
+                pressure: HydraulicPressure::from_bits(
+                    int(g, &layout::PRESSURE_LOW) != 0,
+                    int(g, &layout::PRESSURE_OFF) != 0,
+                )
+                .unwrap_or(HydraulicPressure::Off),
             },
         }
         .into(),
@@ -179,6 +190,7 @@ fn build(kind: FrameKind, g: &mut dyn FnMut(&SignalSpec) -> f64) -> Message {
             state: NodeState::from_raw(int(g, &layout::NODE_STATE) as u8).unwrap(),
             fault_code: int(g, &layout::FAULT_CODE) as u16,
             uptime_ms: int(g, &layout::UPTIME_MS) as u32,
+            estop: node == Node::Rig && int(g, &layout::ESTOP) != 0,
         }
         .into(),
     }
@@ -201,7 +213,7 @@ fn rust_cases() -> Vec<(Message, AliveCounter)> {
     let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
     let mut out = Vec::new();
     for kind in FrameKind::ALL {
-        for case in 0..40u32 {
+        for case in 0..CASES as u32 {
             let counter = AliveCounter::new((case % 16) as u8).unwrap();
             let mut g = |s: &SignalSpec| -> f64 {
                 let integer = s.factor == 1.0;
@@ -232,11 +244,12 @@ fn rust_cases() -> Vec<(Message, AliveCounter)> {
     out
 }
 
+/// Cases per message in each direction (Rust-encoded and cantools-encoded).
+const CASES: usize = 40;
+
 fn find_spec(kind: FrameKind, name: &str) -> &'static SignalSpec {
     kind.spec()
-        .signals
-        .iter()
-        .find(|s| s.name == name)
+        .signal(name)
         .unwrap_or_else(|| panic!("{kind}: no signal {name}"))
 }
 
@@ -257,22 +270,40 @@ fn python_ok() {
     );
 }
 
-#[test]
-fn dbc_matches_rust_layout_via_cantools() {
+/// What one run of `cantools_check.py` reported.
+struct CheckRun {
+    success: bool,
+    stdout: String,
+    stderr: String,
+    /// Rust-encoded frames the script read.
+    rust_frames: usize,
+    /// Rust-encoded frames cantools decoded without any mismatch.
+    rust_frames_ok: usize,
+    /// cantools-encoded frames written (`name id hex sig=value ...` lines).
+    py_lines: Vec<String>,
+}
+
+impl CheckRun {
+    fn report(&self) -> String {
+        format!("stdout:\n{}\nstderr:\n{}", self.stdout, self.stderr)
+    }
+}
+
+/// Writes the layout and the Rust-encoded `cases`, runs the script against
+/// `dbc` and parses its `counts` line.
+fn run_cross_check(dbc: &Path, tag: &str, cases: &[(Message, AliveCounter)]) -> CheckRun {
     python_ok();
     let ids = CanIdMap::DEFAULT;
-    let dir =
-        Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("dbc_cantools_{}", std::process::id()));
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("dbc_cantools_{tag}_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let layout_path = dir.join("layout.jsonl");
     let frames_path = dir.join("rust_frames.jsonl");
     let py_path = dir.join("py_frames.txt");
     std::fs::write(&layout_path, layout_jsonl(&ids)).unwrap();
 
-    // Rust -> cantools.
-    let cases = rust_cases();
     let mut jsonl = String::new();
-    for (msg, counter) in &cases {
+    for (msg, counter) in cases {
         let frame = msg.encode(&ids, *counter).unwrap_or_else(|e| panic!("{e}"));
         let sigs: Vec<String> = signal_values(msg, &frame, *counter)
             .into_iter()
@@ -294,29 +325,73 @@ fn dbc_matches_rust_layout_via_cantools() {
     let out = Command::new("python3")
         .arg(&script)
         .arg("--dbc")
-        .arg(dbc_path())
+        .arg(dbc)
         .arg("--layout")
         .arg(&layout_path)
         .arg("--rust-frames")
         .arg(&frames_path)
         .arg("--out")
         .arg(&py_path)
+        .arg("--cases")
+        .arg(CASES.to_string())
         .output()
         .expect("run python3 cantools_check.py");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    println!("{stdout}");
-    assert!(
-        out.status.success(),
-        "cantools_check.py failed ({}); if cantools is missing, {PIP_HINT}\nstdout:\n{stdout}\nstderr:\n{stderr}",
-        out.status
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    let counts = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("cantools_check: counts "))
+        .unwrap_or_else(|| {
+            panic!(
+                "cantools_check.py ({}) printed no counts line; if cantools is missing, \
+                 {PIP_HINT}\nstdout:\n{stdout}\nstderr:\n{stderr}",
+                out.status
+            )
+        });
+    let count = |key: &str| -> usize {
+        counts
+            .split_whitespace()
+            .find_map(|kv| kv.strip_prefix(key)?.strip_prefix('='))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no `{key}=N` in counts line `{counts}`"))
+    };
+    let (rust_frames, rust_frames_ok, py_frames) = (
+        count("rust_frames"),
+        count("rust_frames_ok"),
+        count("py_frames"),
     );
+    let py = std::fs::read_to_string(&py_path).unwrap_or_default();
+    let py_lines: Vec<String> = py
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(str::to_owned)
+        .collect();
+    assert_eq!(
+        py_lines.len(),
+        py_frames,
+        "py_frames in the counts line != lines in {}",
+        py_path.display()
+    );
+    std::fs::remove_dir_all(&dir).ok();
+    CheckRun {
+        success: out.status.success(),
+        stdout,
+        stderr,
+        rust_frames,
+        rust_frames_ok,
+        py_lines,
+    }
+}
 
-    // cantools -> Rust.
-    let py = std::fs::read_to_string(&py_path).unwrap();
-    let mut n = 0;
+/// cantools -> Rust: decodes every cantools-encoded frame and compares its
+/// values and the Rust re-encoding. Returns the frames that passed and a
+/// description of every mismatch.
+fn check_py_frames(lines: &[String]) -> (usize, [usize; 9], Vec<String>) {
+    let ids = CanIdMap::DEFAULT;
+    let mut ok = 0;
     let mut per_kind = [0usize; 9];
-    for line in py.lines().filter(|l| !l.trim().is_empty()) {
+    let mut bad = Vec::new();
+    for line in lines {
         let mut parts = line.split_whitespace();
         let name = parts.next().unwrap();
         let id: u16 = parts.next().unwrap().parse().unwrap();
@@ -327,8 +402,13 @@ fn dbc_matches_rust_layout_via_cantools() {
             *b = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap();
         }
         let frame = CanFrame { id, dlc: 8, data };
-        let (msg, counter) = Message::decode(&ids, &frame)
-            .unwrap_or_else(|e| panic!("Rust cannot decode cantools frame `{line}`: {e}"));
+        let (msg, counter) = match Message::decode(&ids, &frame) {
+            Ok(d) => d,
+            Err(e) => {
+                bad.push(format!("Rust cannot decode cantools frame `{line}`: {e}"));
+                continue;
+            }
+        };
         let kind = msg.kind();
         assert_eq!(kind.dbc_name(), name, "{line}");
         per_kind[kind.index()] += 1;
@@ -347,30 +427,144 @@ fn dbc_matches_rust_layout_via_cantools() {
         spec_names.sort_unstable();
         assert_eq!(got_names, want_names, "{line}");
         assert_eq!(got_names, spec_names, "{line}");
+        let before = bad.len();
         for (name, w) in &want {
             let spec = find_spec(kind, name);
             let g = got.iter().find(|(n, _)| n == name).unwrap().1;
             let tol = spec.factor / 2.0 * (1.0 + 1e-9) + 1e-12;
-            assert!(
-                (g - w).abs() <= tol,
-                "{line}: `{name}` Rust decoded {g}, cantools encoded {w} (tolerance {tol})"
-            );
+            if (g - w).abs() > tol {
+                bad.push(format!(
+                    "{line}: `{name}` Rust decoded {g}, cantools encoded {w} (tolerance {tol})"
+                ));
+            }
         }
         // The Rust encoder reproduces cantools' bytes exactly.
         let re = msg.encode(&ids, counter).unwrap();
-        assert_eq!(
-            re, frame,
-            "Rust re-encoding differs from cantools for `{line}`"
-        );
-        n += 1;
+        if re != frame {
+            bad.push(format!(
+                "Rust re-encoding {re:?} differs from cantools for `{line}`"
+            ));
+        }
+        if bad.len() == before {
+            ok += 1;
+        }
     }
-    assert!(n >= 9 * 10, "too few cantools frames: {n}");
-    assert!(per_kind.iter().all(|&c| c >= 10), "{per_kind:?}");
-    println!(
-        "{} Rust-encoded frames checked by cantools; {n} cantools-encoded frames decoded by Rust",
-        cases.len()
+    (ok, per_kind, bad)
+}
+
+#[test]
+fn dbc_matches_rust_layout_via_cantools() {
+    let cases = rust_cases();
+    assert_eq!(cases.len(), MESSAGES.len() * CASES);
+    let run = run_cross_check(&dbc_path(), "dbc", &cases);
+    println!("{}", run.stdout);
+    assert!(
+        run.success,
+        "cantools_check.py failed; if cantools is missing, {PIP_HINT}\n{}",
+        run.report()
     );
-    std::fs::remove_dir_all(&dir).ok();
+    // Rust -> cantools: every frame the Rust side generated was checked.
+    assert_eq!(run.rust_frames, cases.len(), "{}", run.report());
+    assert_eq!(run.rust_frames_ok, cases.len(), "{}", run.report());
+
+    // cantools -> Rust: every frame the script encoded decodes and matches.
+    assert_eq!(
+        run.py_lines.len(),
+        MESSAGES.len() * CASES,
+        "{}",
+        run.report()
+    );
+    let (ok, per_kind, bad) = check_py_frames(&run.py_lines);
+    assert!(
+        bad.is_empty(),
+        "{} mismatches:\n{}",
+        bad.len(),
+        bad.join("\n")
+    );
+    assert_eq!(ok, run.py_lines.len());
+    assert!(per_kind.iter().all(|&c| c == CASES), "{per_kind:?}");
+    println!(
+        "{} Rust-encoded frames checked by cantools; {ok} cantools-encoded frames decoded by Rust",
+        run.rust_frames_ok
+    );
+}
+
+/// The cross-check can fail: a DBC whose `measured_force_n` factor (one
+/// message only) is 0.02 instead of 0.01 is caught by the layout comparison
+/// and by the value comparison in both directions.
+#[test]
+fn perturbed_dbc_fails_the_cross_check() {
+    let dbc = std::fs::read_to_string(dbc_path()).unwrap();
+    let line = " SG_ measured_force_n : 16|24@1- (0.01,0) [-20000|20000] \"N\" Runner";
+    assert_eq!(
+        dbc.matches(line).count(),
+        2,
+        "DBC line to perturb not found"
+    );
+    let perturbed = dbc.replacen(line, &line.replace("(0.01,0)", "(0.02,0)"), 1);
+    assert_ne!(perturbed, dbc);
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    std::fs::create_dir_all(dir).unwrap();
+    let path = dir.join(format!("halfcar_perturbed_{}.dbc", std::process::id()));
+    std::fs::write(&path, perturbed).unwrap();
+
+    let cases = rust_cases();
+    let run = run_cross_check(&path, "perturbed", &cases);
+    std::fs::remove_file(&path).ok();
+    assert!(!run.success, "perturbed DBC passed:\n{}", run.report());
+    for want in [
+        "ActuatorFeedback0.measured_force_n: factor DBC 0.02 != Rust 0.01",
+        "(ActuatorFeedback0 0x110, data ",
+        "measured_force_n: cantools decoded",
+    ] {
+        assert!(
+            run.stdout.contains(want),
+            "no `{want}` in\n{}",
+            run.report()
+        );
+    }
+    // Every mismatch is about ActuatorFeedback0, and it fails all of its
+    // frames but those whose force is within half an LSB of 0.
+    let mismatches: Vec<&str> = run
+        .stdout
+        .lines()
+        .filter(|l| l.starts_with("MISMATCH: "))
+        .collect();
+    assert!(
+        mismatches.iter().all(|l| l.contains("ActuatorFeedback0")),
+        "{}",
+        run.report()
+    );
+    let near_zero = cases
+        .iter()
+        .filter(|(m, _)| {
+            matches!(m, Message::ActuatorFeedback(f)
+                if f.axle == Axle::Front && f.measured_force_n.abs() <= 0.01)
+        })
+        .count();
+    assert!(near_zero <= 3, "{near_zero}");
+    assert_eq!(run.rust_frames, cases.len());
+    assert_eq!(
+        run.rust_frames_ok,
+        cases.len() - CASES + near_zero,
+        "{}",
+        run.report()
+    );
+
+    // cantools -> Rust fails too, on ActuatorFeedback0 only.
+    let (ok, _, bad) = check_py_frames(&run.py_lines);
+    assert!(ok < run.py_lines.len());
+    assert!(!bad.is_empty());
+    assert!(
+        bad.iter().all(|b| b.starts_with("ActuatorFeedback0 ")),
+        "{}",
+        bad.join("\n")
+    );
+    assert!(
+        bad.iter().any(|b| b.contains("`measured_force_n`")),
+        "{}",
+        bad.join("\n")
+    );
 }
 
 /// The JSON layout dump covers every signal of every message (guards the

@@ -132,7 +132,10 @@ fn all_messages_at(pick: &dyn Fn(&SignalSpec) -> f64) -> Vec<Message> {
                     slew_limited: true,
                     fault: false,
                     overtravel: true,
-                    pressure_low: true,
+                    pressure: match axle {
+                        Axle::Front => HydraulicPressure::Low,
+                        Axle::Rear => HydraulicPressure::High,
+                    },
                 },
             }
             .into(),
@@ -162,6 +165,8 @@ fn all_messages_at(pick: &dyn Fn(&SignalSpec) -> f64) -> Vec<Message> {
                 state: NodeState::Fault,
                 fault_code: pick(&layout::FAULT_CODE) as u16,
                 uptime_ms: pick(&layout::UPTIME_MS) as u32,
+                // Reserved (always decoded false) in RunnerStatus.
+                estop: node == Node::Rig,
             }
             .into(),
         );
@@ -214,11 +219,110 @@ fn known_encodings() {
         state: NodeState::Running,
         fault_code: 0xBEEF,
         uptime_ms: 0x0102_0304,
+        estop: false,
     }
     .encode(&IDS, c(15))
     .unwrap();
     assert_eq!(f.id, 0x171);
     assert_eq!(&f.data[1..], &[0x1F, 0xEF, 0xBE, 0x04, 0x03, 0x02, 0x01]);
+}
+
+#[test]
+fn hydraulic_pressure_uses_bits_61_and_62() {
+    let kind = FrameKind::ActuatorFeedback(Axle::Rear);
+    for (p, byte7) in [
+        (HydraulicPressure::High, 0x00),
+        (HydraulicPressure::Low, 0x20),
+        (HydraulicPressure::Off, 0x60),
+    ] {
+        let fb = ActuatorFeedback {
+            axle: Axle::Rear,
+            flags: ActuatorFlags {
+                pressure: p,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let f = fb.encode(&IDS, c(4)).unwrap();
+        assert_eq!(f.data[7], byte7, "{p}");
+        assert_eq!(ActuatorFeedback::decode(&IDS, &f).unwrap().0, fb);
+    }
+    // The default (what a rig that sets nothing sends) is Off, the safe value.
+    let f = ActuatorFeedback::default().encode(&IDS, c(0)).unwrap();
+    assert_eq!(f.data[7], 0x60);
+
+    // pressure_off without pressure_low is undefined.
+    let mut f = ActuatorFeedback {
+        axle: Axle::Rear,
+        ..Default::default()
+    }
+    .encode(&IDS, c(9))
+    .unwrap();
+    layout::PRESSURE_LOW.insert(&mut f.data, 0);
+    let f = reseal(f, kind);
+    let err = ActuatorFeedback::decode(&IDS, &f).unwrap_err();
+    assert_eq!(
+        err,
+        DecodeError::InvalidCombination {
+            id: 0x111,
+            kind,
+            field: "pressure_off",
+            raw: 1,
+            other: "pressure_low",
+            other_raw: 0,
+        }
+    );
+    assert_eq!(err, Message::decode(&IDS, &f).unwrap_err());
+    assert_eq!(
+        (err.id(), err.kind(), err.field()),
+        (0x111, Some(kind), Some("pressure_off"))
+    );
+    assert_eq!(
+        err.to_string(),
+        "frame 0x111 (ActuatorFeedback[1]): field `pressure_off` = 1 is invalid together \
+         with `pressure_low` = 0"
+    );
+    // The E2E checker alone still accepts it (the CRC is right): decoding is
+    // what rejects it.
+    let mut checker = E2eChecker::for_kind(kind, 3).unwrap();
+    assert_eq!(checker.check(Some(&f)), E2eStatus::Initial);
+}
+
+#[test]
+fn estop_is_bit_15_of_rig_status_only() {
+    let rig = NodeStatus {
+        node: Node::Rig,
+        state: NodeState::Running,
+        estop: true,
+        ..Default::default()
+    };
+    let f = rig.encode(&IDS, c(3)).unwrap();
+    assert_eq!(f.data[1], 0x93);
+    assert_eq!(NodeStatus::decode(&IDS, &f).unwrap().0, rig);
+    assert!(layout::MESSAGES[8].signal("estop").is_some());
+    assert!(layout::MESSAGES[7].signal("estop").is_none());
+
+    // RunnerStatus: the bit is reserved, written 0 and ignored on decode.
+    let kind = FrameKind::Status(Node::Runner);
+    let runner = NodeStatus {
+        node: Node::Runner,
+        estop: true,
+        ..rig
+    };
+    let mut f = runner.encode(&IDS, c(3)).unwrap();
+    assert_eq!(f.data[1], 0x13);
+    let (back, _) = NodeStatus::decode(&IDS, &f).unwrap();
+    assert_eq!(
+        back,
+        NodeStatus {
+            estop: false,
+            ..runner
+        }
+    );
+    layout::ESTOP.insert(&mut f.data, 1);
+    let (back, _) = NodeStatus::decode(&IDS, &reseal(f, kind)).unwrap();
+    assert!(!back.estop);
+    assert_eq!(back.state, NodeState::Running);
 }
 
 #[test]

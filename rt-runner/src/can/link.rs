@@ -726,6 +726,7 @@ impl<S: FrameIo> ActuatorLink for CanActuators<S> {
                 },
                 fault_code: self.peer_lost.map_or(0, |c| c.discriminant() + 1),
                 uptime_ms: (monotonic_now_ns().saturating_sub(self.start_ns) / 1_000_000) as u32,
+                estop: false,
             };
             if let Ok(frame) = status.encode(&self.cfg.ids, self.status_counter.post_inc()) {
                 // A lost heartbeat is not worth a retry: the next one follows.

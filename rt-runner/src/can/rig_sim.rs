@@ -28,7 +28,8 @@ use std::process::ExitCode;
 
 use can_protocol::{
     ActuatorCommand as CommandMsg, ActuatorFeedback as FeedbackMsg, ActuatorFlags, ActuatorMode,
-    AliveCounter, Axle, CanFrame, CanIdMap, E2eChecker, FrameKind, Node, NodeState, NodeStatus,
+    AliveCounter, Axle, CanFrame, CanIdMap, E2eChecker, FrameKind, HydraulicPressure, Node,
+    NodeState, NodeStatus,
 };
 use controller::{ActuatorLimits, ActuatorModel};
 
@@ -396,6 +397,7 @@ impl RigCore {
                 saturated: force.abs() >= self.limits.max_force_n - 1e-6,
                 slew_limited: (force - prev).abs() >= self.max_step_n - 1e-6,
                 fault: self.faulted,
+                pressure: HydraulicPressure::High,
                 ..ActuatorFlags::default()
             },
         };
@@ -432,6 +434,7 @@ impl RigCore {
             state,
             fault_code: u16::from(self.faulted),
             uptime_ms,
+            estop: false,
         }
         .encode(&self.ids, self.status_counter.post_inc())
         .expect("status fields are always encodable")
