@@ -407,3 +407,59 @@ impl BenchConfig {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{camry_spec, VehicleSpec};
+
+    fn key_of(cfg: &BenchConfig) -> String {
+        cfg.validate().expect_err("must be refused").key
+    }
+
+    #[test]
+    fn the_paper_default_is_valid() {
+        BenchConfig::paper_default().validate().unwrap();
+    }
+
+    #[test]
+    fn out_of_range_values_name_their_key() {
+        let mut c = BenchConfig::paper_default();
+        c.run.period_us = 0;
+        assert_eq!(key_of(&c), "run.period_us");
+
+        let mut c = BenchConfig::paper_default();
+        c.controller.kp = f64::NAN;
+        assert_eq!(key_of(&c), "controller.kp");
+
+        let mut c = BenchConfig::paper_default();
+        c.actuator.max_force_n = -1.0;
+        assert_eq!(key_of(&c), "actuator.max_force_n");
+
+        let mut c = BenchConfig::paper_default();
+        c.run.bench_id = "no spaces allowed".into();
+        assert_eq!(key_of(&c), "run.bench_id");
+    }
+
+    #[test]
+    fn a_missing_vehicle_value_is_named() {
+        let mut c = BenchConfig::paper_default();
+        c.vehicle.sprung_mass_kg = None;
+        assert_eq!(key_of(&c), "vehicle.sprung_mass_kg");
+    }
+
+    #[test]
+    fn validation_reads_no_file() {
+        // The vehicle file was "read at load" (here: given), and the path does not exist:
+        // validation must use what was read, never the disk.
+        let c = BenchConfig {
+            vehicle: VehicleSpec {
+                file: Some("/nonexistent/halfcar-vehicle.toml".into()),
+                ..VehicleSpec::default()
+            },
+            vehicle_file: Some(camry_spec()),
+            ..BenchConfig::default()
+        };
+        c.validate().unwrap();
+    }
+}
