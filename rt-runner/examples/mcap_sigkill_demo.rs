@@ -78,12 +78,12 @@ fn log_at_1khz(logger: &McapLogger, duration: Option<Duration>) -> u64 {
             }));
         }
         if cycle % 1000 == 999 {
-            sink.push(LogMessage::Fault(FaultRecord {
-                t_mono_ns: t,
+            sink.push(LogMessage::Fault(FaultRecord::event(
+                t,
                 cycle,
-                kind: "demo_tick",
-                detail: (cycle / 1000) as i64,
-            }));
+                "demo_tick",
+                (cycle / 1000) as i64,
+            )));
         }
         cycle += 1;
     }

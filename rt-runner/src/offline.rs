@@ -8,7 +8,7 @@ use controller::{ControllerMode, ErrorSignal};
 use plant::{modal, HalfCarModel, RideMetrics, VehicleParams};
 use serde::Serialize;
 
-use crate::bench::{Bench, BenchCounters, SafetyLimits};
+use crate::bench::{Bench, BenchCounters, BenchPhase, SafetyLimits};
 use crate::config::{BenchConfig, ConfigError, ModelSetup};
 use crate::log::record::CycleRecord;
 use crate::paper;
@@ -68,9 +68,13 @@ pub fn run_case(
 ) -> CaseResult {
     let mut bench = Bench::in_process(setup, SafetyLimits::default());
     let cycles = (horizon_s / setup.dt_s).round() as u64;
-    for _ in 0..cycles {
+    // The plant starts with force control, after the (virtual) rig's short connect.
+    while bench.plant_cycles() < cycles && bench.phase() != BenchPhase::Safe {
+        let before = bench.plant_cycles();
         let r = bench.cycle(0, u64::MAX);
-        on_cycle(&r);
+        if bench.plant_cycles() > before {
+            on_cycle(&r);
+        }
     }
     let m = bench.metrics();
     CaseResult {

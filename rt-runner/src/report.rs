@@ -43,6 +43,7 @@ impl RunReport {
             "counters": self.run.counters,
             "log": { "path": self.log_path, "dropped": self.log_dropped },
             "links": { "controller": self.run.links[0], "actuators": self.run.links[1] },
+            "trips": self.run.trips,
         })
     }
 
@@ -135,6 +136,30 @@ impl RunReport {
             "events: feedback missing {} invalid {}, controller missed {}, commands clipped {} slew-limited {}, non-finite {}, tx failed {}",
             c.feedback_missing, c.feedback_invalid, c.controller_missed, c.force_clipped, c.slew_limited, c.non_finite, c.tx_failed
         );
+        let _ = writeln!(
+            s,
+            "lifecycle: {} cycles connecting before force control",
+            c.connect_cycles
+        );
+        if self.run.trips.is_empty() {
+            let _ = writeln!(s, "trips: none");
+        }
+        for t in &self.run.trips {
+            let axle = match t.axle {
+                0 => "front",
+                1 => "rear",
+                _ => "-",
+            };
+            let _ = writeln!(
+                s,
+                "TRIP {} at cycle {} ({axle}): value {:.4} limit {:.4} -> {}",
+                t.reason.as_str(),
+                t.cycle,
+                t.value,
+                t.limit,
+                t.action.as_str()
+            );
+        }
         match &self.log_path {
             Some(p) => {
                 let _ = writeln!(

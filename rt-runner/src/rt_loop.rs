@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use plant::RideMetrics;
 
-use crate::bench::{Bench, BenchCounters, BenchPhase, SafeReason};
+use crate::bench::{Bench, BenchCounters, BenchPhase, SafeReason, Trip};
 use crate::config::{BenchConfig, OverrunName};
 use crate::log::mcap::LogSink;
 use crate::log::record::{FaultRecord, LogMessage, TimingRecord};
@@ -43,6 +43,10 @@ pub struct RtLoop<A: ActuatorLink, C: ControllerLink> {
     reported_reason: bool,
     /// Counters at the previous cycle, to log each new transport event once.
     seen: BenchCounters,
+    /// The phase at the previous cycle, to log each change once.
+    seen_phase: BenchPhase,
+    /// Trips already logged.
+    seen_trips: usize,
     answer_budget_ns: u64,
 }
 
@@ -68,18 +72,48 @@ impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
             prev_wake_ns: None,
             reported_reason: false,
             seen: BenchCounters::default(),
+            seen_phase: BenchPhase::Connecting,
+            seen_trips: 0,
             answer_budget_ns: (period_ns * 8) / 10,
         }
     }
 
     fn fault(&self, kind: &'static str, detail: i64) {
+        self.push_fault(FaultRecord::event(
+            monotonic_now_ns(),
+            self.bench.cycles(),
+            kind,
+            detail,
+        ));
+    }
+
+    fn push_fault(&self, f: FaultRecord) {
         if let Some(sink) = &self.sink {
-            sink.push(LogMessage::Fault(FaultRecord {
-                t_mono_ns: monotonic_now_ns(),
-                cycle: self.bench.cycles(),
-                kind,
-                detail,
-            }));
+            sink.push(LogMessage::Fault(f));
+        }
+    }
+
+    /// One `/fault` record per new trip (with its measured value and limit) and per
+    /// lifecycle phase change. Both are rare: a run has a handful.
+    #[inline]
+    fn log_lifecycle(&mut self) {
+        let phase = self.bench.phase();
+        if phase != self.seen_phase {
+            self.seen_phase = phase;
+            self.fault(phase.as_str(), self.bench.cycles() as i64);
+        }
+        while self.seen_trips < self.bench.trip_count() {
+            if let Some(t) = self.bench.trips().nth(self.seen_trips) {
+                self.push_fault(FaultRecord {
+                    t_mono_ns: monotonic_now_ns(),
+                    cycle: t.cycle,
+                    kind: t.reason.as_str(),
+                    detail: i64::from(t.axle),
+                    value: t.value,
+                    limit: t.limit,
+                });
+            }
+            self.seen_trips += 1;
         }
     }
 
@@ -92,7 +126,7 @@ impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
         if stop.load(Ordering::Relaxed) {
             self.bench.request_safe_state(SafeReason::Stopped);
         }
-        if self.bench.cycles() >= self.run_cycles {
+        if self.bench.plant_cycles() >= self.run_cycles {
             self.bench.request_safe_state(SafeReason::Completed);
         }
         let deadline_ns = wake.scheduled_ns + self.answer_budget_ns;
@@ -126,10 +160,14 @@ impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
             }
         }
         self.log_new_link_events();
+        self.log_lifecycle();
         if !self.reported_reason {
             if let Some(reason) = self.bench.safe_reason() {
                 self.reported_reason = true;
-                self.fault(reason.as_str(), self.bench.cycles() as i64);
+                // A trip has its own record, with its value and limit.
+                if !matches!(reason, SafeReason::Tripped(_)) {
+                    self.fault(reason.as_str(), self.bench.cycles() as i64);
+                }
             }
         }
         self.live
@@ -211,6 +249,8 @@ pub struct LoopOutcome {
     pub topology: (String, String),
     /// Transport statistics of the controller and actuator links.
     pub links: [LinkStats; 2],
+    /// Every interlock trip, in order.
+    pub trips: Vec<Trip>,
 }
 
 /// Paces `lp` on `pacer` until the bench reaches its safe state (or `stop` ends the
@@ -238,6 +278,7 @@ pub fn run_loop<A: ActuatorLink, C: ControllerLink>(
         end_reason: b.safe_reason().unwrap_or(SafeReason::Completed),
         cycles: b.cycles(),
         links: [b.controller_link().stats(), b.actuator_link().stats()],
+        trips: b.trips().copied().collect(),
         topology: (
             b.controller_link().name().to_string(),
             b.actuator_link().name().to_string(),

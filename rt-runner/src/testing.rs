@@ -125,6 +125,7 @@ pub fn synthetic_cycle(cycle: u64, t_mono_ns: u64) -> CycleRecord {
         },
         controller: [corner(1.0), corner(-0.8)],
         actuator: [actuator(1.0), actuator(-0.8)],
+        phase: "active",
         timing: TimingRecord {
             wake_latency_ns: 20_000 + (cycle % 7) as i64 * 1_000,
             exec_ns: 35_000 + (cycle % 13) * 500,

@@ -102,6 +102,7 @@ fn shm_cycle_allocates_exactly_once_per_loaned_sample() {
             SafetyLimits {
                 controller_timeout_cycles: 1000,
                 feedback_timeout_cycles: 1000,
+                ..SafetyLimits::default()
             },
         )
     });
@@ -135,6 +136,7 @@ fn shm_cycle_allocates_exactly_once_per_loaned_sample() {
             SafetyLimits {
                 controller_timeout_cycles: 1000,
                 feedback_timeout_cycles: 1000,
+                ..SafetyLimits::default()
             },
         )
     });

@@ -13,7 +13,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::bench::{Bench, SafeReason, SafetyLimits};
-use crate::config::{BenchConfig, ModelSetup, Placement, PolicyName, WakeName};
+use crate::config::{ArmName, BenchConfig, ModelSetup, Placement, PolicyName, WakeName};
 use crate::log::mcap::{LogSink, LoggerOptions, McapLogger};
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::report::RunReport;
@@ -50,6 +50,35 @@ pub struct RunArgs {
     /// Print the end-of-run summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Arm the rig: needed to drive a real (non-virtual) CAN interface, and for every run
+    /// with `safety.arm = "operator"`. Clear the rig first.
+    #[arg(long)]
+    pub arm: bool,
+}
+
+/// Refuses a run that would drive real hardware without the operator's `--arm`. Virtual
+/// rigs (vcan, in process, shm) arm themselves unless `safety.arm = "operator"`.
+pub fn check_arming(cfg: &BenchConfig, armed_by_operator: bool) -> Result<(), CmdError> {
+    use crate::transport::can::socket::{iface_exists, iface_is_virtual, sysfs_root};
+    if armed_by_operator {
+        return Ok(());
+    }
+    if cfg.safety.arm == ArmName::Operator {
+        return Err(CmdError::refused(
+            "`safety.arm = \"operator\"`: this bench is armed by the operator; clear the rig and pass --arm",
+        ));
+    }
+    if cfg.run.actuators == Placement::Can {
+        let (sys, iface) = (sysfs_root(), &cfg.can.iface);
+        // A missing interface is left to the open, which names the fix; nothing is sent.
+        if iface_exists(&sys, iface) && !iface_is_virtual(&sys, iface) {
+            return Err(CmdError::refused(format!(
+                "`{iface}` is a real CAN interface (not virtual): the run would drive the rig; \
+                 clear the rig and pass --arm to arm it"
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// `rt-runner run`. Exit codes: 0 completed, 1 fault (after the safe state), 2 refused
@@ -66,6 +95,7 @@ pub fn main(args: &RunArgs) -> CmdResult {
         cpu: args.cpu,
     };
     apply_overrides(&mut cfg, &overrides)?;
+    check_arming(&cfg, args.arm)?;
     process::install_stop_handlers();
     let report = run(&cfg, !args.json)?;
     if args.json {
@@ -187,10 +217,7 @@ where
     A: ActuatorLink,
     FA: FnOnce(Option<LogSink>) -> Result<A, String> + Send,
 {
-    let safety = SafetyLimits {
-        feedback_timeout_cycles: cfg.safety.feedback_timeout_cycles,
-        controller_timeout_cycles: cfg.safety.controller_timeout_cycles,
-    };
+    let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
     match cfg.run.controller {
         Placement::InProcess | Placement::Can => run_bench(cfg, progress, move |sink| {
             let controller = InProcessController(setup.skyhook());

@@ -25,7 +25,7 @@ use serde_json::json;
 use crate::cmd::args::CanTargetArgs;
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::rt::monotonic_now_ns;
-use crate::transport::can::socket::{iface_exists, iface_is_virtual};
+use crate::transport::can::socket::{iface_exists, iface_is_virtual, sysfs_root};
 use crate::transport::can::{CanActuators, CanLinkConfig, RawCanSocket, ALL_ERRORS_MASK};
 use crate::transport::ActuatorLink;
 
@@ -665,7 +665,8 @@ fn run(args: &SlewVerifyArgs) -> Result<(Vec<Criterion>, String, String), CmdErr
         bandwidth: args.bandwidth_tol,
     };
     // A missing interface is left to the open below, which names the fix.
-    if iface_exists(&iface) && !iface_is_virtual(&iface) && !args.allow_real_rig {
+    let sys = sysfs_root();
+    if iface_exists(&sys, &iface) && !iface_is_virtual(&sys, &iface) && !args.allow_real_rig {
         return Err(cfg_err(format!(
             "`{iface}` is not a virtual CAN interface: slew-verify commands ±{:.0} N steps at up to {:.0} kN/s \
              (test envelope); clear the rig and pass --allow-real-rig to run it on real hardware",

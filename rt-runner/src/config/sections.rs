@@ -1,6 +1,6 @@
 //! The serde types of every `[section]` of a bench config. Unknown keys are errors.
 
-use controller::{ActuatorLimits, ControllerMode, ErrorSignal, PidGains};
+use controller::{ActuatorLimits, ControllerMode, ErrorSignal, PidGains, TripAction};
 use plant::{Iso8608Class, VehicleParams};
 use serde::Deserialize;
 
@@ -438,7 +438,20 @@ impl Default for LogSection {
     }
 }
 
-/// `[safety]`.
+/// Who arms the rig.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ArmName {
+    /// Virtual rigs (vcan, in process, shm) arm themselves; a real interface needs `--arm`.
+    #[default]
+    Auto,
+    /// Every run needs `--arm`, virtual or not.
+    Operator,
+}
+
+/// `[safety]`: the supervisor, the rig lifecycle and the interlocks. Every detector is a
+/// limit, a persistence and an action (`indicate`, `hold`, `ramp`, `disable`), as on an
+/// MTS FlexTest; see docs/safety.md.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SafetySection {
@@ -446,6 +459,58 @@ pub struct SafetySection {
     pub feedback_timeout_cycles: u32,
     /// Cycles a remote controller may miss (last command held) before the safe state.
     pub controller_timeout_cycles: u32,
+    /// Who arms the rig.
+    pub arm: ArmName,
+    /// How long the bench waits for a ready rig (heartbeat Running, pressure High, valid
+    /// feedback), ms.
+    pub connect_timeout_ms: u64,
+    /// Consecutive ready cycles before the rig counts as ready.
+    pub ready_cycles: u32,
+    /// Largest measured force at enable, N: the first Force command equals it.
+    pub enable_force_tolerance_n: f64,
+    /// Slew of the enable ramp from the measured force to the controller's request, N/s
+    /// (default: a tenth of `actuator.max_slew_n_per_s`).
+    pub enable_slew_n_per_s: Option<f64>,
+    /// Rig heartbeat age that trips the run, ms.
+    pub rig_heartbeat_timeout_ms: u64,
+    /// Watchdog (heartbeat lost or stuck) action.
+    pub rig_heartbeat_action: TripAction,
+    /// Piston stroke limit |x|, m (the rig's `overtravel` bit trips too).
+    pub stroke_limit_m: f64,
+    /// Stroke persistence, ms.
+    pub stroke_ms: f64,
+    /// Stroke action.
+    pub stroke_action: TripAction,
+    /// Simulated suspension travel to the bump stop |deflection|, m.
+    pub suspension_travel_m: f64,
+    /// Suspension travel persistence, ms.
+    pub suspension_travel_ms: f64,
+    /// Suspension travel action (default `indicate`: the model is out of its range,
+    /// the rig is not unsafe).
+    pub suspension_travel_action: TripAction,
+    /// Following-error band |measured − expected|, N ("expected" is the command through
+    /// the nominal actuator model).
+    pub following_error_n: f64,
+    /// Following-error persistence, ms.
+    pub following_error_ms: f64,
+    /// Following-error action.
+    pub following_error_action: TripAction,
+    /// Measured-force limit above `actuator.max_force_n`, N.
+    pub force_margin_n: f64,
+    /// Measured-force persistence, ms.
+    pub force_limit_ms: f64,
+    /// Measured-force action.
+    pub force_limit_action: TripAction,
+    /// Persistence of hydraulic pressure below High while force is commanded, ms.
+    pub pressure_ms: f64,
+    /// Pressure action.
+    pub pressure_action: TripAction,
+    /// Persistence of a rig that is not in force control while we command it, ms.
+    pub rig_state_ms: f64,
+    /// Rig-state action.
+    pub rig_state_action: TripAction,
+    /// E-stop action (latched for the rest of the run whatever it is).
+    pub estop_action: TripAction,
 }
 
 impl Default for SafetySection {
@@ -453,6 +518,30 @@ impl Default for SafetySection {
         Self {
             feedback_timeout_cycles: 10,
             controller_timeout_cycles: 5,
+            arm: ArmName::Auto,
+            connect_timeout_ms: 2000,
+            ready_cycles: 20,
+            enable_force_tolerance_n: 1500.0,
+            enable_slew_n_per_s: None,
+            rig_heartbeat_timeout_ms: 250,
+            rig_heartbeat_action: TripAction::Ramp,
+            stroke_limit_m: 0.08,
+            stroke_ms: 2.0,
+            stroke_action: TripAction::Ramp,
+            suspension_travel_m: 0.12,
+            suspension_travel_ms: 0.0,
+            suspension_travel_action: TripAction::Indicate,
+            following_error_n: 1000.0,
+            following_error_ms: 20.0,
+            following_error_action: TripAction::Ramp,
+            force_margin_n: 500.0,
+            force_limit_ms: 5.0,
+            force_limit_action: TripAction::Ramp,
+            pressure_ms: 10.0,
+            pressure_action: TripAction::Ramp,
+            rig_state_ms: 3.0,
+            rig_state_action: TripAction::Ramp,
+            estop_action: TripAction::Disable,
         }
     }
 }

@@ -23,6 +23,85 @@ fn positive(key: &str, v: f64) -> Result<(), ConfigError> {
 }
 
 impl BenchConfig {
+    /// The `[safety]` limits: every one finite and in a range a rig engineer would sign.
+    fn validate_safety(&self) -> Result<(), ConfigError> {
+        let s = &self.safety;
+        let fmax = self.actuator.max_force_n;
+        if !(1..=60_000).contains(&s.connect_timeout_ms) {
+            return Err(ConfigError::new(
+                "safety.connect_timeout_ms",
+                format!("= {}: expected 1 to 60000 ms", s.connect_timeout_ms),
+            ));
+        }
+        if !(1..=10_000).contains(&s.ready_cycles) {
+            return Err(ConfigError::new(
+                "safety.ready_cycles",
+                format!("= {}: expected 1 to 10000 cycles", s.ready_cycles),
+            ));
+        }
+        if !(1..=10_000).contains(&s.rig_heartbeat_timeout_ms) {
+            return Err(ConfigError::new(
+                "safety.rig_heartbeat_timeout_ms",
+                format!("= {}: expected 1 to 10000 ms", s.rig_heartbeat_timeout_ms),
+            ));
+        }
+        finite_in(
+            "safety.enable_force_tolerance_n",
+            s.enable_force_tolerance_n,
+            0.0,
+            fmax,
+            "a force in N from 0 to actuator.max_force_n",
+        )?;
+        if let Some(v) = s.enable_slew_n_per_s {
+            finite_in(
+                "safety.enable_slew_n_per_s",
+                v,
+                1.0,
+                self.actuator.max_slew_n_per_s,
+                "a slew in N/s from 1 to actuator.max_slew_n_per_s",
+            )?;
+        }
+        finite_in(
+            "safety.stroke_limit_m",
+            s.stroke_limit_m,
+            1e-4,
+            1.0,
+            "a stroke in m, 0.0001 to 1",
+        )?;
+        finite_in(
+            "safety.suspension_travel_m",
+            s.suspension_travel_m,
+            1e-3,
+            1.0,
+            "a travel in m, 0.001 to 1",
+        )?;
+        finite_in(
+            "safety.following_error_n",
+            s.following_error_n,
+            1.0,
+            2.0 * fmax,
+            "a band in N from 1 to twice actuator.max_force_n",
+        )?;
+        finite_in(
+            "safety.force_margin_n",
+            s.force_margin_n,
+            0.0,
+            fmax,
+            "a margin in N from 0 to actuator.max_force_n",
+        )?;
+        for (key, ms) in [
+            ("safety.stroke_ms", s.stroke_ms),
+            ("safety.suspension_travel_ms", s.suspension_travel_ms),
+            ("safety.following_error_ms", s.following_error_ms),
+            ("safety.force_limit_ms", s.force_limit_ms),
+            ("safety.pressure_ms", s.pressure_ms),
+            ("safety.rig_state_ms", s.rig_state_ms),
+        ] {
+            finite_in(key, ms, 0.0, 1000.0, "a persistence in ms, 0 to 1000")?;
+        }
+        Ok(())
+    }
+
     /// Checks every value; the first problem is returned, naming its key.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let r = &self.run;
@@ -154,6 +233,7 @@ impl BenchConfig {
                 "= 0: expected at least 1 cycle",
             ));
         }
+        self.validate_safety()?;
         let m = &self.matrix;
         if m.speeds_kmh.is_empty() {
             return Err(ConfigError::new(

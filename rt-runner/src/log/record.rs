@@ -91,6 +91,8 @@ pub struct CycleRecord {
     pub controller: [CornerControlRecord; 2],
     /// Actuator forces, [front, rear].
     pub actuator: [ActuatorRecord; 2],
+    /// The bench's lifecycle phase (`connecting` … `safe`).
+    pub phase: &'static str,
     /// Cycle timing.
     pub timing: TimingRecord,
 }
@@ -104,8 +106,27 @@ pub struct FaultRecord {
     pub cycle: u64,
     /// Machine-readable kind, e.g. "feedback_lost", "safe_state_entered".
     pub kind: &'static str,
-    /// Free numeric detail (e.g. the number of consecutive bad cycles, a CAN id).
+    /// Free numeric detail (e.g. the number of consecutive bad cycles, a CAN id, the
+    /// axle of a trip).
     pub detail: i64,
+    /// The measured value behind the event (a trip's value; NaN when there is none).
+    pub value: f64,
+    /// The limit it crossed (NaN when there is none).
+    pub limit: f64,
+}
+
+impl FaultRecord {
+    /// An event with a count or id and no measured value.
+    pub fn event(t_mono_ns: u64, cycle: u64, kind: &'static str, detail: i64) -> Self {
+        Self {
+            t_mono_ns,
+            cycle,
+            kind,
+            detail,
+            value: f64::NAN,
+            limit: f64::NAN,
+        }
+    }
 }
 
 /// A raw CAN frame as seen on the bus.

@@ -4,7 +4,7 @@ use controller::{
     ActuatorCommand, ActuatorLimits, ActuatorModel, ControllerOutput, SkyhookPid, SuspensionSensors,
 };
 
-use super::{ActuatorFeedback, ActuatorLink, ControllerLink, LinkFault};
+use super::{ActuatorFeedback, ActuatorLink, ControllerLink, LinkFault, RigReport};
 
 /// The actuators simulated inside the runner (the default topology).
 ///
@@ -48,6 +48,10 @@ impl ActuatorLink for InProcessActuators {
         }
         Ok(ActuatorFeedback {
             measured_force_n: f,
+            // The command written last cycle is what the virtual rig is now doing. Its
+            // heartbeat is as fresh as the call (no clock read: the bench treats a
+            // virtual rig's age as zero).
+            rig: RigReport::following(&self.pending, u64::MAX),
         })
     }
 

@@ -12,7 +12,7 @@ pub mod can;
 mod in_process;
 pub mod shm;
 
-use controller::{ActuatorCommand, ControllerOutput, SuspensionSensors};
+use controller::{ActuatorCommand, ControllerOutput, HydraulicPressure, SuspensionSensors};
 
 pub use in_process::{InProcessActuators, InProcessController};
 
@@ -46,6 +46,127 @@ impl LinkFault {
 pub struct ActuatorFeedback {
     /// Measured force [front, rear], N.
     pub measured_force_n: [f64; 2],
+    /// What the rig says about itself: the input of the bench's interlocks.
+    pub rig: RigReport,
+}
+
+/// The mode an actuator reports it is in (CiA 408: DISABLED, ACTIVE, and the rig's own
+/// ramp-down).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum RigMode {
+    /// Output stage off.
+    #[default]
+    Disabled,
+    /// Closed-loop force control.
+    Force,
+    /// Ramping its force to zero on its own.
+    SafeRamp,
+}
+
+/// The rig controller's own state, from its heartbeat.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum RigState {
+    /// No heartbeat received yet.
+    #[default]
+    Silent,
+    /// Starting up, not ready.
+    Init,
+    /// Ready for, or under, force control.
+    Running,
+    /// Latched safe state (its watchdog tripped, or we reported a fault).
+    SafeState,
+    /// Fault latched.
+    Fault,
+}
+
+impl RigState {
+    /// Machine name, for logs.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RigState::Silent => "silent",
+            RigState::Init => "init",
+            RigState::Running => "running",
+            RigState::SafeState => "safe_state",
+            RigState::Fault => "fault",
+        }
+    }
+}
+
+/// The rig's heartbeat as the link last saw it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RigHeartbeat {
+    /// Reported state ([`RigState::Silent`] before the first heartbeat).
+    pub state: RigState,
+    /// CLOCK_MONOTONIC time the last valid heartbeat arrived, ns (0: never).
+    pub received_ns: u64,
+    /// The e-stop chain is open.
+    pub estop: bool,
+    /// The heartbeat's alive counter stopped advancing (repeated frames).
+    pub stuck: bool,
+}
+
+impl Default for RigHeartbeat {
+    fn default() -> Self {
+        Self {
+            state: RigState::Silent,
+            received_ns: 0,
+            estop: false,
+            stuck: false,
+        }
+    }
+}
+
+/// What the rig reports about itself with each feedback.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RigReport {
+    /// Mode each actuator reports.
+    pub mode: [RigMode; 2],
+    /// Output stage enabled, per actuator.
+    pub enabled: [bool; 2],
+    /// Piston displacement from centre, m.
+    pub displacement_m: [f64; 2],
+    /// Piston at its travel limit, per actuator.
+    pub overtravel: [bool; 2],
+    /// Hydraulic supply pressure (the worse of the two actuators).
+    pub pressure: HydraulicPressure,
+    /// The rig's heartbeat.
+    pub heartbeat: RigHeartbeat,
+}
+
+impl Default for RigReport {
+    /// A rig that has said nothing: no pressure, no heartbeat. Never ready.
+    fn default() -> Self {
+        Self {
+            mode: [RigMode::Disabled; 2],
+            enabled: [false; 2],
+            displacement_m: [0.0; 2],
+            overtravel: [false; 2],
+            pressure: HydraulicPressure::Off,
+            heartbeat: RigHeartbeat::default(),
+        }
+    }
+}
+
+impl RigReport {
+    /// What a rig that follows `command` perfectly reports: the virtual rigs (in
+    /// process, shm) are always running at full pressure, with a fresh heartbeat at
+    /// `now_ns`.
+    pub fn following(command: &ActuatorCommand, now_ns: u64) -> Self {
+        Self {
+            mode: command
+                .enabled
+                .map(|e| if e { RigMode::Force } else { RigMode::Disabled }),
+            enabled: command.enabled,
+            pressure: HydraulicPressure::High,
+            heartbeat: RigHeartbeat {
+                state: RigState::Running,
+                received_ns: now_ns,
+                estop: false,
+                stuck: false,
+            },
+            ..Self::default()
+        }
+    }
 }
 
 /// The rig side: where commands go and measured force comes from.

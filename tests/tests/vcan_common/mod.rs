@@ -227,10 +227,7 @@ pub fn run_bench(cfg: &BenchConfig, max_cycles: u64, mut each: impl FnMut(u64)) 
     let setup = cfg.model_setup().unwrap();
     let link = rt_runner::transport::can::open(cfg).unwrap_or_else(|e| panic!("{e}"));
     let controller = InProcessController(setup.skyhook());
-    let safety = SafetyLimits {
-        feedback_timeout_cycles: cfg.safety.feedback_timeout_cycles,
-        controller_timeout_cycles: cfg.safety.controller_timeout_cycles,
-    };
+    let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
     let mut bench = Bench::new(&setup, link, controller, safety);
     let mut entered = None;
     let mut max_measured_n = 0.0f64;
@@ -243,10 +240,10 @@ pub fn run_bench(cfg: &BenchConfig, max_cycles: u64, mut each: impl FnMut(u64)) 
         }
         each(k);
         let rec = bench.cycle(monotonic_now_ns(), monotonic_now_ns() + budget);
-        if entered.is_none() && bench.phase() != BenchPhase::Running {
+        if entered.is_none() && bench.safe_reason().is_some() {
             entered = Some(k);
         }
-        if bench.phase() == BenchPhase::Running {
+        if bench.phase() == BenchPhase::Active {
             max_measured_n = max_measured_n
                 .max(rec.actuator[0].measured_n.abs())
                 .max(rec.actuator[1].measured_n.abs());

@@ -193,6 +193,7 @@ pub(super) fn encode_actuator(j: &mut JsonBuf, c: &CycleRecord) {
     j.u64("cycle", c.cycle);
     corner(j, "front", &c.actuator[0]);
     corner(j, "rear", &c.actuator[1]);
+    j.str("phase", c.phase);
     j.end();
 }
 
@@ -213,6 +214,8 @@ pub(super) fn encode_fault(j: &mut JsonBuf, f: &FaultRecord) {
     j.u64("cycle", f.cycle);
     j.str("kind", f.kind);
     j.i64("detail", f.detail);
+    j.f64("value", f.value);
+    j.f64("limit", f.limit);
     j.end();
 }
 

@@ -628,10 +628,8 @@ mod tests {
             }
         }
         assert!(sink.push_blocking(LogMessage::Fault(FaultRecord {
-            t_mono_ns: 5_000_000_000,
-            cycle: N,
-            kind: "feedback_lost \"quoted\"\n",
-            detail: -3,
+            value: 1234.5,
+            ..FaultRecord::event(5_000_000_000, N, "feedback_lost \"quoted\"\n", -3)
         })));
         let metadata = BTreeMap::from([("host".to_owned(), "test".to_owned())]);
         let stats = logger

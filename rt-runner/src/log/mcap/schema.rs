@@ -120,7 +120,18 @@ pub(super) fn schema_for(topic: Topic) -> Value {
                 "halfcar_hil.Actuator",
                 object(
                     "actuator forces per corner",
-                    &[cycle, ("front", corner.clone()), ("rear", corner)],
+                    &[
+                        cycle,
+                        ("front", corner.clone()),
+                        ("rear", corner),
+                        (
+                            "phase",
+                            json!({
+                                "type": "string",
+                                "description": "bench lifecycle phase: connecting, ready, armed, active, holding, ramping_down, safe"
+                            }),
+                        ),
+                    ],
                 ),
             )
         }
@@ -159,8 +170,13 @@ pub(super) fn schema_for(topic: Topic) -> Value {
                     ),
                     (
                         "detail",
-                        json!({ "type": "integer", "description": "free numeric detail" }),
+                        json!({ "type": "integer", "description": "free numeric detail (a trip's axle, -1 for none)" }),
                     ),
+                    (
+                        "value",
+                        number("the measured value behind the event (null: none)"),
+                    ),
+                    ("limit", number("the limit it crossed (null: none)")),
                 ],
             ),
         ),

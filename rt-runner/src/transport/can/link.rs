@@ -13,12 +13,15 @@ use can_protocol::{
     Axle, CanFrame, CanIdMap, E2eChecker, E2eSmConfig, E2eSmState, E2eStateMachine, E2eStatus,
     FrameKind, Node, NodeState, NodeStatus,
 };
-use controller::{ActuatorCommand, CommandEnvelope};
+use controller::{ActuatorCommand, CommandEnvelope, HydraulicPressure};
 
 use crate::log::mcap::LogSink;
 use crate::log::record::{LogMessage, RawCanRecord};
 use crate::rt::monotonic_now_ns;
-use crate::transport::{ActuatorFeedback, ActuatorLink, LinkFault, LinkStats};
+use crate::transport::{
+    ActuatorFeedback, ActuatorLink, LinkFault, LinkStats, RigHeartbeat, RigMode, RigReport,
+    RigState,
+};
 
 use super::socket::{FrameIo, RecvEvent, SendError};
 
@@ -178,6 +181,18 @@ impl PeerLostCause {
 /// Receive events handled per `read_feedback` at most (the rest wait for the next cycle).
 const MAX_EVENTS_PER_CYCLE: u32 = 64;
 
+/// Heartbeats in a row with a repeated alive counter before the heartbeat counts as stuck.
+const RIG_STATUS_MAX_REPEATS: u32 = 3;
+
+/// The wire's pressure state as the interlocks' type.
+fn pressure_of(p: can_protocol::HydraulicPressure) -> HydraulicPressure {
+    match p {
+        can_protocol::HydraulicPressure::Off => HydraulicPressure::Off,
+        can_protocol::HydraulicPressure::Low => HydraulicPressure::Low,
+        can_protocol::HydraulicPressure::High => HydraulicPressure::High,
+    }
+}
+
 /// Capacity of the raw-frame ring ([`CanActuators::drain_frames`]): a few cycles' worth.
 pub const FRAME_RING_CAPACITY: usize = 256;
 
@@ -305,6 +320,12 @@ pub struct CanActuators<S: FrameIo = super::socket::RawCanSocket> {
     rig_status_checker: E2eChecker,
     rig_status_last_ns: Option<u64>,
     rig_state: Option<NodeState>,
+    /// What the rig last said about itself (feedback flags and heartbeat).
+    rig_report: RigReport,
+    /// Consecutive heartbeats with a repeated alive counter.
+    rig_status_repeats: u32,
+    /// Pressure per axle; the report carries the worse.
+    axle_pressure: [HydraulicPressure; 2],
     guard: CommandEnvelope,
     commands_sent: u64,
     last_enabled: bool,
@@ -350,6 +371,9 @@ impl<S: FrameIo> CanActuators<S> {
             rig_status_checker: checker(FrameKind::Status(Node::Rig))?,
             rig_status_last_ns: None,
             rig_state: None,
+            rig_report: RigReport::default(),
+            rig_status_repeats: 0,
+            axle_pressure: [HydraulicPressure::Off; 2],
             guard,
             commands_sent: 0,
             last_enabled: false,
@@ -531,18 +555,46 @@ impl<S: FrameIo> CanActuators<S> {
             return;
         }
         cyc[i].fresh_force_n = Some(msg.measured_force_n);
+        let r = &mut self.rig_report;
+        r.mode[i] = match msg.mode {
+            ActuatorMode::Disabled => RigMode::Disabled,
+            ActuatorMode::Force => RigMode::Force,
+            ActuatorMode::SafeRamp => RigMode::SafeRamp,
+        };
+        r.enabled[i] = msg.flags.enabled;
+        r.displacement_m[i] = msg.displacement_m;
+        r.overtravel[i] = msg.flags.overtravel;
+        self.axle_pressure[i] = pressure_of(msg.flags.pressure);
+        r.pressure = self.axle_pressure[0].min(self.axle_pressure[1]);
     }
 
     fn on_rig_status(&mut self, frame: &CanFrame, t_ns: u64) {
         self.counters.rig_status_rx += 1;
         let status = self.rig_status_checker.check(Some(frame));
         self.counters.e2e_rig_status.add(status);
+        if status == E2eStatus::Repeated {
+            // A rig whose heartbeat counter stops is a rig whose controller stopped.
+            self.rig_status_repeats += 1;
+            self.rig_report.heartbeat.stuck = self.rig_status_repeats >= RIG_STATUS_MAX_REPEATS;
+        }
         if !status.is_new_valid_data() {
             return;
         }
         if let Ok((s, _)) = NodeStatus::decode(&self.cfg.ids, frame) {
             self.rig_status_last_ns = Some(t_ns);
             self.rig_state = Some(s.state);
+            self.rig_status_repeats = 0;
+            self.rig_report.heartbeat = RigHeartbeat {
+                state: match s.state {
+                    NodeState::Init => RigState::Init,
+                    NodeState::Running => RigState::Running,
+                    NodeState::SafeState => RigState::SafeState,
+                    NodeState::Fault => RigState::Fault,
+                },
+                received_ns: t_ns,
+                estop: s.estop,
+                stuck: false,
+            };
             match s.state {
                 NodeState::Fault => {
                     self.counters.rig_fault_reports += 1;
@@ -662,6 +714,7 @@ impl<S: FrameIo> ActuatorLink for CanActuators<S> {
         match (cyc[0].fresh_force_n, cyc[1].fresh_force_n) {
             (Some(f), Some(r)) => Ok(ActuatorFeedback {
                 measured_force_n: [f, r],
+                rig: self.rig_report,
             }),
             _ => Err(LinkFault::NoNewData),
         }
@@ -682,12 +735,14 @@ impl<S: FrameIo> ActuatorLink for CanActuators<S> {
             if (guarded[i] - request[i]).abs() > 1e-6 || !request[i].is_finite() {
                 self.counters.guard_adjusted += 1;
             }
-            // Disabled is only sent at zero force; a disable request above zero makes
-            // the rig ramp down itself while the guard ramps the setpoint.
-            let mode = match (command.enabled[i], guarded[i] == 0.0) {
-                (true, _) => ActuatorMode::Force,
-                (false, true) => ActuatorMode::Disabled,
-                (false, false) => ActuatorMode::SafeRamp,
+            // Disabled means the output stage is off now, whatever the setpoint: the
+            // bench ramps (mode Force) when it wants a ramp, and disables when it must.
+            // The setpoint of a Disabled frame still moves inside the envelope, so a
+            // rig that ignores the mode cannot be stepped.
+            let mode = if command.enabled[i] {
+                ActuatorMode::Force
+            } else {
+                ActuatorMode::Disabled
             };
             let msg = CommandMsg {
                 axle: Axle::ALL[i],
@@ -834,17 +889,18 @@ mod tests {
         let safety = SafetyLimits {
             feedback_timeout_cycles: TIMEOUT,
             controller_timeout_cycles: 5,
+            ..SafetyLimits::default()
         };
         (Bench::new(&s, link, c, safety), h)
     }
 
-    /// Runs until Safe or `max` cycles; returns the first cycle not `Running`.
+    /// Runs until Safe or `max` cycles; returns the first cycle with a safe-state reason.
     fn run_until_safe(b: &mut CanBench, max: u64, mut each: impl FnMut(u64)) -> Option<u64> {
         let mut entered = None;
         for k in 0..max {
             each(k);
             b.cycle(0, u64::MAX);
-            if entered.is_none() && b.phase() != BenchPhase::Running {
+            if entered.is_none() && b.safe_reason().is_some() {
                 entered = Some(k);
             }
             if b.phase() == BenchPhase::Safe {
@@ -854,18 +910,33 @@ mod tests {
         entered
     }
 
-    /// Every command frame: |F| ≤ max, |ΔF| ≤ slew·dt, Disabled only at zero and never
-    /// followed by Force.
+    /// Every command frame: |F| ≤ max, |ΔF| ≤ slew·dt; Disabled frames first (no Force
+    /// before the bench is armed), and once Disabled follows Force, never Force again.
     fn check_commands(sent: &[CanFrame]) -> [usize; 2] {
         let ids = CanIdMap::DEFAULT;
         let mut prev = [0.0f64; 2];
-        let mut disabled = [false; 2];
+        let mut forced = [false; 2];
+        let mut disabled_after_force = [false; 2];
         let mut n = [0usize; 2];
         for f in sent {
-            let Ok((c, _)) = CommandMsg::decode(&ids, f) else {
+            if !ids
+                .rx_ids(can_protocol::Node::Rig)
+                .as_slice()
+                .contains(&f.id)
+            {
                 continue;
+            }
+            let Ok((c, _)) = CommandMsg::decode(&ids, f) else {
+                if f.id == ids.id(can_protocol::FrameKind::Status(can_protocol::Node::Runner)) {
+                    continue;
+                }
+                panic!("an undecodable frame on a command id: {f:?}");
             };
             let i = c.axle.index();
+            assert!(
+                forced[i] || n[i] > 0 || c.mode == ActuatorMode::Disabled,
+                "the first command must be Disabled: {c:?}"
+            );
             n[i] += 1;
             assert!(c.force_setpoint_n.abs() <= 5000.0, "{c:?}");
             assert!(
@@ -874,16 +945,19 @@ mod tests {
                 prev[i]
             );
             match c.mode {
-                ActuatorMode::Disabled => {
-                    assert_eq!(c.force_setpoint_n, 0.0);
-                    disabled[i] = true;
+                ActuatorMode::Disabled => disabled_after_force[i] |= forced[i],
+                ActuatorMode::Force => {
+                    assert!(!disabled_after_force[i], "Force after Disabled");
+                    forced[i] = true;
                 }
-                ActuatorMode::Force => assert!(!disabled[i], "Force after Disabled"),
-                ActuatorMode::SafeRamp => {}
+                ActuatorMode::SafeRamp => panic!("the runner never sends SafeRamp: {c:?}"),
             }
             prev[i] = c.force_setpoint_n;
         }
-        assert!(disabled.iter().all(|&d| d), "never disabled");
+        assert!(
+            disabled_after_force.iter().all(|&d| d),
+            "never disabled after force control"
+        );
         n
     }
 
@@ -909,11 +983,15 @@ mod tests {
         let s = setup();
         let (mut b, _h) = bench(link(FaultPlan::default()));
         let mut reference = InProcessBench::in_process(&s, SafetyLimits::default());
-        for _ in 0..3000 {
+        // Both connect first (the plant waits for force control), then run 3000 steps.
+        while b.plant_cycles() < 3000 {
             b.cycle(0, u64::MAX);
+        }
+        while reference.plant_cycles() < 3000 {
             reference.cycle(0, u64::MAX);
         }
-        assert_eq!(b.phase(), BenchPhase::Running);
+        assert_eq!(b.phase(), BenchPhase::Active);
+        assert!(b.counters().connect_cycles >= 20, "{:?}", b.counters());
         assert_eq!(
             b.counters().feedback_missing + b.counters().feedback_invalid,
             0
@@ -926,11 +1004,11 @@ mod tests {
             0,
             "{c:?}"
         );
-        assert_eq!(c.commands_tx, 6000);
+        assert_eq!(c.commands_tx, 2 * b.cycles());
         let LinkStats::Can(st) = b.actuator_link().stats() else {
             panic!("the CAN link reports CAN statistics");
         };
-        assert_eq!(st.counters.commands_tx, 6000);
+        assert_eq!(st.counters.commands_tx, 2 * b.cycles());
         assert_eq!(st.e2e_state[0], "Valid");
         assert!(st.peer_lost.is_none());
         assert!(b.metrics().peak_force_n[0] > 1000.0);
@@ -1130,11 +1208,13 @@ mod tests {
         }
         l.write_command(50, &ActuatorCommand::default()).unwrap();
         assert!(l.counters().guard_adjusted > 0);
-        // The disable request above zero went out as SafeRamp, still rate-limited.
+        // The disable request above zero went out as Disabled, its setpoint still
+        // rate-limited.
         let sent = h.sent();
         let (last, _) = CommandMsg::decode(&CanIdMap::DEFAULT, &sent[sent.len() - 1]).unwrap();
         assert_eq!(last.axle, Axle::Rear);
-        assert_eq!(last.mode, ActuatorMode::SafeRamp);
+        assert_eq!(last.mode, ActuatorMode::Disabled);
+        assert!(last.force_setpoint_n.abs() > 0.0);
         let mut prev = [0.0f64; 2];
         for f in &sent {
             if let Ok((c, _)) = CommandMsg::decode(&CanIdMap::DEFAULT, f) {

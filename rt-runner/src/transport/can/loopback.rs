@@ -12,6 +12,9 @@ use can_protocol::CanFrame;
 use super::rig_core::{RigCore, RigStats};
 use super::socket::{ErrorFrame, FrameIo, RecvEvent, SendError};
 
+/// Receive timeouts (≈ cycles) between two RigStatus heartbeats of the loopback rig.
+const LOOPBACK_STATUS_EVERY_CYCLES: u64 = 10;
+
 struct Shared {
     core: RigCore,
     queue: VecDeque<(u64, RecvEvent)>,
@@ -133,6 +136,14 @@ impl FrameIo for LoopbackRig {
             }
             _ => {
                 s.timeouts += 1;
+                // The rig's heartbeat, every few cycles, as a rig on a bus sends it.
+                if s.timeouts % LOOPBACK_STATUS_EVERY_CYCLES == 1 {
+                    let uptime_ms = s.timeouts as u32;
+                    let f = s.core.status_frame(uptime_ms, false);
+                    let visible = s.timeouts;
+                    s.queue
+                        .push_back((visible, RecvEvent::Frame(f, crate::rt::monotonic_now_ns())));
+                }
                 RecvEvent::Timeout
             }
         }

@@ -143,14 +143,23 @@ fn iface_is_up(iface: &str) -> Option<bool> {
     Some(flags & libc::IFF_UP as u32 != 0)
 }
 
-/// True if the network interface exists.
-pub fn iface_exists(iface: &str) -> bool {
-    std::path::Path::new(&format!("/sys/class/net/{iface}")).exists()
+/// The sysfs root that decides what is real: `/sys`, or `RT_RUNNER_SYSFS_ROOT` (so a test
+/// can fake a real `can0`).
+pub fn sysfs_root() -> std::path::PathBuf {
+    std::env::var_os("RT_RUNNER_SYSFS_ROOT")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| "/sys".into())
+}
+
+/// True if the network interface exists under `sysfs_root`.
+pub fn iface_exists(sysfs_root: &std::path::Path, iface: &str) -> bool {
+    sysfs_root.join("class/net").join(iface).exists()
 }
 
 /// True if the interface is a virtual one (vcan): it has no device behind it in sysfs.
-pub fn iface_is_virtual(iface: &str) -> bool {
-    std::path::Path::new(&format!("/sys/devices/virtual/net/{iface}")).exists()
+/// The one function that decides whether a run may drive hardware without `--arm`.
+pub fn iface_is_virtual(sysfs_root: &std::path::Path, iface: &str) -> bool {
+    sysfs_root.join("devices/virtual/net").join(iface).exists()
 }
 
 impl RawCanSocket {

@@ -1,15 +1,20 @@
 //! [`ShmActuators`]: the rig over iceoryx2 (`rt-runner shm-rig`), for benches without CAN.
 
-use controller::ActuatorCommand;
+use controller::{ActuatorCommand, HydraulicPressure};
 
 use super::exchange::{Exchange, ExchangeSpec, PeerStats};
 use super::service::Role;
 use super::watch::PeerHandle;
-use super::wire::{rig_fingerprint, ActuatorCommandSample, ActuatorFeedbackSample};
+use super::wire::{
+    rig_fingerprint, ActuatorCommandSample, ActuatorFeedbackSample, FLAG_PRESSURE_LOW,
+    FLAG_RIG_SAFE_STATE,
+};
 use super::ShmLinkConfig;
 use crate::config::ModelSetup;
 use crate::rt::monotonic_now_ns;
-use crate::transport::{ActuatorFeedback, ActuatorLink, LinkFault, LinkStats};
+use crate::transport::{
+    ActuatorFeedback, ActuatorLink, LinkFault, LinkStats, RigMode, RigReport, RigState,
+};
 
 /// Counters of the rig exchange (reported at the end, never logged per cycle).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
@@ -46,6 +51,7 @@ pub struct ShmActuators {
     max_step_n: f64,
     last_command_seq: Option<u64>,
     last_force_n: [f64; 2],
+    last_enabled: [bool; 2],
     counters: ShmActuatorCounters,
 }
 
@@ -66,8 +72,30 @@ impl ShmActuators {
             max_step_n: a.max_slew_n_per_s * setup.dt_s,
             last_command_seq: None,
             last_force_n: [0.0; 2],
+            last_enabled: [false; 2],
             counters: ShmActuatorCounters::default(),
         })
+    }
+
+    /// The rig's state from a feedback sample's flags. The shm rig has no heartbeat of
+    /// its own: its answer to every command is one, so it counts as fresh.
+    fn rig_report(&self, flags: u32) -> RigReport {
+        let mut r = RigReport::following(
+            &ActuatorCommand {
+                force_n: self.last_force_n,
+                enabled: self.last_enabled,
+            },
+            u64::MAX,
+        );
+        if flags & FLAG_RIG_SAFE_STATE != 0 {
+            r.heartbeat.state = RigState::SafeState;
+            r.mode = [RigMode::Disabled; 2];
+            r.enabled = [false; 2];
+        }
+        if flags & FLAG_PRESSURE_LOW != 0 {
+            r.pressure = HydraulicPressure::Low;
+        }
+        r
     }
 
     /// Counters so far.
@@ -105,6 +133,7 @@ impl ActuatorLink for ShmActuators {
                     self.x.answer_pending = false;
                     return Ok(ActuatorFeedback {
                         measured_force_n: force,
+                        rig: self.rig_report(flags),
                     });
                 }
                 if seq < want || flags & super::wire::FLAG_HELLO != 0 {
@@ -167,6 +196,7 @@ impl ActuatorLink for ShmActuators {
         self.counters.commands += 1;
         self.last_command_seq = Some(cycle);
         self.last_force_n = force_n;
+        self.last_enabled = command.enabled;
         Ok(())
     }
 

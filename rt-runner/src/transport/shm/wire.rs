@@ -19,6 +19,15 @@ pub const FLAG_STOP: u32 = 1 << 1;
 pub const FLAG_BODY_ACC_VALID: u32 = 1 << 2;
 /// Rig → runner: the command violated the rig's own force/slew envelope check.
 pub const FLAG_ENVELOPE_VIOLATION: u32 = 1 << 3;
+/// Rig feedback flag: the rig latched its safe state (watchdog, runner fault), force
+/// ramped to zero, until the re-arm sequence.
+pub const FLAG_RIG_SAFE_STATE: u32 = 1 << 4;
+/// Rig feedback flag: the front actuator's output stage is enabled.
+pub const FLAG_RIG_ENABLED_FRONT: u32 = 1 << 5;
+/// Rig feedback flag: the rear actuator's output stage is enabled.
+pub const FLAG_RIG_ENABLED_REAR: u32 = 1 << 6;
+/// Rig feedback flag: hydraulic supply pressure is low.
+pub const FLAG_PRESSURE_LOW: u32 = 1 << 7;
 
 /// `seq` of hello samples: far above any cycle number, so a late hello echo can never be
 /// taken for a cycle's answer.
