@@ -537,6 +537,11 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
         }
     }
 
+    /// True once `reason` has tripped (each detector trips at most once per run).
+    fn has_tripped(&self, reason: TripReason) -> bool {
+        self.trips.iter().any(|t| t.reason == reason)
+    }
+
     /// Records a trip and takes its action.
     fn trip(&mut self, reason: TripReason, action: TripAction, axle: i8, value: f64, limit: f64) {
         self.trips.push(Trip {
@@ -605,7 +610,7 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
             && !rig.heartbeat.stuck;
 
         // The e-stop acts in every phase and latches: no Force frame for the rest of the run.
-        if rig.heartbeat.estop && self.tripped != Some(TripReason::Estop) {
+        if rig.heartbeat.estop && !self.has_tripped(TripReason::Estop) {
             let action = self.safety.estop_action;
             self.trip(TripReason::Estop, action, -1, 1.0, 0.0);
         }
@@ -692,7 +697,7 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
         // Force control (Active, Holding, RampingDown): the interlocks.
         if !hb_fresh {
             let action = self.safety.rig_heartbeat_action;
-            if self.tripped != Some(TripReason::RigWatchdog) {
+            if !self.has_tripped(TripReason::RigWatchdog) {
                 let limit = self.safety.rig_heartbeat_timeout_ns as f64 * 1e-6;
                 self.trip(
                     TripReason::RigWatchdog,
@@ -704,7 +709,7 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
             }
         }
         if let Err(v) = self.safety.plant_envelope.check_outputs(out) {
-            if self.tripped != Some(TripReason::PlantDiverged) {
+            if !self.has_tripped(TripReason::PlantDiverged) {
                 self.trip(
                     TripReason::PlantDiverged,
                     TripAction::Ramp,
