@@ -1391,4 +1391,80 @@ mod tests {
             );
         }
     }
+
+    #[test]
+    fn the_nominal_pothole_runs_at_20_40_60_kmh_have_no_trips() {
+        let cfg = BenchConfig::paper_default();
+        for v in [20.0, 40.0, 60.0] {
+            let setup = cfg.model_setup_at(v, 10.0).unwrap();
+            let mut b = Bench::in_process(&setup, SafetyLimits::default());
+            while b.plant_cycles() < 10_000 {
+                b.cycle(0, u64::MAX);
+            }
+            assert_eq!(b.phase(), BenchPhase::Active, "{v} km/h");
+            assert_eq!(
+                b.trip_count(),
+                0,
+                "{v} km/h: {:?}",
+                b.trips().collect::<Vec<_>>()
+            );
+            assert!(
+                b.metrics().peak_force_n[0] > 1000.0,
+                "{v} km/h: the controller worked"
+            );
+        }
+    }
+
+    #[test]
+    fn a_hold_trip_freezes_the_command_then_ramps_at_the_end() {
+        let safety = SafetyLimits {
+            stroke: Detector::new(0.08, 0.0, TripAction::Hold, 1e-3),
+            ..SafetyLimits::default()
+        };
+        let mut b = bench_with(0.0, safety, |c, r, _| {
+            if c >= 400 {
+                r.displacement_m = [0.2, 0.0];
+            }
+            true
+        });
+        for _ in 0..600 {
+            b.cycle(0, u64::MAX);
+        }
+        assert_eq!(b.phase(), BenchPhase::Holding);
+        let sent = &b.actuator_link().sent;
+        let k = b.trips().next().unwrap().cycle as usize;
+        assert!(sent[k + 1..]
+            .windows(2)
+            .all(|w| w[0].force_n == w[1].force_n));
+        b.request_safe_state(SafeReason::Completed);
+        run(&mut b, 200);
+        assert_eq!(b.phase(), BenchPhase::Safe);
+        // The trip, not the end of the run, is why it ended.
+        assert_eq!(
+            b.safe_reason(),
+            Some(SafeReason::Tripped(TripReason::Stroke))
+        );
+        check_envelope(&b.actuator_link().sent, safety.ready_cycles);
+    }
+
+    #[test]
+    fn an_indicate_trip_is_counted_once_and_the_run_goes_on() {
+        let safety = SafetyLimits {
+            stroke: Detector::new(0.08, 0.0, TripAction::Indicate, 1e-3),
+            ..SafetyLimits::default()
+        };
+        let mut b = bench_with(0.0, safety, |c, r, _| {
+            if c >= 400 {
+                r.displacement_m = [0.2, 0.0];
+            }
+            true
+        });
+        for _ in 0..800 {
+            b.cycle(0, u64::MAX);
+        }
+        assert_eq!(b.phase(), BenchPhase::Active);
+        assert_eq!(b.trip_count(), 1);
+        assert_eq!(b.counters().trips_indicated, 1);
+        assert_eq!(b.safe_reason(), None);
+    }
 }
