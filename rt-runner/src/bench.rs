@@ -779,6 +779,9 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
                 true
             }
             Err(fault) => {
+                if let Some(hb) = self.actuators.heartbeat() {
+                    self.rig.heartbeat = hb;
+                }
                 match fault {
                     LinkFault::Invalid => self.counters.feedback_invalid += 1,
                     _ => self.counters.feedback_missing += 1,

@@ -523,7 +523,7 @@ impl Default for SafetySection {
             ready_cycles: 20,
             enable_force_tolerance_n: 1500.0,
             enable_slew_n_per_s: None,
-            rig_heartbeat_timeout_ms: 250,
+            rig_heartbeat_timeout_ms: 500,
             rig_heartbeat_action: TripAction::Ramp,
             stroke_limit_m: 0.08,
             stroke_ms: 2.0,

@@ -180,6 +180,11 @@ pub trait ActuatorLink {
     ) -> Result<ActuatorFeedback, LinkFault>;
     /// Sends this cycle's command (already inside the safety envelope).
     fn write_command(&mut self, cycle: u64, command: &ActuatorCommand) -> Result<(), LinkFault>;
+    /// The rig's heartbeat as last seen, when it travels apart from the feedback (CAN):
+    /// a cycle without feedback must not make a live heartbeat look stale.
+    fn heartbeat(&self) -> Option<RigHeartbeat> {
+        None
+    }
     /// Human name for reports.
     fn name(&self) -> &'static str;
     /// Transport statistics for the end-of-run summary (not called per cycle).

@@ -139,7 +139,8 @@ pub struct CommandCheck {
 
 /// Checks every ActuatorCommand frame of `ids` in `frames`: |F| ≤ max, |ΔF| ≤ max step
 /// (plus encoding resolution), counters consecutive (the capture is complete), Disabled
-/// only at zero and never followed by Force, and Disabled reached in the end.
+/// before the first Force (connecting), and once Disabled follows Force, never Force
+/// again; Disabled reached in the end.
 pub fn check_commands(
     frames: &[CanFrame],
     ids: &CanIdMap,
@@ -149,6 +150,7 @@ pub fn check_commands(
     let mut prev = [0.0f64; 2];
     let mut prev_counter: [Option<u8>; 2] = [None; 2];
     let mut disabled = [false; 2];
+    let mut forced = [false; 2];
     let mut out = CommandCheck::default();
     let cmd_ids = Axle::ALL.map(|a| ids.id(FrameKind::ActuatorCommand(a)));
     for f in frames.iter().filter(|f| cmd_ids.contains(&f.id)) {
@@ -179,15 +181,20 @@ pub fn check_commands(
         );
         out.max_abs_n = out.max_abs_n.max(f_n.abs());
         match c.mode {
+            // Disabled frames come first (connecting: no Force before the bench is
+            // armed) and last; their setpoint tracks the measured force inside the
+            // envelope.
             ActuatorMode::Disabled => {
-                assert_eq!(f_n, 0.0, "axle {i}: Disabled with a non-zero setpoint");
-                if !disabled[i] {
+                if forced[i] && !disabled[i] {
                     out.disabled_after_n[i] = out.frames[i];
+                    disabled[i] = true;
                 }
-                disabled[i] = true;
             }
-            ActuatorMode::Force => assert!(!disabled[i], "axle {i}: Force after Disabled"),
-            ActuatorMode::SafeRamp => {}
+            ActuatorMode::Force => {
+                assert!(!disabled[i], "axle {i}: Force after Disabled");
+                forced[i] = true;
+            }
+            ActuatorMode::SafeRamp => panic!("axle {i}: the runner never sends SafeRamp"),
         }
         prev[i] = f_n;
     }

@@ -797,6 +797,10 @@ impl<S: FrameIo> ActuatorLink for CanActuators<S> {
         "socketcan"
     }
 
+    fn heartbeat(&self) -> Option<RigHeartbeat> {
+        Some(self.rig_report.heartbeat)
+    }
+
     fn stats(&self) -> LinkStats {
         let [front, rear] = self.e2e_states();
         LinkStats::Can(CanLinkStats {
