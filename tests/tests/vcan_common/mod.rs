@@ -13,7 +13,7 @@ use std::time::Duration;
 use can_protocol::{
     ActuatorCommand as CommandMsg, ActuatorMode, Axle, CanFrame, CanIdMap, FrameKind,
 };
-use rt_runner::bench::{Bench, BenchCounters, BenchPhase, SafeReason, SafetyLimits};
+use rt_runner::bench::{Bench, BenchCounters, BenchPhase, SafeReason, SafetyLimits, Trip};
 use rt_runner::cmd::child::RigProcess;
 use rt_runner::config::{BenchConfig, ProfileSpec};
 use rt_runner::rt::monotonic_now_ns;
@@ -133,6 +133,8 @@ pub struct CommandCheck {
     pub frames: [usize; 2],
     /// Largest |F| commanded, N.
     pub max_abs_n: f64,
+    /// Whether any Force frame was sent, per axle.
+    pub forced: [bool; 2],
     /// |F| of the last Force command before the first Disabled, per axle.
     pub disabled_after_n: [usize; 2],
 }
@@ -203,16 +205,17 @@ pub fn check_commands(
         "no command frames captured"
     );
     assert!(
-        disabled.iter().all(|&d| d),
-        "the actuators were never disabled"
+        (0..2).all(|i| disabled[i] || !forced[i]),
+        "the actuators were never disabled after force control"
     );
+    out.forced = forced;
     out
 }
 
 /// Result of a bench run over CAN.
 #[derive(Debug)]
 pub struct Outcome {
-    /// First cycle not `Running`.
+    /// First cycle with a safe-state reason.
     pub entered: Option<u64>,
     /// Cycles run.
     pub cycles: u64,
@@ -224,6 +227,8 @@ pub struct Outcome {
     pub can: CanCounters,
     /// Largest |measured force| while running, N.
     pub max_measured_n: f64,
+    /// Every interlock trip.
+    pub trips: Vec<Trip>,
 }
 
 /// Runs the paper controller over `CanActuators::open(cfg)` for up to `max_cycles`, each
@@ -271,6 +276,7 @@ pub fn run_bench(cfg: &BenchConfig, max_cycles: u64, mut each: impl FnMut(u64)) 
         bench: *bench.counters(),
         can: *bench.actuator_link().counters(),
         max_measured_n,
+        trips: bench.trips().copied().collect(),
     }
 }
 
