@@ -954,7 +954,7 @@ fn pressure_code(p: HydraulicPressure) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{BenchConfig, ProfileSpec};
+    use crate::config::BenchConfig;
     use crate::transport::ActuatorFeedback;
     use controller::{ActuatorLimits, ActuatorModel};
 
@@ -1017,16 +1017,7 @@ mod tests {
     }
 
     fn setup() -> ModelSetup {
-        let mut cfg = BenchConfig::paper_default();
-        // Forces of a few kN from the start, so a fault interrupts a real command.
-        cfg.road.profile = ProfileSpec::SineSweep {
-            start_s: 0.0,
-            duration_s: 5.0,
-            amplitude_m: 0.03,
-            start_hz: 1.0,
-            end_hz: 8.0,
-        };
-        cfg.model_setup().unwrap()
+        crate::testing::sine_sweep_config().model_setup().unwrap()
     }
 
     fn bench_with<F: FnMut(u64, &mut RigReport, &mut [f64; 2]) -> bool>(
@@ -1418,18 +1409,28 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_hold_trip_freezes_the_command_then_ramps_at_the_end() {
+    /// A rig script without captures.
+    type ScriptFn = fn(u64, &mut RigReport, &mut [f64; 2]) -> bool;
+
+    /// A bench whose stroke detector has `action`, with the piston past it from cycle 400.
+    fn stroke_bench(action: TripAction) -> Bench<ScriptedRig<ScriptFn>, InProcessController> {
         let safety = SafetyLimits {
-            stroke: Detector::new(0.08, 0.0, TripAction::Hold, 1e-3),
+            stroke: Detector::new(0.08, 0.0, action, 1e-3),
             ..SafetyLimits::default()
         };
-        let mut b = bench_with(0.0, safety, |c, r, _| {
+        let script: ScriptFn = |c, r, _| {
             if c >= 400 {
                 r.displacement_m = [0.2, 0.0];
             }
             true
-        });
+        };
+        bench_with(0.0, safety, script)
+    }
+
+    #[test]
+    fn a_hold_trip_freezes_the_command_then_ramps_at_the_end() {
+        let mut b = stroke_bench(TripAction::Hold);
+        let safety = b.safety;
         for _ in 0..600 {
             b.cycle(0, u64::MAX);
         }
@@ -1452,16 +1453,7 @@ mod tests {
 
     #[test]
     fn an_indicate_trip_is_counted_once_and_the_run_goes_on() {
-        let safety = SafetyLimits {
-            stroke: Detector::new(0.08, 0.0, TripAction::Indicate, 1e-3),
-            ..SafetyLimits::default()
-        };
-        let mut b = bench_with(0.0, safety, |c, r, _| {
-            if c >= 400 {
-                r.displacement_m = [0.2, 0.0];
-            }
-            true
-        });
+        let mut b = stroke_bench(TripAction::Indicate);
         for _ in 0..800 {
             b.cycle(0, u64::MAX);
         }

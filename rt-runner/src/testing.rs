@@ -4,7 +4,22 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
+use crate::config::{BenchConfig, ProfileSpec};
 use crate::log::record::{ActuatorRecord, CornerControlRecord, CycleRecord};
+
+/// The paper's bench on a sine-sweep road (0.03 m, 1 → 8 Hz over 5 s) that demands kN
+/// forces from the start, so a fault injected anywhere interrupts a real command.
+pub fn sine_sweep_config() -> BenchConfig {
+    let mut cfg = BenchConfig::paper_default();
+    cfg.road.profile = ProfileSpec::SineSweep {
+        start_s: 0.0,
+        duration_s: 5.0,
+        amplitude_m: 0.03,
+        start_hz: 1.0,
+        end_hz: 8.0,
+    };
+    cfg
+}
 
 /// A global allocator that counts the allocations (and reallocations) of the threads
 /// that asked to be watched. Install it in a test binary with

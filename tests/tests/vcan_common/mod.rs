@@ -15,7 +15,7 @@ use can_protocol::{
 };
 use rt_runner::bench::{Bench, BenchCounters, BenchPhase, SafeReason, SafetyLimits, Trip};
 use rt_runner::cmd::child::RigProcess;
-use rt_runner::config::{BenchConfig, ProfileSpec};
+use rt_runner::config::BenchConfig;
 use rt_runner::rt::monotonic_now_ns;
 use rt_runner::transport::can::{CanCounters, FrameIo, RawCanSocket, RecvEvent};
 use rt_runner::transport::InProcessController;
@@ -57,16 +57,9 @@ pub const TIMEOUT_CYCLES: u32 = 10;
 /// A bench config on `iface` with base ID `base_id`: paper vehicle and controller, a
 /// sine-sweep road that demands kN forces from the start.
 pub fn config(base_id: u16) -> BenchConfig {
-    let mut cfg = BenchConfig::paper_default();
+    let mut cfg = rt_runner::testing::sine_sweep_config();
     cfg.can.iface = iface();
     cfg.can.base_id = base_id;
-    cfg.road.profile = ProfileSpec::SineSweep {
-        start_s: 0.0,
-        duration_s: 5.0,
-        amplitude_m: 0.03,
-        start_hz: 1.0,
-        end_hz: 8.0,
-    };
     cfg.safety.feedback_timeout_cycles = TIMEOUT_CYCLES;
     cfg.validate().expect("test config is valid");
     cfg

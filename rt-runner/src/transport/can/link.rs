@@ -840,7 +840,7 @@ impl PeerLostCause {
 mod tests {
     use super::*;
     use crate::bench::{Bench, BenchPhase, InProcessBench, SafeReason, SafetyLimits};
-    use crate::config::{BenchConfig, ModelSetup, ProfileSpec};
+    use crate::config::ModelSetup;
     use crate::transport::can::loopback::{LoopbackHandle, LoopbackRig};
     use crate::transport::can::rig_core::{FaultPlan, RigBehaviour, RigCore};
     use crate::transport::can::socket::ErrorFrame;
@@ -850,16 +850,7 @@ mod tests {
     const TIMEOUT: u32 = 10;
 
     fn setup() -> ModelSetup {
-        let mut cfg = BenchConfig::paper_default();
-        // Forces of a few kN from the start, so a fault always interrupts a real command.
-        cfg.road.profile = ProfileSpec::SineSweep {
-            start_s: 0.0,
-            duration_s: 5.0,
-            amplitude_m: 0.03,
-            start_hz: 1.0,
-            end_hz: 8.0,
-        };
-        cfg.model_setup().unwrap()
+        crate::testing::sine_sweep_config().model_setup().unwrap()
     }
 
     fn link(faults: FaultPlan) -> (CanActuators<LoopbackRig>, LoopbackHandle) {
