@@ -30,7 +30,8 @@
 #   --native            run on this host (needs vcan; creates the ifaces if root)
 #
 # Prints `vcan-guest: N passed, M failed` last and exits 0 only if every test
-# binary reported a libtest result, exited 0, M == 0 and N > 0.
+# binary reported a libtest result with at least one passed test, exited 0, M == 0
+# and N > 0 (a binary that passed 0 tests is status=NO-TESTS and counts one failure).
 set -euo pipefail
 
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -182,6 +183,12 @@ verdict() {  # LOG EXTRA_REASON
     p="$(sed -n 's/.* passed=\([0-9]*\).*/\1/p' <<<"$line")"
     f="$(sed -n 's/.* failed=\([0-9]*\).*/\1/p' <<<"$line")"
     np=$((np + ${p:-0})); nf=$((nf + ${f:-0}))
+    if [ "$st" = ok ] && [ "${p:-0}" -eq 0 ]; then
+      # exit 0 and "0 failed", but nothing ran: a filter matched no test, or the binary lost
+      # its tests. Not a pass.
+      st=NO-TESTS
+      line="${line/status=ok/status=NO-TESTS}"
+    fi
     if [ "$st" != ok ]; then
       bad=1
       [ "${f:-0}" -gt 0 ] || nf=$((nf + 1))   # crashed/no libtest line: count one failure

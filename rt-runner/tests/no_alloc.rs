@@ -1,72 +1,130 @@
-//! The steady-state real-time cycle must not allocate: a counting global allocator
-//! watches the loop thread while it runs the real cycle (bench, pacer, statistics and
-//! MCAP hand-off) and fails on any allocation.
+//! The real-time cycle must not allocate: a counting global allocator watches the loop
+//! thread while it runs the real cycle (bench, pacer, statistics and MCAP hand-off) through
+//! the pothole, the end of the run, the safe-state ramp and the exit from the loop, and
+//! fails on any allocation. The log it handed off is then checked: every cycle written,
+//! nothing dropped.
 
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-use rt_runner::bench::{Bench, SafetyLimits};
+use rt_runner::bench::{Bench, BenchPhase, SafeReason, SafetyLimits};
 use rt_runner::config::BenchConfig;
 use rt_runner::log::mcap::{LoggerOptions, McapLogger};
 use rt_runner::rt::{CyclePacer, WakeMode};
 use rt_runner::rt_loop::{LiveStats, RtLoop};
-use rt_runner::testing::{start_counting, stop_counting, CountingAllocator};
+use rt_runner::testing::{counted_sizes, start_counting, stop_counting, CountingAllocator};
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
 
+/// What the loop thread saw.
+struct Observed {
+    allocations: u64,
+    sizes: Vec<usize>,
+    /// Steps run in all (each logs one cycle record).
+    steps: u64,
+    /// Steps inside the counted window.
+    counted_steps: u64,
+    /// A step ran with the bench ramping down.
+    ramped: bool,
+    /// The loop's last step returned false (the exit), inside the counted window.
+    exited: bool,
+    reason: Option<SafeReason>,
+    lift_off: bool,
+    counter_self_test: u64,
+}
+
 #[test]
-fn steady_state_cycle_does_not_allocate() {
+fn real_time_cycle_does_not_allocate_through_the_ramp_and_the_exit() {
     let dir = std::env::temp_dir().join(format!("halfcar-noalloc-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let cfg = BenchConfig::paper_default();
+    let mut cfg = BenchConfig::paper_default();
+    // Past the pothole (front at t = 2.1 s, rear 0.25 s later) and its lift-off, then the
+    // end of the run: the ramp to zero and the safe state fall inside the counted window.
+    cfg.run.duration_s = 3.5;
     let setup = cfg.model_setup().unwrap();
     let logger = McapLogger::start(LoggerOptions::new(dir.join("noalloc.mcap"))).unwrap();
     let sink = logger.sink();
     let stop = AtomicBool::new(false);
+    // The run's own cycles, plus a bound for the ramp (5 kN at 200 N per cycle is 25).
+    let max_steps = (cfg.run.duration_s / cfg.dt_s()).round() as u64 + 200;
 
-    let allocations = std::thread::scope(|s| {
+    let o = std::thread::scope(|s| {
         s.spawn(|| {
             let bench = Bench::in_process(&setup, SafetyLimits::default());
             let mut lp = RtLoop::new(bench, &cfg, Some(sink), Arc::new(LiveStats::default()));
             let mut pacer = CyclePacer::new(200_000, WakeMode::AbsoluteSleep);
+            let mut steps = 0;
             // Warm-up: the first cycles may fault in lazily initialised state.
             for _ in 0..200 {
                 let w = pacer.wait_next();
-                assert!(lp.step(&w, &stop));
+                assert!(lp.step(&w, &stop), "the bench left Running in the warm-up");
+                steps += 1;
             }
+            let mut ramped = false;
+            let mut exited = false;
             start_counting();
-            // Through the pothole (t ≈ 2.1 s is cycle 2100) so the controller, the
-            // envelope and the lift-off branch all run.
-            for _ in 0..3000 {
+            while steps < max_steps {
                 let w = pacer.wait_next();
-                assert!(lp.step(&w, &stop));
+                let go_on = lp.step(&w, &stop);
+                steps += 1;
+                ramped |= lp.bench.phase() == BenchPhase::RampingDown;
+                if !go_on {
+                    exited = true;
+                    break;
+                }
             }
-            stop_counting()
+            let allocations = stop_counting();
+            let sizes = counted_sizes();
+            // Guards the count against a counter that never counts, on this thread and
+            // with this binary's allocator.
+            start_counting();
+            drop(std::hint::black_box(Vec::<u64>::with_capacity(16)));
+            let counter_self_test = stop_counting();
+            Observed {
+                allocations,
+                sizes,
+                steps,
+                counted_steps: steps - 200,
+                ramped,
+                exited,
+                reason: lp.bench.safe_reason(),
+                lift_off: lp.bench.metrics().wheel_lift_off,
+                counter_self_test,
+            }
         })
         .join()
         .unwrap()
     });
-    logger
+    let stats = logger
         .finish(serde_json::json!({}), Default::default())
         .unwrap();
     std::fs::remove_dir_all(&dir).ok();
-    assert_eq!(
-        allocations, 0,
-        "the real-time cycle allocated {allocations} times in 3000 cycles"
-    );
-}
 
-#[test]
-fn the_allocation_counter_sees_allocations() {
-    // Guards the test above against a counter that never counts.
-    let counted = std::thread::spawn(move || {
-        start_counting();
-        let v: Vec<u64> = std::hint::black_box(Vec::with_capacity(16));
-        drop(v);
-        stop_counting()
-    })
-    .join()
-    .unwrap();
-    assert_eq!(counted, 1);
+    assert_eq!(
+        o.counter_self_test, 1,
+        "the allocation counter does not count"
+    );
+    assert_eq!(
+        o.allocations, 0,
+        "the real-time cycle allocated {} times in {} cycles (sizes {:?})",
+        o.allocations, o.counted_steps, o.sizes
+    );
+    // The window covered what it claims.
+    assert!(
+        o.exited,
+        "the loop did not exit within {max_steps} steps: {:?}",
+        o.reason
+    );
+    assert!(o.ramped, "no cycle ramped down before the safe state");
+    assert_eq!(o.reason, Some(SafeReason::Completed));
+    assert!(
+        o.lift_off,
+        "no wheel lift-off: the lift-off branch did not run"
+    );
+    // The MCAP hand-off ran: every cycle the loop stepped is in the file, nothing dropped.
+    assert_eq!(stats.dropped, 0, "{stats:?}");
+    assert_eq!(stats.written_cycles, o.steps, "{stats:?}");
+    // The run's end and the safe state were logged as faults on the way out.
+    assert!(stats.written_faults >= 2, "{stats:?}");
 }

@@ -1,10 +1,13 @@
-//! Heap allocations of the real-time cycle with shared-memory links, counted exactly.
+//! Heap allocations of the real-time cycle with shared-memory links, counted exactly and
+//! by size.
 //!
 //! The in-process cycle allocates nothing (`no_alloc.rs`). iceoryx2 0.10 allocates one
 //! 48-byte reference-counted state per loaned sample (`SampleMutUninit::new`), freed when
-//! the sample is sent; nothing else in the cycle may allocate. So a cycle with the
+//! the sample is sent; nothing else in the cycle may allocate. So every cycle with the
 //! controller over shm allocates exactly once, and with the rig over shm too exactly
-//! twice — also in cycles whose answer was missed or drained late.
+//! twice, each allocation 48 bytes — also in cycles whose answer was missed or drained
+//! late. Counting per cycle and by size means an allocation of ours cannot hide behind an
+//! iceoryx2 change that saves one of its own.
 
 mod shm_common;
 
@@ -17,7 +20,7 @@ use rt_runner::config::BenchConfig;
 use rt_runner::log::mcap::{LoggerOptions, McapLogger};
 use rt_runner::rt::{CyclePacer, WakeMode};
 use rt_runner::rt_loop::{LiveStats, RtLoop};
-use rt_runner::testing::{start_counting, stop_counting, CountingAllocator};
+use rt_runner::testing::{counted_sizes, start_counting, stop_counting, CountingAllocator};
 use rt_runner::transport::shm::{
     PeerSlot, RunnerSession, ShmActuators, ShmController, ShmLinkConfig,
 };
@@ -29,14 +32,28 @@ static GLOBAL: CountingAllocator = CountingAllocator;
 
 const WARMUP: u64 = 200;
 const MEASURED: u64 = 3000;
+/// The size of iceoryx2's per-loan state, bytes: the only allocation the cycle may make.
+const LOAN_BYTES: usize = 48;
 
-/// Runs the real cycle (bench, pacer, statistics, MCAP hand-off) and returns the
-/// allocations of the measured cycles and the links' statistics.
+/// The allocations of the measured cycles.
+struct Counted {
+    /// Allocations in all measured cycles.
+    total: u64,
+    /// The first few cycles whose allocations were not exactly `loans` of [`LOAN_BYTES`]:
+    /// (measured cycle, sizes).
+    wrong: Vec<(u64, Vec<usize>)>,
+    /// How many cycles were wrong.
+    wrong_cycles: u64,
+}
+
+/// Runs the real cycle (bench, pacer, statistics, MCAP hand-off), counting the allocations
+/// of each measured cycle and their sizes, and returns them with the links' statistics.
 fn count<A: ActuatorLink, C: ControllerLink>(
     cfg: &BenchConfig,
     dir: &WorkDir,
+    loans: usize,
     make: impl FnOnce() -> Bench<A, C> + Send,
-) -> (u64, serde_json::Value) {
+) -> (Counted, serde_json::Value) {
     let logger = McapLogger::start(LoggerOptions::new(dir.join("alloc.mcap"))).unwrap();
     let sink = logger.sink();
     let stop = AtomicBool::new(false);
@@ -49,23 +66,38 @@ fn count<A: ActuatorLink, C: ControllerLink>(
                 let w = pacer.wait_next();
                 assert!(lp.step(&w, &stop));
             }
-            start_counting();
+            let expected = vec![LOAN_BYTES; loans];
+            let mut counted = Counted {
+                total: 0,
+                wrong: Vec::new(),
+                wrong_cycles: 0,
+            };
             // Through the pothole (t ≈ 2.1 s), so the controller works for real.
-            for _ in 0..MEASURED {
+            for k in 0..MEASURED {
+                start_counting();
                 let w = pacer.wait_next();
+                let running = lp.step(&w, &stop);
+                let n = stop_counting();
+                let sizes = counted_sizes();
                 assert!(
-                    lp.step(&w, &stop),
+                    running,
                     "the bench left Running: {:?}",
                     lp.bench.safe_reason()
                 );
+                counted.total += n;
+                if n != loans as u64 || sizes != expected {
+                    counted.wrong_cycles += 1;
+                    if counted.wrong.len() < 5 {
+                        counted.wrong.push((k, sizes));
+                    }
+                }
             }
-            let n = stop_counting();
             let links = serde_json::json!({
                 "controller": lp.bench.controller_link().stats(),
                 "actuators": lp.bench.actuator_link().stats(),
             });
             lp.bench.shutdown_links();
-            (n, links)
+            (counted, links)
         })
         .join()
         .unwrap()
@@ -74,6 +106,18 @@ fn count<A: ActuatorLink, C: ControllerLink>(
         .finish(serde_json::json!({}), Default::default())
         .unwrap();
     out
+}
+
+/// Every measured cycle allocated exactly `loans` times, each a 48-byte iceoryx2 loan.
+fn assert_only_loans(what: &str, c: &Counted, loans: u64, links: &serde_json::Value) {
+    assert!(
+        c.wrong_cycles == 0,
+        "{what}: {} of {MEASURED} cycles did not allocate exactly {loans} × {LOAN_BYTES} bytes \
+         (the iceoryx2 loans); first (cycle, sizes): {:?}; {links}",
+        c.wrong_cycles,
+        c.wrong
+    );
+    assert_eq!(c.total, loans * MEASURED, "{what}: {links}");
 }
 
 #[test]
@@ -92,7 +136,7 @@ fn shm_cycle_allocates_exactly_once_per_loaned_sample() {
     );
     let mut ctrl = Proc::spawn(&["controller", path.to_str().unwrap()]);
     let mut rig = Proc::spawn(&["shm-rig", path.to_str().unwrap()]);
-    let (n, links) = count(&cfg, &dir, || {
+    let (n, links) = count(&cfg, &dir, 2, || {
         let a = ShmActuators::connect(&ShmLinkConfig::rig(&cfg), &setup, pr).unwrap();
         let c = ShmController::connect(&ShmLinkConfig::controller(&cfg), &setup, pc).unwrap();
         Bench::new(
@@ -110,12 +154,11 @@ fn shm_cycle_allocates_exactly_once_per_loaned_sample() {
         assert!(st.success(), "{err}");
     }
     drop(session);
-    eprintln!("controller + rig over shm: {n} allocations in {MEASURED} cycles; {links}");
-    assert_eq!(
-        n,
-        2 * MEASURED,
-        "expected exactly 2 allocations per cycle (two iceoryx2 loans): {links}"
+    eprintln!(
+        "controller + rig over shm: {} allocations in {MEASURED} cycles; {links}",
+        n.total
     );
+    assert_only_loans("controller + rig over shm", &n, 2, &links);
 
     // Controller over shm, actuators in process: one loan per cycle.
     let path = Cfg::new("shm", "in-process", "shmtest-alloc").write(&dir, "ctrl.toml");
@@ -125,7 +168,7 @@ fn shm_cycle_allocates_exactly_once_per_loaned_sample() {
     let session = RunnerSession::open(&cfg).unwrap().unwrap();
     let pc = session.peer(PeerSlot::Controller);
     let mut ctrl = Proc::spawn(&["controller", path.to_str().unwrap()]);
-    let (n, links) = count(&cfg, &dir, || {
+    let (n, links) = count(&cfg, &dir, 1, || {
         let c = ShmController::connect(&ShmLinkConfig::controller(&cfg), &setup, pc).unwrap();
         let a = InProcessActuators::new(setup.actuator, setup.dt_s);
         Bench::new(
@@ -141,9 +184,9 @@ fn shm_cycle_allocates_exactly_once_per_loaned_sample() {
     let (st, _, err) = ctrl.wait(Duration::from_secs(10));
     assert!(st.success(), "{err}");
     drop(session);
-    eprintln!("controller over shm: {n} allocations in {MEASURED} cycles; {links}");
-    assert_eq!(
-        n, MEASURED,
-        "expected exactly 1 allocation per cycle (one iceoryx2 loan): {links}"
+    eprintln!(
+        "controller over shm: {} allocations in {MEASURED} cycles; {links}",
+        n.total
     );
+    assert_only_loans("controller over shm", &n, 1, &links);
 }

@@ -19,16 +19,21 @@ Checks:
   * a "config.toml" attachment;
   * for a complete file, the summary section's statistics match what was read.
 
---truncated accepts a file cut short (e.g. the writer was SIGKILLed): it is read linearly and
-the unreadable tail (an unfinished chunk) is reported, not failed.
+--truncated accepts a file cut short (e.g. the writer was SIGKILLed): its records are walked by
+their declared lengths, and only the tail may be unreadable: a record that runs past the end of
+the file (or a chunk the writer never finished, whose length is still the placeholder) is
+reported, not failed. Damage before the end, such as a record whose CRC, compression or fields
+do not check out, or an opcode MCAP does not define, is corruption and fails in every mode.
 
 Exit status: 0 all checks passed, 1 a check failed, 2 bad usage or missing Python packages.
 Needs: pip install mcap==1.6.0 jsonschema==4.26.0
 """
 
 import argparse
+import io
 import json
 import os
+import struct
 import sys
 
 PIP_LINE = "pip install mcap==1.6.0 jsonschema==4.26.0"
@@ -46,6 +51,7 @@ try:
         Schema,
         Statistics,
     )
+    from mcap.opcode import Opcode
     from mcap.stream_reader import StreamReader
 except ImportError as e:  # pragma: no cover - depends on the environment
     print(f"check_mcap: missing Python package ({e}); run: {PIP_LINE}", file=sys.stderr)
@@ -58,6 +64,92 @@ SUMMARY_TOPIC = "/summary"
 EXPECTED_TOPICS = PER_CYCLE_TOPICS + EVENT_TOPICS + [STATUS_TOPIC, SUMMARY_TOPIC]
 METADATA_NAME = "halfcar-hil"
 CONFIG_ATTACHMENT = "config.toml"
+
+MAGIC = b"\x89MCAP0\r\n"
+RECORD_HEADER = 9  # opcode (1 byte) and length (u64)
+# The largest record the mcap reader loads (its own default limit).
+RECORD_SIZE_LIMIT = 4 << 30
+# The length a chunk has on disk until its writer finishes it and seeks back (mcap crates write
+# a placeholder first): a chunk with this length is the unfinished one at the end of the file.
+UNFINISHED_LENGTH = (1 << 64) - 1
+# Appended to a single record to parse it on its own: a Footer whose fields cannot be real,
+# then the closing magic. The record parsed cleanly only if the reader then reads exactly this.
+SENTINEL_SUMMARY_START = (1 << 64) - 2
+SENTINEL = (bytes([Opcode.FOOTER]) + struct.pack("<Q", 20)
+            + struct.pack("<QQI", SENTINEL_SUMMARY_START, 0, 0) + MAGIC)
+
+
+def opcode_name(op):
+    try:
+        return Opcode(op).name
+    except ValueError:
+        return f"opcode {op:#04x}"
+
+
+def scan_records(data):
+    """Walks the records by their declared lengths, without parsing them.
+
+    Returns (records, tail): records are (offset, opcode, length) of every record that lies
+    wholly inside `data`, in order; tail is None when the walk ended on the footer and the
+    closing magic at the very end, else (kind, text) with kind "truncated" (the data ends
+    inside the next record, or on a record boundary before the footer) or "corrupt" (what is
+    there cannot be a record a writer wrote: an opcode MCAP does not define, an impossible
+    length, bytes after the footer).
+    """
+    size = len(data)
+    records = []
+    if size < len(MAGIC):
+        if MAGIC.startswith(data):
+            return records, ("truncated", f"the file ends after {size} bytes, inside the magic")
+        return records, ("corrupt", "no MCAP magic at the start")
+    if data[: len(MAGIC)] != MAGIC:
+        return records, ("corrupt", "no MCAP magic at the start")
+    pos = len(MAGIC)
+    while True:
+        left = size - pos
+        if left == 0:
+            return records, ("truncated", f"the file ends at byte {pos}, between two records, "
+                                          "before the footer")
+        opcode = data[pos]
+        if not any(opcode == op for op in Opcode):
+            return records, ("corrupt", f"byte {pos}: {opcode_name(opcode)} is not an MCAP record")
+        if left < RECORD_HEADER:
+            return records, ("truncated", f"the file ends inside the header of a "
+                                          f"{opcode_name(opcode)} record at byte {pos}")
+        (length,) = struct.unpack_from("<Q", data, pos + 1)
+        if opcode == Opcode.CHUNK and length == UNFINISHED_LENGTH:
+            return records, ("truncated", f"unfinished chunk at byte {pos} (placeholder length: "
+                                          "the writer stopped while writing it)")
+        if length > RECORD_SIZE_LIMIT:
+            return records, ("corrupt", f"byte {pos}: {opcode_name(opcode)} record of "
+                                        f"{length} bytes (impossible length)")
+        end = pos + RECORD_HEADER + length
+        if end > size:
+            return records, ("truncated", f"{opcode_name(opcode)} record at byte {pos} declares "
+                                          f"{length} bytes, the file ends after "
+                                          f"{left - RECORD_HEADER}")
+        records.append((pos, opcode, length))
+        pos = end
+        if opcode == Opcode.FOOTER:
+            rest = data[pos:]
+            if rest == MAGIC:
+                return records, None
+            if MAGIC.startswith(rest):
+                return records, ("truncated", "the file ends inside the closing magic")
+            return records, ("corrupt", f"{len(rest)} bytes after the footer at byte {pos} are "
+                                        "not the closing magic")
+
+
+def parse_record(blob):
+    """Parses one whole record (header included) and returns what it holds (a chunk gives its
+    schemas, channels and messages). Raises on any parse, CRC or decompression error, and when
+    the record's fields do not end inside its declared length."""
+    reader = StreamReader(io.BytesIO(blob + SENTINEL), skip_magic=True, validate_crcs=True)
+    out = list(reader.records)
+    last = out.pop() if out else None
+    if not isinstance(last, Footer) or last.summary_start != SENTINEL_SUMMARY_START:
+        raise ValueError("the record's fields run past its declared length")
+    return out
 
 
 def _reject_constant(name):
@@ -151,39 +243,71 @@ class Checker:
             )
         self.messages[topic].append((rec.log_time, value))
 
+    def add_record(self, rec, state):
+        if isinstance(rec, Schema):
+            self.add_schema(rec)
+        elif isinstance(rec, Channel):
+            self.add_channel(rec)
+        elif isinstance(rec, Message):
+            self.add_message(rec)
+        elif isinstance(rec, Metadata):
+            self.metadata[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, Attachment):
+            self.attachments[rec.name] = rec
+        elif isinstance(rec, DataEnd):
+            state["in_summary"] = True
+        elif isinstance(rec, Statistics) and state["in_summary"]:
+            self.statistics = rec
+        elif isinstance(rec, Footer):
+            self.complete = True
+
     def read(self):
-        size = os.path.getsize(self.path)
-        in_summary = False
         with open(self.path, "rb") as f:
-            reader = StreamReader(f, validate_crcs=True)
+            data = f.read()
+        size = len(data)
+        records, tail = scan_records(data)
+        if tail is not None and tail[0] == "corrupt":
+            # Not a writer that stopped early: damage is never a "truncated tail".
+            where = "after the readable records" if records else "at the start"
+            self.fail(f"file is corrupt {where}: {tail[1]}")
+        if tail is None or not self.truncated:
+            self.read_stream(data, size, tail)
+            return
+        # --truncated: every whole record must parse; only the tail may be cut off.
+        state = {"in_summary": False}
+        for offset, opcode, length in records:
             try:
-                for rec in reader.records:
-                    if isinstance(rec, Schema):
-                        self.add_schema(rec)
-                    elif isinstance(rec, Channel):
-                        self.add_channel(rec)
-                    elif isinstance(rec, Message):
-                        self.add_message(rec)
-                    elif isinstance(rec, Metadata):
-                        self.metadata[rec.name] = dict(rec.metadata)
-                    elif isinstance(rec, Attachment):
-                        self.attachments[rec.name] = rec
-                    elif isinstance(rec, DataEnd):
-                        in_summary = True
-                    elif isinstance(rec, Statistics) and in_summary:
-                        self.statistics = rec
-                    elif isinstance(rec, Footer):
-                        self.complete = True
-            except Exception as e:  # noqa: BLE001 - any parse error marks the readable end
-                offset = f.tell()
-                text = f"unreadable from about byte {offset} of {size}: {type(e).__name__}: {e}"
-                if self.truncated:
-                    self.notes.append("truncated tail (expected with --truncated): " + text)
-                else:
-                    self.fail("file is not a complete MCAP: " + text)
+                recs = parse_record(data[offset:offset + RECORD_HEADER + length])
+            except Exception as e:  # noqa: BLE001 - any error inside a whole record is damage
+                self.fail(f"file is corrupt at byte {offset} of {size} (a whole "
+                          f"{opcode_name(opcode)} record, not a truncated tail): "
+                          f"{type(e).__name__}: {e}")
+                return
+            for rec in recs:
+                self.add_record(rec, state)
+        if tail[0] == "truncated":
+            self.notes.append("truncated tail (expected with --truncated): " + tail[1])
+
+    def read_stream(self, data, size, tail):
+        """The whole file through the mcap stream reader (CRCs, including the data section's)."""
+        state = {"in_summary": False}
+        stream = io.BytesIO(data)
+        reader = StreamReader(stream, validate_crcs=True)
+        try:
+            for rec in reader.records:
+                self.add_record(rec, state)
+        except Exception as e:  # noqa: BLE001 - any parse error: the file is not complete
+            text = (f"unreadable from about byte {stream.tell()} of {size}: "
+                    f"{type(e).__name__}: {e}")
+            if tail is None:
+                # Every record is whole, up to the footer: this is damage, not an early stop.
+                self.fail("file is corrupt (every record is whole, so not a truncated tail): "
+                          + text)
+            else:
+                self.fail(f"file is not a complete MCAP: {text} ({tail[1]})")
         if self.complete:
             self.check_indexed_reader()
-        elif not self.truncated and not any("not a complete" in p for p in self.problems):
+        elif not any("not a complete" in p or "corrupt" in p for p in self.problems):
             self.fail("file has no footer (not finished); use --truncated for a crashed run")
 
     def check_indexed_reader(self):

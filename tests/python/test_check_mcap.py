@@ -173,6 +173,87 @@ class CheckMcapTest(unittest.TestCase):
         self.assertTrue(result["notes"])
         self.assert_fails_with("want at least 100000", "--truncated", "--min-cycles", "100000")
 
+    def chunks(self):
+        with open(self.path, "rb") as f:
+            records, tail = check_mcap.scan_records(f.read())
+        self.assertIsNone(tail)
+        chunks = [r for r in records if r[1] == check_mcap.Opcode.CHUNK]
+        self.assertGreater(len(chunks), 10)
+        return records, chunks
+
+    def patch(self, offset, data):
+        with open(self.path, "r+b") as f:
+            f.seek(offset)
+            f.write(data)
+
+    def test_truncated_on_a_record_boundary(self):
+        write_file(self.path, cycles=400)
+        records, chunks = self.chunks()
+        # Cut right after a chunk and its message indexes: every record left is whole.
+        i = records.index(chunks[len(chunks) // 2])
+        while records[i + 1][1] == check_mcap.Opcode.MESSAGE_INDEX:
+            i += 1
+        offset, _, length = records[i]
+        with open(self.path, "r+b") as f:
+            f.truncate(offset + check_mcap.RECORD_HEADER + length)
+        self.assert_fails_with("not a complete MCAP")
+        rc, result = self.run_checker("--truncated", "--min-cycles", "100")
+        self.assertEqual(rc, 0, result["problems"])
+        self.assertTrue(any("between two records" in n for n in result["notes"]), result)
+
+    def test_unfinished_chunk_is_a_truncated_tail(self):
+        # What a killed rt-runner leaves: the last chunk still has the writer's placeholder
+        # length, and the file ends inside its data.
+        write_file(self.path, cycles=400)
+        _, chunks = self.chunks()
+        offset, _, length = chunks[-3]
+        self.patch(offset + 1, b"\xff" * 8)
+        with open(self.path, "r+b") as f:
+            f.truncate(offset + check_mcap.RECORD_HEADER + length // 2)
+        rc, result = self.run_checker("--truncated", "--min-cycles", "100")
+        self.assertEqual(rc, 0, result["problems"])
+        self.assertTrue(any("unfinished chunk" in n for n in result["notes"]), result)
+
+    def test_damaged_chunk_in_the_middle_is_not_a_truncated_tail(self):
+        write_file(self.path, cycles=400)
+        _, chunks = self.chunks()
+        offset, _, length = chunks[len(chunks) // 2]
+        # One flipped byte in the compressed data; the record's length is intact.
+        with open(self.path, "rb") as f:
+            f.seek(offset + length)
+            byte = f.read(1)[0]
+        self.patch(offset + length, bytes([byte ^ 0x5A]))
+        self.assert_fails_with("not a truncated tail")
+        self.assert_fails_with("not a truncated tail", "--truncated")
+        # Also when the file is cut short as well: the damage is still before the tail.
+        with open(self.path, "r+b") as f:
+            f.truncate(os.path.getsize(self.path) - 1000)
+        self.assert_fails_with("not a truncated tail", "--truncated")
+
+    def test_garbage_record_header_in_the_middle_is_corruption(self):
+        write_file(self.path, cycles=400)
+        _, chunks = self.chunks()
+        offset = chunks[len(chunks) // 2][0]
+        self.patch(offset, b"\x55")
+        self.assert_fails_with("is not an MCAP record", "--truncated")
+        self.assert_fails_with("is not an MCAP record")
+
+    def test_scan_classifies_tails(self):
+        write_file(self.path, cycles=40)
+        with open(self.path, "rb") as f:
+            data = f.read()
+        records, tail = check_mcap.scan_records(data)
+        self.assertIsNone(tail)
+        self.assertEqual(records[0][1], check_mcap.Opcode.HEADER)
+        self.assertEqual(records[-1][1], check_mcap.Opcode.FOOTER)
+        self.assertEqual(check_mcap.scan_records(data[:5])[1][0], "truncated")
+        self.assertEqual(check_mcap.scan_records(b"not an mcap")[1][0], "corrupt")
+        self.assertEqual(check_mcap.scan_records(data[:-3])[1][0], "truncated")
+        self.assertEqual(check_mcap.scan_records(data + b"x")[1][0], "corrupt")
+        huge = bytearray(data)
+        huge[records[1][0] + 1: records[1][0] + 9] = (1 << 40).to_bytes(8, "little")
+        self.assertEqual(check_mcap.scan_records(bytes(huge))[1][0], "corrupt")
+
 
 if __name__ == "__main__":
     unittest.main()

@@ -57,32 +57,102 @@ fn matrix_has_six_paper_cases_plus_the_absolute_skyhook() {
 }
 
 #[test]
-fn active_forces_stay_inside_the_actuator_limits() {
-    for r in run_matrix(&paper_matrix(), None).unwrap() {
-        for f in r.peak_force_n {
-            assert!(
-                f <= 5000.0,
-                "{} km/h {}: {f} N",
-                r.speed_kmh,
-                r.error_signal
-            );
+fn active_columns_show_the_physics_of_each_error_signal() {
+    // The thresholds are physics, not our output:
+    // - absolute error (the classic skyhook): the P term is a damper from each body corner to
+    //   an inertial reference. It takes energy out of the body modes without feeding road
+    //   velocity in, so RMS body acceleration is below passive. Pitch gains most: its passive
+    //   damping ratio is only ζ ≈ 0.1, the sky damper (Kp = 1200 N·s/m, about the passive
+    //   c) roughly doubles it, and the D term on body acceleration adds an apparent pitch
+    //   inertia Kd·(L1² + L2²) ≈ 2000 kg·m² to Iy = 1100 kg·m². The paper reports 35–54% less
+    //   RMS pitch; the bound is 40% at every speed.
+    // - relative error: the road under the tyre falls at up to π·depth/width·v ≈ 6–17 m/s at
+    //   20–60 km/h, and the wheel, pushed down by the spring preload, follows at metres per
+    //   second: Kp = 1200 N·s/m on that suspension velocity alone asks for more than 1 kN
+    //   (far below the 5 kN clamp, so this is not the clamp restated).
+    let results = run_matrix(&paper_matrix(), None).unwrap();
+    let case = |v: f64, signal: &str| {
+        results
+            .iter()
+            .find(|r| r.speed_kmh == v && r.error_signal == signal)
+            .unwrap_or_else(|| panic!("no {signal} case at {v} km/h"))
+    };
+    for v in [20.0, 40.0, 60.0] {
+        let passive = case(v, "none");
+        assert_eq!(passive.controller, "passive");
+        let absolute = case(v, "absolute");
+        assert!(
+            absolute.rms_acc_mps2 < passive.rms_acc_mps2,
+            "{v} km/h: skyhook RMS {} not below passive {}",
+            absolute.rms_acc_mps2,
+            passive.rms_acc_mps2
+        );
+        assert!(
+            absolute.rms_pitch_deg < 0.6 * passive.rms_pitch_deg,
+            "{v} km/h: skyhook RMS pitch {} not 40% below passive {}",
+            absolute.rms_pitch_deg,
+            passive.rms_pitch_deg
+        );
+        let relative = case(v, "relative");
+        let peak = relative.peak_force_n[0].max(relative.peak_force_n[1]);
+        assert!(
+            peak > 1000.0,
+            "{v} km/h: relative error peak force {peak} N"
+        );
+        for r in [absolute, relative] {
+            for f in r.peak_force_n {
+                assert!(f <= 5000.0, "{v} km/h {}: {f} N", r.error_signal);
+            }
         }
     }
+}
+
+/// Table 6: the rear tyre meets the road τ = wheelbase / v after the front one.
+const TABLE_6_REAR_DELAY_S: [(f64, f64); 3] = [(20.0, 0.4997), (40.0, 0.2498), (60.0, 0.1666)];
+
+/// The first time `y` (sampled every `dt_s` from t = 0) falls through `level`, linearly
+/// interpolated between the two samples around the crossing.
+fn first_crossing_down(y: &[f64], level: f64, dt_s: f64) -> f64 {
+    let k = y
+        .windows(2)
+        .position(|w| w[0] > level && w[1] <= level)
+        .expect("the tyre reaches the pothole");
+    let (a, b) = (y[k], y[k + 1]);
+    (k as f64 + (a - level) / (a - b)) * dt_s
 }
 
 #[test]
 fn faster_speed_gives_a_shorter_rear_delay_and_lower_passive_rms() {
     // Table 6/10 trend: the pothole is crossed faster, so less energy enters.
     let cfg = paper_matrix();
-    let rms: Vec<f64> = [20.0, 40.0, 60.0]
-        .iter()
-        .map(|&v| {
-            let mut s = cfg.model_setup_at(v, 10.0).unwrap();
-            s.mode = ControllerMode::Passive;
-            s.error_signal = ErrorSignal::Relative;
-            run_case(&s, 10.0, v, |_| {}).rms_acc_mps2
-        })
-        .collect();
+    let mut rms = Vec::new();
+    for (v, table_delay_s) in TABLE_6_REAR_DELAY_S {
+        let mut s = cfg.model_setup_at(v, 10.0).unwrap();
+        s.mode = ControllerMode::Passive;
+        s.error_signal = ErrorSignal::Relative;
+        let dt = s.dt_s;
+        let tau = s.vehicle.wheelbase_m / (v / 3.6);
+        let (mut front, mut rear) = (Vec::new(), Vec::new());
+        let r = run_case(&s, 10.0, v, |c| {
+            front.push(c.road.y1_m);
+            rear.push(c.road.y2_m);
+        });
+        rms.push(r.rms_acc_mps2);
+        // The impact in the time history: each tyre's road input passing half the depth
+        // on the way into the pothole.
+        let depth = front.iter().fold(0.0f64, |m, &y| m.min(y));
+        assert!(depth < -0.09, "{v} km/h: pothole depth {depth} m");
+        let lag = first_crossing_down(&rear, depth / 2.0, dt)
+            - first_crossing_down(&front, depth / 2.0, dt);
+        assert!(
+            (lag - table_delay_s).abs() <= dt,
+            "{v} km/h: front-to-rear lag {lag:.4} s, Table 6 {table_delay_s} s"
+        );
+        assert!(
+            (lag - tau).abs() <= dt,
+            "{v} km/h: front-to-rear lag {lag:.4} s, wheelbase/v {tau:.4} s"
+        );
+    }
     assert!(rms[0] > rms[1] && rms[1] > rms[2], "{rms:?}");
 }
 

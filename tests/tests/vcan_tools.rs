@@ -74,13 +74,18 @@ fn cli(args: &[&str], timeout: Duration) -> CliOutput {
     o
 }
 
+/// The delay rig-sim adds to every answer in the latency test, µs.
+const RIG_DELAY_US: u64 = 5000;
+
 #[test]
-fn latency_completes_against_a_spawned_rig() {
+fn latency_measures_a_known_rig_delay() {
     let iface = iface();
-    let frames = if guest() { "400" } else { "2000" };
+    let frames = if guest() { "400" } else { "1000" };
     let b = format!("{:#x}", base::LATENCY);
     let e = format!("{:#x}", base::LATENCY_ECHO);
-    let mut args = vec![
+    let delay = format!("--rig-arg=--delay-us={RIG_DELAY_US}");
+    // With the rig D late, the protocol path's ratio to the raw echo is large by design.
+    let args = vec![
         "latency",
         "--iface",
         &iface,
@@ -89,16 +94,12 @@ fn latency_completes_against_a_spawned_rig() {
         "--echo-base-id",
         &e,
         "--spawn-rig",
+        &delay,
         "--frames",
         frames,
+        "--ratio-informational",
         "--json",
     ];
-    // The guest's timing is too noisy for the ratio to decide anything; on a real
-    // machine set HALFCAR_LATENCY_STRICT=1 to enforce it.
-    let strict = std::env::var_os("HALFCAR_LATENCY_STRICT").is_some();
-    if !strict {
-        args.push("--ratio-informational");
-    }
     let o = cli(&args, Duration::from_secs(120));
     assert_eq!(
         o.code,
@@ -120,19 +121,43 @@ fn latency_completes_against_a_spawned_rig() {
             lost <= if guest() { n / 100 } else { 0 },
             "{path} lost {lost}: {p}"
         );
-        let (p50, p99, max) = (
+        let (min, p50, p99, max) = (
+            p["min_us"].as_f64().unwrap(),
             p["p50_us"].as_f64().unwrap(),
             p["p99_us"].as_f64().unwrap(),
             p["max_us"].as_f64().unwrap(),
         );
-        assert!(0.0 < p50 && p50 <= p99 && p99 <= max, "{path}: {p}");
+        assert!(
+            0.0 < min && min <= p50 && p50 <= p99 && p99 <= max,
+            "{path}: {p}"
+        );
     }
-    let ratio = v["ratio_p99"].as_f64().unwrap();
-    assert!(ratio.is_finite() && ratio > 0.0, "{v}");
-    assert_eq!(v["pass"].as_bool().unwrap(), ratio <= 1.3);
-    if strict {
-        assert!(v["pass"].as_bool().unwrap(), "p99 ratio {ratio} > 1.3");
-    }
+    // The rig holds every answer D after its command arrived, so no protocol round trip
+    // can be shorter than D; what it adds on top is a plain round trip and the rig's timer
+    // wake-up (about 0.2 ms at the median in the guest). The raw echo is not delayed.
+    let d = RIG_DELAY_US as f64;
+    let bound = if guest() { 5000.0 } else { 2000.0 };
+    let (p_min, p50) = (
+        v["protocol"]["min_us"].as_f64().unwrap(),
+        v["protocol"]["p50_us"].as_f64().unwrap(),
+    );
+    assert!(
+        p_min >= d,
+        "protocol round trip of {p_min} µs with a {d} µs rig delay: {v}"
+    );
+    assert!(
+        p50 >= d,
+        "protocol p50 {p50} µs < the rig delay {d} µs: {v}"
+    );
+    assert!(
+        p50 < d + bound,
+        "protocol p50 {p50} µs, more than {bound} µs over the rig delay {d} µs: {v}"
+    );
+    let raw_p50 = v["raw"]["p50_us"].as_f64().unwrap();
+    assert!(
+        raw_p50 < d,
+        "raw echo p50 {raw_p50} µs: the rig delay leaked into it: {v}"
+    );
     assert_eq!(v["can"]["e2e_feedback"]["wrong_crc"].as_u64(), Some(0));
 }
 
@@ -220,13 +245,16 @@ fn slew_verify_fails_against_a_400_kn_per_s_rig() {
         "{}",
         o.stdout
     );
-    // Only the slew limiter is wrong: the other criteria still pass.
-    for l in o
-        .stdout
-        .lines()
-        .filter(|l| l.contains("peak_force") || l.contains("bandwidth"))
-    {
-        assert!(l.trim_start().starts_with("PASS"), "{l}");
+    // Only the slew limiter is wrong: the other criteria are judged, once per axle, and
+    // pass.
+    for name in ["peak_force", "bandwidth", "ramp_tracking"] {
+        let verdicts: Vec<&str> = o
+            .stdout
+            .lines()
+            .filter(|l| l.split_whitespace().nth(1) == Some(name))
+            .map(|l| l.split_whitespace().next().unwrap_or(""))
+            .collect();
+        assert_eq!(verdicts, ["PASS", "PASS"], "{name}:\n{}", o.stdout);
     }
 }
 
@@ -329,8 +357,11 @@ fn closed_loop_over_can_matches_in_process() {
         missed <= 0.01 * cycles,
         "{missed} of {cycles} cycles without feedback: {v}"
     );
+    // With every answer on time the CAN run is the in-process run (the host loopback
+    // holds 1e-4); only counted late answers, each a stale held force, may move it more.
+    let tol = if missed == 0.0 { 1e-4 } else { 0.02 };
     assert!(
-        (rms_can / rms_ref - 1.0).abs() <= 0.02,
-        "RMS over CAN {rms_can} vs in-process {rms_ref}: more than 2% apart ({missed} cycles without feedback): {v}"
+        (rms_can / rms_ref - 1.0).abs() <= tol,
+        "RMS over CAN {rms_can} vs in-process {rms_ref}: more than {tol} apart ({missed} cycles without feedback): {v}"
     );
 }

@@ -737,8 +737,53 @@ mod tests {
         analyse(&plan, &program, &rec)
     }
 
+    /// The axles every criterion is judged on.
+    fn axles_of(name: &str) -> &'static [&'static str] {
+        match name {
+            "feedback" => &["both"],
+            "slew_rate" | "peak_force" | "ramp_tracking" | "bandwidth" => &["front", "rear"],
+            other => panic!("no criterion called {other}"),
+        }
+    }
+
+    /// The verdict of criterion `name`; panics unless it was judged exactly once on each of
+    /// its axles (a criterion that `analyse` left out must not read as a pass).
     fn verdict(c: &[Criterion], name: &str) -> bool {
-        c.iter().filter(|c| c.name == name).all(|c| c.pass)
+        let judged: Vec<&Criterion> = c.iter().filter(|c| c.name == name).collect();
+        let axles: Vec<&str> = judged.iter().map(|c| c.axle).collect();
+        assert_eq!(
+            axles,
+            axles_of(name),
+            "criterion {name}: judged on {axles:?}: {c:?}"
+        );
+        judged.iter().all(|c| c.pass)
+    }
+
+    /// Every criterion `analyse` must produce, once per axle.
+    const CRITERIA: [&str; 5] = [
+        "feedback",
+        "slew_rate",
+        "peak_force",
+        "ramp_tracking",
+        "bandwidth",
+    ];
+
+    #[test]
+    fn verdict_refuses_a_missing_criterion() {
+        let c = verify_against(ActuatorLimits::PAPER);
+        let without_peak: Vec<Criterion> = c
+            .iter()
+            .filter(|c| c.name != "peak_force")
+            .cloned()
+            .collect();
+        let r = std::panic::catch_unwind(|| verdict(&without_peak, "peak_force"));
+        assert!(r.is_err(), "a missing criterion read as a verdict");
+        let front_only: Vec<Criterion> = c
+            .iter()
+            .filter(|c| !(c.name == "bandwidth" && c.axle == "rear"))
+            .cloned()
+            .collect();
+        assert!(std::panic::catch_unwind(|| verdict(&front_only, "bandwidth")).is_err());
     }
 
     #[test]
@@ -762,6 +807,10 @@ mod tests {
     #[test]
     fn nominal_rig_passes_every_criterion() {
         let c = verify_against(ActuatorLimits::PAPER);
+        assert_eq!(c.len(), 9, "feedback and four criteria per axle: {c:?}");
+        for name in CRITERIA {
+            assert!(verdict(&c, name), "{name}: {c:?}");
+        }
         assert!(
             c.iter().all(|c| c.pass),
             "{}",
@@ -778,10 +827,12 @@ mod tests {
         let mut rig = ActuatorLimits::PAPER;
         rig.max_slew_n_per_s = 400_000.0;
         let c = verify_against(rig);
+        assert_eq!(c.len(), 9, "{c:?}");
         assert!(!verdict(&c, "slew_rate"));
         let slew = c.iter().find(|c| c.name == "slew_rate").unwrap();
         assert!(slew.value > 350.0, "{slew:?}");
         assert!(verdict(&c, "peak_force") && verdict(&c, "bandwidth") && verdict(&c, "feedback"));
+        assert!(verdict(&c, "ramp_tracking"));
     }
 
     #[test]

@@ -273,46 +273,143 @@ mod tests {
         std::thread::spawn(f).join().expect("test thread panicked")
     }
 
-    #[test]
-    fn pacer_skips_to_the_next_future_grid_point_after_an_overrun() {
-        // 20 ms period: the 2.5-period overrun leaves 10 ms of margin either way.
-        const PERIOD_NS: u64 = 20_000_000;
-        let mut pacer = CyclePacer::new(PERIOD_NS, WakeMode::AbsoluteSleep);
-        let epoch = pacer.epoch_ns();
-        let first = pacer.wait_next();
-        assert_eq!(first.cycle, 0);
-        assert_eq!(first.scheduled_ns, epoch);
-        assert!(first.actual_ns >= first.scheduled_ns);
+    /// What [`CyclePacer::wait_next`] must report when called at `now_ns` while heading for
+    /// the grid point `next_ns`: every grid point a full period or more in the past is
+    /// skipped.
+    fn expected_missed(next_ns: u64, period_ns: u64, now_ns: u64) -> u64 {
+        if now_ns >= next_ns + period_ns {
+            (now_ns - next_ns) / period_ns + 1
+        } else {
+            0
+        }
+    }
 
-        let busy_until = first.scheduled_ns + PERIOD_NS * 5 / 2;
-        while monotonic_now_ns() < busy_until {
+    /// The invariants of every wake of an absolute-sleep pacer. `before_ns` is a clock read
+    /// taken just before the call, `heading_ns` and `prev_cycle` what the pacer was heading
+    /// for. They hold whatever the machine does around the call (a VM stall only makes the
+    /// call later), so none of them is timing-sensitive.
+    fn assert_grid_invariants(
+        pacer: &CyclePacer,
+        w: &Wake,
+        before_ns: u64,
+        heading_ns: u64,
+        next_cycle: u64,
+    ) {
+        let p = pacer.period_ns();
+        assert_eq!(
+            w.scheduled_ns,
+            pacer.epoch_ns() + w.cycle * p,
+            "on the grid: {w:?}"
+        );
+        assert_eq!(
+            w.cycle,
+            next_cycle + w.missed,
+            "cycle jumps by 1 + missed: {w:?}"
+        );
+        assert_eq!(w.scheduled_ns, heading_ns + w.missed * p, "{w:?}");
+        assert!(w.actual_ns >= w.scheduled_ns, "never wakes early: {w:?}");
+        assert_eq!(w.latency_ns, (w.actual_ns - w.scheduled_ns) as i64, "{w:?}");
+        assert!(
+            w.missed >= expected_missed(heading_ns, p, before_ns),
+            "every grid point a period past at the call is skipped: {w:?}, called at {before_ns}"
+        );
+        if w.missed > 0 {
+            assert!(
+                w.scheduled_ns > before_ns,
+                "skips to a future grid point: {w:?}, called at {before_ns}"
+            );
+        }
+        assert_eq!(pacer.next_scheduled_ns(), w.scheduled_ns + p);
+    }
+
+    /// Busy-waits until `until_ns`, then calls `wait_next` and checks the wake against a
+    /// clock read taken just before the call. Returns the wake and the number of missed grid
+    /// points that read predicts.
+    fn late_wait(pacer: &mut CyclePacer, until_ns: u64) -> (Wake, u64) {
+        while monotonic_now_ns() < until_ns {
             std::hint::spin_loop();
         }
-        let late = pacer.wait_next();
-        assert_eq!(late.missed, 2, "{late:?}");
-        assert_eq!(late.cycle, 3);
-        assert_eq!(late.scheduled_ns, epoch + 3 * PERIOD_NS);
-        assert_eq!((late.scheduled_ns - epoch) % PERIOD_NS, 0);
-        assert!(late.scheduled_ns > busy_until);
-        assert!(late.actual_ns >= late.scheduled_ns);
-        assert_eq!(late.latency_ns, (late.actual_ns - late.scheduled_ns) as i64);
-        assert_eq!(pacer.next_scheduled_ns(), epoch + 4 * PERIOD_NS);
+        let heading_ns = pacer.next_scheduled_ns();
+        let next_cycle = (heading_ns - pacer.epoch_ns()) / pacer.period_ns();
+        let before_ns = monotonic_now_ns();
+        let w = pacer.wait_next();
+        assert_grid_invariants(pacer, &w, before_ns, heading_ns, next_cycle);
+        (w, expected_missed(heading_ns, pacer.period_ns(), before_ns))
+    }
+
+    /// Runs `scenario` (which returns whether the machine kept to the intended timing, and
+    /// asserts everything else) until one attempt kept to it. A stall of the machine (a VM
+    /// descheduled for 10 ms) can move the busy-wait's end into another period; that attempt
+    /// is then a different scenario, checked by the same exact assertions, and the intended
+    /// one is tried again. Never passes without one attempt that kept to the intent.
+    fn until_on_time(what: &str, mut scenario: impl FnMut() -> bool) {
+        const ATTEMPTS: usize = 5;
+        for _ in 0..ATTEMPTS {
+            if scenario() {
+                return;
+            }
+        }
+        panic!("{what}: the machine stalled past the intended period in all {ATTEMPTS} attempts");
+    }
+
+    #[test]
+    fn pacer_skips_to_the_next_future_grid_point_after_an_overrun() {
+        // 20 ms period; the busy-wait ends mid-period, 2.5 periods after a grid point.
+        const PERIOD_NS: u64 = 20_000_000;
+        until_on_time("skip", || {
+            let mut pacer = CyclePacer::new(PERIOD_NS, WakeMode::AbsoluteSleep);
+            let (first, expected) = late_wait(&mut pacer, 0);
+            assert_eq!(first.missed, expected, "{first:?}");
+            let busy_until = first.scheduled_ns + PERIOD_NS * 5 / 2;
+            let (late, expected) = late_wait(&mut pacer, busy_until);
+            // Exact, from the clock read just before the call: a stall during the busy
+            // wait only changes what is expected.
+            assert_eq!(late.missed, expected, "{late:?}");
+            assert!(late.scheduled_ns > busy_until, "{late:?}");
+            // Intended: the call lands 1.5 periods after the grid point it heads for.
+            expected == 2
+        });
     }
 
     #[test]
     fn pacer_runs_a_slightly_late_cycle_instead_of_skipping_it() {
         const PERIOD_NS: u64 = 20_000_000;
+        until_on_time("late", || {
+            let mut pacer = CyclePacer::new(PERIOD_NS, WakeMode::AbsoluteSleep);
+            let (first, expected) = late_wait(&mut pacer, 0);
+            assert_eq!(first.missed, expected, "{first:?}");
+            let busy_until = first.scheduled_ns + PERIOD_NS * 3 / 2;
+            let heading_ns = pacer.next_scheduled_ns();
+            let (late, expected) = late_wait(&mut pacer, busy_until);
+            assert_eq!(late.missed, expected, "{late:?}");
+            if expected != 0 {
+                return false;
+            }
+            // Half a period late, less than a whole one: run it now, late, for its own
+            // grid point.
+            assert_eq!(late.cycle, first.cycle + 1, "{late:?}");
+            assert_eq!(late.scheduled_ns, heading_ns);
+            assert!(late.actual_ns >= busy_until);
+            assert!(late.latency_ns >= (PERIOD_NS / 2) as i64, "{late:?}");
+            true
+        });
+    }
+
+    #[test]
+    fn pacer_wakes_on_time_grid_points_in_order() {
+        // No overrun: each call is early, so the pacer sleeps to the next grid point.
+        const PERIOD_NS: u64 = 2_000_000;
         let mut pacer = CyclePacer::new(PERIOD_NS, WakeMode::AbsoluteSleep);
-        let first = pacer.wait_next();
-        let busy_until = first.scheduled_ns + PERIOD_NS * 3 / 2;
-        while monotonic_now_ns() < busy_until {
-            std::hint::spin_loop();
+        let mut missed = 0;
+        for _ in 0..20 {
+            let (w, expected) = late_wait(&mut pacer, 0);
+            assert_eq!(w.missed, expected, "{w:?}");
+            missed += w.missed;
         }
-        let late = pacer.wait_next();
-        assert_eq!(late.missed, 0, "{late:?}");
-        assert_eq!(late.cycle, 1);
-        assert!(late.actual_ns >= busy_until);
-        assert!(late.latency_ns >= (PERIOD_NS / 2) as i64);
+        assert_eq!(
+            pacer.next_scheduled_ns(),
+            pacer.epoch_ns() + (20 + missed) * PERIOD_NS
+        );
     }
 
     #[test]

@@ -699,7 +699,9 @@ mod tests {
         let stats = logger.finish(Value::Null, BTreeMap::new()).unwrap();
         assert!(stats.chunks > 50, "{stats:?}");
         let rb = read_back(&path);
-        let mut per_chunk: HashMap<u64, Vec<u16>> = HashMap::new();
+        let allowed_alone = [TOPIC_LOGGER_STATUS, TOPIC_SUMMARY];
+        let mut checked = 0;
+        let mut cycles_seen = 0;
         // The first chunk holds only the schema and channel records.
         for chunk in rb
             .summary
@@ -707,19 +709,50 @@ mod tests {
             .iter()
             .filter(|c| !c.message_index_offsets.is_empty())
         {
-            for (_, entries) in rb.summary.read_message_indexes(&rb.bytes, chunk).unwrap() {
-                per_chunk
-                    .entry(chunk.chunk_start_offset)
-                    .or_default()
-                    .push(entries.len() as u16);
+            let mut counts: BTreeMap<String, usize> = BTreeMap::new();
+            for (channel, entries) in rb.summary.read_message_indexes(&rb.bytes, chunk).unwrap() {
+                if !entries.is_empty() {
+                    *counts.entry(channel.topic.clone()).or_default() += entries.len();
+                }
             }
-        }
-        for counts in per_chunk.values() {
-            // Five per-cycle channels with equal counts; the summary chunk has one channel.
-            if counts.len() == 5 {
-                assert!(counts.iter().all(|&c| c == counts[0]), "{counts:?}");
+            let at = chunk.chunk_start_offset;
+            let per_cycle: Vec<usize> = PER_CYCLE_TOPICS
+                .iter()
+                .filter_map(|t| counts.get(*t).copied())
+                .collect();
+            let others: Vec<&str> = counts
+                .keys()
+                .map(String::as_str)
+                .filter(|t| !PER_CYCLE_TOPICS.contains(t))
+                .collect();
+            // Besides cycles, a chunk may hold only the status message written just before
+            // a periodic flush and the summary written by finish: no other channel here.
+            assert!(
+                others.iter().all(|t| allowed_alone.contains(t)),
+                "chunk at {at}: unexpected channels {counts:?}"
+            );
+            if per_cycle.is_empty() {
+                assert!(!others.is_empty(), "chunk at {at} has no messages");
+            } else {
+                // Whole cycles: all five per-cycle channels, the same number of messages.
+                assert_eq!(
+                    per_cycle.len(),
+                    PER_CYCLE_TOPICS.len(),
+                    "chunk at {at} splits cycles: {counts:?}"
+                );
+                assert!(
+                    per_cycle.iter().all(|&c| c == per_cycle[0]),
+                    "chunk at {at} splits cycles: {counts:?}"
+                );
+                cycles_seen += per_cycle[0];
             }
+            checked += 1;
         }
+        assert!(
+            checked >= 50,
+            "only {checked} message chunks checked: {stats:?}"
+        );
+        assert_eq!(cycles_seen, 1000, "every cycle in exactly one chunk");
         std::fs::remove_file(&path).unwrap();
     }
 
