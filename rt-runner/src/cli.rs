@@ -1,6 +1,7 @@
 //! Command-line interface: parse, dispatch to `crate::cmd`, and map the result to the
 //! exit code in one place.
 
+use std::io::Write as _;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -24,9 +25,13 @@ pub enum Command {
     /// plant step every period, until the duration ends or Ctrl-C. On the end, a fault or a signal the
     /// commands ramp to zero at the slew limit and the actuators are disabled before the log is finalised.
     ///
-    /// Exit codes: 0 completed, 1 fault (lost feedback/controller, overruns with `overrun = "abort"`),
-    /// 2 configuration refused (nothing ran), 130 stopped by SIGINT/SIGTERM.
+    /// Exit codes: 0 completed, 1 fault (lost feedback/controller, overruns with `overrun = "abort"`,
+    /// a failed log with `log.on_error = "stop"`), 2 refused (bad config, log path in use or existing,
+    /// nothing ran), 130 stopped by a signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT or SIGUSR1: all of them
+    /// ramp to the safe state first), 74 the report could not be written to stdout (closed pipe, full disk).
     Run(cmd::run::RunArgs),
+    /// Print a complete, commented bench config (every section `run` needs) to stdout.
+    Example(cmd::example::ExampleArgs),
     /// Measure timer wake-up jitter with the loop alone (no plant), comparable with
     /// `cyclictest -m -p PRIO -i PERIOD`.
     Jitter(cmd::jitter::JitterArgs),
@@ -62,6 +67,7 @@ impl Command {
     fn tag(&self) -> &'static str {
         match self {
             Command::Run(_)
+            | Command::Example(_)
             | Command::Jitter(_)
             | Command::Modes(_)
             | Command::Matrix(_)
@@ -79,6 +85,7 @@ impl Command {
     fn dispatch(&self) -> CmdResult {
         match self {
             Command::Run(a) => cmd::run::main(a),
+            Command::Example(a) => cmd::example::main(a),
             Command::Jitter(a) => cmd::jitter::main(a),
             Command::Modes(a) => cmd::modes::main(a),
             Command::Matrix(a) => cmd::matrix::main(a),
@@ -96,11 +103,19 @@ impl Command {
 
 /// Runs the CLI; returns the process exit code. The only place where a command's
 /// result becomes an exit code and its error reaches stderr.
+///
+/// The stop handlers are installed first, before any config is read: from here on a
+/// signal (see [`crate::process::STOP_SIGNALS`]) is a safe stop with exit code 130,
+/// never the default action that kills the process with the actuators enabled.
 pub fn main_with(cli: Cli) -> ExitCode {
+    crate::process::install_stop_handlers();
     match cli.command.dispatch() {
         Ok(exit) => exit.into(),
         Err(e) => {
-            eprintln!("{}: {}", cli.command.tag(), e.msg);
+            // An empty message is a deliberately quiet exit (stdout closed by its reader).
+            if !e.msg.is_empty() {
+                let _ = writeln!(std::io::stderr(), "{}: {}", cli.command.tag(), e.msg);
+            }
             ExitCode::from(e.exit)
         }
     }

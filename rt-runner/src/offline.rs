@@ -68,7 +68,11 @@ pub fn run_case(
 ) -> CaseResult {
     let mut bench = Bench::in_process(setup, SafetyLimits::default());
     let cycles = (horizon_s / setup.dt_s).round() as u64;
-    for _ in 0..cycles {
+    for k in 0..cycles {
+        // A stop signal cuts a long case short; the command then exits 130.
+        if k.is_multiple_of(4096) && crate::process::stop_requested() {
+            break;
+        }
         let r = bench.cycle(0, u64::MAX);
         on_cycle(&r);
     }
@@ -129,6 +133,9 @@ pub fn run_matrix(cfg: &BenchConfig, csv_dir: Option<&Path>) -> Result<Vec<CaseR
     }
     let mut results = Vec::with_capacity(setups.len());
     for (v, setup) in &setups {
+        if crate::process::stop_requested() {
+            return Err("stopped by a signal".into());
+        }
         let mut csv = csv_dir.map(|_| String::with_capacity(1 << 20));
         if let Some(buf) = csv.as_mut() {
             buf.push_str("t_s,xc_m,pitch_rad,x1_m,x2_m,xc_dot_mps,pitch_rate_radps,x1_dot_mps,x2_dot_mps,body_acc_mps2,y1_m,y2_m,error_front_mps,error_rear_mps,command_front_n,command_rear_n,force_front_n,force_rear_n\n");

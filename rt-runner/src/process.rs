@@ -1,11 +1,12 @@
-//! The process boundary: exit codes, the command result type, and the one place where
-//! stop signals are installed.
+//! The process boundary: exit codes, the command result type, the one place where
+//! stop signals are installed, and the one writer of a command's stdout output.
 //!
 //! Architecture invariant: this module is a leaf. It imports nothing else from the crate,
 //! so every command, transport peer and test can use it without an import cycle.
 
 use std::fmt;
-use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
+use std::io::Write as _;
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU32, Ordering};
 
 /// How a command ended, as the process exit code. The same codes hold for every
 /// subcommand, so scripts and CI can tell a refusal from a fault.
@@ -17,8 +18,12 @@ pub enum Exit {
     Fault,
     /// 2: refused before anything ran: bad configuration or arguments, a resource in use.
     Refused,
-    /// 130: stopped by a signal, after the safe state.
+    /// 130: stopped by a signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT or SIGUSR1), after the
+    /// safe state.
     Interrupted,
+    /// 74 (`EX_IOERR`): the command did its job but its output could not be written to
+    /// stdout (a closed pipe, a full disk). See [`emit`].
+    OutputFailed,
 }
 
 impl Exit {
@@ -29,6 +34,7 @@ impl Exit {
             Exit::Fault => 1,
             Exit::Refused => 2,
             Exit::Interrupted => 130,
+            Exit::OutputFailed => 74,
         }
     }
 }
@@ -67,6 +73,24 @@ impl CmdError {
             msg: msg.into(),
         }
     }
+
+    /// Stopped by a signal before the command got going (exit 130).
+    pub fn interrupted(msg: impl Into<String>) -> Self {
+        Self {
+            exit: Exit::Interrupted,
+            msg: msg.into(),
+        }
+    }
+
+    /// `msg` as a stop (exit 130) if a stop signal has arrived, else as `otherwise`: a
+    /// wait that gave up because of the signal is not a refusal or a fault.
+    pub fn or_interrupted(msg: impl Into<String>, otherwise: fn(String) -> Self) -> Self {
+        if stop_requested() {
+            Self::interrupted(msg)
+        } else {
+            otherwise(msg.into())
+        }
+    }
 }
 
 impl fmt::Display for CmdError {
@@ -84,20 +108,38 @@ pub type CmdResult = Result<Outcome, CmdError>;
 static STOP_REQUESTED: AtomicBool = AtomicBool::new(false);
 /// The signal that set [`STOP_REQUESTED`] (0 = none).
 static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
+/// How many stop signals arrived (a second one abandons a slow log finalisation).
+static STOP_COUNT: AtomicU32 = AtomicU32::new(0);
+
+/// The signals that request a safe stop. All of them end a command with exit code 130
+/// after the safe state: SIGINT (Ctrl-C), SIGTERM (kill, systemd), SIGHUP (the terminal
+/// or ssh session went away), SIGQUIT (Ctrl-\, which would otherwise dump core with the
+/// actuators still enabled) and SIGUSR1 (an operator's or a supervisor's explicit stop).
+pub const STOP_SIGNALS: [libc::c_int; 5] = [
+    libc::SIGINT,
+    libc::SIGTERM,
+    libc::SIGHUP,
+    libc::SIGQUIT,
+    libc::SIGUSR1,
+];
 
 extern "C" fn on_stop_signal(sig: libc::c_int) {
-    // Only async-signal-safe work: two atomic stores.
+    // Only async-signal-safe work: atomic stores.
     STOP_SIGNAL.store(sig, Ordering::Relaxed);
+    STOP_COUNT.fetch_add(1, Ordering::Relaxed);
     STOP_REQUESTED.store(true, Ordering::Relaxed);
 }
 
-/// Installs the SIGINT and SIGTERM handlers that request a safe stop.
+/// Installs the handlers of [`STOP_SIGNALS`], which request a safe stop. `cli::main_with`
+/// calls it first thing, before any config is read, so a signal at any point after start
+/// ends in the safe state and a clean exit; calling it again is harmless.
 ///
-/// `SA_RESTART` is set so that ordinary blocking I/O (the log writer, a config read on
-/// stdin) is not broken by the signal; the waits that must notice a stop (ppoll,
-/// clock_nanosleep, the pacer) return EINTR or time out within a cycle and poll the flag.
+/// `SA_RESTART` is set so that ordinary blocking I/O (the log writer) is not broken by the
+/// signal; the waits that must notice a stop (ppoll, poll, clock_nanosleep, the pacer, the
+/// handshakes, reading a config from stdin) time out within a cycle or a few tens of ms
+/// and poll the flag.
 pub fn install_stop_handlers() {
-    for sig in [libc::SIGINT, libc::SIGTERM] {
+    for sig in STOP_SIGNALS {
         // SAFETY: the handler only stores to atomics, which is async-signal-safe.
         unsafe {
             let mut sa: libc::sigaction = std::mem::zeroed();
@@ -122,4 +164,65 @@ pub fn stop_requested() -> bool {
 /// The signal that requested the stop, 0 if none.
 pub fn stop_signal() -> i32 {
     STOP_SIGNAL.load(Ordering::Relaxed)
+}
+
+/// How many stop signals arrived so far.
+pub fn stop_count() -> u32 {
+    STOP_COUNT.load(Ordering::Relaxed)
+}
+
+/// Writes a command's output to stdout and flushes it: the one way commands print.
+///
+/// A failed write (EPIPE: `rt-runner run … --json | true`; ENOSPC: `> /dev/full`) never
+/// panics: it is an [`Exit::OutputFailed`] error (exit code 74), silent for a closed pipe
+/// (the reader chose to stop reading) and one line on stderr otherwise.
+pub fn write_stdout(text: &str) -> Result<(), CmdError> {
+    let mut out = std::io::stdout().lock();
+    out.write_all(text.as_bytes())
+        .and_then(|()| out.flush())
+        .map_err(|e| CmdError {
+            exit: Exit::OutputFailed,
+            msg: if e.kind() == std::io::ErrorKind::BrokenPipe {
+                String::new()
+            } else {
+                format!("cannot write the output to stdout: {e}")
+            },
+        })
+}
+
+/// Prints `text` with [`write_stdout`] and returns `outcome`. If the output cannot be
+/// written, a command that completed exits 74 ([`Exit::OutputFailed`]); a fault (1) or a
+/// stop by a signal (130) keeps its own code, which matters more, and the write error is
+/// reported on stderr (unless the pipe was closed).
+pub fn emit(text: &str, outcome: Outcome) -> CmdResult {
+    match write_stdout(text) {
+        Ok(()) => Ok(outcome),
+        Err(e) if outcome == Exit::Completed => Err(e),
+        Err(e) => {
+            if !e.msg.is_empty() {
+                let _ = writeln!(std::io::stderr(), "rt-runner: {}", e.msg);
+            }
+            Ok(outcome)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exit_codes_are_stable() {
+        let codes: Vec<u8> = [
+            Exit::Completed,
+            Exit::Fault,
+            Exit::Refused,
+            Exit::Interrupted,
+            Exit::OutputFailed,
+        ]
+        .iter()
+        .map(|e| e.code())
+        .collect();
+        assert_eq!(codes, [0, 1, 2, 130, 74]);
+    }
 }

@@ -5,14 +5,24 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use crate::cmd::child::RigProcess;
-use crate::config::{BenchConfig, ModelSetup, PolicyName};
+use crate::config::{BenchConfig, ModelSetup, PolicyName, MAX_TOML_BYTES, RUN_SECTIONS};
 use crate::process::{self, CmdError};
 use crate::rt::{apply_rt, RtObtained, RtRequest, SchedulingOverrides};
 use crate::transport::shm::exchange::Wire;
 use crate::transport::shm::peer::{serve, PeerSpec, ServeEnd, ServeStats};
 use crate::transport::shm::service::{PeerWait, Role};
 
-/// Parses `60s`, `500ms`, `2m`, `1.5` (seconds).
+/// The longest duration any command accepts, s: 1e7 s (116 days), the bound of
+/// `run.duration_s`. Longer is a typo (and `1e12` s of cycles would never end).
+pub const MAX_DURATION_S: f64 = 1e7;
+
+/// [`parse_duration`] in seconds, for options kept as `f64` (`run --duration`).
+pub fn parse_duration_s(s: &str) -> Result<f64, String> {
+    parse_duration(s).map(|d| d.as_secs_f64())
+}
+
+/// Parses `60s`, `500ms`, `2m`, `1h`, `250us`, `1.5` (seconds): positive and at most
+/// [`MAX_DURATION_S`].
 pub fn parse_duration(s: &str) -> Result<Duration, String> {
     let s = s.trim();
     let (num, scale) = if let Some(n) = s.strip_suffix("ms") {
@@ -35,7 +45,13 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
     if !(v.is_finite() && v > 0.0) {
         return Err(format!("`{s}`: expected a positive duration"));
     }
-    Ok(Duration::from_secs_f64(v * scale))
+    let secs = v * scale;
+    if secs > MAX_DURATION_S {
+        return Err(format!(
+            "`{s}`: expected at most {MAX_DURATION_S:e} s (116 days)"
+        ));
+    }
+    Ok(Duration::from_secs_f64(secs))
 }
 
 /// Parses a CAN ID or base ID given as `0x100` or `256`.
@@ -80,6 +96,14 @@ impl CanBusArgs {
         if let Some(b) = self.base_id {
             cfg.can.base_id = b;
         }
+        // Checked here whatever the topology: these commands all use the bus.
+        cfg.validate_can().map_err(|e| {
+            let e = match &self.config {
+                Some(p) => e.in_file(p),
+                None => e,
+            };
+            CmdError::refused(format!("{e} (with --iface/--base-id applied)"))
+        })?;
         Ok(cfg)
     }
 }
@@ -134,7 +158,8 @@ impl CanTargetArgs {
 pub fn spawn_self_rig(args: &[String]) -> Result<RigProcess, CmdError> {
     let exe = std::env::current_exe()
         .map_err(|e| CmdError::fault(format!("cannot find my own executable: {e}")))?;
-    RigProcess::spawn(&exe, args, Duration::from_secs(20)).map_err(CmdError::fault)
+    RigProcess::spawn(&exe, args, Duration::from_secs(20))
+        .map_err(|e| CmdError::or_interrupted(e, CmdError::fault))
 }
 
 /// The options of a process that answers a runner over iceoryx2 (`controller`,
@@ -163,8 +188,11 @@ impl PeerArgs {
     /// the working directory) with `--bench-id` applied, and its resolved model. Any
     /// error is a refusal to start.
     pub fn load(&self) -> Result<(BenchConfig, ModelSetup), CmdError> {
-        let cfg =
-            load_config_arg(&self.config, self.bench_id.as_deref()).map_err(CmdError::refused)?;
+        let cfg = load_config_arg(&self.config, self.bench_id.as_deref())
+            .map_err(|e| CmdError::or_interrupted(e, CmdError::refused))?;
+        // A peer always uses shared memory, whatever the config's topology says.
+        cfg.validate_shm()
+            .map_err(|e| CmdError::refused(e.to_string()))?;
         let setup = cfg
             .model_setup()
             .map_err(|e| CmdError::refused(e.to_string()))?;
@@ -193,6 +221,10 @@ impl PeerArgs {
             request_service: services.0,
             answer_service: services.1,
             fingerprint,
+            fields: match role {
+                Role::Rig => crate::transport::shm::wire::rig_fields(cfg),
+                _ => crate::transport::shm::wire::controller_fields(cfg),
+            },
             connect_timeout_ns: cfg.shm.connect_timeout_ms * 1_000_000,
             runner_timeout_ns: cfg.shm.peer_timeout_ms * 1_000_000,
             wait: PeerWait::new(
@@ -214,7 +246,6 @@ impl PeerArgs {
         answer: impl FnMut(&Req, u64) -> Ans,
     ) -> (ServeEnd, ServeStats) {
         let rt_req = self.rt_request(cfg);
-        process::install_stop_handlers();
         serve(
             spec,
             || {
@@ -231,15 +262,16 @@ impl PeerArgs {
     }
 }
 
-/// Loads a peer's config: a file, or `-` for TOML on stdin (relative paths then resolve
-/// against the working directory); `bench_id` overrides `run.bench_id`.
+/// Loads a config given on the command line: a file, or `-` for TOML on stdin (relative
+/// paths then resolve against the working directory); `bench_id` overrides
+/// `run.bench_id`. A FIFO, a device or an oversized file is refused (see
+/// [`crate::config::read_input_file`]); stdin is read only when asked for with `-`, at most
+/// [`MAX_TOML_BYTES`], and a stop signal while waiting for it ends the wait.
 pub fn load_config_arg(path: &Path, bench_id: Option<&str>) -> Result<BenchConfig, String> {
     let mut cfg = if path == Path::new("-") {
-        let mut text = String::new();
-        std::io::stdin()
-            .read_to_string(&mut text)
-            .map_err(|e| format!("cannot read the config from stdin: {e}"))?;
-        BenchConfig::from_toml(&text, Path::new(".")).map_err(|e| e.to_string())?
+        let text = read_stdin_text(MAX_TOML_BYTES)?;
+        BenchConfig::from_toml(&text, Path::new("."))
+            .map_err(|e| format!("{e} (config read from stdin)"))?
     } else {
         BenchConfig::load(path).map_err(|e| e.to_string())?
     };
@@ -248,6 +280,69 @@ pub fn load_config_arg(path: &Path, bench_id: Option<&str>) -> Result<BenchConfi
         cfg.validate().map_err(|e| e.to_string())?;
     }
     Ok(cfg)
+}
+
+/// The config of `rt-runner run` (a file or `-`): loaded as [`load_config_arg`] does, and
+/// refused unless it has every section in [`RUN_SECTIONS`]. A stop signal while reading
+/// it is exit 130, any other problem a refusal.
+pub fn load_run_config(path: &Path) -> Result<BenchConfig, CmdError> {
+    let cfg =
+        load_config_arg(path, None).map_err(|e| CmdError::or_interrupted(e, CmdError::refused))?;
+    cfg.require_sections("run", RUN_SECTIONS)
+        .map_err(|e| CmdError::refused(e.to_string()))?;
+    Ok(cfg)
+}
+
+/// Reads stdin to its end as UTF-8, at most `limit` bytes, polling the stop flag every
+/// 50 ms while nothing arrives (a plain read would block a signalled process forever,
+/// since the stop handlers restart interrupted reads).
+fn read_stdin_text(limit: u64) -> Result<String, String> {
+    let mut bytes = Vec::new();
+    let mut chunk = [0u8; 64 * 1024];
+    loop {
+        if process::stop_requested() {
+            return Err("stopped by a signal while reading the config from stdin".into());
+        }
+        let mut pfd = libc::pollfd {
+            fd: libc::STDIN_FILENO,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd.
+        let r = unsafe { libc::poll(&mut pfd, 1, 50) };
+        if r < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() == std::io::ErrorKind::Interrupted {
+                continue;
+            }
+            return Err(format!("cannot read the config from stdin: {e}"));
+        }
+        if r == 0 {
+            continue;
+        }
+        // Readable or hung up: read() returns data, 0 at the end, or an error.
+        let n = match std::io::stdin().lock().read(&mut chunk) {
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => return Err(format!("cannot read the config from stdin: {e}")),
+        };
+        if n == 0 {
+            break;
+        }
+        bytes.extend_from_slice(&chunk[..n]);
+        if bytes.len() as u64 > limit {
+            return Err(format!(
+                "the config on stdin is larger than {limit} bytes ({} MiB): expected a TOML bench config",
+                limit >> 20
+            ));
+        }
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        format!(
+            "the config on stdin is not UTF-8 text (invalid byte at offset {})",
+            e.utf8_error().valid_up_to()
+        )
+    })
 }
 
 /// The scheduling of a peer process (see [`PeerArgs::rt_request`]).

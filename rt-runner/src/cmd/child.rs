@@ -6,6 +6,7 @@ use std::io::{BufRead, BufReader};
 use std::os::unix::process::CommandExt as _;
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -22,7 +23,24 @@ pub struct RigProcess {
 impl RigProcess {
     /// Runs `exe rig-sim ARGS…` and waits up to `timeout` for its ready line. The child
     /// gets SIGTERM if this process dies, so a crashed test never leaves a rig running.
+    /// A stop signal ([`crate::process::stop_flag`]) ends the wait: see
+    /// [`spawn_until`](Self::spawn_until).
     pub fn spawn<I, A>(exe: &Path, args: I, timeout: Duration) -> Result<Self, String>
+    where
+        I: IntoIterator<Item = A>,
+        A: Into<OsString>,
+    {
+        Self::spawn_until(exe, args, timeout, crate::process::stop_flag())
+    }
+
+    /// [`spawn`](Self::spawn), with the wait for the ready line also ended (the child
+    /// stopped, an error returned) as soon as `stop` is set.
+    pub fn spawn_until<I, A>(
+        exe: &Path,
+        args: I,
+        timeout: Duration,
+        stop: &AtomicBool,
+    ) -> Result<Self, String>
     where
         I: IntoIterator<Item = A>,
         A: Into<OsString>,
@@ -82,6 +100,15 @@ impl RigProcess {
                     })
                 }
                 Err(mpsc::RecvTimeoutError::Timeout) => {
+                    if stop.load(Ordering::Relaxed) {
+                        // SAFETY: signalling our own child by its pid.
+                        unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+                        let _ = child.wait();
+                        return Err(format!(
+                            "stopped by a signal while waiting for `{}` to be ready",
+                            shown()
+                        ));
+                    }
                     if let Ok(Some(status)) = child.try_wait() {
                         return Err(format!(
                             "`{}` exited ({status}) before it was ready",
@@ -156,5 +183,44 @@ impl RigProcess {
 impl Drop for RigProcess {
     fn drop(&mut self) {
         self.stop();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stop_ends_the_wait_for_a_rig_that_never_gets_ready() {
+        // A stand-in "rig" that never prints its ready line.
+        let dir = std::env::temp_dir().join(format!("halfcar-child-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let exe = dir.join("never-ready");
+        std::fs::write(&exe, "#!/bin/sh\nexec sleep 30\n").unwrap();
+        std::fs::set_permissions(&exe, std::os::unix::fs::PermissionsExt::from_mode(0o755))
+            .unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(200));
+            flag.store(true, Ordering::Relaxed);
+        });
+        let t0 = Instant::now();
+        let mut r = RigProcess::spawn_until(&exe, ["x"], Duration::from_secs(20), &stop);
+        // Another test thread forking while the script was open for writing makes exec
+        // fail with ETXTBSY for a moment.
+        for _ in 0..20 {
+            match &r {
+                Err(e) if e.contains("busy") => {
+                    std::thread::sleep(Duration::from_millis(20));
+                    r = RigProcess::spawn_until(&exe, ["x"], Duration::from_secs(20), &stop);
+                }
+                _ => break,
+            }
+        }
+        let e = r.err().expect("must give up");
+        assert!(e.contains("stopped by a signal"), "{e}");
+        assert!(t0.elapsed() < Duration::from_secs(2), "{:?}", t0.elapsed());
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

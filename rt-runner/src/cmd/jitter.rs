@@ -25,7 +25,7 @@ use crate::rt::{
 /// Options of `rt-runner jitter`.
 #[derive(Debug, clap::Args)]
 pub struct JitterArgs {
-    /// How long to measure, e.g. 60s, 500ms, 2m (plain numbers are seconds).
+    /// How long to measure, e.g. 60s, 500ms, 2m (plain numbers are seconds; at most 1e7 s).
     #[arg(long, default_value = "10s", value_parser = parse_duration)]
     pub duration: Duration,
     /// Scheduling policy.
@@ -64,6 +64,20 @@ pub fn main(a: &JitterArgs) -> CmdResult {
             "jitter: expected --interval-us > 0, --priority 1..=99 and 0 < --runtime-us <= --interval-us",
         ));
     }
+    if let Some(cpu) = a.cpu {
+        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if cpu >= n {
+            return Err(CmdError::refused(format!(
+                "jitter: `--cpu` = {cpu}: expected a CPU index below {n}"
+            )));
+        }
+    }
+    if a.duration.as_nanos() < u128::from(a.interval_us) * 1000 {
+        return Err(CmdError::refused(format!(
+            "jitter: `--duration` = {:?}: expected at least one period (--interval-us {})",
+            a.duration, a.interval_us
+        )));
+    }
     let section = SchedulingSection {
         policy: a.policy,
         priority: a.priority,
@@ -86,15 +100,24 @@ pub fn main(a: &JitterArgs) -> CmdResult {
         },
         cpu_dma_latency_zero: true,
     };
-    process::install_stop_handlers();
-    let report = run_jitter(&opts, process::stop_flag())
-        .map_err(|e| CmdError::fault(format!("jitter: {e}")))?;
-    if a.json {
-        println!("{}", report.to_json_string());
+    let report = run_jitter(&opts, process::stop_flag()).map_err(|e| match e {
+        // Not having real time with --require-rt is a refusal, as for `run` (exit 2).
+        JitterError::Sched(SchedError::NoRealTime { .. }) | JitterError::InvalidOptions(_) => {
+            CmdError::refused(format!("jitter: {e}"))
+        }
+        e => CmdError::fault(format!("jitter: {e}")),
+    })?;
+    let text = if a.json {
+        format!("{}\n", report.to_json_string())
     } else {
-        print!("{}", report.cyclictest_text());
-    }
-    Ok(Exit::Completed)
+        report.cyclictest_text()
+    };
+    let outcome = if process::stop_requested() {
+        Exit::Interrupted
+    } else {
+        Exit::Completed
+    };
+    process::emit(&text, outcome)
 }
 
 /// Smallest stack given to the measurement thread; the pre-fault is added on top.

@@ -375,7 +375,6 @@ fn run(args: &LatencyArgs) -> Result<LatencyReport, CmdError> {
         )));
     }
     let iface = cfg.can.iface.clone();
-    process::install_stop_handlers();
     let fault = CmdError::fault;
     let mut children = Vec::new();
     let stop_echo = Arc::new(AtomicBool::new(false));
@@ -450,25 +449,24 @@ fn run(args: &LatencyArgs) -> Result<LatencyReport, CmdError> {
 /// `rt-runner latency`.
 pub fn main(args: &LatencyArgs) -> CmdResult {
     let r = run(args)?;
-    {
-        {
-            if args.json {
-                let mut v = serde_json::to_value(&r).unwrap_or_default();
-                v["protocol_faults"] = json!({
-                    "no_new_data": r.protocol_faults[0],
-                    "invalid": r.protocol_faults[1],
-                    "peer_lost": r.protocol_faults[2],
-                    "tx_failed": r.protocol_faults[3],
-                });
-                println!("{v}");
-            } else {
-                print!("{}", r.to_text());
-            }
-            if r.pass || r.informational {
-                Ok(Exit::Completed)
-            } else {
-                Ok(Exit::Fault)
-            }
-        }
-    }
+    let text = if args.json {
+        let mut v = serde_json::to_value(&r).unwrap_or_default();
+        v["protocol_faults"] = json!({
+            "no_new_data": r.protocol_faults[0],
+            "invalid": r.protocol_faults[1],
+            "peer_lost": r.protocol_faults[2],
+            "tx_failed": r.protocol_faults[3],
+        });
+        format!("{v}\n")
+    } else {
+        r.to_text()
+    };
+    process::emit(
+        &text,
+        if r.pass || r.informational {
+            Exit::Completed
+        } else {
+            Exit::Fault
+        },
+    )
 }

@@ -2,9 +2,9 @@
 
 use std::path::PathBuf;
 
-use crate::config::BenchConfig;
+use crate::config::{BenchConfig, MATRIX_SECTIONS};
 use crate::offline;
-use crate::process::{CmdError, CmdResult, Exit};
+use crate::process::{self, CmdError, CmdResult, Exit};
 
 /// Options of `rt-runner matrix`.
 #[derive(Debug, clap::Args)]
@@ -22,19 +22,24 @@ pub struct MatrixArgs {
 /// `rt-runner matrix`.
 pub fn main(args: &MatrixArgs) -> CmdResult {
     let cfg = BenchConfig::load(&args.config).map_err(|e| CmdError::refused(e.to_string()))?;
+    cfg.require_sections("matrix", MATRIX_SECTIONS)
+        .map_err(|e| CmdError::refused(e.to_string()))?;
     let t0 = std::time::Instant::now();
     let results = offline::run_matrix(&cfg, args.csv.as_deref())
-        .map_err(|e| CmdError::fault(e.to_string()))?;
+        .map_err(|e| CmdError::or_interrupted(e, CmdError::fault))?;
+    if process::stop_requested() {
+        return Err(CmdError::interrupted("matrix: stopped by a signal"));
+    }
     let wall = t0.elapsed();
-    if args.json {
-        println!("{}", offline::matrix_json(&results));
+    let text = if args.json {
+        format!("{}\n", offline::matrix_json(&results))
     } else {
-        print!("{}", offline::matrix_report(&results));
-        println!(
-            "\n{} cases in {:.1} ms wall time",
+        format!(
+            "{}\n{} cases in {:.1} ms wall time\n",
+            offline::matrix_report(&results),
             results.len(),
             wall.as_secs_f64() * 1e3
-        );
-    }
-    Ok(Exit::Completed)
+        )
+    };
+    process::emit(&text, Exit::Completed)
 }

@@ -4,6 +4,7 @@
 //! | file | command |
 //! | --- | --- |
 //! | `run.rs` | `run`: the closed loop in real time, and the topology dispatch |
+//! | `example.rs` | `example`: a complete commented config on stdout |
 //! | `jitter.rs` | `jitter`: the paced loop alone, against cyclictest |
 //! | `matrix.rs`, `sweep.rs`, `modes.rs` | the offline studies (`crate::offline` computes them) |
 //! | `rig_sim.rs` | `rig-sim`: the emulated rig on a CAN interface |
@@ -17,6 +18,7 @@
 pub mod args;
 pub mod child;
 pub mod controller;
+pub mod example;
 pub mod jitter;
 pub mod latency;
 pub mod matrix;

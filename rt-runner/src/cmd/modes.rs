@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use crate::config::BenchConfig;
 use crate::offline;
-use crate::process::{CmdError, CmdResult, Exit};
+use crate::process::{self, CmdError, CmdResult, Exit};
 
 /// Options of `rt-runner modes`.
 #[derive(Debug, clap::Args)]
@@ -17,7 +17,11 @@ pub struct ModesArgs {
 pub fn main(args: &ModesArgs) -> CmdResult {
     let refused = |e: crate::config::ConfigError| CmdError::refused(e.to_string());
     let cfg = BenchConfig::load(&args.config).map_err(refused)?;
+    cfg.require_sections("modes", &["vehicle"])
+        .map_err(refused)?;
     let (vehicle, name) = cfg.vehicle().map_err(refused)?;
-    print!("{}", offline::modes_report(&vehicle, &name, cfg.dt_s()));
-    Ok(Exit::Completed)
+    process::emit(
+        &offline::modes_report(&vehicle, &name, cfg.dt_s()),
+        Exit::Completed,
+    )
 }

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use crate::bench::{Bench, SafeReason, SafetyLimits};
 use crate::config::{BenchConfig, ModelSetup, Placement, PolicyName, WakeName};
-use crate::log::mcap::{LogSink, LoggerOptions, McapLogger};
+use crate::log::mcap::{LogSink, LoggerOptions, McapLogger, PendingLog};
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::report::RunReport;
 use crate::rt::{apply_rt, CyclePacer, RtObtained, RtRequest, WakeMode};
@@ -35,12 +35,15 @@ pub struct RunArgs {
     /// Refuse to run unless a real-time policy (deadline or fifo) is obtained.
     #[arg(long)]
     pub require_rt: bool,
-    /// Run length in seconds, overriding `run.duration_s`.
-    #[arg(long, value_name = "SECONDS")]
+    /// Run length, overriding `run.duration_s`: 10s, 500ms, 2m, 1h, or plain seconds.
+    #[arg(long, value_name = "DURATION", value_parser = crate::cmd::args::parse_duration_s)]
     pub duration: Option<f64>,
     /// MCAP log path, overriding `log.path`.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", conflicts_with = "no_log")]
     pub log: Option<PathBuf>,
+    /// Replace an existing log file (without it an existing log is refused, exit 2).
+    #[arg(long)]
+    pub overwrite: bool,
     /// Do not write an MCAP log.
     #[arg(long)]
     pub no_log: bool,
@@ -55,7 +58,7 @@ pub struct RunArgs {
 /// `rt-runner run`. Exit codes: 0 completed, 1 fault (after the safe state), 2 refused
 /// (nothing ran), 130 stopped by a signal (after the safe state).
 pub fn main(args: &RunArgs) -> CmdResult {
-    let mut cfg = BenchConfig::load(&args.config).map_err(|e| CmdError::refused(e.to_string()))?;
+    let mut cfg = crate::cmd::args::load_run_config(&args.config)?;
     let overrides = RunOverrides {
         policy: args.policy,
         priority: args.priority,
@@ -66,25 +69,32 @@ pub fn main(args: &RunArgs) -> CmdResult {
         cpu: args.cpu,
     };
     apply_overrides(&mut cfg, &overrides)?;
+    cfg.log.overwrite |= args.overwrite;
     process::install_stop_handlers();
     let report = run(&cfg, !args.json)?;
-    if args.json {
-        println!("{}", report.to_json());
+    let text = if args.json {
+        format!("{}\n", report.to_json())
     } else {
-        print!("{}", report.to_text());
-    }
+        report.to_text()
+    };
     let reason = report.run.end_reason;
-    if reason.is_fault() {
+    if let Some(e) = &report.log_error {
+        eprintln!("rt-runner: the MCAP log failed: {e}");
+    }
+    let outcome = if reason.is_fault() {
         eprintln!(
             "rt-runner: run ended in the safe state after a fault: {}",
             reason.as_str()
         );
-        return Ok(Exit::Fault);
-    }
-    if reason == SafeReason::Stopped {
-        return Ok(Exit::Interrupted);
-    }
-    Ok(Exit::Completed)
+        Exit::Fault
+    } else if report.log_error.is_some() {
+        Exit::Fault
+    } else if reason == SafeReason::Stopped {
+        Exit::Interrupted
+    } else {
+        Exit::Completed
+    };
+    process::emit(&text, outcome)
 }
 
 /// Command-line overrides of the config.
@@ -229,37 +239,43 @@ where
     C: ControllerLink,
     F: FnOnce(Option<LogSink>) -> Result<Bench<A, C>, String> + Send,
 {
-    // The log file is created before the loop starts, so an unwritable path is refused
-    // with nothing run.
-    let logger = if cfg.log.enabled {
+    // The log path is claimed (locked, checked against the inputs and existing files,
+    // directories created) before anything starts, so a path that cannot be used is
+    // refused with nothing run. The file itself is created only once the run is accepted
+    // (the bench is built and the scheduling obtained): a refused run touches no log.
+    let target = if cfg.log.enabled {
         let path = PathBuf::from(&cfg.log.path);
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| {
-                CmdError::refused(format!(
-                    "config error: `log.path`: cannot create directory {}: {e}",
-                    dir.display()
-                ))
-            })?;
-        }
-        let opts = LoggerOptions {
-            channel_capacity: cfg.log.channel_capacity,
-            config_toml: cfg.source_text.clone(),
-            flush_interval: Duration::from_millis(cfg.log.flush_interval_ms),
-            compression: match cfg.log.compression {
-                crate::config::CompressionName::Zstd => crate::log::mcap::LogCompression::Zstd,
-                crate::config::CompressionName::Lz4 => crate::log::mcap::LogCompression::Lz4,
-                crate::config::CompressionName::None => crate::log::mcap::LogCompression::None,
-            },
-            ..LoggerOptions::new(path)
-        };
+        let inputs = input_files(cfg);
         Some(
-            McapLogger::start(opts)
+            crate::log::mcap::file::LogTarget::claim(&path, cfg.log.overwrite, &inputs)
                 .map_err(|e| CmdError::refused(format!("config error: `log.path`: {e}")))?,
         )
     } else {
         None
     };
-    let sink = logger.as_ref().map(McapLogger::sink);
+    let pending = match &target {
+        Some(t) => {
+            let opts = LoggerOptions {
+                channel_capacity: cfg.log.channel_capacity,
+                config_toml: cfg.source_text.clone(),
+                flush_interval: Duration::from_millis(cfg.log.flush_interval_ms),
+                compression: match cfg.log.compression {
+                    crate::config::CompressionName::Zstd => crate::log::mcap::LogCompression::Zstd,
+                    crate::config::CompressionName::Lz4 => crate::log::mcap::LogCompression::Lz4,
+                    crate::config::CompressionName::None => crate::log::mcap::LogCompression::None,
+                },
+                write_partial: true,
+                ..LoggerOptions::new(t.path())
+            };
+            Some(
+                McapLogger::prepare(opts)
+                    .map_err(|e| CmdError::refused(format!("config error: `log.path`: {e}")))?,
+            )
+        }
+        None => None,
+    };
+    let mut logger: Option<McapLogger> = None;
+    let sink = pending.as_ref().map(PendingLog::sink);
     let live = Arc::new(LiveStats::default());
     let req = RtRequest::from_scheduling(&cfg.scheduling, cfg.run.period_us, &Default::default());
     let wake = wake_mode(cfg);
@@ -268,6 +284,8 @@ where
     let started = Instant::now();
 
     let (tx_started, rx_started) = std::sync::mpsc::channel::<Result<RtObtained, CmdError>>();
+    // The main thread's answer once the run is accepted: start (the log exists) or not.
+    let (tx_go, rx_go) = std::sync::mpsc::channel::<bool>();
     let loop_live = live.clone();
     let result = std::thread::scope(|scope| {
         let handle = std::thread::Builder::new()
@@ -281,14 +299,21 @@ where
                         return None;
                     }
                 };
-                let bench = match make_bench(sink.clone()) {
+                let mut bench = match make_bench(sink.clone()) {
                     Ok(b) => b,
                     Err(e) => {
-                        let _ = tx_started.send(Err(CmdError::refused(e)));
+                        // A wait (a handshake, a rig) ended by a signal is a stop.
+                        let _ =
+                            tx_started.send(Err(CmdError::or_interrupted(e, CmdError::refused)));
                         return None;
                     }
                 };
                 let _ = tx_started.send(Ok(rt.clone()));
+                if !rx_go.recv().unwrap_or(false) {
+                    // Nothing was commanded: close the links and end without a cycle.
+                    bench.shutdown_links();
+                    return None;
+                }
                 let mut lp = RtLoop::new(bench, cfg, sink, loop_live);
                 let mut pacer = CyclePacer::new(period_ns, wake);
                 Some(run_loop(&mut pacer, &mut lp, stop, rt))
@@ -296,7 +321,24 @@ where
             .map_err(|e| CmdError::fault(format!("cannot spawn the real-time thread: {e}")))?;
 
         match rx_started.recv() {
-            Ok(Ok(rt)) => eprintln!("rt-runner: {rt}"),
+            Ok(Ok(rt)) => {
+                // Accepted: now, and only now, the log file is created (on this thread,
+                // so the logger does not inherit the loop's real-time policy).
+                if let Some(p) = pending {
+                    match p.start() {
+                        Ok(l) => logger = Some(l),
+                        Err(e) => {
+                            let _ = tx_go.send(false);
+                            let _ = handle.join();
+                            return Err(CmdError::refused(format!(
+                                "config error: `log.path`: {e}"
+                            )));
+                        }
+                    }
+                }
+                let _ = tx_go.send(true);
+                eprintln!("rt-runner: {rt}");
+            }
             Ok(Err(e)) => {
                 let _ = handle.join();
                 return Err(e);
@@ -333,6 +375,7 @@ where
         run: o,
         log_dropped: 0,
         log_path: None,
+        log_error: None,
         period_ns,
     };
     let end_reason = report.run.end_reason;
@@ -350,14 +393,40 @@ where
         md.insert("policy_obtained".into(), report.run.rt.policy.to_string());
         md.insert("scheduling".into(), report.run.rt.to_string());
         md.insert("end_reason".into(), end_reason.as_str().into());
-        let path = logger.path().to_path_buf();
-        let stats = logger
-            .finish(report.to_json(), md)
-            .map_err(|e| CmdError::fault(format!("finishing the MCAP log: {e}")))?;
-        report.log_dropped = stats.dropped;
-        report.log_path = Some(path);
+        let partial = logger.file_path().to_path_buf();
+        let sink = logger.sink();
+        match logger.finish(report.to_json(), md) {
+            Ok(stats) => {
+                report.log_dropped = stats.dropped;
+                report.log_path = Some(stats.path);
+            }
+            Err(e) => {
+                // The report is still printed and returned, with the failure in it; what
+                // was written stays in the partial file, readable up to its last chunk.
+                report.log_dropped = sink.dropped();
+                report.log_path = Some(partial);
+                report.log_error = Some(e.to_string());
+            }
+        }
     }
+    drop(target);
     Ok(report)
+}
+
+/// The files of the run a log must not overwrite, described for the error message.
+fn input_files(cfg: &BenchConfig) -> Vec<(String, PathBuf)> {
+    cfg.input_files()
+        .into_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let what = match (i, cfg.source_path.is_some()) {
+                (0, true) => "the config file",
+                _ if p.extension().is_some_and(|e| e == "csv") => "the CSV road",
+                _ => "an input file",
+            };
+            (what.to_string(), p)
+        })
+        .collect()
 }
 
 fn hostname() -> String {

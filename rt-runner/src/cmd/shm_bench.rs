@@ -243,7 +243,9 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
         cfg.scheduling.priority = p;
     }
     cfg.scheduling.cpu = args.cpu;
-    cfg.validate().map_err(|e| refused(e.to_string()))?;
+    cfg.validate()
+        .and_then(|()| cfg.validate_shm())
+        .map_err(|e| refused(e.to_string()))?;
     let setup = cfg.model_setup().map_err(|e| refused(e.to_string()))?;
     let bench_id = cfg.run.bench_id.clone();
 
@@ -283,6 +285,8 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
         fingerprint: controller_fingerprint(&setup),
         connect_timeout_ns: cfg.shm.connect_timeout_ms * 1_000_000,
         peer_command: "rt-runner shm-echo",
+        fields: crate::transport::shm::wire::controller_fields(&cfg),
+        stop: crate::process::stop_flag(),
     };
     let controller_peer = session.peer(PeerSlot::Controller);
     let echo_peer = session.peer(PeerSlot::Rig);

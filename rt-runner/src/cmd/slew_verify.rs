@@ -673,7 +673,6 @@ fn run(args: &SlewVerifyArgs) -> Result<(Vec<Criterion>, String, String), CmdErr
             plan.test_slew_n_per_s / 1e3
         )));
     }
-    process::install_stop_handlers();
     let _rig = args.target.spawn_rig(&cfg)?;
     let ids = crate::transport::can::id_map(&cfg).map_err(cfg_err)?;
     let sock = RawCanSocket::open(&iface, ids.rx_ids(Node::Runner).as_slice(), ALL_ERRORS_MASK)
@@ -713,12 +712,12 @@ pub fn main(args: &SlewVerifyArgs) -> CmdResult {
                 })?;
             }
             let pass = criteria.iter().all(|c| c.pass);
-            if args.json {
-                println!("{}", json!({ "pass": pass, "criteria": criteria }));
+            let out = if args.json {
+                format!("{}\n", json!({ "pass": pass, "criteria": criteria }))
             } else {
-                print!("{text}");
-            }
-            Ok(if pass { Exit::Completed } else { Exit::Fault })
+                text
+            };
+            process::emit(&out, if pass { Exit::Completed } else { Exit::Fault })
         }
     }
 }

@@ -2,9 +2,9 @@
 
 use std::path::PathBuf;
 
-use crate::config::BenchConfig;
+use crate::config::{BenchConfig, SWEEP_SECTIONS};
 use crate::offline;
-use crate::process::{CmdError, CmdResult, Exit};
+use crate::process::{self, CmdError, CmdResult, Exit};
 
 /// Options of `rt-runner sweep`.
 #[derive(Debug, clap::Args)]
@@ -19,15 +19,23 @@ pub struct SweepArgs {
 /// `rt-runner sweep`: exit 1 when any case fails the robustness criterion.
 pub fn main(args: &SweepArgs) -> CmdResult {
     let cfg = BenchConfig::load(&args.config).map_err(|e| CmdError::refused(e.to_string()))?;
+    cfg.require_sections("sweep", SWEEP_SECTIONS)
+        .map_err(|e| CmdError::refused(e.to_string()))?;
     let cases = offline::run_sweep(&cfg).map_err(|e| CmdError::refused(e.to_string()))?;
-    if args.json {
-        println!("{}", serde_json::json!({ "cases": cases }));
-    } else {
-        print!("{}", offline::sweep_report(&cfg, &cases));
+    if process::stop_requested() {
+        return Err(CmdError::interrupted("sweep: stopped by a signal"));
     }
-    Ok(if cases.iter().all(|c| c.pass) {
-        Exit::Completed
+    let text = if args.json {
+        format!("{}\n", serde_json::json!({ "cases": cases }))
     } else {
-        Exit::Fault
-    })
+        offline::sweep_report(&cfg, &cases)
+    };
+    process::emit(
+        &text,
+        if cases.iter().all(|c| c.pass) {
+            Exit::Completed
+        } else {
+            Exit::Fault
+        },
+    )
 }
