@@ -45,7 +45,7 @@ fn shm_errors_name_the_key() {
         (
             "[shm]\nconnect_timeout_ms = 0",
             "shm.connect_timeout_ms",
-            "1 to 3600000 ms",
+            "1 to 120000 ms",
         ),
         (
             "[shm]\npeer_timeout_ms = 2",
@@ -59,7 +59,14 @@ fn shm_errors_name_the_key() {
         ),
         ("[shm]\nspin_budget = 3", "", "unknown field `spin_budget`"),
     ] {
-        let e = parse(toml).expect_err(toml);
+        // [shm] is validated when the topology uses it (or a command uses it directly).
+        let text = format!("[run]\ncontroller = \"shm\"\n{toml}");
+        let e = parse(&text).expect_err(toml);
         assert!(e.contains(key) && e.contains(hint), "{toml}: {e}");
+        if !key.is_empty() {
+            let cfg = parse(toml).unwrap_or_else(|e| panic!("in process, {toml}: {e}"));
+            let e = cfg.validate_shm().expect_err(toml).to_string();
+            assert!(e.contains(key) && e.contains(hint), "{toml}: {e}");
+        }
     }
 }

@@ -17,8 +17,28 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-pub use resolve::ModelSetup;
+pub use resolve::{read_input_file, ModelSetup};
 pub use sections::*;
+
+/// Largest TOML input accepted (a config or a vehicle file), bytes: 4 MiB. The commented
+/// reference config is 4 KiB; anything near the limit is not a hand-written config (a log,
+/// a disk image, a device).
+pub const MAX_TOML_BYTES: u64 = 4 << 20;
+
+/// Largest CSV road accepted, bytes: 256 MiB, about 10 million `distance,height` rows
+/// (a 1 cm grid over 100 km), which the road table holds in memory.
+pub const MAX_CSV_BYTES: u64 = 256 << 20;
+
+/// The sections `rt-runner run` requires in its config file: what to run and for how long,
+/// the vehicle, the road and the actuator limits (which are also the command safety
+/// envelope). Without them a run would silently use the built-in car and limits.
+pub const RUN_SECTIONS: &[&str] = &["run", "vehicle", "road", "actuator"];
+
+/// The sections `rt-runner matrix` requires: the vehicle and the matrix itself.
+pub const MATRIX_SECTIONS: &[&str] = &["vehicle", "matrix"];
+
+/// The sections `rt-runner sweep` requires: the vehicle and the study.
+pub const SWEEP_SECTIONS: &[&str] = &["vehicle", "sweep"];
 
 /// A configuration error: which key, and what was wrong with it. Exit code 2.
 #[derive(Debug, Clone, PartialEq)]
@@ -122,26 +142,82 @@ pub struct BenchConfig {
     /// (not a TOML key).
     #[serde(skip)]
     pub vehicle_file: Option<VehicleSpec>,
+    /// The config file this was loaded from (`None` for stdin or built-in configs; not a
+    /// TOML key). One of [`BenchConfig::input_files`].
+    #[serde(skip)]
+    pub source_path: Option<PathBuf>,
+    /// The top-level sections (and keys) the TOML text had, in file order (not a TOML
+    /// key); see [`BenchConfig::require_sections`].
+    #[serde(skip)]
+    pub sections: Vec<String>,
 }
 
 impl BenchConfig {
-    /// Reads, parses, resolves and validates a config file.
+    /// Reads, parses, resolves and validates a config file. The file must be a regular
+    /// file of at most [`MAX_TOML_BYTES`] (a FIFO, a device such as `/dev/zero` or a
+    /// directory is refused; commands read stdin only when given `-`).
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| {
-            ConfigError::new("", format!("cannot read config file: {e}")).in_file(path)
-        })?;
+        let text = read_input_file(path, MAX_TOML_BYTES, "config file")
+            .map_err(|e| ConfigError::new("", e).in_file(path))?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        Self::from_toml(&text, &base).map_err(|e| e.in_file(path))
+        let mut cfg = Self::from_toml(&text, &base).map_err(|e| e.in_file(path))?;
+        cfg.source_path = Some(path.to_path_buf());
+        Ok(cfg)
     }
 
     /// Parses TOML text; relative paths resolve against `base_dir`.
     pub fn from_toml(text: &str, base_dir: &Path) -> Result<Self, ConfigError> {
         let mut cfg: BenchConfig = toml::from_str(text).map_err(|e| toml_error(&e))?;
+        // Parsed twice: the typed pass gives the errors with spans, this one the keys.
+        cfg.sections = text
+            .parse::<toml::Table>()
+            .map(|t| t.keys().cloned().collect())
+            .unwrap_or_default();
         cfg.base_dir = base_dir.to_path_buf();
         cfg.source_text = text.to_string();
         cfg.vehicle_file = cfg.read_vehicle_file()?;
         cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// Refuses a config that lacks any of `needed` (e.g. [`RUN_SECTIONS`]), naming every
+    /// missing section: an empty file or one without `[vehicle]` must not start `command`
+    /// on the built-in defaults.
+    pub fn require_sections(&self, command: &str, needed: &[&str]) -> Result<(), ConfigError> {
+        let missing: Vec<String> = needed
+            .iter()
+            .filter(|s| !self.sections.iter().any(|have| have == *s))
+            .map(|s| format!("[{s}]"))
+            .collect();
+        if missing.is_empty() {
+            return Ok(());
+        }
+        let all: Vec<String> = needed.iter().map(|s| format!("[{s}]")).collect();
+        let e = ConfigError::new(
+            "",
+            format!(
+                "missing {}: `rt-runner {command}` needs {} in its config (it never falls back to the built-in car or limits); `rt-runner example` prints a complete commented config",
+                missing.join(", "),
+                all.join(", ")
+            ),
+        );
+        Err(match &self.source_path {
+            Some(p) => e.in_file(p),
+            None => e,
+        })
+    }
+
+    /// The files this run reads: the config file, the vehicle file and a CSV road, as
+    /// given (relative to the working directory). A log must never overwrite one of them.
+    pub fn input_files(&self) -> Vec<PathBuf> {
+        let mut out: Vec<PathBuf> = self.source_path.iter().cloned().collect();
+        if let Some(f) = &self.vehicle.file {
+            out.push(self.base_dir.join(f));
+        }
+        if let ProfileSpec::Csv { file } = &self.road.profile {
+            out.push(self.base_dir.join(file));
+        }
+        out
     }
 
     /// The default configuration (paper, 40 km/h pothole, active).

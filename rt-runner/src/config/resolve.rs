@@ -6,7 +6,74 @@ use plant::{
     Haversine, Iso8608Spec, RoadInput, RoadProfile, SineSweep, TabulatedRoad, VehicleParams,
 };
 
-use super::{camry_spec, toml_error, BenchConfig, ConfigError, ProfileSpec, VehicleSpec};
+use std::io::Read as _;
+use std::os::unix::fs::FileTypeExt as _;
+use std::path::Path;
+
+use super::{
+    camry_spec, toml_error, BenchConfig, ConfigError, ProfileSpec, VehicleSpec, MAX_CSV_BYTES,
+    MAX_TOML_BYTES,
+};
+
+/// Reads an input file (`what`: "config file", "vehicle file", "CSV road") as UTF-8 text.
+///
+/// Only a regular file (or a symlink to one) of at most `limit` bytes is read: a FIFO
+/// would block the start until a writer appears, a device such as `/dev/zero` never ends,
+/// `/dev/null` is an empty config, and a huge file would be read whole into memory. The
+/// size is checked before reading and the read stops at `limit + 1` bytes, so a file
+/// that grows meanwhile is refused too. The error names the file and what was expected.
+pub fn read_input_file(path: &Path, limit: u64, what: &str) -> Result<String, String> {
+    let shown = path.display();
+    let meta = std::fs::metadata(path).map_err(|e| format!("cannot read {what} {shown}: {e}"))?;
+    let ft = meta.file_type();
+    if !ft.is_file() {
+        let kind = if ft.is_dir() {
+            "a directory"
+        } else if ft.is_fifo() {
+            "a FIFO (named pipe)"
+        } else if ft.is_char_device() {
+            "a character device"
+        } else if ft.is_block_device() {
+            "a block device"
+        } else if ft.is_socket() {
+            "a socket"
+        } else {
+            "not a regular file"
+        };
+        let hint = if ft.is_fifo() && what == "config file" {
+            "; to read a config from a pipe pass `-` and feed it on stdin"
+        } else {
+            ""
+        };
+        return Err(format!(
+            "{what} {shown} is {kind}: expected a regular file{hint}"
+        ));
+    }
+    let too_big = |n: u64| {
+        format!(
+            "{what} {shown} is {n} bytes: expected at most {} ({} MiB)",
+            limit,
+            limit >> 20
+        )
+    };
+    if meta.len() > limit {
+        return Err(too_big(meta.len()));
+    }
+    let file = std::fs::File::open(path).map_err(|e| format!("cannot read {what} {shown}: {e}"))?;
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(limit + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| format!("cannot read {what} {shown}: {e}"))?;
+    if bytes.len() as u64 > limit {
+        return Err(too_big(bytes.len() as u64));
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        format!(
+            "{what} {shown} is not UTF-8 text (invalid byte at offset {})",
+            e.utf8_error().valid_up_to()
+        )
+    })
+}
 
 impl ModelSetup {
     /// The skyhook-PID controller this setup configures.
@@ -49,12 +116,8 @@ impl BenchConfig {
             return Ok(None);
         };
         let path = self.base_dir.join(f);
-        let text = std::fs::read_to_string(&path).map_err(|e| {
-            ConfigError::new(
-                "vehicle.file",
-                format!("cannot read vehicle file {}: {e}", path.display()),
-            )
-        })?;
+        let text = read_input_file(&path, MAX_TOML_BYTES, "vehicle file")
+            .map_err(|e| ConfigError::new("vehicle.file", e))?;
         let file: VehicleSpec = toml::from_str(&text).map_err(|e| toml_error(&e).in_file(&path))?;
         if file.file.is_some() {
             return Err(ConfigError::new(
@@ -154,12 +217,8 @@ impl BenchConfig {
             ),
             ProfileSpec::Csv { file } => {
                 let path = self.base_dir.join(file);
-                let text = std::fs::read_to_string(&path).map_err(|e| {
-                    ConfigError::new(
-                        "road.profile.file",
-                        format!("cannot read {}: {e}", path.display()),
-                    )
-                })?;
+                let text = read_input_file(&path, MAX_CSV_BYTES, "CSV road")
+                    .map_err(|e| ConfigError::new("road.profile.file", e))?;
                 RoadProfile::Tabulated(TabulatedRoad::from_csv(&text).map_err(|e| {
                     ConfigError::new("road.profile.file", format!("{}: {e}", path.display()))
                 })?)

@@ -406,11 +406,28 @@ pub struct LogSection {
     pub path: String,
     /// Logger channel capacity, records.
     pub channel_capacity: usize,
-    /// Chunk flush interval, ms (≤ 1000 so a SIGKILL loses at most ~1 s).
+    /// Chunk flush interval, ms, 1 to 1000 (default 100): a SIGKILL loses at most this
+    /// much of the log, plus a few ms (see `log::mcap`).
     pub flush_interval_ms: u64,
     /// Chunk compression: `zstd` (default, smallest files), `lz4`, or `none` (least logger
     /// CPU: the only one that keeps 100× the 1 kHz rate on a loaded 2-core machine).
     pub compression: CompressionName,
+    /// What a failed log write (a full disk) does to the run.
+    pub on_error: LogErrorAction,
+    /// Replace an existing log file (`run --overwrite` sets it). Default false: an existing
+    /// file is refused.
+    pub overwrite: bool,
+}
+
+/// `log.on_error`: what a failed MCAP write does to a running run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogErrorAction {
+    /// Go to the safe state (reason `log_failed`, exit 1): no run without its record.
+    #[default]
+    Stop,
+    /// Run on without a log; the report and the exit code (1) still say it failed.
+    Continue,
 }
 
 /// MCAP chunk compression in config.
@@ -432,8 +449,10 @@ impl Default for LogSection {
             enabled: true,
             path: "out/run.mcap".into(),
             channel_capacity: 16384,
-            flush_interval_ms: 500,
+            flush_interval_ms: 100,
             compression: CompressionName::Zstd,
+            on_error: LogErrorAction::Stop,
+            overwrite: false,
         }
     }
 }

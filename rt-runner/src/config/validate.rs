@@ -1,7 +1,36 @@
 //! Validation: every value against its range, naming the key. No file I/O: the
 //! referenced files were read at load (`resolve.rs`).
 
+use plant::{HalfCarModel, VehicleParams};
+
 use super::{BenchConfig, ConfigError, OverrunName, Placement, PolicyName, ProfileSpec};
+
+/// Longest `run.bench_id`, characters. The id goes into iceoryx2 node and service names
+/// (`halfcar-controller-<id>`, `halfcar/<id>/controller/command`) and into the file names
+/// iceoryx2 derives from them, which fail from about 150 characters; 64 leaves room.
+pub const MAX_BENCH_ID_LEN: usize = 64;
+
+/// Plausible `actuator.max_force_n`, N. The rig is rated ±5 kN; automotive active
+/// suspension actuators span about 1–10 kN. Below 10 N no actuator is worth commanding;
+/// above 20 kN (4× the rig) the value is almost certainly a unit slip (kN typed as N, an
+/// extra zero) and would let the envelope pass commands the rig cannot survive.
+pub const MAX_FORCE_RANGE_N: (f64, f64) = (10.0, 20_000.0);
+
+/// Plausible `actuator.max_slew_n_per_s`, N/s. The rig slews 200 kN/s; a servo-hydraulic
+/// corner actuator of this size reaches 0.1–1 MN/s. Below 100 N/s a command cannot even
+/// follow the 1 Hz body mode at 15 N; above 2 MN/s (10× the rig) the slew envelope no longer
+/// protects anything (the full ±5 kN swing in 5 ms) and the value is a unit slip.
+pub const MAX_SLEW_RANGE_N_PER_S: (f64, f64) = (100.0, 2_000_000.0);
+
+/// How far `vehicle.wheelbase_m` may be from L1 + L2 (`cg_to_front_axle_m` +
+/// `cg_to_rear_axle_m`), as a fraction. The two are kept apart on purpose (the paper's
+/// published 2.776 m against 2.78 m), but a car whose road delay and pitch lever arms
+/// disagree by more than 5% is a typo in one of them.
+pub const WHEELBASE_TOLERANCE: f64 = 0.05;
+
+/// Longest `shm.connect_timeout_ms`: 2 min. Long enough to start the peers by hand; a
+/// longer wait is a bench nobody is watching.
+pub const MAX_CONNECT_TIMEOUT_MS: u64 = 120_000;
 
 fn finite_in(key: &str, v: f64, lo: f64, hi: f64, what: &str) -> Result<(), ConfigError> {
     if v.is_finite() && v >= lo && v <= hi {
@@ -40,17 +69,24 @@ impl BenchConfig {
             ));
         }
         if r.bench_id.is_empty()
+            || r.bench_id.len() > MAX_BENCH_ID_LEN
             || !r
                 .bench_id
                 .chars()
                 .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
         {
+            let shown = if r.bench_id.chars().count() > 80 {
+                format!(
+                    "{:?}… ({} characters)",
+                    r.bench_id.chars().take(40).collect::<String>(),
+                    r.bench_id.chars().count()
+                )
+            } else {
+                format!("{:?}", r.bench_id)
+            };
             return Err(ConfigError::new(
                 "run.bench_id",
-                format!(
-                    "= {:?}: expected a non-empty name of letters, digits, '-' and '_'",
-                    r.bench_id
-                ),
+                format!("= {shown}: expected 1 to {MAX_BENCH_ID_LEN} letters, digits, '-' and '_'"),
             ));
         }
         if r.controller == Placement::Can {
@@ -67,6 +103,22 @@ impl BenchConfig {
         self.validate_profile()?;
 
         let (vehicle, _) = self.vehicle()?;
+        validate_wheelbase(&vehicle)?;
+        // The plant must be able to take the period: RK4 diverges beyond its stability
+        // limit, which the wheel-hop modes set (26.2 ms for the paper's car).
+        plant::check_step(&HalfCarModel::new(&vehicle), self.dt_s()).map_err(|u| {
+            let fix = u
+                .max_stable_dt_s
+                .map(|m| format!("; expected `run.period_us` <= {}", (m * 1e6).round() as u64))
+                .unwrap_or_default();
+            ConfigError::new(
+                "run.period_us",
+                format!(
+                    "= {}: the plant cannot run at this period: {u}{fix}",
+                    r.period_us
+                ),
+            )
+        })?;
         let c = &self.controller;
         c.gains().validate(self.dt_s()).map_err(|e| {
             ConfigError::new(
@@ -80,7 +132,7 @@ impl BenchConfig {
                 format!("= {}: expected {}", e.value, e.expected),
             )
         })?;
-        let _ = vehicle;
+        self.validate_actuator_plausibility()?;
 
         let s = &self.scheduling;
         if !(1..=99).contains(&s.priority) {
@@ -206,6 +258,21 @@ impl BenchConfig {
             1.0,
             "a fraction from -1 to 1",
         )?;
+        // Only the transport sections the topology uses: an in-process run is never
+        // refused over unused [can] or [shm] defaults. The commands that use them
+        // regardless of the topology (rig-sim, latency, slew-verify, the shm peers,
+        // shm-bench) call `validate_can` / `validate_shm` themselves.
+        if r.actuators == Placement::Can {
+            self.validate_can()?;
+        }
+        if r.controller == Placement::Shm || r.actuators == Placement::Shm {
+            self.validate_shm()?;
+        }
+        Ok(())
+    }
+
+    /// Checks `[can]`: the interface name and the base id.
+    pub fn validate_can(&self) -> Result<(), ConfigError> {
         if self.can.iface.is_empty() || self.can.iface.len() > 15 {
             return Err(ConfigError::new(
                 "can.iface",
@@ -225,6 +292,12 @@ impl BenchConfig {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// Checks `[shm]` against the period.
+    pub fn validate_shm(&self) -> Result<(), ConfigError> {
+        let r = &self.run;
         if self.shm.answer_budget_us == 0 || self.shm.answer_budget_us >= r.period_us {
             return Err(ConfigError::new(
                 "shm.answer_budget_us",
@@ -243,11 +316,11 @@ impl BenchConfig {
                 ),
             ));
         }
-        if !(1..=3_600_000).contains(&self.shm.connect_timeout_ms) {
+        if !(1..=MAX_CONNECT_TIMEOUT_MS).contains(&self.shm.connect_timeout_ms) {
             return Err(ConfigError::new(
                 "shm.connect_timeout_ms",
                 format!(
-                    "= {}: expected 1 to 3600000 ms",
+                    "= {}: expected 1 to {MAX_CONNECT_TIMEOUT_MS} ms (2 min)",
                     self.shm.connect_timeout_ms
                 ),
             ));
@@ -269,6 +342,39 @@ impl BenchConfig {
                 format!(
                     "= {}: expected 0 to less than the period ({} µs)",
                     self.shm.spin_lead_us, r.period_us
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// `[actuator]` force and slew limits within [`MAX_FORCE_RANGE_N`] and
+    /// [`MAX_SLEW_RANGE_N_PER_S`], and the bandwidth below the Nyquist frequency.
+    fn validate_actuator_plausibility(&self) -> Result<(), ConfigError> {
+        let a = &self.actuator;
+        let (lo, hi) = MAX_FORCE_RANGE_N;
+        finite_in(
+            "actuator.max_force_n",
+            a.max_force_n,
+            lo,
+            hi,
+            &format!("{lo} to {hi} N (the rig is rated ±5 kN; a larger value is a unit slip)"),
+        )?;
+        let (lo, hi) = MAX_SLEW_RANGE_N_PER_S;
+        finite_in(
+            "actuator.max_slew_n_per_s",
+            a.max_slew_n_per_s,
+            lo,
+            hi,
+            &format!("{lo} to {hi} N/s (the rig slews 200 kN/s; a larger value is a unit slip)"),
+        )?;
+        let nyquist = 0.5 / self.dt_s();
+        if a.bandwidth_hz >= nyquist {
+            return Err(ConfigError::new(
+                "actuator.bandwidth_hz",
+                format!(
+                    "= {}: expected below the Nyquist frequency {nyquist} Hz of `run.period_us` = {} (1/(2·period)); the discrete actuator lag cannot represent more",
+                    a.bandwidth_hz, self.run.period_us
                 ),
             ));
         }
@@ -408,6 +514,28 @@ impl BenchConfig {
     }
 }
 
+/// `vehicle.wheelbase_m` within [`WHEELBASE_TOLERANCE`] of L1 + L2.
+fn validate_wheelbase(v: &VehicleParams) -> Result<(), ConfigError> {
+    let l = v.geometric_wheelbase_m();
+    let (lo, hi) = (
+        l * (1.0 - WHEELBASE_TOLERANCE),
+        l * (1.0 + WHEELBASE_TOLERANCE),
+    );
+    if v.wheelbase_m >= lo && v.wheelbase_m <= hi {
+        return Ok(());
+    }
+    Err(ConfigError::new(
+        "vehicle.wheelbase_m",
+        format!(
+            "= {}: expected within {:.0}% of cg_to_front_axle_m + cg_to_rear_axle_m = {} + {} = {l:.4} m ({lo:.4} to {hi:.4} m)",
+            v.wheelbase_m,
+            WHEELBASE_TOLERANCE * 100.0,
+            v.cg_to_front_axle_m,
+            v.cg_to_rear_axle_m
+        ),
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -439,6 +567,85 @@ mod tests {
         let mut c = BenchConfig::paper_default();
         c.run.bench_id = "no spaces allowed".into();
         assert_eq!(key_of(&c), "run.bench_id");
+    }
+
+    #[test]
+    fn unused_transport_sections_are_not_validated() {
+        // Old code refused both over the unused [shm] defaults (answer budget 400 µs,
+        // peer timeout at least 5 periods).
+        for period_us in [1, 300, 20_000] {
+            let mut c = BenchConfig::paper_default();
+            c.actuator.bandwidth_hz = 5.0; // below the Nyquist frequency at 20 ms
+            c.run.period_us = period_us;
+            c.validate()
+                .unwrap_or_else(|e| panic!("period {period_us}: {e}"));
+            c.run.controller = Placement::Shm;
+            assert!(key_of(&c).starts_with("shm."), "period {period_us}");
+        }
+        let mut c = BenchConfig::paper_default();
+        c.can.base_id = 0x7ff;
+        c.validate().unwrap();
+        c.run.actuators = Placement::Can;
+        assert_eq!(key_of(&c), "can.base_id");
+    }
+
+    #[test]
+    fn periods_beyond_rk4_stability_are_refused_naming_the_mode() {
+        let mut c = BenchConfig::paper_default();
+        c.actuator.bandwidth_hz = 5.0; // below the Nyquist frequency at these periods
+        c.run.period_us = 26_235;
+        c.validate().unwrap();
+        c.run.period_us = 26_300;
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.key, "run.period_us");
+        let text = e.to_string();
+        assert!(text.contains("wheel hop"), "{text}");
+        assert!(text.contains("Hz"), "{text}");
+        assert!(text.contains("26.235 ms"), "{text}");
+        assert!(text.contains("`run.period_us` <= 26235"), "{text}");
+    }
+
+    #[test]
+    fn actuator_limits_must_be_plausible() {
+        for (edit, key) in [
+            ((5e6, 2e5, 50.0), "actuator.max_force_n"),
+            ((1.0, 2e5, 50.0), "actuator.max_force_n"),
+            ((5e3, 5e7, 50.0), "actuator.max_slew_n_per_s"),
+            ((5e3, 10.0, 50.0), "actuator.max_slew_n_per_s"),
+            ((5e3, 2e5, 500.0), "actuator.bandwidth_hz"),
+        ] {
+            let mut c = BenchConfig::paper_default();
+            (
+                c.actuator.max_force_n,
+                c.actuator.max_slew_n_per_s,
+                c.actuator.bandwidth_hz,
+            ) = edit;
+            assert_eq!(key_of(&c), key, "{edit:?}");
+        }
+        // The rig's own limits and a 400 kN/s mis-configured rig are plausible.
+        let mut c = BenchConfig::paper_default();
+        c.actuator.max_slew_n_per_s = 4e5;
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn the_wheelbase_must_match_the_axle_distances() {
+        let mut c = BenchConfig::paper_default();
+        c.vehicle.wheelbase_m = Some(2.78 * 1.06);
+        assert_eq!(key_of(&c), "vehicle.wheelbase_m");
+        c.vehicle.wheelbase_m = Some(2.78 * 0.96);
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn bench_ids_are_bounded() {
+        let mut c = BenchConfig::paper_default();
+        c.run.bench_id = "a".repeat(MAX_BENCH_ID_LEN);
+        c.validate().unwrap();
+        c.run.bench_id = "a".repeat(150);
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.key, "run.bench_id");
+        assert!(e.to_string().contains("(150 characters)"), "{e}");
     }
 
     #[test]
