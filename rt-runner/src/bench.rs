@@ -39,6 +39,11 @@ pub enum SafeReason {
     Overruns,
     /// A transmit failure.
     TxFailed,
+    /// The MCAP log could not be written (e.g. a full disk) with `log.on_error = "stop"`.
+    LogFailed,
+    /// The loop's timing collapsed: too many overruns, or plant time fell too far behind
+    /// the wall clock (`[scheduling]` `max_overrun_ratio`, `max_time_slip_ms`).
+    TimingCollapse,
 }
 
 impl SafeReason {
@@ -56,6 +61,8 @@ impl SafeReason {
             SafeReason::ControllerLost(_) => "controller_lost",
             SafeReason::Overruns => "overruns",
             SafeReason::TxFailed => "tx_failed",
+            SafeReason::LogFailed => "log_failed",
+            SafeReason::TimingCollapse => "timing_collapse",
         }
     }
 }

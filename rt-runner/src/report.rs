@@ -15,8 +15,11 @@ pub struct RunReport {
     pub run: LoopOutcome,
     /// Records the logger dropped.
     pub log_dropped: u64,
-    /// MCAP file written, if any.
+    /// MCAP file written, if any (after a log failure: the partial file that holds what
+    /// was written).
     pub log_path: Option<PathBuf>,
+    /// Why the MCAP log failed (a full disk, an I/O error), if it did.
+    pub log_error: Option<String>,
     /// Loop period, ns.
     pub period_ns: u64,
 }
@@ -41,7 +44,7 @@ impl RunReport {
             "timing": self.run.timing,
             "metrics": self.run.metrics,
             "counters": self.run.counters,
-            "log": { "path": self.log_path, "dropped": self.log_dropped },
+            "log": { "path": self.log_path, "dropped": self.log_dropped, "error": self.log_error },
             "links": { "controller": self.run.links[0], "actuators": self.run.links[1] },
         })
     }
@@ -135,8 +138,16 @@ impl RunReport {
             "events: feedback missing {} invalid {}, controller missed {}, commands clipped {} slew-limited {}, non-finite {}, tx failed {}",
             c.feedback_missing, c.feedback_invalid, c.controller_missed, c.force_clipped, c.slew_limited, c.non_finite, c.tx_failed
         );
-        match &self.log_path {
-            Some(p) => {
+        match (&self.log_path, &self.log_error) {
+            (Some(p), Some(e)) => {
+                let _ = writeln!(
+                    s,
+                    "log: FAILED: {e}; what was written is in {} (readable up to its last chunk; {} records dropped)",
+                    p.display(),
+                    self.log_dropped
+                );
+            }
+            (Some(p), None) => {
                 let _ = writeln!(
                     s,
                     "log: {} ({} records dropped)",
@@ -144,7 +155,7 @@ impl RunReport {
                     self.log_dropped
                 );
             }
-            None => {
+            (None, _) => {
                 let _ = writeln!(s, "log: disabled");
             }
         }

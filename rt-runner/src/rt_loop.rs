@@ -10,7 +10,7 @@ use std::sync::Arc;
 use plant::RideMetrics;
 
 use crate::bench::{Bench, BenchCounters, BenchPhase, SafeReason};
-use crate::config::{BenchConfig, OverrunName};
+use crate::config::{BenchConfig, LogErrorAction, OverrunName};
 use crate::log::mcap::LogSink;
 use crate::log::record::{FaultRecord, LogMessage, TimingRecord};
 use crate::rt::timing::{TimingStats, TimingSummary};
@@ -44,6 +44,8 @@ pub struct RtLoop<A: ActuatorLink, C: ControllerLink> {
     /// Counters at the previous cycle, to log each new transport event once.
     seen: BenchCounters,
     answer_budget_ns: u64,
+    /// `log.on_error = "stop"`: a failed log write ends the run in the safe state.
+    stop_on_log_error: bool,
 }
 
 impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
@@ -69,6 +71,7 @@ impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
             reported_reason: false,
             seen: BenchCounters::default(),
             answer_budget_ns: (period_ns * 8) / 10,
+            stop_on_log_error: cfg.log.on_error == LogErrorAction::Stop,
         }
     }
 
@@ -91,6 +94,9 @@ impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
         }
         if stop.load(Ordering::Relaxed) {
             self.bench.request_safe_state(SafeReason::Stopped);
+        }
+        if self.stop_on_log_error && self.sink.as_ref().is_some_and(LogSink::failed) {
+            self.bench.request_safe_state(SafeReason::LogFailed);
         }
         if self.bench.cycles() >= self.run_cycles {
             self.bench.request_safe_state(SafeReason::Completed);
@@ -246,4 +252,84 @@ pub fn run_loop<A: ActuatorLink, C: ControllerLink>(
     };
     b.shutdown_links();
     outcome
+}
+
+#[cfg(test)]
+mod log_error_tests {
+    use super::*;
+    use crate::bench::SafetyLimits;
+    use crate::config::LogErrorAction;
+    use crate::log::mcap::{LoggerOptions, McapLogger};
+    use crate::rt::Wake;
+    use std::sync::atomic::AtomicBool;
+    use std::time::{Duration, Instant};
+
+    /// Runs the loop with a log that fails (like a full disk) after 64 KiB; returns the
+    /// reason the run ended and the cycles run.
+    fn run_with_failing_log(action: LogErrorAction, cycles: u64) -> (SafeReason, u64) {
+        let mut cfg = BenchConfig::paper_default();
+        cfg.log.on_error = action;
+        cfg.run.duration_s = cycles as f64 * cfg.dt_s();
+        let path = std::env::temp_dir().join(format!(
+            "halfcar-logerr-{}-{action:?}.mcap",
+            std::process::id()
+        ));
+        let logger = McapLogger::start(LoggerOptions {
+            flush_interval: Duration::from_millis(5),
+            fail_after_bytes: Some(64 * 1024),
+            compression: crate::log::mcap::LogCompression::None,
+            ..LoggerOptions::new(&path)
+        })
+        .unwrap();
+        let sink = logger.sink();
+        let bench = Bench::in_process(&cfg.model_setup().unwrap(), SafetyLimits::default());
+        let mut lp = RtLoop::new(bench, &cfg, Some(sink.clone()), Arc::default());
+        let stop = AtomicBool::new(false);
+        let t0 = Instant::now();
+        let mut k = 0u64;
+        loop {
+            let now = monotonic_now_ns();
+            let w = Wake {
+                cycle: k,
+                scheduled_ns: now,
+                actual_ns: now,
+                latency_ns: 0,
+                missed: 0,
+            };
+            if !lp.step(&w, &stop) {
+                break;
+            }
+            k += 1;
+            // Give the logger thread time to hit the "disk full" while running.
+            if k.is_multiple_of(100) {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            assert!(t0.elapsed() < Duration::from_secs(60));
+        }
+        let t1 = Instant::now();
+        while !sink.failed() && t1.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        assert!(sink.failed(), "the log must have failed");
+        let err = logger.finish(serde_json::Value::Null, Default::default());
+        assert!(err.is_err());
+        std::fs::remove_file(&path).ok();
+        (lp.bench.safe_reason().unwrap(), lp.bench.cycles())
+    }
+
+    #[test]
+    fn a_failed_log_stops_the_run_by_default() {
+        let (reason, cycles) = run_with_failing_log(LogErrorAction::Stop, 100_000);
+        assert_eq!(reason, SafeReason::LogFailed);
+        assert!(reason.is_fault());
+        assert_eq!(reason.as_str(), "log_failed");
+        assert!(cycles < 100_000, "stopped early: {cycles}");
+    }
+
+    #[test]
+    fn a_failed_log_can_be_run_through() {
+        let (reason, cycles) = run_with_failing_log(LogErrorAction::Continue, 3_000);
+        assert_eq!(reason, SafeReason::Completed);
+        assert!(cycles >= 3_000);
+    }
 }

@@ -44,12 +44,34 @@
 //! record); `tests/python/check_mcap.py --truncated` checks such a file. Data reaches the page
 //! cache, not the disk, before [`McapLogger::finish`] (which `fsync`s): a kernel crash or power
 //! loss can lose more.
+//!
+//! **Loss bound after SIGKILL.** A record pushed at time t is in a closed chunk by
+//! t + `flush_interval` + [`POLL_INTERVAL`] + the time to encode the records queued before it
+//! (about 1 µs per cycle record), so a SIGKILL loses at most the last `flush_interval` plus a
+//! few milliseconds of records: with `log.flush_interval_ms = 100` (the default of `run`),
+//! about 100 cycles at 1 kHz. `tests/mcap_sigkill.rs` measures it.
+//!
+//! # Never clobbered
+//!
+//! With [`LoggerOptions::write_partial`] (what `rt-runner run` uses) the file is written as
+//! `NAME.partial` and renamed to `NAME` only once [`McapLogger::finish`] completed and synced
+//! it, so a crashed, killed or failed run never leaves a half-written file under the final
+//! name, and never replaces an earlier finished log with one. [`PendingLog`] sets everything
+//! up without creating any file, so a run that is refused (no controller, a config mismatch,
+//! no real-time policy) creates nothing; [`LogTarget`](file::LogTarget) is the exclusive
+//! lock and the checks `run` makes on the path before it starts.
+//!
+//! # Write failures
+//!
+//! The logger thread stops at the first failed write (a full disk, an I/O error) and raises
+//! [`LogSink::failed`], which the real-time loop reads once per cycle (`log.on_error`); what
+//! was written up to the last closed chunk stays readable as a truncated file.
 
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{self, BufWriter};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -57,6 +79,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use crossbeam_channel::{Receiver, Sender, TryRecvError, TrySendError};
 use serde_json::Value;
 
+pub mod file;
 mod json;
 mod schema;
 mod writer;
@@ -143,6 +166,12 @@ pub struct LoggerOptions {
     pub compression: LogCompression,
     /// Uncompressed bytes after which a chunk is closed early (> 0).
     pub chunk_size: u64,
+    /// Write to `PATH.partial` and rename it to `path` only when [`McapLogger::finish`]
+    /// succeeded (see the [module docs](self)); `false` writes `path` directly.
+    pub write_partial: bool,
+    /// Test hook: fail every write after this many bytes reached the file, with ENOSPC,
+    /// as a full disk does. `None` (the default) in real use.
+    pub fail_after_bytes: Option<u64>,
 }
 
 impl LoggerOptions {
@@ -156,6 +185,18 @@ impl LoggerOptions {
             flush_interval: MAX_FLUSH_INTERVAL,
             compression: LogCompression::default(),
             chunk_size: DEFAULT_CHUNK_SIZE,
+            write_partial: false,
+            fail_after_bytes: None,
+        }
+    }
+
+    /// The file written while the logger runs: `path`, or `PATH.partial` with
+    /// [`write_partial`](Self::write_partial).
+    pub fn file_path(&self) -> PathBuf {
+        if self.write_partial {
+            partial_path(&self.path)
+        } else {
+            self.path.clone()
         }
     }
 
@@ -220,6 +261,13 @@ pub enum LogError {
     },
 }
 
+/// `PATH.partial`: where a log is written until it is finalised.
+pub fn partial_path(path: &Path) -> PathBuf {
+    let mut s = path.as_os_str().to_os_string();
+    s.push(".partial");
+    PathBuf::from(s)
+}
+
 /// The OS reason when there is one: mcap's own text for I/O errors does not include it.
 fn describe(e: &mcap::McapError) -> String {
     match e {
@@ -267,6 +315,7 @@ enum Item {
 pub struct LogSink {
     tx: Sender<Item>,
     dropped: Arc<AtomicU64>,
+    failed: Arc<AtomicBool>,
 }
 
 impl std::fmt::Debug for Item {
@@ -313,6 +362,50 @@ impl LogSink {
     pub fn queued(&self) -> usize {
         self.tx.len()
     }
+
+    /// True once the logger thread stopped on a failed write (a full disk, an I/O error):
+    /// nothing more reaches the file. One relaxed load, for the real-time loop.
+    #[inline]
+    pub fn failed(&self) -> bool {
+        self.failed.load(Ordering::Relaxed)
+    }
+}
+
+/// A logger with its channel and sink ready but no file and no thread yet: a run hands the
+/// sink to its links, and calls [`start`](Self::start) only once it is accepted. Dropping it
+/// creates nothing (records pushed meanwhile are discarded).
+pub struct PendingLog {
+    opts: LoggerOptions,
+    sink: LogSink,
+    rx: Receiver<Item>,
+}
+
+impl std::fmt::Debug for PendingLog {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PendingLog")
+            .field("path", &self.opts.path)
+            .finish_non_exhaustive()
+    }
+}
+
+impl PendingLog {
+    /// A sink for producers; what it queues is written once the logger starts.
+    pub fn sink(&self) -> LogSink {
+        self.sink.clone()
+    }
+
+    /// The final log path.
+    pub fn path(&self) -> &Path {
+        &self.opts.path
+    }
+
+    /// Creates the file and starts the logger thread, as [`McapLogger::start`] does.
+    ///
+    /// # Errors
+    /// As [`McapLogger::start`].
+    pub fn start(self) -> Result<McapLogger, LogError> {
+        McapLogger::spawn(self, None)
+    }
 }
 
 /// An MCAP file being written by a background thread. See the [module docs](self).
@@ -321,7 +414,11 @@ impl LogSink {
 /// completes it, with a `null` run summary and without reporting errors.
 pub struct McapLogger {
     path: PathBuf,
+    /// The file being written (`path`, or `PATH.partial`).
+    file_path: PathBuf,
     sink: LogSink,
+    /// Set by `finish` when a further stop signal asks it not to drain the backlog.
+    abandon: Arc<AtomicBool>,
     thread: Option<JoinHandle<Result<WriterState, LogError>>>,
 }
 
@@ -347,20 +444,42 @@ impl McapLogger {
     /// [`LogError::InvalidOptions`], [`LogError::Create`] (the file cannot be created),
     /// [`LogError::Write`] (the first records cannot be written), [`LogError::Spawn`].
     pub fn start(opts: LoggerOptions) -> Result<McapLogger, LogError> {
-        Self::start_with_gate(opts, None)
+        Self::prepare(opts)?.start()
+    }
+
+    /// Validates `opts` and creates the channel and its sink, without touching the file
+    /// system: see [`PendingLog`].
+    ///
+    /// # Errors
+    /// [`LogError::InvalidOptions`].
+    pub fn prepare(opts: LoggerOptions) -> Result<PendingLog, LogError> {
+        opts.validate()?;
+        let (tx, rx) = crossbeam_channel::bounded(opts.channel_capacity);
+        let sink = LogSink {
+            tx,
+            dropped: Arc::new(AtomicU64::new(0)),
+            failed: Arc::new(AtomicBool::new(false)),
+        };
+        Ok(PendingLog { opts, sink, rx })
     }
 
     /// `gate`: if given, the logger thread waits for a message (or disconnection) on it before
     /// draining anything, which lets tests fill the channel deterministically.
+    #[cfg(test)]
     fn start_with_gate(
         opts: LoggerOptions,
         gate: Option<Receiver<()>>,
     ) -> Result<McapLogger, LogError> {
-        opts.validate()?;
+        Self::spawn(Self::prepare(opts)?, gate)
+    }
+
+    fn spawn(pending: PendingLog, gate: Option<Receiver<()>>) -> Result<McapLogger, LogError> {
+        let PendingLog { opts, sink, rx } = pending;
         let state = WriterState::create(&opts)?;
-        let (tx, rx) = crossbeam_channel::bounded(opts.channel_capacity);
-        let dropped = Arc::new(AtomicU64::new(0));
-        let thread_dropped = Arc::clone(&dropped);
+        let thread_dropped = Arc::clone(&sink.dropped);
+        let thread_failed = Arc::clone(&sink.failed);
+        let abandon = Arc::new(AtomicBool::new(false));
+        let thread_abandon = Arc::clone(&abandon);
         let interval = opts.flush_interval;
         let thread = thread::Builder::new()
             .name("mcap-logger".into())
@@ -368,15 +487,21 @@ impl McapLogger {
                 if let Some(gate) = gate {
                     let _ = gate.recv();
                 }
-                run_writer(state, &rx, &thread_dropped, interval)
+                let r = run_writer(state, &rx, &thread_dropped, interval, &thread_abandon);
+                if r.is_err() {
+                    thread_failed.store(true, Ordering::Relaxed);
+                }
+                r
             })
             .map_err(|source| LogError::Spawn {
                 path: opts.path.clone(),
                 source,
             })?;
         Ok(McapLogger {
+            file_path: opts.file_path(),
             path: opts.path,
-            sink: LogSink { tx, dropped },
+            sink,
+            abandon,
             thread: Some(thread),
         })
     }
@@ -386,9 +511,15 @@ impl McapLogger {
         self.sink.clone()
     }
 
-    /// The log file.
+    /// The log file (its final name).
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// The file being written: [`path`](Self::path), or `PATH.partial` until `finish`
+    /// renames it. After a failure this is where what was written stays.
+    pub fn file_path(&self) -> &Path {
+        &self.file_path
     }
 
     /// Writes everything queued so far, then the `/summary` message, the `halfcar-hil`
@@ -404,7 +535,12 @@ impl McapLogger {
     ///
     /// [`LogError::Write`] if any write since [`start`](Self::start) failed (the logger thread
     /// stops at the first failure, and later records count as dropped) or the file cannot be
-    /// completed; [`LogError::WriterPanicked`].
+    /// completed; [`LogError::WriterPanicked`]. With `write_partial` the file then stays at
+    /// [`file_path`](Self::file_path), readable up to its last closed chunk.
+    ///
+    /// While it waits for the backlog to be written, a further stop signal (one arriving
+    /// after `finish` was called) makes the logger count what is still queued as dropped
+    /// and complete the file at once: a second Ctrl-C never leaves an unfinished file.
     pub fn finish(
         mut self,
         summary: Value,
@@ -423,6 +559,13 @@ impl McapLogger {
         };
         // A failed send means the thread already exited; join() reports why.
         let _ = self.sink.tx.send(Item::Finish);
+        let signals = crate::process::stop_count();
+        while !thread.is_finished() {
+            if crate::process::stop_count() > signals {
+                self.abandon.store(true, Ordering::Relaxed);
+            }
+            thread::sleep(POLL_INTERVAL);
+        }
         let state = match thread.join() {
             Ok(result) => result?,
             Err(_) => {
@@ -431,7 +574,20 @@ impl McapLogger {
                 })
             }
         };
-        state.finish(summary, metadata, self.sink.dropped())
+        let mut stats = state.finish(summary, metadata, self.sink.dropped())?;
+        if self.file_path != self.path {
+            let io_err = |source: io::Error| LogError::Write {
+                path: self.file_path.clone(),
+                source: source.into(),
+            };
+            std::fs::rename(&self.file_path, &self.path).map_err(io_err)?;
+            // The rename itself must survive a power loss too.
+            if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                File::open(dir).and_then(|d| d.sync_all()).map_err(io_err)?;
+            }
+            stats.path = self.path.clone();
+        }
+        Ok(stats)
     }
 }
 
@@ -449,8 +605,9 @@ fn run_writer(
     rx: &Receiver<Item>,
     dropped: &AtomicU64,
     interval: Duration,
+    abandon: &AtomicBool,
 ) -> Result<WriterState, LogError> {
-    let result = drain_until_finish(&mut state, rx, dropped, interval);
+    let result = drain_until_finish(&mut state, rx, dropped, interval, abandon);
     // Whatever is still queued will never be written: count it, so that every push is either
     // in the file or in the drop count. Bounded, because producers may still be pushing.
     let mut late = 0;
@@ -471,9 +628,13 @@ fn drain_until_finish(
     rx: &Receiver<Item>,
     dropped: &AtomicU64,
     interval: Duration,
+    abandon: &AtomicBool,
 ) -> Result<(), LogError> {
     let mut next_flush = Instant::now() + interval;
     loop {
+        if abandon.load(Ordering::Relaxed) {
+            return Ok(());
+        }
         let mut drained = 0;
         while drained < DRAIN_BATCH {
             match rx.try_recv() {
@@ -680,6 +841,119 @@ mod tests {
         let att = mcap::read::attachment(&rb.bytes, &rb.summary.attachment_indexes[0]).unwrap();
         assert_eq!(att.name, CONFIG_ATTACHMENT_NAME);
         assert_eq!(&*att.data, b"[run]\ncycles = 10\n");
+        std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn a_pending_log_creates_nothing_and_a_partial_log_is_renamed_when_finished() {
+        let path = temp_path("partial");
+        let partial = partial_path(&path);
+        let pending = McapLogger::prepare(LoggerOptions {
+            write_partial: true,
+            ..options(&path)
+        })
+        .unwrap();
+        let sink = pending.sink();
+        assert!(sink.push(LogMessage::Cycle(synthetic_cycle(0, 1))));
+        assert!(
+            !path.exists() && !partial.exists(),
+            "prepare creates no file"
+        );
+        drop(pending);
+        assert!(!path.exists() && !partial.exists(), "nor does dropping it");
+
+        let pending = McapLogger::prepare(LoggerOptions {
+            write_partial: true,
+            ..options(&path)
+        })
+        .unwrap();
+        let sink = pending.sink();
+        // Queued before the start (a link's first frames): written once it starts.
+        assert!(sink.push(LogMessage::Cycle(synthetic_cycle(0, 1))));
+        let logger = pending.start().unwrap();
+        assert_eq!(logger.file_path(), partial.as_path());
+        assert!(
+            partial.exists() && !path.exists(),
+            "written as NAME.partial"
+        );
+        for i in 1..10 {
+            sink.push_blocking(LogMessage::Cycle(synthetic_cycle(i, i + 1)));
+        }
+        let stats = logger.finish(Value::Null, BTreeMap::new()).unwrap();
+        assert_eq!(stats.path, path);
+        assert_eq!(stats.written_cycles, 10);
+        assert!(path.exists() && !partial.exists(), "renamed when finalised");
+        assert_eq!(read_back(&path).by_topic[TOPIC_PLANT_STATE].len(), 10);
+        std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn a_write_failure_is_flagged_and_keeps_what_was_written() {
+        let path = temp_path("enospc");
+        let partial = partial_path(&path);
+        let logger = McapLogger::start(LoggerOptions {
+            write_partial: true,
+            flush_interval: Duration::from_millis(10),
+            compression: LogCompression::None,
+            fail_after_bytes: Some(200_000),
+            chunk_size: 16 * 1024,
+            ..options(&path)
+        })
+        .unwrap();
+        let sink = logger.sink();
+        let mut i = 0;
+        while !sink.failed() && i < 100_000 {
+            sink.push_blocking(LogMessage::Cycle(synthetic_cycle(i, i + 1)));
+            i += 1;
+            if i.is_multiple_of(50) {
+                thread::sleep(Duration::from_millis(1));
+            }
+        }
+        let t0 = Instant::now();
+        while !sink.failed() && t0.elapsed() < Duration::from_secs(5) {
+            thread::sleep(Duration::from_millis(1));
+        }
+        assert!(sink.failed());
+        let err = logger.finish(Value::Null, BTreeMap::new()).unwrap_err();
+        assert!(err.to_string().contains("No space left on device"), "{err}");
+        assert!(!path.exists(), "a failed log never takes the final name");
+        let bytes = std::fs::read(&partial).unwrap();
+        let mut cycles = 0;
+        for msg in mcap::MessageStream::new(&bytes).unwrap() {
+            match msg {
+                Ok(m) if m.channel.topic == TOPIC_PLANT_STATE => cycles += 1,
+                Ok(_) => {}
+                Err(_) => break,
+            }
+        }
+        assert!(cycles >= 50, "what was flushed stays readable: {cycles}");
+        std::fs::remove_file(&partial).unwrap();
+    }
+
+    #[test]
+    fn an_abandoned_backlog_still_gives_a_complete_file() {
+        let path = temp_path("abandon");
+        let (open_gate, gate) = crossbeam_channel::bounded(1);
+        let logger = McapLogger::start_with_gate(
+            LoggerOptions {
+                channel_capacity: 10_000,
+                ..options(&path)
+            },
+            Some(gate),
+        )
+        .unwrap();
+        let sink = logger.sink();
+        for i in 0..5_000 {
+            assert!(sink.push(LogMessage::Cycle(synthetic_cycle(i, i + 1))));
+        }
+        // What `finish` does on a further stop signal.
+        logger.abandon.store(true, Ordering::Relaxed);
+        open_gate.send(()).unwrap();
+        let stats = logger.finish(Value::Null, BTreeMap::new()).unwrap();
+        assert_eq!(stats.written_cycles, 0);
+        assert_eq!(stats.dropped, 5_000);
+        let rb = read_back(&path);
+        assert_eq!(rb.by_topic[TOPIC_SUMMARY][0].1["dropped"], json!(5_000));
         std::fs::remove_file(&path).unwrap();
     }
 

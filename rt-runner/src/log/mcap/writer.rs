@@ -30,9 +30,41 @@ pub(super) const TOPICS: [(Topic, &str); 9] = [
     (Topic::Summary, TOPIC_SUMMARY),
 ];
 
+/// The log file, with the optional simulated full disk of
+/// [`LoggerOptions::fail_after_bytes`].
+pub(super) struct LogFile {
+    file: File,
+    budget: Option<u64>,
+}
+
+impl io::Write for LogFile {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        let n = match self.budget {
+            None => buf.len(),
+            Some(0) => return Err(io::Error::from_raw_os_error(libc::ENOSPC)),
+            Some(left) => buf.len().min(left as usize),
+        };
+        let written = self.file.write(&buf[..n])?;
+        if let Some(left) = self.budget.as_mut() {
+            *left -= written as u64;
+        }
+        Ok(written)
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.file.flush()
+    }
+}
+
+impl io::Seek for LogFile {
+    fn seek(&mut self, pos: io::SeekFrom) -> io::Result<u64> {
+        self.file.seek(pos)
+    }
+}
+
 /// Everything the logger thread owns.
 pub(super) struct WriterState {
-    writer: mcap::Writer<BufWriter<File>>,
+    writer: mcap::Writer<BufWriter<LogFile>>,
     path: PathBuf,
     compression: LogCompression,
     channel_ids: [u16; TOPICS.len()],
@@ -55,12 +87,17 @@ pub(super) struct WriterState {
 
 impl WriterState {
     pub(super) fn create(opts: &LoggerOptions) -> Result<WriterState, LogError> {
-        let file = File::create(&opts.path).map_err(|source| LogError::Create {
-            path: opts.path.clone(),
+        let path = opts.file_path();
+        let file = File::create(&path).map_err(|source| LogError::Create {
+            path: path.clone(),
             source,
         })?;
+        let file = LogFile {
+            file,
+            budget: opts.fail_after_bytes,
+        };
         let write_err = |source| LogError::Write {
-            path: opts.path.clone(),
+            path: path.clone(),
             source,
         };
         let compression = match opts.compression {
@@ -112,7 +149,7 @@ impl WriterState {
 
         Ok(WriterState {
             writer,
-            path: opts.path.clone(),
+            path,
             compression: opts.compression,
             channel_ids,
             sequence: [0; TOPICS.len()],
@@ -266,7 +303,8 @@ impl WriterState {
             .writer
             .into_inner()
             .into_inner()
-            .map_err(|e| io_err(e.into_error()))?;
+            .map_err(|e| io_err(e.into_error()))?
+            .file;
         file.sync_all().map_err(io_err)?;
         let bytes = file.metadata().map_err(io_err)?.len();
         let stats = mcap_summary.stats.unwrap_or_default();
