@@ -3,6 +3,7 @@
 //! cycle logic on top.
 
 use core::fmt::Debug;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use iceoryx2::port::notifier::Notifier;
@@ -17,8 +18,8 @@ use super::service::{
 };
 use super::watch::PeerHandle;
 use super::wire::{
-    ActuatorCommandSample, ActuatorFeedbackSample, SensorFeedbackSample, FLAG_HELLO, FLAG_STOP,
-    HELLO_SEQ_BASE, STOP_SEQ,
+    first_difference, ActuatorCommandSample, ActuatorFeedbackSample, FingerprintField,
+    SensorFeedbackSample, FLAG_HELLO, FLAG_STOP, HELLO_SEQ_BASE, STOP_SEQ,
 };
 use super::ShmLinkConfig;
 use crate::rt::monotonic_now_ns;
@@ -35,7 +36,77 @@ pub trait Wire: Copy + Debug + Default + ZeroCopySend + 'static {
     fn runner_stamp_ns(&self) -> u64;
     /// A control sample (hello or stop) from the runner with `fingerprint`.
     fn control(seq: u64, flags: u32, fingerprint: u64) -> Self;
+    /// Puts `values` into the payload fields a hello has no use for, as many as fit.
+    fn put_hello_values(&mut self, values: &[f64]);
+    /// What [`put_hello_values`](Self::put_hello_values) stored (every slot).
+    fn hello_values(&self) -> Vec<f64>;
+    /// A hello sample with `fingerprint` that also carries the fingerprinted values, so a
+    /// mismatch can name the key that differs (see `wire::first_difference`).
+    fn hello(seq: u64, fingerprint: u64, fields: &[FingerprintField]) -> Self {
+        let mut s = Self::control(seq, FLAG_HELLO, fingerprint);
+        let values: Vec<f64> = fields.iter().map(|f| f.value).collect();
+        s.put_hello_values(&values);
+        s
+    }
 }
+
+/// Hello slots: `$f64` are f64 fields, `$u64` u64 fields a hello does not use otherwise
+/// (their bits hold an f64).
+macro_rules! hello_slots {
+    ($t:ty, [$($f:ident $([$i:literal])?),*], [$($u:ident),*]) => {
+        impl HelloSlots for $t {
+            fn put(&mut self, values: &[f64]) {
+                let mut it = values.iter().copied();
+                $( if let Some(v) = it.next() { self.$f $([$i])? = v; } )*
+                $( if let Some(v) = it.next() { self.$u = v.to_bits(); } )*
+            }
+            fn get(&self) -> Vec<f64> {
+                vec![$( self.$f $([$i])? ),* $(, f64::from_bits(self.$u))*]
+            }
+        }
+    };
+}
+
+trait HelloSlots {
+    fn put(&mut self, values: &[f64]);
+    fn get(&self) -> Vec<f64>;
+}
+
+hello_slots!(
+    SensorFeedbackSample,
+    [
+        body_corner_velocity_mps[0],
+        body_corner_velocity_mps[1],
+        suspension_velocity_mps[0],
+        suspension_velocity_mps[1],
+        body_acc_mps2,
+        pitch_rate_radps
+    ],
+    [runner_mono_ns]
+);
+hello_slots!(
+    ActuatorCommandSample,
+    [
+        force_n[0],
+        force_n[1],
+        error_mps[0],
+        error_mps[1],
+        p_n[0],
+        p_n[1],
+        i_n[0],
+        i_n[1],
+        d_n[0],
+        d_n[1],
+        unsaturated_n[0],
+        unsaturated_n[1]
+    ],
+    []
+);
+hello_slots!(
+    ActuatorFeedbackSample,
+    [measured_force_n[0], measured_force_n[1]],
+    [rig_mono_ns, runner_mono_ns]
+);
 
 macro_rules! impl_wire {
     ($t:ty) => {
@@ -65,6 +136,12 @@ macro_rules! impl_wire {
                     ..Default::default()
                 }
             }
+            fn put_hello_values(&mut self, values: &[f64]) {
+                HelloSlots::put(self, values)
+            }
+            fn hello_values(&self) -> Vec<f64> {
+                HelloSlots::get(self)
+            }
         }
     };
 }
@@ -89,6 +166,12 @@ pub struct ExchangeSpec {
     pub connect_timeout_ns: u64,
     /// The command that starts the peer, for the error message.
     pub peer_command: &'static str,
+    /// The fingerprinted values, in the order of the `wire::*_fields` lists; the hello
+    /// carries them so a mismatch names the differing key (empty: only the hashes).
+    pub fields: Vec<FingerprintField>,
+    /// The stop flag the hello wait polls ([`crate::process::stop_flag`] in a command): a
+    /// stop signal while waiting for the peer ends the wait at once.
+    pub stop: &'static AtomicBool,
 }
 
 impl ExchangeSpec {
@@ -115,6 +198,11 @@ impl ExchangeSpec {
             fingerprint,
             connect_timeout_ns: link.connect_timeout_ms * 1_000_000,
             peer_command,
+            fields: match peer {
+                Role::Rig => link.rig_fields.clone(),
+                _ => link.controller_fields.clone(),
+            },
+            stop: crate::process::stop_flag(),
         }
     }
 }
@@ -178,8 +266,13 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
     }
 
     fn send_control(&self, seq: u64, flags: u32) -> Result<(), String> {
+        let sample = if flags & FLAG_HELLO != 0 {
+            Req::hello(seq, self.spec.fingerprint, &self.spec.fields)
+        } else {
+            Req::control(seq, flags, self.spec.fingerprint)
+        };
         self.publisher
-            .send_copy(Req::control(seq, flags, self.spec.fingerprint))
+            .send_copy(sample)
             .map_err(|e| format!("cannot publish on {}: {e:?}", self.spec.request_service))?;
         let _ = self.notifier.notify();
         Ok(())
@@ -192,6 +285,13 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
         let mut last_sent = 0u64;
         let mut told = false;
         loop {
+            if s.stop.load(Ordering::Relaxed) {
+                return Err(format!(
+                    "stopped by a signal while waiting for the {} of bench '{}'; nothing was commanded",
+                    s.peer.as_str(),
+                    s.bench_id
+                ));
+            }
             let now = monotonic_now_ns();
             if !told && now.saturating_sub(t0) > 1_000_000_000 {
                 told = true;
@@ -225,12 +325,19 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
                 }
                 if a.fingerprint() != s.fingerprint {
                     let pid = publisher_identity(&self.answer_svc).map_or(0, |(_, p)| p);
+                    let there = format!("in the {}", s.peer.as_str());
+                    let what = first_difference(&s.fields, &a.hello_values(), "here", &there)
+                        .unwrap_or_else(|| {
+                            format!(
+                                "fingerprint {:016x} there, {:016x} here",
+                                a.fingerprint(),
+                                s.fingerprint
+                            )
+                        });
                     return Err(format!(
-                        "the {} of bench '{}' (pid {pid}) runs with a different configuration (fingerprint {:016x}, ours {:016x}); start it with the same config file",
+                        "the {} of bench '{}' (pid {pid}) runs with a different configuration: {what}; start it with the same config file",
                         s.peer.as_str(),
                         s.bench_id,
-                        a.fingerprint(),
-                        s.fingerprint
                     ));
                 }
                 let (id, pid) = publisher_identity(&self.answer_svc).ok_or_else(|| {

@@ -32,7 +32,7 @@ pub use watch::{PeerHandle, PeerSlot};
 use crate::config::BenchConfig;
 
 /// What a runner's shm link needs from the config (its slice of `[run]` and `[shm]`).
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ShmLinkConfig {
     /// Bench id: the service names and the single-instance locks.
     pub bench_id: String,
@@ -40,6 +40,10 @@ pub struct ShmLinkConfig {
     pub connect_timeout_ms: u64,
     /// How long a cycle waits for the peer's answer, µs.
     pub budget_us: u64,
+    /// The values of the controller fingerprint ([`wire::controller_fields`]).
+    pub controller_fields: Vec<wire::FingerprintField>,
+    /// The values of the rig fingerprint ([`wire::rig_fields`]).
+    pub rig_fields: Vec<wire::FingerprintField>,
 }
 
 impl ShmLinkConfig {
@@ -49,6 +53,8 @@ impl ShmLinkConfig {
             bench_id: cfg.run.bench_id.clone(),
             connect_timeout_ms: cfg.shm.connect_timeout_ms,
             budget_us: cfg.shm.answer_budget_us,
+            controller_fields: wire::controller_fields(cfg),
+            rig_fields: wire::rig_fields(cfg),
         }
     }
 

@@ -7,7 +7,7 @@ use super::service::{
     acquire_publisher, create_node, node_name, open_event, open_pubsub, peer_state, quiet_iceoryx2,
     sweep_dead_nodes, AcquireError, PeerState, PeerWait, Role,
 };
-use super::wire::{FLAG_HELLO, FLAG_STOP, STOP_SEQ};
+use super::wire::{first_difference, FingerprintField, FLAG_HELLO, FLAG_STOP, STOP_SEQ};
 use crate::process::Exit;
 use crate::rt::monotonic_now_ns;
 
@@ -24,6 +24,9 @@ pub struct PeerSpec {
     pub answer_service: String,
     /// This process's configuration fingerprint.
     pub fingerprint: u64,
+    /// Its values (`wire::controller_fields` or `wire::rig_fields`), carried in the hello
+    /// answer so that the runner can name a differing key.
+    pub fields: Vec<FingerprintField>,
     /// How long to wait for the runner's first hello, ns.
     pub connect_timeout_ns: u64,
     /// Silence after which the runner's liveness is checked, ns.
@@ -167,19 +170,32 @@ pub fn serve<Req: Wire, Ans: Wire>(
                 stats.hellos += 1;
                 connected = true;
                 send(
-                    Ans::control(req.seq(), FLAG_HELLO, spec.fingerprint),
+                    Ans::hello(req.seq(), spec.fingerprint, &spec.fields),
                     &mut stats,
                 );
                 if req.fingerprint() != spec.fingerprint {
                     // Stay a moment so the runner reads our answer (and our reason)
                     // before our publisher, and the answer with it, goes away.
                     std::thread::sleep(std::time::Duration::from_millis(200));
-                    return (
-                        ServeEnd::Mismatch(format!(
-                            "the runner of bench '{}' uses a different configuration (fingerprint {:016x}, ours {:016x}); start both with the same config file",
-                            spec.bench_id,
+                    // The runner's hello may have room for fewer values than there are
+                    // fields; the runner, which gets all of ours, always names the key.
+                    let what = first_difference(
+                        &spec.fields,
+                        &req.hello_values(),
+                        "here",
+                        "in the runner",
+                    )
+                    .unwrap_or_else(|| {
+                        format!(
+                            "fingerprint {:016x} in the runner, {:016x} here (the runner's error names the key)",
                             req.fingerprint(),
                             spec.fingerprint
+                        )
+                    });
+                    return (
+                        ServeEnd::Mismatch(format!(
+                            "the runner of bench '{}' uses a different configuration: {what}; start both with the same config file",
+                            spec.bench_id,
                         )),
                         stats,
                     );

@@ -110,7 +110,44 @@ pub fn create_node(role: Role, bench_id: &str) -> Result<Node<Ipc>, String> {
         .name(&node_name)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
-        .map_err(|e| format!("cannot create the iceoryx2 node {name:?}: {e:?}"))
+        .map_err(|e| explain_access(format!("cannot create the iceoryx2 node {name:?}: {e:?}")))
+}
+
+/// `error`, plus the reason in plain words when this user cannot use iceoryx2's
+/// directories (`/tmp/iceoryx2` and its `services` and `nodes`): iceoryx2 itself reports
+/// only an `InternalError`. The usual cause is a bench process that ran as root first and
+/// created them with mode 0750.
+pub fn explain_access(error: String) -> String {
+    let global = &Config::global_config().global;
+    let dirs = [*global.root_path(), global.service_dir(), global.node_dir()];
+    for dir in dirs {
+        let path = String::from_utf8_lossy(dir.as_bytes_const())
+            .trim_end_matches('/')
+            .to_string();
+        let Ok(c) = std::ffi::CString::new(path.clone()) else {
+            continue;
+        };
+        // SAFETY: a valid NUL-terminated path.
+        let ok = unsafe { libc::access(c.as_ptr(), libc::R_OK | libc::W_OK | libc::X_OK) } == 0;
+        if ok {
+            continue;
+        }
+        let os = std::io::Error::last_os_error();
+        if os.raw_os_error() == Some(libc::ENOENT) {
+            continue;
+        }
+        use std::os::unix::fs::MetadataExt as _;
+        let (owner, mode) = std::fs::metadata(&path)
+            .map(|m| (m.uid().to_string(), format!("{:04o}", m.mode() & 0o7777)))
+            .unwrap_or_else(|_| ("?".into(), "?".into()));
+        // SAFETY: getuid cannot fail.
+        let uid = unsafe { libc::getuid() };
+        return format!(
+            "{error}: this user (uid {uid}) may not use iceoryx2's directory {path} (owner uid {owner}, mode {mode}: {os}). Every process of a bench must run as the same user: run this one as uid {owner} (e.g. with sudo), or, with no bench running, remove {} so it is created anew for this user",
+            String::from_utf8_lossy(global.root_path().as_bytes_const()).trim_end_matches('/')
+        );
+    }
+    error
 }
 
 /// Retries of `open_or_create`: it fails transiently while another process is creating or
@@ -144,14 +181,18 @@ pub fn open_pubsub<T: core::fmt::Debug + ZeroCopySend>(
             Ok(s) => return Ok(s),
             Err(e) => {
                 last = Some(e);
+                // A stop signal ends the retries (and so the start) at once.
+                if crate::process::stop_requested() {
+                    break;
+                }
                 std::thread::sleep(Duration::from_millis(10));
             }
         }
     }
-    Err(format!(
+    Err(explain_access(format!(
         "cannot open the iceoryx2 service {name:?}: {:?}",
         last.expect("at least one attempt")
-    ))
+    )))
 }
 
 /// Opens (or creates) the event service a peer blocks on when it is not spinning.
@@ -170,6 +211,10 @@ pub fn open_event(node: &Node<Ipc>, name: &str) -> Result<EventFactory<Ipc>, Str
             Ok(s) => return Ok(s),
             Err(e) => {
                 last = Some(e);
+                // A stop signal ends the retries (and so the start) at once.
+                if crate::process::stop_requested() {
+                    break;
+                }
                 std::thread::sleep(Duration::from_millis(10));
             }
         }

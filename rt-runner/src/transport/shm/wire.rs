@@ -7,7 +7,9 @@
 
 use iceoryx2::prelude::*;
 
-use crate::config::ModelSetup;
+use controller::{ActuatorLimits, ControllerMode, ErrorSignal, PidGains};
+
+use crate::config::{BenchConfig, ModelSetup};
 
 /// Runner → peer: the first exchange of a run. Carries no cycle data; the answer proves
 /// the round trip works and carries the peer's configuration fingerprint.
@@ -124,33 +126,186 @@ fn fnv1a(words: &[u64]) -> u64 {
     h
 }
 
+/// One value of a configuration fingerprint, named by its config key. Hello samples carry
+/// them (see [`crate::transport::shm::exchange::Wire::hello`]), so that a mismatch names
+/// the first key that differs and both values instead of two opaque hashes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FingerprintField {
+    /// The config key, e.g. `controller.kp`.
+    pub key: &'static str,
+    /// Its value (enums as their index, the period in µs).
+    pub value: f64,
+}
+
+impl FingerprintField {
+    /// `value` as the config spells it.
+    pub fn show(key: &str, value: f64) -> String {
+        let names: &[&str] = match key {
+            "controller.mode" => &["passive", "active"],
+            "controller.error_signal" => &["relative", "absolute"],
+            _ => &[],
+        };
+        match names.get(value as usize) {
+            Some(n) if value.fract() == 0.0 && value >= 0.0 => format!("\"{n}\""),
+            _ => format!("{value}"),
+        }
+    }
+}
+
+fn fingerprint_of(tag: u64, fields: &[FingerprintField]) -> u64 {
+    let mut words = vec![tag];
+    words.extend(fields.iter().map(|f| f.value.to_bits()));
+    fnv1a(&words)
+}
+
+fn controller_fields_of(
+    mode: ControllerMode,
+    error_signal: ErrorSignal,
+    g: &PidGains,
+    max_force_n: f64,
+    period_us: f64,
+) -> Vec<FingerprintField> {
+    let f = |key, value| FingerprintField { key, value };
+    vec![
+        f("controller.kp", g.kp),
+        f("controller.ki", g.ki),
+        f("controller.kd", g.kd),
+        f("controller.derivative_filter_n", g.derivative_filter_n),
+        f("controller.anti_windup_kb", g.anti_windup_kb),
+        f("actuator.max_force_n", max_force_n),
+        f("run.period_us", period_us),
+        f("controller.mode", mode as u64 as f64),
+        f("controller.error_signal", error_signal as u64 as f64),
+    ]
+}
+
+fn rig_fields_of(a: &ActuatorLimits, period_us: f64) -> Vec<FingerprintField> {
+    let f = |key, value| FingerprintField { key, value };
+    vec![
+        f("actuator.max_slew_n_per_s", a.max_slew_n_per_s),
+        f("actuator.max_force_n", a.max_force_n),
+        f("run.period_us", period_us),
+        f("actuator.bandwidth_hz", a.bandwidth_hz),
+    ]
+}
+
+/// The period in µs, exactly as configured (`dt_s` is `period_us · 1e-6`).
+fn period_us_of(dt_s: f64) -> f64 {
+    (dt_s * 1e6).round()
+}
+
+/// The fields of [`controller_fingerprint`], from a config.
+pub fn controller_fields(cfg: &BenchConfig) -> Vec<FingerprintField> {
+    controller_fields_of(
+        cfg.controller.mode,
+        cfg.controller.error_signal,
+        &cfg.controller.gains(),
+        cfg.actuator.max_force_n,
+        cfg.run.period_us as f64,
+    )
+}
+
+/// The fields of [`rig_fingerprint`], from a config.
+pub fn rig_fields(cfg: &BenchConfig) -> Vec<FingerprintField> {
+    rig_fields_of(&cfg.actuator.limits(), cfg.run.period_us as f64)
+}
+
 /// Everything that makes a remote controller compute something different from the
-/// in-process one: mode, error signal, gains, force limit and period. Both sides compare
-/// it at the hello exchange, so a controller started with another config is refused.
+/// in-process one: gains, force limit (saturation and anti-windup), period, mode and error
+/// signal. Both sides compare it at the hello exchange, so a controller started with
+/// another config is refused.
+///
+/// The slew limit is deliberately not in it: the controller never sees it (the runner's
+/// command envelope applies it to every outgoing command, whatever the controller asks
+/// for), so two configs that differ only in the slew limit compute the same requests.
+/// It is in [`rig_fingerprint`], where it changes what the rig does.
 pub fn controller_fingerprint(setup: &ModelSetup) -> u64 {
-    let g = &setup.gains;
-    fnv1a(&[
+    fingerprint_of(
         1,
-        setup.mode as u64,
-        setup.error_signal as u64,
-        g.kp.to_bits(),
-        g.ki.to_bits(),
-        g.kd.to_bits(),
-        g.derivative_filter_n.to_bits(),
-        g.anti_windup_kb.to_bits(),
-        setup.actuator.max_force_n.to_bits(),
-        setup.dt_s.to_bits(),
-    ])
+        &controller_fields_of(
+            setup.mode,
+            setup.error_signal,
+            &setup.gains,
+            setup.actuator.max_force_n,
+            period_us_of(setup.dt_s),
+        ),
+    )
 }
 
 /// The rig's counterpart of [`controller_fingerprint`]: actuator limits and period.
 pub fn rig_fingerprint(setup: &ModelSetup) -> u64 {
-    let a = &setup.actuator;
-    fnv1a(&[
-        2,
-        a.max_force_n.to_bits(),
-        a.max_slew_n_per_s.to_bits(),
-        a.bandwidth_hz.to_bits(),
-        setup.dt_s.to_bits(),
-    ])
+    fingerprint_of(2, &rig_fields_of(&setup.actuator, period_us_of(setup.dt_s)))
+}
+
+/// Explains a fingerprint mismatch: the first of `ours` whose value differs from
+/// `theirs` (what the other side's hello carried, in the same order; it may carry fewer),
+/// with both values. `None` if no carried value differs (an older peer, or a difference
+/// in a field the sample had no room for).
+pub fn first_difference(
+    ours: &[FingerprintField],
+    theirs: &[f64],
+    here: &str,
+    there: &str,
+) -> Option<String> {
+    ours.iter().zip(theirs).find_map(|(f, t)| {
+        (f.value.to_bits() != t.to_bits()).then(|| {
+            format!(
+                "`{}` = {} {there}, {} {here}",
+                f.key,
+                FingerprintField::show(f.key, *t),
+                FingerprintField::show(f.key, f.value)
+            )
+        })
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fields_from_the_config_give_the_fingerprint_of_its_setup() {
+        let mut cfg = BenchConfig::paper_default();
+        cfg.controller.kp = 1300.0;
+        cfg.run.period_us = 2000;
+        let setup = cfg.model_setup().unwrap();
+        assert_eq!(
+            fingerprint_of(1, &controller_fields(&cfg)),
+            controller_fingerprint(&setup)
+        );
+        assert_eq!(
+            fingerprint_of(2, &rig_fields(&cfg)),
+            rig_fingerprint(&setup)
+        );
+    }
+
+    #[test]
+    fn a_mismatch_names_the_first_differing_key_and_both_values() {
+        let ours = controller_fields(&BenchConfig::paper_default());
+        let mut other = BenchConfig::paper_default();
+        other.controller.ki = 500.0;
+        other.controller.error_signal = ErrorSignal::Absolute;
+        let theirs: Vec<f64> = controller_fields(&other).iter().map(|f| f.value).collect();
+        assert_eq!(
+            first_difference(&ours, &theirs, "here", "in the controller").unwrap(),
+            "`controller.ki` = 500 in the controller, 450 here"
+        );
+        other.controller.ki = 450.0;
+        let theirs: Vec<f64> = controller_fields(&other).iter().map(|f| f.value).collect();
+        assert_eq!(
+            first_difference(&ours, &theirs, "here", "there").unwrap(),
+            "`controller.error_signal` = \"absolute\" there, \"relative\" here"
+        );
+        assert_eq!(first_difference(&ours, &theirs[..8], "a", "b"), None);
+    }
+
+    #[test]
+    fn the_slew_limit_is_in_the_rig_fingerprint_only() {
+        let a = BenchConfig::paper_default();
+        let mut b = a.clone();
+        b.actuator.max_slew_n_per_s = 100_000.0;
+        let (sa, sb) = (a.model_setup().unwrap(), b.model_setup().unwrap());
+        assert_eq!(controller_fingerprint(&sa), controller_fingerprint(&sb));
+        assert_ne!(rig_fingerprint(&sa), rig_fingerprint(&sb));
+    }
 }
