@@ -1,0 +1,713 @@
+//! Issue 10 (hardening), end to end through the CLI: every stop is a safe stop, output
+//! failures never panic, logs are never clobbered, inputs that are not files are refused,
+//! and the CLI flags behave the same in every command.
+//!
+//! The shm cases use their own bench ids (`hardening-*`). The disk-full case mounts a tiny
+//! tmpfs and needs root (CI runs as root); without root it says so and checks nothing.
+
+use std::io::{Read as _, Write as _};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_rt-runner");
+
+fn workdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("halfcar-hard-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn repo(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
+}
+
+/// `bench-configs/NAME` written into `dir` with the vehicle path made absolute and
+/// `edits` (from, to) applied.
+fn config(dir: &Path, name: &str, edits: &[(&str, &str)]) -> PathBuf {
+    let vehicle = repo("bench-configs/vehicles/camry-2009.toml")
+        .canonicalize()
+        .unwrap();
+    let mut text = std::fs::read_to_string(repo(&format!("bench-configs/{name}")))
+        .unwrap()
+        .replace("vehicles/camry-2009.toml", vehicle.to_str().unwrap());
+    for (from, to) in edits {
+        assert!(text.contains(from), "{name} has no {from:?}");
+        text = text.replace(from, to);
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn rt(args: &[&str]) -> Command {
+    let mut c = Command::new(BIN);
+    c.args(args);
+    c
+}
+
+/// Waits for `child` at most `limit`, killing it after that (a hang is a failure).
+fn wait_at_most(child: &mut Child, limit: Duration) -> ExitStatus {
+    let t0 = Instant::now();
+    loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            return st;
+        }
+        if t0.elapsed() > limit {
+            let _ = child.kill();
+            let st = child.wait().unwrap();
+            panic!("still running after {limit:?} (killed: {st})");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn output_within(mut cmd: Command, limit: Duration) -> Output {
+    let mut child = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = child.stdout.take().unwrap();
+    let mut err = child.stderr.take().unwrap();
+    let t_out = std::thread::spawn(move || {
+        let mut v = Vec::new();
+        out.read_to_end(&mut v).ok();
+        v
+    });
+    let t_err = std::thread::spawn(move || {
+        let mut v = Vec::new();
+        err.read_to_end(&mut v).ok();
+        v
+    });
+    let status = wait_at_most(&mut child, limit);
+    Output {
+        status,
+        stdout: t_out.join().unwrap(),
+        stderr: t_err.join().unwrap(),
+    }
+}
+
+fn signal(child: &Child, sig: i32) {
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, sig) };
+}
+
+fn stderr_of(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn check_mcap(file: &Path, extra: &[&str]) -> (bool, String) {
+    let out = Command::new("python3")
+        .arg(repo("tests/python/check_mcap.py"))
+        .arg(file)
+        .args(extra)
+        .output()
+        .expect("python3 (pip install -r scripts/requirements-test.txt)");
+    (
+        out.status.success(),
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        ),
+    )
+}
+
+// ---------------------------------------------------------------- 2. safe stops
+
+#[test]
+fn sighup_sigquit_and_sigusr1_are_safe_stops_with_exit_130() {
+    let dir = workdir("signals");
+    let cfg = config(&dir, "pothole-40kmh.toml", &[]);
+    for (name, sig) in [
+        ("hup", libc::SIGHUP),
+        ("quit", libc::SIGQUIT),
+        ("usr1", libc::SIGUSR1),
+    ] {
+        let log = dir.join(format!("{name}.mcap"));
+        let mut child = rt(&[
+            "run",
+            cfg.to_str().unwrap(),
+            "--duration",
+            "30s",
+            "--json",
+            "--log",
+            log.to_str().unwrap(),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(700));
+        signal(&child, sig);
+        let st = wait_at_most(&mut child, Duration::from_secs(10));
+        let mut text = String::new();
+        child
+            .stdout
+            .take()
+            .unwrap()
+            .read_to_string(&mut text)
+            .unwrap();
+        assert_eq!(st.code(), Some(130), "{name}: {st}");
+        let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+        assert_eq!(v["end_reason"], "stopped", "{name}");
+        let (ok, report) = check_mcap(&log, &[]);
+        assert!(ok, "{name}: the log must be finalised: {report}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_signal_while_reading_the_config_from_stdin_is_a_clean_exit() {
+    // The handlers are installed before the config is read: a peer waiting for its
+    // config on stdin ends cleanly (old code: killed by the signal).
+    let mut child = rt(&["controller", "-"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let _stdin = child.stdin.take(); // held open, never written
+    std::thread::sleep(Duration::from_millis(300));
+    signal(&child, libc::SIGINT);
+    let st = wait_at_most(&mut child, Duration::from_secs(5));
+    let mut err = String::new();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert_eq!(st.code(), Some(130), "{st}: {err}");
+    assert!(
+        err.contains("stopped by a signal while reading the config"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_sigint_right_after_start_ends_in_a_finished_log_or_a_clean_exit() {
+    let dir = workdir("early");
+    let cfg = config(&dir, "pothole-40kmh.toml", &[]);
+    for delay_ms in [5u64, 15, 40] {
+        let log = dir.join(format!("early-{delay_ms}.mcap"));
+        let mut child = rt(&[
+            "run",
+            cfg.to_str().unwrap(),
+            "--duration",
+            "20",
+            "--log",
+            log.to_str().unwrap(),
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(delay_ms));
+        signal(&child, libc::SIGINT);
+        let st = wait_at_most(&mut child, Duration::from_secs(10));
+        assert_eq!(st.code(), Some(130), "SIGINT after {delay_ms} ms: {st}");
+        if log.exists() {
+            let (ok, report) = check_mcap(&log, &[]);
+            assert!(ok, "after {delay_ms} ms: {report}");
+        }
+        assert!(!dir.join(format!("early-{delay_ms}.mcap.partial")).exists());
+        assert!(!dir.join(format!("early-{delay_ms}.mcap.lock")).exists());
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_signal_during_the_shm_hello_wait_stops_at_once() {
+    let dir = workdir("hello");
+    let cfg = config(
+        &dir,
+        "shm-closed-loop.toml",
+        &[
+            ("bench_id = \"shm0\"", "bench_id = \"hardening-hello\""),
+            ("connect_timeout_ms = 30000", "connect_timeout_ms = 20000"),
+        ],
+    );
+    let mut child = rt(&["run", cfg.to_str().unwrap(), "--no-log"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(800));
+    let t0 = Instant::now();
+    signal(&child, libc::SIGTERM);
+    let st = wait_at_most(&mut child, Duration::from_secs(30));
+    let mut err = String::new();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert_eq!(st.code(), Some(130), "{st}: {err}");
+    assert!(t0.elapsed() < Duration::from_secs(3), "{:?}", t0.elapsed());
+    assert!(
+        err.contains("stopped by a signal while waiting for the controller"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_failed_stdout_never_panics() {
+    let dir = workdir("stdout");
+    let cfg = config(&dir, "pothole-40kmh.toml", &[]);
+    let c = cfg.to_str().unwrap();
+    // ENOSPC: exit 74 with one line on stderr.
+    for args in [
+        vec!["run", c, "--duration", "0.2", "--no-log", "--json"],
+        vec!["modes", c],
+        vec!["example"],
+    ] {
+        let out = rt(&args)
+            .stdout(std::fs::File::create("/dev/full").unwrap())
+            .output()
+            .unwrap();
+        let err = stderr_of(&out);
+        assert_eq!(out.status.code(), Some(74), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert!(err.contains("No space left on device"), "{args:?}: {err}");
+    }
+    // EPIPE: the reader is gone before the report is written; quiet exit 74.
+    let mut child = rt(&["run", c, "--duration", "0.3", "--no-log", "--json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let st = wait_at_most(&mut child, Duration::from_secs(10));
+    let mut err = String::new();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert_eq!(st.code(), Some(74), "{err}");
+    assert!(
+        !err.contains("panicked") && !err.contains("Broken pipe"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+// ---------------------------------------------------------------- 3. logs
+
+#[test]
+fn a_second_writer_on_the_same_log_is_refused_naming_the_owner() {
+    let dir = workdir("lock");
+    let cfg = config(&dir, "pothole-40kmh.toml", &[]);
+    let log = dir.join("run.mcap");
+    let (c, l) = (cfg.to_str().unwrap(), log.to_str().unwrap());
+    let mut first = rt(&["run", c, "--duration", "3", "--log", l, "--json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(800));
+    assert!(
+        dir.join("run.mcap.partial").exists(),
+        "written as NAME.partial"
+    );
+    assert!(!log.exists(), "the final name appears only when finalised");
+    let second = output_within(
+        rt(&["run", c, "--duration", "1", "--log", l, "--overwrite"]),
+        Duration::from_secs(20),
+    );
+    let err = stderr_of(&second);
+    assert_eq!(second.status.code(), Some(2), "{err}");
+    assert!(err.contains(&format!("pid {}", first.id())), "{err}");
+    let st = wait_at_most(&mut first, Duration::from_secs(20));
+    assert!(st.success(), "{st}");
+    let (ok, report) = check_mcap(&log, &[]);
+    assert!(ok, "the first run's log is intact: {report}");
+    assert!(!dir.join("run.mcap.partial").exists());
+    assert!(
+        !dir.join("run.mcap.lock").exists(),
+        "the lock goes with its run"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn existing_logs_and_inputs_are_never_overwritten() {
+    let dir = workdir("clobber");
+    let cfg = config(&dir, "pothole-40kmh.toml", &[]);
+    let c = cfg.to_str().unwrap();
+    let before = std::fs::read(&cfg).unwrap();
+    let out = output_within(
+        rt(&["run", c, "--duration", "0.1", "--log", c, "--overwrite"]),
+        Duration::from_secs(20),
+    );
+    let err = stderr_of(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("is an input of this run (the config file"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(&cfg).unwrap(),
+        before,
+        "the config is untouched"
+    );
+
+    let log = dir.join("run.mcap");
+    std::fs::write(&log, b"an earlier run").unwrap();
+    let l = log.to_str().unwrap();
+    let out = output_within(
+        rt(&["run", c, "--duration", "0.1", "--log", l]),
+        Duration::from_secs(20),
+    );
+    let err = stderr_of(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("already exists") && err.contains("--overwrite"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&log).unwrap(), b"an earlier run");
+    assert!(out.stdout.is_empty());
+
+    let out = output_within(
+        rt(&["run", c, "--duration", "0.1", "--log", l, "--overwrite"]),
+        Duration::from_secs(20),
+    );
+    assert!(out.status.success(), "{}", stderr_of(&out));
+    assert!(check_mcap(&log, &[]).0);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_refused_run_leaves_an_existing_log_untouched() {
+    let dir = workdir("refused");
+    // No controller process ever answers: refused after the (short) connect timeout.
+    let cfg = config(
+        &dir,
+        "shm-closed-loop.toml",
+        &[
+            ("bench_id = \"shm0\"", "bench_id = \"hardening-refused\""),
+            ("connect_timeout_ms = 30000", "connect_timeout_ms = 300"),
+        ],
+    );
+    let log = dir.join("run.mcap");
+    std::fs::write(&log, b"the previous, good run").unwrap();
+    let out = output_within(
+        rt(&[
+            "run",
+            cfg.to_str().unwrap(),
+            "--log",
+            log.to_str().unwrap(),
+            "--overwrite",
+        ]),
+        Duration::from_secs(30),
+    );
+    let err = stderr_of(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("no controller answered"), "{err}");
+    assert_eq!(std::fs::read(&log).unwrap(), b"the previous, good run");
+    assert!(
+        !dir.join("run.mcap.partial").exists(),
+        "nothing was created"
+    );
+    assert!(!dir.join("run.mcap.lock").exists());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+fn is_root() -> bool {
+    // SAFETY: geteuid cannot fail.
+    unsafe { libc::geteuid() == 0 }
+}
+
+struct Tmpfs(PathBuf);
+
+impl Tmpfs {
+    fn mount(dir: &Path, size: &str) -> Option<Tmpfs> {
+        std::fs::create_dir_all(dir).unwrap();
+        let ok = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(dir)
+            .status()
+            .is_ok_and(|s| s.success());
+        ok.then(|| Tmpfs(dir.to_path_buf()))
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn a_full_disk_stops_the_run_safely_or_continues_and_always_reports() {
+    if !is_root() {
+        eprintln!("not root: cannot mount a tmpfs; the loop-level tests cover log.on_error");
+        return;
+    }
+    let dir = workdir("full");
+    for (action, reason, min_cycles) in [
+        ("stop", "log_failed", 0u64),
+        ("continue", "completed", 4000),
+    ] {
+        let Some(fs) = Tmpfs::mount(&dir.join(format!("fs-{action}")), "256k") else {
+            eprintln!("mount failed: skipping the disk-full case");
+            return;
+        };
+        let cfg = config(
+            &dir,
+            "pothole-40kmh.toml",
+            &[
+                ("compression = \"zstd\"", "compression = \"none\""),
+                (
+                    "flush_interval_ms = 100",
+                    &format!("flush_interval_ms = 100\non_error = \"{action}\""),
+                ),
+            ],
+        );
+        let log = fs.0.join("run.mcap");
+        let out = output_within(
+            rt(&[
+                "run",
+                cfg.to_str().unwrap(),
+                "--duration",
+                "4",
+                "--json",
+                "--log",
+                log.to_str().unwrap(),
+            ]),
+            Duration::from_secs(60),
+        );
+        let err = stderr_of(&out);
+        assert_eq!(out.status.code(), Some(1), "{action}: {err}");
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+            .unwrap_or_else(|e| panic!("{action}: the full report is printed ({e}): {err}"));
+        assert_eq!(v["end_reason"], reason, "{action}");
+        assert!(v["cycles"].as_u64().unwrap() >= min_cycles, "{action}: {v}");
+        let e = v["log"]["error"].as_str().unwrap_or_default();
+        assert!(e.contains("No space left on device"), "{action}: {v}");
+        assert!(err.contains("the MCAP log failed"), "{action}: {err}");
+        let partial = PathBuf::from(v["log"]["path"].as_str().unwrap());
+        assert!(partial.ends_with("run.mcap.partial"), "{partial:?}");
+        assert!(!log.exists());
+        let (ok, report) = check_mcap(&partial, &["--truncated", "--min-cycles", "50"]);
+        assert!(ok, "{action}: what was written stays readable: {report}");
+        drop(fs);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+// ---------------------------------------------------------------- 4. inputs
+
+#[test]
+fn inputs_that_are_not_regular_files_are_refused() {
+    let dir = workdir("inputs");
+    let fifo = dir.join("config.fifo");
+    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    // SAFETY: a valid path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0);
+    let big = dir.join("big.toml");
+    {
+        let mut f = std::fs::File::create(&big).unwrap();
+        f.write_all(&std::fs::read(repo("bench-configs/example.toml")).unwrap())
+            .unwrap();
+        let line = format!("# {}\n", "x".repeat(1000));
+        for _ in 0..5000 {
+            f.write_all(line.as_bytes()).unwrap();
+        }
+    }
+    for (path, expect) in [
+        ("/dev/zero", "is a character device: expected a regular file"),
+        ("/dev/null", "is a character device: expected a regular file"),
+        (fifo.to_str().unwrap(), "is a FIFO (named pipe): expected a regular file; to read a config from a pipe pass `-`"),
+        (big.to_str().unwrap(), "bytes: expected at most 4194304 (4 MiB)"),
+        (dir.to_str().unwrap(), "is a directory"),
+    ] {
+        let out = output_within(rt(&["run", path, "--no-log"]), Duration::from_secs(20));
+        let err = stderr_of(&out);
+        assert_eq!(out.status.code(), Some(2), "{path}: {err}");
+        assert!(err.contains(expect), "{path}: {err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_config_on_stdin_needs_dash_and_the_example_runs() {
+    let example = rt(&["example"]).output().unwrap();
+    assert!(example.status.success());
+    let mut child = rt(&["run", "-", "--duration", "0.2s", "--no-log", "--json"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(&example.stdout)
+        .unwrap();
+    let st = wait_at_most(&mut child, Duration::from_secs(20));
+    let mut out = String::new();
+    child
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut out)
+        .unwrap();
+    assert!(st.success(), "{st}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["end_reason"], "completed");
+}
+
+// ---------------------------------------------------------------- 5. clear errors, CLI
+
+#[test]
+fn cli_flags_are_consistent_across_commands() {
+    let dir = workdir("cli");
+    let cfg = config(&dir, "pothole-40kmh.toml", &[]);
+    let c = cfg.to_str().unwrap();
+    let cases: Vec<(Vec<&str>, Option<i32>, &str)> = vec![
+        (
+            vec!["run", c, "--duration", "0.2s", "--no-log"],
+            Some(0),
+            "",
+        ),
+        (
+            vec!["run", c, "--duration", "1e12", "--no-log"],
+            Some(2),
+            "expected at most 1e7 s",
+        ),
+        (
+            vec!["run", c, "--log", "x.mcap", "--no-log"],
+            Some(2),
+            "cannot be used with",
+        ),
+        (
+            vec!["run", c, "--cpu", "99", "--no-log"],
+            Some(2),
+            "`scheduling.cpu` = 99: expected a CPU index below",
+        ),
+        (
+            vec!["jitter", "--cpu", "99", "--duration", "0.1"],
+            Some(2),
+            "`--cpu` = 99: expected a CPU index below",
+        ),
+        (
+            vec!["jitter", "--duration", "1e12"],
+            Some(2),
+            "expected at most 1e7 s",
+        ),
+        (
+            vec![
+                "jitter",
+                "--require-rt",
+                "--policy",
+                "other",
+                "--duration",
+                "0.1",
+            ],
+            Some(2),
+            "no real-time policy obtained",
+        ),
+    ];
+    for (args, code, expect) in cases {
+        let out = output_within(rt(&args), Duration::from_secs(30));
+        let err = stderr_of(&out);
+        assert_eq!(out.status.code(), code, "{args:?}: {err}");
+        assert!(err.contains(expect), "{args:?}: {err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_fingerprint_mismatch_names_the_key_and_both_values() {
+    let dir = workdir("mismatch");
+    let ids = [("bench_id = \"shm0\"", "bench_id = \"hardening-mismatch\"")];
+    let runner = config(&dir, "shm-closed-loop.toml", &ids);
+    let other = dir.join("controller.toml");
+    std::fs::write(
+        &other,
+        std::fs::read_to_string(&runner)
+            .unwrap()
+            .replace("ki = 450.0", "ki = 500.0"),
+    )
+    .unwrap();
+    let mut ctrl = rt(&["controller", other.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let out = output_within(
+        rt(&["run", runner.to_str().unwrap(), "--no-log"]),
+        Duration::from_secs(40),
+    );
+    let err = stderr_of(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("`controller.ki` = 500 in the controller, 450 here"),
+        "{err}"
+    );
+    let st = wait_at_most(&mut ctrl, Duration::from_secs(10));
+    let mut cerr = String::new();
+    ctrl.stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut cerr)
+        .unwrap();
+    assert_eq!(st.code(), Some(2), "{cerr}");
+    assert!(
+        cerr.contains("`controller.ki` = 450 in the runner, 500 here"),
+        "{cerr}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn shm_as_a_user_who_may_not_use_the_iceoryx2_directory_is_explained() {
+    // Needs a root-owned /tmp/iceoryx2 that others may not write (mode 0750, what a
+    // bench started as root leaves) and setpriv to run as nobody.
+    use std::os::unix::fs::MetadataExt as _;
+    let root_dir = Path::new("/tmp/iceoryx2");
+    let applicable = is_root()
+        && Path::new("/usr/bin/setpriv").exists()
+        && std::fs::metadata(root_dir).is_ok_and(|m| m.uid() == 0 && m.mode() & 0o002 == 0);
+    if !applicable {
+        eprintln!("needs root, setpriv and a root-owned /tmp/iceoryx2: nothing checked");
+        return;
+    }
+    let dir = workdir("nobody");
+    std::fs::set_permissions(&dir, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let exe = dir.join("rt-runner");
+    std::fs::copy(BIN, &exe).unwrap();
+    let cfg = config(
+        &dir,
+        "shm-closed-loop.toml",
+        &[("bench_id = \"shm0\"", "bench_id = \"hardening-nobody\"")],
+    );
+    let out = output_within(
+        {
+            let mut c = Command::new("/usr/bin/setpriv");
+            c.args(["--reuid=65534", "--regid=65534", "--clear-groups"])
+                .arg(&exe)
+                .args(["run", cfg.to_str().unwrap(), "--no-log"]);
+            c
+        },
+        Duration::from_secs(30),
+    );
+    let err = stderr_of(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("may not use iceoryx2's directory /tmp/iceoryx2"),
+        "{err}"
+    );
+    assert!(err.contains("same user"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
