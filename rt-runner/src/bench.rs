@@ -176,6 +176,11 @@ pub enum SafeReason {
     TxFailed,
     /// An interlock tripped.
     Tripped(TripReason),
+    /// The MCAP log could not be written (e.g. a full disk) with `log.on_error = "stop"`.
+    LogFailed,
+    /// The loop's timing collapsed: too many overruns, or plant time fell too far behind
+    /// the wall clock (`[scheduling]` `max_overrun_ratio`, `max_time_slip_ms`).
+    TimingCollapse,
 }
 
 impl SafeReason {
@@ -194,6 +199,8 @@ impl SafeReason {
             SafeReason::Overruns => "overruns",
             SafeReason::TxFailed => "tx_failed",
             SafeReason::Tripped(r) => r.as_str(),
+            SafeReason::LogFailed => "log_failed",
+            SafeReason::TimingCollapse => "timing_collapse",
         }
     }
 }

@@ -69,7 +69,13 @@ pub fn run_case(
     let mut bench = Bench::in_process(setup, SafetyLimits::default());
     let cycles = (horizon_s / setup.dt_s).round() as u64;
     // The plant starts with force control, after the (virtual) rig's short connect.
+    let mut k: u64 = 0;
     while bench.plant_cycles() < cycles && bench.phase() != BenchPhase::Safe {
+        // A stop signal cuts a long case short; the command then exits 130.
+        if k.is_multiple_of(4096) && crate::process::stop_requested() {
+            break;
+        }
+        k += 1;
         let before = bench.plant_cycles();
         let r = bench.cycle(0, u64::MAX);
         if bench.plant_cycles() > before {
@@ -133,6 +139,9 @@ pub fn run_matrix(cfg: &BenchConfig, csv_dir: Option<&Path>) -> Result<Vec<CaseR
     }
     let mut results = Vec::with_capacity(setups.len());
     for (v, setup) in &setups {
+        if crate::process::stop_requested() {
+            return Err("stopped by a signal".into());
+        }
         let mut csv = csv_dir.map(|_| String::with_capacity(1 << 20));
         if let Some(buf) = csv.as_mut() {
             buf.push_str("t_s,xc_m,pitch_rad,x1_m,x2_m,xc_dot_mps,pitch_rate_radps,x1_dot_mps,x2_dot_mps,body_acc_mps2,y1_m,y2_m,error_front_mps,error_rear_mps,command_front_n,command_rear_n,force_front_n,force_rear_n\n");
