@@ -1,12 +1,17 @@
 //! `rt-runner rig-sim`: a separate process that behaves like the hydraulic rig on a CAN
 //! interface, with fault injection.
 //!
-//! Every ActuatorCommand frame steps that axle's [`controller::ActuatorModel`] once (lag →
-//! saturation → slew limit, from the config's `[actuator]` section or the CLI) and is
-//! answered by one ActuatorFeedback frame. `Disabled`/`SafeRamp` commands ramp the force
-//! to zero through the same model. A RigStatus heartbeat goes out every
-//! `--status-period-ms`; if commands stop for `--watchdog-ms` the rig ramps down on its
-//! own and reports `SafeState`.
+//! Every valid ActuatorCommand frame steps that axle's [`controller::ActuatorModel`] once
+//! (lag → saturation → slew limit, from the config's `[actuator]` section or the CLI) and
+//! the specimen it pushes against (m·x'' + c·x' + k·x = F, end stops at `--stroke-m`),
+//! and is answered by one ActuatorFeedback frame. `Disabled`/`SafeRamp` commands ramp the
+//! force to rest (zero, or `--preload-n`) through the same model. A RigStatus heartbeat
+//! goes out every `--status-period-ms`.
+//!
+//! The watchdog (`--watchdog-ms`) is fed only by valid commands (good CRC, advancing
+//! alive counter). On expiry, on a valid RunnerStatus `Fault`, or on an e-stop, the rig
+//! latches its safe state until the re-arm sequence (`--rearm-frames` consecutive valid
+//! `Disabled` commands on each axle); see [`crate::transport::can::rig_core`].
 //!
 //! Fault injection counts answers per axle from 1 (answer n replies to the n-th command
 //! of that axle; the runner reads answer n in its cycle n):
@@ -20,7 +25,18 @@
 //! | `--stop-after N` | nothing sent for n > N (the heartbeat goes on) |
 //! | `--fault-after N` | fault flag and RigStatus `Fault` from n > N |
 //! | `--delay-us D` | every answer sent D µs after its command arrived |
-//! | `--inject-from S` | the `--*-every` faults and `--delay-us` apply only from answer S on |
+//! | `--inject-from S` | the `--*-every` faults, `--force-scale` and `--delay-us` apply only from answer S on |
+//! | `--specimen-break-after N` | from n > N: no specimen stiffness, load cell ≈ 0, piston runs to its stop at 0.5 m/s |
+//! | `--stuck-after N` | from n > N the measured force repeats answer N's |
+//! | `--force-scale K` | measured = K × actual |
+//! | `--pressure-low-after N` | pressure `Low` from n > N |
+//! | `--estop-after N` | RigStatus `estop` from answer N (of either axle): force to rest at once, latched |
+//! | `--estop-clear-after M` | `estop` clears at answer M; the rig stays latched until re-armed |
+//! | `--never-ready` | RigStatus `Init` forever, `Force` refused |
+//! | `--no-heartbeat` | no RigStatus at all |
+//! | `--mode-lie` | feedback says `Disabled`, enabled = 0, while the rig follows `Force` |
+//! | `--preload-n F` | the load cell reads F at rest; `Force` starts from F |
+//! | `--watchdog-feeds-on-any-frame` | deliberately broken: any frame on a command ID feeds the watchdog, no latch |
 
 use std::io::Write as _;
 
@@ -30,7 +46,10 @@ use controller::ActuatorLimits;
 use crate::cmd::args::CanBusArgs;
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::rt::monotonic_now_ns;
-use crate::transport::can::rig_core::{FaultPlan, RigBehaviour, RigCore, RigStats};
+use crate::transport::can::rig_core::{
+    FaultPlan, RigBehaviour, RigCore, RigStats, SpecimenParams, WatchdogConfig,
+    DEFAULT_REARM_FRAMES,
+};
 use crate::transport::can::{FrameIo, RawCanSocket, RecvEvent, SendError, ALL_ERRORS_MASK};
 
 /// First line rig-sim prints on stdout once its socket listens.
@@ -95,9 +114,59 @@ pub struct RigSimArgs {
     /// RigStatus period, ms (0: no heartbeat).
     #[arg(long, default_value_t = 100)]
     pub status_period_ms: u64,
-    /// Ramp down on the rig's own clock after this long without commands, ms (0: never).
+    /// Latch the safe state (ramp to rest on the rig's own clock) after this long without
+    /// a valid command, ms (0: never). Armed by the first valid command.
     #[arg(long, default_value_t = 100)]
     pub watchdog_ms: u64,
+    /// Consecutive valid `Disabled` commands on each axle that re-arm a latched rig.
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_REARM_FRAMES)]
+    pub rearm_frames: u64,
+    /// Deliberately broken watchdog: any frame on a command ID feeds it (bad CRC too),
+    /// and its safe state ends on the next one (no latch). Only for proving that
+    /// `watchdog-verify` fails.
+    #[arg(long)]
+    pub watchdog_feeds_on_any_frame: bool,
+    /// Specimen stiffness, N/m.
+    #[arg(long, default_value_t = 1e6)]
+    pub specimen_stiffness_n_per_m: f64,
+    /// Specimen (moving) mass, kg.
+    #[arg(long, default_value_t = 20.0)]
+    pub specimen_mass_kg: f64,
+    /// Piston end stops at ±this, m (overtravel from 95%).
+    #[arg(long, default_value_t = 0.1)]
+    pub stroke_m: f64,
+    /// Break the specimen after N answers: the load cell reads ~0 and the piston runs to
+    /// its stop.
+    #[arg(long, value_name = "N")]
+    pub specimen_break_after: Option<u64>,
+    /// Freeze the measured force after N answers.
+    #[arg(long, value_name = "N")]
+    pub stuck_after: Option<u64>,
+    /// Load-cell gain error: measured = K × actual (from `--inject-from`).
+    #[arg(long, value_name = "K", default_value_t = 1.0)]
+    pub force_scale: f64,
+    /// Report hydraulic pressure `Low` after N answers.
+    #[arg(long, value_name = "N")]
+    pub pressure_low_after: Option<u64>,
+    /// Open the e-stop chain at answer N: RigStatus estop=1, force to rest at once,
+    /// safe state latched.
+    #[arg(long, value_name = "N")]
+    pub estop_after: Option<u64>,
+    /// Close the e-stop chain again at answer M (the rig stays latched until re-armed).
+    #[arg(long, value_name = "M")]
+    pub estop_clear_after: Option<u64>,
+    /// Never become ready: RigStatus `Init`, `Force` commands refused.
+    #[arg(long)]
+    pub never_ready: bool,
+    /// Send no RigStatus frames at all.
+    #[arg(long)]
+    pub no_heartbeat: bool,
+    /// Report mode `Disabled` and enabled=0 while actually following `Force` commands.
+    #[arg(long)]
+    pub mode_lie: bool,
+    /// Specimen preload, N: the load cell reads it at rest, and `Force` starts from it.
+    #[arg(long, value_name = "F", default_value_t = 0.0)]
+    pub preload_n: f64,
     /// Run under SCHED_FIFO at this priority (1–99), so the emulator answers promptly.
     #[arg(long, value_name = "PRIO")]
     pub rt_priority: Option<i32>,
@@ -224,6 +293,21 @@ pub fn setup(args: &RigSimArgs) -> Result<RigSetup, String> {
     if !non_negative(args.noise_n) || !non_negative(args.deadband_n) {
         return Err("--noise-n and --deadband-n: expected finite values ≥ 0".into());
     }
+    if !(args.force_scale.is_finite() && args.force_scale.abs() <= 10.0) {
+        return Err(format!(
+            "--force-scale {}: expected a finite gain within ±10",
+            args.force_scale
+        ));
+    }
+    if !(args.preload_n.is_finite() && args.preload_n.abs() <= limits.max_force_n) {
+        return Err(format!(
+            "--preload-n {}: expected |F| ≤ the rig's force limit {} N",
+            args.preload_n, limits.max_force_n
+        ));
+    }
+    if args.rearm_frames == 0 {
+        return Err("--rearm-frames 0: expected N ≥ 1".into());
+    }
     let faults = FaultPlan {
         drop_every: args.drop_every,
         drop_burst: args.drop_burst,
@@ -232,8 +316,23 @@ pub fn setup(args: &RigSimArgs) -> Result<RigSetup, String> {
         stop_after: args.stop_after,
         fault_after: args.fault_after,
         inject_from: args.inject_from,
+        specimen_break_after: args.specimen_break_after,
+        stuck_after: args.stuck_after,
+        pressure_low_after: args.pressure_low_after,
+        estop_after: args.estop_after,
+        estop_clear_after: args.estop_clear_after,
+        never_ready: args.never_ready,
+        no_heartbeat: args.no_heartbeat,
+        mode_lie: args.mode_lie,
     };
     faults.validate()?;
+    let specimen = SpecimenParams {
+        stiffness_n_per_m: args.specimen_stiffness_n_per_m,
+        mass_kg: args.specimen_mass_kg,
+        stroke_m: args.stroke_m,
+        ..SpecimenParams::default()
+    };
+    specimen.validate()?;
     Ok(RigSetup {
         iface: cfg.can.iface.clone(),
         ids,
@@ -244,6 +343,14 @@ pub fn setup(args: &RigSimArgs) -> Result<RigSetup, String> {
             noise_seed: args.noise_seed,
             deadband_n: args.deadband_n,
             faults,
+            force_scale: args.force_scale,
+            preload_n: args.preload_n,
+            specimen,
+            watchdog: WatchdogConfig {
+                timeout_ns: args.watchdog_ms * 1_000_000,
+                rearm_frames: args.rearm_frames,
+                feeds_on_any_frame: args.watchdog_feeds_on_any_frame,
+            },
         },
     })
 }
@@ -285,30 +392,30 @@ fn run(args: &RigSimArgs, s: &RigSetup) -> Result<RigStats, String> {
     };
     let mut sock = RawCanSocket::open(&s.iface, &rx, ALL_ERRORS_MASK)?;
     let mut core = RigCore::new(ids, s.limits, s.dt_s, s.behaviour);
-    let mut stats = RigStats::default();
+    // What the socket side did (answers, failures, error frames); the rest is the core's.
+    let mut io = RigStats::default();
     let mut echoed = [0u64; 2];
     let mut delayed = DelayQueue::new();
     let delay_ns = args.delay_us * 1000;
     let status_ns = args.status_period_ms * 1_000_000;
-    let watchdog_ns = args.watchdog_ms * 1_000_000;
-    let dt_ns = ((s.dt_s * 1e9) as u64).max(1);
     let start = monotonic_now_ns();
     let mut next_status = start;
-    let mut last_cmd_ns = start;
-    let mut next_idle_step = u64::MAX;
-    let mut safe_state = false;
     {
         let mut out = std::io::stdout().lock();
         let _ = writeln!(
             out,
-            "{READY_PREFIX} iface={} base_id={:#05x} mode={} max_force_n={} slew_n_per_s={} bandwidth_hz={} dt_s={}",
+            "{READY_PREFIX} iface={} base_id={:#05x} mode={} max_force_n={} slew_n_per_s={} bandwidth_hz={} dt_s={} \
+             watchdog_ms={} status_period_ms={} rearm_frames={}",
             s.iface,
             ids.base_id(),
             if args.echo { "echo" } else { "rig" },
             s.limits.max_force_n,
             s.limits.max_slew_n_per_s,
             s.limits.bandwidth_hz,
-            s.dt_s
+            s.dt_s,
+            args.watchdog_ms,
+            args.status_period_ms,
+            args.rearm_frames,
         );
         let _ = out.flush();
     }
@@ -322,72 +429,29 @@ fn run(args: &RigSimArgs, s: &RigSetup) -> Result<RigStats, String> {
             got.iter().all(|&c| c >= m)
         })
     };
+    // Receive first, then run the clock: a rig that was descheduled finds the commands
+    // queued meanwhile before it looks at its watchdog, so its own stall is never taken
+    // for a silent runner.
+    let mut wake = start;
     while !process::stop_requested() {
-        let now = monotonic_now_ns();
-        while let Some(f) = delayed.pop_due(now) {
-            send_with_retry(&mut sock, &f, &mut stats);
-        }
-        if done(&core, &echoed) && delayed.next_due().is_none() {
-            break;
-        }
-        if !args.echo && status_ns > 0 && now >= next_status {
-            let f = core.status_frame(((now - start) / 1_000_000) as u32, safe_state);
-            // A heartbeat is not an answer: its failure is only counted.
-            if sock.send(&f).is_err() {
-                stats.tx_failed += 1;
-            }
-            next_status = now + status_ns;
-        }
-        if !args.echo && watchdog_ns > 0 && now.saturating_sub(last_cmd_ns) > watchdog_ns {
-            if !safe_state {
-                safe_state = true;
-                stats.watchdog_trips += 1;
-                next_idle_step = now;
-            }
-            while next_idle_step <= now {
-                core.idle_step();
-                next_idle_step += dt_ns;
-            }
-        }
-        // Wake for the next due answer, heartbeat or watchdog step, and at least every
-        // 20 ms to look at the stop flag.
-        let mut wake = now + 20_000_000;
-        if let Some(d) = delayed.next_due() {
-            wake = wake.min(d);
-        }
-        if !args.echo && status_ns > 0 {
-            wake = wake.min(next_status);
-        }
-        if safe_state {
-            wake = wake.min(next_idle_step);
-        } else if !args.echo && watchdog_ns > 0 {
-            wake = wake.min(last_cmd_ns + watchdog_ns + 1);
-        }
         match sock.recv_until(wake) {
             RecvEvent::Frame(f, t_ns) => {
                 if args.echo {
                     if let Some(i) = cmd_ids.iter().position(|&id| id == f.id) {
                         echoed[i] += 1;
                         let back = CanFrame { id: fb_ids[i], ..f };
-                        send_with_retry(&mut sock, &back, &mut stats);
+                        send_with_retry(&mut sock, &back, &mut io);
                     }
-                    continue;
-                }
-                let is_cmd = cmd_ids.contains(&f.id);
-                if let Some((i, answer)) = core.on_frame(&f) {
+                } else if let Some((i, answer)) = core.on_frame(&f, t_ns) {
                     let delayed_from = core.stats().commands_rx[i] >= args.inject_from;
                     if delay_ns == 0 || !delayed_from {
-                        send_with_retry(&mut sock, &answer, &mut stats);
+                        send_with_retry(&mut sock, &answer, &mut io);
                     } else if !delayed.push(t_ns + delay_ns, answer) {
-                        stats.tx_failed += 1;
+                        io.tx_failed += 1;
                     }
                 }
-                if is_cmd {
-                    last_cmd_ns = t_ns;
-                    safe_state = false;
-                }
             }
-            RecvEvent::Error(_) => stats.error_frames += 1,
+            RecvEvent::Error(_) => io.error_frames += 1,
             RecvEvent::Unexpected | RecvEvent::Timeout => {}
             RecvEvent::Down(e) => {
                 return Err(format!(
@@ -397,15 +461,47 @@ fn run(args: &RigSimArgs, s: &RigSetup) -> Result<RigStats, String> {
                 ))
             }
         }
+        let now = monotonic_now_ns();
+        while let Some(f) = delayed.pop_due(now) {
+            send_with_retry(&mut sock, &f, &mut io);
+        }
+        if done(&core, &echoed) && delayed.next_due().is_none() {
+            break;
+        }
+        if !args.echo {
+            core.tick(now);
+            if status_ns > 0 && now >= next_status {
+                // A heartbeat is not an answer: its failure is only counted.
+                if let Some(f) = core.status_frame(((now - start) / 1_000_000) as u32) {
+                    if sock.send(&f).is_err() {
+                        io.tx_failed += 1;
+                    }
+                }
+                next_status = now + status_ns;
+            }
+        }
+        // Wake for the next due answer, heartbeat or rig clock step, and at least every
+        // 20 ms to look at the stop flag.
+        wake = now + 20_000_000;
+        if let Some(d) = delayed.next_due() {
+            wake = wake.min(d);
+        }
+        if !args.echo {
+            if status_ns > 0 {
+                wake = wake.min(next_status);
+            }
+            if let Some(t) = core.next_tick_ns() {
+                wake = wake.min(t);
+            }
+        }
     }
-    let c = core.stats();
-    stats.commands_rx = if args.echo { echoed } else { c.commands_rx };
-    stats.commands_invalid = c.commands_invalid;
-    stats.other_rx = c.other_rx;
-    stats.dropped = c.dropped;
-    stats.corrupted = c.corrupted;
-    stats.repeated = c.repeated;
-    stats.silent = c.silent;
+    let mut stats = *core.stats();
+    if args.echo {
+        stats.commands_rx = echoed;
+    }
+    stats.answers_tx = io.answers_tx;
+    stats.tx_failed = io.tx_failed;
+    stats.error_frames = io.error_frames;
     Ok(stats)
 }
 

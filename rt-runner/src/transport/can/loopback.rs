@@ -2,14 +2,15 @@
 //! talks to a [`RigCore`] without a socket, so the link logic, the E2E handling and
 //! every injected fault can be tested on a host without SocketCAN (and without real
 //! time: waits end as soon as nothing is queued). A [`LoopbackHandle`] reaches the rig
-//! while the link is owned by a bench.
+//! while the link is owned by a bench. The rig's clock is synthetic: it stands still
+//! until [`LoopbackHandle::advance_ns`] moves it, so watchdog tests are deterministic.
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use can_protocol::CanFrame;
 
-use super::rig_core::{RigCore, RigStats};
+use super::rig_core::{RigCore, RigStats, SafeCause};
 use super::socket::{ErrorFrame, FrameIo, RecvEvent, SendError};
 
 struct Shared {
@@ -21,6 +22,8 @@ struct Shared {
     sent: Option<Vec<CanFrame>>,
     queue_full_next: u32,
     down: bool,
+    /// The rig's synthetic clock, ns.
+    now_ns: u64,
 }
 
 /// A rig answering synchronously, with an optional answer delay in cycles.
@@ -50,6 +53,7 @@ impl LoopbackRig {
                 sent: capture.then(|| Vec::with_capacity(1 << 16)),
                 queue_full_next: 0,
                 down: false,
+                now_ns: 0,
             })),
         }
     }
@@ -99,6 +103,33 @@ impl LoopbackHandle {
     pub fn rig_stats(&self) -> RigStats {
         *lock(&self.shared).core.stats()
     }
+
+    /// Moves the rig's clock on by `ns` and lets the rig act on it (watchdog, ramp).
+    pub fn advance_ns(&self, ns: u64) {
+        let mut s = lock(&self.shared);
+        s.now_ns += ns;
+        let now = s.now_ns;
+        s.core.tick(now);
+    }
+
+    /// Queues the rig's RigStatus heartbeat for the runner, as rig-sim sends it every
+    /// status period; false if the rig sends none (`no_heartbeat`).
+    pub fn queue_rig_status(&self) -> bool {
+        let mut s = lock(&self.shared);
+        let uptime_ms = (s.now_ns / 1_000_000) as u32;
+        match s.core.status_frame(uptime_ms) {
+            Some(f) => {
+                s.queue.push_back((0, RecvEvent::Frame(f, 0)));
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Why the rig has latched its safe state, if it has.
+    pub fn rig_safe_state(&self) -> Option<SafeCause> {
+        lock(&self.shared).core.safe_state()
+    }
 }
 
 impl FrameIo for LoopbackRig {
@@ -114,7 +145,8 @@ impl FrameIo for LoopbackRig {
         if let Some(sent) = &mut s.sent {
             sent.push(*frame);
         }
-        if let Some((_, answer)) = s.core.on_frame(frame) {
+        let now = s.now_ns;
+        if let Some((_, answer)) = s.core.on_frame(frame, now) {
             let visible = s.timeouts + s.delay_cycles;
             s.queue.push_back((visible, RecvEvent::Frame(answer, 0)));
         }

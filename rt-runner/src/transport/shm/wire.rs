@@ -19,6 +19,18 @@ pub const FLAG_STOP: u32 = 1 << 1;
 pub const FLAG_BODY_ACC_VALID: u32 = 1 << 2;
 /// Rig → runner: the command violated the rig's own force/slew envelope check.
 pub const FLAG_ENVELOPE_VIOLATION: u32 = 1 << 3;
+/// Rig → runner: the rig has latched its safe state (watchdog, runner stop or fault):
+/// the force ramps to zero and enable requests are refused until the re-arm sequence
+/// (N consecutive commands with `enabled == [0, 0]`).
+pub const FLAG_RIG_SAFE_STATE: u32 = 1 << 4;
+/// Rig → runner: the front actuator follows the force setpoint (enabled, not latched).
+pub const FLAG_RIG_ENABLED_FRONT: u32 = 1 << 5;
+/// Rig → runner: the rear actuator follows the force setpoint (enabled, not latched).
+pub const FLAG_RIG_ENABLED_REAR: u32 = 1 << 6;
+/// Rig → runner: the hydraulic supply pressure is below its operating threshold.
+pub const FLAG_PRESSURE_LOW: u32 = 1 << 7;
+/// Runner → rig: the runner is in a fault; the rig latches its safe state.
+pub const FLAG_RUNNER_FAULT: u32 = 1 << 8;
 
 /// `seq` of hello samples: far above any cycle number, so a late hello echo can never be
 /// taken for a cycle's answer.
