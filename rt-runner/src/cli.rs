@@ -37,11 +37,16 @@ pub enum Command {
     /// Run the Table 9 sensitivity study (mass, stiffness, damping) on all cores; PASS/FAIL per case.
     Sweep(cmd::sweep::SweepArgs),
     /// Emulate the hydraulic rig on a CAN interface (actuator model, fault injection).
-    RigSim(cmd::rig_sim::RigSimArgs),
+    // Boxed: its many fault-injection flags make it several times larger than the
+    // other variants.
+    RigSim(Box<cmd::rig_sim::RigSimArgs>),
     /// Measure command → rig → feedback round trips over CAN against a raw-socket baseline.
     Latency(cmd::latency::LatencyArgs),
     /// Characterise the rig with step, ramp and chirp commands; PASS/FAIL per limit.
     SlewVerify(cmd::slew_verify::SlewVerifyArgs),
+    /// Check the rig's own watchdog: silent and corrupted-CRC runners must take it to a
+    /// latched safe state within a limit; PASS/FAIL per case.
+    WatchdogVerify(cmd::watchdog_verify::WatchdogVerifyArgs),
     /// Run the skyhook-PID controller in its own process for `run.controller = "shm"` (iceoryx2).
     ///
     /// Start it with the runner's config, before or after `rt-runner run`. Exit codes: 0 the
@@ -69,6 +74,7 @@ impl Command {
             Command::RigSim(_) => "rt-runner rig-sim",
             Command::Latency(_) => "rt-runner latency",
             Command::SlewVerify(_) => "rt-runner slew-verify",
+            Command::WatchdogVerify(_) => "rt-runner watchdog-verify",
             Command::Controller(_) => "rt-runner controller",
             Command::ShmRig(_) => "rt-runner shm-rig",
             Command::ShmBench(_) => "rt-runner shm-bench",
@@ -86,6 +92,7 @@ impl Command {
             Command::RigSim(a) => cmd::rig_sim::main(a),
             Command::Latency(a) => cmd::latency::main(a),
             Command::SlewVerify(a) => cmd::slew_verify::main(a),
+            Command::WatchdogVerify(a) => cmd::watchdog_verify::main(a),
             Command::Controller(a) => cmd::controller::main(a),
             Command::ShmRig(a) => cmd::shm_rig::main(a),
             Command::ShmBench(a) => cmd::shm_bench::main(a),

@@ -9,6 +9,8 @@
 //! | `rig_sim.rs` | `rig-sim`: the emulated rig on a CAN interface |
 //! | `latency.rs` | `latency`: command → feedback round trip against a raw baseline |
 //! | `slew_verify.rs` | `slew-verify`: step, ramp and chirp characterisation of a rig |
+//! | `watchdog_verify.rs` | `watchdog-verify`: the rig's watchdog reaches a latched safe state in time |
+//! | `verdict.rs` | PASS/FAIL criteria, their table and JUnit XML (the two verify commands) |
 //! | `controller.rs`, `shm_rig.rs` | the shm peer processes |
 //! | `shm_bench.rs` | `shm-bench` and its hidden echo peer |
 //! | `args.rs` | argument groups shared by several commands |
@@ -27,3 +29,5 @@ pub mod shm_bench;
 pub mod shm_rig;
 pub mod slew_verify;
 pub mod sweep;
+pub mod verdict;
+pub mod watchdog_verify;

@@ -16,16 +16,16 @@
 //! wall-clock pacing.
 
 use std::fmt::Write as _;
-use std::path::PathBuf;
 
 use can_protocol::Node;
 use controller::{ActuatorCommand, CommandEnvelope};
 use serde_json::json;
 
 use crate::cmd::args::CanTargetArgs;
-use crate::process::{self, CmdError, CmdResult, Exit};
+pub use crate::cmd::verdict::Criterion;
+use crate::cmd::verdict::{self, VerifyArgs};
+use crate::process::{self, CmdError, CmdResult};
 use crate::rt::monotonic_now_ns;
-use crate::transport::can::socket::{iface_exists, iface_is_virtual};
 use crate::transport::can::{CanActuators, CanLinkConfig, RawCanSocket, ALL_ERRORS_MASK};
 use crate::transport::ActuatorLink;
 
@@ -36,12 +36,9 @@ pub struct SlewVerifyArgs {
     /// `--spawn-rig`.
     #[command(flatten)]
     pub target: CanTargetArgs,
-    /// Write the verdicts as JUnit XML.
-    #[arg(long, value_name = "FILE")]
-    pub junit: Option<PathBuf>,
-    /// Print one JSON object on stdout instead of the table.
-    #[arg(long)]
-    pub json: bool,
+    /// `--junit`, `--json`, `--allow-real-rig`.
+    #[command(flatten)]
+    pub report: VerifyArgs,
     /// Step amplitude as a fraction of `actuator.max_force_n` (0.1..=1).
     #[arg(long, default_value_t = 0.8)]
     pub step_fraction: f64,
@@ -66,9 +63,6 @@ pub struct SlewVerifyArgs {
     /// Chirp length, s (longer: finer frequency resolution).
     #[arg(long, default_value_t = 4.0)]
     pub chirp_s: f64,
-    /// Allow driving a real (non-virtual) CAN interface.
-    #[arg(long)]
-    pub allow_real_rig: bool,
 }
 
 /// The limits being verified and the test envelope.
@@ -313,50 +307,6 @@ pub fn run_program<A: ActuatorLink>(
     Ok(rec)
 }
 
-/// One PASS/FAIL check.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct Criterion {
-    /// Check name (`slew_rate`, `peak_force`, `ramp_tracking`, `bandwidth`, `feedback`).
-    pub name: &'static str,
-    /// Axle (`front`, `rear`, or `both`).
-    pub axle: &'static str,
-    /// Measured value.
-    pub value: f64,
-    /// Lowest accepted value.
-    pub min: f64,
-    /// Highest accepted value.
-    pub max: f64,
-    /// Unit of value/min/max.
-    pub unit: &'static str,
-    /// Verdict.
-    pub pass: bool,
-    /// What was compared.
-    pub detail: String,
-}
-
-impl Criterion {
-    fn new(
-        name: &'static str,
-        axle: &'static str,
-        value: f64,
-        min: f64,
-        max: f64,
-        unit: &'static str,
-        detail: String,
-    ) -> Self {
-        Self {
-            name,
-            axle,
-            value,
-            min,
-            max,
-            unit,
-            pass: value.is_finite() && value >= min && value <= max,
-            detail,
-        }
-    }
-}
-
 /// Largest slope over `w` samples within `seg`, N/s.
 fn max_slew(y: &[f64], seg: Segment, w: usize, dt: f64) -> f64 {
     let end = seg.end.min(y.len());
@@ -519,72 +469,15 @@ pub fn analyse(plan: &VerifyPlan, program: &Program, rec: &Recording) -> Vec<Cri
     out
 }
 
-/// Escapes text for XML attributes and content.
-fn xml_escape(s: &str) -> String {
-    let mut o = String::with_capacity(s.len());
-    for c in s.chars() {
-        match c {
-            '&' => o.push_str("&amp;"),
-            '<' => o.push_str("&lt;"),
-            '>' => o.push_str("&gt;"),
-            '"' => o.push_str("&quot;"),
-            '\'' => o.push_str("&apos;"),
-            c if (c as u32) < 0x20 && c != '\n' && c != '\t' => {}
-            c => o.push(c),
-        }
-    }
-    o
-}
-
 /// JUnit XML of the verdicts: one test case per criterion and axle.
 pub fn junit_xml(suite: &str, criteria: &[Criterion], elapsed_s: f64, report_text: &str) -> String {
-    let failures = criteria.iter().filter(|c| !c.pass).count();
-    let mut x = String::new();
-    let _ = writeln!(x, r#"<?xml version="1.0" encoding="UTF-8"?>"#);
-    let _ = writeln!(
-        x,
-        r#"<testsuites name="rt-runner slew-verify" tests="{}" failures="{failures}" errors="0" time="{elapsed_s:.3}">"#,
-        criteria.len()
-    );
-    let _ = writeln!(
-        x,
-        r#"  <testsuite name="{}" tests="{}" failures="{failures}" errors="0" skipped="0" time="{elapsed_s:.3}">"#,
-        xml_escape(suite),
-        criteria.len()
-    );
-    for c in criteria {
-        let _ = write!(
-            x,
-            r#"    <testcase classname="{}.{}" name="{}" time="0">"#,
-            xml_escape(suite),
-            c.axle,
-            c.name
-        );
-        if c.pass {
-            let _ = writeln!(x, "</testcase>");
-        } else {
-            let msg = format!(
-                "{} {}: {:.3} {} outside [{:.3}, {:.3}]",
-                c.name, c.axle, c.value, c.unit, c.min, c.max
-            );
-            let _ = writeln!(x);
-            let _ = writeln!(
-                x,
-                r#"      <failure message="{}" type="LimitExceeded">{}</failure>"#,
-                xml_escape(&msg),
-                xml_escape(&c.detail)
-            );
-            let _ = writeln!(x, "    </testcase>");
-        }
-    }
-    let _ = writeln!(
-        x,
-        "    <system-out>{}</system-out>",
-        xml_escape(report_text)
-    );
-    let _ = writeln!(x, "  </testsuite>");
-    let _ = writeln!(x, "</testsuites>");
-    x
+    verdict::junit_xml(
+        "rt-runner slew-verify",
+        suite,
+        criteria,
+        elapsed_s,
+        report_text,
+    )
 }
 
 /// The table.
@@ -599,28 +492,7 @@ pub fn report_text(iface: &str, plan: &VerifyPlan, criteria: &[Criterion]) -> St
         plan.step_n,
         plan.test_slew_n_per_s / 1e3
     );
-    for c in criteria {
-        let _ = writeln!(
-            s,
-            "  {:<5} {:<14} {:<6} {:>10.3} {:<12} accept [{:.3}, {:.3}]  {}",
-            if c.pass { "PASS" } else { "FAIL" },
-            c.name,
-            c.axle,
-            c.value,
-            c.unit,
-            c.min,
-            c.max,
-            c.detail
-        );
-    }
-    let failed = criteria.iter().filter(|c| !c.pass).count();
-    let _ = writeln!(
-        s,
-        "{}: {} of {} criteria failed",
-        if failed == 0 { "PASS" } else { "FAIL" },
-        failed,
-        criteria.len()
-    );
+    verdict::write_table(&mut s, criteria);
     s
 }
 
@@ -664,15 +536,14 @@ fn run(args: &SlewVerifyArgs) -> Result<(Vec<Criterion>, String, String), CmdErr
         ramp: args.ramp_tol,
         bandwidth: args.bandwidth_tol,
     };
-    // A missing interface is left to the open below, which names the fix.
-    if iface_exists(&iface) && !iface_is_virtual(&iface) && !args.allow_real_rig {
-        return Err(cfg_err(format!(
-            "`{iface}` is not a virtual CAN interface: slew-verify commands ±{:.0} N steps at up to {:.0} kN/s \
-             (test envelope); clear the rig and pass --allow-real-rig to run it on real hardware",
+    args.report.check_iface(
+        &iface,
+        &format!(
+            "slew-verify commands ±{:.0} N steps at up to {:.0} kN/s (test envelope)",
             plan.step_n,
             plan.test_slew_n_per_s / 1e3
-        )));
-    }
+        ),
+    )?;
     process::install_stop_handlers();
     let _rig = args.target.spawn_rig(&cfg)?;
     let ids = crate::transport::can::id_map(&cfg).map_err(cfg_err)?;
@@ -702,25 +573,12 @@ fn run(args: &SlewVerifyArgs) -> Result<(Vec<Criterion>, String, String), CmdErr
 /// `rt-runner slew-verify`.
 pub fn main(args: &SlewVerifyArgs) -> CmdResult {
     let (criteria, text, junit) = run(args)?;
-    {
-        {
-            if let Some(path) = &args.junit {
-                if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-                    let _ = std::fs::create_dir_all(dir);
-                }
-                std::fs::write(path, junit).map_err(|e| {
-                    CmdError::fault(format!("cannot write {}: {e}", path.display()))
-                })?;
-            }
-            let pass = criteria.iter().all(|c| c.pass);
-            if args.json {
-                println!("{}", json!({ "pass": pass, "criteria": criteria }));
-            } else {
-                print!("{text}");
-            }
-            Ok(if pass { Exit::Completed } else { Exit::Fault })
-        }
-    }
+    args.report.finish(
+        &criteria,
+        &text,
+        &junit,
+        |pass| json!({ "pass": pass, "criteria": criteria }),
+    )
 }
 
 #[cfg(test)]
@@ -792,35 +650,5 @@ mod tests {
         let mut rig = ActuatorLimits::PAPER;
         rig.max_force_n = 4000.0;
         assert!(!verdict(&verify_against(rig), "peak_force"));
-    }
-
-    #[test]
-    fn junit_is_well_formed_enough() {
-        let c = vec![
-            Criterion::new(
-                "slew_rate",
-                "front",
-                400.0,
-                150.0,
-                210.0,
-                "kN/s",
-                "a <b> & c".into(),
-            ),
-            Criterion::new(
-                "peak_force",
-                "front",
-                5000.0,
-                4900.0,
-                5050.0,
-                "N",
-                String::new(),
-            ),
-        ];
-        let x = junit_xml("slew-verify.vcan0", &c, 1.5, "text & more");
-        assert!(x.contains(r#"tests="2" failures="1""#), "{x}");
-        assert!(x.contains("a &lt;b&gt; &amp; c"));
-        assert_eq!(x.matches("<testcase").count(), 2);
-        assert_eq!(x.matches("</testcase>").count(), 2);
-        assert!(x.trim_end().ends_with("</testsuites>"));
     }
 }
