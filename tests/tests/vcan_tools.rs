@@ -6,9 +6,7 @@
 
 mod vcan_common;
 
-use std::io::Read as _;
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use vcan_common::*;
 
@@ -19,59 +17,6 @@ mod base {
     pub const SLEW_OK: u16 = 0x180;
     pub const SLEW_BAD: u16 = 0x200;
     pub const CLOSED_LOOP: u16 = 0x280;
-}
-
-struct CliOutput {
-    code: Option<i32>,
-    stdout: String,
-    stderr: String,
-}
-
-/// Runs the CLI with `args`, killing it after `timeout`.
-fn cli(args: &[&str], timeout: Duration) -> CliOutput {
-    let mut child = Command::new(exe())
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start rt-runner");
-    let mut out = child.stdout.take().unwrap();
-    let mut err = child.stderr.take().unwrap();
-    let t_out = std::thread::spawn(move || {
-        let mut s = String::new();
-        let _ = out.read_to_string(&mut s);
-        s
-    });
-    let t_err = std::thread::spawn(move || {
-        let mut s = String::new();
-        let _ = err.read_to_string(&mut s);
-        s
-    });
-    let t0 = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break Some(s);
-        }
-        if t0.elapsed() > timeout {
-            let _ = child.kill();
-            let _ = child.wait();
-            break None;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let o = CliOutput {
-        code: status.and_then(|s| s.code()),
-        stdout: t_out.join().unwrap(),
-        stderr: t_err.join().unwrap(),
-    };
-    assert!(
-        status.is_some(),
-        "rt-runner {args:?} did not finish in {timeout:?}\nstdout:\n{}\nstderr:\n{}",
-        o.stdout,
-        o.stderr
-    );
-    o
 }
 
 #[test]
@@ -137,37 +82,13 @@ fn latency_completes_against_a_spawned_rig() {
 }
 
 fn slew_verify(base_id: u16, rig_args: &[&str], name: &str) -> (CliOutput, String) {
-    let iface = iface();
-    let junit = scratch("slew-verify").join(format!("{name}.xml"));
-    let _ = std::fs::remove_file(&junit);
-    let b = format!("{base_id:#x}");
-    let j = junit.display().to_string();
-    let mut args = vec![
-        "slew-verify",
-        "--iface",
-        &iface,
-        "--base-id",
-        &b,
-        "--spawn-rig",
-        "--junit",
-        &j,
-    ];
+    let mut args: Vec<String> = rig_args.iter().map(|a| format!("--rig-arg={a}")).collect();
     // Round trips take milliseconds in the emulated guest: a shorter chirp keeps the
     // test under half a minute and still resolves the bandwidth to a few percent.
     if guest() {
-        args.extend(["--chirp-s", "2"]);
+        args.extend(["--chirp-s".into(), "2".into()]);
     }
-    let joined: Vec<String> = rig_args.iter().map(|a| format!("--rig-arg={a}")).collect();
-    args.extend(joined.iter().map(String::as_str));
-    let o = cli(&args, Duration::from_secs(300));
-    let xml = std::fs::read_to_string(&junit).unwrap_or_else(|e| {
-        panic!(
-            "no JUnit file {j}: {e}\nstdout:\n{}\nstderr:\n{}",
-            o.stdout, o.stderr
-        )
-    });
-    eprintln!("slew-verify {rig_args:?}:\n{}", o.stdout);
-    (o, xml)
+    verify_tool("slew-verify", base_id, &args, name)
 }
 
 #[test]

@@ -5,10 +5,13 @@
 
 #![allow(dead_code)]
 
+use std::io::Read as _;
 use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 use can_protocol::{
     ActuatorCommand as CommandMsg, ActuatorMode, Axle, CanFrame, CanIdMap, FrameKind,
@@ -72,7 +75,15 @@ pub fn config(base_id: u16) -> BenchConfig {
     cfg
 }
 
-/// Starts `rig-sim` for `cfg`'s interface and base ID with extra `args`.
+/// The rig watchdog of the test rigs, ms: longer than one cycle's answer wait plus a
+/// hiccup. The test loops wait up to [`budget_ns`] for an answer before the next command,
+/// and rig-sim latches its safe state for good on a silence longer than its watchdog.
+pub fn rig_watchdog_ms() -> u64 {
+    (5 * budget_ns() / 1_000_000).max(100)
+}
+
+/// Starts `rig-sim` for `cfg`'s interface and base ID with extra `args` (and
+/// `--watchdog-ms` [`rig_watchdog_ms`] unless `args` set it).
 pub fn rig(cfg: &BenchConfig, args: &[&str]) -> RigProcess {
     let mut a: Vec<String> = vec![
         "--iface".into(),
@@ -81,13 +92,17 @@ pub fn rig(cfg: &BenchConfig, args: &[&str]) -> RigProcess {
         format!("{:#x}", cfg.can.base_id),
         "--quiet".into(),
     ];
+    if !args.contains(&"--watchdog-ms") {
+        a.extend(["--watchdog-ms".into(), rig_watchdog_ms().to_string()]);
+    }
     a.extend(args.iter().map(|s| s.to_string()));
     RigProcess::spawn(exe(), &a, Duration::from_secs(30)).expect("rig-sim starts")
 }
 
-/// Captures every frame on the interface in a thread (a third socket).
+/// Captures every frame on the interface in a thread (a third socket), with its
+/// receive time (CLOCK_MONOTONIC, ns).
 pub struct Capture {
-    frames: Arc<Mutex<Vec<CanFrame>>>,
+    frames: Arc<Mutex<Vec<(CanFrame, u64)>>>,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
@@ -102,7 +117,7 @@ impl Capture {
         let (f, s) = (frames.clone(), stop.clone());
         let thread = std::thread::spawn(move || loop {
             match sock.recv_until(monotonic_now_ns() + 20_000_000) {
-                RecvEvent::Frame(fr, _) => f.lock().unwrap().push(fr),
+                RecvEvent::Frame(fr, t_ns) => f.lock().unwrap().push((fr, t_ns)),
                 RecvEvent::Timeout if s.load(Ordering::Relaxed) => break,
                 _ => {}
             }
@@ -114,8 +129,13 @@ impl Capture {
         }
     }
 
-    /// Stops and returns everything captured.
-    pub fn finish(mut self) -> Vec<CanFrame> {
+    /// Runs `f` on what has been captured so far (frame, receive time), under the lock.
+    pub fn with_frames<R>(&self, f: impl FnOnce(&[(CanFrame, u64)]) -> R) -> R {
+        f(&self.frames.lock().unwrap())
+    }
+
+    /// Stops and returns everything captured, with receive times.
+    pub fn finish_timed(mut self) -> Vec<(CanFrame, u64)> {
         // Let the last frames arrive before stopping.
         std::thread::sleep(Duration::from_millis(50));
         self.stop.store(true, Ordering::Relaxed);
@@ -124,6 +144,102 @@ impl Capture {
         }
         std::mem::take(&mut *self.frames.lock().unwrap())
     }
+
+    /// Stops and returns everything captured.
+    pub fn finish(self) -> Vec<CanFrame> {
+        self.finish_timed().into_iter().map(|(f, _)| f).collect()
+    }
+}
+
+/// What a CLI run printed and how it ended.
+pub struct CliOutput {
+    /// Exit code (`None`: killed by a signal).
+    pub code: Option<i32>,
+    /// Standard output.
+    pub stdout: String,
+    /// Standard error.
+    pub stderr: String,
+}
+
+/// A running rt-runner CLI process, its output collected by threads so it never blocks
+/// on a full pipe.
+pub struct CliChild {
+    child: Child,
+    args: Vec<String>,
+    out: JoinHandle<String>,
+    err: JoinHandle<String>,
+}
+
+impl CliChild {
+    /// Starts the CLI with `args`.
+    pub fn spawn(args: &[&str]) -> Self {
+        let mut child = Command::new(exe())
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start rt-runner");
+        let read = |mut r: Box<dyn std::io::Read + Send>| {
+            std::thread::spawn(move || {
+                let mut s = String::new();
+                let _ = r.read_to_string(&mut s);
+                s
+            })
+        };
+        let out = read(Box::new(child.stdout.take().unwrap()));
+        let err = read(Box::new(child.stderr.take().unwrap()));
+        Self {
+            child,
+            args: args.iter().map(|a| a.to_string()).collect(),
+            out,
+            err,
+        }
+    }
+
+    /// SIGKILL, as a crash would end it.
+    pub fn kill(&mut self) {
+        self.child.kill().expect("SIGKILL the child");
+    }
+
+    /// True if it has exited.
+    pub fn has_exited(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(Some(_)))
+    }
+
+    /// Waits up to `timeout` for the exit (then kills it and fails the test).
+    pub fn wait(mut self, timeout: Duration) -> CliOutput {
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                break Some(s);
+            }
+            if t0.elapsed() > timeout {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                break None;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let o = CliOutput {
+            code: status.and_then(|s| s.code()),
+            stdout: self.out.join().unwrap(),
+            stderr: self.err.join().unwrap(),
+        };
+        assert!(
+            status.is_some(),
+            "rt-runner {:?} did not finish in {timeout:?}\nstdout:\n{}\nstderr:\n{}",
+            self.args,
+            o.stdout,
+            o.stderr
+        );
+        o
+    }
+}
+
+/// Runs the CLI with `args`, killing it after `timeout`.
+pub fn cli(args: &[&str], timeout: Duration) -> CliOutput {
+    CliChild::spawn(args).wait(timeout)
 }
 
 /// What `check_commands` saw.
@@ -277,4 +393,34 @@ pub fn scratch(name: &str) -> PathBuf {
     let dir = exe.parent().unwrap().join("vcan-scratch").join(name);
     std::fs::create_dir_all(&dir).unwrap();
     dir
+}
+
+/// Runs a rig verification tool (`slew-verify`, `watchdog-verify`) against a spawned
+/// rig-sim on `base_id`, with `args` and `--junit` into the scratch directory `tool`;
+/// returns its output and the JUnit XML it wrote (panics if it wrote none).
+pub fn verify_tool(tool: &str, base_id: u16, args: &[String], name: &str) -> (CliOutput, String) {
+    let iface = iface();
+    let junit = scratch(tool).join(format!("{name}.xml"));
+    let _ = std::fs::remove_file(&junit);
+    let (b, j) = (format!("{base_id:#x}"), junit.display().to_string());
+    let mut all = vec![
+        tool,
+        "--iface",
+        &iface,
+        "--base-id",
+        &b,
+        "--spawn-rig",
+        "--junit",
+        &j,
+    ];
+    all.extend(args.iter().map(String::as_str));
+    let o = cli(&all, Duration::from_secs(300));
+    let xml = std::fs::read_to_string(&junit).unwrap_or_else(|e| {
+        panic!(
+            "no JUnit file {j}: {e}\nstdout:\n{}\nstderr:\n{}",
+            o.stdout, o.stderr
+        )
+    });
+    eprintln!("{tool} {args:?}:\n{}", o.stdout);
+    (o, xml)
 }
