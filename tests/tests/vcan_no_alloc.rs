@@ -58,10 +58,7 @@ fn can_run_cycle_with_the_frame_sink_does_not_allocate() {
             let mut link = CanActuators::open(cfg).unwrap_or_else(|e| panic!("{e}"));
             // As cmd/run.rs: raw frames go straight to the MCAP `/can/frames` channel.
             link.set_frame_sink(Some(logger.sink()));
-            let safety = SafetyLimits {
-                feedback_timeout_cycles: cfg.safety.feedback_timeout_cycles,
-                controller_timeout_cycles: cfg.safety.controller_timeout_cycles,
-            };
+            let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
             let bench = Bench::new(setup, link, InProcessController(setup.skyhook()), safety);
             let mut lp = RtLoop::new(
                 bench,
@@ -92,7 +89,7 @@ fn can_run_cycle_with_the_frame_sink_does_not_allocate() {
             start_counting();
             drop(std::hint::black_box(Vec::<u8>::with_capacity(64)));
             let counter_self_test = stop_counting();
-            assert_eq!(lp.bench.phase(), BenchPhase::Running);
+            assert_eq!(lp.bench.phase(), BenchPhase::Active);
             // Leave the rig at zero (ramped, then disabled) before the link closes.
             lp.bench
                 .request_safe_state(rt_runner::bench::SafeReason::Completed);

@@ -2,14 +2,15 @@
 //! talks to a [`RigCore`] without a socket, so the link logic, the E2E handling and
 //! every injected fault can be tested on a host without SocketCAN (and without real
 //! time: waits end as soon as nothing is queued). A [`LoopbackHandle`] reaches the rig
-//! while the link is owned by a bench.
+//! while the link is owned by a bench. The rig's clock is synthetic: it stands still
+//! until [`LoopbackHandle::advance_ns`] moves it, so watchdog tests are deterministic.
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use can_protocol::CanFrame;
 
-use super::rig_core::{RigCore, RigStats};
+use super::rig_core::{RigCore, RigStats, SafeCause};
 use super::socket::{ErrorFrame, FrameIo, RecvEvent, SendError};
 
 /// Receive timeouts (≈ cycles) between two RigStatus heartbeats of the loopback rig.
@@ -24,6 +25,8 @@ struct Shared {
     sent: Option<Vec<CanFrame>>,
     queue_full_next: u32,
     down: bool,
+    /// The rig's synthetic clock, ns.
+    now_ns: u64,
 }
 
 /// A rig answering synchronously, with an optional answer delay in cycles.
@@ -53,6 +56,7 @@ impl LoopbackRig {
                 sent: capture.then(|| Vec::with_capacity(1 << 16)),
                 queue_full_next: 0,
                 down: false,
+                now_ns: 0,
             })),
         }
     }
@@ -102,6 +106,33 @@ impl LoopbackHandle {
     pub fn rig_stats(&self) -> RigStats {
         *lock(&self.shared).core.stats()
     }
+
+    /// Moves the rig's clock on by `ns` and lets the rig act on it (watchdog, ramp).
+    pub fn advance_ns(&self, ns: u64) {
+        let mut s = lock(&self.shared);
+        s.now_ns += ns;
+        let now = s.now_ns;
+        s.core.tick(now);
+    }
+
+    /// Queues the rig's RigStatus heartbeat for the runner, as rig-sim sends it every
+    /// status period; false if the rig sends none (`no_heartbeat`).
+    pub fn queue_rig_status(&self) -> bool {
+        let mut s = lock(&self.shared);
+        let uptime_ms = (s.now_ns / 1_000_000) as u32;
+        match s.core.status_frame(uptime_ms) {
+            Some(f) => {
+                s.queue.push_back((0, RecvEvent::Frame(f, 0)));
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Why the rig has latched its safe state, if it has.
+    pub fn rig_safe_state(&self) -> Option<SafeCause> {
+        lock(&self.shared).core.safe_state()
+    }
 }
 
 impl FrameIo for LoopbackRig {
@@ -117,7 +148,8 @@ impl FrameIo for LoopbackRig {
         if let Some(sent) = &mut s.sent {
             sent.push(*frame);
         }
-        if let Some((_, answer)) = s.core.on_frame(frame) {
+        let now = s.now_ns;
+        if let Some((_, answer)) = s.core.on_frame(frame, now) {
             let visible = s.timeouts + s.delay_cycles;
             s.queue.push_back((visible, RecvEvent::Frame(answer, 0)));
         }
@@ -139,10 +171,11 @@ impl FrameIo for LoopbackRig {
                 // The rig's heartbeat, every few cycles, as a rig on a bus sends it.
                 if s.timeouts % LOOPBACK_STATUS_EVERY_CYCLES == 1 {
                     let uptime_ms = s.timeouts as u32;
-                    let f = s.core.status_frame(uptime_ms, false);
-                    let visible = s.timeouts;
-                    s.queue
-                        .push_back((visible, RecvEvent::Frame(f, crate::rt::monotonic_now_ns())));
+                    if let Some(f) = s.core.status_frame(uptime_ms) {
+                        let visible = s.timeouts;
+                        let t_ns = crate::rt::monotonic_now_ns();
+                        s.queue.push_back((visible, RecvEvent::Frame(f, t_ns)));
+                    }
                 }
                 RecvEvent::Timeout
             }
