@@ -21,7 +21,7 @@ fn write_config(dir: &Path, body: &str) -> PathBuf {
     std::fs::write(
         &path,
         format!(
-            "[run]\nduration_s = 0.3\n{body}\n[vehicle]\nfile = \"{}\"\n[log]\npath = \"{}\"\n",
+            "[run]\nduration_s = 0.3\n{body}\n[vehicle]\nfile = \"{}\"\n[log]\npath = \"{}\"\n[road]\n[actuator]\n",
             vehicle.display(),
             dir.join("run.mcap").display()
         ),

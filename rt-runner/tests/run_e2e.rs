@@ -192,7 +192,7 @@ fn sigint_ramps_to_zero_disables_and_finalises_the_log() {
         &format!("file = \"{}\"", vehicle.display()),
     )
     // Flushed often, so the test sees the commands soon after they are sent.
-    .replace("flush_interval_ms = 500", "flush_interval_ms = 20");
+    .replace("flush_interval_ms = 100", "flush_interval_ms = 20");
     assert!(text.contains("flush_interval_ms = 20") && text.contains(&*vehicle.to_string_lossy()));
     let cfg = dir.join("sine.toml");
     std::fs::write(&cfg, text).unwrap();
@@ -214,8 +214,10 @@ fn sigint_ramps_to_zero_disables_and_finalises_the_log() {
     // Interrupt on what the log shows, not after a fixed time: once 200 cycles in a row
     // (0.2 s) have commanded more than 1 kN, whenever that is after start-up.
     let t0 = Instant::now();
+    // While the run lasts the log is `NAME.partial`; it is renamed when finalised.
+    let growing = rt_runner::log::mcap::partial_path(&log);
     loop {
-        let (rows, _) = read_partial(&log);
+        let (rows, _) = read_partial(&growing);
         let run = rows
             .iter()
             .rev()
