@@ -58,7 +58,12 @@ fn can_run_cycle_with_the_frame_sink_does_not_allocate() {
             let mut link = CanActuators::open(cfg).unwrap_or_else(|e| panic!("{e}"));
             // As cmd/run.rs: raw frames go straight to the MCAP `/can/frames` channel.
             link.set_frame_sink(Some(logger.sink()));
-            let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
+            // rig-sim runs its own 1 ms model per command while this loop runs at the
+            // guest's period, so the nominal following-error model does not describe it:
+            // count the following error, do not trip on it (the link is what is measured).
+            let mut section = cfg.safety.clone();
+            section.following_error_action = controller::TripAction::Indicate;
+            let safety = SafetyLimits::from_section(&section, &setup.actuator, setup.dt_s);
             let bench = Bench::new(setup, link, InProcessController(setup.skyhook()), safety);
             let mut lp = RtLoop::new(
                 bench,
