@@ -98,6 +98,42 @@ pub fn run_case(
     }
 }
 
+/// Shortest `run.period_us` any loop is allowed, µs: a `clock_nanosleep` wake-up alone
+/// takes 5–50 µs even on a PREEMPT_RT kernel, so a shorter period is all latency.
+pub const MIN_PERIOD_FLOOR_US: u64 = 20;
+
+/// How many times one measured cycle a period must be at least: the cycle's own time, the
+/// wake-up latency, the log hand-off and a transport's share.
+pub const MIN_PERIOD_CYCLE_FACTOR: f64 = 4.0;
+
+/// The shortest period this machine can run `cfg`'s closed loop at, µs, and the measured
+/// cost of one in-process cycle (plant, controller, envelope), ns: the median of 2000
+/// cycles after 200 of warm-up, on a flat road (no file I/O). The minimum is
+/// [`MIN_PERIOD_CYCLE_FACTOR`] × that cost, and at least [`MIN_PERIOD_FLOOR_US`].
+pub fn measured_min_period(cfg: &BenchConfig) -> Result<(u64, u64), ConfigError> {
+    let mut flat = cfg.clone();
+    flat.road.profile = crate::config::ProfileSpec::Flat;
+    let setup = flat.model_setup_at(cfg.road.speed_kmh, 1.0)?;
+    let mut bench = Bench::in_process(&setup, SafetyLimits::default());
+    for _ in 0..200 {
+        bench.cycle(0, u64::MAX);
+    }
+    // Blocks of 20 cycles: the clock's own cost stays out of the figure.
+    let mut per_cycle: Vec<u64> = (0..100)
+        .map(|_| {
+            let t0 = crate::rt::monotonic_now_ns();
+            for _ in 0..20 {
+                std::hint::black_box(bench.cycle(0, u64::MAX));
+            }
+            (crate::rt::monotonic_now_ns() - t0) / 20
+        })
+        .collect();
+    per_cycle.sort_unstable();
+    let cycle_ns = per_cycle[per_cycle.len() / 2];
+    let min_us = ((cycle_ns as f64 * MIN_PERIOD_CYCLE_FACTOR) / 1e3).ceil() as u64;
+    Ok((min_us.max(MIN_PERIOD_FLOOR_US), cycle_ns))
+}
+
 /// The cases of the matrix: per speed, passive then active for each error signal.
 pub fn matrix_setups(cfg: &BenchConfig) -> Result<Vec<(f64, ModelSetup)>, ConfigError> {
     let mut out = Vec::new();

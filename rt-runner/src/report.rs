@@ -42,6 +42,7 @@ impl RunReport {
                 "summary": self.run.rt.to_string(),
             },
             "timing": self.run.timing,
+            "timing_guard": self.run.timing_guard,
             "metrics": self.run.metrics,
             "counters": self.run.counters,
             "log": { "path": self.log_path, "dropped": self.log_dropped, "error": self.log_error },
@@ -132,6 +133,19 @@ impl RunReport {
         if !s.ends_with('\n') {
             s.push('\n');
         }
+        let g = &self.run.timing_guard;
+        let _ = writeln!(
+            s,
+            "time base: simulated time {:.1} ms behind the wall clock at the end (max {:.1} ms; {} skipped cycles); worst overrun ratio {:.1}% per 1000 cycles{}",
+            g.time_slip_ms,
+            g.max_time_slip_ms,
+            t.missed_cycles,
+            g.worst_overrun_ratio * 100.0,
+            match (g.fault, g.fault_cycle) {
+                (Some(f), Some(c)) => format!("; TIMING COLLAPSE ({}) at cycle {c}", f.as_str()),
+                _ => String::new(),
+            }
+        );
         let c = &self.run.counters;
         let _ = writeln!(
             s,

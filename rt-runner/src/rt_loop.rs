@@ -14,7 +14,10 @@ use crate::config::{BenchConfig, LogErrorAction, OverrunName};
 use crate::log::mcap::LogSink;
 use crate::log::record::{FaultRecord, LogMessage, TimingRecord};
 use crate::rt::timing::{TimingStats, TimingSummary};
-use crate::rt::{monotonic_now_ns, CyclePacer, RtObtained, Wake, WakeMode};
+use crate::rt::{
+    monotonic_now_ns, CyclePacer, RtObtained, TimingGuard, TimingGuardSummary, TimingLimits, Wake,
+    WakeMode,
+};
 use crate::transport::{ActuatorLink, ControllerLink, LinkStats};
 
 /// Live figures the main thread shows on the progress line.
@@ -46,6 +49,8 @@ pub struct RtLoop<A: ActuatorLink, C: ControllerLink> {
     answer_budget_ns: u64,
     /// `log.on_error = "stop"`: a failed log write ends the run in the safe state.
     stop_on_log_error: bool,
+    /// Overrun-ratio and time-base-slip limits (`rt::guard`).
+    guard: TimingGuard,
 }
 
 impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
@@ -72,6 +77,7 @@ impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
             seen: BenchCounters::default(),
             answer_budget_ns: (period_ns * 8) / 10,
             stop_on_log_error: cfg.log.on_error == LogErrorAction::Stop,
+            guard: TimingGuard::new(TimingLimits::from_scheduling(&cfg.scheduling), period_ns),
         }
     }
 
@@ -120,6 +126,9 @@ impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
         };
         if let Some(sink) = &self.sink {
             sink.push(LogMessage::Cycle(rec));
+        }
+        if self.guard.observe(wake, overrun, self.bench.cycles()) {
+            self.bench.request_safe_state(SafeReason::TimingCollapse);
         }
         self.consecutive_overruns = if overrun {
             self.consecutive_overruns + 1
@@ -205,6 +214,8 @@ pub struct LoopOutcome {
     pub wake_mode: WakeMode,
     /// Timing statistics.
     pub timing: TimingSummary,
+    /// What the timing guard saw (time-base slip, overrun ratio, a collapse).
+    pub timing_guard: TimingGuardSummary,
     /// Ride metrics of the run.
     pub metrics: RideMetrics,
     /// Abnormal-event counters.
@@ -239,6 +250,7 @@ pub fn run_loop<A: ActuatorLink, C: ControllerLink>(
     let outcome = LoopOutcome {
         wake_mode: pacer.wake_mode(),
         timing: lp.stats.summary(),
+        timing_guard: lp.guard.summary(),
         metrics: b.metrics(),
         counters: *b.counters(),
         end_reason: b.safe_reason().unwrap_or(SafeReason::Completed),

@@ -711,3 +711,50 @@ fn shm_as_a_user_who_may_not_use_the_iceoryx2_directory_is_explained() {
     assert!(err.contains("same user"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+// ---------------------------------------------------------------- 6. timing
+
+#[test]
+fn a_timing_collapse_is_a_fault_or_is_reported() {
+    // 20 µs (the floor of the measured minimum) is more than a shared 2-core machine
+    // keeps up with: cycles are skipped and plant time slips behind the wall clock.
+    let dir = workdir("timing");
+    let example = rt(&["example"]).output().unwrap().stdout;
+    let text = String::from_utf8(example)
+        .unwrap()
+        .replace("period_us = 1000 ", "period_us = 20 ")
+        .replace("max_time_slip_ms = 1000.0 ", "max_time_slip_ms = 2.0 ");
+    for (action, reason, code) in [("stop", "timing_collapse", 1), ("report", "completed", 0)] {
+        let cfg = dir.join(format!("{action}.toml"));
+        std::fs::write(
+            &cfg,
+            text.replace(
+                "on_timing_fault = \"stop\" ",
+                &format!("on_timing_fault = \"{action}\" "),
+            ),
+        )
+        .unwrap();
+        let out = output_within(
+            rt(&[
+                "run",
+                cfg.to_str().unwrap(),
+                "--duration",
+                "3",
+                "--no-log",
+                "--json",
+            ]),
+            Duration::from_secs(60),
+        );
+        let err = stderr_of(&out);
+        assert_eq!(out.status.code(), Some(code), "{action}: {err}");
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v["end_reason"], reason, "{action}: {v}");
+        let g = &v["timing_guard"];
+        assert!(!g["fault"].is_null(), "{action}: {g}");
+        if action == "report" {
+            // Ran to the end: the slip kept growing past the limit.
+            assert!(g["max_time_slip_ms"].as_f64().unwrap() > 2.0, "{g}");
+        }
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

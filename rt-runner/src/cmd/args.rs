@@ -290,6 +290,25 @@ pub fn load_run_config(path: &Path) -> Result<BenchConfig, CmdError> {
         load_config_arg(path, None).map_err(|e| CmdError::or_interrupted(e, CmdError::refused))?;
     cfg.require_sections("run", RUN_SECTIONS)
         .map_err(|e| CmdError::refused(e.to_string()))?;
+    let (min_us, cycle_ns) =
+        crate::offline::measured_min_period(&cfg).map_err(|e| CmdError::refused(e.to_string()))?;
+    if cfg.run.period_us < min_us {
+        let e = crate::config::ConfigError::new(
+            "run.period_us",
+            format!(
+                "= {}: below the measured minimum of {min_us} µs on this machine (one in-process cycle takes {:.1} µs here; a period needs {}× that, and at least {} µs for the wake-up)",
+                cfg.run.period_us,
+                cycle_ns as f64 / 1e3,
+                crate::offline::MIN_PERIOD_CYCLE_FACTOR,
+                crate::offline::MIN_PERIOD_FLOOR_US
+            ),
+        );
+        let e = match &cfg.source_path {
+            Some(p) => e.in_file(p),
+            None => e,
+        };
+        return Err(CmdError::refused(e.to_string()));
+    }
     Ok(cfg)
 }
 

@@ -81,7 +81,7 @@ pub fn main(a: &JitterArgs) -> CmdResult {
     let section = SchedulingSection {
         policy: a.policy,
         priority: a.priority,
-        runtime_us: a.runtime_us,
+        runtime_us: Some(a.runtime_us),
         deadline_us: None,
         cpu: a.cpu,
         lock_memory: true,

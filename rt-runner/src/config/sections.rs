@@ -322,10 +322,11 @@ impl ActuatorSection {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum PolicyName {
-    /// SCHED_DEADLINE.
+    /// SCHED_DEADLINE: the default where the kernel grants it (falls back to FIFO, then
+    /// OTHER, saying why).
+    #[default]
     Deadline,
     /// SCHED_FIFO.
-    #[default]
     Fifo,
     /// SCHED_OTHER.
     Other,
@@ -361,8 +362,8 @@ pub struct SchedulingSection {
     pub policy: PolicyName,
     /// SCHED_FIFO priority 1–99.
     pub priority: i32,
-    /// SCHED_DEADLINE runtime, µs.
-    pub runtime_us: u64,
+    /// SCHED_DEADLINE runtime, µs (default: see [`SchedulingSection::runtime_us_for`]).
+    pub runtime_us: Option<u64>,
     /// SCHED_DEADLINE relative deadline, µs (default: the period).
     pub deadline_us: Option<u64>,
     /// CPU to pin the loop thread to.
@@ -377,14 +378,50 @@ pub struct SchedulingSection {
     pub overrun: OverrunName,
     /// Consecutive overruns before `abort` stops the run.
     pub abort_after: u32,
+    /// Largest fraction of overrun cycles in a block of 1000 before the timing counts as
+    /// collapsed (`rt::guard`).
+    pub max_overrun_ratio: f64,
+    /// How far plant time may fall behind the wall clock before the timing counts as
+    /// collapsed, ms (under `overrun = "skip"` every skipped cycle adds a period).
+    pub max_time_slip_ms: f64,
+    /// What a collapsed timing does.
+    pub on_timing_fault: TimingFaultAction,
+}
+
+/// `scheduling.on_timing_fault`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TimingFaultAction {
+    /// Go to the safe state (reason `timing_collapse`, exit 1).
+    #[default]
+    Stop,
+    /// Only record it in the summary (`timing_guard.fault`).
+    Report,
+}
+
+impl SchedulingSection {
+    /// Default SCHED_DEADLINE runtime without `runtime_us`: 20% of the period, at most
+    /// 200 µs (the measured cycle is a few µs; 200 µs is what the 1 kHz loop has always
+    /// asked for), at least 10 µs (the kernel's minimum is about 1 µs).
+    pub const DEFAULT_RUNTIME_CAP_US: u64 = 200;
+
+    /// The SCHED_DEADLINE runtime for a loop of `period_us`: `runtime_us`, or the default
+    /// of [`DEFAULT_RUNTIME_CAP_US`](Self::DEFAULT_RUNTIME_CAP_US).
+    pub fn runtime_us_for(&self, period_us: u64) -> u64 {
+        self.runtime_us.unwrap_or_else(|| {
+            (period_us / 5)
+                .clamp(10, Self::DEFAULT_RUNTIME_CAP_US)
+                .min(period_us)
+        })
+    }
 }
 
 impl Default for SchedulingSection {
     fn default() -> Self {
         Self {
-            policy: PolicyName::Fifo,
+            policy: PolicyName::Deadline,
             priority: 80,
-            runtime_us: 200,
+            runtime_us: None,
             deadline_us: None,
             cpu: None,
             lock_memory: true,
@@ -392,6 +429,9 @@ impl Default for SchedulingSection {
             wake: WakeName::AbsoluteSleep,
             overrun: OverrunName::Skip,
             abort_after: 10,
+            max_overrun_ratio: 0.5,
+            max_time_slip_ms: 1000.0,
+            on_timing_fault: TimingFaultAction::Stop,
         }
     }
 }

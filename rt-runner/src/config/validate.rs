@@ -144,12 +144,12 @@ impl BenchConfig {
         if s.policy == PolicyName::Deadline {
             let period = r.period_us;
             let deadline = s.deadline_us.unwrap_or(period);
-            if s.runtime_us == 0 || s.runtime_us > deadline || deadline > period {
+            let runtime = s.runtime_us_for(period);
+            if runtime == 0 || runtime > deadline || deadline > period {
                 return Err(ConfigError::new(
                     "scheduling.runtime_us",
                     format!(
-                        "= {}: SCHED_DEADLINE needs 0 < runtime_us <= deadline_us ({deadline}) <= period ({period} µs)",
-                        s.runtime_us
+                        "= {runtime}: SCHED_DEADLINE needs 0 < runtime_us <= deadline_us ({deadline}) <= period ({period} µs)",
                     ),
                 ));
             }
@@ -165,6 +165,21 @@ impl BenchConfig {
                 ));
             }
         }
+        finite_in(
+            "scheduling.max_overrun_ratio",
+            s.max_overrun_ratio,
+            1e-3,
+            1.0,
+            "a fraction of overrun cycles per 1000, 0.001 to 1",
+        )?;
+        let min_slip_ms = r.period_us as f64 * 1e-3;
+        finite_in(
+            "scheduling.max_time_slip_ms",
+            s.max_time_slip_ms,
+            min_slip_ms,
+            1e6,
+            &format!("at least one period ({min_slip_ms} ms) and at most 1e6 ms"),
+        )?;
         if s.overrun == OverrunName::Abort && s.abort_after == 0 {
             return Err(ConfigError::new(
                 "scheduling.abort_after",

@@ -7,9 +7,11 @@
 //! | `pacer.rs` | [`CyclePacer`]: the absolute `clock_nanosleep` grid, or `sched_yield` under deadline |
 //! | `clock.rs` | [`monotonic_now_ns`], [`sleep_until_ns`] |
 //! | `timing.rs` | HDR histograms and the cyclictest-style summary |
+//! | `guard.rs` | [`TimingGuard`]: overrun-ratio and time-base-slip limits (a collapse is a fault) |
 
 pub mod clock;
 mod explain;
+pub mod guard;
 mod memory;
 mod obtained;
 pub mod pacer;
@@ -17,6 +19,7 @@ pub mod sched;
 pub mod timing;
 
 pub use clock::{monotonic_now_ns, sleep_until_ns};
+pub use guard::{TimingGuard, TimingGuardSummary, TimingLimits};
 pub use pacer::{CyclePacer, Wake, WakeMode};
 pub use sched::{
     apply_rt, current_tid, format_cpu_list, CpuDmaLatencyGuard, ObtainedPolicy, RtObtained,

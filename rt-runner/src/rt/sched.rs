@@ -245,7 +245,7 @@ impl RtRequest {
         let base = match s.policy {
             PolicyName::Deadline => RtRequest {
                 policy: SchedPolicy::Deadline {
-                    runtime_ns: s.runtime_us * 1000,
+                    runtime_ns: s.runtime_us_for(period_us) * 1000,
                     deadline_ns: s.deadline_us.unwrap_or(period_us) * 1000,
                     period_ns: period_us * 1000,
                 },
