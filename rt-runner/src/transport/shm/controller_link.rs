@@ -1,12 +1,13 @@
 //! [`ShmController`]: the control law runs in another process (`rt-runner controller`).
 
-use controller::{ControllerOutput, PidTerms, SuspensionSensors};
+use controller::{ControllerOutput, SuspensionSensors};
 
 use super::exchange::{Exchange, ExchangeSpec, PeerStats};
 use super::service::Role;
 use super::watch::PeerHandle;
 use super::wire::{
-    controller_fingerprint, ActuatorCommandSample, SensorFeedbackSample, FLAG_HELLO,
+    controller_fingerprint, controller_output, ActuatorCommandSample, SensorFeedbackSample,
+    FLAG_HELLO,
 };
 use super::ShmLinkConfig;
 use crate::config::ModelSetup;
@@ -45,10 +46,64 @@ pub struct ShmController {
     budget_ns: u64,
     wheelbase_m: f64,
     counters: ShmControllerCounters,
-    /// Bit j set: cycle `last_cycle - j` missed its answer (for telling late from stale).
+    window: AnswerWindow,
+    rtt_ns: hdrhistogram::Histogram<u64>,
+}
+
+/// What an answer that is not the current cycle's is (see [`AnswerWindow::classify`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OldAnswer {
+    /// The answer of one of the last 64 cycles that missed it: counted once as late.
+    Late,
+    /// A duplicate, or older than 64 cycles.
+    Stale,
+    /// A `seq` from the future: a peer bug.
+    Invalid,
+}
+
+/// The last 64 cycles' missed answers, for telling a late answer from a stale one. Pure
+/// and O(1): the decoding logic of `ShmController::update`, fuzzed in `tests/fuzz_wire.rs`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct AnswerWindow {
+    /// Bit j set: cycle `last_cycle - j` missed its answer.
     miss_mask: u64,
     last_cycle: u64,
-    rtt_ns: hdrhistogram::Histogram<u64>,
+}
+
+impl AnswerWindow {
+    /// Moves the window to `cycle` (cycles only go forward).
+    #[inline]
+    pub fn advance(&mut self, cycle: u64) {
+        let shift = cycle.wrapping_sub(self.last_cycle);
+        self.miss_mask = if shift >= 64 {
+            0
+        } else {
+            self.miss_mask << shift
+        };
+        self.last_cycle = cycle;
+    }
+
+    /// The current cycle got no answer in time.
+    #[inline]
+    pub fn mark_missed(&mut self) {
+        self.miss_mask |= 1;
+    }
+
+    /// Classifies an answer with `seq` received during `cycle` (after [`advance`](Self::advance)
+    /// to it) that is not this cycle's; a late answer is consumed.
+    #[inline]
+    pub fn classify(&mut self, cycle: u64, seq: u64) -> OldAnswer {
+        if seq > cycle {
+            return OldAnswer::Invalid;
+        }
+        let age = cycle - seq;
+        if age < 64 && self.miss_mask & (1 << age) != 0 {
+            self.miss_mask &= !(1 << age);
+            OldAnswer::Late
+        } else {
+            OldAnswer::Stale
+        }
+    }
 }
 
 impl ShmController {
@@ -66,8 +121,7 @@ impl ShmController {
             budget_ns: link.budget_us * 1000,
             wheelbase_m: setup.vehicle.cg_to_front_axle_m + setup.vehicle.cg_to_rear_axle_m,
             counters: ShmControllerCounters::default(),
-            miss_mask: 0,
-            last_cycle: 0,
+            window: AnswerWindow::default(),
             rtt_ns: hdrhistogram::Histogram::new_with_bounds(1, 1_000_000_000, 3)
                 .expect("static histogram bounds"),
         })
@@ -89,45 +143,12 @@ impl ShmController {
     }
 
     #[inline]
-    fn advance_mask(&mut self, cycle: u64) {
-        let shift = cycle.wrapping_sub(self.last_cycle);
-        self.miss_mask = if shift >= 64 {
-            0
-        } else {
-            self.miss_mask << shift
-        };
-        self.last_cycle = cycle;
-    }
-
-    #[inline]
     fn classify_old(&mut self, cycle: u64, seq: u64) {
-        if seq > cycle {
-            self.counters.invalid += 1;
-            return;
+        match self.window.classify(cycle, seq) {
+            OldAnswer::Late => self.counters.late += 1,
+            OldAnswer::Stale => self.counters.stale += 1,
+            OldAnswer::Invalid => self.counters.invalid += 1,
         }
-        let age = cycle - seq;
-        if age < 64 && self.miss_mask & (1 << age) != 0 {
-            self.counters.late += 1;
-            self.miss_mask &= !(1 << age);
-        } else {
-            self.counters.stale += 1;
-        }
-    }
-}
-
-#[inline]
-fn output_of(a: &ActuatorCommandSample) -> ControllerOutput {
-    let t = |i: usize| PidTerms {
-        error: a.error_mps[i],
-        p: a.p_n[i],
-        i: a.i_n[i],
-        d: a.d_n[i],
-        unsaturated: a.unsaturated_n[i],
-        output: a.force_n[i],
-    };
-    ControllerOutput {
-        force_request_n: a.force_n,
-        terms: [t(0), t(1)],
     }
 }
 
@@ -139,7 +160,7 @@ impl ControllerLink for ShmController {
         sensors: &SuspensionSensors,
         deadline_ns: u64,
     ) -> Result<ControllerOutput, LinkFault> {
-        self.advance_mask(cycle);
+        self.window.advance(cycle);
         let v = sensors.body_corner_velocity_mps;
         let t_send = monotonic_now_ns();
         let sample = SensorFeedbackSample {
@@ -163,7 +184,7 @@ impl ControllerLink for ShmController {
         if !sent {
             self.counters.tx_failed += 1;
             self.counters.missed += 1;
-            self.miss_mask |= 1;
+            self.window.mark_missed();
             return Err(LinkFault::TxFailed);
         }
         // Cheap when the controller is spinning; wakes it when it fell back to blocking.
@@ -173,7 +194,7 @@ impl ControllerLink for ShmController {
             match self.x.subscriber.receive() {
                 Ok(Some(a)) => {
                     if a.seq == cycle {
-                        let out = output_of(&a);
+                        let out = controller_output(&a);
                         drop(a);
                         self.counters.answers += 1;
                         self.x.answer_pending = false;
@@ -200,7 +221,7 @@ impl ControllerLink for ShmController {
             core::hint::spin_loop();
         }
         self.counters.missed += 1;
-        self.miss_mask |= 1;
+        self.window.mark_missed();
         self.x.answer_pending = true;
         self.x.peer.poke();
         if self.x.peer.is_lost() {

@@ -23,7 +23,9 @@ pub mod watch;
 pub mod wire;
 
 pub use actuator_link::{ShmActuatorCounters, ShmActuatorStats, ShmActuators};
-pub use controller_link::{ShmController, ShmControllerCounters, ShmControllerStats};
+pub use controller_link::{
+    AnswerWindow, OldAnswer, ShmController, ShmControllerCounters, ShmControllerStats,
+};
 pub use exchange::PeerStats;
 pub use service::{PeerState, Role, ServiceNames};
 pub use session::RunnerSession;

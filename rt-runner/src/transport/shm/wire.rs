@@ -7,7 +7,9 @@
 
 use iceoryx2::prelude::*;
 
-use controller::{ActuatorLimits, ControllerMode, ErrorSignal, PidGains};
+use controller::{
+    ActuatorLimits, ControllerMode, ControllerOutput, ErrorSignal, PidGains, PidTerms,
+};
 
 use crate::config::{BenchConfig, ModelSetup};
 
@@ -124,6 +126,24 @@ fn fnv1a(words: &[u64]) -> u64 {
         }
     }
     h
+}
+
+/// The controller output an answer carries, field by field as the controller sent it
+/// (any bit pattern: non-finite requests are the command envelope's to catch).
+#[inline]
+pub fn controller_output(a: &ActuatorCommandSample) -> ControllerOutput {
+    let t = |i: usize| PidTerms {
+        error: a.error_mps[i],
+        p: a.p_n[i],
+        i: a.i_n[i],
+        d: a.d_n[i],
+        unsaturated: a.unsaturated_n[i],
+        output: a.force_n[i],
+    };
+    ControllerOutput {
+        force_request_n: a.force_n,
+        terms: [t(0), t(1)],
+    }
 }
 
 /// One value of a configuration fingerprint, named by its config key. Hello samples carry
