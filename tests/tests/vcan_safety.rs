@@ -148,14 +148,20 @@ fn the_estop_ends_force_control_at_once_and_never_re_enables() {
     // The rig drops out at once on its e-stop (Disabled feedback), which the rig-state
     // detector sees within its persistence; the e-stop bit itself travels in the 10 Hz
     // heartbeat and may come later. Either trip ends force control for good.
-    let first = out.trips.first().unwrap_or_else(|| panic!("no trip: {out:#?}"));
+    let first = out
+        .trips
+        .first()
+        .unwrap_or_else(|| panic!("no trip: {out:#?}"));
     assert!(
         matches!(first.reason, TripReason::Estop | TripReason::RigState),
         "{out:#?}"
     );
     let k = first.cycle;
     let p = (cfg.safety.rig_state_ms * 1e-3 / cfg.dt_s()).ceil() as u64;
-    assert!((ONSET..=ONSET + p + 2).contains(&k), "tripped at {k}: {out:#?}");
+    assert!(
+        (ONSET..=ONSET + p + 2).contains(&k),
+        "tripped at {k}: {out:#?}"
+    );
     // After the trip only the ramp to zero, and no Force frame once Disabled, even after
     // the e-stop cleared at answer 400 (checked by check_commands).
     let after = &cmds[k as usize..];
