@@ -90,10 +90,12 @@ fn second_instances_are_refused_and_crashed_runs_are_cleaned() {
     let (st, v, err) = run_json(&cfg, &["--duration", "1", "--no-log"]);
     assert!(st.success(), "runner after a crash: {st}\n{err}");
     assert_eq!(v["end_reason"], "completed", "{v}");
+    let (st, _, ctrl_err) = ctrl.wait(Duration::from_secs(10));
+    assert!(st.success(), "controller after a crash: {ctrl_err}");
+    // Whichever of the two starts first sweeps the dead nodes of the crashed pair.
     assert!(
-        err.contains("removed the stale resources of"),
-        "no dead-node sweep reported:\n{err}"
+        err.contains("removed the stale resources of")
+            || ctrl_err.contains("removed the stale resources of"),
+        "no dead-node sweep reported:\nrunner: {err}\ncontroller: {ctrl_err}"
     );
-    let (st, _, err) = ctrl.wait(Duration::from_secs(10));
-    assert!(st.success(), "controller after a crash: {err}");
 }

@@ -81,7 +81,9 @@ fn latency_measures_a_known_rig_delay() {
     // can be shorter than D; what it adds on top is a plain round trip and the rig's timer
     // wake-up (about 0.2 ms at the median in the guest). The raw echo is not delayed.
     let d = RIG_DELAY_US as f64;
-    let bound = if guest() { 5000.0 } else { 2000.0 };
+    // TCG under load adds milliseconds to every process hop; the mutation this guards
+    // against (a rig that ignores the delay) answers in about 0.3 ms.
+    let bound = if guest() { 10_000.0 } else { 2000.0 };
     let (p_min, p50) = (
         v["protocol"]["min_us"].as_f64().unwrap(),
         v["protocol"]["p50_us"].as_f64().unwrap(),
@@ -227,7 +229,13 @@ fn closed_loop_over_can_matches_in_process() {
         can_text = can_text.replace("period_us = 1000", "period_us = 5000");
         assert!(can_text.contains("period_us = 5000"));
         let cpu = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
-        can_text.push_str(&format!("\n[scheduling]\ncpu = {cpu}\n"));
+        // FIFO, not the SCHED_DEADLINE default: under TCG one cycle's work can exceed a
+        // deadline runtime budget. And the emulator's start-up makes plant time fall
+        // behind the wall clock by design here (the rig steps per command), so the
+        // time-slip and overrun-ratio guards are opened wide: this test compares RMS.
+        can_text.push_str(&format!(
+            "\n[scheduling]\ncpu = {cpu}\npolicy = \"fifo\"\nmax_time_slip_ms = 600000\nmax_overrun_ratio = 1.0\n"
+        ));
         rig_args.extend([
             "--cpu".to_string(),
             cpu.to_string(),
