@@ -100,9 +100,11 @@ fn latency_measures_a_known_rig_delay() {
         p50 < d + bound,
         "protocol p50 {p50} µs, more than {bound} µs over the rig delay {d} µs: {v}"
     );
+    // The raw echo never sees the delay. Under TCG its own hops cost milliseconds too
+    // (3.9 to 6.7 ms p50 measured in the guest), so there this says nothing.
     let raw_p50 = v["raw"]["p50_us"].as_f64().unwrap();
     assert!(
-        raw_p50 < d,
+        guest() || raw_p50 < d,
         "raw echo p50 {raw_p50} µs: the rig delay leaked into it: {v}"
     );
     assert_eq!(v["can"]["e2e_feedback"]["wrong_crc"].as_u64(), Some(0));
