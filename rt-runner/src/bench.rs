@@ -589,6 +589,21 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
         }
     }
 
+    /// Trips `rig_not_ready` once the connect phase has outlasted its timeout.
+    fn check_connect_timeout(&mut self) {
+        if self.counters.connect_cycles > self.safety.connect_timeout_cycles {
+            let waited = self.counters.connect_cycles as f64;
+            let limit = self.safety.connect_timeout_cycles as f64;
+            self.trip(
+                TripReason::RigNotReady,
+                TripAction::Disable,
+                -1,
+                waited,
+                limit,
+            );
+        }
+    }
+
     /// Runs one detector on `exceeded`; trips once when it persists.
     fn detect(&mut self, which: DetectorKind, exceeded: bool, axle: i8, value: f64) {
         let (reason, d) = match which {
@@ -643,16 +658,8 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
                 self.ready_run = if ready { self.ready_run + 1 } else { 0 };
                 if self.ready_run >= self.safety.ready_cycles {
                     self.phase = BenchPhase::Ready;
-                } else if self.counters.connect_cycles > self.safety.connect_timeout_cycles {
-                    let waited = self.counters.connect_cycles as f64;
-                    let limit = self.safety.connect_timeout_cycles as f64;
-                    self.trip(
-                        TripReason::RigNotReady,
-                        TripAction::Disable,
-                        -1,
-                        waited,
-                        limit,
-                    );
+                } else {
+                    self.check_connect_timeout();
                 }
                 return;
             }
@@ -685,16 +692,8 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
                     self.following.reset_to(m);
                     self.force_answers = 0;
                     self.phase = BenchPhase::Active;
-                } else if self.counters.connect_cycles > self.safety.connect_timeout_cycles {
-                    let waited = self.counters.connect_cycles as f64;
-                    let limit = self.safety.connect_timeout_cycles as f64;
-                    self.trip(
-                        TripReason::RigNotReady,
-                        TripAction::Disable,
-                        -1,
-                        waited,
-                        limit,
-                    );
+                } else {
+                    self.check_connect_timeout();
                 }
                 return;
             }
