@@ -381,6 +381,8 @@ pub struct Bench<A: ActuatorLink, C: ControllerLink> {
     plant_cycles: u64,
     ready_run: u32,
     bumpless: BumplessEnable,
+    /// [`ActuatorLink::report_fault`] was called.
+    fault_reported: bool,
     following: FollowingErrorMonitor,
     /// The command written last cycle: what the feedback read this cycle answers.
     last_command: ActuatorCommand,
@@ -446,6 +448,7 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
             plant_cycles: 0,
             ready_run: 0,
             bumpless,
+            fault_reported: false,
             following,
             last_command: ActuatorCommand::default(),
             force_answers: 0,
@@ -859,7 +862,15 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
             enabled: [forcing; 2],
         };
 
-        // 4. Write.
+        // 4. Write. A latched fault is reported to the rig once force control is over,
+        // so that it latches its own safe state and needs a re-arm.
+        if self.phase == BenchPhase::Safe
+            && !self.fault_reported
+            && self.safe_reason.is_some_and(SafeReason::is_fault)
+        {
+            self.actuators.report_fault();
+            self.fault_reported = true;
+        }
         if self.actuators.write_command(cycle, &command).is_err() {
             self.counters.tx_failed += 1;
             self.request_safe_state(SafeReason::TxFailed);

@@ -62,6 +62,10 @@ fn shm_rig_matches_in_process_actuators() {
             for p in &mut peers {
                 let (st, _, err) = p.wait(Duration::from_secs(10));
                 assert!(st.success(), "{err}");
+                // A completed run never flags a runner fault to the rig.
+                if err.contains("runner faults") {
+                    assert!(err.contains(" 0 runner faults"), "{err}");
+                }
             }
             match judge(&v, &reference, 0.005) {
                 Ok(what) => {
@@ -96,4 +100,53 @@ fn shm_rig_matches_in_process_actuators() {
         t0.elapsed() < Duration::from_secs(5),
         "waited for a controller first"
     );
+}
+
+/// A fault the rig only reports (low pressure) trips the runner; once safe, the runner
+/// flags its commands `FLAG_RUNNER_FAULT` and the shm rig counts them and latches. A
+/// completed run (above) flags none.
+#[test]
+fn a_runner_trip_is_flagged_to_the_shm_rig() {
+    let dir = WorkDir::new("rig-fault");
+    let cfg = Cfg::new("in-process", "shm", "shmtest-rigf").write(&dir, "rig.toml");
+    let mut failures = Vec::new();
+    for attempt in 1..=ATTEMPTS {
+        let mut args = vec![
+            "shm-rig",
+            cfg.to_str().unwrap(),
+            "--pressure-low-after",
+            "1500",
+        ];
+        args.extend(peer_cpu_args());
+        let mut rig = Proc::spawn(&args);
+        let mut args = vec!["--duration", "4", "--no-log"];
+        args.extend(runner_cpu_args());
+        let (st, v, err) = run_json(&cfg, &args);
+        let (rig_st, _, rig_err) = rig.wait(Duration::from_secs(10));
+        let reason = v["end_reason"].as_str().unwrap_or_default().to_string();
+        if reason.ends_with("_lost") {
+            eprintln!("attempt {attempt}: safe state ({reason}) after a stall");
+            failures.push(reason);
+            continue;
+        }
+        assert_eq!(st.code(), Some(1), "{v}\n{err}");
+        assert!(
+            v["trips"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|t| t["reason"] == "pressure"),
+            "{v}"
+        );
+        assert!(rig_st.success(), "{rig_err}");
+        let n: u64 = rig_err
+            .split(" runner faults")
+            .next()
+            .and_then(|s| s.rsplit(' ').next())
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("no runner-fault count in: {rig_err}"));
+        assert!(n >= 1, "the rig never saw FLAG_RUNNER_FAULT: {rig_err}");
+        return;
+    }
+    panic!("every attempt stalled: {failures:?}");
 }

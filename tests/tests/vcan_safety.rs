@@ -23,6 +23,7 @@ mod base {
     pub const PRESSURE: u16 = 0x0c0;
     pub const ESTOP: u16 = 0x140;
     pub const MODE_LIE: u16 = 0x1c0;
+    pub const PRELOAD: u16 = 0x640;
 }
 
 /// Answer at which the faults start.
@@ -92,6 +93,33 @@ fn a_rig_that_never_gets_ready_only_ever_sees_disabled_frames() {
 }
 
 #[test]
+fn enable_is_bumpless_from_a_preloaded_rig() {
+    let cfg = config(base::PRELOAD);
+    let (out, cmds) = run_against(&cfg, &["--preload-n", "800"]);
+    assert_eq!(out.reason, Some(SafeReason::Completed), "{out:#?}");
+    assert!(out.trips.is_empty(), "{out:#?}");
+    let k = cmds
+        .iter()
+        .position(|c| c.mode == ActuatorMode::Force)
+        .expect("force control reached");
+    // The Disabled setpoints tracked the measured 800 N, and the first Force frame is it.
+    assert!(
+        (cmds[k].force_setpoint_n - 800.0).abs() <= 0.011,
+        "first Force command {:?}, the Disabled one before it {:?}",
+        cmds[k],
+        cmds[k - 1]
+    );
+    // The enable ramp: every step within the enable slew until the setpoint meets the
+    // controller's request (then the full envelope applies).
+    let step = cfg.actuator.max_slew_n_per_s / 10.0 * cfg.dt_s();
+    let ramp_steps = cmds[k..]
+        .windows(2)
+        .take_while(|w| (w[1].force_setpoint_n - w[0].force_setpoint_n).abs() <= step + 0.011)
+        .count();
+    assert!(ramp_steps >= 3, "no enable ramp seen after {:?}", cmds[k]);
+}
+
+#[test]
 fn a_broken_specimen_trips_the_stroke_detector() {
     let mut cfg = config(base::STROKE);
     // The measured force collapses too; isolate the stroke detector.
@@ -146,8 +174,11 @@ fn the_estop_ends_force_control_at_once_and_never_re_enables() {
         ],
     );
     // The rig drops out at once on its e-stop (Disabled feedback), which the rig-state
-    // detector sees within its persistence; the e-stop bit itself travels in the 10 Hz
-    // heartbeat and may come later. Either trip ends force control for good.
+    // detector sees on the first such answer (persistence 0, action disable); the e-stop
+    // bit itself travels in the 10 Hz heartbeat and may come later. Either trip ends
+    // force control for good.
+    assert_eq!(cfg.safety.rig_state_ms, 0.0, "the shipped default");
+    assert_eq!(cfg.safety.rig_state_action, TripAction::Disable);
     let first = out
         .trips
         .first()
@@ -157,18 +188,20 @@ fn the_estop_ends_force_control_at_once_and_never_re_enables() {
         "{out:#?}"
     );
     let k = first.cycle;
-    let p = (cfg.safety.rig_state_ms * 1e-3 / cfg.dt_s()).ceil() as u64;
-    assert!(
-        (ONSET..=ONSET + p + 2).contains(&k),
-        "tripped at {k}: {out:#?}"
-    );
-    // After the trip only the ramp to zero, and no Force frame once Disabled, even after
-    // the e-stop cleared at answer 400 (checked by check_commands).
+    // Answer ONSET is the first Disabled one; it answers command ONSET and is read in
+    // cycle ONSET + 1 (one more cycle of slack for a late frame under TCG).
+    assert!((ONSET..=ONSET + 2).contains(&k), "tripped at {k}: {out:#?}");
+    // From the trip on, no Force frame at all: not a ramp, not after the e-stop cleared
+    // at answer 400.
     let after = &cmds[k as usize..];
-    assert!(after.windows(2).all(|w| {
-        w[1].mode == ActuatorMode::Disabled
-            || w[1].force_setpoint_n.abs() <= w[0].force_setpoint_n.abs() + 0.011
-    }));
+    assert!(!after.is_empty());
+    if let Some(i) = after.iter().position(|c| c.mode != ActuatorMode::Disabled) {
+        panic!(
+            "a {:?} frame at command {} after the trip at {k}",
+            after[i].mode,
+            k as usize + i
+        );
+    }
     assert!(out.reason.unwrap().is_fault());
 }
 

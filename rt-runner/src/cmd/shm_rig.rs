@@ -5,10 +5,12 @@
 //!
 //! The rig has the same watchdog rules as `rig-sim` ([`ShmRigCore`]): only a command
 //! with the runner's config fingerprint and an advancing `seq` feeds it. After
-//! `--watchdog-ms` without one, or on a command flagged `FLAG_RUNNER_FAULT` /
-//! `FLAG_STOP`, it latches its safe state: the force ramps to zero, enable requests are
-//! refused, every answer carries `FLAG_RIG_SAFE_STATE`, until `--rearm-frames`
-//! consecutive valid commands with both actuators disabled re-arm it.
+//! `--watchdog-ms` without one, or on a command flagged `FLAG_RUNNER_FAULT` (the runner
+//! latched a fault and finished its ramp-down), it latches its safe state: the force
+//! ramps to zero, enable requests are refused, every answer carries
+//! `FLAG_RIG_SAFE_STATE`, until `--rearm-frames` consecutive valid commands with both
+//! actuators disabled re-arm it. The runner's `FLAG_STOP` (sent after its safe state)
+//! ends the process: the stop is acknowledged by the peer loop, not seen here.
 
 use controller::{ActuatorLimits, ActuatorModel};
 
@@ -21,7 +23,7 @@ use crate::transport::shm::service::{Role, ServiceNames};
 use crate::transport::shm::wire::{
     rig_fingerprint, ActuatorCommandSample, ActuatorFeedbackSample, FLAG_ENVELOPE_VIOLATION,
     FLAG_PRESSURE_LOW, FLAG_RIG_ENABLED_FRONT, FLAG_RIG_ENABLED_REAR, FLAG_RIG_SAFE_STATE,
-    FLAG_RUNNER_FAULT, FLAG_STOP,
+    FLAG_RUNNER_FAULT,
 };
 
 /// Options of `rt-runner shm-rig`.
@@ -195,7 +197,7 @@ impl ShmRigCore {
         self.last_seq = Some(c.seq);
         self.last_valid_stamp_ns = Some(c.runner_mono_ns);
         self.stats.applied += 1;
-        if c.flags & (FLAG_RUNNER_FAULT | FLAG_STOP) != 0 {
+        if c.flags & FLAG_RUNNER_FAULT != 0 {
             self.stats.runner_faults += 1;
             self.latched = true;
             self.rearm_count = 0;

@@ -565,8 +565,11 @@ pub struct SafetySection {
     /// Pressure action.
     pub pressure_action: TripAction,
     /// Persistence of a rig that is not in force control while we command it, ms.
+    /// Default 0: a rig that left force control (its own e-stop, a drop-out) has already
+    /// stopped following us, so there is nothing to wait for.
     pub rig_state_ms: f64,
-    /// Rig-state action.
+    /// Rig-state action. Default `disable`: a ramp in Force to a rig that dropped out
+    /// would re-enable it if it came back mid-ramp.
     pub rig_state_action: TripAction,
     /// E-stop action (latched for the rest of the run whatever it is).
     pub estop_action: TripAction,
@@ -598,8 +601,8 @@ impl Default for SafetySection {
             force_limit_action: TripAction::Ramp,
             pressure_ms: 10.0,
             pressure_action: TripAction::Ramp,
-            rig_state_ms: 3.0,
-            rig_state_action: TripAction::Ramp,
+            rig_state_ms: 0.0,
+            rig_state_action: TripAction::Disable,
             estop_action: TripAction::Disable,
         }
     }

@@ -191,6 +191,11 @@ pub trait ActuatorLink {
     fn stats(&self) -> LinkStats {
         LinkStats::None
     }
+    /// The bench latched a fault and reached its safe state: from the next write on, the
+    /// link tells the rig (CAN: a RunnerStatus `Fault` at once; shm: `FLAG_RUNNER_FAULT`
+    /// on every command), so the rig latches its own safe state and needs a re-arm
+    /// before it follows Force again. Called once per run, not per cycle.
+    fn report_fault(&mut self) {}
     /// Ends the link after the bench reached its safe state: tells a peer process that
     /// the run is over. Called once, after [`Self::stats`]; not called per cycle.
     fn shutdown(&mut self) {}

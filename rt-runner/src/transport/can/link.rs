@@ -248,6 +248,11 @@ impl FrameRing {
     }
 }
 
+/// RunnerStatus `fault_code` once the bench latched a fault of its own (a trip, a lost
+/// controller, …): the reason is in the run's `/fault` log. Codes below it name a lost
+/// rig ([`PeerLostCause`] + 1).
+pub const RUNNER_FAULT_CODE_TRIPPED: u16 = 0x100;
+
 /// Link parameters (resolved from the bench config by [`super::open`]).
 #[derive(Debug, Clone, Copy)]
 pub struct CanLinkConfig {
@@ -330,6 +335,10 @@ pub struct CanActuators<S: FrameIo = super::socket::RawCanSocket> {
     commands_sent: u64,
     last_enabled: bool,
     peer_lost: Option<PeerLostCause>,
+    /// The bench latched a fault ([`ActuatorLink::report_fault`]).
+    runner_fault: bool,
+    /// A RunnerStatus goes out with the next command, whatever the cycle.
+    status_due: bool,
     counters: CanCounters,
     ring: FrameRing,
     sink: Option<LogSink>,
@@ -378,6 +387,8 @@ impl<S: FrameIo> CanActuators<S> {
             commands_sent: 0,
             last_enabled: false,
             peer_lost: None,
+            runner_fault: false,
+            status_due: false,
             counters: CanCounters::default(),
             ring: FrameRing::default(),
             sink: None,
@@ -722,13 +733,10 @@ impl<S: FrameIo> ActuatorLink for CanActuators<S> {
 
     fn write_command(&mut self, cycle: u64, command: &ActuatorCommand) -> Result<(), LinkFault> {
         let mut result = Ok(());
-        let request = [0, 1].map(|i| {
-            if command.enabled[i] {
-                command.force_n[i]
-            } else {
-                0.0
-            }
-        });
+        // A Disabled frame carries the bench's setpoint too: before force control it
+        // tracks the measured force, so the first Force frame equals it (bumpless
+        // enable). Zeroing it here would make the guard step from 0 instead.
+        let request = command.force_n;
         let (guarded, _) = self.guard.apply(request);
         for i in 0..2 {
             // The bench's envelope has the same limits, so only rounding may differ.
@@ -769,17 +777,23 @@ impl<S: FrameIo> ActuatorLink for CanActuators<S> {
         }
         self.commands_sent += 1;
         self.last_enabled = command.enabled.iter().any(|&e| e);
-        if cycle.is_multiple_of(self.cfg.status_every_cycles) {
+        if cycle.is_multiple_of(self.cfg.status_every_cycles) || self.status_due {
+            self.status_due = false;
+            let fault_code = match self.peer_lost {
+                Some(c) => c.discriminant() + 1,
+                None if self.runner_fault => RUNNER_FAULT_CODE_TRIPPED,
+                None => 0,
+            };
             let status = NodeStatus {
                 node: Node::Runner,
-                state: if self.peer_lost.is_some() {
+                state: if self.peer_lost.is_some() || self.runner_fault {
                     NodeState::Fault
                 } else if self.last_enabled {
                     NodeState::Running
                 } else {
                     NodeState::SafeState
                 },
-                fault_code: self.peer_lost.map_or(0, |c| c.discriminant() + 1),
+                fault_code,
                 uptime_ms: (monotonic_now_ns().saturating_sub(self.start_ns) / 1_000_000) as u32,
                 estop: false,
             };
@@ -799,6 +813,11 @@ impl<S: FrameIo> ActuatorLink for CanActuators<S> {
 
     fn heartbeat(&self) -> Option<RigHeartbeat> {
         Some(self.rig_report.heartbeat)
+    }
+
+    fn report_fault(&mut self) {
+        self.runner_fault = true;
+        self.status_due = true;
     }
 
     fn stats(&self) -> LinkStats {
@@ -842,7 +861,7 @@ mod tests {
     use crate::bench::{Bench, BenchPhase, InProcessBench, SafeReason, SafetyLimits};
     use crate::config::ModelSetup;
     use crate::transport::can::loopback::{LoopbackHandle, LoopbackRig};
-    use crate::transport::can::rig_core::{FaultPlan, RigBehaviour, RigCore};
+    use crate::transport::can::rig_core::{FaultPlan, RigBehaviour, RigCore, SafeCause};
     use crate::transport::can::socket::ErrorFrame;
     use crate::transport::InProcessController;
     use controller::{ActuatorLimits, SkyhookPid};
@@ -854,11 +873,14 @@ mod tests {
     }
 
     fn link(faults: FaultPlan) -> (CanActuators<LoopbackRig>, LoopbackHandle) {
-        let ids = CanIdMap::DEFAULT;
-        let behaviour = RigBehaviour {
+        link_with(RigBehaviour {
             faults,
             ..Default::default()
-        };
+        })
+    }
+
+    fn link_with(behaviour: RigBehaviour) -> (CanActuators<LoopbackRig>, LoopbackHandle) {
+        let ids = CanIdMap::DEFAULT;
         let rig = LoopbackRig::new(
             RigCore::new(ids, ActuatorLimits::PAPER, 1e-3, behaviour),
             true,
@@ -1188,6 +1210,193 @@ mod tests {
         h.set_queue_full_next(u32::MAX);
         assert_eq!(l.write_command(1, &cmd), Err(LinkFault::TxFailed));
         assert!(l.counters().tx_failed >= 2);
+    }
+
+    /// Bumpless enable through the real link and rig model: a specimen preloaded to
+    /// 800 N gets 800 N as its first Force command, not a step from zero.
+    #[test]
+    fn a_preloaded_rig_gets_its_measured_force_as_the_first_force_command() {
+        let (mut b, h) = bench(link_with(RigBehaviour {
+            preload_n: 800.0,
+            ..Default::default()
+        }));
+        while b.plant_cycles() < 500 {
+            b.cycle(0, u64::MAX);
+        }
+        assert_eq!(b.trip_count(), 0, "{:?}", b.trips().collect::<Vec<_>>());
+        let ids = CanIdMap::DEFAULT;
+        let cmds: Vec<CommandMsg> = h
+            .sent()
+            .iter()
+            .filter_map(|f| CommandMsg::decode(&ids, f).ok().map(|(c, _)| c))
+            .filter(|c| c.axle == Axle::Front)
+            .collect();
+        let k = cmds
+            .iter()
+            .position(|c| c.mode == ActuatorMode::Force)
+            .expect("force control reached");
+        assert!(
+            (cmds[k].force_setpoint_n - 800.0).abs() <= 0.011,
+            "first Force command {:?}, the Disabled one before it {:?}",
+            cmds[k],
+            cmds[k - 1]
+        );
+    }
+
+    /// A fault the rig cannot see itself (its load cell reads half the force: following
+    /// error) is reported once the bench is safe, and the rig latches on it; a completed
+    /// run reports nothing.
+    #[test]
+    fn a_runner_trip_is_reported_to_the_rig_which_latches() {
+        let (mut b, h) = bench(link_with(RigBehaviour {
+            force_scale: 0.5,
+            ..Default::default()
+        }));
+        run_until_safe(&mut b, 3000, |_| {}).expect("the following error trips");
+        assert_eq!(b.tripped(), Some(crate::bench::TripReason::FollowingError));
+        // The report goes out with the cycle that reached Safe.
+        assert_eq!(h.rig_safe_state(), Some(SafeCause::RunnerFault));
+        assert_eq!(h.rig_stats().runner_fault_reports, 1);
+        for _ in 0..200 {
+            b.cycle(0, u64::MAX);
+        }
+        let ids = CanIdMap::DEFAULT;
+        let status_id = ids.id(can_protocol::FrameKind::Status(can_protocol::Node::Runner));
+        let last = h.sent().into_iter().rfind(|f| f.id == status_id).unwrap();
+        let (st, _) = NodeStatus::decode(&ids, &last).unwrap();
+        assert_eq!(st.state, NodeState::Fault);
+        assert_eq!(st.fault_code, RUNNER_FAULT_CODE_TRIPPED);
+
+        let (mut b, h) = bench(link(FaultPlan::default()));
+        while b.plant_cycles() < 300 {
+            b.cycle(0, u64::MAX);
+        }
+        b.request_safe_state(SafeReason::Completed);
+        run_until_safe(&mut b, 300, |_| {});
+        for _ in 0..200 {
+            b.cycle(0, u64::MAX);
+        }
+        assert_eq!(h.rig_safe_state(), None);
+        assert_eq!(h.rig_stats().runner_fault_reports, 0);
+    }
+
+    /// The property test of the bench (`bench::tests`) on the real link and rig model:
+    /// seeded random fault plans (one or two of fourteen rig faults, random onsets, a
+    /// random preload and answer delay). Whatever happens, every frame is inside the
+    /// envelope, the first command of each axle is Disabled, no Force frame follows the
+    /// bench's safe state, and the run ends Disabled. `LOOPBACK_PROPERTY_CASES` raises
+    /// the count (default 200).
+    #[test]
+    fn random_rig_faults_over_the_loopback_never_leave_the_envelope_and_end_disabled() {
+        let cases: u64 = std::env::var("LOOPBACK_PROPERTY_CASES")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(200);
+        let mut x: u64 = 0x2545_f491_4f6c_dd1d;
+        let mut next = move |n: u64| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x % n
+        };
+        let ids = CanIdMap::DEFAULT;
+        let step = 200.0 + 0.011;
+        for case in 0..cases {
+            let mut b = RigBehaviour {
+                preload_n: [0.0, 400.0, -900.0][next(3) as usize],
+                ..Default::default()
+            };
+            let mut kinds = Vec::new();
+            for _ in 0..1 + next(2) {
+                let kind = next(14);
+                kinds.push(kind);
+                let onset = 30 + next(600);
+                let f = &mut b.faults;
+                match kind {
+                    0 => f.drop_burst = Some((onset, 1 + next(30))),
+                    1 => f.corrupt_crc_every = Some(2 + next(50)),
+                    2 => f.repeat_counter_every = Some(2 + next(50)),
+                    3 => f.stop_after = Some(onset),
+                    4 => f.fault_after = Some(onset),
+                    5 => f.specimen_break_after = Some(onset),
+                    6 => f.stuck_after = Some(onset),
+                    7 => f.pressure_low_after = Some(onset),
+                    8 => {
+                        f.estop_after = Some(onset);
+                        f.estop_clear_after = Some(onset + 1 + next(200));
+                    }
+                    9 => f.never_ready = true,
+                    10 => f.no_heartbeat = true,
+                    11 => f.mode_lie = true,
+                    12 => b.force_scale = [0.5, 1.3, -1.0][next(3) as usize],
+                    _ => f.drop_every = Some(2 + next(20)),
+                }
+                if matches!(kind, 1 | 2 | 13) {
+                    f.inject_from = onset;
+                }
+            }
+            // A late rig (answers a cycle late) is never ready: one case in eight.
+            let delay = u64::from(next(8) == 0);
+            let (mut bench, h) = bench(link_with(b));
+            h.set_delay_cycles(delay);
+            let what = format!("case {case}: kinds {kinds:?}, delay {delay}, {b:?}");
+            let mut safe_at = None;
+            for k in 0..4000u64 {
+                if k == 3000 {
+                    bench.request_safe_state(SafeReason::Completed);
+                }
+                bench.cycle(0, u64::MAX);
+                if bench.phase() == BenchPhase::Safe {
+                    safe_at.get_or_insert(k);
+                    if k >= safe_at.unwrap() + 5 {
+                        break;
+                    }
+                }
+            }
+            assert_eq!(bench.phase(), BenchPhase::Safe, "{what}");
+            if std::env::var_os("LOOPBACK_PROPERTY_VERBOSE").is_some() {
+                eprintln!(
+                    "{what}: {:?} after {} cycles",
+                    bench.safe_reason(),
+                    bench.cycles()
+                );
+            }
+            let cmds: Vec<CommandMsg> = h
+                .sent()
+                .iter()
+                .filter_map(|f| CommandMsg::decode(&ids, f).ok().map(|(c, _)| c))
+                .collect();
+            let mut prev = [None::<f64>; 2];
+            let mut n = [0usize; 2];
+            for c in &cmds {
+                let i = c.axle.index();
+                assert!(
+                    n[i] > 0 || c.mode == ActuatorMode::Disabled,
+                    "{what}: first command {c:?}"
+                );
+                assert!(c.force_setpoint_n.abs() <= 5000.0, "{what}: {c:?}");
+                if let Some(p) = prev[i] {
+                    assert!(
+                        (c.force_setpoint_n - p).abs() <= step,
+                        "{what}: {c:?} after {p}"
+                    );
+                }
+                assert_ne!(c.mode, ActuatorMode::SafeRamp, "{what}");
+                prev[i] = Some(c.force_setpoint_n);
+                n[i] += 1;
+            }
+            // The bench's own command log: no Force once Safe (cycle k on), none at the end.
+            let safe_cycle = safe_at.unwrap() as usize;
+            for axle in [Axle::Front, Axle::Rear] {
+                let per_axle: Vec<_> = cmds.iter().filter(|c| c.axle == axle).collect();
+                assert!(
+                    per_axle[safe_cycle..]
+                        .iter()
+                        .all(|c| c.mode == ActuatorMode::Disabled),
+                    "{what}: Force after the safe state at {safe_cycle}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -7,7 +7,7 @@ use super::service::Role;
 use super::watch::PeerHandle;
 use super::wire::{
     rig_fingerprint, ActuatorCommandSample, ActuatorFeedbackSample, FLAG_PRESSURE_LOW,
-    FLAG_RIG_SAFE_STATE,
+    FLAG_RIG_SAFE_STATE, FLAG_RUNNER_FAULT,
 };
 use super::ShmLinkConfig;
 use crate::config::ModelSetup;
@@ -52,6 +52,8 @@ pub struct ShmActuators {
     last_command_seq: Option<u64>,
     last_force_n: [f64; 2],
     last_enabled: [bool; 2],
+    /// The bench latched a fault: every command carries `FLAG_RUNNER_FAULT`.
+    runner_fault: bool,
     counters: ShmActuatorCounters,
 }
 
@@ -73,6 +75,7 @@ impl ShmActuators {
             last_command_seq: None,
             last_force_n: [0.0; 2],
             last_enabled: [false; 2],
+            runner_fault: false,
             counters: ShmActuatorCounters::default(),
         })
     }
@@ -182,6 +185,11 @@ impl ActuatorLink for ShmActuators {
             config_fingerprint: self.x.spec.fingerprint,
             force_n,
             enabled: command.enabled.map(u8::from),
+            flags: if self.runner_fault {
+                FLAG_RUNNER_FAULT
+            } else {
+                0
+            },
             ..Default::default()
         };
         let sent = match self.x.publisher.loan_uninit() {
@@ -212,6 +220,10 @@ impl ActuatorLink for ShmActuators {
             last_command_n: self.last_force_n,
             heap_allocations_per_cycle: 1,
         })
+    }
+
+    fn report_fault(&mut self) {
+        self.runner_fault = true;
     }
 
     fn shutdown(&mut self) {
