@@ -51,7 +51,7 @@ impl Loop {
             ),
             env: CommandEnvelope::new(5000.0, 200_000.0, 1e-3).unwrap(),
             act: [ActuatorModel::new(lim, 1e-3), ActuatorModel::new(lim, 1e-3)],
-            metrics: MetricsAccumulator::new(p.static_tyre_load_n(), 5000.0),
+            metrics: MetricsAccumulator::new(p.static_tyre_load_n(), 5000.0, 1e-3),
             force: [0.0; 2],
         }
     }
@@ -75,6 +75,7 @@ impl Loop {
             actuator_force_n: self.force,
             suspension_deflection_m: out.suspension_deflection_m,
             dynamic_tyre_force_n: out.dynamic_tyre_force_n,
+            pitch_acc_radps2: out.pitch_acc_radps2,
         });
         self.plant.step(&self.road, self.force);
     }

@@ -7,6 +7,7 @@
 //! Pure, deterministic numerics: no I/O, and [`HalfCarPlant::step`] never allocates.
 #![warn(missing_docs)]
 
+pub mod comfort;
 pub mod envelope;
 pub mod integrator;
 pub mod metrics;
@@ -16,6 +17,7 @@ pub mod params;
 pub mod road;
 pub mod stability;
 
+pub use comfort::{IsoWeighting, WeightedAccumulator, WeightedMetrics, WeightingFilter};
 pub use envelope::{EnvelopeQuantity, EnvelopeViolation, PhysicalEnvelope};
 pub use integrator::{HalfCarPlant, PlantOutputs};
 pub use metrics::{MetricSample, MetricsAccumulator, RideMetrics};

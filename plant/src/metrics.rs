@@ -3,6 +3,8 @@
 //! The accumulator is O(1) per sample and never allocates, so the real-time loop can
 //! compute the paper's metrics live instead of storing every sample.
 
+use crate::comfort::{IsoWeighting, WeightedAccumulator, WeightedMetrics};
+
 /// Fraction of the peak acceleration that defines settling (5%).
 pub const SETTLING_FRACTION: f64 = 0.05;
 
@@ -25,6 +27,8 @@ pub struct MetricSample {
     pub suspension_deflection_m: [f64; 2],
     /// Dynamic tyre forces [front, rear], N (compression positive).
     pub dynamic_tyre_force_n: [f64; 2],
+    /// Pitch acceleration, rad/s² (ISO 2631-1 We-weighted).
+    pub pitch_acc_radps2: f64,
 }
 
 /// Streaming metric accumulator.
@@ -46,6 +50,12 @@ pub struct MetricsAccumulator {
     peak_dyn_tyre: [f64; 2],
     min_total_tyre: [f64; 2],
     lift_off_t: Option<f64>,
+    wk_body: WeightedAccumulator,
+    we_pitch: WeightedAccumulator,
+    sum_dyn_tyre2: [f64; 2],
+    sum_defl2: [f64; 2],
+    unloaded_samples: [u64; 2],
+    dt_s: f64,
 }
 
 /// Final metrics of a run.
@@ -84,12 +94,23 @@ pub struct RideMetrics {
     pub wheel_lift_off: bool,
     /// First time of lift-off, s.
     pub lift_off_t_s: Option<f64>,
+    /// ISO 2631-1 Wk-weighted body vertical acceleration (at the centre of gravity), m/s².
+    pub wk_body_acc: WeightedMetrics,
+    /// ISO 2631-1 We-weighted pitch acceleration, rad/s².
+    pub we_pitch_acc: WeightedMetrics,
+    /// Road holding: RMS dynamic tyre force [front, rear], N.
+    pub rms_dynamic_tyre_force_n: [f64; 2],
+    /// Road holding: time with the total tyre force ≤ 0 (unloaded) [front, rear], s.
+    pub unloaded_s: [f64; 2],
+    /// Suspension working space: RMS deflection [front, rear], m (peak above).
+    pub rms_suspension_deflection_m: [f64; 2],
 }
 
 impl MetricsAccumulator {
     /// A fresh accumulator. `static_tyre_load_n` is from
-    /// [`crate::VehicleParams::static_tyre_load_n`]; `force_limit_n` the actuator limit.
-    pub fn new(static_tyre_load_n: [f64; 2], force_limit_n: f64) -> Self {
+    /// [`crate::VehicleParams::static_tyre_load_n`]; `force_limit_n` the actuator limit;
+    /// `dt_s` the sample period (the ISO 2631 weighting filters are designed for it).
+    pub fn new(static_tyre_load_n: [f64; 2], force_limit_n: f64, dt_s: f64) -> Self {
         Self {
             static_tyre_load_n,
             force_limit_n,
@@ -107,6 +128,12 @@ impl MetricsAccumulator {
             peak_dyn_tyre: [0.0; 2],
             min_total_tyre: static_tyre_load_n,
             lift_off_t: None,
+            wk_body: WeightedAccumulator::new(IsoWeighting::Wk, dt_s),
+            we_pitch: WeightedAccumulator::new(IsoWeighting::We, dt_s),
+            sum_dyn_tyre2: [0.0; 2],
+            sum_defl2: [0.0; 2],
+            unloaded_samples: [0; 2],
+            dt_s,
         }
     }
 
@@ -140,7 +167,12 @@ impl MetricsAccumulator {
             if total < 0.0 && self.lift_off_t.is_none() {
                 self.lift_off_t = Some(s.t_s);
             }
+            self.unloaded_samples[i] += u64::from(total <= 0.0);
+            self.sum_dyn_tyre2[i] += s.dynamic_tyre_force_n[i] * s.dynamic_tyre_force_n[i];
+            self.sum_defl2[i] += s.suspension_deflection_m[i] * s.suspension_deflection_m[i];
         }
+        self.wk_body.push(s.body_acc_mps2);
+        self.we_pitch.push(s.pitch_acc_radps2);
     }
 
     /// The metrics so far.
@@ -169,6 +201,11 @@ impl MetricsAccumulator {
             min_total_tyre_force_n: self.min_total_tyre,
             wheel_lift_off: self.lift_off_t.is_some(),
             lift_off_t_s: self.lift_off_t,
+            wk_body_acc: self.wk_body.finish(),
+            we_pitch_acc: self.we_pitch.finish(),
+            rms_dynamic_tyre_force_n: self.sum_dyn_tyre2.map(|s| (s / n).sqrt()),
+            unloaded_s: self.unloaded_samples.map(|k| k as f64 * self.dt_s),
+            rms_suspension_deflection_m: self.sum_defl2.map(|s| (s / n).sqrt()),
         }
     }
 }
@@ -187,7 +224,7 @@ mod tests {
 
     #[test]
     fn rms_and_peak_of_a_known_signal() {
-        let mut m = MetricsAccumulator::new([3000.0, 3000.0], 5000.0);
+        let mut m = MetricsAccumulator::new([3000.0, 3000.0], 5000.0, 1e-3);
         for (i, a) in [3.0, -4.0, 0.0, 0.0].into_iter().enumerate() {
             m.push(&sample(i as f64, a));
         }
@@ -198,7 +235,7 @@ mod tests {
 
     #[test]
     fn settling_is_the_last_exceedance_of_five_percent_of_the_final_peak() {
-        let mut m = MetricsAccumulator::new([3000.0, 3000.0], 5000.0);
+        let mut m = MetricsAccumulator::new([3000.0, 3000.0], 5000.0, 1e-3);
         // A small early bump, then the peak at t=2, a tail above 5% (0.6 > 0.5) at t=4,
         // then values below 5% of 10.
         let data = [
@@ -218,7 +255,7 @@ mod tests {
 
     #[test]
     fn lift_off_is_flagged_when_total_tyre_force_goes_negative() {
-        let mut m = MetricsAccumulator::new([3000.0, 2500.0], 5000.0);
+        let mut m = MetricsAccumulator::new([3000.0, 2500.0], 5000.0, 1e-3);
         let mut s = sample(0.5, 0.0);
         s.dynamic_tyre_force_n = [-2999.0, 0.0];
         m.push(&s);
@@ -234,7 +271,7 @@ mod tests {
 
     #[test]
     fn utilisation_is_peak_over_limit() {
-        let mut m = MetricsAccumulator::new([3000.0, 3000.0], 5000.0);
+        let mut m = MetricsAccumulator::new([3000.0, 3000.0], 5000.0, 1e-3);
         let mut s = sample(0.0, 0.0);
         s.actuator_force_n = [-2500.0, 4000.0];
         m.push(&s);

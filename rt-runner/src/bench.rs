@@ -429,7 +429,11 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
         )
         .expect("actuator limits validated with the config");
         Self {
-            metrics: MetricsAccumulator::new(setup.vehicle.static_tyre_load_n(), a.max_force_n),
+            metrics: MetricsAccumulator::new(
+                setup.vehicle.static_tyre_load_n(),
+                a.max_force_n,
+                setup.dt_s,
+            ),
             plant: HalfCarPlant::new(model, setup.dt_s),
             road: setup.road.clone(),
             actuators,
@@ -892,6 +896,7 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
                 actuator_force_n: self.applied_force_n,
                 suspension_deflection_m: out.suspension_deflection_m,
                 dynamic_tyre_force_n: out.dynamic_tyre_force_n,
+                pitch_acc_radps2: out.pitch_acc_radps2,
             });
             self.plant.step(&self.road, self.applied_force_n);
             self.plant_cycles += 1;

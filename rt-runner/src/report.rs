@@ -117,6 +117,31 @@ impl RunReport {
             "  peak dyn. tyre force    {:8.0} / {:.0} N",
             m.peak_dynamic_tyre_force_n[0], m.peak_dynamic_tyre_force_n[1]
         );
+        let (wk, we) = (&m.wk_body_acc, &m.we_pitch_acc);
+        let _ = writeln!(
+            s,
+            "  ISO 2631-1 Wk body acc. {:8.4} m/s²   VDV {:.3} m/s^1.75, MTVV {:.3} m/s², crest {:.1}",
+            wk.rms, wk.vdv, wk.mtvv, wk.crest_factor
+        );
+        let _ = writeln!(
+            s,
+            "  ISO 2631-1 We pitch acc.{:8.4} rad/s² VDV {:.3}",
+            we.rms, we.vdv
+        );
+        let _ = writeln!(
+            s,
+            "  RMS dyn. tyre force     {:8.0} / {:.0} N   unloaded {:.1} / {:.1} ms",
+            m.rms_dynamic_tyre_force_n[0],
+            m.rms_dynamic_tyre_force_n[1],
+            m.unloaded_s[0] * 1e3,
+            m.unloaded_s[1] * 1e3
+        );
+        let _ = writeln!(
+            s,
+            "  RMS susp. deflection    {:8.2} / {:.2} mm (working space)",
+            m.rms_suspension_deflection_m[0] * 1e3,
+            m.rms_suspension_deflection_m[1] * 1e3
+        );
         if let Some(t_lift) = m.lift_off_t_s {
             let _ = writeln!(s, "  WHEEL LIFT-OFF at t = {t_lift:.3} s: total tyre force < 0; the linear tyre model is not valid after this");
         }
