@@ -2,7 +2,7 @@
 
 use nalgebra::Vector2;
 
-use crate::model::{idx, HalfCarModel, StateVector};
+use crate::model::{idx, Contact, HalfCarModel, StateVector, TyreModel};
 use crate::road::RoadInput;
 
 /// The simulated vehicle: model, state and time. Stepping never allocates.
@@ -116,6 +116,16 @@ impl HalfCarPlant {
     /// step and the road evaluated at the sub-step times t, t + dt/2 and t + dt.
     #[inline]
     pub fn step(&mut self, road: &RoadInput, force_n: [f64; 2]) {
+        if self.model.tyre() == TyreModel::Unilateral {
+            self.step_with_contact_events(road, force_n);
+        } else {
+            self.step_rk4(road, force_n);
+        }
+    }
+
+    /// Plain RK4 (each stage evaluates its own tyre contact).
+    #[inline]
+    fn step_rk4(&mut self, road: &RoadInput, force_n: [f64; 2]) {
         let dt = self.dt_s;
         let t = self.time_s;
         let u = Vector2::from(force_n);
@@ -133,6 +143,71 @@ impl HalfCarPlant {
         self.state += (k1 + (k2 + k3) * 2.0 + k4) * (dt / 6.0);
         self.step_count += 1;
         self.time_s = self.step_count as f64 * dt;
+    }
+
+    /// One RK4 step of length `h` from (`z`, `t`) with the tyre contact held at
+    /// `contact`: inside one contact mode the dynamics are smooth.
+    fn rk4_in(
+        &self,
+        road: &RoadInput,
+        z: &StateVector,
+        t: f64,
+        h: f64,
+        u: &Vector2<f64>,
+        contact: Contact,
+    ) -> StateVector {
+        let m = &self.model;
+        let y = |t: f64| Vector2::from(road.heights_m(t));
+        let (y0, yh, y1) = (y(t), y(t + 0.5 * h), y(t + h));
+        let k1 = m.derivative_in(z, u, &y0, contact);
+        let k2 = m.derivative_in(&(z + k1 * (0.5 * h)), u, &yh, contact);
+        let k3 = m.derivative_in(&(z + k2 * (0.5 * h)), u, &yh, contact);
+        let k4 = m.derivative_in(&(z + k3 * h), u, &y1, contact);
+        z + (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0)
+    }
+
+    /// The unilateral tyre's step: RK4 inside one contact mode, and where a wheel leaves
+    /// or meets the road within the step, the event is located by bisection on the
+    /// step length (to 1e-9 of the step) and the rest of the step is taken in the new
+    /// mode. Stepping across the kink instead would cost RK4 its order (the test
+    /// against a fine-step reference shows the difference). At most four events per
+    /// step are located; a fifth is stepped across.
+    fn step_with_contact_events(&mut self, road: &RoadInput, force_n: [f64; 2]) {
+        const MAX_EVENTS: usize = 4;
+        const BISECTIONS: usize = 30;
+        self.first_stage = None;
+        let u = Vector2::from(force_n);
+        let t_end = (self.step_count + 1) as f64 * self.dt_s;
+        let mut t = self.time_s;
+        let mut z = self.state;
+        let contact_at = |z: &StateVector, t: f64| self.model.contact(z, &road.heights_m(t));
+        let mut mode = contact_at(&z, t);
+        for event in 0..=MAX_EVENTS {
+            let h = t_end - t;
+            let trial = self.rk4_in(road, &z, t, h, &u, mode);
+            let after = contact_at(&trial, t_end);
+            if after == mode || event == MAX_EVENTS || h <= 0.0 {
+                z = trial;
+                break;
+            }
+            // The largest step that stays in `mode`.
+            let (mut lo, mut hi) = (0.0, h);
+            for _ in 0..BISECTIONS {
+                let mid = 0.5 * (lo + hi);
+                let zm = self.rk4_in(road, &z, t, mid, &u, mode);
+                if contact_at(&zm, t + mid) == mode {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            z = self.rk4_in(road, &z, t, hi, &u, mode);
+            t += hi;
+            mode = contact_at(&z, t);
+        }
+        self.state = z;
+        self.step_count += 1;
+        self.time_s = self.step_count as f64 * self.dt_s;
     }
 }
 
@@ -249,6 +324,60 @@ mod tests {
             ((tr - tf) - tau).abs() < 2e-3,
             "rear lag {} vs tau {tau}",
             tr - tf
+        );
+    }
+
+    /// The unilateral tyre on the paper's 20 km/h pothole (both wheels leave the road):
+    /// with the contact events located, 1 ms steps stay within 1 µm of a 10 µs
+    /// reference; stepping RK4 across the kink is at least 10x worse.
+    #[test]
+    fn unilateral_tyre_events_are_located_within_the_step() {
+        let p = VehicleParams::default();
+        let model = HalfCarModel::new(&p).with_tyre(TyreModel::Unilateral);
+        let v = 20.0 / 3.6;
+        let pothole = Haversine {
+            start_m: 0.1 * v,
+            depth_m: 0.1,
+            width_m: 0.3,
+        };
+        let road = RoadInput::new(RoadProfile::Pothole(pothole), v, p.wheelbase_m).unwrap();
+        let run = |dt: f64, located: bool| {
+            let mut plant = HalfCarPlant::new(model.clone(), dt);
+            let n = (1.0 / dt).round() as u64;
+            let every = (1e-3 / dt).round() as u64;
+            let mut wheel = Vec::new();
+            let mut airborne = 0u32;
+            for k in 0..n {
+                if k % every == 0 {
+                    let z = plant.state();
+                    wheel.push([z[idx::X1], z[idx::X2]]);
+                    let y = road.heights_m(plant.time_s());
+                    airborne += u32::from(plant.model().contact(z, &y) != [true; 2]);
+                }
+                if located {
+                    plant.step(&road, [0.0; 2]);
+                } else {
+                    plant.step_rk4(&road, [0.0; 2]);
+                }
+            }
+            (wheel, airborne)
+        };
+        let (reference, airborne) = run(1e-5, true);
+        assert!(airborne > 5, "no lift-off to test: {airborne} ms airborne");
+        let err = |w: &[[f64; 2]]| {
+            w.iter()
+                .zip(&reference)
+                .flat_map(|(a, b)| [(a[0] - b[0]).abs(), (a[1] - b[1]).abs()])
+                .fold(0.0f64, f64::max)
+        };
+        let (located, _) = run(1e-3, true);
+        let (across, _) = run(1e-3, false);
+        let (e_loc, e_across) = (err(&located), err(&across));
+        eprintln!("wheel error vs 10 µs: located {e_loc:.3e} m, across {e_across:.3e} m; {airborne} ms airborne");
+        assert!(e_loc < 1e-6, "located: {e_loc} m");
+        assert!(
+            e_across > 10.0 * e_loc,
+            "across {e_across} vs located {e_loc}"
         );
     }
 }

@@ -21,7 +21,7 @@ pub use comfort::{IsoWeighting, WeightedAccumulator, WeightedMetrics, WeightingF
 pub use envelope::{EnvelopeQuantity, EnvelopeViolation, PhysicalEnvelope};
 pub use integrator::{HalfCarPlant, PlantOutputs};
 pub use metrics::{MetricSample, MetricsAccumulator, RideMetrics};
-pub use model::{HalfCarModel, StateVector};
+pub use model::{Contact, HalfCarModel, StateVector, TyreModel};
 pub use params::{ParamError, VehicleParams};
 pub use road::{
     Haversine, Iso8608Class, Iso8608Spec, RoadError, RoadInput, RoadProfile, SineSweep,

@@ -62,7 +62,26 @@ pub struct HalfCarModel {
     /// Disturbance matrix E = [0; M⁻¹E_m].
     pub e: InputMatrix,
     coeffs: Coeffs,
+    tyre: TyreModel,
+    /// Static tyre loads [front, rear], N: what a unilateral tyre can give up.
+    static_tyre_n: [f64; 2],
 }
+
+/// How a tyre carries load.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
+pub enum TyreModel {
+    /// kt·(y − x) at any deflection, tension included (the paper's eqs. (7)–(8)).
+    #[default]
+    Linear,
+    /// The total force static + kt·(y − x) never goes below zero: the wheel leaves the
+    /// road and flies free until it lands again.
+    Unilateral,
+}
+
+/// Which tyres touch the road [front, rear].
+pub type Contact = [bool; 2];
 
 /// Scalar coefficients for the fast derivative.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -153,6 +172,35 @@ impl HalfCarModel {
             b,
             e,
             coeffs,
+            tyre: TyreModel::Linear,
+            static_tyre_n: p.static_tyre_load_n(),
+        }
+    }
+
+    /// The same model with tyre model `tyre`.
+    pub fn with_tyre(mut self, tyre: TyreModel) -> Self {
+        self.tyre = tyre;
+        self
+    }
+
+    /// The tyre model.
+    pub fn tyre(&self) -> TyreModel {
+        self.tyre
+    }
+
+    /// Which tyres carry load at state `z` on road `road_m`: always both for the linear
+    /// tyre; for the unilateral one, those whose total force static + kt·(y − x) > 0.
+    #[inline]
+    pub fn contact(&self, z: &StateVector, road_m: &[f64; 2]) -> Contact {
+        match self.tyre {
+            TyreModel::Linear => [true; 2],
+            TyreModel::Unilateral => {
+                let c = &self.coeffs;
+                [
+                    self.static_tyre_n[0] + c.kt1 * (road_m[0] - z[2]) > 0.0,
+                    self.static_tyre_n[1] + c.kt2 * (road_m[1] - z[3]) > 0.0,
+                ]
+            }
         }
     }
 
@@ -166,6 +214,21 @@ impl HalfCarModel {
         z: &StateVector,
         force_n: &Vector2<f64>,
         road_m: &Vector2<f64>,
+    ) -> StateVector {
+        let contact = self.contact(z, &[road_m[0], road_m[1]]);
+        self.derivative_in(z, force_n, road_m, contact)
+    }
+
+    /// ż with the tyre contact fixed to `contact` (a wheel off the road has no tyre
+    /// force: its dynamic force is minus the static load). Each contact mode is smooth,
+    /// so the integrator can step inside one mode at full order.
+    #[inline]
+    pub fn derivative_in(
+        &self,
+        z: &StateVector,
+        force_n: &Vector2<f64>,
+        road_m: &Vector2<f64>,
+        contact: Contact,
     ) -> StateVector {
         let c = &self.coeffs;
         let (xc, ph, x1, x2, vc, w, v1, v2) = (z[0], z[1], z[2], z[3], z[4], z[5], z[6], z[7]);
@@ -183,8 +246,10 @@ impl HalfCarModel {
             v2,
             -(f1 + f2) * c.inv_m,
             (c.l1 * f1 - c.l2 * f2) * c.inv_iy,
-            (f1 - c.kt1 * (x1 - road_m[0])) * c.inv_m1,
-            (f2 - c.kt2 * (x2 - road_m[1])) * c.inv_m2,
+            (f1 - tyre_term(contact[0], c.kt1 * (x1 - road_m[0]), self.static_tyre_n[0]))
+                * c.inv_m1,
+            (f2 - tyre_term(contact[1], c.kt2 * (x2 - road_m[1]), self.static_tyre_n[1]))
+                * c.inv_m2,
         ])
     }
 
@@ -235,13 +300,21 @@ impl HalfCarModel {
         ]
     }
 
-    /// Dynamic tyre forces kt·(y − x) [front, rear], N, positive when the tyre is
+    /// Dynamic tyre forces kt·(y − x) [front, rear] (for the unilateral tyre never below
+    /// minus the static load), N, positive when the tyre is
     /// compressed beyond its static load.
     pub fn dynamic_tyre_force_n(&self, z: &StateVector, road_m: &[f64; 2]) -> [f64; 2] {
-        [
+        let f = [
             self.params.front_tyre_n_per_m * (road_m[0] - z[idx::X1]),
             self.params.rear_tyre_n_per_m * (road_m[1] - z[idx::X2]),
-        ]
+        ];
+        match self.tyre {
+            TyreModel::Linear => f,
+            TyreModel::Unilateral => [
+                f[0].max(-self.static_tyre_n[0]),
+                f[1].max(-self.static_tyre_n[1]),
+            ],
+        }
     }
 
     /// Total mechanical energy ½q̇ᵀMq̇ + ½qᵀKq for zero road input, J.
@@ -250,6 +323,18 @@ impl HalfCarModel {
         let v = z.fixed_rows::<4>(4);
         0.5 * (v.transpose() * self.mass * v)[(0, 0)]
             + 0.5 * (q.transpose() * self.stiffness * q)[(0, 0)]
+    }
+}
+
+/// The wheel's tyre term kt·(x − y) in its equation of motion (minus the dynamic tyre
+/// force): the spring in contact; off the road the dynamic force is minus the static
+/// load (total zero), so the term is the static load. Continuous at the switch.
+#[inline(always)]
+fn tyre_term(contact: bool, kt_extension_n: f64, static_n: f64) -> f64 {
+    if contact {
+        kt_extension_n
+    } else {
+        static_n
     }
 }
 

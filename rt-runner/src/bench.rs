@@ -412,7 +412,7 @@ impl InProcessBench {
 impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
     /// Builds a bench with the given links. The setup must be validated.
     pub fn new(setup: &ModelSetup, actuators: A, controller: C, safety: SafetyLimits) -> Self {
-        let model = HalfCarModel::new(&setup.vehicle);
+        let model = HalfCarModel::new(&setup.vehicle).with_tyre(setup.tyre);
         let a = &setup.actuator;
         let envelope = CommandEnvelope::new(a.max_force_n, a.max_slew_n_per_s, setup.dt_s)
             .expect("actuator limits validated with the config");

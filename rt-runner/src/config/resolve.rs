@@ -95,6 +95,8 @@ pub struct ModelSetup {
     pub vehicle: VehicleParams,
     /// Vehicle display name.
     pub vehicle_name: String,
+    /// Tyre model (`vehicle.tyre`).
+    pub tyre: plant::TyreModel,
     /// Road as the tyres see it.
     pub road: RoadInput,
     /// Controller mode.
@@ -233,6 +235,14 @@ impl BenchConfig {
         self.model_setup_at(self.road.speed_kmh, self.run.duration_s)
     }
 
+    /// The tyre model: `vehicle.tyre` inline, else the vehicle file's, else linear.
+    pub fn tyre_model(&self) -> plant::TyreModel {
+        self.vehicle
+            .tyre
+            .or(self.vehicle_file.as_ref().and_then(|f| f.tyre))
+            .unwrap_or_default()
+    }
+
     /// Resolves everything for a run at `speed_kmh` over `horizon_s`.
     pub fn model_setup_at(
         &self,
@@ -244,6 +254,7 @@ impl BenchConfig {
         Ok(ModelSetup {
             vehicle,
             vehicle_name,
+            tyre: self.tyre_model(),
             road,
             mode: self.controller.mode,
             error_signal: self.controller.error_signal,

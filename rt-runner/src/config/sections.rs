@@ -71,6 +71,9 @@ pub struct VehicleSpec {
     pub front_damper_ns_per_m: Option<f64>,
     pub rear_damper_ns_per_m: Option<f64>,
     pub wheelbase_m: Option<f64>,
+    /// Tyre model: `"linear"` (the paper's, the default) or `"unilateral"` (the wheel
+    /// leaves the road when the total tyre force would go negative).
+    pub tyre: Option<plant::TyreModel>,
 }
 
 macro_rules! vehicle_fields {
@@ -717,7 +720,7 @@ impl Default for ShmSection {
 pub fn camry_spec() -> VehicleSpec {
     let p = VehicleParams::CAMRY_2009;
     macro_rules! spec {
-        ($($f:ident),*) => { VehicleSpec { file: None, name: Some("2009 Toyota Camry (paper Table 4)".into()), description: None, $( $f: Some(p.$f), )* } };
+        ($($f:ident),*) => { VehicleSpec { file: None, name: Some("2009 Toyota Camry (paper Table 4)".into()), description: None, tyre: None, $( $f: Some(p.$f), )* } };
     }
     vehicle_fields!(spec)
 }
