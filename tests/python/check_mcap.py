@@ -3,7 +3,7 @@
 
 Usage:
     check_mcap.py FILE [--expect-cycles N] [--min-cycles N] [--max-dropped N]
-                       [--truncated] [--json]
+                       [--truncated] [--lean] [--json]
 
 Checks:
   * every channel has a JSON Schema (schema encoding "jsonschema", message encoding "json"),
@@ -19,6 +19,12 @@ Checks:
   * a "config.toml" attachment;
   * for a complete file, the summary section's statistics match what was read.
 
+--lean is for long runs (a 1 h soak writes 18 M messages): of each per-cycle message it keeps
+only its log_time and cycle (in arrays, 16 bytes a message, instead of the parsed value), and it
+validates every LEAN_SCHEMA_EVERY-th message of each per-cycle channel against the schema
+(every message is still parsed as strict JSON, and every other message is validated). All the
+counting, ordering and cycle-sequence checks are the same.
+
 --truncated accepts a file cut short (e.g. the writer was SIGKILLed): its records are walked by
 their declared lengths, and only the tail may be unreadable: a record that runs past the end of
 the file (or a chunk the writer never finished, whose length is still the placeholder) is
@@ -30,6 +36,7 @@ Needs: pip install mcap==1.6.0 jsonschema==4.26.0
 """
 
 import argparse
+import array
 import io
 import json
 import os
@@ -58,6 +65,10 @@ except ImportError as e:  # pragma: no cover - depends on the environment
     sys.exit(2)
 
 PER_CYCLE_TOPICS = ["/plant/state", "/road/input", "/controller", "/actuator", "/timing"]
+# --lean: validate one per-cycle message in this many against its schema.
+LEAN_SCHEMA_EVERY = 100
+# --lean: stands for a `cycle` field that is missing or not an unsigned integer.
+NO_CYCLE = -1
 EVENT_TOPICS = ["/fault", "/can/frames"]
 STATUS_TOPIC = "/logger/status"
 SUMMARY_TOPIC = "/summary"
@@ -162,9 +173,12 @@ def strict_json(data: bytes):
 
 
 class Checker:
-    def __init__(self, path, truncated):
+    def __init__(self, path, truncated, lean=False):
         self.path = path
         self.truncated = truncated
+        self.lean = lean
+        # --lean: per-cycle topic -> (log_times, cycles), two int64 arrays
+        self.compact = {}
         self.problems = []
         self.notes = []
         self.schemas = {}  # id -> Schema
@@ -214,7 +228,15 @@ class Checker:
             self.fail(f"channel {rec.topic}: no schema (schema id {rec.schema_id})")
         if rec.message_encoding != "json":
             self.fail(f"channel {rec.topic}: message encoding {rec.message_encoding!r}, want 'json'")
-        self.messages.setdefault(rec.topic, [])
+        if self.lean and rec.topic in PER_CYCLE_TOPICS:
+            self.compact.setdefault(rec.topic, (array.array("q"), array.array("q")))
+        else:
+            self.messages.setdefault(rec.topic, [])
+
+    def count(self, topic):
+        if topic in self.compact:
+            return len(self.compact[topic][0])
+        return len(self.messages.get(topic, []))
 
     def add_message(self, rec):
         channel = self.channels.get(rec.channel_id)
@@ -233,7 +255,10 @@ class Checker:
             self.invalid_messages += 1
             self.fail_limited("json", f"{topic} seq {rec.sequence}: invalid JSON: {e}")
             return
+        compact = self.compact.get(topic)
         validator = self.validators.get(channel.schema_id)
+        if compact is not None and len(compact[0]) % LEAN_SCHEMA_EVERY:
+            validator = None
         if validator is not None and not validator.is_valid(value):
             self.invalid_messages += 1
             error = jsonschema.exceptions.best_match(validator.iter_errors(value))
@@ -241,7 +266,13 @@ class Checker:
             self.fail_limited(
                 "schema", f"{topic} seq {rec.sequence}: {where}: {error.message}"
             )
-        self.messages[topic].append((rec.log_time, value))
+        if compact is not None:
+            cycle = value.get("cycle") if isinstance(value, dict) else None
+            ok = isinstance(cycle, int) and not isinstance(cycle, bool) and 0 <= cycle < 2**63
+            compact[0].append(rec.log_time)
+            compact[1].append(cycle if ok else NO_CYCLE)
+        else:
+            self.messages[topic].append((rec.log_time, value))
 
     def add_record(self, rec, state):
         if isinstance(rec, Schema):
@@ -313,6 +344,7 @@ class Checker:
     def check_indexed_reader(self):
         """The summary section (indexes, statistics) must agree with the linear read."""
         total = sum(len(v) for v in self.messages.values())
+        total += sum(len(t) for t, _ in self.compact.values())
         if self.statistics is None:
             self.fail("complete file without a Statistics record")
         elif self.statistics.message_count != total:
@@ -332,7 +364,7 @@ class Checker:
 
     def check(self, expect_cycles, min_cycles, max_dropped):
         for topic in EXPECTED_TOPICS:
-            if topic not in self.messages:
+            if topic not in self.messages and topic not in self.compact:
                 self.fail(f"channel {topic} missing")
 
         summary = self.messages.get(SUMMARY_TOPIC, [])
@@ -342,7 +374,7 @@ class Checker:
         if not summary and not self.truncated:
             self.fail(f"{SUMMARY_TOPIC}: no message")
 
-        counts = {t: len(self.messages.get(t, [])) for t in PER_CYCLE_TOPICS}
+        counts = {t: self.count(t) for t in PER_CYCLE_TOPICS}
         if expect_cycles is not None:
             n, source = expect_cycles, "--expect-cycles"
         elif summary_value is not None:
@@ -355,11 +387,17 @@ class Checker:
 
         reference = None
         for topic in PER_CYCLE_TOPICS:
-            msgs = self.messages.get(topic, [])
-            self.check_times(topic, msgs, strict=True)
-            cycles = [v.get("cycle") if isinstance(v, dict) else None for _, v in msgs]
-            if any(not (isinstance(b, int) and isinstance(a, int) and b > a)
-                   for a, b in zip(cycles, cycles[1:])):
+            if topic in self.compact:
+                times, cycles = self.compact[topic]
+                self.check_time_values(topic, times, strict=True)
+                bad = NO_CYCLE in cycles or any(b <= a for a, b in zip(cycles, cycles[1:]))
+            else:
+                msgs = self.messages.get(topic, [])
+                self.check_times(topic, msgs, strict=True)
+                cycles = [v.get("cycle") if isinstance(v, dict) else None for _, v in msgs]
+                bad = any(not (isinstance(b, int) and isinstance(a, int) and b > a)
+                          for a, b in zip(cycles, cycles[1:]))
+            if bad:
                 self.fail(f"{topic}: cycle field not strictly increasing")
             if reference is None:
                 reference = (topic, cycles)
@@ -415,14 +453,17 @@ class Checker:
             "complete": self.complete,
             "cycles": recovered,
             "dropped": dropped,
-            "messages": {t: len(v) for t, v in sorted(self.messages.items())},
+            "messages": {t: self.count(t) for t in sorted({*self.messages, *self.compact})},
             "metadata": meta,
             "problems": self.problems,
             "notes": self.notes,
         }
 
     def check_times(self, topic, msgs, strict):
-        for i, ((a, _), (b, _)) in enumerate(zip(msgs, msgs[1:])):
+        self.check_time_values(topic, [t for t, _ in msgs], strict)
+
+    def check_time_values(self, topic, times, strict):
+        for i, (a, b) in enumerate(zip(times, times[1:])):
             if b < a or (strict and b == a):
                 order = "strictly increasing" if strict else "non-decreasing"
                 self.fail(f"{topic}: log_time not {order} at message {i + 1} ({a} -> {b})")
@@ -444,6 +485,9 @@ def main(argv=None):
     parser.add_argument("--truncated", action="store_true",
                         help="the writer was killed: tolerate a cut-off tail and the missing "
                              "summary/metadata written at the end")
+    parser.add_argument("--lean", action="store_true",
+                        help="long runs: keep only the cycle and time of per-cycle messages and "
+                             f"validate one in {LEAN_SCHEMA_EVERY} of them against the schema")
     parser.add_argument("--json", action="store_true",
                         help="print the result as one JSON object instead of a report")
     args = parser.parse_args(argv)
@@ -451,7 +495,7 @@ def main(argv=None):
     if not os.path.isfile(args.file):
         print(f"check_mcap: no such file: {args.file}", file=sys.stderr)
         return 2
-    checker = Checker(args.file, args.truncated)
+    checker = Checker(args.file, args.truncated, args.lean)
     checker.read()
     result = checker.check(args.expect_cycles, args.min_cycles, args.max_dropped)
 

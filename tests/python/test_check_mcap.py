@@ -161,6 +161,28 @@ class CheckMcapTest(unittest.TestCase):
         self.assertEqual(self.run_checker()[0], 0)
         self.assert_fails_with("3 records dropped", "--max-dropped", "0")
 
+    def test_lean_mode_passes_a_good_file_and_checks_counts_order_and_cycles(self):
+        write_file(self.path, cycles=250)
+        rc, result = self.run_checker("--lean", "--expect-cycles", "250", "--max-dropped", "0")
+        self.assertEqual(rc, 0, result["problems"])
+        self.assertEqual(result["messages"]["/timing"], 250)
+        self.assert_fails_with("want 249", "--lean", "--expect-cycles", "249")
+        write_file(self.path, cycles=250, mutate=lambda tp, i, v, t: None
+                   if (tp == "/timing" and i == 170) else (v, t))
+        self.assert_fails_with("/timing: 249 messages, want 250", "--lean")
+        write_file(self.path, cycles=250, mutate=lambda tp, i, v, t: (v, 1_000_000 * 3)
+                   if (tp == "/actuator" and i == 140) else (v, t))
+        self.assert_fails_with("/actuator: log_time not strictly increasing", "--lean")
+        write_file(self.path, cycles=250, mutate=lambda tp, i, v, t: ({**v, "cycle": 5}, t)
+                   if (tp == "/controller" and i == 130) else (v, t))
+        self.assert_fails_with("/controller: cycle field not strictly increasing", "--lean")
+        write_file(self.path, cycles=250, mutate=lambda tp, i, v, t: ({**v, "xc_m": "high"}, t)
+                   if (tp == "/plant/state" and i == check_mcap.LEAN_SCHEMA_EVERY) else (v, t))
+        self.assert_fails_with("/plant/state seq 0: xc_m", "--lean")
+        write_file(self.path, cycles=250, mutate=lambda tp, i, v, t: ({**v, "xc_m": float("nan")}, t)
+                   if (tp == "/plant/state" and i == 77) else (v, t))
+        self.assert_fails_with("invalid JSON", "--lean")
+
     def test_truncated_file(self):
         write_file(self.path, cycles=400)
         size = os.path.getsize(self.path)
