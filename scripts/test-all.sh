@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Runs every test: the host suite (cargo test --workspace, including the Python mcap and
-# cantools cross-checks), the Python self-tests (tests/python/test_*.py) and the SocketCAN
-# suite inside a qemu guest with real vcan. Installs what it needs on a fresh Debian machine
+# cantools cross-checks), the Python self-tests (tests/python/test_*.py), a 60 s host soak
+# (scripts/soak.sh 60, on the host suite's dev-profile rt-runner) and the SocketCAN suite
+# inside a qemu guest with real vcan. Installs what it needs on a fresh Debian machine
 # (as root); idempotent.
 #
 # Every suite runs even when an earlier one fails. The closing line then checks the logs
@@ -37,13 +38,20 @@ if [ "${1:-}" != --summary ]; then
     [ "$rc" = 0 ] || py_rc=$rc
   done
 
+  echo "== soak: 60 s in-process run on the host (scripts/soak.sh)"
+  soak_bin="${CARGO_TARGET_DIR:-target}/debug/rt-runner"
+  echo "== soak: scripts/soak.sh 60" >target/soak.log
+  RT_RUNNER="$soak_bin" bash scripts/soak.sh 60 2>&1 | tee -a target/soak.log
+  soak_rc=${PIPESTATUS[0]}
+  echo "== soak exit: scripts/soak.sh 60 $soak_rc" >>target/soak.log
+
   echo "== SocketCAN suite in a qemu guest (vcan)"
   bash .ci/vcan-suite.sh 2>&1 | tee target/vcan-tests.log
   vcan_rc=${PIPESTATUS[0]}
 
   set -e
-  printf 'host %s\ndoc %s\npython %s\nvcan %s\n' \
-    "$host_rc" "$doc_rc" "$py_rc" "$vcan_rc" >target/suite-exit-codes
+  printf 'host %s\ndoc %s\npython %s\nsoak %s\nvcan %s\n' \
+    "$host_rc" "$doc_rc" "$py_rc" "$soak_rc" "$vcan_rc" >target/suite-exit-codes
 fi
 
 # One closing line over every suite, checked against the manifest.
@@ -147,6 +155,30 @@ def python_suites(text):
     return found
 
 
+def soak_runs(text):
+    """scripts/soak.sh: `== soak: COMMAND`, the script's output, `== soak exit: COMMAND RC`.
+    A run counts as one passed test when it printed `soak: PASS` and exited 0."""
+    found, cur = {}, None
+    for line in text.splitlines():
+        m = re.match(r"== soak: (.+)$", line)
+        if m:
+            cur = add(found, m.group(1), "soak")
+            continue
+        if cur is None:
+            continue
+        if line.strip() == "soak: PASS":
+            cur["pass_line"] = True
+            continue
+        m = re.match(r"== soak exit: .* (\d+)$", line)
+        if m:
+            if m.group(1) == "0" and cur.get("pass_line"):
+                cur.update(status="ok", passed=1)
+            else:
+                cur.update(status=f"exit {m.group(1)}", failed=1)
+            cur = None
+    return found
+
+
 def guest_binaries(text):
     """run-suite.sh's verdict: one `vcan-guest[i]: status=… passed=N failed=M … bin=PATH`
     line per binary."""
@@ -166,6 +198,7 @@ with open(MANIFEST, "rb") as f:
 suites = {
     "host": host_binaries(read("target/host-tests.log")),
     "python": python_suites(read("target/python-tests.log")),
+    "soak": soak_runs(read("target/soak.log")),
     "guest": guest_binaries(read("target/vcan-tests.log")),
 }
 try:
