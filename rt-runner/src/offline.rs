@@ -5,13 +5,57 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use controller::{ControllerMode, ErrorSignal};
-use plant::{modal, HalfCarModel, RideMetrics, VehicleParams};
+use plant::{modal, EnvelopeViolation, HalfCarModel, RideMetrics, VehicleParams};
 use serde::Serialize;
 
 use crate::bench::{Bench, BenchCounters, BenchPhase, SafetyLimits};
 use crate::config::{BenchConfig, ConfigError, ModelSetup};
 use crate::log::record::CycleRecord;
 use crate::paper;
+
+/// Where an offline case diverged: its plant state became non-finite or left the
+/// plant's physical envelope ([`plant::PhysicalEnvelope`], the check behind the
+/// real-time loop's `plant_diverged` trip). The case is then a failure, and its ride
+/// figures mean nothing: the tables show none of them.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Divergence {
+    /// "passive" or "active": the run that diverged.
+    pub controller: &'static str,
+    /// Plant cycle (step) index from 0 at which the state was first outside.
+    pub cycle: u64,
+    /// Simulated time of that cycle, s.
+    pub time_s: f64,
+    /// The quantity, as in `/fault` records (e.g. `front_wheel_displacement_m`).
+    pub quantity: &'static str,
+    /// Its value (`null` in JSON when non-finite).
+    pub value: f64,
+    /// The envelope's limit on its magnitude.
+    pub limit: f64,
+    /// One line for people, e.g. "front wheel displacement x1 = -1.02 m, limit ±0.5 m".
+    pub detail: String,
+}
+
+impl Divergence {
+    fn new(controller: &'static str, cycle: u64, time_s: f64, v: EnvelopeViolation) -> Self {
+        Self {
+            controller,
+            cycle,
+            time_s,
+            quantity: v.as_str(),
+            value: v.value,
+            limit: v.limit,
+            detail: v.to_string(),
+        }
+    }
+
+    /// "diverged at cycle N (t = x s): detail".
+    pub fn describe(&self) -> String {
+        format!(
+            "{} run diverged at cycle {} (t = {:.3} s): {}",
+            self.controller, self.cycle, self.time_s, self.detail
+        )
+    }
+}
 
 /// One simulated case.
 #[derive(Debug, Clone, Serialize)]
@@ -42,6 +86,17 @@ pub struct CaseResult {
     pub metrics: RideMetrics,
     /// Envelope and link counters.
     pub counters: BenchCounters,
+    /// Set when the plant diverged (the case stopped there and failed; every ride figure
+    /// above is then meaningless).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub divergence: Option<Divergence>,
+}
+
+impl CaseResult {
+    /// The plant diverged: the case failed.
+    pub fn diverged(&self) -> bool {
+        self.divergence.is_some()
+    }
 }
 
 fn mode_name(mode: ControllerMode) -> &'static str {
@@ -59,18 +114,24 @@ pub fn signal_name(s: ErrorSignal) -> &'static str {
     }
 }
 
-/// Runs one case in process for `horizon_s`, calling `on_cycle` with every record.
+/// Runs one case in process for `horizon_s`, calling `on_cycle` with every record. The
+/// case stops at the first cycle whose plant state is non-finite or outside the physical
+/// envelope, and is then marked diverged ([`CaseResult::divergence`]).
 pub fn run_case(
     setup: &ModelSetup,
     horizon_s: f64,
     speed_kmh: f64,
     mut on_cycle: impl FnMut(&CycleRecord),
 ) -> CaseResult {
-    let mut bench = Bench::in_process(setup, SafetyLimits::default());
+    let limits = SafetyLimits::default();
+    let envelope = limits.plant_envelope;
+    let mut bench = Bench::in_process(setup, limits);
     let cycles = (horizon_s / setup.dt_s).round() as u64;
+    let mut divergence = None;
     // The plant starts with force control, after the (virtual) rig's short connect.
     let mut k: u64 = 0;
-    while bench.plant_cycles() < cycles && bench.phase() != BenchPhase::Safe {
+    while bench.plant_cycles() < cycles && bench.phase() != BenchPhase::Safe && divergence.is_none()
+    {
         // A stop signal cuts a long case short; the command then exits 130.
         if k.is_multiple_of(4096) && crate::process::stop_requested() {
             break;
@@ -80,6 +141,26 @@ pub fn run_case(
         let r = bench.cycle(0, u64::MAX);
         if bench.plant_cycles() > before {
             on_cycle(&r);
+            let s = &r.state;
+            let z = [
+                s.xc_m,
+                s.pitch_rad,
+                s.x1_m,
+                s.x2_m,
+                s.xc_dot_mps,
+                s.pitch_rate_radps,
+                s.x1_dot_mps,
+                s.x2_dot_mps,
+            ];
+            if let Err(v) = envelope.check(&z, s.body_acc_mps2) {
+                let cycle = bench.plant_cycles() - 1;
+                divergence = Some(Divergence::new(
+                    mode_name(setup.mode),
+                    cycle,
+                    r.sim_time_s,
+                    v,
+                ));
+            }
         }
     }
     let m = bench.metrics();
@@ -101,6 +182,7 @@ pub fn run_case(
         wheel_lift_off: m.wheel_lift_off,
         metrics: m,
         counters: *bench.counters(),
+        divergence,
     }
 }
 
@@ -223,6 +305,15 @@ pub fn matrix_report(results: &[CaseResult]) -> String {
         "km/h", "ctrl", "signal", "RMS a", "paper", "dev", "peak a", "paper", "dev", "disp mm", "RMSpitch", "pk pitch", "settle", "peak F f/r N", "lift"
     );
     for r in results {
+        if let Some(d) = &r.divergence {
+            let _ = writeln!(
+                s,
+                "{:>5.0} {:<8} {:<8} | {:>8} {:>8} {:>7} | {:>7} {:>7} {:>7} | {:>7} {:>8} {:>8} {:>6} {:>13} {:>5}  DIVERGED",
+                r.speed_kmh, r.controller, r.error_signal, "—", "", "", "—", "", "", "—", "—", "—", "—", "—", "—"
+            );
+            let _ = writeln!(s, "      FAILED: {}", d.describe());
+            continue;
+        }
         let reference = paper::table_10(r.speed_kmh).map(|(rp, ra, pp, pa)| {
             if r.controller == "passive" {
                 (rp, pp)
@@ -269,6 +360,14 @@ pub fn matrix_report(results: &[CaseResult]) -> String {
             .iter()
             .filter(|r| r.controller == "active" && r.speed_kmh == p.speed_kmh)
         {
+            if p.diverged() || a.diverged() {
+                let _ = writeln!(
+                    s,
+                    "  {:>3.0} km/h {:<8}: — (diverged)",
+                    p.speed_kmh, a.error_signal
+                );
+                continue;
+            }
             let _ = writeln!(
                 s,
                 "  {:>3.0} km/h {:<8}: RMS {:+.1}%, peak {:+.1}%, RMS pitch {:+.1}%",
@@ -280,7 +379,16 @@ pub fn matrix_report(results: &[CaseResult]) -> String {
             );
         }
     }
-    if results.iter().any(|r| r.wheel_lift_off) {
+    let diverged = results.iter().filter(|r| r.diverged()).count();
+    if diverged > 0 {
+        let _ = writeln!(
+            s,
+            "\nFAILED: {diverged} of {} cases diverged (the plant state became non-finite or left its physical\n\
+             envelope); their figures are not shown.",
+            results.len()
+        );
+    }
+    if results.iter().any(|r| r.wheel_lift_off && !r.diverged()) {
         let _ = writeln!(
             s,
             "\nWARNING: wheel lift-off in the cases marked YES: the total tyre force (static load + kt·(y − x)) went below\n\
@@ -296,6 +404,26 @@ pub fn matrix_json(results: &[CaseResult]) -> serde_json::Value {
     let cases: Vec<_> = results
         .iter()
         .map(|r| {
+            if let Some(d) = &r.divergence {
+                // A failed case: no figure is shown as if it were a result.
+                return serde_json::json!({
+                    "speed_kmh": r.speed_kmh,
+                    "controller": r.controller,
+                    "error_signal": r.error_signal,
+                    "status": "diverged",
+                    "divergence": d,
+                    "rms_acc_mps2": null,
+                    "peak_acc_mps2": null,
+                    "peak_disp_mm": null,
+                    "rms_pitch_deg": null,
+                    "peak_pitch_deg": null,
+                    "settling_s": null,
+                    "peak_force_n": null,
+                    "wheel_lift_off": null,
+                    "metrics": null,
+                    "counters": r.counters,
+                });
+            }
             serde_json::json!({
                 "speed_kmh": r.speed_kmh,
                 "controller": r.controller,
@@ -316,6 +444,27 @@ pub fn matrix_json(results: &[CaseResult]) -> serde_json::Value {
     serde_json::json!({ "cases": cases })
 }
 
+/// The cases that diverged, one line each, for a command's closing message; `None` if
+/// none did.
+pub fn divergence_message<'a>(
+    what: &str,
+    total: usize,
+    cases: impl Iterator<Item = (String, &'a Divergence)>,
+) -> Option<String> {
+    let lines: Vec<String> = cases
+        .map(|(name, d)| format!("  {name}: {}", d.describe()))
+        .collect();
+    if lines.is_empty() {
+        return None;
+    }
+    Some(format!(
+        "{what}: FAILED: {} of {total} cases diverged (the plant state became non-finite or left its \
+         physical envelope); their figures are not shown:\n{}",
+        lines.len(),
+        lines.join("\n")
+    ))
+}
+
 /// One sensitivity case result.
 #[derive(Debug, Clone, Serialize)]
 pub struct SweepCase {
@@ -323,12 +472,18 @@ pub struct SweepCase {
     pub name: String,
     /// Error signal.
     pub error_signal: &'static str,
-    /// Passive RMS, m/s².
-    pub rms_passive_mps2: f64,
-    /// Active RMS, m/s².
-    pub rms_active_mps2: f64,
-    /// 1 − active/passive.
-    pub rms_improvement: f64,
+    /// `Some("diverged")` when the passive or the active run diverged; absent otherwise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub status: Option<&'static str>,
+    /// Where the (first) run diverged.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub divergence: Option<Divergence>,
+    /// Passive RMS, m/s² (`None` when diverged).
+    pub rms_passive_mps2: Option<f64>,
+    /// Active RMS, m/s² (`None` when diverged).
+    pub rms_active_mps2: Option<f64>,
+    /// 1 − active/passive (`None` when diverged).
+    pub rms_improvement: Option<f64>,
     /// All states stayed finite and bounded.
     pub stable: bool,
     /// improvement > criterion and stable.
@@ -434,17 +589,34 @@ pub fn run_sweep(cfg: &BenchConfig) -> Result<Vec<SweepCase>, ConfigError> {
                             .all(|v| v.is_finite() && v.abs() < 1e3);
                     },
                 );
-                // Divergence also shows as a response that has not decayed by the end.
-                let stable = bounded && active.metrics.settling_s < sw.horizon_s - 0.5;
-                let improvement = 1.0 - active.rms_acc_mps2 / passive.rms_acc_mps2;
-                let case = SweepCase {
-                    name: name.clone(),
-                    error_signal: signal_name(*sig),
-                    rms_passive_mps2: passive.rms_acc_mps2,
-                    rms_active_mps2: active.rms_acc_mps2,
-                    rms_improvement: improvement,
-                    stable,
-                    pass: stable && improvement > sw.min_rms_improvement,
+                let divergence = passive.divergence.or(active.divergence);
+                let case = if divergence.is_some() {
+                    SweepCase {
+                        name: name.clone(),
+                        error_signal: signal_name(*sig),
+                        status: Some("diverged"),
+                        divergence,
+                        rms_passive_mps2: None,
+                        rms_active_mps2: None,
+                        rms_improvement: None,
+                        stable: false,
+                        pass: false,
+                    }
+                } else {
+                    // Divergence also shows as a response that has not decayed by the end.
+                    let stable = bounded && active.metrics.settling_s < sw.horizon_s - 0.5;
+                    let improvement = 1.0 - active.rms_acc_mps2 / passive.rms_acc_mps2;
+                    SweepCase {
+                        name: name.clone(),
+                        error_signal: signal_name(*sig),
+                        status: None,
+                        divergence: None,
+                        rms_passive_mps2: Some(passive.rms_acc_mps2),
+                        rms_active_mps2: Some(active.rms_acc_mps2),
+                        rms_improvement: Some(improvement),
+                        stable,
+                        pass: stable && improvement > sw.min_rms_improvement,
+                    }
                 };
                 slots.lock().unwrap()[i] = Some(case);
             });
@@ -468,14 +640,27 @@ pub fn sweep_report(cfg: &BenchConfig, cases: &[SweepCase]) -> String {
         "case", "signal", "RMS pass", "RMS act", "improve", "stable", ""
     );
     for c in cases {
+        let (Some(passive), Some(active), Some(improvement)) =
+            (c.rms_passive_mps2, c.rms_active_mps2, c.rms_improvement)
+        else {
+            let _ = writeln!(
+                s,
+                "{:<16} {:<9} {:>10} {:>10} {:>9} {:>7} {:>5}  DIVERGED",
+                c.name, c.error_signal, "—", "—", "—", "NO", "FAIL"
+            );
+            if let Some(d) = &c.divergence {
+                let _ = writeln!(s, "      {}", d.describe());
+            }
+            continue;
+        };
         let _ = writeln!(
             s,
             "{:<16} {:<9} {:>10.4} {:>10.4} {:>8.1}% {:>7} {:>5}",
             c.name,
             c.error_signal,
-            c.rms_passive_mps2,
-            c.rms_active_mps2,
-            c.rms_improvement * 100.0,
+            passive,
+            active,
+            improvement * 100.0,
             if c.stable { "yes" } else { "NO" },
             if c.pass { "PASS" } else { "FAIL" }
         );

@@ -207,6 +207,12 @@ pub fn emit(text: &str, outcome: Outcome) -> CmdResult {
     }
 }
 
+/// A closing message for stderr, `rt-runner: MSG` (e.g. why a completed command exits 1).
+/// Unlike `eprintln!`, a stderr that cannot be written is ignored, never a panic.
+pub fn note(msg: &str) {
+    let _ = writeln!(std::io::stderr(), "rt-runner: {msg}");
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,6 +1,7 @@
 //! Issue 10 (hardening), end to end through the CLI: every stop is a safe stop, output
 //! failures never panic, logs are never clobbered, inputs that are not files are refused,
-//! and the CLI flags behave the same in every command.
+//! the CLI flags behave the same in every command, and a diverged offline case is a
+//! failure.
 //!
 //! The shm cases use their own bench ids (`hardening-*`). The disk-full case mounts a tiny
 //! tmpfs and needs root (CI runs as root); without root it says so and checks nothing.
@@ -9,6 +10,10 @@ use std::io::{Read as _, Write as _};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::time::{Duration, Instant};
+
+use controller::ControllerMode;
+use rt_runner::config::{BenchConfig, ModelSetup};
+use rt_runner::offline::{matrix_json, run_case, run_matrix};
 
 const BIN: &str = env!("CARGO_BIN_EXE_rt-runner");
 
@@ -757,4 +762,194 @@ fn a_timing_collapse_is_a_fault_or_is_reported() {
         }
     }
     std::fs::remove_dir_all(&dir).ok();
+}
+
+// Issue 10: a diverged case is a failure in the offline tables. `rt-runner matrix` and
+// `rt-runner sweep` mark a case whose plant state becomes non-finite or leaves the
+// physical envelope (`plant::PhysicalEnvelope`, the check behind the real-time loop's
+// `plant_diverged` trip) as `status: "diverged"`, with the cycle and the quantity, show
+// none of its figures as if they were results, and exit 1 with a message that names it.
+// Cases that did not diverge keep their JSON exactly (no `status` key).
+
+/// The paper matrix over a 1 m deep pothole (the analytic profiles accept up to 1 m): the
+/// wheels follow the road far beyond the envelope's ±0.5 m, so every case leaves it.
+const DEEP_POTHOLE: (&str, &str) = ("depth_m = 0.100", "depth_m = 1.000");
+
+/// The sensitivity study at a 26 ms step, just inside the nominal Camry's largest stable
+/// RK4 step (26.235 ms), with a +90 % spring stiffness that the sweep applies after
+/// validation: the stiffer wheel-hop mode is unstable at this step.
+const SWEEP_STIFF: (&str, &str) = ("stiffness_fraction = 0.10", "stiffness_fraction = 0.90");
+const SWEEP_26MS: (&str, &str) = (
+    "error_signals = [\"relative\", \"absolute\"]",
+    "error_signals = [\"relative\", \"absolute\"]\n\n[run]\nperiod_us = 26000\n\n[actuator]\nbandwidth_hz = 15.0",
+);
+
+fn assert_diverged_case(c: &serde_json::Value, rms_keys: &[&str]) {
+    assert_eq!(c["status"], "diverged", "{c}");
+    let d = &c["divergence"];
+    assert!(d["cycle"].is_u64(), "{c}");
+    assert!(d["time_s"].is_f64(), "{c}");
+    assert!(!d["quantity"].as_str().unwrap().is_empty(), "{c}");
+    assert!(d["limit"].as_f64().unwrap() > 0.0, "{c}");
+    assert!(!d["detail"].as_str().unwrap().is_empty(), "{c}");
+    assert!(
+        ["passive", "active"].contains(&d["controller"].as_str().unwrap()),
+        "{c}"
+    );
+    for key in rms_keys {
+        assert!(c[*key].is_null(), "a diverged case shows {key}: {c}");
+    }
+}
+
+/// Runs the CLI with `args`, expects exit 1 and one JSON object on stdout: (it, stdout,
+/// stderr).
+fn failed_json(args: &[&str]) -> (serde_json::Value, String, String) {
+    let out = rt(args).output().unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        stderr_of(&out),
+    );
+    assert_eq!(out.status.code(), Some(1), "{args:?}\n{stdout}\n{stderr}");
+    let v = serde_json::from_str(&stdout).expect(&stdout);
+    (v, stdout, stderr)
+}
+
+#[test]
+fn run_case_stops_at_the_first_cycle_outside_the_envelope() {
+    let dir = workdir("diverged-case");
+    let path = config(&dir, "paper-matrix.toml", &[DEEP_POTHOLE]);
+    let cfg = BenchConfig::load(&path).unwrap();
+    let base = cfg.model_setup_at(40.0, 10.0).unwrap();
+    let setup = ModelSetup {
+        mode: ControllerMode::Passive,
+        ..base
+    };
+    let mut records = 0u64;
+    let r = run_case(&setup, 10.0, 40.0, |_| records += 1);
+    let d = r
+        .divergence
+        .as_ref()
+        .expect("a 1 m pothole leaves the envelope");
+    assert!(r.diverged());
+    assert_eq!(d.controller, "passive");
+    // It stops there: the diverged cycle is the last one simulated.
+    assert_eq!(records, d.cycle + 1, "{d:?}");
+    assert!(
+        (d.time_s - d.cycle as f64 * setup.dt_s).abs() < 1e-9,
+        "{d:?}"
+    );
+    // The front wheel reaches the pothole first (at 2.1 s).
+    assert!(d.time_s > 2.0 && d.time_s < 3.0, "{d:?}");
+    assert!(d.quantity.starts_with("front_wheel"), "{d:?}");
+    assert!(!d.value.is_finite() || d.value.abs() > d.limit, "{d:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn matrix_marks_diverged_cases_failed_and_exits_1() {
+    let dir = workdir("diverged-matrix");
+    let path = config(&dir, "paper-matrix.toml", &[DEEP_POTHOLE]);
+    let p = path.to_str().unwrap();
+
+    let (v, _, stderr) = failed_json(&["matrix", p, "--json"]);
+    let cases = v["cases"].as_array().unwrap();
+    assert_eq!(cases.len(), 9);
+    for c in cases {
+        assert_diverged_case(
+            c,
+            &[
+                "rms_acc_mps2",
+                "peak_acc_mps2",
+                "peak_disp_mm",
+                "rms_pitch_deg",
+                "settling_s",
+                "metrics",
+            ],
+        );
+    }
+    assert!(
+        stderr.contains("matrix: FAILED: 9 of 9 cases diverged") && stderr.contains("cycle"),
+        "{stderr}"
+    );
+
+    let out = rt(&["matrix", p]).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
+    assert!(
+        stdout.contains("DIVERGED") && stdout.contains("FAILED"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("(diverged)"), "{stdout}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_paper_matrix_has_no_divergence_and_keeps_its_json() {
+    let cfg = BenchConfig::load(&repo("bench-configs/paper-matrix.toml")).unwrap();
+    let results = run_matrix(&cfg, None).unwrap();
+    assert!(results.iter().all(|r| !r.diverged()));
+    let v = matrix_json(&results);
+    for c in v["cases"].as_array().unwrap() {
+        let keys: Vec<&str> = c.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+        assert_eq!(
+            keys,
+            [
+                "controller",
+                "counters",
+                "error_signal",
+                "metrics",
+                "peak_acc_mps2",
+                "peak_disp_mm",
+                "peak_force_n",
+                "peak_pitch_deg",
+                "rms_acc_mps2",
+                "rms_pitch_deg",
+                "settling_s",
+                "speed_kmh",
+                "wheel_lift_off"
+            ],
+            "{c}"
+        );
+    }
+}
+
+#[test]
+fn sweep_marks_a_diverging_perturbation_failed_and_exits_1() {
+    let dir = workdir("diverged-sweep");
+    let path = config(&dir, "sensitivity.toml", &[SWEEP_STIFF, SWEEP_26MS]);
+    let p = path.to_str().unwrap();
+
+    let (v, stdout, stderr) = failed_json(&["sweep", p, "--json"]);
+    let cases = v["cases"].as_array().unwrap();
+    let stiff: Vec<_> = cases
+        .iter()
+        .filter(|c| c["name"] == "stiffness +90%")
+        .collect();
+    assert_eq!(stiff.len(), 2, "{stdout}");
+    for c in &stiff {
+        assert_diverged_case(
+            c,
+            &["rms_passive_mps2", "rms_active_mps2", "rms_improvement"],
+        );
+        assert_eq!(c["stable"], false, "{c}");
+        assert_eq!(c["pass"], false, "{c}");
+    }
+    // Cases that did not diverge keep their shape: numbers, and no status.
+    for c in cases.iter().filter(|c| c["status"].is_null()) {
+        assert!(
+            c.get("status").is_none() && c.get("divergence").is_none(),
+            "{c}"
+        );
+        assert!(c["rms_passive_mps2"].is_f64(), "{c}");
+    }
+    assert!(
+        stderr.contains("sweep: FAILED") && stderr.contains("stiffness +90%"),
+        "{stderr}"
+    );
+
+    let out = rt(&["sweep", p]).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
+    assert!(stdout.contains("DIVERGED"), "{stdout}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,4 +1,5 @@
-//! `rt-runner matrix`: the paper's test matrix offline, compared with Table 10.
+//! `rt-runner matrix`: the paper's test matrix offline, compared with Table 10. Exit 1 when
+//! a case diverged (its plant state became non-finite or left the physical envelope).
 
 use std::path::PathBuf;
 
@@ -41,5 +42,27 @@ pub fn main(args: &MatrixArgs) -> CmdResult {
             wall.as_secs_f64() * 1e3
         )
     };
-    process::emit(&text, Exit::Completed)
+    let failed = offline::divergence_message(
+        "matrix",
+        results.len(),
+        results.iter().filter_map(|r| {
+            let name = format!(
+                "{:.0} km/h {} {}",
+                r.speed_kmh, r.controller, r.error_signal
+            );
+            r.divergence.as_ref().map(|d| (name, d))
+        }),
+    );
+    let outcome = process::emit(
+        &text,
+        if failed.is_some() {
+            Exit::Fault
+        } else {
+            Exit::Completed
+        },
+    );
+    if let Some(msg) = failed {
+        process::note(&msg);
+    }
+    outcome
 }

@@ -16,7 +16,7 @@ pub struct SweepArgs {
     pub json: bool,
 }
 
-/// `rt-runner sweep`: exit 1 when any case fails the robustness criterion.
+/// `rt-runner sweep`: exit 1 when any case fails the robustness criterion or diverged.
 pub fn main(args: &SweepArgs) -> CmdResult {
     let cfg = BenchConfig::load(&args.config).map_err(|e| CmdError::refused(e.to_string()))?;
     cfg.require_sections("sweep", SWEEP_SECTIONS)
@@ -30,12 +30,24 @@ pub fn main(args: &SweepArgs) -> CmdResult {
     } else {
         offline::sweep_report(&cfg, &cases)
     };
-    process::emit(
+    let outcome = process::emit(
         &text,
         if cases.iter().all(|c| c.pass) {
             Exit::Completed
         } else {
             Exit::Fault
         },
-    )
+    );
+    let failed = offline::divergence_message(
+        "sweep",
+        cases.len(),
+        cases.iter().filter_map(|c| {
+            let name = format!("{} {}", c.name, c.error_signal);
+            c.divergence.as_ref().map(|d| (name, d))
+        }),
+    );
+    if let Some(msg) = failed {
+        process::note(&msg);
+    }
+    outcome
 }
