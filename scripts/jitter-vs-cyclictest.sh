@@ -1,28 +1,50 @@
 #!/usr/bin/env bash
-# Wake-up latency of `rt-runner jitter` against cyclictest, same settings, back to back.
+# Wake-up latency of `rt-runner jitter` under SCHED_DEADLINE and under SCHED_FIFO, against
+# cyclictest (SCHED_FIFO), with the same period and duration, from one run.
 #
 # usage: scripts/jitter-vs-cyclictest.sh [DURATION_S=20] [PRIORITY=80]
 #
-# Both tools run SCHED_FIFO PRIORITY, mlockall, /dev/cpu_dma_latency=0, one thread,
-# 1000 us absolute-time sleeps, DURATION_S*1000 loops; latency = actual wake minus
-# programmed wake. Prints p99 and max of each, the ratios rt-runner/cyclictest and
-# PASS/FAIL against p99 ratio <= 1.2 and max ratio <= 2.0. Exit 0 PASS, 1 FAIL, 2 error.
+# Each tool: mlockall, /dev/cpu_dma_latency=0, one thread, 1000 us absolute-time sleeps,
+# DURATION_S*1000 loops in all; latency = actual wake minus programmed wake. The three:
+#   cyclictest -m -p PRIORITY -i 1000                       (SCHED_FIFO PRIORITY)
+#   rt-runner jitter --policy fifo --priority PRIORITY       (SCHED_FIFO PRIORITY)
+#   rt-runner jitter --policy deadline                       (SCHED_DEADLINE runtime 200 us,
+#                                                             period 1 ms, absolute sleep)
+# Prints p50, p99 and max of each, the ratios to cyclictest, and PASS/FAIL of each
+# rt-runner policy against p99 ratio <= 1.2 and max ratio <= 2.0. Exit 0 if both pass,
+# 1 if one fails (or did not get its policy), 2 on an error.
 #
-# RT_RUNNER_JITTER overrides the rt-runner command (anything that accepts
-# `--duration Ns --policy fifo --priority P --json` and prints the jitter JSON);
-# by default `target/release/rt-runner jitter`, or the jitter_demo example while
-# the CLI has no jitter subcommand. Needs root (cyclictest -p, apt-get).
+# JITTER_MODE says how the three share the machine's minutes (on a noisy VM the load
+# changes from one 20 s window to the next by more than the tools differ):
+#   interleaved (default)  JITTER_ROUNDS rounds (default 5) of DURATION_S/ROUNDS each, the
+#                          three back to back in every round, the order rotated per round.
+#                          p50 and p99 are the median over the rounds, max the largest.
+#   sequential             one round: the three back to back, DURATION_S each.
+#   concurrent             the three at the same time for DURATION_S (three 1 kHz threads
+#                          on the VM's CPUs; the deadline thread preempts the FIFO ones).
+# The busy and steal time of every window is printed, so a ratio can be judged by how
+# quiet its window was.
 #
-# JITTER_MODE=concurrent runs both at the same time instead of back to back: on a
-# noisy VM the load changes from one 20 s window to the next by more than the
-# tools differ, while two 1 kHz threads on separate CPUs barely disturb each other.
-# The steal and busy time of each window is printed to judge how quiet it was.
+# RT_RUNNER overrides the rt-runner binary (default $CARGO_TARGET_DIR or target,
+# /release/rt-runner, built if missing). Needs root (cyclictest -p, SCHED_DEADLINE,
+# apt-get for rt-tests when cyclictest is missing).
 set -euo pipefail
 
 DURATION_S=${1:-20}
 PRIO=${2:-80}
 INTERVAL_US=1000
-LOOPS=$((DURATION_S * 1000000 / INTERVAL_US))
+MODE=${JITTER_MODE:-interleaved}
+case "$MODE" in
+    interleaved) ROUNDS=${JITTER_ROUNDS:-5} ;;
+    sequential | concurrent) ROUNDS=1 ;;
+    *) echo "JITTER_MODE must be interleaved, sequential or concurrent (got '$MODE')" >&2; exit 2 ;;
+esac
+WINDOW_MS=$((DURATION_S * 1000 / ROUNDS))
+LOOPS=$((WINDOW_MS * 1000 / INTERVAL_US))
+if ((LOOPS < 100)); then
+    echo "DURATION_S / JITTER_ROUNDS is too short: $LOOPS loops per window" >&2
+    exit 2
+fi
 # Histogram range for cyclictest's percentiles; slower wakes count as overflows.
 HIST_US=20000
 P99_LIMIT=1.2
@@ -37,28 +59,18 @@ if ! command -v cyclictest >/dev/null 2>&1; then
     echo "# installing rt-tests" >&2
     apt-get update -qq >&2 && apt-get install -y -qq rt-tests >&2
 fi
-
-if [ -z "${RT_RUNNER_JITTER:-}" ]; then
-    BIN=$TARGET_DIR/release/rt-runner
-    if [ ! -x "$BIN" ]; then
-        (cd "$ROOT" && cargo build --release -p rt-runner >&2)
-    fi
-    if "$BIN" jitter --help >/dev/null 2>&1; then
-        RT_RUNNER_JITTER="$BIN jitter"
-    else
-        echo "# $BIN has no jitter subcommand yet; using the jitter_demo example" >&2
-        (cd "$ROOT" && cargo build --release -p rt-runner --example jitter_demo >&2)
-        RT_RUNNER_JITTER=$TARGET_DIR/release/examples/jitter_demo
-    fi
+BIN=${RT_RUNNER:-$TARGET_DIR/release/rt-runner}
+if [ ! -x "$BIN" ]; then
+    (cd "$ROOT" && cargo build --release -p rt-runner >&2)
 fi
 
 CT_ARGS=(-m -p "$PRIO" -i "$INTERVAL_US" -l "$LOOPS" -q -h "$HIST_US")
-CT_JSON=$WORK/cyclictest.json
 # Not `cyclictest --help | grep -q`: grep's early exit makes pipefail see SIGPIPE.
 CT_HELP=$(cyclictest --help 2>&1 || true)
-if [[ $CT_HELP == *--json* ]]; then
-    CT_ARGS+=("--json=$CT_JSON")
-fi
+HAVE_CT_JSON=0
+[[ $CT_HELP == *--json* ]] && HAVE_CT_JSON=1
+RR_ARGS=(--duration "${WINDOW_MS}ms" --interval-us "$INTERVAL_US" --priority "$PRIO" --json)
+
 # "<ns-now> <busy-jiffies> <steal-jiffies>", busy = user+nice+system+irq+softirq over all CPUs.
 cpu_sample() { echo "$(date +%s%N) $(awk '/^cpu /{print $2+$3+$4+$7+$8, $9}' /proc/stat)"; }
 window() { # NAME START_SAMPLE: how busy the machine was since START_SAMPLE
@@ -68,48 +80,61 @@ window() { # NAME START_SAMPLE: how busy the machine was since START_SAMPLE
     hz=$(getconf CLK_TCK)
     ncpu=$(nproc)
     echo "# $1 window: CPUs $(((busy1 - busy0) * 100000000000 / hz / ncpu / (t1 - t0 + 1)))% busy" \
-        "(all $ncpu, incl. the tools), steal $(((steal1 - steal0) * 1000 / hz)) ms" >&2
+        "(all $ncpu, incl. the tools), steal $(((steal1 - steal0) * 1000 / hz)) ms," \
+        "load $(cut -d' ' -f1 /proc/loadavg)" >&2
 }
-run_cyclictest() { cyclictest "${CT_ARGS[@]}" >"$WORK/cyclictest.out"; }
-run_rt_runner() {
-    # shellcheck disable=SC2086 # RT_RUNNER_JITTER is a command line on purpose
-    $RT_RUNNER_JITTER --duration "${DURATION_S}s" --policy fifo --priority "$PRIO" --json \
-        >"$WORK/rt-runner.json"
+run_tool() { # TOOL ROUND
+    local out=$WORK/$1.$2
+    case "$1" in
+        cyclictest)
+            if ((HAVE_CT_JSON)); then
+                cyclictest "${CT_ARGS[@]}" "--json=$out.json" >"$out.out"
+            else
+                cyclictest "${CT_ARGS[@]}" >"$out.out"
+            fi
+            ;;
+        fifo | deadline) "$BIN" jitter "${RR_ARGS[@]}" --policy "$1" >"$out.json" ;;
+    esac
 }
+TOOLS=(cyclictest fifo deadline)
+echo "# $MODE, $ROUNDS round(s) of ${WINDOW_MS} ms, load $(cut -d' ' -f1-3 /proc/loadavg)" >&2
 echo "# cyclictest ${CT_ARGS[*]}" >&2
-echo "# $RT_RUNNER_JITTER --duration ${DURATION_S}s --policy fifo --priority $PRIO --json" >&2
-if [ "${JITTER_MODE:-sequential}" = concurrent ]; then
-    start=$(cpu_sample)
-    run_cyclictest &
-    ct_pid=$!
-    run_rt_runner
-    wait "$ct_pid"
-    window "shared" "$start"
-else
-    start=$(cpu_sample)
-    run_cyclictest
-    window "cyclictest" "$start"
-    start=$(cpu_sample)
-    run_rt_runner
-    window "rt-runner" "$start"
-fi
+echo "# $BIN jitter ${RR_ARGS[*]} --policy fifo | deadline" >&2
+for ((r = 0; r < ROUNDS; r++)); do
+    if [ "$MODE" = concurrent ]; then
+        start=$(cpu_sample)
+        pids=()
+        for t in "${TOOLS[@]}"; do
+            run_tool "$t" "$r" &
+            pids+=($!)
+        done
+        for p in "${pids[@]}"; do wait "$p"; done
+        window "round $r, all three" "$start"
+        continue
+    fi
+    for ((i = 0; i < 3; i++)); do
+        t=${TOOLS[$(((i + r) % 3))]}
+        start=$(cpu_sample)
+        run_tool "$t" "$r"
+        window "round $r, $t" "$start"
+    done
+done
 
-python3 - "$WORK/cyclictest.out" "$CT_JSON" "$WORK/rt-runner.json" \
-    "$P99_LIMIT" "$MAX_LIMIT" "$HIST_US" <<'PY'
-import json, math, os, sys
+python3 - "$WORK" "$ROUNDS" "$P99_LIMIT" "$MAX_LIMIT" "$HIST_US" <<'PY'
+import json, math, os, statistics, sys
 
-ct_out, ct_json, rr_json, p99_limit, max_limit, hist_us = sys.argv[1:]
-p99_limit, max_limit = float(p99_limit), float(max_limit)
+work, rounds, p99_limit, max_limit, hist_us = sys.argv[1:]
+rounds, p99_limit, max_limit = int(rounds), float(p99_limit), float(max_limit)
 
-def cyclictest_stats():
-    """(p99_us, max_us, cycles, overflows) from --json if present, else -h text."""
+def cyclictest_stats(base):
+    """(p50_us, p99_us, max_us, cycles, overflows) from --json if present, else -h text."""
     hist, total, max_us = {}, None, None
-    if os.path.exists(ct_json) and os.path.getsize(ct_json) > 0:
-        t = json.load(open(ct_json))["thread"]["0"]
+    if os.path.exists(base + ".json") and os.path.getsize(base + ".json") > 0:
+        t = json.load(open(base + ".json"))["thread"]["0"]
         hist = {int(k): int(v) for k, v in t["histogram"].items()}
         total, max_us = int(t["cycles"]), int(t["max"])
     else:
-        for line in open(ct_out):
+        for line in open(base + ".out"):
             parts = line.split()
             if len(parts) == 2 and not line.startswith("#"):
                 hist[int(parts[0])] = hist.get(int(parts[0]), 0) + int(parts[1])
@@ -120,38 +145,71 @@ def cyclictest_stats():
     if total is None or max_us is None:
         sys.exit("cannot parse cyclictest output")
     # Wakes beyond the histogram range are only counted; they sit above every bucket.
-    need, seen, p99 = math.ceil(0.99 * total), 0, max_us
-    for us in sorted(hist):
-        seen += hist[us]
-        if seen >= need:
-            p99 = us
-            break
-    return p99, max_us, total, total - sum(hist.values())
+    def pct(q):
+        need, seen = math.ceil(q * total), 0
+        for us in sorted(hist):
+            seen += hist[us]
+            if seen >= need:
+                return us
+        return max_us
+    return pct(0.50), pct(0.99), max_us, total, total - sum(hist.values())
 
-ct_p99, ct_max, ct_cycles, ct_over = cyclictest_stats()
-rr = json.load(open(rr_json))
-lat = rr["timing"]["latency"]
-# cyclictest truncates each latency to whole us; do the same for a like-for-like ratio.
-rr_p99, rr_max = lat["p99_ns"] // 1000, lat["max_ns"] // 1000
+rows = {"cyclictest": [], "fifo": [], "deadline": []}
+info = {}
+for r in range(rounds):
+    p50, p99, mx, cycles, over = cyclictest_stats(f"{work}/cyclictest.{r}")
+    rows["cyclictest"].append((p50, p99, mx, cycles, over))
+    for pol in ("fifo", "deadline"):
+        rr = json.load(open(f"{work}/{pol}.{r}.json"))
+        lat = rr["timing"]["latency"]
+        # cyclictest truncates each latency to whole us; do the same for like-for-like ratios.
+        rows[pol].append((lat["p50_ns"] // 1000, lat["p99_ns"] // 1000, lat["max_ns"] // 1000,
+                          rr["timing"]["cycles"], rr["timing"]["missed_cycles"]))
+        info.setdefault(pol, []).append(rr)
+
+for pol, runs in info.items():
+    rr = runs[0]
+    got = sorted({x["policy"] for x in runs})
+    print(f"rt-runner {pol:<8}: {', '.join(got)}, realtime={all(x['realtime'] for x in runs)}, "
+          f"memory_locked={rr['memory_locked']}, cpu_dma_latency_zero={rr['cpu_dma_latency_zero']}, "
+          f"wake={rr['wake_mode']}")
+    falls = sorted({f for x in runs for f in x["fallbacks"]})
+    if falls:
+        print(f"    fallbacks: {'; '.join(falls)}")
+if rounds > 1:
+    print(f"per round (p50/p99/max us): " + " | ".join(
+        f"{t} " + " ".join(f"{a}/{b}/{c}" for a, b, c, *_ in v) for t, v in rows.items()))
+
+def summary(v):
+    return (statistics.median(x[0] for x in v), statistics.median(x[1] for x in v),
+            max(x[2] for x in v), sum(x[3] for x in v), sum(x[4] for x in v))
+
+agg = {t: summary(v) for t, v in rows.items()}
+label = "median of rounds" if rounds > 1 else "one window"
+print(f"{'':22}{'p50_us':>8}{'p99_us':>8}{'max_us':>8}{'cycles':>9}  ({label}; max over all)")
+for t, name in (("cyclictest", "cyclictest (FIFO)"), ("fifo", "rt-runner fifo"),
+                ("deadline", "rt-runner deadline")):
+    p50, p99, mx, cycles, extra = agg[t]
+    note = (f"overflows(>{hist_us}us)={extra}" if t == "cyclictest" else f"missed={extra}")
+    print(f"{name:<22}{p50:>8g}{p99:>8g}{mx:>8}{cycles:>9}  {note}")
 
 def ratio(a, b):
     return a / max(b, 1)
 
-p99_ratio, max_ratio = ratio(rr_p99, ct_p99), ratio(rr_max, ct_max)
-print(f"rt-runner:  {rr['policy']}, memory_locked={rr['memory_locked']}, "
-      f"cpu_dma_latency_zero={rr['cpu_dma_latency_zero']}, cycles={rr['timing']['cycles']}")
-if rr["fallbacks"]:
-    print(f"            fallbacks: {'; '.join(rr['fallbacks'])}")
-print(f"cyclictest: cycles={ct_cycles} overflows(>{hist_us}us)={ct_over}")
-print(f"{'':12}{'p99_us':>8}{'max_us':>8}")
-print(f"{'cyclictest':12}{ct_p99:>8}{ct_max:>8}")
-print(f"{'rt-runner':12}{rr_p99:>8}{rr_max:>8}")
-p99_ok, max_ok = p99_ratio <= p99_limit, max_ratio <= max_limit
-print(f"p99 ratio {p99_ratio:.2f} (<= {p99_limit}) {'PASS' if p99_ok else 'FAIL'}")
-print(f"max ratio {max_ratio:.2f} (<= {max_limit}) {'PASS' if max_ok else 'FAIL'}")
-ok = p99_ok and max_ok and rr["realtime"]
-if not rr["realtime"]:
-    print("FAIL: rt-runner did not get a real-time policy")
+ok = True
+ct = agg["cyclictest"]
+for t in ("fifo", "deadline"):
+    p50r, p99r, maxr = ratio(agg[t][0], ct[0]), ratio(agg[t][1], ct[1]), ratio(agg[t][2], ct[2])
+    p99_ok, max_ok = p99r <= p99_limit, maxr <= max_limit
+    real = all(x["realtime"] for x in info[t])
+    verdict = "PASS" if p99_ok and max_ok and real else "FAIL"
+    ok &= verdict == "PASS"
+    print(f"{t:<8} / cyclictest: p50 {p50r:.2f}, p99 {p99r:.2f} (<= {p99_limit}), "
+          f"max {maxr:.2f} (<= {max_limit}): {verdict}"
+          + ("" if real else " (no real-time policy)"))
+print(f"deadline / fifo: p50 {ratio(agg['deadline'][0], agg['fifo'][0]):.2f}, "
+      f"p99 {ratio(agg['deadline'][1], agg['fifo'][1]):.2f}, "
+      f"max {ratio(agg['deadline'][2], agg['fifo'][2]):.2f}")
 print("PASS" if ok else "FAIL")
 sys.exit(0 if ok else 1)
 PY
