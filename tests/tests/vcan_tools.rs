@@ -219,32 +219,7 @@ fn closed_loop_over_can_matches_in_process() {
         .replace("iface = \"vcan0\"", &format!("iface = \"{iface}\""))
         .replace("base_id = 0x100", &base_line);
     let mut rig_args = vec![can_cfg.display().to_string()];
-    if guest() {
-        // Measured in the guest. The emulator translates code on first use, so the first
-        // ~10 ms of a run are slow: at 1 kHz the first answers miss their cycles and the
-        // 10-cycle feedback timeout can trip at start-up, which a real machine never
-        // sees. At 5 ms the same 10 cycles cover it. Each late answer then makes the
-        // plant hold a force that is a 5 ms slew step (1 kN) stale, worth several % of
-        // RMS, and late answers come from the host descheduling qemu. So rig-sim runs
-        // on the loop's CPU at a priority above it, and answers inside the runner's
-        // send. Measured: 0 late answers, RMS equal to 6 digits, 4 runs of 4.
-        can_text = can_text.replace("period_us = 1000", "period_us = 5000");
-        assert!(can_text.contains("period_us = 5000"));
-        let cpu = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
-        // FIFO, not the SCHED_DEADLINE default: under TCG one cycle's work can exceed a
-        // deadline runtime budget. And the emulator's start-up makes plant time fall
-        // behind the wall clock by design here (the rig steps per command), so the
-        // time-slip and overrun-ratio guards are opened wide: this test compares RMS.
-        can_text.push_str(&format!(
-            "\n[scheduling]\ncpu = {cpu}\npolicy = \"fifo\"\nmax_time_slip_ms = 600000\nmax_overrun_ratio = 1.0\n"
-        ));
-        rig_args.extend([
-            "--cpu".to_string(),
-            cpu.to_string(),
-            "--rt-priority".into(),
-            "90".into(),
-        ]);
-    }
+    guest_closed_loop(&mut can_text, &mut rig_args, "");
     assert!(can_text.contains(&base_line) && can_text.contains("actuators = \"can\""));
     std::fs::write(&can_cfg, &can_text).unwrap();
     std::fs::write(

@@ -190,6 +190,11 @@ impl CliChild {
         }
     }
 
+    /// Its process id.
+    pub fn id(&self) -> u32 {
+        self.child.id()
+    }
+
     /// SIGKILL, as a crash would end it.
     pub fn kill(&mut self) {
         self.child.kill().expect("SIGKILL the child");
@@ -426,4 +431,52 @@ pub fn verify_tool(tool: &str, base_id: u16, args: &[String], name: &str) -> (Cl
     });
     eprintln!("{tool} {args:?}:\n{}", o.stdout);
     (o, xml)
+}
+
+/// The closed loop over CAN (`bench-configs/can-closed-loop.toml` as `text`, with `rig_args`
+/// for its rig-sim) made to run in the qemu guest; on a real machine only `scheduling`
+/// (extra `[scheduling]` keys, one a line) is added.
+pub fn guest_closed_loop(text: &mut String, rig_args: &mut Vec<String>, scheduling: &str) {
+    if !guest() {
+        if !scheduling.is_empty() {
+            text.push_str(&format!("\n[scheduling]\n{scheduling}"));
+        }
+        return;
+    }
+    // Measured in the guest. The emulator translates code on first use, so the first
+    // ~10 ms of a run are slow: at 1 kHz the first answers miss their cycles and the
+    // 10-cycle feedback timeout can trip at start-up, which a real machine never
+    // sees. At 5 ms the same 10 cycles cover it. Each late answer then makes the
+    // plant hold a force that is a 5 ms slew step (1 kN) stale, worth several % of
+    // RMS, and late answers come from the host descheduling qemu. So rig-sim runs
+    // on the loop's CPU at a priority above it, and answers inside the runner's
+    // send. Measured: 0 late answers, RMS equal to 6 digits, 4 runs of 4.
+    *text = text.replace("period_us = 1000", "period_us = 5000");
+    assert!(text.contains("period_us = 5000"));
+    let cpu = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
+    // FIFO, not the SCHED_DEADLINE default: under TCG one cycle's work can exceed a
+    // deadline runtime budget. And the emulator's start-up makes plant time fall
+    // behind the wall clock by design here (the rig steps per command), so the
+    // time-slip and overrun-ratio guards are opened wide: these tests compare RMS and
+    // soak the link, they do not judge timing.
+    text.push_str(&format!(
+            "\n[scheduling]\ncpu = {cpu}\npolicy = \"fifo\"\nmax_time_slip_ms = 600000\nmax_overrun_ratio = 1.0\n{scheduling}"
+        ));
+    rig_args.extend([
+        "--cpu".to_string(),
+        cpu.to_string(),
+        "--rt-priority".into(),
+        "90".into(),
+    ]);
+}
+
+/// The last line of a command's stdout that is a JSON object (the `--json` report).
+pub fn last_json(o: &CliOutput) -> serde_json::Value {
+    let line = o
+        .stdout
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .unwrap_or_else(|| panic!("no JSON in stdout:\n{}\nstderr:\n{}", o.stdout, o.stderr));
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {line}"))
 }
