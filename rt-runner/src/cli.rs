@@ -41,6 +41,10 @@ pub enum Command {
     Matrix(cmd::matrix::MatrixArgs),
     /// Run the Table 9 sensitivity study (mass, stiffness, damping) on all cores; PASS/FAIL per case.
     Sweep(cmd::sweep::SweepArgs),
+    /// Run a Monte Carlo or design-of-experiments study over any numeric config key on all
+    /// cores, or one shard of it (`--shard K/N`); `study merge DIR --study FILE` joins the
+    /// shards. Exit codes: 0 every case ran, 1 a case diverged or was invalid, 2 refused.
+    Study(cmd::study::StudyArgs),
     /// Emulate the hydraulic rig on a CAN interface (actuator model, fault injection).
     // Boxed: its many fault-injection flags make it several times larger than the
     // other variants.
@@ -76,7 +80,8 @@ impl Command {
             | Command::Jitter(_)
             | Command::Modes(_)
             | Command::Matrix(_)
-            | Command::Sweep(_) => "rt-runner",
+            | Command::Sweep(_)
+            | Command::Study(_) => "rt-runner",
             Command::RigSim(_) => "rt-runner rig-sim",
             Command::Latency(_) => "rt-runner latency",
             Command::SlewVerify(_) => "rt-runner slew-verify",
@@ -96,6 +101,7 @@ impl Command {
             Command::Modes(a) => cmd::modes::main(a),
             Command::Matrix(a) => cmd::matrix::main(a),
             Command::Sweep(a) => cmd::sweep::main(a),
+            Command::Study(a) => cmd::study::main(a),
             Command::RigSim(a) => cmd::rig_sim::main(a),
             Command::Latency(a) => cmd::latency::main(a),
             Command::SlewVerify(a) => cmd::slew_verify::main(a),

@@ -13,6 +13,7 @@ pub mod process;
 pub mod report;
 pub mod rt;
 pub mod rt_loop;
+pub mod study;
 #[cfg(any(test, feature = "testing"))]
 pub mod testing;
 pub mod transport;

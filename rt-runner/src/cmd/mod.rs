@@ -30,6 +30,7 @@ pub mod run;
 pub mod shm_bench;
 pub mod shm_rig;
 pub mod slew_verify;
+pub mod study;
 pub mod sweep;
 pub mod verdict;
 pub mod watchdog_verify;

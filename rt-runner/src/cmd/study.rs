@@ -1,0 +1,238 @@
+//! `rt-runner study STUDY.toml [--shard K/N] --out DIR` and `rt-runner study merge DIR`:
+//! Monte Carlo and design-of-experiments studies ([`crate::study`]), sharded for a job
+//! array and merged back.
+
+use std::io::IsTerminal as _;
+use std::path::{Path, PathBuf};
+
+use crate::process::{self, CmdError, CmdResult, Exit};
+use crate::study::{summary, Row, Study};
+
+/// Options of `rt-runner study`.
+#[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct StudyArgs {
+    /// `merge DIR`: put the shards of DIR together.
+    #[command(subcommand)]
+    pub merge: Option<StudyCommand>,
+    /// Study file, e.g. bench-configs/study-mass-speed.toml.
+    pub study: Option<PathBuf>,
+    /// Run only shard K of N (K from 0), e.g. `--shard 2/4`; writes DIR/shard-K-of-N.csv.
+    #[arg(long, value_parser = parse_shard)]
+    pub shard: Option<(usize, usize)>,
+    /// Output directory (created if missing).
+    #[arg(long, default_value = "study-out")]
+    pub out: PathBuf,
+}
+
+/// `rt-runner study merge`.
+#[derive(Debug, clap::Subcommand)]
+pub enum StudyCommand {
+    /// Check that every shard of DIR is there exactly once, merge them into DIR/cases.csv
+    /// and write the summary.
+    Merge {
+        /// The directory the shards wrote to.
+        dir: PathBuf,
+        /// The study file the shards ran.
+        #[arg(long)]
+        study: PathBuf,
+    },
+}
+
+fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+    let (k, n) = s
+        .split_once('/')
+        .ok_or_else(|| format!("`{s}`: expected K/N, e.g. 0/4"))?;
+    let k: usize = k.trim().parse().map_err(|e| format!("K `{k}`: {e}"))?;
+    let n: usize = n.trim().parse().map_err(|e| format!("N `{n}`: {e}"))?;
+    if n == 0 || k >= n {
+        return Err(format!("`{s}`: expected 0 ≤ K < N"));
+    }
+    Ok((k, n))
+}
+
+fn io(path: &Path, e: std::io::Error) -> CmdError {
+    CmdError::fault(format!("{}: {e}", path.display()))
+}
+
+fn shard_header(study: &Study, k: usize, n: usize, rows: usize) -> String {
+    format!(
+        "# halfcar-hil study {:016x} shard {k}/{n} cases {rows} of {}",
+        study.fingerprint,
+        study.cases()
+    )
+}
+
+/// Writes cases.csv, summary.txt, summary.json and worst-case.toml for `rows`.
+fn write_results(study: &Study, rows: &[Row], dir: &Path) -> Result<String, CmdError> {
+    let mut csv = study.header();
+    csv.push('\n');
+    for r in rows {
+        csv.push_str(&r.to_csv());
+        csv.push('\n');
+    }
+    let p = dir.join("cases.csv");
+    std::fs::write(&p, csv).map_err(|e| io(&p, e))?;
+    let (text, json, worst) = summary(study, rows);
+    let p = dir.join("summary.txt");
+    std::fs::write(&p, &text).map_err(|e| io(&p, e))?;
+    let p = dir.join("summary.json");
+    std::fs::write(&p, format!("{json:#}\n")).map_err(|e| io(&p, e))?;
+    if let Some(w) = worst {
+        let toml = study.case_toml_standalone(w).map_err(CmdError::fault)?;
+        let p = dir.join("worst-case.toml");
+        let note = format!(
+            "# The study's worst case (#{w}): re-run it with `rt-runner run {}`.\n",
+            p.display()
+        );
+        std::fs::write(&p, note + &toml).map_err(|e| io(&p, e))?;
+    }
+    Ok(text)
+}
+
+/// `rt-runner study`.
+pub fn main(args: &StudyArgs) -> CmdResult {
+    if let Some(StudyCommand::Merge { dir, study }) = &args.merge {
+        return merge(dir, study);
+    }
+    let Some(path) = &args.study else {
+        return Err(CmdError::refused(
+            "study: give a study file (rt-runner study STUDY.toml) or `merge DIR --study STUDY.toml`",
+        ));
+    };
+    let study = Study::load(path).map_err(|e| CmdError::refused(format!("{}: {e}", path.display())))?;
+    std::fs::create_dir_all(&args.out).map_err(|e| io(&args.out, e))?;
+    let (k, n) = args.shard.unwrap_or((0, 1));
+    let cases: Vec<usize> = study.shard_cases(k, n).collect();
+    let tty = std::io::stderr().is_terminal();
+    let total = cases.len();
+    let t0 = std::time::Instant::now();
+    let rows = study.run_all(&cases, |done| {
+        if tty && (done % 64 == 0 || done == total) {
+            let rate = done as f64 / t0.elapsed().as_secs_f64().max(1e-9);
+            eprint!("\rstudy: {done}/{total} cases, {rate:.0}/s   ");
+        }
+    });
+    if tty {
+        eprintln!();
+    }
+    if process::stop_requested() {
+        return Err(CmdError::interrupted("study: stopped by a signal; no rows written"));
+    }
+    let elapsed = t0.elapsed().as_secs_f64();
+    if args.shard.is_some() {
+        let mut csv = shard_header(&study, k, n, rows.len());
+        csv.push('\n');
+        csv.push_str(&study.header());
+        csv.push('\n');
+        for r in &rows {
+            csv.push_str(&r.to_csv());
+            csv.push('\n');
+        }
+        let p = args.out.join(format!("shard-{k}-of-{n}.csv"));
+        std::fs::write(&p, csv).map_err(|e| io(&p, e))?;
+        return process::emit(
+            &format!(
+                "study shard {k}/{n}: {} cases in {elapsed:.1} s → {}\n",
+                rows.len(),
+                p.display()
+            ),
+            Exit::Completed,
+        );
+    }
+    let text = write_results(&study, &rows, &args.out)?;
+    let failed = rows.iter().filter(|r| r.status != "ok").count();
+    process::emit(
+        &format!(
+            "{text}{} cases in {elapsed:.1} s ({:.0} cases/s) → {}\n",
+            rows.len(),
+            rows.len() as f64 / elapsed.max(1e-9),
+            args.out.display()
+        ),
+        if failed == 0 {
+            Exit::Completed
+        } else {
+            Exit::Fault
+        },
+    )
+}
+
+/// `rt-runner study merge DIR --study STUDY.toml`.
+fn merge(dir: &Path, study_path: &Path) -> CmdResult {
+    let study = Study::load(study_path)
+        .map_err(|e| CmdError::refused(format!("{}: {e}", study_path.display())))?;
+    let mut shards: Vec<(usize, usize, PathBuf)> = Vec::new();
+    for e in std::fs::read_dir(dir).map_err(|e| io(dir, e))? {
+        let p = e.map_err(|e| io(dir, e))?.path();
+        let name = p.file_name().and_then(|s| s.to_str()).unwrap_or_default();
+        if let Some(rest) = name.strip_prefix("shard-").and_then(|s| s.strip_suffix(".csv")) {
+            let (k, n) = rest
+                .split_once("-of-")
+                .and_then(|(k, n)| Some((k.parse().ok()?, n.parse().ok()?)))
+                .ok_or_else(|| CmdError::refused(format!("{}: not a shard-K-of-N.csv name", p.display())))?;
+            shards.push((k, n, p));
+        }
+    }
+    let Some(&(_, n, _)) = shards.first() else {
+        return Err(CmdError::refused(format!("{}: no shard-K-of-N.csv files", dir.display())));
+    };
+    if let Some((_, m, p)) = shards.iter().find(|s| s.1 != n) {
+        return Err(CmdError::refused(format!(
+            "{}: a shard of {m}, the others are of {n}",
+            p.display()
+        )));
+    }
+    let mut missing = Vec::new();
+    for k in 0..n {
+        match shards.iter().filter(|s| s.0 == k).count() {
+            1 => {}
+            0 => missing.push(k.to_string()),
+            c => return Err(CmdError::refused(format!("shard {k}/{n} is there {c} times"))),
+        }
+    }
+    if !missing.is_empty() {
+        return Err(CmdError::refused(format!(
+            "{}: shards {} of {n} are missing (re-run them with --shard K/{n})",
+            dir.display(),
+            missing.join(", ")
+        )));
+    }
+    let header = study.header();
+    let (f, m) = (study.factor_keys().len(), study.metrics().len());
+    let mut rows = Vec::with_capacity(study.cases());
+    for (k, _, p) in &shards {
+        let text = std::fs::read_to_string(p).map_err(|e| io(p, e))?;
+        let mut lines = text.lines();
+        let first = lines.next().unwrap_or_default();
+        let expect = format!("# halfcar-hil study {:016x} shard {k}/{n} ", study.fingerprint);
+        if !first.starts_with(&expect) {
+            return Err(CmdError::refused(format!(
+                "{}: written by another study or shard (`{first}`; expected `{expect}…`)",
+                p.display()
+            )));
+        }
+        if lines.next() != Some(header.as_str()) {
+            return Err(CmdError::refused(format!("{}: the column header differs", p.display())));
+        }
+        let before = rows.len();
+        for (i, l) in lines.enumerate() {
+            rows.push(Row::from_csv(l, f, m).map_err(|e| {
+                CmdError::refused(format!("{} line {}: {e}", p.display(), i + 3))
+            })?);
+        }
+        let expected = study.shard_cases(*k, n).count();
+        if rows.len() - before != expected {
+            return Err(CmdError::refused(format!(
+                "{}: {} rows, shard {k}/{n} has {expected} cases (an interrupted task? re-run it)",
+                p.display(),
+                rows.len() - before
+            )));
+        }
+    }
+    rows.sort_by_key(|r| r.case);
+    let text = write_results(&study, &rows, dir)?;
+    process::emit(
+        &format!("{text}merged {n} shards, {} cases → {}\n", rows.len(), dir.join("cases.csv").display()),
+        Exit::Completed,
+    )
+}

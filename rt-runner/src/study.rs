@@ -1,0 +1,797 @@
+//! Studies: Monte Carlo and design-of-experiments over any numeric config key, run
+//! offline on all cores, sharded deterministically so that a Slurm job array (or any
+//! other scheduler) can spread them over machines and `study merge` can put them back
+//! together bit for bit.
+//!
+//! A case is the base config with each factor's key set to the case's value, run twice
+//! offline ([`crate::offline::run_case`]): passive, and with the base config's
+//! controller. Case `i`'s values depend only on the study file and `i` (a per-case
+//! random stream for Monte Carlo; per-factor permutations from the seed for the Latin
+//! hypercube), so rows are the same in any execution order and on any number of shards.
+//!
+//! Rows are CSV, not Parquet: a study's rows are a few MB even at 10^6 cases, CSV is
+//! diffable and read by everything (pandas, polars, a spreadsheet), and the arrow and
+//! parquet crates would add minutes of build on every CI run for no gain at this size.
+//! Floats are written in Rust's shortest round-trip form, so a merged file re-parses to
+//! the same bits and the summary computed from it is identical to the unsharded one.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+use controller::ControllerMode;
+use serde::Deserialize;
+
+use crate::config::{read_input_file, BenchConfig, MAX_TOML_BYTES};
+use crate::offline::{self, CaseResult};
+
+/// `[[factor]]`: one config key varied by the study.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FactorSpec {
+    /// Dotted config key, e.g. `vehicle.sprung_mass_kg` or `road.speed_kmh`.
+    pub key: String,
+    /// Explicit levels (factorial), or the set Monte Carlo and LHS draw from.
+    pub values: Option<Vec<f64>>,
+    /// `[min, max]`: levels with `steps` (factorial) or a uniform distribution.
+    pub range: Option<[f64; 2]>,
+    /// Levels over `range` for a factorial design (≥ 2).
+    pub steps: Option<usize>,
+    /// `"normal"` with `mean` and `sd` (Monte Carlo and LHS only).
+    pub distribution: Option<String>,
+    /// Normal mean.
+    pub mean: Option<f64>,
+    /// Normal standard deviation.
+    pub sd: Option<f64>,
+}
+
+/// The design of a study.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Design {
+    /// Every combination of every factor's levels.
+    FullFactorial,
+    /// `samples` cases, each factor stratified into `samples` equal-probability bins.
+    LatinHypercube,
+    /// `samples` independent draws.
+    MonteCarlo,
+}
+
+/// A study file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudyFile {
+    /// Base bench config, relative to the study file (a `run` config: `[run]`,
+    /// `[vehicle]`, `[road]`, `[actuator]`, `[controller]`).
+    pub base: String,
+    /// Design.
+    pub design: Design,
+    /// Cases for Latin hypercube and Monte Carlo.
+    pub samples: Option<usize>,
+    /// Seed of every random draw.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Simulated horizon per case, s (default: the base config's `run.duration_s`).
+    pub horizon_s: Option<f64>,
+    /// Metrics to keep (default: all of [`METRICS`]).
+    pub metrics: Option<Vec<String>>,
+    /// Factors.
+    #[serde(rename = "factor", default)]
+    pub factors: Vec<FactorSpec>,
+}
+
+fn default_seed() -> u64 {
+    1
+}
+
+/// Metrics a study can keep, each for the passive and the active run.
+pub const METRICS: [&str; 7] = [
+    "rms_acc_mps2",
+    "rms_pitch_rad",
+    "peak_acc_mps2",
+    "peak_force_n",
+    "wk_rms_mps2",
+    "rms_tyre_force_n",
+    "peak_wheel_hop_m",
+];
+
+fn metric_of(r: &CaseResult, name: &str) -> f64 {
+    let m = &r.metrics;
+    let max2 = |a: [f64; 2]| a[0].abs().max(a[1].abs());
+    match name {
+        "rms_acc_mps2" => m.rms_acc_mps2,
+        "rms_pitch_rad" => m.rms_pitch_rad,
+        "peak_acc_mps2" => m.peak_acc_mps2,
+        "peak_force_n" => max2(m.peak_force_n),
+        "wk_rms_mps2" => m.wk_body_acc.rms,
+        "rms_tyre_force_n" => max2(m.rms_dynamic_tyre_force_n),
+        "peak_wheel_hop_m" => max2(m.peak_wheel_hop_m),
+        _ => f64::NAN,
+    }
+}
+
+/// A loaded, checked study.
+#[derive(Debug, Clone)]
+pub struct Study {
+    file: StudyFile,
+    base_text: String,
+    base_dir: PathBuf,
+    horizon_s: f64,
+    metrics: Vec<String>,
+    /// Levels per factor (factorial) or the LHS permutations (one per factor).
+    levels: Vec<Vec<f64>>,
+    lhs_perm: Vec<Vec<usize>>,
+    cases: usize,
+    /// FNV-1a of the study file and the base config: shards of different studies never
+    /// merge.
+    pub fingerprint: u64,
+}
+
+fn err(key: &str, msg: impl std::fmt::Display) -> String {
+    format!("`{key}`: {msg}")
+}
+
+/// Sets the dotted `key` of `table` to `value`, creating tables on the way; refuses a
+/// path through a value that is not a table.
+fn set_key(table: &mut toml::Table, key: &str, value: f64) -> Result<(), String> {
+    let mut parts: Vec<&str> = key.split('.').collect();
+    let last = parts.pop().filter(|s| !s.is_empty()).ok_or_else(|| {
+        err(key, "expected a dotted config key such as `vehicle.sprung_mass_kg`")
+    })?;
+    let mut t = table;
+    for p in parts {
+        let entry = t
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        t = entry
+            .as_table_mut()
+            .ok_or_else(|| err(key, format!("`{p}` is a value, not a section")))?;
+    }
+    // Integer keys (e.g. run.period_us) stay integers when the value is whole.
+    let v = match t.get(last) {
+        Some(toml::Value::Integer(_)) if value.fract() == 0.0 => toml::Value::Integer(value as i64),
+        _ => toml::Value::Float(value),
+    };
+    t.insert(last.to_string(), v);
+    Ok(())
+}
+
+fn fnv1a(bytes: &[u8], mut h: u64) -> u64 {
+    for b in bytes {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(0x100_0000_01b3);
+    }
+    h
+}
+
+/// SplitMix64: a small, well-mixed generator; one independent stream per (case, factor).
+fn splitmix(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    x ^ (x >> 31)
+}
+
+fn uniform01(seed: u64, a: u64, b: u64) -> f64 {
+    let x = splitmix(seed ^ splitmix(a.wrapping_mul(0x2545_f491_4f6c_dd1d) ^ splitmix(b)));
+    ((x >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+}
+
+/// Inverse normal CDF (Acklam's rational approximation, |error| < 1.2e-9).
+fn inverse_normal(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969_683_028_665_376e1,
+        2.209_460_984_245_205e2,
+        -2.759_285_104_469_687e2,
+        1.383_577_518_672_69e2,
+        -3.066_479_806_614_716e1,
+        2.506_628_277_459_239,
+    ];
+    const B: [f64; 5] = [
+        -5.447_609_879_822_406e1,
+        1.615_858_368_580_409e2,
+        -1.556_989_798_598_866e2,
+        6.680_131_188_771_972e1,
+        -1.328_068_155_288_572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784_894_002_430_293e-3,
+        -3.223_964_580_411_365e-1,
+        -2.400_758_277_161_838,
+        -2.549_732_539_343_734,
+        4.374_664_141_464_968,
+        2.938_163_982_698_783,
+    ];
+    const D: [f64; 4] = [
+        7.784_695_709_041_462e-3,
+        3.224_671_290_700_398e-1,
+        2.445_134_137_142_996,
+        3.754_408_661_907_416,
+    ];
+    let tail = |q: f64| {
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    };
+    if p < 0.02425 {
+        tail((-2.0 * p.ln()).sqrt())
+    } else if p > 1.0 - 0.02425 {
+        -tail((-2.0 * (1.0 - p).ln()).sqrt())
+    } else {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    }
+}
+
+impl Study {
+    /// Reads and checks a study file: the design's needs, every factor's form, and that
+    /// every factor key exists in the config (the base config is parsed with each
+    /// factor set, so an unknown key is refused by name).
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let text = read_input_file(path, MAX_TOML_BYTES, "study file")?;
+        let file: StudyFile =
+            toml::from_str(&text).map_err(|e| format!("{}: {}", path.display(), e.message()))?;
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let base_path = dir.join(&file.base);
+        let base_text = read_input_file(&base_path, MAX_TOML_BYTES, "study base config")
+            .map_err(|e| err("base", e))?;
+        let base_dir = base_path
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_default();
+        let base = BenchConfig::from_toml(&base_text, &base_dir)
+            .map_err(|e| err("base", format!("{}: {e}", base_path.display())))?;
+        if file.factors.is_empty() {
+            return Err(err("factor", "a study needs at least one [[factor]]"));
+        }
+        let metrics = match &file.metrics {
+            None => METRICS.iter().map(|s| s.to_string()).collect(),
+            Some(m) => {
+                for name in m {
+                    if !METRICS.contains(&name.as_str()) {
+                        return Err(err(
+                            "metrics",
+                            format!("unknown metric `{name}`; expected any of {METRICS:?}"),
+                        ));
+                    }
+                }
+                m.clone()
+            }
+        };
+        let samples = match (file.design, file.samples) {
+            (Design::FullFactorial, Some(_)) => {
+                return Err(err(
+                    "samples",
+                    "a full factorial has as many cases as level combinations; remove `samples`",
+                ))
+            }
+            (Design::FullFactorial, None) => 0,
+            (_, Some(n)) if n >= 1 => n,
+            _ => {
+                return Err(err(
+                    "samples",
+                    "latin_hypercube and monte_carlo need `samples` ≥ 1",
+                ))
+            }
+        };
+        let mut levels = Vec::new();
+        for (i, f) in file.factors.iter().enumerate() {
+            let key = format!("factor[{i}] ({})", f.key);
+            levels.push(factor_levels(f, file.design).map_err(|e| err(&key, e))?);
+            // The key must exist: set it to its first level and parse.
+            let probe = levels[i].first().copied().unwrap_or(f.mean.unwrap_or(0.0));
+            let mut t: toml::Table = base_text
+                .parse()
+                .map_err(|e: toml::de::Error| err("base", e.message()))?;
+            set_key(&mut t, &f.key, probe)?;
+            BenchConfig::from_toml(&toml::to_string(&t).unwrap_or_default(), &base_dir)
+                .map_err(|e| err(&key, format!("not a settable numeric config key: {e}")))?;
+        }
+        let cases = match file.design {
+            Design::FullFactorial => levels.iter().map(Vec::len).product(),
+            _ => samples,
+        };
+        let lhs_perm = if file.design == Design::LatinHypercube {
+            (0..file.factors.len())
+                .map(|j| permutation(samples, file.seed, j as u64))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let fingerprint = fnv1a(base_text.as_bytes(), fnv1a(text.as_bytes(), 0xcbf2_9ce4_8422_2325));
+        Ok(Self {
+            horizon_s: file.horizon_s.unwrap_or(base.run.duration_s),
+            file,
+            base_text,
+            base_dir,
+            metrics,
+            levels,
+            lhs_perm,
+            cases,
+            fingerprint,
+        })
+    }
+
+    /// Number of cases.
+    pub fn cases(&self) -> usize {
+        self.cases
+    }
+
+    /// Factor keys, in order.
+    pub fn factor_keys(&self) -> Vec<&str> {
+        self.file.factors.iter().map(|f| f.key.as_str()).collect()
+    }
+
+    /// The factor values of case `i`.
+    pub fn case_values(&self, i: usize) -> Vec<f64> {
+        let seed = self.file.seed;
+        let mut rest = i;
+        self.file
+            .factors
+            .iter()
+            .enumerate()
+            .map(|(j, f)| {
+                let u = |stratum: Option<usize>| {
+                    let r = uniform01(seed, i as u64, j as u64);
+                    match stratum {
+                        Some(s) => (s as f64 + r) / self.cases as f64,
+                        None => r,
+                    }
+                };
+                match self.file.design {
+                    Design::FullFactorial => {
+                        let l = &self.levels[j];
+                        let v = l[rest % l.len()];
+                        rest /= l.len();
+                        v
+                    }
+                    d => {
+                        let p = u((d == Design::LatinHypercube).then(|| self.lhs_perm[j][i]));
+                        draw(f, &self.levels[j], p)
+                    }
+                }
+            })
+            .collect()
+    }
+
+    /// The base config with case `i`'s values, as TOML.
+    pub fn case_toml(&self, i: usize) -> Result<String, String> {
+        let mut t: toml::Table = self
+            .base_text
+            .parse()
+            .map_err(|e: toml::de::Error| err("base", e.message()))?;
+        for (f, v) in self.file.factors.iter().zip(self.case_values(i)) {
+            set_key(&mut t, &f.key, v)?;
+        }
+        toml::to_string(&t).map_err(|e| err("base", e))
+    }
+
+    /// Case `i` as a config that runs from anywhere: [`Self::case_toml`] with
+    /// `vehicle.file` made absolute (for `worst-case.toml`).
+    pub fn case_toml_standalone(&self, i: usize) -> Result<String, String> {
+        let mut t: toml::Table = self
+            .case_toml(i)?
+            .parse()
+            .map_err(|e: toml::de::Error| err("base", e.message()))?;
+        let dir = std::fs::canonicalize(&self.base_dir).unwrap_or_else(|_| self.base_dir.clone());
+        if let Some(toml::Value::Table(v)) = t.get_mut("vehicle") {
+            if let Some(toml::Value::String(f)) = v.get_mut("file") {
+                if Path::new(f.as_str()).is_relative() {
+                    *f = dir.join(&*f).display().to_string();
+                }
+            }
+        }
+        toml::to_string(&t).map_err(|e| err("base", e))
+    }
+
+    /// Runs case `i`: passive and the base config's controller.
+    pub fn run(&self, i: usize) -> Row {
+        let values = self.case_values(i);
+        let outcome = self.case_toml(i).and_then(|text| {
+            let cfg = BenchConfig::from_toml(&text, &self.base_dir).map_err(|e| e.to_string())?;
+            let setup = cfg
+                .model_setup_at(cfg.road.speed_kmh, self.horizon_s)
+                .map_err(|e| e.to_string())?;
+            let passive = offline::run_case(
+                &crate::config::ModelSetup {
+                    mode: ControllerMode::Passive,
+                    ..setup.clone()
+                },
+                self.horizon_s,
+                cfg.road.speed_kmh,
+                |_| {},
+            );
+            let active = offline::run_case(&setup, self.horizon_s, cfg.road.speed_kmh, |_| {});
+            Ok((passive, active))
+        });
+        match outcome {
+            Ok((p, a)) => {
+                let status = if p.diverged() || a.diverged() {
+                    "diverged"
+                } else {
+                    "ok"
+                };
+                let pick = |r: &CaseResult| {
+                    self.metrics
+                        .iter()
+                        .map(|m| metric_of(r, m))
+                        .collect::<Vec<_>>()
+                };
+                Row {
+                    case: i,
+                    values,
+                    status: status.into(),
+                    passive: pick(&p),
+                    active: pick(&a),
+                }
+            }
+            Err(e) => Row {
+                case: i,
+                values,
+                status: format!("invalid: {}", e.replace([',', '\n'], ";")),
+                passive: vec![f64::NAN; self.metrics.len()],
+                active: vec![f64::NAN; self.metrics.len()],
+            },
+        }
+    }
+
+    /// The CSV header line.
+    pub fn header(&self) -> String {
+        let mut h = String::from("case");
+        for k in self.factor_keys() {
+            let _ = write!(h, ",{k}");
+        }
+        h.push_str(",status");
+        for side in ["passive", "active"] {
+            for m in &self.metrics {
+                let _ = write!(h, ",{side}_{m}");
+            }
+        }
+        h.push_str(",improvement_pct");
+        h
+    }
+
+    /// The cases of shard `k` of `n` (round robin: balanced within one case, and the
+    /// same split on every machine).
+    pub fn shard_cases(&self, k: usize, n: usize) -> impl Iterator<Item = usize> {
+        (k..self.cases).step_by(n.max(1))
+    }
+
+    /// Runs `cases` on all cores; rows in case order. `progress` is called with the
+    /// number done.
+    pub fn run_all(&self, cases: &[usize], progress: impl Fn(usize) + Sync) -> Vec<Row> {
+        let threads = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1);
+        let next = AtomicUsize::new(0);
+        let done = AtomicUsize::new(0);
+        let rows = Mutex::new(Vec::with_capacity(cases.len()));
+        std::thread::scope(|s| {
+            for _ in 0..threads {
+                s.spawn(|| loop {
+                    if crate::process::stop_requested() {
+                        break;
+                    }
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&i) = cases.get(k) else { break };
+                    let row = self.run(i);
+                    rows.lock().unwrap_or_else(|p| p.into_inner()).push(row);
+                    progress(done.fetch_add(1, Ordering::Relaxed) + 1);
+                });
+            }
+        });
+        let mut rows = rows.into_inner().unwrap_or_else(|p| p.into_inner());
+        rows.sort_by_key(|r| r.case);
+        rows
+    }
+
+    /// The metrics kept, in column order.
+    pub fn metrics(&self) -> &[String] {
+        &self.metrics
+    }
+}
+
+/// Levels of a factorial factor; for Monte Carlo and LHS the `values` set (or empty for
+/// a continuous distribution).
+fn factor_levels(f: &FactorSpec, design: Design) -> Result<Vec<f64>, String> {
+    let finite = |v: f64| v.is_finite();
+    match (&f.values, f.range, &f.distribution) {
+        (Some(v), None, None) if !v.is_empty() && v.iter().all(|&x| finite(x)) => {
+            if f.steps.is_some() || f.mean.is_some() || f.sd.is_some() {
+                return Err("`values` takes no `steps`, `mean` or `sd`".into());
+            }
+            Ok(v.clone())
+        }
+        (None, Some([lo, hi]), None) if finite(lo) && finite(hi) && lo < hi => {
+            match (design, f.steps) {
+                (Design::FullFactorial, Some(n)) if n >= 2 => Ok((0..n)
+                    .map(|k| lo + (hi - lo) * k as f64 / (n - 1) as f64)
+                    .collect()),
+                (Design::FullFactorial, _) => Err("a range in a full factorial needs `steps` ≥ 2".into()),
+                (_, None) => Ok(vec![lo, hi]),
+                (_, Some(_)) => Err("`steps` is for full factorial designs; Monte Carlo and LHS draw uniformly from `range`".into()),
+            }
+        }
+        (None, None, Some(d)) if d == "normal" => match (design, f.mean, f.sd) {
+            (Design::FullFactorial, _, _) => Err("a distribution needs design = \"monte_carlo\" or \"latin_hypercube\"".into()),
+            (_, Some(m), Some(s)) if finite(m) && finite(s) && s > 0.0 => Ok(Vec::new()),
+            _ => Err("distribution = \"normal\" needs a finite `mean` and `sd` > 0".into()),
+        },
+        (None, None, Some(d)) => Err(format!("unknown distribution `{d}`; expected \"normal\" (a `range` is uniform)")),
+        _ => Err("give exactly one of `values = [..]`, `range = [min, max]` (with `steps` for a factorial) or `distribution = \"normal\"` with `mean` and `sd`".into()),
+    }
+}
+
+/// A value of factor `f` at probability `p` ∈ (0, 1).
+fn draw(f: &FactorSpec, levels: &[f64], p: f64) -> f64 {
+    if let (Some(m), Some(s)) = (f.mean, f.sd) {
+        return m + s * inverse_normal(p);
+    }
+    match (&f.values, f.range) {
+        (Some(v), _) => v[((p * v.len() as f64) as usize).min(v.len() - 1)],
+        (_, Some([lo, hi])) => lo + (hi - lo) * p,
+        _ => levels.first().copied().unwrap_or(f64::NAN),
+    }
+}
+
+/// A seeded Fisher–Yates permutation of 0..n.
+fn permutation(n: usize, seed: u64, stream: u64) -> Vec<usize> {
+    let mut p: Vec<usize> = (0..n).collect();
+    for i in (1..n).rev() {
+        let r = uniform01(seed ^ 0x5eed, stream, i as u64);
+        let j = ((r * (i + 1) as f64) as usize).min(i);
+        p.swap(i, j);
+    }
+    p
+}
+
+/// One case's row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    /// Case index.
+    pub case: usize,
+    /// Factor values.
+    pub values: Vec<f64>,
+    /// `ok`, `diverged` (a failure: no figures count), or `invalid: …`.
+    pub status: String,
+    /// Passive metrics.
+    pub passive: Vec<f64>,
+    /// Active metrics.
+    pub active: Vec<f64>,
+}
+
+impl Row {
+    /// RMS improvement over passive, % (NaN unless ok; needs `rms_acc_mps2` kept first).
+    pub fn improvement_pct(&self) -> f64 {
+        if self.status != "ok" {
+            return f64::NAN;
+        }
+        (1.0 - self.active[0] / self.passive[0]) * 100.0
+    }
+
+    /// The CSV line.
+    pub fn to_csv(&self) -> String {
+        let mut s = self.case.to_string();
+        for v in &self.values {
+            let _ = write!(s, ",{v}");
+        }
+        let _ = write!(s, ",{}", self.status);
+        for v in self.passive.iter().chain(&self.active) {
+            let _ = write!(s, ",{v}");
+        }
+        let _ = write!(s, ",{}", self.improvement_pct());
+        s
+    }
+
+    /// Parses a line written by [`Self::to_csv`].
+    pub fn from_csv(line: &str, factors: usize, metrics: usize) -> Result<Self, String> {
+        let cols: Vec<&str> = line.split(',').collect();
+        let want = 1 + factors + 1 + 2 * metrics + 1;
+        if cols.len() != want {
+            return Err(format!("{} columns, expected {want}: {line}", cols.len()));
+        }
+        let num = |s: &str| s.parse::<f64>().map_err(|e| format!("`{s}`: {e}"));
+        let nums = |r: std::ops::Range<usize>| cols[r].iter().map(|s| num(s)).collect::<Result<Vec<_>, _>>();
+        Ok(Self {
+            case: cols[0].parse().map_err(|e| format!("case `{}`: {e}", cols[0]))?,
+            values: nums(1..1 + factors)?,
+            status: cols[1 + factors].to_string(),
+            passive: nums(2 + factors..2 + factors + metrics)?,
+            active: nums(2 + factors + metrics..2 + factors + 2 * metrics)?,
+        })
+    }
+}
+
+/// The study's summary: main effects, the share of cases where active beats passive,
+/// and the worst case.
+pub fn summary(study: &Study, rows: &[Row]) -> (String, serde_json::Value, Option<usize>) {
+    let ok: Vec<&Row> = rows.iter().filter(|r| r.status == "ok").collect();
+    let failed = rows.len() - ok.len();
+    let beats = ok.iter().filter(|r| r.active[0] < r.passive[0]).count();
+    let worst = ok
+        .iter()
+        .min_by(|a, b| a.improvement_pct().total_cmp(&b.improvement_pct()))
+        .map(|r| r.case);
+    let idx = |name: &str| study.metrics.iter().position(|m| m == name);
+    let effect_metrics: Vec<(&str, usize)> = ["rms_acc_mps2", "rms_pitch_rad", "peak_force_n"]
+        .iter()
+        .filter_map(|m| idx(m).map(|i| (*m, i)))
+        .collect();
+    let mut text = String::new();
+    let _ = writeln!(
+        text,
+        "study: {} cases ({} ok, {} failed or diverged); active beats passive (RMS body acceleration) in {} of {} ({:.1}%)",
+        rows.len(),
+        ok.len(),
+        failed,
+        beats,
+        ok.len(),
+        100.0 * beats as f64 / ok.len().max(1) as f64
+    );
+    let mut effects = serde_json::Map::new();
+    let _ = writeln!(
+        text,
+        "main effects (active run; range of the mean over the factor's levels or quartiles):"
+    );
+    for (j, key) in study.factor_keys().iter().enumerate() {
+        // Bins: the distinct levels (factorial), else quartiles of the drawn values.
+        let mut bins: BTreeMap<usize, Vec<&Row>> = BTreeMap::new();
+        let mut sorted: Vec<f64> = ok.iter().map(|r| r.values[j]).collect();
+        sorted.sort_by(f64::total_cmp);
+        sorted.dedup();
+        for r in &ok {
+            let v = r.values[j];
+            let b = if sorted.len() <= 8 {
+                sorted.iter().position(|&x| x == v).unwrap_or(0)
+            } else {
+                let rank = sorted.partition_point(|&x| x < v);
+                rank * 4 / sorted.len()
+            };
+            bins.entry(b).or_default().push(r);
+        }
+        let mut per = serde_json::Map::new();
+        let mut line = format!("  {key:<32}");
+        for (name, mi) in &effect_metrics {
+            let means: Vec<f64> = bins
+                .values()
+                .map(|rs| rs.iter().map(|r| r.active[*mi]).sum::<f64>() / rs.len() as f64)
+                .collect();
+            let (lo, hi) = means
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &m| (a.min(m), b.max(m)));
+            let effect = if means.is_empty() { f64::NAN } else { hi - lo };
+            let _ = write!(line, " {name} {effect:.4}");
+            per.insert((*name).to_string(), serde_json::json!(effect));
+        }
+        let _ = writeln!(text, "{line}");
+        effects.insert((*key).to_string(), serde_json::Value::Object(per));
+    }
+    if let Some(w) = worst {
+        let r = &rows[rows.iter().position(|r| r.case == w).unwrap_or(0)];
+        let vals: Vec<String> = study
+            .factor_keys()
+            .iter()
+            .zip(&r.values)
+            .map(|(k, v)| format!("{k} = {v}"))
+            .collect();
+        let _ = writeln!(
+            text,
+            "worst case: #{w} ({}), improvement {:.1}% (written to worst-case.toml)",
+            vals.join(", "),
+            r.improvement_pct()
+        );
+    }
+    let json = serde_json::json!({
+        "cases": rows.len(),
+        "ok": ok.len(),
+        "failed": failed,
+        "active_beats_passive": beats,
+        "active_beats_passive_share": beats as f64 / ok.len().max(1) as f64,
+        "main_effects": effects,
+        "worst_case": worst,
+        "fingerprint": format!("{:016x}", study.fingerprint),
+    });
+    (text, json, worst)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn study(design: &str, extra: &str) -> Result<Study, String> {
+        let dir = std::env::temp_dir().join(format!(
+            "halfcar-study-unit-{}-{design}",
+            std::process::id()
+        ));
+        std::fs::create_dir_all(&dir).unwrap();
+        let base = concat!(env!("CARGO_MANIFEST_DIR"), "/../bench-configs/pothole-40kmh.toml");
+        let text = format!(
+            "base = \"{base}\"\ndesign = \"{design}\"\nhorizon_s = 0.5\n{extra}\n"
+        );
+        let p = dir.join("s.toml");
+        std::fs::write(&p, text).unwrap();
+        Study::load(&p)
+    }
+
+    #[test]
+    fn an_unknown_factor_key_is_refused_by_name() {
+        let e = study(
+            "full_factorial",
+            "[[factor]]\nkey = \"vehicle.sprung_mass\"\nvalues = [700, 800]\n",
+        )
+        .unwrap_err();
+        assert!(e.contains("vehicle.sprung_mass") && e.contains("unknown field"), "{e}");
+        let e = study("monte_carlo", "[[factor]]\nkey = \"vehicle.sprung_mass_kg\"\nrange = [700, 800]\n")
+            .unwrap_err();
+        assert!(e.contains("samples"), "{e}");
+    }
+
+    #[test]
+    fn designs_cover_their_space_deterministically() {
+        let s = study(
+            "full_factorial",
+            "[[factor]]\nkey = \"vehicle.sprung_mass_kg\"\nvalues = [700, 800]\n[[factor]]\nkey = \"road.speed_kmh\"\nrange = [20, 60]\nsteps = 3\n",
+        )
+        .unwrap();
+        assert_eq!(s.cases(), 6);
+        let all: Vec<Vec<f64>> = (0..6).map(|i| s.case_values(i)).collect();
+        for m in [700.0, 800.0] {
+            for v in [20.0, 40.0, 60.0] {
+                assert_eq!(all.iter().filter(|c| **c == vec![m, v]).count(), 1);
+            }
+        }
+        let s = study(
+            "latin_hypercube",
+            "samples = 10\n[[factor]]\nkey = \"vehicle.sprung_mass_kg\"\nrange = [700, 800]\n",
+        )
+        .unwrap();
+        // One draw in each tenth of the range.
+        let mut bins: Vec<usize> = (0..10)
+            .map(|i| ((s.case_values(i)[0] - 700.0) / 10.0) as usize)
+            .collect();
+        bins.sort();
+        assert_eq!(bins, (0..10).collect::<Vec<_>>());
+        let s = study(
+            "monte_carlo",
+            "samples = 4000\nseed = 7\n[[factor]]\nkey = \"vehicle.sprung_mass_kg\"\ndistribution = \"normal\"\nmean = 740\nsd = 20\n",
+        )
+        .unwrap();
+        let v: Vec<f64> = (0..4000).map(|i| s.case_values(i)[0]).collect();
+        let mean = v.iter().sum::<f64>() / 4000.0;
+        let sd = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / 3999.0).sqrt();
+        assert!((mean - 740.0).abs() < 1.5 && (sd / 20.0 - 1.0).abs() < 0.05, "{mean} {sd}");
+        // Case i's value does not depend on anything but the file and i.
+        assert_eq!(s.case_values(1234), s.case_values(1234));
+    }
+
+    #[test]
+    fn rows_round_trip_through_csv_bit_for_bit() {
+        let r = Row {
+            case: 3,
+            values: [0.1 + 0.2, 740.0].into(),
+            status: "ok".into(),
+            passive: vec![0.677_123_456_789_012_3, 1e-17],
+            active: vec![0.6, f64::NAN],
+        };
+        let back = Row::from_csv(&r.to_csv(), 2, 2).unwrap();
+        assert_eq!(back.to_csv(), r.to_csv());
+        assert_eq!(back.passive[0].to_bits(), r.passive[0].to_bits());
+    }
+
+    #[test]
+    fn shards_partition_the_cases() {
+        let s = study(
+            "monte_carlo",
+            "samples = 103\n[[factor]]\nkey = \"vehicle.sprung_mass_kg\"\nrange = [700, 800]\n",
+        )
+        .unwrap();
+        let mut all: Vec<usize> = (0..4).flat_map(|k| s.shard_cases(k, 4)).collect();
+        let sizes: Vec<usize> = (0..4).map(|k| s.shard_cases(k, 4).count()).collect();
+        all.sort();
+        assert_eq!(all, (0..103).collect::<Vec<_>>());
+        assert!(sizes.iter().max().unwrap() - sizes.iter().min().unwrap() <= 1);
+    }
+}

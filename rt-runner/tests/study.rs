@@ -1,0 +1,156 @@
+//! `rt-runner study`: a sharded study merges to exactly the unsharded result (the same
+//! bytes), whatever the order the shards ran in; an incomplete or foreign set of shards
+//! is refused; bad factors are refused by name; the worst case re-runs with `run`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn exe() -> &'static str {
+    env!("CARGO_BIN_EXE_rt-runner")
+}
+
+fn workdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("halfcar-study-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn base() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs/pothole-40kmh.toml")
+}
+
+fn study_file(dir: &Path, body: &str) -> PathBuf {
+    let p = dir.join("study.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "base = \"{}\"\nhorizon_s = 0.6\nseed = 11\n{body}",
+            base().display()
+        ),
+    )
+    .unwrap();
+    p
+}
+
+const MC: &str = "design = \"monte_carlo\"\nsamples = 23\n\
+[[factor]]\nkey = \"vehicle.sprung_mass_kg\"\ndistribution = \"normal\"\nmean = 740.0\nsd = 40.0\n\
+[[factor]]\nkey = \"road.speed_kmh\"\nrange = [20.0, 60.0]\n";
+
+fn rt(args: &[&str]) -> Output {
+    Command::new(exe()).args(args).output().unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+#[test]
+fn four_shards_in_any_order_merge_to_the_unsharded_bytes() {
+    let dir = workdir("shards");
+    let s = study_file(&dir, MC);
+    let s = s.to_str().unwrap();
+    let whole = dir.join("whole");
+    let o = rt(&["study", s, "--out", whole.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let sharded = dir.join("sharded");
+    for k in [3, 1, 0, 2] {
+        let o = rt(&[
+            "study",
+            s,
+            "--shard",
+            &format!("{k}/4"),
+            "--out",
+            sharded.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+    }
+    let o = rt(&["study", "merge", sharded.to_str().unwrap(), "--study", s]);
+    assert!(o.status.success(), "{}", text(&o));
+    for f in ["cases.csv", "summary.json", "summary.txt"] {
+        let a = std::fs::read(whole.join(f)).unwrap();
+        let b = std::fs::read(sharded.join(f)).unwrap();
+        assert!(a == b, "{f} differs after the merge");
+    }
+    let csv = std::fs::read_to_string(whole.join("cases.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(rows.len(), 23);
+    // Every case ran both controllers, and the factors vary.
+    assert!(rows.iter().all(|r| r.split(',').nth(3) == Some("ok")), "{csv}");
+    let masses: std::collections::BTreeSet<&str> =
+        rows.iter().map(|r| r.split(',').nth(1).unwrap()).collect();
+    assert_eq!(masses.len(), 23);
+
+    // A missing shard, a shard of another study: refused, naming what is wrong.
+    std::fs::remove_file(sharded.join("shard-2-of-4.csv")).unwrap();
+    let o = rt(&["study", "merge", sharded.to_str().unwrap(), "--study", s]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("shards 2 of 4 are missing"), "{}", text(&o));
+    let other = study_file(&dir, &MC.replace("samples = 23", "samples = 22"));
+    let o = rt(&[
+        "study",
+        other.to_str().unwrap(),
+        "--shard",
+        "2/4",
+        "--out",
+        sharded.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = rt(&["study", "merge", sharded.to_str().unwrap(), "--study", s]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("another study"), "{}", text(&o));
+}
+
+#[test]
+fn bad_factors_are_refused_by_name() {
+    let dir = workdir("bad");
+    for (body, fragment) in [
+        (
+            "design = \"full_factorial\"\n[[factor]]\nkey = \"vehicle.sprung_mass\"\nvalues = [700.0]\n",
+            "vehicle.sprung_mass",
+        ),
+        (
+            "design = \"full_factorial\"\n[[factor]]\nkey = \"road.speed_kmh\"\nrange = [20.0, 60.0]\n",
+            "needs `steps`",
+        ),
+        (
+            "design = \"monte_carlo\"\n[[factor]]\nkey = \"road.speed_kmh\"\nrange = [20.0, 60.0]\n",
+            "samples",
+        ),
+        (
+            "design = \"monte_carlo\"\nsamples = 3\nbogus = 1\n[[factor]]\nkey = \"road.speed_kmh\"\nrange = [20.0, 60.0]\n",
+            "bogus",
+        ),
+    ] {
+        let s = study_file(&dir, body);
+        let o = rt(&["study", s.to_str().unwrap(), "--out", dir.join("o").to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(2), "{body}: {}", text(&o));
+        assert!(text(&o).contains(fragment), "{body}: {}", text(&o));
+    }
+}
+
+#[test]
+fn the_worst_case_reruns_with_run() {
+    let dir = workdir("worst");
+    let s = study_file(
+        &dir,
+        "design = \"full_factorial\"\n[[factor]]\nkey = \"vehicle.front_damper_ns_per_m\"\nvalues = [400.0, 1147.0]\n",
+    );
+    let out = dir.join("o");
+    let o = rt(&["study", s.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let worst = out.join("worst-case.toml");
+    let body = std::fs::read_to_string(&worst).unwrap();
+    assert!(body.contains("front_damper_ns_per_m"), "{body}");
+    // From another directory: its paths are absolute.
+    let o = Command::new(exe())
+        .current_dir(std::env::temp_dir())
+        .args(["run", worst.to_str().unwrap(), "--duration", "0.1s", "--no-log"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+}
