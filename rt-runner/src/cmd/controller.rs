@@ -9,7 +9,7 @@ use crate::rt::{monotonic_now_ns, sleep_until_ns};
 use crate::transport::shm::peer::ServeEnd;
 use crate::transport::shm::service::{Role, ServiceNames};
 use crate::transport::shm::wire::{
-    controller_fingerprint, ActuatorCommandSample, SensorFeedbackSample,
+    controller_fingerprint, ActuatorCommandSample, SensorFeedbackSample, ABI_VERSION,
 };
 
 /// Options of `rt-runner controller`.
@@ -64,6 +64,7 @@ pub fn main(args: &ControllerArgs) -> CmdResult {
             }
             let t = &out.terms;
             ActuatorCommandSample {
+                abi_version: ABI_VERSION,
                 seq: s.seq,
                 runner_mono_ns: s.runner_mono_ns,
                 peer_rx_mono_ns: rx_ns,
@@ -71,7 +72,7 @@ pub fn main(args: &ControllerArgs) -> CmdResult {
                 config_fingerprint: fingerprint,
                 force_n: out.force_request_n,
                 enabled: [1, 1],
-                reserved: [0; 2],
+                reserved: [0; 6],
                 flags: 0,
                 error_mps: [t[0].error, t[1].error],
                 p_n: [t[0].p, t[1].p],

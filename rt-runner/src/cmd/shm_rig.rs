@@ -19,9 +19,9 @@ use crate::rt::monotonic_now_ns;
 use crate::transport::can::rig_core::DEFAULT_REARM_FRAMES;
 use crate::transport::shm::service::{Role, ServiceNames};
 use crate::transport::shm::wire::{
-    rig_fingerprint, ActuatorCommandSample, ActuatorFeedbackSample, FLAG_ENVELOPE_VIOLATION,
-    FLAG_PRESSURE_LOW, FLAG_RIG_ENABLED_FRONT, FLAG_RIG_ENABLED_REAR, FLAG_RIG_SAFE_STATE,
-    FLAG_RUNNER_FAULT, FLAG_STOP,
+    rig_fingerprint, ActuatorCommandSample, ActuatorFeedbackSample, ABI_VERSION,
+    FLAG_ENVELOPE_VIOLATION, FLAG_PRESSURE_LOW, FLAG_RIG_ENABLED_FRONT, FLAG_RIG_ENABLED_REAR,
+    FLAG_RIG_SAFE_STATE, FLAG_RUNNER_FAULT, FLAG_STOP,
 };
 
 /// Options of `rt-runner shm-rig`.
@@ -179,13 +179,13 @@ impl ShmRigCore {
             flags |= FLAG_PRESSURE_LOW;
         }
         ActuatorFeedbackSample {
+            abi_version: ABI_VERSION,
             seq: c.seq,
             runner_mono_ns: c.runner_mono_ns,
             rig_mono_ns: monotonic_now_ns(),
             config_fingerprint: self.fingerprint,
             measured_force_n: self.force_n(),
             flags,
-            reserved: 0,
         }
     }
 

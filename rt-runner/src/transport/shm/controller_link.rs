@@ -7,7 +7,7 @@ use super::service::Role;
 use super::watch::PeerHandle;
 use super::wire::{
     controller_fingerprint, controller_output, ActuatorCommandSample, SensorFeedbackSample,
-    FLAG_HELLO,
+    ABI_VERSION, FLAG_HELLO,
 };
 use super::ShmLinkConfig;
 use crate::config::ModelSetup;
@@ -164,6 +164,7 @@ impl ControllerLink for ShmController {
         let v = sensors.body_corner_velocity_mps;
         let t_send = monotonic_now_ns();
         let sample = SensorFeedbackSample {
+            abi_version: ABI_VERSION,
             seq: cycle,
             runner_mono_ns: t_send,
             config_fingerprint: self.x.spec.fingerprint,
@@ -174,7 +175,6 @@ impl ControllerLink for ShmController {
             // Rigid body: front = ẋc − L1·φ̇, rear = ẋc + L2·φ̇.
             pitch_rate_radps: (v[1] - v[0]) / self.wheelbase_m,
             flags: 0,
-            reserved: 0,
         };
         // The loan is iceoryx2's one unavoidable heap allocation per send (docs/shm.md).
         let sent = match self.x.publisher.loan_uninit() {
@@ -193,7 +193,7 @@ impl ControllerLink for ShmController {
         loop {
             match self.x.subscriber.receive() {
                 Ok(Some(a)) => {
-                    if a.seq == cycle {
+                    if a.seq == cycle && a.abi_version == ABI_VERSION {
                         let out = controller_output(&a);
                         drop(a);
                         self.counters.answers += 1;

@@ -19,13 +19,18 @@ use super::service::{
 use super::watch::PeerHandle;
 use super::wire::{
     first_difference, ActuatorCommandSample, ActuatorFeedbackSample, FingerprintField,
-    SensorFeedbackSample, FLAG_HELLO, FLAG_STOP, HELLO_SEQ_BASE, STOP_SEQ,
+    SensorFeedbackSample, ABI_VERSION, COMMAND_TYPE_NAME, FEEDBACK_TYPE_NAME, FLAG_HELLO,
+    FLAG_STOP, HELLO_SEQ_BASE, SENSOR_TYPE_NAME, STOP_SEQ,
 };
 use super::ShmLinkConfig;
 use crate::rt::monotonic_now_ns;
 
 /// Access to the header fields every payload has.
 pub trait Wire: Copy + Debug + Default + ZeroCopySend + 'static {
+    /// The sender's wire ABI version (`wire::ABI_VERSION` from our own processes).
+    fn abi_version(&self) -> u32;
+    /// The iceoryx2 type name (`wire::*_TYPE_NAME`), for messages.
+    fn wire_type_name() -> &'static str;
     /// Sequence number.
     fn seq(&self) -> u64;
     /// `FLAG_*` bits.
@@ -109,8 +114,15 @@ hello_slots!(
 );
 
 macro_rules! impl_wire {
-    ($t:ty) => {
+    ($t:ty, $name:expr) => {
         impl Wire for $t {
+            #[inline]
+            fn abi_version(&self) -> u32 {
+                self.abi_version
+            }
+            fn wire_type_name() -> &'static str {
+                $name
+            }
             #[inline]
             fn seq(&self) -> u64 {
                 self.seq
@@ -145,9 +157,17 @@ macro_rules! impl_wire {
         }
     };
 }
-impl_wire!(SensorFeedbackSample);
-impl_wire!(ActuatorCommandSample);
-impl_wire!(ActuatorFeedbackSample);
+impl_wire!(SensorFeedbackSample, SENSOR_TYPE_NAME);
+impl_wire!(ActuatorCommandSample, COMMAND_TYPE_NAME);
+impl_wire!(ActuatorFeedbackSample, FEEDBACK_TYPE_NAME);
+
+/// The refusal of a peer whose hello carries another wire ABI version than ours, from the
+/// side that says `here` (e.g. "this runner") about the side that says `there`.
+pub fn abi_mismatch(theirs: u32, there: &str, here: &str) -> String {
+    format!(
+        "{there} speaks shm wire ABI version {theirs}, {here} version {ABI_VERSION} (HALFCAR_SHM_ABI_VERSION in include/halfcar_shm.h); rebuild it against this runner's header"
+    )
+}
 
 /// Names and limits of one exchange.
 #[derive(Debug, Clone)]
@@ -304,11 +324,13 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
             }
             if now.saturating_sub(t0) > s.connect_timeout_ns {
                 return Err(format!(
-                    "no {} answered for bench '{}' within {:.1} s (service {}); start `{}` with the same config",
+                    "no {} answered for bench '{}' within {:.1} s (service {}, payloads {} and {}, wire ABI version {ABI_VERSION}: a peer built for another ABI cannot open them); start `{}` with the same config",
                     s.peer.as_str(),
                     s.bench_id,
                     s.connect_timeout_ns as f64 * 1e-9,
                     s.request_service,
+                    Req::wire_type_name(),
+                    Ans::wire_type_name(),
                     s.peer_command,
                 ));
             }
@@ -322,6 +344,18 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
             while let Ok(Some(a)) = self.subscriber.receive() {
                 if a.flags() & FLAG_HELLO == 0 {
                     continue;
+                }
+                if a.abi_version() != ABI_VERSION {
+                    let pid = publisher_identity(&self.answer_svc).map_or(0, |(_, p)| p);
+                    return Err(abi_mismatch(
+                        a.abi_version(),
+                        &format!(
+                            "the {} of bench '{}' (pid {pid})",
+                            s.peer.as_str(),
+                            s.bench_id
+                        ),
+                        "this runner",
+                    ));
                 }
                 if a.fingerprint() != s.fingerprint {
                     let pid = publisher_identity(&self.answer_svc).map_or(0, |(_, p)| p);

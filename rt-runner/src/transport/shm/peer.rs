@@ -2,12 +2,14 @@
 //! `rt-runner shm-rig`, the `shm-bench` echo): single-instance lock, hello/stop
 //! handshakes, the wait strategy and the dead-runner detection.
 
-use super::exchange::Wire;
+use super::exchange::{abi_mismatch, Wire};
 use super::service::{
     acquire_publisher, create_node, node_name, open_event, open_pubsub, peer_state, quiet_iceoryx2,
     sweep_dead_nodes, AcquireError, PeerState, PeerWait, Role,
 };
-use super::wire::{first_difference, FingerprintField, FLAG_HELLO, FLAG_STOP, STOP_SEQ};
+use super::wire::{
+    first_difference, FingerprintField, ABI_VERSION, FLAG_HELLO, FLAG_STOP, STOP_SEQ,
+};
 use crate::process::Exit;
 use crate::rt::monotonic_now_ns;
 
@@ -173,6 +175,17 @@ pub fn serve<Req: Wire, Ans: Wire>(
                     Ans::hello(req.seq(), spec.fingerprint, &spec.fields),
                     &mut stats,
                 );
+                if req.abi_version() != ABI_VERSION {
+                    std::thread::sleep(std::time::Duration::from_millis(200));
+                    return (
+                        ServeEnd::Mismatch(abi_mismatch(
+                            req.abi_version(),
+                            &format!("the runner of bench '{}'", spec.bench_id),
+                            &format!("this {}", spec.role.as_str()),
+                        )),
+                        stats,
+                    );
+                }
                 if req.fingerprint() != spec.fingerprint {
                     // Stay a moment so the runner reads our answer (and our reason)
                     // before our publisher, and the answer with it, goes away.

@@ -150,6 +150,26 @@ pub fn explain_access(error: String) -> String {
     error
 }
 
+/// The QoS of every publish-subscribe service of a bench (`HALFCAR_SHM_QOS_*` in
+/// `include/halfcar_shm.h`; a foreign peer may open with iceoryx2's defaults, which accept
+/// these).
+pub mod qos {
+    /// One publisher: the single-instance lock of the role that publishes.
+    pub const MAX_PUBLISHERS: usize = 1;
+    /// Subscribers per service.
+    pub const MAX_SUBSCRIBERS: usize = 4;
+    /// Nodes per service.
+    pub const MAX_NODES: usize = 6;
+    /// No history: a late joiner never sees an old cycle.
+    pub const HISTORY_SIZE: usize = 0;
+    /// Subscriber buffer: a late answer of cycle N-1 is still drained and counted.
+    pub const SUBSCRIBER_MAX_BUFFER_SIZE: usize = 4;
+    /// Samples a subscriber may hold at once.
+    pub const SUBSCRIBER_MAX_BORROWED_SAMPLES: usize = 2;
+    /// Safe overflow: a stalled peer never blocks `send`.
+    pub const SAFE_OVERFLOW: bool = true;
+}
+
 /// Retries of `open_or_create`: it fails transiently while another process is creating or
 /// removing the same service.
 const OPEN_RETRIES: u32 = 100;
@@ -169,13 +189,13 @@ pub fn open_pubsub<T: core::fmt::Debug + ZeroCopySend>(
         match node
             .service_builder(&sname)
             .publish_subscribe::<T>()
-            .max_publishers(1)
-            .max_subscribers(4)
-            .max_nodes(6)
-            .history_size(0)
-            .subscriber_max_buffer_size(4)
-            .subscriber_max_borrowed_samples(2)
-            .enable_safe_overflow(true)
+            .max_publishers(qos::MAX_PUBLISHERS)
+            .max_subscribers(qos::MAX_SUBSCRIBERS)
+            .max_nodes(qos::MAX_NODES)
+            .history_size(qos::HISTORY_SIZE)
+            .subscriber_max_buffer_size(qos::SUBSCRIBER_MAX_BUFFER_SIZE)
+            .subscriber_max_borrowed_samples(qos::SUBSCRIBER_MAX_BORROWED_SAMPLES)
+            .enable_safe_overflow(qos::SAFE_OVERFLOW)
             .open_or_create()
         {
             Ok(s) => return Ok(s),

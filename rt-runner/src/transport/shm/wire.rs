@@ -4,6 +4,11 @@
 //! valid for any bit pattern (hence `u8` instead of `bool` for enable flags). iceoryx2
 //! checks the `type_name` together with size and alignment when a second process opens a
 //! service, so a layout change must bump the `.vN` suffix or old peers would read garbage.
+//!
+//! This is a stable ABI for foreign peers (C, Python): `include/halfcar_shm.h` declares
+//! the same structs, flag bits, names and the fingerprint algorithm, and
+//! `rt-runner/tests/shm_abi.rs` checks the header (compiled with `cc`) against
+//! [`layouts`]. See `docs/shm.md`, "The wire ABI".
 
 use iceoryx2::prelude::*;
 
@@ -42,11 +47,31 @@ pub const HELLO_SEQ_BASE: u64 = 1 << 62;
 /// `seq` of the stop sample.
 pub const STOP_SEQ: u64 = u64::MAX;
 
+/// The version of the wire ABI: the payload layouts below, the flag bits, the `seq`
+/// conventions and the fingerprint algorithm. Every payload carries it in its first four
+/// bytes; the hello handshake refuses a peer that sends another one. Bump it, the
+/// `.vN` suffix of the type names and `include/halfcar_shm.h` together.
+pub const ABI_VERSION: u32 = 2;
+
+/// Type name of [`SensorFeedbackSample`] (iceoryx2 compares it when a service is opened).
+pub const SENSOR_TYPE_NAME: &str = "halfcar::SensorFeedbackSample.v2";
+/// Type name of [`ActuatorCommandSample`].
+pub const COMMAND_TYPE_NAME: &str = "halfcar::ActuatorCommandSample.v2";
+/// Type name of [`ActuatorFeedbackSample`].
+pub const FEEDBACK_TYPE_NAME: &str = "halfcar::ActuatorFeedbackSample.v2";
+
 /// Runner → controller, once per cycle while the bench is running.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+///
+/// Every payload starts with the same 32-byte header: `abi_version`, `flags`, `seq`,
+/// `runner_mono_ns`, `config_fingerprint`, at offsets 0, 4, 8, 16, 24.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("halfcar::SensorFeedbackSample.v1")]
+#[type_name("halfcar::SensorFeedbackSample.v2")]
 pub struct SensorFeedbackSample {
+    /// [`ABI_VERSION`] of the sender.
+    pub abi_version: u32,
+    /// `FLAG_*` bits.
+    pub flags: u32,
     /// Bench cycle number (or a hello/stop sequence number).
     pub seq: u64,
     /// CLOCK_MONOTONIC when the runner published this sample, ns.
@@ -61,36 +86,34 @@ pub struct SensorFeedbackSample {
     pub body_acc_mps2: f64,
     /// Body pitch rate, rad/s (rigid-body estimate from the two corner velocities).
     pub pitch_rate_radps: f64,
-    /// `FLAG_*` bits.
-    pub flags: u32,
-    /// Explicit padding, zero.
-    pub reserved: u32,
 }
 
 /// Controller → runner (answer to the sensor sample with the same `seq`), and runner →
 /// rig (the command after the safety envelope; PID fields zero).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("halfcar::ActuatorCommandSample.v1")]
+#[type_name("halfcar::ActuatorCommandSample.v2")]
 pub struct ActuatorCommandSample {
+    /// [`ABI_VERSION`] of the sender.
+    pub abi_version: u32,
+    /// `FLAG_*` bits.
+    pub flags: u32,
     /// Echo of the request's `seq` (controller) or the bench cycle (runner → rig).
     pub seq: u64,
     /// Echo of the request's `runner_mono_ns` (controller) or send time (runner → rig), ns.
     pub runner_mono_ns: u64,
+    /// Sender's configuration fingerprint.
+    pub config_fingerprint: u64,
     /// CLOCK_MONOTONIC when the controller received the request, ns (0 from the runner).
     pub peer_rx_mono_ns: u64,
     /// CLOCK_MONOTONIC when the controller published the answer, ns (0 from the runner).
     pub peer_tx_mono_ns: u64,
-    /// Sender's configuration fingerprint.
-    pub config_fingerprint: u64,
     /// Force request (controller) or force setpoint (runner → rig) [front, rear], N.
     pub force_n: [f64; 2],
     /// Actuator enable [front, rear], 0 or 1 (only meaningful runner → rig).
     pub enabled: [u8; 2],
-    /// Explicit padding, zero.
-    pub reserved: [u8; 2],
-    /// `FLAG_*` bits.
-    pub flags: u32,
+    /// Explicit padding to the next 8-byte boundary, zero.
+    pub reserved: [u8; 6],
     /// PID error per corner, m/s.
     pub error_mps: [f64; 2],
     /// Proportional term per corner, N.
@@ -104,28 +127,136 @@ pub struct ActuatorCommandSample {
 }
 
 /// Rig → runner: measured force after applying the command with the same `seq`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("halfcar::ActuatorFeedbackSample.v1")]
+#[type_name("halfcar::ActuatorFeedbackSample.v2")]
 pub struct ActuatorFeedbackSample {
+    /// [`ABI_VERSION`] of the sender.
+    pub abi_version: u32,
+    /// `FLAG_*` bits.
+    pub flags: u32,
     /// Echo of the command's `seq`.
     pub seq: u64,
     /// Echo of the command's `runner_mono_ns`, ns.
     pub runner_mono_ns: u64,
-    /// CLOCK_MONOTONIC when the rig published this sample, ns.
-    pub rig_mono_ns: u64,
     /// [`rig_fingerprint`] of the rig's configuration.
     pub config_fingerprint: u64,
+    /// CLOCK_MONOTONIC when the rig published this sample, ns.
+    pub rig_mono_ns: u64,
     /// Measured force [front, rear], N.
     pub measured_force_n: [f64; 2],
-    /// `FLAG_*` bits.
-    pub flags: u32,
-    /// Explicit padding, zero.
-    pub reserved: u32,
+}
+
+/// All fields zero except `abi_version` ([`ABI_VERSION`]): what `..Default::default()`
+/// completes a sample with.
+macro_rules! default_with_abi {
+    ($($t:ty),*) => {$(
+        impl Default for $t {
+            fn default() -> Self {
+                // SAFETY: plain data of integers, floats and byte arrays: all-zero is valid.
+                let mut s: Self = unsafe { core::mem::zeroed() };
+                s.abi_version = ABI_VERSION;
+                s
+            }
+        }
+    )*};
+}
+default_with_abi!(
+    SensorFeedbackSample,
+    ActuatorCommandSample,
+    ActuatorFeedbackSample
+);
+
+/// The layout of one payload, as `include/halfcar_shm.h` and the layout tests see it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Layout {
+    /// The payload's C name.
+    pub name: &'static str,
+    /// `sizeof`.
+    pub size: usize,
+    /// `alignof`.
+    pub align: usize,
+    /// `(field, offsetof, sizeof)`, in declaration order.
+    pub fields: Vec<(&'static str, usize, usize)>,
+}
+
+/// `sizeof` of the field `f` picks out.
+fn field_size<S, T>(_f: fn(&S) -> &T) -> usize {
+    core::mem::size_of::<T>()
+}
+
+macro_rules! layout_of {
+    ($name:literal, $t:ty, [$($f:ident),*]) => {
+        Layout {
+            name: $name,
+            size: core::mem::size_of::<$t>(),
+            align: core::mem::align_of::<$t>(),
+            fields: vec![$((
+                stringify!($f),
+                core::mem::offset_of!($t, $f),
+                field_size(|s: &$t| &s.$f),
+            )),*],
+        }
+    };
+}
+
+/// The three payloads' layouts, computed by the compiler (`offset_of!`, `size_of`).
+pub fn layouts() -> [Layout; 3] {
+    [
+        layout_of!(
+            "halfcar_sensor_feedback_sample",
+            SensorFeedbackSample,
+            [
+                abi_version,
+                flags,
+                seq,
+                runner_mono_ns,
+                config_fingerprint,
+                body_corner_velocity_mps,
+                suspension_velocity_mps,
+                body_acc_mps2,
+                pitch_rate_radps
+            ]
+        ),
+        layout_of!(
+            "halfcar_actuator_command_sample",
+            ActuatorCommandSample,
+            [
+                abi_version,
+                flags,
+                seq,
+                runner_mono_ns,
+                config_fingerprint,
+                peer_rx_mono_ns,
+                peer_tx_mono_ns,
+                force_n,
+                enabled,
+                reserved,
+                error_mps,
+                p_n,
+                i_n,
+                d_n,
+                unsaturated_n
+            ]
+        ),
+        layout_of!(
+            "halfcar_actuator_feedback_sample",
+            ActuatorFeedbackSample,
+            [
+                abi_version,
+                flags,
+                seq,
+                runner_mono_ns,
+                config_fingerprint,
+                rig_mono_ns,
+                measured_force_n
+            ]
+        ),
+    ]
 }
 
 const _: () = assert!(core::mem::size_of::<SensorFeedbackSample>() == 80);
-const _: () = assert!(core::mem::size_of::<ActuatorCommandSample>() == 144);
+const _: () = assert!(core::mem::size_of::<ActuatorCommandSample>() == 152);
 const _: () = assert!(core::mem::size_of::<ActuatorFeedbackSample>() == 56);
 
 /// FNV-1a over 64-bit words: stable across processes and builds, unlike `DefaultHasher`.
