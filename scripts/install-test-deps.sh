@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs the tools the test suites use, only where missing: Python mcap/jsonschema
-# (MCAP checks), cantools (DBC cross-check), qemu + busybox + cpio (the vcan guest),
-# rt-tests (cyclictest, for the jitter comparison script).
+# (MCAP checks), cantools (DBC cross-check), iceoryx2 (the Python shm controller),
+# qemu + busybox + cpio (the vcan guest), rt-tests (cyclictest, for the jitter comparison
+# script), a C compiler (the C header's layout check).
 set -euo pipefail
 
 need_apt=()
@@ -9,6 +10,7 @@ command -v qemu-system-x86_64 >/dev/null || need_apt+=(qemu-system-x86)
 [ -x /bin/busybox ] || [ -x /usr/bin/busybox ] || need_apt+=(busybox-static)
 command -v cpio >/dev/null || need_apt+=(cpio)
 command -v cyclictest >/dev/null || need_apt+=(rt-tests)
+command -v cc >/dev/null || need_apt+=(gcc)
 if [ ${#need_apt[@]} -gt 0 ]; then
     echo "installing apt packages: ${need_apt[*]}"
     export DEBIAN_FRONTEND=noninteractive
@@ -16,7 +18,9 @@ if [ ${#need_apt[@]} -gt 0 ]; then
     apt-get install -y -qq "${need_apt[@]}" >/dev/null
 fi
 
-if ! python3 -c "import mcap, jsonschema, cantools" 2>/dev/null; then
-    echo "installing Python packages: mcap jsonschema cantools"
+# iceoryx2 must be the version of the Rust crate (its shared-memory layout is versioned).
+if ! python3 -c "import mcap, jsonschema, cantools, iceoryx2, importlib.metadata as m
+assert m.version('iceoryx2') == '0.10.0'" 2>/dev/null; then
+    echo "installing Python packages: mcap jsonschema cantools iceoryx2"
     python3 -m pip install --quiet --disable-pip-version-check -r scripts/requirements-test.txt
 fi

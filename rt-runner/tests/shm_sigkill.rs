@@ -7,7 +7,7 @@ mod shm_common;
 
 use std::time::Duration;
 
-use shm_common::{check_mcap, mcap_messages, Cfg, Proc, WorkDir};
+use shm_common::{assert_controller_lost_log, kill_controller_mid_run, Cfg, Proc, WorkDir};
 
 /// The two tests start real-time processes; run them one after the other.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -23,75 +23,20 @@ fn killed_controller_brings_the_runner_to_the_safe_state() {
     let cfg = cfg.write(&dir, "shm.toml");
     let log = dir.join("run.mcap");
 
-    let mut ctrl = Proc::spawn(&["controller", cfg.to_str().unwrap()]);
-    let mut run = Proc::spawn(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--json",
-        "--duration",
-        "20",
-        "--log",
-        log.to_str().unwrap(),
-    ]);
-    // Printed once the bench is built, i.e. after the hello exchange.
-    run.wait_for_stderr("rt-runner: policy:", Duration::from_secs(20));
-    std::thread::sleep(Duration::from_millis(2500));
-    let killed_pid = ctrl.pid();
-    ctrl.child.kill().unwrap(); // SIGKILL
-    let _ = ctrl.child.wait();
-
-    let (st, out, err) = run.wait(Duration::from_secs(10));
-    assert_eq!(st.code(), Some(1), "runner exit: {st}\n{err}");
-    assert!(
-        err.contains(&format!(
-            "the controller process of bench 'shmtest-sigkill' (pid {killed_pid}) died"
-        )),
-        "no clear message naming the dead controller:\n{err}"
-    );
-    assert!(err.contains("controller_lost"), "{err}");
-    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
-    assert_eq!(v["end_reason"], "controller_lost", "{v}");
+    let ctrl = Proc::spawn(&["controller", cfg.to_str().unwrap()]);
+    let v = kill_controller_mid_run(&cfg, &log, "shmtest-sigkill", ctrl);
     let cycles = v["cycles"].as_u64().unwrap();
     assert!(
         (2000..15000).contains(&cycles),
         "stopped after {cycles} cycles"
     );
     let c = &v["links"]["controller"];
-    assert_eq!(c["peer_state"], "dead", "{c}");
     // The dead node is found within a cycle or two, long before the miss limit trips.
     assert!(c["peer_lost"].as_u64().unwrap() >= 1, "{c}");
 
-    let (ok, report) = check_mcap(&log, &[]);
-    assert!(ok, "check_mcap.py failed:\n{report}");
-    let faults = mcap_messages(&log, "/fault");
-    assert!(
-        faults.iter().any(|f| f["kind"] == "controller_lost"),
-        "no controller_lost fault in /fault: {faults:?}"
-    );
-    assert!(
-        faults.iter().any(|f| f["kind"] == "safe_state_entered"),
-        "{faults:?}"
-    );
-
     // The safe state: commands reach zero within the slew envelope and the actuators end
     // disabled.
-    let acts = mcap_messages(&log, "/actuator");
-    let mut prev = [0.0f64; 2];
-    for a in &acts {
-        for (i, k) in ["front", "rear"].iter().enumerate() {
-            let f = a[k]["commanded_n"].as_f64().unwrap();
-            assert!(
-                f.abs() <= 5000.0 && (f - prev[i]).abs() <= 200.0 + 1e-6,
-                "{a}"
-            );
-            prev[i] = f;
-        }
-    }
-    let last = acts.last().unwrap();
-    for k in ["front", "rear"] {
-        assert_eq!(last[k]["commanded_n"].as_f64().unwrap(), 0.0, "{last}");
-        assert_eq!(last[k]["enabled"], false, "{last}");
-    }
+    assert_controller_lost_log(&log);
 }
 
 #[test]

@@ -162,13 +162,19 @@ pub struct Proc {
 impl Proc {
     /// Starts `rt-runner ARGS...`.
     pub fn spawn(args: &[&str]) -> Self {
-        let mut child = Command::new(bin())
-            .args(args)
+        let mut c = Command::new(bin());
+        c.args(args);
+        Self::spawn_command(c)
+    }
+
+    /// Starts any command (a foreign peer), with the same stderr collection.
+    pub fn spawn_command(mut c: Command) -> Self {
+        let mut child = c
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
-            .unwrap_or_else(|e| panic!("spawn rt-runner {args:?}: {e}"));
+            .unwrap_or_else(|e| panic!("spawn {c:?}: {e}"));
         let err = child.stderr.take().unwrap();
         let (tx, rx) = mpsc::channel();
         std::thread::spawn(move || {
@@ -368,4 +374,77 @@ pub fn judge(
         return Err(what);
     }
     Ok(what)
+}
+
+/// The log of a run that lost its controller: `check_mcap.py` passes, `/fault` has
+/// `controller_lost` and `safe_state_entered`, and the commands ramp to zero inside the
+/// envelope (5 kN, 200 N per 1 ms cycle) and end disabled.
+pub fn assert_controller_lost_log(log: &Path) {
+    let (ok, report) = check_mcap(log, &[]);
+    assert!(ok, "check_mcap.py failed:\n{report}");
+    let faults = mcap_messages(log, "/fault");
+    for kind in ["controller_lost", "safe_state_entered"] {
+        assert!(
+            faults.iter().any(|f| f["kind"] == kind),
+            "no {kind} in /fault: {faults:?}"
+        );
+    }
+    let acts = mcap_messages(log, "/actuator");
+    let mut prev = [0.0f64; 2];
+    for a in &acts {
+        for (i, k) in ["front", "rear"].iter().enumerate() {
+            let f = a[k]["commanded_n"].as_f64().unwrap();
+            assert!(
+                f.abs() <= 5000.0 && (f - prev[i]).abs() <= 200.0 + 1e-6,
+                "{a}"
+            );
+            prev[i] = f;
+        }
+    }
+    let last = acts.last().unwrap();
+    for k in ["front", "rear"] {
+        assert_eq!(last[k]["commanded_n"].as_f64().unwrap(), 0.0, "{last}");
+        assert_eq!(last[k]["enabled"], false, "{last}");
+    }
+}
+
+/// Runs `cfg` for 20 s with its log at `log` against the controller `ctrl` (already
+/// started), SIGKILLs the controller 2.5 s into the run, and checks the runner's end: exit
+/// 1, a message naming the dead controller's pid, `controller_lost` with the peer `dead`.
+/// Returns the JSON summary.
+pub fn kill_controller_mid_run(
+    cfg: &Path,
+    log: &Path,
+    bench_id: &str,
+    mut ctrl: Proc,
+) -> serde_json::Value {
+    let mut run = Proc::spawn(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--json",
+        "--duration",
+        "20",
+        "--log",
+        log.to_str().unwrap(),
+    ]);
+    // Printed once the bench is built, i.e. after the hello exchange.
+    run.wait_for_stderr("rt-runner: policy:", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(2500));
+    let killed_pid = ctrl.pid();
+    ctrl.child.kill().unwrap(); // SIGKILL
+    let _ = ctrl.child.wait();
+
+    let (st, out, err) = run.wait(Duration::from_secs(10));
+    assert_eq!(st.code(), Some(1), "runner exit: {st}\n{err}");
+    assert!(
+        err.contains(&format!(
+            "the controller process of bench '{bench_id}' (pid {killed_pid}) died"
+        )),
+        "no clear message naming the dead controller:\n{err}\n{out}"
+    );
+    assert!(err.contains("controller_lost"), "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["end_reason"], "controller_lost", "{v}");
+    assert_eq!(v["links"]["controller"]["peer_state"], "dead", "{v}");
+    v
 }
