@@ -8,7 +8,7 @@ It speaks the wire ABI of include/halfcar_shm.h (docs/shm.md, "The wire ABI"): i
 the same config file as the runner, computes the configuration fingerprint from it, answers
 the runner's hello with its ABI version and fingerprint, then answers every sensor sample
 with the force request of the same control law as controller/src/{pid,skyhook}.rs.
-Exit codes as `rt-runner controller`: 0 the runner finished, 1 the runner went away, 2
+Exit codes as `rt-runner controller`: 0 the runner finished, 1 the runner died or vanished, 2
 refused (ABI or configuration mismatch), 130 a signal.
 """
 import argparse, ctypes, os, struct, sys, time, tomllib
@@ -117,6 +117,14 @@ def main():
     served, expect, last = 0, None, time.monotonic()
     buf = bytearray(COMMAND.size)
     cmd = Command.from_buffer(buf)  # the cycle answer, packed in place
+    runner = f"halfcar-runner-{bench}"
+
+    def runner_alive():
+        for st in iox2.Node.list(iox2.ServiceType.Ipc, iox2.config.global_config()):
+            if isinstance(st, iox2.NodeState.Alive) and st._0.details and st._0.details.name.as_str() == runner:
+                return True
+        return False
+
     slots = [(k, i) for k in ("force_n", "error_mps", "p_n", "i_n", "d_n", "unsaturated_n") for i in (0, 1)]
 
     def answer(s, flags, seq, values=()):  # a hello carries our values in the PID fields
@@ -137,9 +145,12 @@ def main():
                     expect = None  # the runner is late (a ramp-down): poll gently until it is back
                 if expect is None:
                     time.sleep(0.0001)
-                if served and time.monotonic() - last > 2.0:
-                    print(f"controller.py: no sample from the runner of bench '{bench}' for 2 s", file=sys.stderr)
-                    return 1
+                if time.monotonic() - last > 1.0:  # a silence: is the runner's node still alive?
+                    if not runner_alive():
+                        print(f"controller.py: error: the runner of bench '{bench}' is gone: no sample for "
+                              f"{time.monotonic() - last:.1f} s and no live node {runner}; served {served}", file=sys.stderr)
+                        return 1
+                    last = time.monotonic()
                 continue
             rx = now()
             raw = ctypes.string_at(sample.payload_ptr, SENSOR.size)

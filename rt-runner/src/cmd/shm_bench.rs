@@ -63,6 +63,11 @@ pub struct ShmBenchArgs {
     /// Print one JSON object on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Also measure a foreign controller: this Python script (e.g.
+    /// `examples/python/controller.py`, run by `$HALFCAR_PYTHON` or `python3`) on bench id
+    /// `<bench id>-py`, in the same alternation of blocks.
+    #[arg(long, value_name = "SCRIPT")]
+    pub python: Option<PathBuf>,
 }
 
 /// Options of the hidden `rt-runner shm-echo` (the peer of the bare ping-pong).
@@ -157,6 +162,14 @@ impl Peers {
         let exe = std::env::current_exe().map_err(|e| format!("own executable: {e}"))?;
         let mut c = Command::new(exe);
         c.arg(sub).arg(config_arg).args(extra);
+        Self::spawn_command(what, c, stdin_text)
+    }
+
+    fn spawn_command(
+        what: &'static str,
+        mut c: Command,
+        stdin_text: Option<&str>,
+    ) -> Result<(&'static str, Child), String> {
         c.stdin(if stdin_text.is_some() {
             Stdio::piped()
         } else {
@@ -165,7 +178,7 @@ impl Peers {
         c.stdout(Stdio::null()).stderr(Stdio::piped());
         let mut child = c
             .spawn()
-            .map_err(|e| format!("cannot start `rt-runner {sub}`: {e}"))?;
+            .map_err(|e| format!("cannot start the {what} ({c:?}): {e}"))?;
         if let (Some(text), Some(mut stdin)) = (stdin_text, child.stdin.take()) {
             let _ = stdin.write_all(text.as_bytes());
         }
@@ -268,12 +281,38 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
         extra.extend(["--cpu".to_string(), c.to_string()]);
     }
     let text = stdin_text.as_deref();
-    let peers = Peers {
+    let mut peers = Peers {
         children: vec![
             Peers::spawn("controller", "controller", &config_arg, text, &extra)
                 .map_err(CmdError::fault)?,
             Peers::spawn("echo", "shm-echo", &config_arg, text, &extra).map_err(CmdError::fault)?,
         ],
+    };
+    // The foreign controller gets a bench id (and so a runner lock) of its own.
+    let py_id = format!("{bench_id}-py");
+    let py_session = match &args.python {
+        Some(script) => {
+            let session =
+                RunnerSession::open_for(&py_id, cfg.scheduling.policy != PolicyName::Other)
+                    .map_err(|e| refused(e.to_string()))?;
+            let python = std::env::var("HALFCAR_PYTHON").unwrap_or_else(|_| "python3".into());
+            let mut c = Command::new(python);
+            c.arg(script).arg(&config_arg).args(["--bench-id", &py_id]);
+            // The same policy and priority as the Rust peers (0: SCHED_OTHER).
+            let prio = match cfg.scheduling.policy {
+                PolicyName::Other => 0,
+                _ => peer_prio,
+            };
+            c.args(["--priority", &prio.to_string()]);
+            if let Some(cpu) = args.peer_cpu {
+                c.args(["--cpu", &cpu.to_string()]);
+            }
+            peers
+                .children
+                .push(Peers::spawn_command("python controller", c, text).map_err(CmdError::fault)?);
+            Some(session)
+        }
+        None => None,
     };
 
     let names = ServiceNames::new(&bench_id);
@@ -289,6 +328,7 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
         stop: crate::process::stop_flag(),
     };
     let controller_peer = session.peer(PeerSlot::Controller);
+    let py_peer = py_session.as_ref().map(|s| s.peer(PeerSlot::Controller));
     let echo_peer = session.peer(PeerSlot::Rig);
     let req = RtRequest::from_scheduling(&cfg.scheduling, cfg.run.period_us, &Default::default());
     let period_ns = cfg.run.period_us * 1000;
@@ -301,42 +341,39 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
                 ShmController::connect(&ShmLinkConfig::controller(&cfg), &setup, controller_peer)?;
             let mut ping: Exchange<SensorFeedbackSample, ActuatorCommandSample> =
                 Exchange::connect(ping_spec, echo_peer)?;
+            let mut py_ctrl = match py_peer {
+                Some(peer) => {
+                    let link = ShmLinkConfig {
+                        bench_id: py_id.clone(),
+                        ..ShmLinkConfig::controller(&cfg)
+                    };
+                    Some(ShmController::connect(&link, &setup, peer)?)
+                }
+                None => None,
+            };
+            // Phase 0: our controller, 1: the bare ping-pong, 2: the Python controller.
+            let phases = if py_ctrl.is_some() { 3 } else { 2 };
             let new_hist = || {
                 hdrhistogram::Histogram::<u64>::new_with_bounds(1, 1_000_000_000, 3)
                     .expect("static histogram bounds")
             };
-            let (mut h_full, mut h_bare) = (new_hist(), new_hist());
-            let (mut miss_full, mut miss_bare) = (0u64, 0u64);
-            let (mut seq_full, mut seq_bare) = (0u64, 0u64);
+            let mut h = [new_hist(), new_hist(), new_hist()];
+            let mut miss = [0u64; 3];
+            let mut seq = [0u64; 3];
             let warm = 20;
             let mut pacer = CyclePacer::new(period_ns, WakeMode::AbsoluteSleep);
-            let mut phase_full = true;
-            while h_full.len() + miss_full < n || h_bare.len() + miss_bare < n {
+            let mut phase = 0;
+            let done = |h: &[hdrhistogram::Histogram<u64>; 3], miss: &[u64; 3]| {
+                (0..phases).all(|p| h[p].len() + miss[p] >= n)
+            };
+            while !done(&h, &miss) {
                 for k in 0..block {
                     let w = pacer.wait_next();
-                    let measured = k >= warm;
-                    if phase_full {
-                        let x = seq_full as f64 * 1e-3;
-                        let sensors = SuspensionSensors {
-                            body_corner_velocity_mps: [0.1 * x.sin(), 0.1 * x.cos()],
-                            suspension_velocity_mps: [0.05 * x.cos(), 0.05 * x.sin()],
-                        };
-                        let t0 = monotonic_now_ns();
-                        let r = ctrl.update(seq_full, &sensors, w.scheduled_ns + budget_ns * 2);
-                        let dt = monotonic_now_ns() - t0;
-                        seq_full += 1;
-                        if measured && h_full.len() + miss_full < n {
-                            match r {
-                                Ok(_) => {
-                                    let _ = h_full.record(dt.max(1));
-                                }
-                                Err(_) => miss_full += 1,
-                            }
-                        }
-                    } else {
-                        let t0 = monotonic_now_ns();
+                    let measured = k >= warm && h[phase].len() + miss[phase] < n;
+                    let t0 = monotonic_now_ns();
+                    let ok = if phase == 1 {
                         let sample = SensorFeedbackSample {
-                            seq: seq_bare,
+                            seq: seq[1],
                             runner_mono_ns: t0,
                             ..Default::default()
                         };
@@ -346,7 +383,7 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
                             ok = false;
                             loop {
                                 if let Ok(Some(a)) = ping.subscriber.receive() {
-                                    if a.seq == seq_bare {
+                                    if a.seq == seq[1] {
                                         ok = true;
                                         break;
                                     }
@@ -358,26 +395,46 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
                                 core::hint::spin_loop();
                             }
                         }
-                        let dt = monotonic_now_ns() - t0;
-                        seq_bare += 1;
-                        if measured && h_bare.len() + miss_bare < n {
-                            if ok {
-                                let _ = h_bare.record(dt.max(1));
-                            } else {
-                                miss_bare += 1;
-                            }
+                        ok
+                    } else {
+                        let x = seq[phase] as f64 * 1e-3;
+                        let sensors = SuspensionSensors {
+                            body_corner_velocity_mps: [0.1 * x.sin(), 0.1 * x.cos()],
+                            suspension_velocity_mps: [0.05 * x.cos(), 0.05 * x.sin()],
+                        };
+                        let c = match phase {
+                            0 => &mut ctrl,
+                            _ => py_ctrl
+                                .as_mut()
+                                .expect("a third phase has a Python controller"),
+                        };
+                        c.update(seq[phase], &sensors, w.scheduled_ns + budget_ns * 2)
+                            .is_ok()
+                    };
+                    let dt = monotonic_now_ns() - t0;
+                    seq[phase] += 1;
+                    if measured {
+                        if ok {
+                            let _ = h[phase].record(dt.max(1));
+                        } else {
+                            miss[phase] += 1;
                         }
                     }
                 }
-                phase_full = !phase_full;
+                phase = (phase + 1) % phases;
             }
             ctrl.stop();
             ping.stop();
+            let py = py_ctrl.as_mut().map(|c| {
+                c.stop();
+                (Latency::of(&h[2], miss[2]), *c.counters())
+            });
             Ok((
                 rt,
-                Latency::of(&h_full, miss_full),
-                Latency::of(&h_bare, miss_bare),
+                Latency::of(&h[0], miss[0]),
+                Latency::of(&h[1], miss[1]),
                 *ctrl.counters(),
+                py,
             ))
         })
         .join()
@@ -385,7 +442,8 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
     });
     let problems = peers.finish();
     drop(session);
-    let (rt, full, bare, counters) = outcome.map_err(CmdError::fault)?;
+    drop(py_session);
+    let (rt, full, bare, counters, py) = outcome.map_err(CmdError::fault)?;
     let ratio_p50 = full.p50_us / bare.p50_us;
     let ratio_p99 = full.p99_us / bare.p99_us;
     let p99_pass = full.p99_us <= TARGET_P99_US;
@@ -403,6 +461,11 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
                 "controller_exchange": full,
                 "bare_ping_pong": bare,
                 "controller_counters": counters,
+                "python_controller_exchange": py.map(|p| p.0),
+                "python_controller_counters": py.map(|p| p.1),
+                "ratio_python_rust": py.map(|p| json!({
+                    "p50": p.0.p50_us / full.p50_us, "p99": p.0.p99_us / full.p99_us,
+                })),
                 "ratio": { "p50": ratio_p50, "p99": ratio_p99 },
                 "targets": {
                     "p99_us": TARGET_P99_US, "p99_pass": p99_pass,
@@ -423,7 +486,17 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
         );
         println!("{}", full.row("controller exchange"));
         println!("{}", bare.row("bare iceoryx2 ping-pong"));
+        if let Some((p, _)) = &py {
+            println!("{}", p.row("python controller.py"));
+        }
         println!("ratio exchange/bare: p50 {ratio_p50:.2}, p99 {ratio_p99:.2}");
+        if let Some((p, _)) = &py {
+            println!(
+                "ratio python/rust controller: p50 {:.2}, p99 {:.2}",
+                p.p50_us / full.p50_us,
+                p.p99_us / full.p99_us
+            );
+        }
         println!(
             "targets: p99 <= {TARGET_P99_US} µs {}; p99 ratio <= {TARGET_RATIO} {}",
             if p99_pass { "PASS" } else { "FAIL" },
