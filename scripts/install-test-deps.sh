@@ -2,7 +2,8 @@
 # Installs the tools the test suites use, only where missing: Python mcap/jsonschema
 # (MCAP checks), cantools (DBC cross-check), iceoryx2 (the Python shm controller),
 # qemu + busybox + cpio (the vcan guest), rt-tests (cyclictest, for the jitter comparison
-# script), a C compiler (the C header's layout check).
+# script), a C compiler (the C header's layout check), slurm-wlm + munge + bc (the
+# one-node Slurm cluster the sharded study runs on).
 set -euo pipefail
 
 need_apt=()
@@ -11,6 +12,9 @@ command -v qemu-system-x86_64 >/dev/null || need_apt+=(qemu-system-x86)
 command -v cpio >/dev/null || need_apt+=(cpio)
 command -v cyclictest >/dev/null || need_apt+=(rt-tests)
 command -v cc >/dev/null || need_apt+=(gcc)
+command -v slurmctld >/dev/null || need_apt+=(slurm-wlm)
+command -v munged >/dev/null || need_apt+=(munge)
+command -v bc >/dev/null || need_apt+=(bc)
 if [ ${#need_apt[@]} -gt 0 ]; then
     echo "installing apt packages: ${need_apt[*]}"
     export DEBIAN_FRONTEND=noninteractive

@@ -45,13 +45,20 @@ if [ "${1:-}" != --summary ]; then
   soak_rc=${PIPESTATUS[0]}
   echo "== soak exit: scripts/soak.sh 60 $soak_rc" >>target/soak.log
 
+  echo "== Slurm: a 4-shard study on a real one-node cluster (scripts/slurm/test-local-cluster.sh)"
+  echo "== soak: scripts/slurm/test-local-cluster.sh" >>target/soak.log
+  bash scripts/slurm/test-local-cluster.sh bench-configs/studies/mass-speed.toml "$soak_bin" 2>&1 \
+    | tee -a target/soak.log
+  slurm_rc=${PIPESTATUS[0]}
+  echo "== soak exit: scripts/slurm/test-local-cluster.sh $slurm_rc" >>target/soak.log
+
   echo "== SocketCAN suite in a qemu guest (vcan)"
   bash .ci/vcan-suite.sh 2>&1 | tee target/vcan-tests.log
   vcan_rc=${PIPESTATUS[0]}
 
   set -e
-  printf 'host %s\ndoc %s\npython %s\nsoak %s\nvcan %s\n' \
-    "$host_rc" "$doc_rc" "$py_rc" "$soak_rc" "$vcan_rc" >target/suite-exit-codes
+  printf 'host %s\ndoc %s\npython %s\nsoak %s\nslurm %s\nvcan %s\n' \
+    "$host_rc" "$doc_rc" "$py_rc" "$soak_rc" "$slurm_rc" "$vcan_rc" >target/suite-exit-codes
 fi
 
 # One closing line over every suite, checked against the manifest.
@@ -156,8 +163,9 @@ def python_suites(text):
 
 
 def soak_runs(text):
-    """scripts/soak.sh: `== soak: COMMAND`, the script's output, `== soak exit: COMMAND RC`.
-    A run counts as one passed test when it printed `soak: PASS` and exited 0."""
+    """Scripted checks (scripts/soak.sh, scripts/slurm/test-local-cluster.sh): `== soak:
+    COMMAND`, the script's output, `== soak exit: COMMAND RC`. A run counts as one passed
+    test when it printed its PASS line (`soak: PASS`, `slurm-test: PASS: …`) and exited 0."""
     found, cur = {}, None
     for line in text.splitlines():
         m = re.match(r"== soak: (.+)$", line)
@@ -166,7 +174,7 @@ def soak_runs(text):
             continue
         if cur is None:
             continue
-        if line.strip() == "soak: PASS":
+        if line.strip() == "soak: PASS" or line.startswith("slurm-test: PASS"):
             cur["pass_line"] = True
             continue
         m = re.match(r"== soak exit: .* (\d+)$", line)

@@ -138,7 +138,10 @@ fn err(key: &str, msg: impl std::fmt::Display) -> String {
 fn set_key(table: &mut toml::Table, key: &str, value: f64) -> Result<(), String> {
     let mut parts: Vec<&str> = key.split('.').collect();
     let last = parts.pop().filter(|s| !s.is_empty()).ok_or_else(|| {
-        err(key, "expected a dotted config key such as `vehicle.sprung_mass_kg`")
+        err(
+            key,
+            "expected a dotted config key such as `vehicle.sprung_mass_kg`",
+        )
     })?;
     let mut t = table;
     for p in parts {
@@ -261,22 +264,21 @@ impl Study {
                 m.clone()
             }
         };
-        let samples = match (file.design, file.samples) {
-            (Design::FullFactorial, Some(_)) => {
-                return Err(err(
+        let samples =
+            match (file.design, file.samples) {
+                (Design::FullFactorial, Some(_)) => return Err(err(
                     "samples",
                     "a full factorial has as many cases as level combinations; remove `samples`",
-                ))
-            }
-            (Design::FullFactorial, None) => 0,
-            (_, Some(n)) if n >= 1 => n,
-            _ => {
-                return Err(err(
-                    "samples",
-                    "latin_hypercube and monte_carlo need `samples` ≥ 1",
-                ))
-            }
-        };
+                )),
+                (Design::FullFactorial, None) => 0,
+                (_, Some(n)) if n >= 1 => n,
+                _ => {
+                    return Err(err(
+                        "samples",
+                        "latin_hypercube and monte_carlo need `samples` ≥ 1",
+                    ))
+                }
+            };
         let mut levels = Vec::new();
         for (i, f) in file.factors.iter().enumerate() {
             let key = format!("factor[{i}] ({})", f.key);
@@ -301,7 +303,10 @@ impl Study {
         } else {
             Vec::new()
         };
-        let fingerprint = fnv1a(base_text.as_bytes(), fnv1a(text.as_bytes(), 0xcbf2_9ce4_8422_2325));
+        let fingerprint = fnv1a(
+            base_text.as_bytes(),
+            fnv1a(text.as_bytes(), 0xcbf2_9ce4_8422_2325),
+        );
         Ok(Self {
             horizon_s: file.horizon_s.unwrap_or(base.run.duration_s),
             file,
@@ -460,12 +465,17 @@ impl Study {
         (k..self.cases).step_by(n.max(1))
     }
 
-    /// Runs `cases` on all cores; rows in case order. `progress` is called with the
-    /// number done.
-    pub fn run_all(&self, cases: &[usize], progress: impl Fn(usize) + Sync) -> Vec<Row> {
-        let threads = std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1);
+    /// Runs `cases` on `threads` threads (default every core); rows in case order.
+    /// `progress` is called with the number done.
+    pub fn run_all(
+        &self,
+        cases: &[usize],
+        threads: Option<usize>,
+        progress: impl Fn(usize) + Sync,
+    ) -> Vec<Row> {
+        let threads = threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+            .max(1);
         let next = AtomicUsize::new(0);
         let done = AtomicUsize::new(0);
         let rows = Mutex::new(Vec::with_capacity(cases.len()));
@@ -594,9 +604,16 @@ impl Row {
             return Err(format!("{} columns, expected {want}: {line}", cols.len()));
         }
         let num = |s: &str| s.parse::<f64>().map_err(|e| format!("`{s}`: {e}"));
-        let nums = |r: std::ops::Range<usize>| cols[r].iter().map(|s| num(s)).collect::<Result<Vec<_>, _>>();
+        let nums = |r: std::ops::Range<usize>| {
+            cols[r]
+                .iter()
+                .map(|s| num(s))
+                .collect::<Result<Vec<_>, _>>()
+        };
         Ok(Self {
-            case: cols[0].parse().map_err(|e| format!("case `{}`: {e}", cols[0]))?,
+            case: cols[0]
+                .parse()
+                .map_err(|e| format!("case `{}`: {e}", cols[0]))?,
             values: nums(1..1 + factors)?,
             status: cols[1 + factors].to_string(),
             passive: nums(2 + factors..2 + factors + metrics)?,
@@ -661,7 +678,9 @@ pub fn summary(study: &Study, rows: &[Row]) -> (String, serde_json::Value, Optio
                 .collect();
             let (lo, hi) = means
                 .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &m| (a.min(m), b.max(m)));
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &m| {
+                    (a.min(m), b.max(m))
+                });
             let effect = if means.is_empty() { f64::NAN } else { hi - lo };
             let _ = write!(line, " {name} {effect:.4}");
             per.insert((*name).to_string(), serde_json::json!(effect));
@@ -707,10 +726,11 @@ mod tests {
             std::process::id()
         ));
         std::fs::create_dir_all(&dir).unwrap();
-        let base = concat!(env!("CARGO_MANIFEST_DIR"), "/../bench-configs/pothole-40kmh.toml");
-        let text = format!(
-            "base = \"{base}\"\ndesign = \"{design}\"\nhorizon_s = 0.5\n{extra}\n"
+        let base = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../bench-configs/pothole-40kmh.toml"
         );
+        let text = format!("base = \"{base}\"\ndesign = \"{design}\"\nhorizon_s = 0.5\n{extra}\n");
         let p = dir.join("s.toml");
         std::fs::write(&p, text).unwrap();
         Study::load(&p)
@@ -723,9 +743,15 @@ mod tests {
             "[[factor]]\nkey = \"vehicle.sprung_mass\"\nvalues = [700, 800]\n",
         )
         .unwrap_err();
-        assert!(e.contains("vehicle.sprung_mass") && e.contains("unknown field"), "{e}");
-        let e = study("monte_carlo", "[[factor]]\nkey = \"vehicle.sprung_mass_kg\"\nrange = [700, 800]\n")
-            .unwrap_err();
+        assert!(
+            e.contains("vehicle.sprung_mass") && e.contains("unknown field"),
+            "{e}"
+        );
+        let e = study(
+            "monte_carlo",
+            "[[factor]]\nkey = \"vehicle.sprung_mass_kg\"\nrange = [700, 800]\n",
+        )
+        .unwrap_err();
         assert!(e.contains("samples"), "{e}");
     }
 
@@ -762,7 +788,10 @@ mod tests {
         let v: Vec<f64> = (0..4000).map(|i| s.case_values(i)[0]).collect();
         let mean = v.iter().sum::<f64>() / 4000.0;
         let sd = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / 3999.0).sqrt();
-        assert!((mean - 740.0).abs() < 1.5 && (sd / 20.0 - 1.0).abs() < 0.05, "{mean} {sd}");
+        assert!(
+            (mean - 740.0).abs() < 1.5 && (sd / 20.0 - 1.0).abs() < 0.05,
+            "{mean} {sd}"
+        );
         // Case i's value does not depend on anything but the file and i.
         assert_eq!(s.case_values(1234), s.case_values(1234));
     }

@@ -80,7 +80,10 @@ fn four_shards_in_any_order_merge_to_the_unsharded_bytes() {
     let rows: Vec<&str> = csv.lines().skip(1).collect();
     assert_eq!(rows.len(), 23);
     // Every case ran both controllers, and the factors vary.
-    assert!(rows.iter().all(|r| r.split(',').nth(3) == Some("ok")), "{csv}");
+    assert!(
+        rows.iter().all(|r| r.split(',').nth(3) == Some("ok")),
+        "{csv}"
+    );
     let masses: std::collections::BTreeSet<&str> =
         rows.iter().map(|r| r.split(',').nth(1).unwrap()).collect();
     assert_eq!(masses.len(), 23);
@@ -89,7 +92,11 @@ fn four_shards_in_any_order_merge_to_the_unsharded_bytes() {
     std::fs::remove_file(sharded.join("shard-2-of-4.csv")).unwrap();
     let o = rt(&["study", "merge", sharded.to_str().unwrap(), "--study", s]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(text(&o).contains("shards 2 of 4 are missing"), "{}", text(&o));
+    assert!(
+        text(&o).contains("shards 2 of 4 are missing"),
+        "{}",
+        text(&o)
+    );
     let other = study_file(&dir, &MC.replace("samples = 23", "samples = 22"));
     let o = rt(&[
         "study",
@@ -149,7 +156,13 @@ fn the_worst_case_reruns_with_run() {
     // From another directory: its paths are absolute.
     let o = Command::new(exe())
         .current_dir(std::env::temp_dir())
-        .args(["run", worst.to_str().unwrap(), "--duration", "0.1s", "--no-log"])
+        .args([
+            "run",
+            worst.to_str().unwrap(),
+            "--duration",
+            "0.1s",
+            "--no-log",
+        ])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", text(&o));

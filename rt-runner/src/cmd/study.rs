@@ -23,6 +23,9 @@ pub struct StudyArgs {
     /// Output directory (created if missing).
     #[arg(long, default_value = "study-out")]
     pub out: PathBuf,
+    /// Worker threads (default: every core).
+    #[arg(long)]
+    pub threads: Option<usize>,
 }
 
 /// `rt-runner study merge`.
@@ -100,14 +103,15 @@ pub fn main(args: &StudyArgs) -> CmdResult {
             "study: give a study file (rt-runner study STUDY.toml) or `merge DIR --study STUDY.toml`",
         ));
     };
-    let study = Study::load(path).map_err(|e| CmdError::refused(format!("{}: {e}", path.display())))?;
+    let study =
+        Study::load(path).map_err(|e| CmdError::refused(format!("{}: {e}", path.display())))?;
     std::fs::create_dir_all(&args.out).map_err(|e| io(&args.out, e))?;
     let (k, n) = args.shard.unwrap_or((0, 1));
     let cases: Vec<usize> = study.shard_cases(k, n).collect();
     let tty = std::io::stderr().is_terminal();
     let total = cases.len();
     let t0 = std::time::Instant::now();
-    let rows = study.run_all(&cases, |done| {
+    let rows = study.run_all(&cases, args.threads, |done| {
         if tty && (done % 64 == 0 || done == total) {
             let rate = done as f64 / t0.elapsed().as_secs_f64().max(1e-9);
             eprint!("\rstudy: {done}/{total} cases, {rate:.0}/s   ");
@@ -117,7 +121,9 @@ pub fn main(args: &StudyArgs) -> CmdResult {
         eprintln!();
     }
     if process::stop_requested() {
-        return Err(CmdError::interrupted("study: stopped by a signal; no rows written"));
+        return Err(CmdError::interrupted(
+            "study: stopped by a signal; no rows written",
+        ));
     }
     let elapsed = t0.elapsed().as_secs_f64();
     if args.shard.is_some() {
@@ -165,16 +171,24 @@ fn merge(dir: &Path, study_path: &Path) -> CmdResult {
     for e in std::fs::read_dir(dir).map_err(|e| io(dir, e))? {
         let p = e.map_err(|e| io(dir, e))?.path();
         let name = p.file_name().and_then(|s| s.to_str()).unwrap_or_default();
-        if let Some(rest) = name.strip_prefix("shard-").and_then(|s| s.strip_suffix(".csv")) {
+        if let Some(rest) = name
+            .strip_prefix("shard-")
+            .and_then(|s| s.strip_suffix(".csv"))
+        {
             let (k, n) = rest
                 .split_once("-of-")
                 .and_then(|(k, n)| Some((k.parse().ok()?, n.parse().ok()?)))
-                .ok_or_else(|| CmdError::refused(format!("{}: not a shard-K-of-N.csv name", p.display())))?;
+                .ok_or_else(|| {
+                    CmdError::refused(format!("{}: not a shard-K-of-N.csv name", p.display()))
+                })?;
             shards.push((k, n, p));
         }
     }
     let Some(&(_, n, _)) = shards.first() else {
-        return Err(CmdError::refused(format!("{}: no shard-K-of-N.csv files", dir.display())));
+        return Err(CmdError::refused(format!(
+            "{}: no shard-K-of-N.csv files",
+            dir.display()
+        )));
     };
     if let Some((_, m, p)) = shards.iter().find(|s| s.1 != n) {
         return Err(CmdError::refused(format!(
@@ -187,7 +201,11 @@ fn merge(dir: &Path, study_path: &Path) -> CmdResult {
         match shards.iter().filter(|s| s.0 == k).count() {
             1 => {}
             0 => missing.push(k.to_string()),
-            c => return Err(CmdError::refused(format!("shard {k}/{n} is there {c} times"))),
+            c => {
+                return Err(CmdError::refused(format!(
+                    "shard {k}/{n} is there {c} times"
+                )))
+            }
         }
     }
     if !missing.is_empty() {
@@ -204,7 +222,10 @@ fn merge(dir: &Path, study_path: &Path) -> CmdResult {
         let text = std::fs::read_to_string(p).map_err(|e| io(p, e))?;
         let mut lines = text.lines();
         let first = lines.next().unwrap_or_default();
-        let expect = format!("# halfcar-hil study {:016x} shard {k}/{n} ", study.fingerprint);
+        let expect = format!(
+            "# halfcar-hil study {:016x} shard {k}/{n} ",
+            study.fingerprint
+        );
         if !first.starts_with(&expect) {
             return Err(CmdError::refused(format!(
                 "{}: written by another study or shard (`{first}`; expected `{expect}…`)",
@@ -212,13 +233,18 @@ fn merge(dir: &Path, study_path: &Path) -> CmdResult {
             )));
         }
         if lines.next() != Some(header.as_str()) {
-            return Err(CmdError::refused(format!("{}: the column header differs", p.display())));
+            return Err(CmdError::refused(format!(
+                "{}: the column header differs",
+                p.display()
+            )));
         }
         let before = rows.len();
         for (i, l) in lines.enumerate() {
-            rows.push(Row::from_csv(l, f, m).map_err(|e| {
-                CmdError::refused(format!("{} line {}: {e}", p.display(), i + 3))
-            })?);
+            rows.push(
+                Row::from_csv(l, f, m).map_err(|e| {
+                    CmdError::refused(format!("{} line {}: {e}", p.display(), i + 3))
+                })?,
+            );
         }
         let expected = study.shard_cases(*k, n).count();
         if rows.len() - before != expected {
@@ -232,7 +258,11 @@ fn merge(dir: &Path, study_path: &Path) -> CmdResult {
     rows.sort_by_key(|r| r.case);
     let text = write_results(&study, &rows, dir)?;
     process::emit(
-        &format!("{text}merged {n} shards, {} cases → {}\n", rows.len(), dir.join("cases.csv").display()),
+        &format!(
+            "{text}merged {n} shards, {} cases → {}\n",
+            rows.len(),
+            dir.join("cases.csv").display()
+        ),
         Exit::Completed,
     )
 }
