@@ -41,7 +41,7 @@ impl Axle {
     }
 }
 
-/// A node on the bench bus.
+/// A node on the bench bus (or buses: the ECU may sit on a bus of its own).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Default)]
 pub enum Node {
     /// The real-time runner (plant model, controller, logging).
@@ -49,28 +49,31 @@ pub enum Node {
     Runner = 0,
     /// The hydraulic rig (actuators, or the rig emulator).
     Rig = 1,
+    /// A controller ECU under test: it gets the sensor frames and answers with a
+    /// force request per axle (or the ECU emulator, `rt-runner ecu-sim`).
+    Ecu = 2,
 }
 
 impl Node {
-    /// The other node on the bus.
-    pub const fn peer(self) -> Node {
-        match self {
-            Node::Runner => Node::Rig,
-            Node::Rig => Node::Runner,
-        }
-    }
+    /// Every node, in DBC `BU_` order.
+    pub const ALL: [Node; 3] = [Node::Runner, Node::Rig, Node::Ecu];
 
     /// Frame kinds this node transmits.
     pub const fn tx_kinds(self) -> &'static [FrameKind] {
         match self {
             Node::Runner => &RUNNER_TX,
             Node::Rig => &RIG_TX,
+            Node::Ecu => &ECU_TX,
         }
     }
 
-    /// Frame kinds this node receives (= what its peer transmits).
+    /// Frame kinds this node receives, from any sender.
     pub const fn rx_kinds(self) -> &'static [FrameKind] {
-        self.peer().tx_kinds()
+        match self {
+            Node::Runner => &RUNNER_RX,
+            Node::Rig => &RIG_RX,
+            Node::Ecu => &ECU_RX,
+        }
     }
 }
 
@@ -79,6 +82,7 @@ impl fmt::Display for Node {
         f.write_str(match self {
             Node::Runner => "Runner",
             Node::Rig => "Rig",
+            Node::Ecu => "Ecu",
         })
     }
 }
@@ -96,6 +100,27 @@ const RIG_TX: [FrameKind; 3] = [
     FrameKind::ActuatorFeedback(Axle::Rear),
     FrameKind::Status(Node::Rig),
 ];
+const ECU_TX: [FrameKind; 2] = [
+    FrameKind::ControllerRequest(Axle::Front),
+    FrameKind::ControllerRequest(Axle::Rear),
+];
+const RUNNER_RX: [FrameKind; 5] = [
+    FrameKind::ActuatorFeedback(Axle::Front),
+    FrameKind::ActuatorFeedback(Axle::Rear),
+    FrameKind::ControllerRequest(Axle::Front),
+    FrameKind::ControllerRequest(Axle::Rear),
+    FrameKind::Status(Node::Rig),
+];
+const RIG_RX: [FrameKind; 3] = [
+    FrameKind::ActuatorCommand(Axle::Front),
+    FrameKind::ActuatorCommand(Axle::Rear),
+    FrameKind::Status(Node::Runner),
+];
+const ECU_RX: [FrameKind; 3] = [
+    FrameKind::SensorFeedbackCorner(Axle::Front),
+    FrameKind::SensorFeedbackCorner(Axle::Rear),
+    FrameKind::SensorFeedbackBody,
+];
 
 /// Every frame type on the bus (one CAN ID each).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -104,17 +129,19 @@ pub enum FrameKind {
     ActuatorCommand(Axle),
     /// Rig → runner measured force / displacement / status of one actuator.
     ActuatorFeedback(Axle),
-    /// Runner → rig corner sensor signals (body and suspension velocity).
+    /// Runner → ECU corner sensor signals (body and suspension velocity, deflection).
     SensorFeedbackCorner(Axle),
-    /// Runner → rig body sensor signals (acceleration, pitch rate, heave).
+    /// Runner → ECU body sensor signals (acceleration, pitch rate, heave).
     SensorFeedbackBody,
+    /// ECU → runner force request for one actuator (the controller under test).
+    ControllerRequest(Axle),
     /// Heartbeat / status of the given node (sent by that node).
     Status(Node),
 }
 
 impl FrameKind {
     /// All frame kinds, in ascending CAN ID order.
-    pub const ALL: [FrameKind; 9] = [
+    pub const ALL: [FrameKind; 11] = [
         FrameKind::ActuatorCommand(Axle::Front),
         FrameKind::ActuatorCommand(Axle::Rear),
         FrameKind::ActuatorFeedback(Axle::Front),
@@ -122,6 +149,8 @@ impl FrameKind {
         FrameKind::SensorFeedbackCorner(Axle::Front),
         FrameKind::SensorFeedbackCorner(Axle::Rear),
         FrameKind::SensorFeedbackBody,
+        FrameKind::ControllerRequest(Axle::Front),
+        FrameKind::ControllerRequest(Axle::Rear),
         FrameKind::Status(Node::Runner),
         FrameKind::Status(Node::Rig),
     ];
@@ -133,7 +162,11 @@ impl FrameKind {
             FrameKind::ActuatorFeedback(a) => 2 + a as usize,
             FrameKind::SensorFeedbackCorner(a) => 4 + a as usize,
             FrameKind::SensorFeedbackBody => 6,
-            FrameKind::Status(n) => 7 + n as usize,
+            FrameKind::ControllerRequest(a) => 7 + a as usize,
+            // Only the runner and the rig send a status frame (an ECU's requests are
+            // its heartbeat); `Status(Ecu)` has no ID and maps onto `RigStatus`.
+            FrameKind::Status(Node::Runner) => 9,
+            FrameKind::Status(_) => 10,
         }
     }
 
@@ -164,7 +197,7 @@ impl FrameKind {
 
     /// Receiving node.
     pub const fn receiver(self) -> Node {
-        self.sender().peer()
+        self.spec().receiver
     }
 }
 
@@ -175,6 +208,7 @@ impl fmt::Display for FrameKind {
         match self {
             FrameKind::ActuatorCommand(a) => write!(f, "ActuatorCommand[{}]", a.index()),
             FrameKind::ActuatorFeedback(a) => write!(f, "ActuatorFeedback[{}]", a.index()),
+            FrameKind::ControllerRequest(a) => write!(f, "ControllerRequest[{}]", a.index()),
             _ => f.write_str(self.dbc_name()),
         }
     }
@@ -191,6 +225,8 @@ impl fmt::Display for FrameKind {
 /// | `0x20` | `SensorFeedbackFront` | Runner |
 /// | `0x21` | `SensorFeedbackRear`  | Runner |
 /// | `0x22` | `SensorFeedbackBody`  | Runner |
+/// | `0x30` | `ControllerRequest0`  | Ecu    |
+/// | `0x31` | `ControllerRequest1`  | Ecu    |
 /// | `0x70` | `RunnerStatus`        | Runner |
 /// | `0x71` | `RigStatus`           | Rig    |
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -254,24 +290,42 @@ impl CanIdMap {
     pub fn tx_ids(&self, node: Node) -> IdList {
         IdList::from_kinds(self, node.tx_kinds())
     }
+
+    /// CAN IDs that `receiver` gets from `sender` only: the exact filter of a socket that
+    /// talks to one peer (the runner's rig socket gets no ECU frame, and its ECU socket
+    /// no rig frame, when both share an interface).
+    pub fn rx_ids_from(&self, receiver: Node, sender: Node) -> IdList {
+        let mut ids = [0u16; IdList::CAPACITY];
+        let mut len = 0;
+        for k in receiver.rx_kinds() {
+            if k.sender() as u8 == sender as u8 && len < IdList::CAPACITY {
+                ids[len] = self.id(*k);
+                len += 1;
+            }
+        }
+        IdList { ids, len }
+    }
 }
 
 /// A short fixed-capacity list of CAN IDs (no allocation).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct IdList {
-    ids: [u16; 9],
+    ids: [u16; IdList::CAPACITY],
     len: usize,
 }
 
 impl IdList {
+    /// Most IDs a list holds (every frame kind).
+    pub const CAPACITY: usize = FrameKind::ALL.len();
+
     fn from_kinds(map: &CanIdMap, kinds: &[FrameKind]) -> Self {
-        let mut ids = [0u16; 9];
+        let mut ids = [0u16; Self::CAPACITY];
         for (slot, kind) in ids.iter_mut().zip(kinds) {
             *slot = map.id(*kind);
         }
         IdList {
             ids,
-            len: kinds.len().min(9),
+            len: kinds.len().min(Self::CAPACITY),
         }
     }
 

@@ -96,6 +96,8 @@ pub struct MessageSpec {
     pub data_id: u16,
     /// Transmitting node (DBC message transmitter).
     pub sender: Node,
+    /// Receiving node (DBC signal receiver of every signal).
+    pub receiver: Node,
     /// All signals, including `crc` and `alive_counter`, ordered by start bit.
     pub signals: &'static [SignalSpec],
 }
@@ -199,12 +201,13 @@ pub const PRESSURE_OFF: SignalSpec = flag("pressure_off", 62);
 
 /// Absolute vertical body velocity at the corner, m/s (16-bit, 0.1 mm/s).
 pub const BODY_VELOCITY_MPS: SignalSpec = scaled_full("body_velocity_mps", 16, 16, 10_000, "m/s");
-/// Relative suspension velocity (body minus wheel), m/s (16-bit, 0.1 mm/s).
+/// Relative suspension velocity (body minus wheel), m/s (18-bit, 0.1 mm/s, ±13.1 m/s:
+/// the paper's pothole reaches 6 m/s at the wheel).
 pub const SUSPENSION_VELOCITY_MPS: SignalSpec =
-    scaled_full("suspension_velocity_mps", 32, 16, 10_000, "m/s");
-/// Suspension deflection (body minus wheel, from static), m (16-bit, 10 µm).
+    scaled_full("suspension_velocity_mps", 32, 18, 10_000, "m/s");
+/// Suspension deflection (body minus wheel, from static), m (14-bit, 50 µm, ±0.41 m).
 pub const SUSPENSION_DEFLECTION_M: SignalSpec =
-    scaled_full("suspension_deflection_m", 48, 16, 100_000, "m");
+    scaled_full("suspension_deflection_m", 50, 14, 20_000, "m");
 
 /// Vertical body acceleration at the centre of gravity, m/s² (16-bit, 2 mm/s²).
 pub const BODY_ACCEL_MPS2: SignalSpec = scaled_full("body_accel_mps2", 16, 16, 500, "m/s^2");
@@ -212,6 +215,17 @@ pub const BODY_ACCEL_MPS2: SignalSpec = scaled_full("body_accel_mps2", 16, 16, 5
 pub const PITCH_RATE_RADPS: SignalSpec = scaled_full("pitch_rate_radps", 32, 16, 5_000, "rad/s");
 /// Vertical (heave) body velocity at the centre of gravity, m/s (16-bit, 0.1 mm/s).
 pub const HEAVE_VELOCITY_MPS: SignalSpec = scaled_full("heave_velocity_mps", 48, 16, 10_000, "m/s");
+
+/// Alive counter of the `SensorFeedbackBody` frame a `ControllerRequest` answers (high
+/// nibble of byte 1): the runner uses only the answer to its newest sensor frames.
+pub const SENSOR_COUNTER: SignalSpec = unsigned("sensor_counter", 12, 4, 15);
+/// Force the ECU requests, N (24-bit signed, 0.01 N, the command frames' scaling). Its
+/// declared range is the whole raw range (±83 886 N): an ECU's request is never trusted to
+/// be inside the rig's limits, so an absurd one decodes and is clipped by the envelope.
+pub const FORCE_REQUEST_N: SignalSpec = scaled_full("force_request_n", 16, 24, 100, "N");
+/// The ECU's request is valid (its control law ran on valid sensor frames); a request
+/// with `valid = 0` is not used.
+pub const REQUEST_VALID: SignalSpec = flag("valid", 40);
 
 /// Node state (bits 12..15 of byte 1) in status frames.
 pub const NODE_STATE: SignalSpec = SignalSpec {
@@ -258,6 +272,13 @@ const SENSOR_BODY_SIGNALS: &[SignalSpec] = &[
     PITCH_RATE_RADPS,
     HEAVE_VELOCITY_MPS,
 ];
+const CONTROLLER_REQUEST_SIGNALS: &[SignalSpec] = &[
+    CRC,
+    ALIVE_COUNTER,
+    SENSOR_COUNTER,
+    FORCE_REQUEST_N,
+    REQUEST_VALID,
+];
 const RUNNER_STATUS_SIGNALS: &[SignalSpec] =
     &[CRC, ALIVE_COUNTER, NODE_STATE, FAULT_CODE, UPTIME_MS];
 const RIG_STATUS_SIGNALS: &[SignalSpec] =
@@ -267,7 +288,7 @@ const fn msg(
     kind: FrameKind,
     name: &'static str,
     offset: u16,
-    sender: Node,
+    (sender, receiver): (Node, Node),
     signals: &'static [SignalSpec],
 ) -> MessageSpec {
     MessageSpec {
@@ -276,73 +297,93 @@ const fn msg(
         offset,
         data_id: DATA_ID_BASE | offset,
         sender,
+        receiver,
         signals,
     }
 }
 
+const RUNNER_TO_RIG: (Node, Node) = (Node::Runner, Node::Rig);
+const RIG_TO_RUNNER: (Node, Node) = (Node::Rig, Node::Runner);
+const RUNNER_TO_ECU: (Node, Node) = (Node::Runner, Node::Ecu);
+const ECU_TO_RUNNER: (Node, Node) = (Node::Ecu, Node::Runner);
+
 /// Specs of all messages, in the order of [`FrameKind::ALL`].
-pub const MESSAGES: [MessageSpec; 9] = [
+pub const MESSAGES: [MessageSpec; 11] = [
     msg(
         FrameKind::ActuatorCommand(Axle::Front),
         "ActuatorCommand0",
         0x00,
-        Node::Runner,
+        RUNNER_TO_RIG,
         ACTUATOR_COMMAND_SIGNALS,
     ),
     msg(
         FrameKind::ActuatorCommand(Axle::Rear),
         "ActuatorCommand1",
         0x01,
-        Node::Runner,
+        RUNNER_TO_RIG,
         ACTUATOR_COMMAND_SIGNALS,
     ),
     msg(
         FrameKind::ActuatorFeedback(Axle::Front),
         "ActuatorFeedback0",
         0x10,
-        Node::Rig,
+        RIG_TO_RUNNER,
         ACTUATOR_FEEDBACK_SIGNALS,
     ),
     msg(
         FrameKind::ActuatorFeedback(Axle::Rear),
         "ActuatorFeedback1",
         0x11,
-        Node::Rig,
+        RIG_TO_RUNNER,
         ACTUATOR_FEEDBACK_SIGNALS,
     ),
     msg(
         FrameKind::SensorFeedbackCorner(Axle::Front),
         "SensorFeedbackFront",
         0x20,
-        Node::Runner,
+        RUNNER_TO_ECU,
         SENSOR_CORNER_SIGNALS,
     ),
     msg(
         FrameKind::SensorFeedbackCorner(Axle::Rear),
         "SensorFeedbackRear",
         0x21,
-        Node::Runner,
+        RUNNER_TO_ECU,
         SENSOR_CORNER_SIGNALS,
     ),
     msg(
         FrameKind::SensorFeedbackBody,
         "SensorFeedbackBody",
         0x22,
-        Node::Runner,
+        RUNNER_TO_ECU,
         SENSOR_BODY_SIGNALS,
+    ),
+    msg(
+        FrameKind::ControllerRequest(Axle::Front),
+        "ControllerRequest0",
+        0x30,
+        ECU_TO_RUNNER,
+        CONTROLLER_REQUEST_SIGNALS,
+    ),
+    msg(
+        FrameKind::ControllerRequest(Axle::Rear),
+        "ControllerRequest1",
+        0x31,
+        ECU_TO_RUNNER,
+        CONTROLLER_REQUEST_SIGNALS,
     ),
     msg(
         FrameKind::Status(Node::Runner),
         "RunnerStatus",
         0x70,
-        Node::Runner,
+        RUNNER_TO_RIG,
         RUNNER_STATUS_SIGNALS,
     ),
     msg(
         FrameKind::Status(Node::Rig),
         "RigStatus",
         0x71,
-        Node::Rig,
+        RIG_TO_RUNNER,
         RIG_STATUS_SIGNALS,
     ),
 ];

@@ -21,17 +21,22 @@
 //! | `0x01` | `0x101`    | `ActuatorCommand1`    | [`ActuatorCommand`] rear   | Runner → Rig      | `0x4801` |
 //! | `0x10` | `0x110`    | `ActuatorFeedback0`   | [`ActuatorFeedback`] front | Rig → Runner      | `0x4810` |
 //! | `0x11` | `0x111`    | `ActuatorFeedback1`   | [`ActuatorFeedback`] rear  | Rig → Runner      | `0x4811` |
-//! | `0x20` | `0x120`    | `SensorFeedbackFront` | [`CornerSensorFeedback`]   | Runner → Rig      | `0x4820` |
-//! | `0x21` | `0x121`    | `SensorFeedbackRear`  | [`CornerSensorFeedback`]   | Runner → Rig      | `0x4821` |
-//! | `0x22` | `0x122`    | `SensorFeedbackBody`  | [`BodySensorFeedback`]     | Runner → Rig      | `0x4822` |
+//! | `0x20` | `0x120`    | `SensorFeedbackFront` | [`CornerSensorFeedback`]   | Runner → Ecu      | `0x4820` |
+//! | `0x21` | `0x121`    | `SensorFeedbackRear`  | [`CornerSensorFeedback`]   | Runner → Ecu      | `0x4821` |
+//! | `0x22` | `0x122`    | `SensorFeedbackBody`  | [`BodySensorFeedback`]     | Runner → Ecu      | `0x4822` |
+//! | `0x30` | `0x130`    | `ControllerRequest0`  | [`ControllerRequest`] front| Ecu → Runner      | `0x4830` |
+//! | `0x31` | `0x131`    | `ControllerRequest1`  | [`ControllerRequest`] rear | Ecu → Runner      | `0x4831` |
 //! | `0x70` | `0x170`    | `RunnerStatus`        | [`NodeStatus`] runner      | Runner → Rig      | `0x4870` |
 //! | `0x71` | `0x171`    | `RigStatus`           | [`NodeStatus`] rig         | Rig → Runner      | `0x4871` |
 //!
 //! The base ID may be anything up to [`CanIdMap::MAX_BASE_ID`] (`0x78E`).
 //! Data IDs (`0x4800 | offset`) do not depend on the base ID. The sensor
-//! frames carry what a remote (rig-side) controller needs to compute the
-//! skyhook error signals of both corners. [`CanIdMap::rx_ids`] gives the exact
-//! receive list of each node for a `CAN_RAW_FILTER`.
+//! frames carry what a controller under test (an ECU, [`Node::Ecu`]) needs to
+//! compute the skyhook error signals of both corners; it answers each cycle's
+//! sensor frames with one [`ControllerRequest`] per axle. The ECU may sit on
+//! the rig's bus or on a bus of its own (with its own base ID).
+//! [`CanIdMap::rx_ids`] gives the exact receive list of each node for a
+//! `CAN_RAW_FILTER`, [`CanIdMap::rx_ids_from`] the list of one peer.
 //!
 //! # Payload layouts
 //!
@@ -51,11 +56,14 @@
 //! |                     | `enabled` … `pressure_low`| 56..62 | 6×u1 | 1       | 0..1 ([`ActuatorFlags`]) |    |
 //! |                     | `pressure_off`            | 62     | u1   | 1       | 0..1 (with `pressure_low`: [`HydraulicPressure`]) | |
 //! | `SensorFeedbackFront/Rear` | `body_velocity_mps` | 16..32 | s16 | 0.0001 | −3.2768 .. 3.2767 | m/s  |
-//! |                     | `suspension_velocity_mps` | 32..48 | s16  | 0.0001  | −3.2768 .. 3.2767   | m/s     |
-//! |                     | `suspension_deflection_m` | 48..64 | s16  | 0.00001 | −0.32768 .. 0.32767 | m       |
+//! |                     | `suspension_velocity_mps` | 32..50 | s18  | 0.0001  | −13.1072 .. 13.1071 | m/s     |
+//! |                     | `suspension_deflection_m` | 50..64 | s14  | 0.00005 | −0.4096 .. 0.40955  | m       |
 //! | `SensorFeedbackBody`| `body_accel_mps2`         | 16..32 | s16  | 0.002   | −65.536 .. 65.534   | m/s^2   |
 //! |                     | `pitch_rate_radps`        | 32..48 | s16  | 0.0002  | −6.5536 .. 6.5534   | rad/s   |
 //! |                     | `heave_velocity_mps`      | 48..64 | s16  | 0.0001  | −3.2768 .. 3.2767   | m/s     |
+//! | `ControllerRequest*` | `sensor_counter`         | 12..16 | u4   | 1       | 0..15 (the `SensorFeedbackBody` counter answered) | |
+//! |                     | `force_request_n`         | 16..40 | s24  | 0.01    | −83886.08 .. 83886.07 (not trusted: clipped by the runner) | N |
+//! |                     | `valid`                   | 40     | u1   | 1       | 0..1                |         |
 //! | `RunnerStatus`/`RigStatus` | `state`            | 12..15 | u3   | 1       | 0..3 ([`NodeState`]) |        |
 //! | `RigStatus` only    | `estop`                   | 15     | u1   | 1       | 0..1 (`RunnerStatus`: reserved) |  |
 //! |                     | `fault_code`              | 16..32 | u16  | 1       | 0 .. 65535          |         |
@@ -139,5 +147,5 @@ pub use frame::CanFrame;
 pub use ids::{Axle, CanIdMap, FrameKind, IdList, Node, DEFAULT_BASE_ID, MAX_STANDARD_ID};
 pub use messages::{
     ActuatorCommand, ActuatorFeedback, ActuatorFlags, ActuatorMode, BodySensorFeedback,
-    CornerSensorFeedback, HydraulicPressure, Message, NodeState, NodeStatus,
+    ControllerRequest, CornerSensorFeedback, HydraulicPressure, Message, NodeState, NodeStatus,
 };

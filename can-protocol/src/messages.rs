@@ -190,7 +190,7 @@ pub struct ActuatorFeedback {
     pub flags: ActuatorFlags,
 }
 
-/// Runner → rig sensor signals of one corner (frames `SensorFeedbackFront`
+/// Runner → ECU sensor signals of one corner (frames `SensorFeedbackFront`
 /// / `SensorFeedbackRear`): what a remote skyhook controller needs per corner.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct CornerSensorFeedback {
@@ -200,14 +200,15 @@ pub struct CornerSensorFeedback {
     /// (±3.2767 m/s, 0.1 mm/s resolution).
     pub body_velocity_mps: f64,
     /// Relative suspension velocity `d/dt (z_body - z_wheel)`, m/s, positive
-    /// = extension (±3.2767 m/s, 0.1 mm/s resolution).
+    /// = extension (±13.1071 m/s, 0.1 mm/s resolution).
     pub suspension_velocity_mps: f64,
     /// Suspension deflection `z_body - z_wheel` from static equilibrium, m,
-    /// positive = extension (±0.32767 m, 10 µm resolution).
+    /// positive = extension (±0.4096 m, 50 µm resolution).
     pub suspension_deflection_m: f64,
 }
 
-/// Runner → rig body sensor signals (frame `SensorFeedbackBody`).
+/// Runner → ECU body sensor signals (frame `SensorFeedbackBody`, sent after the two
+/// corner frames: it completes a cycle's sensor set).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct BodySensorFeedback {
     /// Vertical body acceleration at the centre of gravity, m/s², positive
@@ -219,6 +220,25 @@ pub struct BodySensorFeedback {
     /// Vertical body velocity at the centre of gravity, m/s, positive up
     /// (±3.2767 m/s, 0.1 mm/s resolution).
     pub heave_velocity_mps: f64,
+}
+
+/// ECU → runner force request for one actuator (frames `ControllerRequest0/1`): what
+/// a controller under test asks for after the sensor frames of one cycle.
+///
+/// The runner never trusts it to be inside the rig's limits: the declared range is the
+/// signal's whole raw range (±83 886.08 N), and every request passes the runner's
+/// `CommandEnvelope` like any other controller's output.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ControllerRequest {
+    /// Which actuator (selects the CAN ID).
+    pub axle: Axle,
+    /// Alive counter of the `SensorFeedbackBody` frame this request answers (so the
+    /// runner can tell a late answer from the current one).
+    pub sensor_counter: AliveCounter,
+    /// Requested force, N, same sign convention as the command setpoint (0.01 N).
+    pub force_request_n: f64,
+    /// The ECU's control law ran on valid sensor frames; `false`: do not use.
+    pub valid: bool,
 }
 
 /// Heartbeat / status of a node (frames `RunnerStatus` / `RigStatus`).
@@ -588,6 +608,45 @@ impl BodySensorFeedback {
     }
 }
 
+impl ControllerRequest {
+    /// Frame kind (`ControllerRequest(axle)`).
+    pub const fn kind(&self) -> FrameKind {
+        FrameKind::ControllerRequest(self.axle)
+    }
+
+    /// Encodes with the given alive counter; rejects a non-finite force or one beyond
+    /// the 24-bit signal (±83 886.08 N).
+    pub fn encode(&self, ids: &CanIdMap, counter: AliveCounter) -> Result<CanFrame, EncodeError> {
+        Ok(Enc::new(ids, self.kind(), counter)
+            .int(
+                &layout::SENSOR_COUNTER,
+                i64::from(self.sensor_counter.value()),
+            )
+            .phys(&layout::FORCE_REQUEST_N, self.force_request_n)?
+            .flag(&layout::REQUEST_VALID, self.valid)
+            .finish())
+    }
+
+    /// Decodes and verifies ID, DLC and CRC (not the counter sequence).
+    pub fn decode(ids: &CanIdMap, frame: &CanFrame) -> Result<(Self, AliveCounter), DecodeError> {
+        let (d, counter) = Dec::open(ids, frame, "ControllerRequest", |k| {
+            matches!(k, FrameKind::ControllerRequest(_))
+        })?;
+        let FrameKind::ControllerRequest(axle) = d.kind else {
+            unreachable!()
+        };
+        Ok((
+            ControllerRequest {
+                axle,
+                sensor_counter: AliveCounter::from_low_nibble(d.raw(&layout::SENSOR_COUNTER)? as u8),
+                force_request_n: d.phys(&layout::FORCE_REQUEST_N)?,
+                valid: d.flag(&layout::REQUEST_VALID)?,
+            },
+            counter,
+        ))
+    }
+}
+
 impl NodeStatus {
     /// Frame kind (`Status(node)`).
     pub const fn kind(&self) -> FrameKind {
@@ -640,6 +699,8 @@ pub enum Message {
     CornerSensor(CornerSensorFeedback),
     /// `SensorFeedbackBody`.
     BodySensor(BodySensorFeedback),
+    /// `ControllerRequest0/1`.
+    ControllerRequest(ControllerRequest),
     /// `RunnerStatus` / `RigStatus`.
     Status(NodeStatus),
 }
@@ -652,6 +713,7 @@ impl Message {
             Message::ActuatorFeedback(m) => m.kind(),
             Message::CornerSensor(m) => m.kind(),
             Message::BodySensor(m) => m.kind(),
+            Message::ControllerRequest(m) => m.kind(),
             Message::Status(m) => m.kind(),
         }
     }
@@ -663,6 +725,7 @@ impl Message {
             Message::ActuatorFeedback(m) => m.encode(ids, counter),
             Message::CornerSensor(m) => m.encode(ids, counter),
             Message::BodySensor(m) => m.encode(ids, counter),
+            Message::ControllerRequest(m) => m.encode(ids, counter),
             Message::Status(m) => m.encode(ids, counter),
         }
     }
@@ -689,6 +752,10 @@ impl Message {
                 let (m, c) = BodySensorFeedback::decode(ids, frame)?;
                 (Message::BodySensor(m), c)
             }
+            FrameKind::ControllerRequest(_) => {
+                let (m, c) = ControllerRequest::decode(ids, frame)?;
+                (Message::ControllerRequest(m), c)
+            }
             FrameKind::Status(_) => {
                 let (m, c) = NodeStatus::decode(ids, frame)?;
                 (Message::Status(m), c)
@@ -711,6 +778,7 @@ into_message!(
     ActuatorFeedback => ActuatorFeedback,
     CornerSensorFeedback => CornerSensor,
     BodySensorFeedback => BodySensor,
+    ControllerRequest => ControllerRequest,
     NodeStatus => Status
 );
 

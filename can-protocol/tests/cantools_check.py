@@ -97,8 +97,8 @@ def check_layout(db, layout, ck):
         f"only in Rust {sorted(rust_names - dbc_names)}",
     )
     ck.expect(
-        sorted(n.name for n in db.nodes) == ["Rig", "Runner"],
-        f"DBC nodes {[n.name for n in db.nodes]} != [Rig, Runner]",
+        sorted(n.name for n in db.nodes) == ["Ecu", "Rig", "Runner"],
+        f"DBC nodes {[n.name for n in db.nodes]} != [Ecu, Rig, Runner]",
     )
     for a, b in REQUIRES:
         with_a = [m for m in db.messages if a in {s.name for s in m.signals}]

@@ -80,7 +80,7 @@ fn layout_jsonl(ids: &CanIdMap) -> String {
             json_str(m.name),
             ids.id(m.kind),
             json_str(&m.sender.to_string()),
-            json_str(&m.sender.peer().to_string()),
+            json_str(&m.receiver.to_string()),
             m.data_id,
             sigs.join(",")
         )
@@ -127,6 +127,11 @@ fn signal_values(
             ("body_accel_mps2", m.body_accel_mps2),
             ("pitch_rate_radps", m.pitch_rate_radps),
             ("heave_velocity_mps", m.heave_velocity_mps),
+        ]),
+        Message::ControllerRequest(m) => v.extend([
+            ("sensor_counter", f64::from(m.sensor_counter.value())),
+            ("force_request_n", m.force_request_n),
+            ("valid", b(m.valid)),
         ]),
         Message::Status(m) => {
             v.extend([
@@ -183,6 +188,13 @@ fn build(kind: FrameKind, g: &mut dyn FnMut(&SignalSpec) -> f64) -> Message {
             body_accel_mps2: g(&layout::BODY_ACCEL_MPS2),
             pitch_rate_radps: g(&layout::PITCH_RATE_RADPS),
             heave_velocity_mps: g(&layout::HEAVE_VELOCITY_MPS),
+        }
+        .into(),
+        FrameKind::ControllerRequest(axle) => ControllerRequest {
+            axle,
+            sensor_counter: AliveCounter::new(int(g, &layout::SENSOR_COUNTER) as u8).unwrap(),
+            force_request_n: g(&layout::FORCE_REQUEST_N),
+            valid: int(g, &layout::REQUEST_VALID) != 0,
         }
         .into(),
         FrameKind::Status(node) => NodeStatus {
@@ -386,10 +398,10 @@ fn run_cross_check(dbc: &Path, tag: &str, cases: &[(Message, AliveCounter)]) -> 
 /// cantools -> Rust: decodes every cantools-encoded frame and compares its
 /// values and the Rust re-encoding. Returns the frames that passed and a
 /// description of every mismatch.
-fn check_py_frames(lines: &[String]) -> (usize, [usize; 9], Vec<String>) {
+fn check_py_frames(lines: &[String]) -> (usize, [usize; MESSAGES.len()], Vec<String>) {
     let ids = CanIdMap::DEFAULT;
     let mut ok = 0;
-    let mut per_kind = [0usize; 9];
+    let mut per_kind = [0usize; MESSAGES.len()];
     let mut bad = Vec::new();
     for line in lines {
         let mut parts = line.split_whitespace();

@@ -18,7 +18,7 @@ fn reseal(mut f: CanFrame, kind: FrameKind) -> CanFrame {
 #[test]
 fn id_map_default_and_offsets() {
     let expected = [
-        0x100, 0x101, 0x110, 0x111, 0x120, 0x121, 0x122, 0x170, 0x171,
+        0x100, 0x101, 0x110, 0x111, 0x120, 0x121, 0x122, 0x130, 0x131, 0x170, 0x171,
     ];
     for (kind, id) in FrameKind::ALL.iter().zip(expected) {
         assert_eq!(IDS.id(*kind), id, "{kind}");
@@ -28,7 +28,7 @@ fn id_map_default_and_offsets() {
     assert_eq!(CanIdMap::default(), IDS);
     assert_eq!(IDS.base_id(), DEFAULT_BASE_ID);
     for foreign in [
-        0x000, 0x0FF, 0x102, 0x10F, 0x112, 0x123, 0x16F, 0x172, 0x7FF,
+        0x000, 0x0FF, 0x102, 0x10F, 0x112, 0x123, 0x12F, 0x132, 0x16F, 0x172, 0x7FF,
     ] {
         assert_eq!(IDS.classify(foreign), None, "{foreign:#x}");
     }
@@ -65,15 +65,35 @@ fn id_map_base_validation_and_shift() {
 
 #[test]
 fn rx_tx_lists_per_role() {
-    assert_eq!(IDS.rx_ids(Node::Runner).as_slice(), &[0x110, 0x111, 0x171]);
     assert_eq!(
-        IDS.rx_ids(Node::Rig).as_slice(),
-        &[0x100, 0x101, 0x120, 0x121, 0x122, 0x170]
+        IDS.rx_ids(Node::Runner).as_slice(),
+        &[0x110, 0x111, 0x130, 0x131, 0x171]
     );
-    assert_eq!(IDS.tx_ids(Node::Runner), IDS.rx_ids(Node::Rig));
-    assert_eq!(IDS.tx_ids(Node::Rig), IDS.rx_ids(Node::Runner));
-    let mut all: Vec<u16> = IDS.rx_ids(Node::Runner).iter().collect();
-    all.extend(&IDS.rx_ids(Node::Rig));
+    assert_eq!(IDS.rx_ids(Node::Rig).as_slice(), &[0x100, 0x101, 0x170]);
+    assert_eq!(IDS.rx_ids(Node::Ecu).as_slice(), &[0x120, 0x121, 0x122]);
+    assert_eq!(IDS.tx_ids(Node::Ecu).as_slice(), &[0x130, 0x131]);
+    // One socket per peer: exact lists on a shared interface.
+    assert_eq!(
+        IDS.rx_ids_from(Node::Runner, Node::Rig).as_slice(),
+        &[0x110, 0x111, 0x171]
+    );
+    assert_eq!(
+        IDS.rx_ids_from(Node::Runner, Node::Ecu).as_slice(),
+        &[0x130, 0x131]
+    );
+    assert_eq!(
+        IDS.rx_ids_from(Node::Rig, Node::Runner),
+        IDS.rx_ids(Node::Rig)
+    );
+    assert!(IDS.rx_ids_from(Node::Rig, Node::Ecu).is_empty());
+    let mut tx: Vec<u16> = IDS.rx_ids(Node::Rig).iter().collect();
+    tx.extend(&IDS.rx_ids(Node::Ecu));
+    tx.sort_unstable();
+    assert_eq!(IDS.tx_ids(Node::Runner).as_slice(), tx.as_slice());
+    let mut all: Vec<u16> = Node::ALL
+        .iter()
+        .flat_map(|&n| IDS.rx_ids(n).as_slice().to_vec())
+        .collect();
     all.sort_unstable();
     let want: Vec<u16> = FrameKind::ALL.iter().map(|k| IDS.id(*k)).collect();
     assert_eq!(all, want);
@@ -82,7 +102,7 @@ fn rx_tx_lists_per_role() {
         assert!(k.sender().tx_kinds().contains(&k));
         assert_ne!(k.sender(), k.receiver());
     }
-    assert_eq!(IDS.rx_ids(Node::Rig).len(), 6);
+    assert_eq!(IDS.rx_ids(Node::Rig).len(), 3);
     assert!(!IDS.rx_ids(Node::Runner).is_empty());
 }
 
@@ -99,6 +119,8 @@ fn frame_kind_names() {
             "SensorFeedbackFront",
             "SensorFeedbackRear",
             "SensorFeedbackBody",
+            "ControllerRequest[0]",
+            "ControllerRequest[1]",
             "RunnerStatus",
             "RigStatus"
         ]
@@ -137,6 +159,15 @@ fn all_messages_at(pick: &dyn Fn(&SignalSpec) -> f64) -> Vec<Message> {
                         Axle::Rear => HydraulicPressure::High,
                     },
                 },
+            }
+            .into(),
+        );
+        v.push(
+            ControllerRequest {
+                axle,
+                sensor_counter: c(pick(&layout::SENSOR_COUNTER) as u8),
+                force_request_n: pick(&layout::FORCE_REQUEST_N),
+                valid: true,
             }
             .into(),
         );
@@ -186,9 +217,9 @@ fn roundtrip_every_frame_at_extremes_is_exact() {
     ];
     for (i, pick) in picks.iter().enumerate() {
         let msgs = all_messages_at(*pick);
-        assert_eq!(msgs.len(), 9);
+        assert_eq!(msgs.len(), FrameKind::ALL.len());
         for (j, msg) in msgs.iter().enumerate() {
-            let counter = c(((i * 9 + j) % 16) as u8);
+            let counter = c(((i * 11 + j) % 16) as u8);
             let frame = msg.encode(&IDS, counter).unwrap();
             assert_eq!(frame.dlc, 8);
             assert_eq!(frame.id, IDS.id(msg.kind()));
@@ -299,8 +330,8 @@ fn estop_is_bit_15_of_rig_status_only() {
     let f = rig.encode(&IDS, c(3)).unwrap();
     assert_eq!(f.data[1], 0x93);
     assert_eq!(NodeStatus::decode(&IDS, &f).unwrap().0, rig);
-    assert!(layout::MESSAGES[8].signal("estop").is_some());
-    assert!(layout::MESSAGES[7].signal("estop").is_none());
+    assert!(layout::MESSAGES[10].signal("estop").is_some());
+    assert!(layout::MESSAGES[9].signal("estop").is_none());
 
     // RunnerStatus: the bit is reserved, written 0 and ignored on decode.
     let kind = FrameKind::Status(Node::Runner);
@@ -353,7 +384,7 @@ fn rounding_is_to_nearest() {
 #[test]
 fn encode_rejects_out_of_range_and_non_finite() {
     // Every physical field of every message, just beyond each limit.
-    let specs: [(&SignalSpec, FrameKind); 8] = [
+    let specs: [(&SignalSpec, FrameKind); 9] = [
         (
             &layout::FORCE_SETPOINT_N,
             FrameKind::ActuatorCommand(Axle::Front),
@@ -380,6 +411,10 @@ fn encode_rejects_out_of_range_and_non_finite() {
         ),
         (&layout::BODY_ACCEL_MPS2, FrameKind::SensorFeedbackBody),
         (&layout::PITCH_RATE_RADPS, FrameKind::SensorFeedbackBody),
+        (
+            &layout::FORCE_REQUEST_N,
+            FrameKind::ControllerRequest(Axle::Front),
+        ),
     ];
     let mut tested = 0;
     for (spec, kind) in specs {
@@ -424,7 +459,7 @@ fn encode_rejects_out_of_range_and_non_finite() {
             msg.encode(&IDS, c(0)).unwrap();
         }
     }
-    assert_eq!(tested, 8 * 6);
+    assert_eq!(tested, 9 * 6);
     // heave_velocity_mps too.
     let err = BodySensorFeedback {
         heave_velocity_mps: 3.3,
@@ -648,4 +683,37 @@ fn crate_is_no_std_without_alloc_or_dependencies() {
             .all(|l| l.trim().is_empty()),
         "can-protocol must stay dependency-free"
     );
+}
+
+#[test]
+fn controller_request_carries_any_force_the_signal_can_hold() {
+    // An ECU asking for 50 kN is representable (the runner clips it, it does not
+    // drop it), and the echo of the sensor counter survives.
+    let req = ControllerRequest {
+        axle: Axle::Rear,
+        sensor_counter: c(11),
+        force_request_n: 50_000.0,
+        valid: true,
+    };
+    let f = req.encode(&IDS, c(4)).unwrap();
+    assert_eq!(f.id, 0x131);
+    assert_eq!(f.data[1], 0xB4);
+    assert_eq!(f.data[5], 1, "valid is bit 40");
+    assert_eq!(f.data[0], e2e_crc(0x4831, &f.data));
+    assert_eq!(ControllerRequest::decode(&IDS, &f).unwrap(), (req, c(4)));
+    // Beyond the 24-bit signal it is an encode error naming the field.
+    let err = ControllerRequest {
+        force_request_n: -90_000.0,
+        ..req
+    }
+    .encode(&IDS, c(0))
+    .unwrap_err();
+    assert_eq!(err.field(), "force_request_n");
+    // A flipped bit is a CRC error, as for every frame.
+    let mut bad = f;
+    bad.data[3] ^= 0x10;
+    assert!(matches!(
+        ControllerRequest::decode(&IDS, &bad),
+        Err(DecodeError::WrongCrc { .. })
+    ));
 }

@@ -113,8 +113,8 @@ fn word(data: &[u8; 8]) -> u64 {
 }
 
 /// Bits covered by the signals of each message, CRC byte excluded.
-fn defined_masks() -> [u64; 9] {
-    let mut out = [0u64; 9];
+fn defined_masks() -> [u64; MESSAGES.len()] {
+    let mut out = [0u64; MESSAGES.len()];
     for (i, m) in MESSAGES.iter().enumerate() {
         for s in m.signals.iter().filter(|s| s.name != "crc") {
             let mask = if s.bit_len >= 64 {
@@ -202,6 +202,13 @@ fn random_message(rng: &mut Rng, kind: FrameKind, off_grid: bool) -> Message {
             heave_velocity_mps: phys(rng, &layout::HEAVE_VELOCITY_MPS),
         }
         .into(),
+        FrameKind::ControllerRequest(axle) => ControllerRequest {
+            axle,
+            sensor_counter: AliveCounter::from_low_nibble(int(rng, &layout::SENSOR_COUNTER) as u8),
+            force_request_n: phys(rng, &layout::FORCE_REQUEST_N),
+            valid: b(rng),
+        }
+        .into(),
         FrameKind::Status(node) => NodeStatus {
             node,
             state: NodeState::from_raw(int(rng, &layout::NODE_STATE) as u8).unwrap(),
@@ -215,7 +222,7 @@ fn random_message(rng: &mut Rng, kind: FrameKind, off_grid: bool) -> Message {
 }
 
 fn random_kind(rng: &mut Rng) -> FrameKind {
-    FrameKind::ALL[rng.below(9) as usize]
+    FrameKind::ALL[rng.below(FrameKind::ALL.len() as u64) as usize]
 }
 
 fn random_ids(rng: &mut Rng) -> CanIdMap {
@@ -228,7 +235,7 @@ fn random_ids(rng: &mut Rng) -> CanIdMap {
 
 type Decoded = Result<(Message, AliveCounter), DecodeError>;
 
-/// Runs typed decoder `which` (0..5); also returns which kinds it accepts.
+/// Runs typed decoder `which` (0..6); also returns which kinds it accepts.
 fn typed_decode(which: u64, ids: &CanIdMap, f: &CanFrame) -> (Decoded, fn(FrameKind) -> bool) {
     fn wrap<M: Into<Message>>(r: Result<(M, AliveCounter), DecodeError>) -> Decoded {
         r.map(|(m, c)| (m.into(), c))
@@ -246,6 +253,9 @@ fn typed_decode(which: u64, ids: &CanIdMap, f: &CanFrame) -> (Decoded, fn(FrameK
         3 => (wrap(BodySensorFeedback::decode(ids, f)), |k| {
             k == FrameKind::SensorFeedbackBody
         }),
+        4 => (wrap(ControllerRequest::decode(ids, f)), |k| {
+            matches!(k, FrameKind::ControllerRequest(_))
+        }),
         _ => (wrap(NodeStatus::decode(ids, f)), |k| {
             matches!(k, FrameKind::Status(_))
         }),
@@ -254,7 +264,7 @@ fn typed_decode(which: u64, ids: &CanIdMap, f: &CanFrame) -> (Decoded, fn(FrameK
 
 #[derive(Default, Debug)]
 struct DecodeStats {
-    ok: [u64; 9],
+    ok: [u64; MESSAGES.len()],
     unknown_id: u64,
     wrong_dlc: u64,
     wrong_crc: u64,
@@ -406,7 +416,7 @@ fn fuzz_decode_random_frames() {
         }
         // A typed decoder agrees with Message::decode where it applies and
         // rejects every other kind.
-        let (typed, accepts) = typed_decode(rng.below(5), &ids, &frame);
+        let (typed, accepts) = typed_decode(rng.below(6), &ids, &frame);
         match class {
             Some(k) if !accepts(k) => {
                 assert!(
@@ -504,6 +514,14 @@ fn fuzz_encode_decode_roundtrip() {
                             &layout::HEAVE_VELOCITY_MPS,
                         );
                     }
+                    (Message::ControllerRequest(a), Message::ControllerRequest(b)) => {
+                        close(
+                            a.force_request_n,
+                            b.force_request_n,
+                            &layout::FORCE_REQUEST_N,
+                        );
+                        assert_eq!((a.sensor_counter, a.valid), (b.sensor_counter, b.valid));
+                    }
                     (Message::Status(a), Message::Status(b)) => assert_eq!(a, b),
                     (a, b) => panic!("kind changed: {a:?} -> {b:?}"),
                 }
@@ -544,6 +562,7 @@ fn fuzz_encode_decode_roundtrip() {
                         "pitch_rate_radps" => &mut m.pitch_rate_radps,
                         _ => &mut m.heave_velocity_mps,
                     },
+                    Message::ControllerRequest(m) => &mut m.force_request_n,
                     Message::Status(_) => unreachable!(),
                 };
                 *slot = bad;
