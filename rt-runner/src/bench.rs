@@ -23,8 +23,8 @@ use crate::log::record::{
     ActuatorRecord, CornerControlRecord, CycleRecord, PlantStateRecord, RoadRecord,
 };
 use crate::transport::{
-    ActuatorLink, ControllerLink, InProcessActuators, InProcessController, LinkFault, RigMode,
-    RigReport, RigState,
+    ActuatorLink, BodySensors, ControllerLink, InProcessActuators, InProcessController, LinkFault,
+    RigMode, RigReport, RigState,
 };
 
 /// Where the bench is in its life (docs/safety.md has the diagram).
@@ -212,8 +212,11 @@ pub struct BenchCounters {
     pub feedback_missing: u64,
     /// Cycles with invalid feedback.
     pub feedback_invalid: u64,
-    /// Cycles the remote controller did not answer in time (last command held).
+    /// Cycles the remote controller did not answer in time (last command held), all
+    /// causes.
     pub controller_missed: u64,
+    /// Of those, cycles whose answer arrived but was invalid (E2E, decoding, not valid).
+    pub controller_invalid: u64,
     /// Commands clipped to the force limit.
     pub force_clipped: u64,
     /// Commands rate-limited by the slew envelope.
@@ -821,6 +824,12 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
             // Disabled, the setpoint tracks the measured force (bumpless enable).
             p if p.before_enable() => self.applied_force_n,
             BenchPhase::Active => {
+                self.controller.observe(&BodySensors {
+                    suspension_deflection_m: out.suspension_deflection_m,
+                    body_acc_mps2: out.body_acc_mps2,
+                    pitch_rate_radps: out.state[5],
+                    heave_velocity_mps: out.state[4],
+                });
                 match self.controller.update(cycle, &sensors, deadline_ns) {
                     Ok(o) => {
                         self.last_output = o;
@@ -828,6 +837,9 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
                     }
                     Err(fault) => {
                         self.counters.controller_missed += 1;
+                        if fault == LinkFault::Invalid {
+                            self.counters.controller_invalid += 1;
+                        }
                         self.missed_controller_run += 1;
                         if self.missed_controller_run > self.safety.controller_timeout_cycles
                             || fault == LinkFault::PeerLost

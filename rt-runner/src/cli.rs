@@ -45,6 +45,9 @@ pub enum Command {
     // Boxed: its many fault-injection flags make it several times larger than the
     // other variants.
     RigSim(Box<cmd::rig_sim::RigSimArgs>),
+    /// Emulate a controller ECU on a CAN interface for `run.controller = "can"`: the
+    /// config's control law on the sensor frames alone, with fault injection.
+    EcuSim(cmd::ecu_sim::EcuSimArgs),
     /// Measure command → rig → feedback round trips over CAN against a raw-socket baseline.
     Latency(cmd::latency::LatencyArgs),
     /// Characterise the rig with step, ramp and chirp commands; PASS/FAIL per limit.
@@ -78,6 +81,7 @@ impl Command {
             | Command::Matrix(_)
             | Command::Sweep(_) => "rt-runner",
             Command::RigSim(_) => "rt-runner rig-sim",
+            Command::EcuSim(_) => "rt-runner ecu-sim",
             Command::Latency(_) => "rt-runner latency",
             Command::SlewVerify(_) => "rt-runner slew-verify",
             Command::WatchdogVerify(_) => "rt-runner watchdog-verify",
@@ -97,6 +101,7 @@ impl Command {
             Command::Matrix(a) => cmd::matrix::main(a),
             Command::Sweep(a) => cmd::sweep::main(a),
             Command::RigSim(a) => cmd::rig_sim::main(a),
+            Command::EcuSim(a) => cmd::ecu_sim::main(a),
             Command::Latency(a) => cmd::latency::main(a),
             Command::SlewVerify(a) => cmd::slew_verify::main(a),
             Command::WatchdogVerify(a) => cmd::watchdog_verify::main(a),

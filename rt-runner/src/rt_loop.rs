@@ -218,6 +218,11 @@ impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
                 now.controller_missed,
             ),
             (
+                "controller_answer_invalid",
+                seen.controller_invalid,
+                now.controller_invalid,
+            ),
+            (
                 "feedback_missing",
                 seen.feedback_missing,
                 now.feedback_missing,

@@ -92,6 +92,7 @@ impl CanBusArgs {
         let mut cfg = load_config(self.config.as_deref())?;
         if let Some(i) = &self.iface {
             cfg.can.iface = i.clone();
+            cfg.can.rig_iface = None;
         }
         if let Some(b) = self.base_id {
             cfg.can.base_id = b;
@@ -144,7 +145,7 @@ impl CanTargetArgs {
         }
         rig_args.extend([
             "--iface".into(),
-            cfg.can.iface.clone(),
+            cfg.can.rig_iface().to_string(),
             "--base-id".into(),
             format!("{:#x}", cfg.can.base_id),
             "--quiet".into(),

@@ -1,5 +1,5 @@
-//! Starting `rt-runner rig-sim` as a child process (for `latency --spawn-rig`,
-//! `slew-verify --spawn-rig` and the vcan tests).
+//! Starting `rt-runner rig-sim` (or `ecu-sim`) as a child process (for `latency
+//! --spawn-rig`, `slew-verify --spawn-rig` and the vcan tests).
 
 use std::ffi::OsString;
 use std::io::{BufRead, BufReader};
@@ -45,9 +45,26 @@ impl RigProcess {
         I: IntoIterator<Item = A>,
         A: Into<OsString>,
     {
+        Self::spawn_peer(exe, "rig-sim", READY_PREFIX, args, timeout, stop)
+    }
+
+    /// Runs `exe SUBCOMMAND ARGS…` (an emulator: `rig-sim`, `ecu-sim`) and waits up to
+    /// `timeout` for a stdout line starting with `ready_prefix`, or `stop`.
+    pub fn spawn_peer<I, A>(
+        exe: &Path,
+        subcommand: &str,
+        ready_prefix: &'static str,
+        args: I,
+        timeout: Duration,
+        stop: &AtomicBool,
+    ) -> Result<Self, String>
+    where
+        I: IntoIterator<Item = A>,
+        A: Into<OsString>,
+    {
         let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
         let mut cmd = Command::new(exe);
-        cmd.arg("rig-sim")
+        cmd.arg(subcommand)
             .args(&args)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
@@ -61,7 +78,7 @@ impl RigProcess {
         }
         let shown = || {
             format!(
-                "{} rig-sim {}",
+                "{} {subcommand} {}",
                 exe.display(),
                 args.iter()
                     .map(|a| a.to_string_lossy())
@@ -80,7 +97,7 @@ impl RigProcess {
         std::thread::spawn(move || {
             for line in BufReader::new(stdout).lines() {
                 let Ok(line) = line else { break };
-                if line.starts_with(READY_PREFIX) {
+                if line.starts_with(ready_prefix) {
                     let _ = tx.send(line.clone());
                 }
                 if let Ok(mut o) = sink.lock() {

@@ -374,7 +374,7 @@ fn run(args: &LatencyArgs) -> Result<LatencyReport, CmdError> {
             args.echo_base_id, cfg.can.base_id
         )));
     }
-    let iface = cfg.can.iface.clone();
+    let iface = cfg.can.rig_iface().to_string();
     let fault = CmdError::fault;
     let mut children = Vec::new();
     let stop_echo = Arc::new(AtomicBool::new(false));

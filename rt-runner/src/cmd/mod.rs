@@ -8,6 +8,7 @@
 //! | `jitter.rs` | `jitter`: the paced loop alone, against cyclictest |
 //! | `matrix.rs`, `sweep.rs`, `modes.rs` | the offline studies (`crate::offline` computes them) |
 //! | `rig_sim.rs` | `rig-sim`: the emulated rig on a CAN interface |
+//! | `ecu_sim.rs` | `ecu-sim`: an emulated controller ECU on a CAN interface (`controller = "can"`) |
 //! | `latency.rs` | `latency`: command → feedback round trip against a raw baseline |
 //! | `slew_verify.rs` | `slew-verify`: step, ramp and chirp characterisation of a rig |
 //! | `watchdog_verify.rs` | `watchdog-verify`: the rig's watchdog reaches a latched safe state in time |
@@ -20,6 +21,7 @@
 pub mod args;
 pub mod child;
 pub mod controller;
+pub mod ecu_sim;
 pub mod example;
 pub mod jitter;
 pub mod latency;

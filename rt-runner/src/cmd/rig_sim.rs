@@ -199,15 +199,16 @@ fn parse_burst(s: &str) -> Result<(u64, u64), String> {
     Ok((start, len))
 }
 
-/// Answers waiting for `--delay-us`, in arrival order (the delay is the same for all).
-struct DelayQueue {
+/// Answers waiting for `--delay-us` (`ecu-sim --late-us`), in arrival order (the delay
+/// is the same for all).
+pub(crate) struct DelayQueue {
     buf: [(u64, CanFrame); 512],
     head: usize,
     len: usize,
 }
 
 impl DelayQueue {
-    fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self {
             buf: [(0, CanFrame::default()); 512],
             head: 0,
@@ -215,7 +216,7 @@ impl DelayQueue {
         }
     }
 
-    fn push(&mut self, due_ns: u64, f: CanFrame) -> bool {
+    pub(crate) fn push(&mut self, due_ns: u64, f: CanFrame) -> bool {
         if self.len == self.buf.len() {
             return false;
         }
@@ -225,11 +226,11 @@ impl DelayQueue {
         true
     }
 
-    fn next_due(&self) -> Option<u64> {
+    pub(crate) fn next_due(&self) -> Option<u64> {
         (self.len > 0).then(|| self.buf[self.head].0)
     }
 
-    fn pop_due(&mut self, now_ns: u64) -> Option<CanFrame> {
+    pub(crate) fn pop_due(&mut self, now_ns: u64) -> Option<CanFrame> {
         let (due, f) = self.buf[self.head];
         if self.len == 0 || due > now_ns {
             return None;
@@ -334,7 +335,7 @@ pub fn setup(args: &RigSimArgs) -> Result<RigSetup, String> {
     };
     specimen.validate()?;
     Ok(RigSetup {
-        iface: cfg.can.iface.clone(),
+        iface: cfg.can.rig_iface().to_string(),
         ids,
         limits,
         dt_s: cfg.dt_s(),

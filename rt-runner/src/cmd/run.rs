@@ -72,7 +72,7 @@ pub fn check_arming(cfg: &BenchConfig, armed_by_operator: bool) -> Result<(), Cm
         ));
     }
     if cfg.run.actuators == Placement::Can {
-        let (sys, iface) = (sysfs_root(), &cfg.can.iface);
+        let (sys, iface) = (sysfs_root(), cfg.can.rig_iface());
         // A missing interface is left to the open, which names the fix; nothing is sent.
         if iface_exists(&sys, iface) && !iface_is_virtual(&sys, iface) {
             return Err(CmdError::refused(format!(
@@ -229,9 +229,14 @@ where
 {
     let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
     match cfg.run.controller {
-        Placement::InProcess | Placement::Can => run_bench(cfg, progress, move |sink| {
+        Placement::InProcess => run_bench(cfg, progress, move |sink| {
             let controller = InProcessController(setup.skyhook());
             Ok(Bench::new(setup, make_actuators(sink)?, controller, safety))
+        }),
+        Placement::Can => run_bench(cfg, progress, move |sink| {
+            let actuators = make_actuators(sink)?;
+            let controller = crate::transport::can::open_controller(cfg)?;
+            Ok(Bench::new(setup, actuators, controller, safety))
         }),
         Placement::Shm => {
             let peer = shm_peer.expect("shm session for an shm controller");

@@ -512,7 +512,7 @@ fn run(args: &SlewVerifyArgs) -> Result<(Vec<Criterion>, String, String), CmdErr
             args.test_slew_factor
         )));
     }
-    let iface = cfg.can.iface.clone();
+    let iface = cfg.can.rig_iface().to_string();
     let a = &cfg.actuator;
     let mut plan = VerifyPlan::new(
         a.max_force_n,
@@ -547,8 +547,12 @@ fn run(args: &SlewVerifyArgs) -> Result<(Vec<Criterion>, String, String), CmdErr
     process::install_stop_handlers();
     let _rig = args.target.spawn_rig(&cfg)?;
     let ids = crate::transport::can::id_map(&cfg).map_err(cfg_err)?;
-    let sock = RawCanSocket::open(&iface, ids.rx_ids(Node::Runner).as_slice(), ALL_ERRORS_MASK)
-        .map_err(fault)?;
+    let sock = RawCanSocket::open(
+        &iface,
+        ids.rx_ids_from(Node::Runner, Node::Rig).as_slice(),
+        ALL_ERRORS_MASK,
+    )
+    .map_err(fault)?;
     // The link's guard is the test envelope: same force limit, test slew.
     let link_cfg = CanLinkConfig::new(ids, plan.max_force_n, plan.test_slew_n_per_s, plan.dt_s);
     let mut link = CanActuators::new(sock, link_cfg).map_err(fault)?;

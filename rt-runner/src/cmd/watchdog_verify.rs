@@ -611,7 +611,7 @@ fn run(
             args.zero_tol_n
         )));
     }
-    let iface = cfg.can.iface.clone();
+    let iface = cfg.can.rig_iface().to_string();
     let a = &cfg.actuator;
     let hold_n = args.hold_fraction * a.max_force_n;
     args.report.check_iface(
@@ -659,8 +659,12 @@ fn run(
             + cfg.run.period_us as f64 * 1e-3,
     };
     let ids = crate::transport::can::id_map(&cfg).map_err(refused)?;
-    let sock = RawCanSocket::open(&iface, ids.rx_ids(Node::Runner).as_slice(), ALL_ERRORS_MASK)
-        .map_err(fault)?;
+    let sock = RawCanSocket::open(
+        &iface,
+        ids.rx_ids_from(Node::Runner, Node::Rig).as_slice(),
+        ALL_ERRORS_MASK,
+    )
+    .map_err(fault)?;
     // An answer wait as long as the rig's watchdog would itself starve the watchdog; a
     // quarter of it leaves room for a lost answer or two.
     let timeout_ms = args.target.timeout_ms.min(timing.watchdog_ms / 4).max(1);

@@ -13,7 +13,7 @@ pub enum Placement {
     /// Inside the runner process.
     #[default]
     InProcess,
-    /// Over SocketCAN (actuators only).
+    /// Over SocketCAN: the rig (`actuators`) or a controller ECU (`controller`).
     Can,
     /// Over iceoryx2 shared memory.
     Shm,
@@ -668,10 +668,16 @@ impl Default for SweepSection {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CanSection {
-    /// Interface (vcan0 in tests, can0 on a rig).
+    /// Interface (vcan0 in tests, can0 on a rig): the default of both buses.
     pub iface: String,
     /// Base CAN id of the frame map.
     pub base_id: u16,
+    /// Interface of the rig bus (`actuators = "can"`); default `iface`.
+    pub rig_iface: Option<String>,
+    /// Interface of the controller ECU's bus (`controller = "can"`); default `iface`.
+    pub controller_iface: Option<String>,
+    /// Base CAN id of the frames on the controller bus; default `base_id`.
+    pub controller_base_id: Option<u16>,
 }
 
 impl Default for CanSection {
@@ -679,7 +685,27 @@ impl Default for CanSection {
         Self {
             iface: "vcan0".into(),
             base_id: 0x100,
+            rig_iface: None,
+            controller_iface: None,
+            controller_base_id: None,
         }
+    }
+}
+
+impl CanSection {
+    /// The rig's interface (`rig_iface`, else `iface`).
+    pub fn rig_iface(&self) -> &str {
+        self.rig_iface.as_deref().unwrap_or(&self.iface)
+    }
+
+    /// The controller ECU's interface (`controller_iface`, else `iface`).
+    pub fn controller_iface(&self) -> &str {
+        self.controller_iface.as_deref().unwrap_or(&self.iface)
+    }
+
+    /// The base id on the controller bus (`controller_base_id`, else `base_id`).
+    pub fn controller_base_id(&self) -> u16 {
+        self.controller_base_id.unwrap_or(self.base_id)
     }
 }
 

@@ -168,9 +168,6 @@ impl BenchConfig {
                 format!("= {shown}: expected 1 to {MAX_BENCH_ID_LEN} letters, digits, '-' and '_'"),
             ));
         }
-        if r.controller == Placement::Can {
-            return Err(ConfigError::new("run.controller", "= \"can\": the controller runs \"in-process\" or over \"shm\"; CAN carries the actuators"));
-        }
         positive("road.speed_kmh", self.road.speed_kmh)?;
         finite_in(
             "road.speed_kmh",
@@ -357,7 +354,7 @@ impl BenchConfig {
         // refused over unused [can] or [shm] defaults. The commands that use them
         // regardless of the topology (rig-sim, latency, slew-verify, the shm peers,
         // shm-bench) call `validate_can` / `validate_shm` themselves.
-        if r.actuators == Placement::Can {
+        if r.actuators == Placement::Can || r.controller == Placement::Can {
             self.validate_can()?;
         }
         if r.controller == Placement::Shm || r.actuators == Placement::Shm {
@@ -366,26 +363,68 @@ impl BenchConfig {
         Ok(())
     }
 
-    /// Checks `[can]`: the interface name and the base id.
+    /// Checks `[can]`: the interface names and the base ids, and that the rig's and
+    /// the ECU's frames cannot be confused where they share an interface.
     pub fn validate_can(&self) -> Result<(), ConfigError> {
-        if self.can.iface.is_empty() || self.can.iface.len() > 15 {
-            return Err(ConfigError::new(
-                "can.iface",
-                format!(
-                    "= {:?}: expected an interface name of 1 to 15 characters",
-                    self.can.iface
-                ),
-            ));
+        use can_protocol::{CanIdMap, FrameKind, Node};
+        let c = &self.can;
+        for (key, iface) in [
+            ("can.iface", Some(&c.iface)),
+            ("can.rig_iface", c.rig_iface.as_ref()),
+            ("can.controller_iface", c.controller_iface.as_ref()),
+        ] {
+            if let Some(iface) = iface.filter(|i| i.is_empty() || i.len() > 15) {
+                return Err(ConfigError::new(
+                    key,
+                    format!("= {iface:?}: expected an interface name of 1 to 15 characters"),
+                ));
+            }
         }
-        if can_protocol::CanIdMap::new(self.can.base_id).is_err() {
-            return Err(ConfigError::new(
-                "can.base_id",
-                format!(
-                    "= {:#x}: expected at most {:#x} so every frame id fits in 11 bits",
-                    self.can.base_id,
-                    can_protocol::CanIdMap::MAX_BASE_ID
-                ),
-            ));
+        for (key, base) in [
+            ("can.base_id", Some(c.base_id)),
+            ("can.controller_base_id", c.controller_base_id),
+        ] {
+            if let Some(b) = base.filter(|&b| CanIdMap::new(b).is_err()) {
+                return Err(ConfigError::new(
+                    key,
+                    format!(
+                        "= {b:#x}: expected at most {:#x} so every frame id fits in 11 bits",
+                        CanIdMap::MAX_BASE_ID
+                    ),
+                ));
+            }
+        }
+        let both = self.run.actuators == Placement::Can && self.run.controller == Placement::Can;
+        if both && c.rig_iface() == c.controller_iface() {
+            let (rig, ecu) = (
+                CanIdMap::new(c.base_id).expect("checked"),
+                CanIdMap::new(c.controller_base_id()).expect("checked"),
+            );
+            let ecu_frame = |k: &FrameKind| k.sender() == Node::Ecu || k.receiver() == Node::Ecu;
+            let rig_ids: Vec<u16> = FrameKind::ALL
+                .iter()
+                .filter(|k| !ecu_frame(k))
+                .map(|&k| rig.id(k))
+                .collect();
+            let clash = FrameKind::ALL
+                .iter()
+                .filter(|k| ecu_frame(k))
+                .map(|&k| ecu.id(k))
+                .find(|id| rig_ids.contains(id));
+            if let Some(id) = clash {
+                return Err(ConfigError::new(
+                    "can.controller_base_id",
+                    format!(
+                        "= {:#x}: the controller's frame id {id:#x} is also a rig frame id with \
+                         can.base_id = {:#x} on the shared interface `{}`; pick a base id whose \
+                         ids 0x20..0x22 and 0x30..0x31 above it are free, or put the ECU on its \
+                         own `can.controller_iface`",
+                        c.controller_base_id(),
+                        c.base_id,
+                        c.rig_iface()
+                    ),
+                ));
+            }
         }
         Ok(())
     }

@@ -5,7 +5,7 @@
 //! | --- | --- |
 //! | `mod.rs` | [`ActuatorLink`], [`ControllerLink`], [`LinkFault`], [`LinkStats`] |
 //! | `in_process.rs` | [`InProcessActuators`], [`InProcessController`]: the default topology |
-//! | `can/` | the rig over SocketCAN: socket, [`can::CanActuators`], an in-memory loopback rig |
+//! | `can/` | the rig and a controller ECU over SocketCAN: socket, [`can::CanActuators`], [`can::CanController`], the emulated rig and ECU, in-memory loopbacks |
 //! | `shm/` | the controller and the rig over iceoryx2: wire types, services, liveness, links |
 
 pub mod can;
@@ -201,8 +201,28 @@ pub trait ActuatorLink {
     fn shutdown(&mut self) {}
 }
 
+/// What the plant shows besides [`SuspensionSensors`]: the rest of the sensor frames a
+/// real controller ECU gets (CAN), handed to [`ControllerLink::observe`] before each
+/// update.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct BodySensors {
+    /// Suspension deflection [front, rear], m.
+    pub suspension_deflection_m: [f64; 2],
+    /// Body (CG) vertical acceleration, m/s².
+    pub body_acc_mps2: f64,
+    /// Body pitch rate, rad/s.
+    pub pitch_rate_radps: f64,
+    /// Body (CG) vertical velocity, m/s.
+    pub heave_velocity_mps: f64,
+}
+
 /// Where the control law runs.
 pub trait ControllerLink {
+    /// The plant's other sensor signals of this cycle, just before [`Self::update`]. Only
+    /// a link that forwards them (CAN: the sensor frames) keeps them; the default
+    /// ignores them.
+    #[inline]
+    fn observe(&mut self, _body: &BodySensors) {}
     /// One controller update for `sensors`, answered by `deadline_ns`.
     fn update(
         &mut self,
@@ -231,6 +251,8 @@ pub enum LinkStats {
     None,
     /// The rig over SocketCAN.
     Can(can::CanLinkStats),
+    /// A controller ECU over SocketCAN.
+    CanController(can::CanControllerStats),
     /// The controller over iceoryx2.
     ShmController(shm::ShmControllerStats),
     /// The rig over iceoryx2.

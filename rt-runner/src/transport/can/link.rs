@@ -45,7 +45,7 @@ pub struct E2eCounts {
 }
 
 impl E2eCounts {
-    fn add(&mut self, s: E2eStatus) {
+    pub(crate) fn add(&mut self, s: E2eStatus) {
         let c = match s {
             E2eStatus::Initial => &mut self.initial,
             E2eStatus::Ok => &mut self.ok,

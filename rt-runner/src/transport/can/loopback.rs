@@ -1,4 +1,4 @@
-//! An in-memory rig behind the [`FrameIo`] trait: [`CanActuators`](super::CanActuators)
+//! An in-memory rig (and controller ECU, [`LoopbackEcu`]) behind the [`FrameIo`] trait: [`CanActuators`](super::CanActuators)
 //! talks to a [`RigCore`] without a socket, so the link logic, the E2E handling and
 //! every injected fault can be tested on a host without SocketCAN (and without real
 //! time: waits end as soon as nothing is queued). A [`LoopbackHandle`] reaches the rig
@@ -10,6 +10,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 
 use can_protocol::CanFrame;
 
+use super::ecu_core::{EcuCore, EcuStats};
 use super::rig_core::{RigCore, RigStats, SafeCause};
 use super::socket::{ErrorFrame, FrameIo, RecvEvent, SendError};
 
@@ -177,6 +178,108 @@ impl FrameIo for LoopbackRig {
                         s.queue.push_back((visible, RecvEvent::Frame(f, t_ns)));
                     }
                 }
+                RecvEvent::Timeout
+            }
+        }
+    }
+}
+
+/// An in-memory controller ECU behind the [`FrameIo`] trait: a
+/// [`CanController`](super::CanController) talks to an [`EcuCore`] without a socket.
+/// Its answers become visible `late_cycles` receive waits after the body frame that
+/// completed their set (from the fault plan's `inject_from` answer on), the cycle
+/// equivalent of `ecu-sim --late-us`.
+pub struct LoopbackEcu {
+    shared: Arc<Mutex<EcuShared>>,
+}
+
+/// Controls a [`LoopbackEcu`] from outside the link.
+#[derive(Clone)]
+pub struct LoopbackEcuHandle {
+    shared: Arc<Mutex<EcuShared>>,
+}
+
+struct EcuShared {
+    core: EcuCore,
+    queue: VecDeque<(u64, RecvEvent)>,
+    timeouts: u64,
+    late_cycles: u64,
+    sent: Vec<CanFrame>,
+    answered: Vec<CanFrame>,
+}
+
+fn lock_ecu(m: &Mutex<EcuShared>) -> MutexGuard<'_, EcuShared> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl LoopbackEcu {
+    /// A loopback around `core`, answering `late_cycles` late once its faults apply.
+    pub fn new(core: EcuCore, late_cycles: u64) -> Self {
+        Self {
+            shared: Arc::new(Mutex::new(EcuShared {
+                core,
+                queue: VecDeque::with_capacity(64),
+                timeouts: 0,
+                late_cycles,
+                sent: Vec::with_capacity(1 << 14),
+                answered: Vec::with_capacity(1 << 14),
+            })),
+        }
+    }
+
+    /// A handle to inspect the ECU while a bench owns the link.
+    pub fn handle(&self) -> LoopbackEcuHandle {
+        LoopbackEcuHandle {
+            shared: self.shared.clone(),
+        }
+    }
+}
+
+impl LoopbackEcuHandle {
+    /// The ECU's counters.
+    pub fn stats(&self) -> EcuStats {
+        *lock_ecu(&self.shared).core.stats()
+    }
+
+    /// Every frame the runner sent to the ECU.
+    pub fn sent(&self) -> Vec<CanFrame> {
+        lock_ecu(&self.shared).sent.clone()
+    }
+
+    /// Every request frame the ECU produced.
+    pub fn answered(&self) -> Vec<CanFrame> {
+        lock_ecu(&self.shared).answered.clone()
+    }
+}
+
+impl FrameIo for LoopbackEcu {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), SendError> {
+        let mut s = lock_ecu(&self.shared);
+        s.sent.push(*frame);
+        if let Some((n, answers)) = s.core.on_frame(frame) {
+            let late = if n >= s.core.faults().inject_from.max(1) {
+                s.late_cycles
+            } else {
+                0
+            };
+            let visible = s.timeouts + late;
+            for a in answers {
+                s.answered.push(a);
+                s.queue.push_back((visible, RecvEvent::Frame(a, 0)));
+            }
+        }
+        Ok(())
+    }
+
+    fn recv_until(&mut self, _deadline_ns: u64) -> RecvEvent {
+        let mut s = lock_ecu(&self.shared);
+        match s.queue.front() {
+            Some(&(visible, ev)) if visible <= s.timeouts => {
+                s.queue.pop_front();
+                ev
+            }
+            _ => {
+                s.timeouts += 1;
                 RecvEvent::Timeout
             }
         }

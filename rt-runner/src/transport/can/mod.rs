@@ -1,5 +1,6 @@
-//! The rig over SocketCAN: the raw socket, the link ([`CanActuators`]), the emulated rig
-//! ([`rig_core::RigCore`]) and an in-memory loopback for host tests. The commands that
+//! The rig and a controller ECU over SocketCAN: the raw socket, the links
+//! ([`CanActuators`], [`CanController`]), the emulated rig ([`rig_core::RigCore`]) and
+//! ECU ([`ecu_core::EcuCore`]), and in-memory loopbacks for host tests. The commands that
 //! exercise it (`rig-sim`, `latency`, `slew-verify`) live in `crate::cmd`. See
 //! `docs/can.md`.
 //!
@@ -7,9 +8,13 @@
 //! | --- | --- |
 //! | `socket.rs` | raw CAN socket: exact `CAN_RAW_FILTER`, error frames, non-blocking receive against a deadline |
 //! | `link.rs` | [`CanActuators`]: commands out, feedback in through E2E checker + state machine, counters, raw-frame ring |
+//! | `controller_link.rs` | [`CanController`]: sensor frames out, one E2E-checked ControllerRequest per axle in (`controller = "can"`) |
 //! | `rig_core.rs` | the emulated rig: actuator models, heartbeat, fault injection |
-//! | `loopback.rs` | [`rig_core::RigCore`] behind the [`FrameIo`] trait, in memory, for host tests |
+//! | `ecu_core.rs` | the emulated controller ECU (`ecu-sim`): the control law on the sensor frames alone, fault injection |
+//! | `loopback.rs` | [`rig_core::RigCore`] and [`ecu_core::EcuCore`] behind the [`FrameIo`] trait, in memory, for host tests |
 
+pub mod controller_link;
+pub mod ecu_core;
 pub mod link;
 pub mod loopback;
 pub mod rig_core;
@@ -17,6 +22,9 @@ pub mod socket;
 
 use can_protocol::{CanIdMap, Node};
 
+pub use controller_link::{
+    CanController, CanControllerConfig, CanControllerStats, EcuCounters, EcuLostCause,
+};
 pub use link::{
     CanActuators, CanCounters, CanLinkConfig, CanLinkStats, E2eCounts, FrameRing, PeerLostCause,
     FRAME_RING_CAPACITY,
@@ -32,17 +40,44 @@ pub fn id_map(cfg: &BenchConfig) -> Result<CanIdMap, String> {
 
 /// Opens the rig link described by `cfg` (`[can] iface, base_id`, `[actuator]` limits as
 /// the guard envelope, `run.period_us`). The socket receives exactly the frames the
-/// runner expects (`rx_ids(Node::Runner)`) and every error frame.
+/// runner expects from the rig (`rx_ids_from(Node::Runner, Node::Rig)`) and every error
+/// frame.
 pub fn open(cfg: &BenchConfig) -> Result<CanActuators, String> {
     let ids = id_map(cfg)?;
     let sock = RawCanSocket::open(
-        &cfg.can.iface,
-        ids.rx_ids(Node::Runner).as_slice(),
+        cfg.can.rig_iface(),
+        ids.rx_ids_from(Node::Runner, Node::Rig).as_slice(),
         ALL_ERRORS_MASK,
     )?;
     let a = &cfg.actuator;
     CanActuators::new(
         sock,
         CanLinkConfig::new(ids, a.max_force_n, a.max_slew_n_per_s, cfg.dt_s()),
+    )
+}
+
+/// The controller bus's ID map, with an error naming the key that set its base id.
+pub fn controller_id_map(cfg: &BenchConfig) -> Result<CanIdMap, String> {
+    let key = if cfg.can.controller_base_id.is_some() {
+        "can.controller_base_id"
+    } else {
+        "can.base_id"
+    };
+    CanIdMap::new(cfg.can.controller_base_id()).map_err(|e| format!("config error: `{key}`: {e}"))
+}
+
+/// Opens the controller ECU link of `cfg` (`run.controller = "can"`): one raw socket on
+/// `can.controller_iface` (default `can.iface`) that receives exactly the two
+/// ControllerRequest IDs (`rx_ids_from(Node::Runner, Node::Ecu)`) and every error frame.
+pub fn open_controller(cfg: &BenchConfig) -> Result<CanController, String> {
+    let ids = controller_id_map(cfg)?;
+    let sock = RawCanSocket::open(
+        cfg.can.controller_iface(),
+        ids.rx_ids_from(Node::Runner, Node::Ecu).as_slice(),
+        ALL_ERRORS_MASK,
+    )?;
+    CanController::new(
+        sock,
+        CanControllerConfig::new(ids, cfg.actuator.max_force_n),
     )
 }
