@@ -37,4 +37,4 @@ echo "vcan-suite: build took $(( $(date +%s) - t0 )) s" >&2
 
 # --strip-debug: the guest copies lose file:line in backtraces but boot much faster.
 exec bash .ci/vcan/run-suite.sh --cargo-json "$JSON" --cargo-match '^vcan' \
-  --bin-timeout 600 --strip-debug "${PASS[@]}"
+  --bin-timeout 600 --strip-debug --iface vcan0 --iface vcan1 "${PASS[@]}"

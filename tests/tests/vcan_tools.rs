@@ -185,26 +185,7 @@ fn slew_verify_fails_against_a_400_kn_per_s_rig() {
 
 /// `rt-runner run CONFIG --json` → `metrics.rms_acc_mps2`.
 fn run_rms(config: &std::path::Path) -> (f64, serde_json::Value) {
-    let c = config.display().to_string();
-    let o = cli(&["run", &c, "--json", "--no-log"], Duration::from_secs(120));
-    assert_eq!(
-        o.code,
-        Some(0),
-        "rt-runner run {c}\nstdout:\n{}\nstderr:\n{}",
-        o.stdout,
-        o.stderr
-    );
-    let line = o
-        .stdout
-        .lines()
-        .rev()
-        .find(|l| l.trim_start().starts_with('{'))
-        .unwrap_or_else(|| panic!("no JSON: {}", o.stdout));
-    let v: serde_json::Value = serde_json::from_str(line).unwrap();
-    let rms = v["metrics"]["rms_acc_mps2"]
-        .as_f64()
-        .unwrap_or_else(|| panic!("no metrics.rms_acc_mps2: {v}"));
-    (rms, v)
+    run_json(config, Some(0))
 }
 
 #[test]

@@ -427,3 +427,30 @@ pub fn verify_tool(tool: &str, base_id: u16, args: &[String], name: &str) -> (Cl
     eprintln!("{tool} {args:?}:\n{}", o.stdout);
     (o, xml)
 }
+
+/// `rt-runner run CONFIG --json --no-log`, checking the exit code if `code` is given →
+/// (`metrics.rms_acc_mps2`, the JSON summary).
+pub fn run_json(config: &Path, code: Option<i32>) -> (f64, serde_json::Value) {
+    let c = config.display().to_string();
+    let o = cli(&["run", &c, "--json", "--no-log"], Duration::from_secs(120));
+    if let Some(code) = code {
+        assert_eq!(
+            o.code,
+            Some(code),
+            "rt-runner run {c}\nstdout:\n{}\nstderr:\n{}",
+            o.stdout,
+            o.stderr
+        );
+    }
+    let line = o
+        .stdout
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .unwrap_or_else(|| panic!("no JSON (exit {:?}): {}\n{}", o.code, o.stdout, o.stderr));
+    let v: serde_json::Value = serde_json::from_str(line).unwrap();
+    let rms = v["metrics"]["rms_acc_mps2"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no metrics.rms_acc_mps2: {v}"));
+    (rms, v)
+}
