@@ -49,6 +49,9 @@ pub enum Command {
     // Boxed: its many fault-injection flags make it several times larger than the
     // other variants.
     RigSim(Box<cmd::rig_sim::RigSimArgs>),
+    /// Emulate a controller ECU on a CAN interface for `run.controller = "can"`: the
+    /// config's control law on the sensor frames alone, with fault injection.
+    EcuSim(cmd::ecu_sim::EcuSimArgs),
     /// Measure command → rig → feedback round trips over CAN against a raw-socket baseline.
     Latency(cmd::latency::LatencyArgs),
     /// Characterise the rig with step, ramp and chirp commands; PASS/FAIL per limit.
@@ -83,6 +86,7 @@ impl Command {
             | Command::Sweep(_)
             | Command::Study(_) => "rt-runner",
             Command::RigSim(_) => "rt-runner rig-sim",
+            Command::EcuSim(_) => "rt-runner ecu-sim",
             Command::Latency(_) => "rt-runner latency",
             Command::SlewVerify(_) => "rt-runner slew-verify",
             Command::WatchdogVerify(_) => "rt-runner watchdog-verify",
@@ -103,6 +107,7 @@ impl Command {
             Command::Sweep(a) => cmd::sweep::main(a),
             Command::Study(a) => cmd::study::main(a),
             Command::RigSim(a) => cmd::rig_sim::main(a),
+            Command::EcuSim(a) => cmd::ecu_sim::main(a),
             Command::Latency(a) => cmd::latency::main(a),
             Command::SlewVerify(a) => cmd::slew_verify::main(a),
             Command::WatchdogVerify(a) => cmd::watchdog_verify::main(a),
