@@ -26,6 +26,27 @@ mod base {
     pub const OVER_LIMIT: u16 = 0x400;
 }
 
+/// The loop period: 1 ms natively; 10 ms in the qemu guest, where three processes share
+/// one emulated CPU and a cycle's work alone takes ~3.5 ms (measured: at 5 ms a fifth of
+/// the ECU's answers came after their deadline).
+fn period_us() -> u64 {
+    if guest() {
+        10_000
+    } else {
+        1000
+    }
+}
+
+/// Missed ECU answers held before the safe state: 5 natively; 20 in the guest, whose
+/// start-up (the emulator translating code on first use) costs several 10 ms cycles.
+fn controller_timeout_cycles() -> u64 {
+    if guest() {
+        20
+    } else {
+        5
+    }
+}
+
 /// The second interface (the ECU's bus); panics if it does not exist.
 fn iface2() -> String {
     let name = std::env::var("HALFCAR_VCAN_IFACE2").unwrap_or_else(|_| "vcan1".into());
@@ -65,11 +86,14 @@ fn setup(name: &str, base_id: u16, rig_iface: &str, ecu_iface: &str, duration_s:
         .replace("base_id = 0x100", &format!("base_id = {base_id:#x}"));
     t = t.replace(
         "feedback_timeout_cycles = 10",
-        "feedback_timeout_cycles = 10\ncontroller_timeout_cycles = 5",
+        &format!(
+            "feedback_timeout_cycles = 10\ncontroller_timeout_cycles = {}",
+            controller_timeout_cycles()
+        ),
     );
     let mut peer_args = Vec::new();
     if guest() {
-        t = t.replace("period_us = 1000", "period_us = 5000");
+        t = t.replace("period_us = 1000", &format!("period_us = {}", period_us()));
         let cpu = std::thread::available_parallelism().map_or(1, |n| n.get()) - 1;
         t.push_str(&format!(
             "\n[scheduling]\ncpu = {cpu}\npolicy = \"fifo\"\nmax_time_slip_ms = 600000\nmax_overrun_ratio = 1.0\n"
@@ -181,12 +205,7 @@ fn ecu_and_rig_on_one_interface_close_the_loop_like_the_in_process_law() {
     let frames = cap.finish();
     assert_matches(rms, rms_ref, &v);
     let ids = CanIdMap::new(base::ONE_IFACE).unwrap();
-    check_commands(
-        &frames,
-        &ids,
-        5000.0,
-        200.0 * if guest() { 5.0 } else { 1.0 },
-    );
+    check_commands(&frames, &ids, 5000.0, 200.0 * (period_us() / 1000) as f64);
 }
 
 #[test]
@@ -213,14 +232,14 @@ fn ecu_on_its_own_interface_closes_the_loop_like_the_in_process_law() {
         &rig_frames,
         &ids,
         5000.0,
-        200.0 * if guest() { 5.0 } else { 1.0 },
+        200.0 * (period_us() / 1000) as f64,
     );
 }
 
 #[test]
 fn every_ecu_fault_reaches_the_safe_state() {
     let i = iface();
-    let period_us: u64 = if guest() { 5000 } else { 1000 };
+    let period_us = period_us();
     // Faults from answer 200: well into force control.
     let late = (2 * period_us).to_string();
     let cases: [(&str, Vec<&str>, &str); 4] = [
@@ -251,9 +270,21 @@ fn every_ecu_fault_reaches_the_safe_state() {
         let (_, v) = run(&s.can_cfg, 1);
         let frames = cap.finish();
         eprintln!("ECU fault {name}: {}", v["links"]["controller"]["counters"]);
-        assert_eq!(v["end_reason"], "controller_lost", "{name}: {v}");
+        // The safe state, by the controller supervisor; in the guest another interlock
+        // (following error on the held request) may end force control first.
+        let reason = v["end_reason"].as_str().unwrap_or_default();
+        assert!(
+            reason == "controller_lost" || (guest() && v["fault"] == true),
+            "{name}: {v}"
+        );
         let c = &v["counters"];
-        assert!(c["controller_missed"].as_u64().unwrap() > 5, "{name}: {c}");
+        assert!(c["controller_missed"].as_u64().unwrap() > 0, "{name}: {c}");
+        if reason == "controller_lost" {
+            assert!(
+                c["controller_missed"].as_u64().unwrap() > controller_timeout_cycles(),
+                "{name}: {c}"
+            );
+        }
         let invalid = c["controller_invalid"].as_u64().unwrap();
         assert_eq!(invalid > 0, want == "invalid", "{name}: {c}");
         let e = &v["links"]["controller"]["counters"];
@@ -276,14 +307,22 @@ fn every_ecu_fault_reaches_the_safe_state() {
 #[test]
 fn a_50_kn_request_never_leaves_the_envelope_on_the_rig_bus() {
     let (rig_if, ecu_if) = (iface(), iface2());
-    let s = setup("ecu-50kn", base::OVER_LIMIT, &rig_if, &ecu_if, 2.0);
+    // 2 s natively; 5 s in the guest so that the 10 ms cycles still give 400 requests
+    // after the injection.
+    let s = setup(
+        "ecu-50kn",
+        base::OVER_LIMIT,
+        &rig_if,
+        &ecu_if,
+        if guest() { 5.0 } else { 2.0 },
+    );
     let cap = Capture::start(&rig_if);
     let _rig = rig_sim(&s);
     let _ecu = ecu_sim(&s, &["--request-n", "50000", "--inject-from", "100"]);
     // A constant 5 kN may trip an interlock (exit 1): this test is about the envelope.
     let (_, v) = run_json(&s.can_cfg, None);
     let frames = cap.finish();
-    let period_us: u64 = if guest() { 5000 } else { 1000 };
+    let period_us = period_us();
     let ids = CanIdMap::new(base::OVER_LIMIT).unwrap();
     let check = check_commands(&frames, &ids, 5000.0, 200.0 * (period_us / 1000) as f64);
     eprintln!(
