@@ -38,11 +38,12 @@ fn period_us() -> u64 {
     }
 }
 
-/// Missed ECU answers held before the safe state: 5 natively; 20 in the guest, whose
-/// start-up (the emulator translating code on first use) costs several 8 ms cycles.
+/// Missed ECU answers held before the safe state: 5 natively; 50 in the guest, where the
+/// host descheduling the emulator stalls all three processes for up to ~200 ms at a time
+/// (measured: 21 consecutive misses of an 8 ms deadline with a 20-cycle limit).
 fn controller_timeout_cycles() -> u64 {
     if guest() {
-        20
+        50
     } else {
         5
     }
@@ -166,9 +167,12 @@ fn lockstep_closed_loop(s: &Setup, plant_cycles: u64) -> (f64, f64, u64, u64) {
     let ecu = rt_runner::transport::can::open_controller(&cfg).unwrap_or_else(|e| panic!("{e}"));
     let mut bench = Bench::new(&setup, rig, ecu, safety);
     let budget = budget_ns();
-    while bench.plant_cycles() < plant_cycles && bench.phase() != BenchPhase::Safe {
+    let cycle = |b: &mut Bench<_, _>| {
         let now = rt_runner::rt::monotonic_now_ns();
-        bench.cycle(now, now + budget);
+        b.cycle(now, now + budget);
+    };
+    while bench.plant_cycles() < plant_cycles && bench.phase() != BenchPhase::Safe {
+        cycle(&mut bench);
     }
     assert_eq!(
         bench.phase(),
@@ -177,16 +181,28 @@ fn lockstep_closed_loop(s: &Setup, plant_cycles: u64) -> (f64, f64, u64, u64) {
         bench.safe_reason(),
         bench.counters()
     );
+    let (rms, missed, done) = (
+        bench.metrics().rms_acc_mps2,
+        bench.counters().controller_missed,
+        bench.plant_cycles(),
+    );
+    // The end of a run: the ramp to zero and the disabled frames after it.
+    bench.request_safe_state(rt_runner::bench::SafeReason::Completed);
+    for _ in 0..400 {
+        cycle(&mut bench);
+        if bench.phase() == BenchPhase::Safe {
+            break;
+        }
+    }
+    assert_eq!(bench.phase(), BenchPhase::Safe);
+    for _ in 0..3 {
+        cycle(&mut bench);
+    }
     let mut reference = Bench::in_process(&setup, safety);
     while reference.plant_cycles() < plant_cycles {
         reference.cycle(0, u64::MAX);
     }
-    (
-        bench.metrics().rms_acc_mps2,
-        reference.metrics().rms_acc_mps2,
-        bench.counters().controller_missed,
-        bench.plant_cycles(),
-    )
+    (rms, reference.metrics().rms_acc_mps2, missed, done)
 }
 
 /// Guest: the lockstep loop must match the in-process law within 2% with no miss.
