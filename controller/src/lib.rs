@@ -12,6 +12,7 @@ pub mod envelope;
 pub mod interlock;
 pub mod pid;
 pub mod skyhook;
+pub mod state_feedback;
 
 pub use actuator::{ActuatorLimits, ActuatorModel};
 pub use envelope::{ActuatorCommand, CommandEnvelope, EnvelopeFlags};
@@ -21,6 +22,7 @@ pub use interlock::{
 };
 pub use pid::{Pid, PidGains, PidTerms};
 pub use skyhook::{ControllerMode, ControllerOutput, ErrorSignal, SkyhookPid, SuspensionSensors};
+pub use state_feedback::{ControlLaw, StateFeedback};
 
 /// A controller or actuator parameter outside its allowed range.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -35,6 +35,9 @@ pub struct SuspensionSensors {
     pub body_corner_velocity_mps: [f64; 2],
     /// Relative suspension velocity δ̇ at each corner, m/s.
     pub suspension_velocity_mps: [f64; 2],
+    /// The full plant state x = [xc, φ, x1, x2, ẋc, φ̇, ẋ1, ẋ2] (what state feedback
+    /// needs; available in process, not over the shm controller transport).
+    pub state: [f64; 8],
 }
 
 /// One controller update: the force requests and the PID internals.
@@ -124,6 +127,7 @@ mod tests {
         SuspensionSensors {
             body_corner_velocity_mps: [0.2, -0.1],
             suspension_velocity_mps: [0.05, 0.3],
+            ..SuspensionSensors::default()
         }
     }
 
@@ -163,6 +167,7 @@ mod tests {
         let out = c.update(&SuspensionSensors {
             body_corner_velocity_mps: [0.1, 0.1],
             suspension_velocity_mps: [0.0, 0.0],
+            ..SuspensionSensors::default()
         });
         assert!(out.force_request_n[0] < 0.0 && out.force_request_n[1] < 0.0);
     }
@@ -193,6 +198,7 @@ mod tests {
         let out = c.update(&SuspensionSensors {
             body_corner_velocity_mps: [0.0; 2],
             suspension_velocity_mps: [-100.0, 100.0],
+            ..SuspensionSensors::default()
         });
         assert_eq!(out.force_request_n, [5000.0, -5000.0]);
     }

@@ -62,6 +62,7 @@ impl Loop {
         let sensors = SuspensionSensors {
             body_corner_velocity_mps: out.body_corner_velocity_mps,
             suspension_velocity_mps: out.suspension_velocity_mps,
+            state: out.state,
         };
         let req = self.ctrl.update(&sensors).force_request_n;
         let (cmd, _) = self.env.apply(req);

@@ -9,6 +9,7 @@
 
 pub mod envelope;
 pub mod integrator;
+pub mod lqr;
 pub mod metrics;
 pub mod modal;
 pub mod model;
@@ -18,6 +19,7 @@ pub mod stability;
 
 pub use envelope::{EnvelopeQuantity, EnvelopeViolation, PhysicalEnvelope};
 pub use integrator::{HalfCarPlant, PlantOutputs};
+pub use lqr::{LqrDesign, LqrError, LqrWeights};
 pub use metrics::{MetricSample, MetricsAccumulator, RideMetrics};
 pub use model::{HalfCarModel, StateVector};
 pub use params::{ParamError, VehicleParams};

@@ -44,6 +44,7 @@ pub struct MetricsAccumulator {
     peak_force: [f64; 2],
     peak_defl: [f64; 2],
     peak_dyn_tyre: [f64; 2],
+    sum_dyn_tyre2: [f64; 2],
     min_total_tyre: [f64; 2],
     lift_off_t: Option<f64>,
 }
@@ -76,6 +77,8 @@ pub struct RideMetrics {
     pub peak_suspension_deflection_m: [f64; 2],
     /// Peak |dynamic tyre force| [front, rear], N.
     pub peak_dynamic_tyre_force_n: [f64; 2],
+    /// RMS dynamic tyre force kt·(y − x) [front, rear], N (road holding).
+    pub rms_dynamic_tyre_force_n: [f64; 2],
     /// Minimum total tyre force (static + dynamic) [front, rear], N.
     pub min_total_tyre_force_n: [f64; 2],
     /// True if a tyre's total force went below zero: the wheel would leave the road,
@@ -105,6 +108,7 @@ impl MetricsAccumulator {
             peak_force: [0.0; 2],
             peak_defl: [0.0; 2],
             peak_dyn_tyre: [0.0; 2],
+            sum_dyn_tyre2: [0.0; 2],
             min_total_tyre: static_tyre_load_n,
             lift_off_t: None,
         }
@@ -133,6 +137,7 @@ impl MetricsAccumulator {
             self.peak_force[i] = self.peak_force[i].max(s.actuator_force_n[i].abs());
             self.peak_defl[i] = self.peak_defl[i].max(s.suspension_deflection_m[i].abs());
             self.peak_dyn_tyre[i] = self.peak_dyn_tyre[i].max(s.dynamic_tyre_force_n[i].abs());
+            self.sum_dyn_tyre2[i] += s.dynamic_tyre_force_n[i] * s.dynamic_tyre_force_n[i];
             let total = self.static_tyre_load_n[i] + s.dynamic_tyre_force_n[i];
             if total < self.min_total_tyre[i] {
                 self.min_total_tyre[i] = total;
@@ -166,6 +171,10 @@ impl MetricsAccumulator {
             ],
             peak_suspension_deflection_m: self.peak_defl,
             peak_dynamic_tyre_force_n: self.peak_dyn_tyre,
+            rms_dynamic_tyre_force_n: [
+                (self.sum_dyn_tyre2[0] / n).sqrt(),
+                (self.sum_dyn_tyre2[1] / n).sqrt(),
+            ],
             min_total_tyre_force_n: self.min_total_tyre,
             wheel_lift_off: self.lift_off_t.is_some(),
             lift_off_t_s: self.lift_off_t,

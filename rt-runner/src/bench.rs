@@ -403,7 +403,7 @@ impl InProcessBench {
         Bench::new(
             setup,
             InProcessActuators::new(setup.actuator, setup.dt_s),
-            InProcessController(setup.skyhook()),
+            InProcessController(setup.control_law()),
             safety,
         )
     }
@@ -814,6 +814,7 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
         let sensors = SuspensionSensors {
             body_corner_velocity_mps: out.body_corner_velocity_mps,
             suspension_velocity_mps: out.suspension_velocity_mps,
+            state: out.state,
         };
 
         // 3. Update: the controller runs only under force control.
@@ -1046,7 +1047,7 @@ mod tests {
         Bench::new(
             &s,
             ScriptedRig::new(preload_n, script),
-            InProcessController(s.skyhook()),
+            InProcessController(s.control_law()),
             safety,
         )
     }

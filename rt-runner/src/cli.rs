@@ -41,6 +41,9 @@ pub enum Command {
     Matrix(cmd::matrix::MatrixArgs),
     /// Run the Table 9 sensitivity study (mass, stiffness, damping) on all cores; PASS/FAIL per case.
     Sweep(cmd::sweep::SweepArgs),
+    /// Search a control law's parameters (LQR weights or skyhook-PID gains) over the matrix
+    /// speeds, offline and deterministic; `--evaluate` only measures a config against passive.
+    Tune(cmd::tune::TuneArgs),
     /// Emulate the hydraulic rig on a CAN interface (actuator model, fault injection).
     // Boxed: its many fault-injection flags make it several times larger than the
     // other variants.
@@ -76,7 +79,8 @@ impl Command {
             | Command::Jitter(_)
             | Command::Modes(_)
             | Command::Matrix(_)
-            | Command::Sweep(_) => "rt-runner",
+            | Command::Sweep(_)
+            | Command::Tune(_) => "rt-runner",
             Command::RigSim(_) => "rt-runner rig-sim",
             Command::Latency(_) => "rt-runner latency",
             Command::SlewVerify(_) => "rt-runner slew-verify",
@@ -96,6 +100,7 @@ impl Command {
             Command::Modes(a) => cmd::modes::main(a),
             Command::Matrix(a) => cmd::matrix::main(a),
             Command::Sweep(a) => cmd::sweep::main(a),
+            Command::Tune(a) => cmd::tune::main(a),
             Command::RigSim(a) => cmd::rig_sim::main(a),
             Command::Latency(a) => cmd::latency::main(a),
             Command::SlewVerify(a) => cmd::slew_verify::main(a),

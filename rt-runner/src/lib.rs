@@ -16,3 +16,4 @@ pub mod rt_loop;
 #[cfg(any(test, feature = "testing"))]
 pub mod testing;
 pub mod transport;
+pub mod tune;

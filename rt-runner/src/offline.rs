@@ -86,10 +86,10 @@ pub fn run_case(
     CaseResult {
         speed_kmh,
         controller: mode_name(setup.mode),
-        error_signal: if setup.mode == ControllerMode::Passive {
-            "none"
-        } else {
-            signal_name(setup.error_signal)
+        error_signal: match setup.law_name() {
+            "passive" => "none",
+            "lqr" => "lqr",
+            _ => signal_name(setup.error_signal),
         },
         rms_acc_mps2: m.rms_acc_mps2,
         peak_acc_mps2: m.peak_acc_mps2,
@@ -152,6 +152,17 @@ pub fn matrix_setups(cfg: &BenchConfig) -> Result<Vec<(f64, ModelSetup)>, Config
                 ..base.clone()
             },
         ));
+        if base.lqr.is_some() {
+            // Full-state feedback has no error signal: one active case per speed.
+            out.push((
+                v,
+                ModelSetup {
+                    mode: ControllerMode::Active,
+                    ..base.clone()
+                },
+            ));
+            continue;
+        }
         for &s in &cfg.matrix.error_signals {
             out.push((
                 v,
@@ -336,9 +347,9 @@ pub struct SweepCase {
 }
 
 /// A named change to the vehicle.
-type Perturbation = (String, Box<dyn Fn(&mut VehicleParams) + Send + Sync>);
+pub(crate) type Perturbation = (String, Box<dyn Fn(&mut VehicleParams) + Send + Sync>);
 
-fn perturbations(cfg: &BenchConfig) -> Vec<Perturbation> {
+pub(crate) fn perturbations(cfg: &BenchConfig) -> Vec<Perturbation> {
     let s = &cfg.sweep;
     let (m, k, c) = (s.mass_fraction, s.stiffness_fraction, s.damping_fraction);
     let pct = |f: f64| format!("{:+.0}%", f * 100.0);
@@ -384,7 +395,14 @@ pub fn run_sweep(cfg: &BenchConfig) -> Result<Vec<SweepCase>, ConfigError> {
                 e.to_string(),
             )
         })?;
-        for &sig in &sw.error_signals {
+        // Full-state feedback has no error signal: one case per variant, the gain kept
+        // from the nominal design (a robustness check, not a redesign).
+        let signals: &[ErrorSignal] = if base.lqr.is_some() {
+            &sw.error_signals[..sw.error_signals.len().min(1)]
+        } else {
+            &sw.error_signals
+        };
+        for &sig in signals {
             jobs.push((
                 name.clone(),
                 sig,
@@ -439,7 +457,11 @@ pub fn run_sweep(cfg: &BenchConfig) -> Result<Vec<SweepCase>, ConfigError> {
                 let improvement = 1.0 - active.rms_acc_mps2 / passive.rms_acc_mps2;
                 let case = SweepCase {
                     name: name.clone(),
-                    error_signal: signal_name(*sig),
+                    error_signal: if setup.lqr.is_some() {
+                        "lqr"
+                    } else {
+                        signal_name(*sig)
+                    },
                     rms_passive_mps2: passive.rms_acc_mps2,
                     rms_active_mps2: active.rms_acc_mps2,
                     rms_improvement: improvement,

@@ -8,6 +8,98 @@ use serde_json::json;
 
 use crate::rt_loop::LoopOutcome;
 
+/// What ran as the control law, and the passive baseline of the same road and vehicle.
+#[derive(Debug, Clone)]
+pub struct ControlSummary {
+    /// `passive`, `skyhook_pid` or `lqr`.
+    pub law: &'static str,
+    /// The skyhook-PID's error signal and gains (`None` for the LQR).
+    pub pid: Option<(&'static str, controller::PidGains)>,
+    /// The LQR design (weights, K, residual), so the run can be reproduced.
+    pub lqr: Option<plant::LqrDesign>,
+    /// The passive baseline of the same road, vehicle and horizon, computed offline.
+    pub passive: Option<plant::RideMetrics>,
+}
+
+impl ControlSummary {
+    /// The summary of `setup`, with the passive baseline over `horizon_s` (offline,
+    /// milliseconds) unless the law is passive itself.
+    pub fn of(setup: &crate::config::ModelSetup, horizon_s: f64, speed_kmh: f64) -> Self {
+        let law = setup.law_name();
+        let passive = (law != "passive").then(|| {
+            crate::offline::run_case(
+                &crate::config::ModelSetup {
+                    mode: controller::ControllerMode::Passive,
+                    ..setup.clone()
+                },
+                horizon_s,
+                speed_kmh,
+                |_| {},
+            )
+            .metrics
+        });
+        Self {
+            law,
+            pid: (law == "skyhook_pid")
+                .then(|| (crate::offline::signal_name(setup.error_signal), setup.gains)),
+            lqr: setup.lqr.clone(),
+            passive,
+        }
+    }
+
+    fn to_json(&self) -> serde_json::Value {
+        json!({
+            "law": self.law,
+            "pid": self.pid.map(|(sig, g)| json!({
+                "error_signal": sig, "kp": g.kp, "ki": g.ki, "kd": g.kd,
+                "derivative_filter_n": g.derivative_filter_n, "anti_windup_kb": g.anti_windup_kb,
+            })),
+            "lqr": self.lqr.as_ref().map(lqr_design_json),
+            "passive_baseline": self.passive,
+        })
+    }
+}
+
+/// The LQR design as JSON: weights, K, DARE residual, closed-loop spectral radius.
+pub fn lqr_design_json(d: &plant::LqrDesign) -> serde_json::Value {
+    json!({
+        "weights": d.weights,
+        "dt_s": d.dt_s,
+        "k_front": d.k[0],
+        "k_rear": d.k[1],
+        "state": ["xc_m", "pitch_rad", "x1_m", "x2_m", "xc_dot_mps", "pitch_rate_radps", "x1_dot_mps", "x2_dot_mps"],
+        "dare_relative_residual": d.relative_residual,
+        "closed_loop_spectral_radius": d.spectral_radius,
+    })
+}
+
+/// The LQR design as text: the weights and K, u = −K x.
+pub fn lqr_design_text(d: &plant::LqrDesign) -> String {
+    use std::fmt::Write as _;
+    let w = &d.weights;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "LQR design (dt = {} ms): weights body_acc {:e}, body_velocity {:e}, pitch {:e}, pitch_rate {:e}, suspension_travel {:e}, tyre_deflection {:e}, force {:e} /kN²",
+        d.dt_s * 1e3, w.body_acc, w.body_velocity, w.pitch, w.pitch_rate, w.suspension_travel, w.tyre_deflection, w.force
+    );
+    let _ = writeln!(
+        s,
+        "  u = -K x, x = [xc m, φ rad, x1 m, x2 m, ẋc m/s, φ̇ rad/s, ẋ1 m/s, ẋ2 m/s]; DARE residual {:.1e}, closed-loop spectral radius {:.6}",
+        d.relative_residual, d.spectral_radius
+    );
+    for (name, row) in ["front", "rear"].iter().zip(&d.k) {
+        let cells: Vec<String> = row.iter().map(|v| format!("{v:+.4e}")).collect();
+        let _ = writeln!(s, "  K {name:<5} [{}]", cells.join(", "));
+    }
+    s
+}
+
+fn tyre_rms(m: &plant::RideMetrics) -> f64 {
+    let [f, r] = m.rms_dynamic_tyre_force_n;
+    (0.5 * (f * f + r * r)).sqrt()
+}
+
 /// Everything a finished run reports.
 #[derive(Debug, Clone)]
 pub struct RunReport {
@@ -22,6 +114,8 @@ pub struct RunReport {
     pub log_error: Option<String>,
     /// Loop period, ns.
     pub period_ns: u64,
+    /// The control law and the passive baseline.
+    pub control: Option<ControlSummary>,
 }
 
 impl RunReport {
@@ -48,6 +142,7 @@ impl RunReport {
             "log": { "path": self.log_path, "dropped": self.log_dropped, "error": self.log_error },
             "links": { "controller": self.run.links[0], "actuators": self.run.links[1] },
             "trips": self.run.trips,
+            "control": self.control.as_ref().map(ControlSummary::to_json),
         })
     }
 
@@ -117,8 +212,16 @@ impl RunReport {
             "  peak dyn. tyre force    {:8.0} / {:.0} N",
             m.peak_dynamic_tyre_force_n[0], m.peak_dynamic_tyre_force_n[1]
         );
+        let _ = writeln!(
+            s,
+            "  RMS dyn. tyre force     {:8.0} / {:.0} N",
+            m.rms_dynamic_tyre_force_n[0], m.rms_dynamic_tyre_force_n[1]
+        );
         if let Some(t_lift) = m.lift_off_t_s {
             let _ = writeln!(s, "  WHEEL LIFT-OFF at t = {t_lift:.3} s: total tyre force < 0; the linear tyre model is not valid after this");
+        }
+        if let Some(c) = &self.control {
+            s.push_str(&c.to_text(m));
         }
         let _ = writeln!(s, "\ntiming (cyclictest-comparable, µs):");
         let prio = match self.run.rt.policy.priority() {
@@ -196,6 +299,73 @@ impl RunReport {
             }
             (None, _) => {
                 let _ = writeln!(s, "log: disabled");
+            }
+        }
+        s
+    }
+}
+
+impl ControlSummary {
+    /// The law, its parameters and the comparison with the passive baseline.
+    pub fn to_text(&self, m: &plant::RideMetrics) -> String {
+        use std::fmt::Write as _;
+        let mut s = String::new();
+        let _ = writeln!(s, "\ncontrol law: {}", self.law);
+        if let Some((sig, g)) = &self.pid {
+            let _ = writeln!(
+                s,
+                "  skyhook-PID on the {sig} error: kp {} ki {} kd {} N {} rad/s kb {}",
+                g.kp, g.ki, g.kd, g.derivative_filter_n, g.anti_windup_kb
+            );
+        }
+        if let Some(d) = &self.lqr {
+            for line in lqr_design_text(d).lines() {
+                let _ = writeln!(s, "  {line}");
+            }
+        }
+        if let Some(p) = &self.passive {
+            let pct = |a: f64, b: f64| (a / b - 1.0) * 100.0;
+            let _ = writeln!(
+                s,
+                "against passive (same road and vehicle, computed offline; negative is better except for tyre force):"
+            );
+            let _ = writeln!(
+                s,
+                "  {:<24} {:>10} {:>10} {:>8}",
+                "", "passive", "this run", "change"
+            );
+            for (name, a, b, unit) in [
+                (
+                    "RMS body acceleration",
+                    p.rms_acc_mps2,
+                    m.rms_acc_mps2,
+                    "m/s²",
+                ),
+                (
+                    "peak body acceleration",
+                    p.peak_acc_mps2,
+                    m.peak_acc_mps2,
+                    "m/s²",
+                ),
+                (
+                    "RMS pitch",
+                    p.rms_pitch_rad.to_degrees(),
+                    m.rms_pitch_rad.to_degrees(),
+                    "°",
+                ),
+                ("RMS dyn. tyre force", tyre_rms(p), tyre_rms(m), "N"),
+                (
+                    "peak dyn. tyre force",
+                    p.peak_dynamic_tyre_force_n[0].max(p.peak_dynamic_tyre_force_n[1]),
+                    m.peak_dynamic_tyre_force_n[0].max(m.peak_dynamic_tyre_force_n[1]),
+                    "N",
+                ),
+            ] {
+                let _ = writeln!(
+                    s,
+                    "  {name:<24} {a:>10.4} {b:>10.4} {:>+7.1}%  {unit}",
+                    pct(b, a)
+                );
             }
         }
         s

@@ -13,7 +13,7 @@ fn workdir(name: &str) -> PathBuf {
 }
 
 fn config() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs/pothole-40kmh.toml")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs/paper-40kmh.toml")
 }
 
 fn check_mcap(file: &Path, extra: &[&str]) -> String {

@@ -64,7 +64,12 @@ fn can_run_cycle_with_the_frame_sink_does_not_allocate() {
             let mut section = cfg.safety.clone();
             section.following_error_action = controller::TripAction::Indicate;
             let safety = SafetyLimits::from_section(&section, &setup.actuator, setup.dt_s);
-            let bench = Bench::new(setup, link, InProcessController(setup.skyhook()), safety);
+            let bench = Bench::new(
+                setup,
+                link,
+                InProcessController(setup.control_law()),
+                safety,
+            );
             let mut lp = RtLoop::new(
                 bench,
                 cfg,

@@ -55,6 +55,7 @@ pub fn main(args: &ControllerArgs) -> CmdResult {
             let out = pid.update(&SuspensionSensors {
                 body_corner_velocity_mps: s.body_corner_velocity_mps,
                 suspension_velocity_mps: s.suspension_velocity_mps,
+                ..SuspensionSensors::default()
             });
             if delay_ns > 0 && (s.seq + 1).is_multiple_of(every) {
                 // A sleep, not a spin: a forced-late controller must not hog a CPU the

@@ -7,6 +7,7 @@
 //! | `example.rs` | `example`: a complete commented config on stdout |
 //! | `jitter.rs` | `jitter`: the paced loop alone, against cyclictest |
 //! | `matrix.rs`, `sweep.rs`, `modes.rs` | the offline studies (`crate::offline` computes them) |
+//! | `tune.rs` | `tune`: the parameter search and `--evaluate` (`crate::tune` computes them) |
 //! | `rig_sim.rs` | `rig-sim`: the emulated rig on a CAN interface |
 //! | `latency.rs` | `latency`: command → feedback round trip against a raw baseline |
 //! | `slew_verify.rs` | `slew-verify`: step, ramp and chirp characterisation of a rig |
@@ -31,5 +32,6 @@ pub mod shm_bench;
 pub mod shm_rig;
 pub mod slew_verify;
 pub mod sweep;
+pub mod tune;
 pub mod verdict;
 pub mod watchdog_verify;

@@ -230,7 +230,7 @@ where
     let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
     match cfg.run.controller {
         Placement::InProcess | Placement::Can => run_bench(cfg, progress, move |sink| {
-            let controller = InProcessController(setup.skyhook());
+            let controller = InProcessController(setup.control_law());
             Ok(Bench::new(setup, make_actuators(sink)?, controller, safety))
         }),
         Placement::Shm => {
@@ -398,7 +398,15 @@ where
     let Some(o) = result else {
         return Err(CmdError::fault("the real-time thread did not start"));
     };
+    // The passive baseline over the same simulated horizon as this run (a run cut short
+    // by a signal or a fault compares with the same stretch of road).
+    let horizon_s = o.metrics.samples as f64 * cfg.dt_s();
+    let control = cfg
+        .model_setup()
+        .ok()
+        .map(|setup| crate::report::ControlSummary::of(&setup, horizon_s, cfg.road.speed_kmh));
     let mut report = RunReport {
+        control,
         run: o,
         log_dropped: 0,
         log_path: None,

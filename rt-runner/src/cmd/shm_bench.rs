@@ -320,6 +320,7 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
                         let sensors = SuspensionSensors {
                             body_corner_velocity_mps: [0.1 * x.sin(), 0.1 * x.cos()],
                             suspension_velocity_mps: [0.05 * x.cos(), 0.05 * x.sin()],
+                            ..SuspensionSensors::default()
                         };
                         let t0 = monotonic_now_ns();
                         let r = ctrl.update(seq_full, &sensors, w.scheduled_ns + budget_ns * 2);

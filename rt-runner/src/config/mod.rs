@@ -40,6 +40,9 @@ pub const MATRIX_SECTIONS: &[&str] = &["vehicle", "matrix"];
 /// The sections `rt-runner sweep` requires: the vehicle and the study.
 pub const SWEEP_SECTIONS: &[&str] = &["vehicle", "sweep"];
 
+/// The sections `rt-runner tune` requires: the vehicle, the speeds and the search.
+pub const TUNE_SECTIONS: &[&str] = &["vehicle", "matrix", "tune"];
+
 /// A configuration error: which key, and what was wrong with it. Exit code 2.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ConfigError {
@@ -126,6 +129,9 @@ pub struct BenchConfig {
     /// Sensitivity study (`rt-runner sweep`).
     #[serde(default)]
     pub sweep: SweepSection,
+    /// Parameter search (`rt-runner tune`).
+    #[serde(default)]
+    pub tune: TuneSection,
     /// SocketCAN transport.
     #[serde(default)]
     pub can: CanSection,

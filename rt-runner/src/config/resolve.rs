@@ -1,7 +1,9 @@
 //! Resolution: the files a config references (vehicle file, CSV road) and the fully
 //! resolved [`ModelSetup`] a run is built from. The only file I/O of `config/`.
 
-use controller::{ActuatorLimits, ControllerMode, ErrorSignal, PidGains};
+use controller::{
+    ActuatorLimits, ControlLaw, ControllerMode, ErrorSignal, PidGains, StateFeedback,
+};
 use plant::{
     Haversine, Iso8608Spec, RoadInput, RoadProfile, SineSweep, TabulatedRoad, VehicleParams,
 };
@@ -11,8 +13,8 @@ use std::os::unix::fs::FileTypeExt as _;
 use std::path::Path;
 
 use super::{
-    camry_spec, toml_error, BenchConfig, ConfigError, ProfileSpec, VehicleSpec, MAX_CSV_BYTES,
-    MAX_TOML_BYTES,
+    camry_spec, toml_error, BenchConfig, ConfigError, ControlLawKind, ProfileSpec, VehicleSpec,
+    MAX_CSV_BYTES, MAX_TOML_BYTES,
 };
 
 /// Reads an input file (`what`: "config file", "vehicle file", "CSV road") as UTF-8 text.
@@ -76,7 +78,7 @@ pub fn read_input_file(path: &Path, limit: u64, what: &str) -> Result<String, St
 }
 
 impl ModelSetup {
-    /// The skyhook-PID controller this setup configures.
+    /// The skyhook-PID controller this setup configures (whatever `law` says).
     pub fn skyhook(&self) -> controller::SkyhookPid {
         controller::SkyhookPid::new(
             self.mode,
@@ -85,6 +87,26 @@ impl ModelSetup {
             self.dt_s,
             self.actuator.max_force_n,
         )
+    }
+
+    /// The control law this setup runs: passive (zero force), the skyhook-PID, or the
+    /// LQR state feedback with the designed gain.
+    pub fn control_law(&self) -> ControlLaw {
+        match (&self.lqr, self.mode) {
+            (Some(d), ControllerMode::Active) => {
+                StateFeedback::new(d.k, self.actuator.max_force_n).into()
+            }
+            _ => self.skyhook().into(),
+        }
+    }
+
+    /// Name of the law as in config (`passive` when the mode is passive).
+    pub fn law_name(&self) -> &'static str {
+        match (self.mode, &self.lqr) {
+            (ControllerMode::Passive, _) => "passive",
+            (_, Some(_)) => "lqr",
+            _ => "skyhook_pid",
+        }
     }
 }
 
@@ -107,6 +129,9 @@ pub struct ModelSetup {
     pub actuator: ActuatorLimits,
     /// Loop period, s.
     pub dt_s: f64,
+    /// The LQR design when `controller.law = "lqr"` (designed on the configured vehicle;
+    /// a sweep that perturbs `vehicle` keeps this gain).
+    pub lqr: Option<plant::LqrDesign>,
 }
 
 impl BenchConfig {
@@ -228,6 +253,27 @@ impl BenchConfig {
             .map_err(|e| ConfigError::new("road.speed_kmh", e.to_string()))
     }
 
+    /// The LQR gain for `vehicle` from `[controller.lqr]` at the loop period; errors name
+    /// the weight.
+    pub fn lqr_design(&self, vehicle: &VehicleParams) -> Result<plant::LqrDesign, ConfigError> {
+        plant::lqr::design(
+            &plant::HalfCarModel::new(vehicle),
+            &self.controller.lqr,
+            self.dt_s(),
+        )
+        .map_err(|e| match e {
+            plant::LqrError::BadWeight {
+                field,
+                value,
+                expected,
+            } => ConfigError::new(
+                format!("controller.lqr.{field}"),
+                format!("= {value}: expected {expected}"),
+            ),
+            other => ConfigError::new("controller.lqr", other.to_string()),
+        })
+    }
+
     /// Resolves everything for a run at the configured speed.
     pub fn model_setup(&self) -> Result<ModelSetup, ConfigError> {
         self.model_setup_at(self.road.speed_kmh, self.run.duration_s)
@@ -241,7 +287,12 @@ impl BenchConfig {
     ) -> Result<ModelSetup, ConfigError> {
         let (vehicle, vehicle_name) = self.vehicle()?;
         let road = self.road_for(speed_kmh, vehicle.wheelbase_m, horizon_s)?;
+        let lqr = match self.controller.law {
+            ControlLawKind::Lqr => Some(self.lqr_design(&vehicle)?),
+            ControlLawKind::SkyhookPid => None,
+        };
         Ok(ModelSetup {
+            lqr,
             vehicle,
             vehicle_name,
             road,

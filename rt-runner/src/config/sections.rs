@@ -254,12 +254,44 @@ pub struct ControllerSection {
     pub derivative_filter_n: f64,
     /// Anti-windup back-calculation Kb, 1/s.
     pub anti_windup_kb: f64,
+    /// The control law: `skyhook_pid` (default, the paper's) or `lqr`.
+    pub law: ControlLawKind,
+    /// LQR weights (`[controller.lqr]`), used with `law = "lqr"`.
+    pub lqr: LqrSection,
 }
+
+/// `controller.law`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ControlLawKind {
+    /// Two skyhook-PID loops on `error_signal` with the PID gains (the paper's law).
+    #[default]
+    SkyhookPid,
+    /// Full-state LQR u = −K x, K designed offline from `[controller.lqr]`.
+    Lqr,
+}
+
+impl ControlLawKind {
+    /// The name as in config.
+    pub fn name(self) -> &'static str {
+        match self {
+            ControlLawKind::SkyhookPid => "skyhook_pid",
+            ControlLawKind::Lqr => "lqr",
+        }
+    }
+}
+
+/// `[controller.lqr]`: the weights of the LQR cost per sample ([`plant::LqrWeights`]:
+/// each multiplies the square of its quantity in SI units; `force` the square of each
+/// actuator force in kN). Unknown keys are errors; missing ones take the defaults.
+pub type LqrSection = plant::LqrWeights;
 
 impl Default for ControllerSection {
     fn default() -> Self {
         let g = PidGains::PAPER;
         Self {
+            law: ControlLawKind::SkyhookPid,
+            lqr: LqrSection::default(),
             mode: ControllerMode::Active,
             error_signal: ErrorSignal::Relative,
             kp: g.kp,
@@ -626,6 +658,47 @@ impl Default for MatrixSection {
             speeds_kmh: vec![20.0, 40.0, 60.0],
             error_signals: vec![ErrorSignal::Relative, ErrorSignal::Absolute],
             horizon_s: 10.0,
+        }
+    }
+}
+
+/// `[tune]`: the parameter search of `rt-runner tune` (over the `[matrix]` speeds).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TuneSection {
+    /// Nelder–Mead starts: the first from the config's parameters, the others seeded
+    /// perturbations of the best so far.
+    pub starts: u32,
+    /// Nelder–Mead iterations per start.
+    pub iterations: u32,
+    /// Seed of the restart perturbations (the search is deterministic for a seed).
+    pub seed: u64,
+    /// Initial simplex step, decades (log10).
+    pub step: f64,
+    /// Restart perturbation, ± decades.
+    pub restart_spread: f64,
+    /// Weight of the worst speed's RMS reduction in the score (the average has weight 1).
+    pub worst_weight: f64,
+    /// RMS reduction every speed must reach (penalised below), fraction.
+    pub min_rms_reduction: f64,
+    /// Pitch reduction every speed must reach (penalised below), fraction.
+    pub min_pitch_reduction: f64,
+    /// Largest dynamic tyre-force RMS increase over passive (penalised above), fraction.
+    pub max_tyre_force_increase: f64,
+}
+
+impl Default for TuneSection {
+    fn default() -> Self {
+        Self {
+            starts: 3,
+            iterations: 150,
+            seed: 1,
+            step: 1.0,
+            restart_spread: 1.0,
+            worst_weight: 1.0,
+            min_rms_reduction: 0.0,
+            min_pitch_reduction: 0.5,
+            max_tyre_force_increase: 0.5,
         }
     }
 }

@@ -3,7 +3,9 @@
 
 use plant::{HalfCarModel, VehicleParams};
 
-use super::{BenchConfig, ConfigError, OverrunName, Placement, PolicyName, ProfileSpec};
+use super::{
+    BenchConfig, ConfigError, ControlLawKind, OverrunName, Placement, PolicyName, ProfileSpec,
+};
 
 /// Longest `run.bench_id`, characters. The id goes into iceoryx2 node and service names
 /// (`halfcar-controller-<id>`, `halfcar/<id>/controller/command`) and into the file names
@@ -205,6 +207,15 @@ impl BenchConfig {
                 format!("= {}: expected {}", e.value, e.expected),
             )
         })?;
+        if c.law == ControlLawKind::Lqr {
+            if r.controller == Placement::Shm {
+                return Err(ConfigError::new(
+                    "controller.law",
+                    "= \"lqr\": full-state feedback needs the whole plant state, which the shm controller transport does not carry; run the controller \"in-process\" (`run.controller`) or use `law = \"skyhook_pid\"`",
+                ));
+            }
+            self.lqr_design(&vehicle)?;
+        }
         self.actuator.limits().validate().map_err(|e| {
             ConfigError::new(
                 format!("actuator.{}", e.field),
@@ -662,6 +673,23 @@ mod tests {
         let mut c = BenchConfig::paper_default();
         c.run.bench_id = "no spaces allowed".into();
         assert_eq!(key_of(&c), "run.bench_id");
+    }
+
+    #[test]
+    fn lqr_errors_name_the_weight_and_refuse_the_shm_controller() {
+        let mut c = BenchConfig::paper_default();
+        c.controller.law = ControlLawKind::Lqr;
+        c.validate().unwrap();
+        c.controller.lqr.force = 0.0;
+        assert_eq!(key_of(&c), "controller.lqr.force");
+        c.controller.lqr.force = 0.01;
+        c.controller.lqr.pitch = -1.0;
+        assert_eq!(key_of(&c), "controller.lqr.pitch");
+        c.controller.lqr.pitch = 0.0;
+        c.run.controller = Placement::Shm;
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.key, "controller.law");
+        assert!(e.message.contains("shm"), "{e}");
     }
 
     #[test]

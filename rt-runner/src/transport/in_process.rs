@@ -1,7 +1,7 @@
 //! The default topology: the actuators and the controller inside the runner process.
 
 use controller::{
-    ActuatorCommand, ActuatorLimits, ActuatorModel, ControllerOutput, SkyhookPid, SuspensionSensors,
+    ActuatorCommand, ActuatorLimits, ActuatorModel, ControlLaw, ControllerOutput, SuspensionSensors,
 };
 
 use super::{ActuatorFeedback, ActuatorLink, ControllerLink, LinkFault, RigReport};
@@ -67,7 +67,7 @@ impl ActuatorLink for InProcessActuators {
 
 /// The controller running inside the runner.
 #[derive(Debug, Clone)]
-pub struct InProcessController(pub SkyhookPid);
+pub struct InProcessController(pub ControlLaw);
 
 impl ControllerLink for InProcessController {
     #[inline]

@@ -347,7 +347,7 @@ pub struct Outcome {
 pub fn run_bench(cfg: &BenchConfig, max_cycles: u64, mut each: impl FnMut(u64)) -> Outcome {
     let setup = cfg.model_setup().unwrap();
     let link = rt_runner::transport::can::open(cfg).unwrap_or_else(|e| panic!("{e}"));
-    let controller = InProcessController(setup.skyhook());
+    let controller = InProcessController(setup.control_law());
     let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
     let mut bench = Bench::new(&setup, link, controller, safety);
     let mut entered = None;

@@ -896,13 +896,16 @@ mod tests {
 
     fn bench((link, h): (CanActuators<LoopbackRig>, LoopbackHandle)) -> (CanBench, LoopbackHandle) {
         let s = setup();
-        let c = InProcessController(SkyhookPid::new(
-            s.mode,
-            s.error_signal,
-            s.gains,
-            s.dt_s,
-            s.actuator.max_force_n,
-        ));
+        let c = InProcessController(
+            SkyhookPid::new(
+                s.mode,
+                s.error_signal,
+                s.gains,
+                s.dt_s,
+                s.actuator.max_force_n,
+            )
+            .into(),
+        );
         let safety = SafetyLimits {
             feedback_timeout_cycles: TIMEOUT,
             controller_timeout_cycles: 5,

@@ -1,0 +1,106 @@
+//! Full-state feedback u = −K x (the LQR law; the gain is designed offline) and
+//! [`ControlLaw`], the one controller type the bench runs.
+
+use crate::pid::PidTerms;
+use crate::skyhook::{ControllerOutput, SkyhookPid, SuspensionSensors};
+
+/// u = −K x on the 8-state half-car x = [xc, φ, x1, x2, ẋc, φ̇, ẋ1, ẋ2], saturated at
+/// the force limit. No state, no heap: one 2×8 product per sample.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StateFeedback {
+    k: [[f64; 8]; 2],
+    force_limit_n: f64,
+}
+
+impl StateFeedback {
+    /// A state-feedback law with gain `k` (rows [front, rear], N per state unit).
+    pub fn new(k: [[f64; 8]; 2], force_limit_n: f64) -> Self {
+        Self { k, force_limit_n }
+    }
+
+    /// The gain.
+    pub fn gain(&self) -> &[[f64; 8]; 2] {
+        &self.k
+    }
+
+    /// One sample.
+    #[inline]
+    pub fn update(&self, s: &SuspensionSensors) -> ControllerOutput {
+        let mut out = ControllerOutput::default();
+        for (i, row) in self.k.iter().enumerate() {
+            let mut u = 0.0;
+            for (kij, xj) in row.iter().zip(s.state.iter()) {
+                u -= kij * xj;
+            }
+            let sat = u.clamp(-self.force_limit_n, self.force_limit_n);
+            out.force_request_n[i] = if sat.is_finite() { sat } else { 0.0 };
+            out.terms[i] = PidTerms {
+                p: u,
+                unsaturated: u,
+                output: out.force_request_n[i],
+                ..PidTerms::default()
+            };
+        }
+        out
+    }
+}
+
+/// The control law a bench runs: the paper's skyhook-PID or full-state feedback.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ControlLaw {
+    /// Two SISO skyhook-PID loops (also the passive mode).
+    SkyhookPid(SkyhookPid),
+    /// u = −K x.
+    StateFeedback(StateFeedback),
+}
+
+impl ControlLaw {
+    /// One sample.
+    #[inline]
+    pub fn update(&mut self, s: &SuspensionSensors) -> ControllerOutput {
+        match self {
+            ControlLaw::SkyhookPid(c) => c.update(s),
+            ControlLaw::StateFeedback(c) => c.update(s),
+        }
+    }
+
+    /// Clears any internal state.
+    pub fn reset(&mut self) {
+        if let ControlLaw::SkyhookPid(c) = self {
+            c.reset();
+        }
+    }
+}
+
+impl From<SkyhookPid> for ControlLaw {
+    fn from(c: SkyhookPid) -> Self {
+        ControlLaw::SkyhookPid(c)
+    }
+}
+
+impl From<StateFeedback> for ControlLaw {
+    fn from(c: StateFeedback) -> Self {
+        ControlLaw::StateFeedback(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn is_minus_k_x_and_saturates() {
+        let mut k = [[0.0; 8]; 2];
+        k[0][4] = 1000.0;
+        k[1][1] = -2000.0;
+        let c = StateFeedback::new(k, 5000.0);
+        let mut s = SuspensionSensors::default();
+        s.state[4] = 0.5;
+        s.state[1] = 0.1;
+        assert_eq!(c.update(&s).force_request_n, [-500.0, 200.0]);
+        s.state[4] = 100.0;
+        assert_eq!(c.update(&s).force_request_n[0], -5000.0);
+        s.state[4] = f64::NAN;
+        assert_eq!(c.update(&s).force_request_n[0], 0.0);
+    }
+}

@@ -1,0 +1,90 @@
+//! The control-performance goals of docs/control.md on the committed configs: one
+//! parameter set for the paper's 20/40/60 km/h pothole, the ±5 kN / 200 kN/s / 50 Hz
+//! actuator chain in the loop, measured against passive. Where a goal is met its
+//! threshold is asserted; where it is not, the measured level is asserted as a regression
+//! floor (docs/control.md says which is which).
+
+use std::path::{Path, PathBuf};
+
+use rt_runner::config::BenchConfig;
+use rt_runner::tune::{self, SpeedResult};
+
+fn repo(p: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(p)
+}
+
+fn evaluate(name: &str) -> Vec<SpeedResult> {
+    let cfg = BenchConfig::load(&repo(name)).unwrap();
+    let rs = tune::evaluate(&cfg).unwrap();
+    assert_eq!(rs.len(), 3, "{name}: the three paper speeds");
+    for r in &rs {
+        let m = &r.active.metrics;
+        // Inside the limits: the envelope guarantees it; the metrics show it.
+        assert!(
+            m.peak_force_n.iter().all(|f| *f <= 5000.0 + 1e-9),
+            "{name}: {m:?}"
+        );
+        assert_eq!(r.active.counters.non_finite, 0, "{name}");
+        assert!(
+            r.active.settling_s < 9.5,
+            "{name} did not settle at {} km/h",
+            r.speed_kmh
+        );
+    }
+    rs
+}
+
+fn worst(rs: &[SpeedResult], f: fn(&SpeedResult) -> f64) -> f64 {
+    rs.iter().map(f).fold(f64::INFINITY, f64::min)
+}
+
+fn average(rs: &[SpeedResult], f: fn(&SpeedResult) -> f64) -> f64 {
+    rs.iter().map(f).sum::<f64>() / rs.len() as f64
+}
+
+#[test]
+fn lqr_meets_the_per_speed_and_pitch_goals() {
+    let rs = evaluate("bench-configs/control/lqr.toml");
+    let table = tune::comparison_table("lqr", &rs);
+    // Goals met: >= 21% RMS body-acceleration reduction at every speed, >= 50% pitch.
+    assert!(worst(&rs, SpeedResult::rms_reduction) >= 0.21, "{table}");
+    assert!(worst(&rs, SpeedResult::pitch_reduction) >= 0.50, "{table}");
+    // Goal NOT met: >= 30% on average. Regression floor at the measured level.
+    assert!(average(&rs, SpeedResult::rms_reduction) >= 0.26, "{table}");
+}
+
+#[test]
+fn tuned_skyhook_regression_floor() {
+    let rs = evaluate("bench-configs/control/skyhook-tuned.toml");
+    let table = tune::comparison_table("skyhook-tuned", &rs);
+    // Goal NOT met: >= 15% at every speed. Regression floor at the measured level.
+    assert!(worst(&rs, SpeedResult::rms_reduction) >= 0.14, "{table}");
+    assert!(average(&rs, SpeedResult::rms_reduction) >= 0.16, "{table}");
+}
+
+#[test]
+fn the_main_job_runs_the_tuned_lqr_and_beats_passive() {
+    let main = BenchConfig::load(&repo("bench-configs/pothole-40kmh.toml")).unwrap();
+    let lqr = BenchConfig::load(&repo("bench-configs/control/lqr.toml")).unwrap();
+    assert_eq!(main.controller.law, lqr.controller.law);
+    assert_eq!(
+        main.controller.lqr, lqr.controller.lqr,
+        "pothole-40kmh.toml must run the weights docs/control.md measures"
+    );
+    let setup = main.model_setup().unwrap();
+    let r = tune::evaluate_setup(&setup, main.run.duration_s, main.road.speed_kmh);
+    assert!(
+        r.rms_reduction() >= 0.21,
+        "{}",
+        tune::comparison_table("main", &[r])
+    );
+}
+
+#[test]
+fn the_paper_config_is_the_paper_controller() {
+    let paper = BenchConfig::load(&repo("bench-configs/paper-40kmh.toml")).unwrap();
+    let setup = paper.model_setup().unwrap();
+    assert_eq!(setup.law_name(), "skyhook_pid");
+    assert_eq!(setup.gains, controller::PidGains::PAPER);
+    assert_eq!(setup.error_signal, controller::ErrorSignal::Relative);
+}
