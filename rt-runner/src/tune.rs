@@ -249,6 +249,18 @@ pub fn tune(
     mut progress: impl FnMut(u32, f64),
 ) -> Result<TuneOutcome, ConfigError> {
     let ps = params(cfg.controller.law, cfg.dt_s());
+    let n_dt = cfg.controller.derivative_filter_n * cfg.dt_s();
+    if cfg.controller.law == ControlLawKind::SkyhookPid && n_dt >= 0.9 + 1e-12 {
+        // The search keeps N·dt ≤ 0.9: under forward Euler the derivative filter's pole
+        // 1 − N·dt goes negative (ringing) above 1 and unstable above 2.
+        return Err(ConfigError::new(
+            "controller.derivative_filter_n",
+            format!(
+                "= {}: N·dt = {n_dt:.3} at run.period_us = {}; tune searches N·dt <= 0.9 (forward Euler rings at N·dt >= 1), start below it",
+                cfg.controller.derivative_filter_n, cfg.run.period_us
+            ),
+        ));
+    }
     let x0: Vec<f64> = ps.iter().map(|p| to_log(p, get(cfg, p.name))).collect();
     let mut evaluations = 0u32;
     let mut objective = |x: &[f64]| -> f64 {

@@ -88,3 +88,21 @@ fn the_paper_config_is_the_paper_controller() {
     assert_eq!(setup.gains, controller::PidGains::PAPER);
     assert_eq!(setup.error_signal, controller::ErrorSignal::Relative);
 }
+
+#[test]
+fn tune_is_deterministic_and_refuses_an_unsafe_derivative_filter() {
+    let mut cfg = BenchConfig::load(&repo("bench-configs/tune-skyhook.toml")).unwrap();
+    cfg.matrix.speeds_kmh = vec![40.0];
+    cfg.matrix.horizon_s = 4.0;
+    cfg.tune.starts = 2;
+    cfg.tune.iterations = 6;
+    let a = tune::tune(&cfg, |_, _| {}).unwrap();
+    let b = tune::tune(&cfg, |_, _| {}).unwrap();
+    assert_eq!(tune::snippet(&a.best), tune::snippet(&b.best));
+    assert_eq!(a.best_score, b.best_score);
+    assert!(a.best_score >= tune::score(&cfg, &a.start));
+    assert!(a.best.controller.derivative_filter_n * cfg.dt_s() <= 0.9 + 1e-9);
+    cfg.controller.derivative_filter_n = 1000.0; // N·dt = 1 at 1 ms
+    let e = tune::tune(&cfg, |_, _| {}).unwrap_err();
+    assert_eq!(e.key, "controller.derivative_filter_n");
+}

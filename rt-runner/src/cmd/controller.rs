@@ -4,7 +4,7 @@
 use controller::SuspensionSensors;
 
 use crate::cmd::args::PeerArgs;
-use crate::process::CmdResult;
+use crate::process::{CmdError, CmdResult};
 use crate::rt::{monotonic_now_ns, sleep_until_ns};
 use crate::transport::shm::peer::ServeEnd;
 use crate::transport::shm::service::{Role, ServiceNames};
@@ -36,6 +36,12 @@ pub struct ControllerArgs {
 pub fn main(args: &ControllerArgs) -> CmdResult {
     let tag = "rt-runner controller";
     let (cfg, setup) = args.peer.load()?;
+    if setup.lqr.is_some() {
+        // The shm wire types carry the corner velocities, not the plant state.
+        return Err(CmdError::refused(
+            "config error: `controller.law` = \"lqr\": full-state feedback needs the whole plant state, which the shm controller transport does not carry; this process serves `law = \"skyhook_pid\"` only",
+        ));
+    }
     let bench_id = cfg.run.bench_id.clone();
     let names = ServiceNames::new(&bench_id);
     let spec = args.peer.spec(
