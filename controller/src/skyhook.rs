@@ -38,6 +38,9 @@ pub struct SuspensionSensors {
     /// The full plant state x = [xc, φ, x1, x2, ẋc, φ̇, ẋ1, ẋ2] (what state feedback
     /// needs; available in process, not over the shm controller transport).
     pub state: [f64; 8],
+    /// The actuator forces applied to the plant this cycle [front, rear], N (the measured
+    /// feedback).
+    pub actuator_force_n: [f64; 2],
 }
 
 /// One controller update: the force requests and the PID internals.

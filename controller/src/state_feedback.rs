@@ -9,13 +9,20 @@ use crate::skyhook::{ControllerOutput, SkyhookPid, SuspensionSensors};
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StateFeedback {
     k: [[f64; 8]; 2],
+    k_force: [[f64; 2]; 2],
     force_limit_n: f64,
 }
 
 impl StateFeedback {
-    /// A state-feedback law with gain `k` (rows [front, rear], N per state unit).
-    pub fn new(k: [[f64; 8]; 2], force_limit_n: f64) -> Self {
-        Self { k, force_limit_n }
+    /// A state-feedback law with gain `k` (rows [front, rear], N per state unit) and
+    /// `k_force` on the measured actuator forces (N/N; zero for a design on the plant
+    /// alone): u = −K x − K_f f.
+    pub fn new(k: [[f64; 8]; 2], k_force: [[f64; 2]; 2], force_limit_n: f64) -> Self {
+        Self {
+            k,
+            k_force,
+            force_limit_n,
+        }
     }
 
     /// The gain.
@@ -31,6 +38,9 @@ impl StateFeedback {
             let mut u = 0.0;
             for (kij, xj) in row.iter().zip(s.state.iter()) {
                 u -= kij * xj;
+            }
+            for (kij, fj) in self.k_force[i].iter().zip(s.actuator_force_n.iter()) {
+                u -= kij * fj;
             }
             let sat = u.clamp(-self.force_limit_n, self.force_limit_n);
             out.force_request_n[i] = if sat.is_finite() { sat } else { 0.0 };
@@ -93,7 +103,7 @@ mod tests {
         let mut k = [[0.0; 8]; 2];
         k[0][4] = 1000.0;
         k[1][1] = -2000.0;
-        let c = StateFeedback::new(k, 5000.0);
+        let c = StateFeedback::new(k, [[0.0; 2]; 2], 5000.0);
         let mut s = SuspensionSensors::default();
         s.state[4] = 0.5;
         s.state[1] = 0.1;

@@ -63,6 +63,7 @@ impl Loop {
             body_corner_velocity_mps: out.body_corner_velocity_mps,
             suspension_velocity_mps: out.suspension_velocity_mps,
             state: out.state,
+            ..Default::default()
         };
         let req = self.ctrl.update(&sensors).force_request_n;
         let (cmd, _) = self.env.apply(req);

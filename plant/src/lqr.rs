@@ -47,8 +47,13 @@ pub struct LqrWeights {
     pub suspension_travel: f64,
     /// Tyre deflection at each wheel, 1/m².
     pub tyre_deflection: f64,
-    /// Actuator force at each corner, 1/kN².
+    /// Actuator force at each corner, 1/kN² (with `actuator_model`: the command).
     pub force: f64,
+    /// Design on the plant augmented with the actuator: the first-order lag at
+    /// `[actuator] bandwidth_hz` and the one cycle of transport delay, so that the measured
+    /// force is a state (fed back with its own gain). Without it the design is on the
+    /// plant alone and the actuator chain is only in the evaluation.
+    pub actuator_model: bool,
 }
 
 /// A designed gain and how well its Riccati equation is solved.
@@ -58,8 +63,12 @@ pub struct LqrDesign {
     pub weights: LqrWeights,
     /// Loop period, s.
     pub dt_s: f64,
-    /// u = −K z, rows [front, rear], N per state unit (z = [xc, φ, x1, x2, ẋc, φ̇, ẋ1, ẋ2]).
+    /// u = −K z − K_f f, rows [front, rear], N per state unit (z = [xc, φ, x1, x2, ẋc, φ̇,
+    /// ẋ1, ẋ2]).
     pub k: [[f64; 8]; 2],
+    /// K_f, the gain on the measured actuator forces [front, rear], N/N (zero unless
+    /// `weights.actuator_model`).
+    pub k_force: [[f64; 2]; 2],
     /// ‖DARE residual‖_F / ‖X‖_F.
     pub relative_residual: f64,
     /// Largest |eigenvalue| of the closed loop A_d − B_d K (< 1: stable).
@@ -97,6 +106,7 @@ impl Default for LqrWeights {
             suspension_travel: 0.0,
             tyre_deflection: 0.0,
             force: 0.01,
+            actuator_model: false,
         }
     }
 }
@@ -272,17 +282,58 @@ fn discrete_weights(
     )
 }
 
-/// Designs K for `model` at `dt_s` with `weights`.
+/// The plant augmented with the actuator: ξ = [z, f] (f the applied force, kN), input the
+/// command c: z⁺ = A_d z + B_d f, f⁺ = (1 − α) f + α c with α = 1 − e^(−dt/τ). The cost
+/// weights y = C z + D f and c, with no cross term.
+fn augmented(
+    model: &HalfCarModel,
+    w: &LqrWeights,
+    ad: &SystemMatrix,
+    bd: &InputMatrix,
+    dt_s: f64,
+    bandwidth_hz: f64,
+) -> [DMatrix<f64>; 5] {
+    let alpha = 1.0 - (-dt_s * 2.0 * std::f64::consts::PI * bandwidth_hz).exp();
+    let mut a = DMatrix::<f64>::zeros(10, 10);
+    a.view_mut((0, 0), (8, 8)).copy_from(ad);
+    a.view_mut((0, 8), (8, 2)).copy_from(bd);
+    let mut b = DMatrix::<f64>::zeros(10, 2);
+    for i in 0..2 {
+        a[(8 + i, 8 + i)] = 1.0 - alpha;
+        b[(8 + i, i)] = alpha;
+    }
+    let (c, d, wm) = outputs(model, w);
+    let mut cd = DMatrix::<f64>::zeros(OUTPUTS, 10);
+    cd.view_mut((0, 0), (OUTPUTS, 8)).copy_from(&c);
+    cd.view_mut((0, 8), (OUTPUTS, 2)).copy_from(&d);
+    let wm = DMatrix::from_column_slice(OUTPUTS, OUTPUTS, wm.as_slice());
+    let q = cd.transpose() * wm * &cd;
+    let r = DMatrix::<f64>::identity(2, 2) * w.force;
+    [a, b, q, r, DMatrix::zeros(10, 2)]
+}
+
+/// Designs K for `model` at `dt_s` with `weights`; `actuator_bandwidth_hz` is used only
+/// with `weights.actuator_model`.
 pub fn design(
     model: &HalfCarModel,
     weights: &LqrWeights,
     dt_s: f64,
+    actuator_bandwidth_hz: f64,
 ) -> Result<LqrDesign, LqrError> {
     weights.validate()?;
     let (ad, bd) = discretise_zoh(&model.a, &(model.b * FORCE_SCALE_N), dt_s);
-    let a = DMatrix::from_column_slice(8, 8, ad.as_slice());
-    let b = DMatrix::from_column_slice(8, 2, bd.as_slice());
-    let (q, r, n) = discrete_weights(model, weights);
+    let [a, b, q, r, n] = if weights.actuator_model {
+        augmented(model, weights, &ad, &bd, dt_s, actuator_bandwidth_hz)
+    } else {
+        let (q, r, n) = discrete_weights(model, weights);
+        [
+            DMatrix::from_column_slice(8, 8, ad.as_slice()),
+            DMatrix::from_column_slice(8, 2, bd.as_slice()),
+            q,
+            r,
+            n,
+        ]
+    };
     let (x, iterations) = solve_dare(&a, &b, &q, &r, &n)?;
     let s = &r + b.transpose() * &x * &b;
     let rhs = b.transpose() * &x * &a + n.transpose();
@@ -303,15 +354,21 @@ pub fn design(
         )));
     }
     let mut k = [[0.0; 8]; 2];
-    for (i, row) in k.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = k_kn[(i, j)] * FORCE_SCALE_N;
+    let mut k_force = [[0.0; 2]; 2];
+    for i in 0..2 {
+        for j in 0..8 {
+            k[i][j] = k_kn[(i, j)] * FORCE_SCALE_N;
+        }
+        for j in 0..k_kn.ncols() - 8 {
+            // kN per kN: the same in N per N.
+            k_force[i][j] = k_kn[(i, 8 + j)];
         }
     }
     Ok(LqrDesign {
         weights: *weights,
         dt_s,
         k,
+        k_force,
         relative_residual,
         spectral_radius,
         iterations,
@@ -332,6 +389,7 @@ mod tests {
             suspension_travel: 1e3,
             tyre_deflection: 1e4,
             force: 1e-2,
+            actuator_model: false,
         }
     }
 
@@ -368,14 +426,22 @@ mod tests {
                 suspension_travel: 0.0,
                 ..weights()
             },
+            LqrWeights {
+                actuator_model: true,
+                ..weights()
+            },
         ] {
-            let d = design(&model, &w, 1e-3).unwrap();
+            let d = design(&model, &w, 1e-3, 50.0).unwrap();
             assert!(
                 d.relative_residual < 1e-9,
                 "residual {}",
                 d.relative_residual
             );
             assert!(d.spectral_radius < 1.0, "rho {}", d.spectral_radius);
+            if w.actuator_model {
+                assert!(d.k_force.iter().flatten().any(|v| *v != 0.0));
+                continue;
+            }
             // Recompute the closed loop independently of design().
             let (ad, bd) = discretise_zoh(&model.a, &model.b, 1e-3);
             let k = SMatrix::<f64, 2, 8>::from_fn(|i, j| d.k[i][j]);
@@ -393,7 +459,7 @@ mod tests {
         // The LQR cost from a fixed initial state rises for any perturbed gain.
         let model = HalfCarModel::new(&VehicleParams::default());
         let w = weights();
-        let d = design(&model, &w, 1e-3).unwrap();
+        let d = design(&model, &w, 1e-3, 50.0).unwrap();
         let (ad, bd) = discretise_zoh(&model.a, &model.b, 1e-3);
         let (c, dd, wm) = outputs(&model, &w);
         let cost = |k: &SMatrix<f64, 2, 8>| {
@@ -433,7 +499,7 @@ mod tests {
             ..weights()
         };
         assert!(matches!(
-            design(&model, &w, 1e-3),
+            design(&model, &w, 1e-3, 50.0),
             Err(LqrError::BadWeight { field: "force", .. })
         ));
     }

@@ -59,6 +59,7 @@ fn run_case(speed_kmh: f64, mode: ControllerMode, signal: ErrorSignal) -> [f64; 
             body_corner_velocity_mps: out.body_corner_velocity_mps,
             suspension_velocity_mps: out.suspension_velocity_mps,
             state: out.state,
+            ..Default::default()
         };
         let req = ctrl.update(&sensors).force_request_n;
         let (cmd, _) = env.apply(req);

@@ -815,6 +815,7 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
             body_corner_velocity_mps: out.body_corner_velocity_mps,
             suspension_velocity_mps: out.suspension_velocity_mps,
             state: out.state,
+            actuator_force_n: self.applied_force_n,
         };
 
         // 3. Update: the controller runs only under force control.

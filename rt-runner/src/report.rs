@@ -67,6 +67,8 @@ pub fn lqr_design_json(d: &plant::LqrDesign) -> serde_json::Value {
         "dt_s": d.dt_s,
         "k_front": d.k[0],
         "k_rear": d.k[1],
+        "k_force_front": d.k_force[0],
+        "k_force_rear": d.k_force[1],
         "state": ["xc_m", "pitch_rad", "x1_m", "x2_m", "xc_dot_mps", "pitch_rate_radps", "x1_dot_mps", "x2_dot_mps"],
         "dare_relative_residual": d.relative_residual,
         "closed_loop_spectral_radius": d.spectral_radius,
@@ -91,6 +93,13 @@ pub fn lqr_design_text(d: &plant::LqrDesign) -> String {
     for (name, row) in ["front", "rear"].iter().zip(&d.k) {
         let cells: Vec<String> = row.iter().map(|v| format!("{v:+.4e}")).collect();
         let _ = writeln!(s, "  K {name:<5} [{}]", cells.join(", "));
+    }
+    if w.actuator_model {
+        let _ = writeln!(
+            s,
+            "  designed with the actuator lag and delay: u also has -K_f f on the measured forces, K_f front [{:+.4}, {:+.4}], rear [{:+.4}, {:+.4}]",
+            d.k_force[0][0], d.k_force[0][1], d.k_force[1][0], d.k_force[1][1]
+        );
     }
     s
 }

@@ -422,6 +422,7 @@ pub fn snippet(cfg: &BenchConfig) -> String {
             ] {
                 let _ = writeln!(s, "{k} = {}", fmt_g(v));
             }
+            let _ = writeln!(s, "actuator_model = {}", l.actuator_model);
         }
         ControlLawKind::SkyhookPid => {
             let _ = writeln!(

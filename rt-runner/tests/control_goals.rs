@@ -43,14 +43,18 @@ fn average(rs: &[SpeedResult], f: fn(&SpeedResult) -> f64) -> f64 {
 }
 
 #[test]
-fn lqr_meets_the_per_speed_and_pitch_goals() {
+fn lqr_meets_the_comfort_goals() {
     let rs = evaluate("bench-configs/control/lqr.toml");
     let table = tune::comparison_table("lqr", &rs);
-    // Goals met: >= 21% RMS body-acceleration reduction at every speed, >= 50% pitch.
+    // The goals, all met: >= 21% RMS body-acceleration reduction at every speed, >= 30% on
+    // average, pitch reduction >= 50%.
     assert!(worst(&rs, SpeedResult::rms_reduction) >= 0.21, "{table}");
+    assert!(average(&rs, SpeedResult::rms_reduction) >= 0.30, "{table}");
     assert!(worst(&rs, SpeedResult::pitch_reduction) >= 0.50, "{table}");
-    // Goal NOT met: >= 30% on average. Regression floor at the measured level.
-    assert!(average(&rs, SpeedResult::rms_reduction) >= 0.26, "{table}");
+    // The road-holding cost stays where docs/control.md reports it (at most +24%).
+    for r in &rs {
+        assert!(r.tyre_force_increase() <= 0.25, "{table}");
+    }
 }
 
 #[test]

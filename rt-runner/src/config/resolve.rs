@@ -94,7 +94,7 @@ impl ModelSetup {
     pub fn control_law(&self) -> ControlLaw {
         match (&self.lqr, self.mode) {
             (Some(d), ControllerMode::Active) => {
-                StateFeedback::new(d.k, self.actuator.max_force_n).into()
+                StateFeedback::new(d.k, d.k_force, self.actuator.max_force_n).into()
             }
             _ => self.skyhook().into(),
         }
@@ -260,6 +260,7 @@ impl BenchConfig {
             &plant::HalfCarModel::new(vehicle),
             &self.controller.lqr,
             self.dt_s(),
+            self.actuator.bandwidth_hz,
         )
         .map_err(|e| match e {
             plant::LqrError::BadWeight {

@@ -207,6 +207,13 @@ impl BenchConfig {
                 format!("= {}: expected {}", e.value, e.expected),
             )
         })?;
+        self.actuator.limits().validate().map_err(|e| {
+            ConfigError::new(
+                format!("actuator.{}", e.field),
+                format!("= {}: expected {}", e.value, e.expected),
+            )
+        })?;
+        self.validate_actuator_plausibility()?;
         if c.law == ControlLawKind::Lqr {
             if r.controller == Placement::Shm {
                 return Err(ConfigError::new(
@@ -216,13 +223,6 @@ impl BenchConfig {
             }
             self.lqr_design(&vehicle)?;
         }
-        self.actuator.limits().validate().map_err(|e| {
-            ConfigError::new(
-                format!("actuator.{}", e.field),
-                format!("= {}: expected {}", e.value, e.expected),
-            )
-        })?;
-        self.validate_actuator_plausibility()?;
 
         let s = &self.scheduling;
         if !(1..=99).contains(&s.priority) {
