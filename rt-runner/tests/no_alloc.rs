@@ -128,3 +128,31 @@ fn real_time_cycle_does_not_allocate_through_the_ramp_and_the_exit() {
     // The run's end and the safe state were logged as faults on the way out.
     assert!(stats.written_faults >= 2, "{stats:?}");
 }
+
+/// The LQR law (designed with the actuator, u = −K x − K_f f) on the same cycle: the
+/// design allocates once at setup, the per-cycle update never.
+#[test]
+fn lqr_cycle_does_not_allocate() {
+    let cfg = BenchConfig::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs/control/lqr.toml"),
+    )
+    .unwrap();
+    let setup = cfg.model_setup_at(40.0, 3.5).unwrap();
+    assert_eq!(setup.law_name(), "lqr");
+    let mut bench = Bench::in_process(&setup, SafetyLimits::default());
+    for _ in 0..200 {
+        bench.cycle(0, u64::MAX);
+    }
+    start_counting();
+    // Through the pothole (front at t = 2.1 s) and its lift-off.
+    for _ in 0..3_300 {
+        std::hint::black_box(bench.cycle(0, u64::MAX));
+    }
+    let allocations = stop_counting();
+    assert_eq!(allocations, 0, "sizes {:?}", counted_sizes());
+    assert_eq!(bench.phase(), BenchPhase::Active);
+    assert!(
+        bench.metrics().peak_force_n[0] > 1000.0,
+        "the LQR commanded force"
+    );
+}
