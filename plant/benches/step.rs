@@ -62,6 +62,8 @@ impl Loop {
         let sensors = SuspensionSensors {
             body_corner_velocity_mps: out.body_corner_velocity_mps,
             suspension_velocity_mps: out.suspension_velocity_mps,
+            state: out.state,
+            ..Default::default()
         };
         let req = self.ctrl.update(&sensors).force_request_n;
         let (cmd, _) = self.env.apply(req);

@@ -10,6 +10,7 @@
 pub mod comfort;
 pub mod envelope;
 pub mod integrator;
+pub mod lqr;
 pub mod metrics;
 pub mod modal;
 pub mod model;
@@ -20,6 +21,7 @@ pub mod stability;
 pub use comfort::{IsoWeighting, WeightedAccumulator, WeightedMetrics, WeightingFilter};
 pub use envelope::{EnvelopeQuantity, EnvelopeViolation, PhysicalEnvelope};
 pub use integrator::{HalfCarPlant, PlantOutputs};
+pub use lqr::{LqrDesign, LqrError, LqrWeights};
 pub use metrics::{MetricSample, MetricsAccumulator, RideMetrics};
 pub use model::{Contact, HalfCarModel, StateVector, TyreModel};
 pub use params::{ParamError, VehicleParams};

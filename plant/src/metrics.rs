@@ -98,7 +98,7 @@ pub struct RideMetrics {
     pub wk_body_acc: WeightedMetrics,
     /// ISO 2631-1 We-weighted pitch acceleration, rad/s².
     pub we_pitch_acc: WeightedMetrics,
-    /// Road holding: RMS dynamic tyre force [front, rear], N.
+    /// Road holding: RMS dynamic tyre force kt·(y − x) [front, rear], N.
     pub rms_dynamic_tyre_force_n: [f64; 2],
     /// Road holding: time with the total tyre force ≤ 0 (unloaded) [front, rear], s.
     pub unloaded_s: [f64; 2],

@@ -45,6 +45,9 @@ pub enum Command {
     /// cores, or one shard of it (`--shard K/N`); `study merge DIR --study FILE` joins the
     /// shards. Exit codes: 0 every case ran, 1 a case diverged or was invalid, 2 refused.
     Study(cmd::study::StudyArgs),
+    /// Search a control law's parameters (LQR weights or skyhook-PID gains) over the matrix
+    /// speeds, offline and deterministic; `--evaluate` only measures a config against passive.
+    Tune(cmd::tune::TuneArgs),
     /// Emulate the hydraulic rig on a CAN interface (actuator model, fault injection).
     // Boxed: its many fault-injection flags make it several times larger than the
     // other variants.
@@ -84,7 +87,8 @@ impl Command {
             | Command::Modes(_)
             | Command::Matrix(_)
             | Command::Sweep(_)
-            | Command::Study(_) => "rt-runner",
+            | Command::Study(_)
+            | Command::Tune(_) => "rt-runner",
             Command::RigSim(_) => "rt-runner rig-sim",
             Command::EcuSim(_) => "rt-runner ecu-sim",
             Command::Latency(_) => "rt-runner latency",
@@ -106,6 +110,7 @@ impl Command {
             Command::Matrix(a) => cmd::matrix::main(a),
             Command::Sweep(a) => cmd::sweep::main(a),
             Command::Study(a) => cmd::study::main(a),
+            Command::Tune(a) => cmd::tune::main(a),
             Command::RigSim(a) => cmd::rig_sim::main(a),
             Command::EcuSim(a) => cmd::ecu_sim::main(a),
             Command::Latency(a) => cmd::latency::main(a),

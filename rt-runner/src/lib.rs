@@ -17,3 +17,4 @@ pub mod study;
 #[cfg(any(test, feature = "testing"))]
 pub mod testing;
 pub mod transport;
+pub mod tune;

@@ -401,6 +401,7 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
                         let sensors = SuspensionSensors {
                             body_corner_velocity_mps: [0.1 * x.sin(), 0.1 * x.cos()],
                             suspension_velocity_mps: [0.05 * x.cos(), 0.05 * x.sin()],
+                            ..SuspensionSensors::default()
                         };
                         let c = match phase {
                             0 => &mut ctrl,

@@ -3,7 +3,9 @@
 
 use plant::{HalfCarModel, VehicleParams};
 
-use super::{BenchConfig, ConfigError, OverrunName, Placement, PolicyName, ProfileSpec};
+use super::{
+    BenchConfig, ConfigError, ControlLawKind, OverrunName, Placement, PolicyName, ProfileSpec,
+};
 
 /// Longest `run.bench_id`, characters. The id goes into iceoryx2 node and service names
 /// (`halfcar-controller-<id>`, `halfcar/<id>/controller/command`) and into the file names
@@ -209,6 +211,20 @@ impl BenchConfig {
             )
         })?;
         self.validate_actuator_plausibility()?;
+        if c.law == ControlLawKind::Lqr {
+            if matches!(r.controller, Placement::Shm | Placement::Can) {
+                let via = if r.controller == Placement::Shm {
+                    "the shm controller transport does"
+                } else {
+                    "an ECU's CAN sensor frames do"
+                };
+                return Err(ConfigError::new(
+                    "controller.law",
+                    format!("= \"lqr\": full-state feedback needs the whole plant state, which {via} not carry; run the controller \"in-process\" (`run.controller`) or use `law = \"skyhook_pid\"`"),
+                ));
+            }
+            self.lqr_design(&vehicle)?;
+        }
 
         let s = &self.scheduling;
         if !(1..=99).contains(&s.priority) {
@@ -701,6 +717,23 @@ mod tests {
         let mut c = BenchConfig::paper_default();
         c.run.bench_id = "no spaces allowed".into();
         assert_eq!(key_of(&c), "run.bench_id");
+    }
+
+    #[test]
+    fn lqr_errors_name_the_weight_and_refuse_the_shm_controller() {
+        let mut c = BenchConfig::paper_default();
+        c.controller.law = ControlLawKind::Lqr;
+        c.validate().unwrap();
+        c.controller.lqr.force = 0.0;
+        assert_eq!(key_of(&c), "controller.lqr.force");
+        c.controller.lqr.force = 0.01;
+        c.controller.lqr.pitch = -1.0;
+        assert_eq!(key_of(&c), "controller.lqr.pitch");
+        c.controller.lqr.pitch = 0.0;
+        c.run.controller = Placement::Shm;
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.key, "controller.law");
+        assert!(e.message.contains("shm"), "{e}");
     }
 
     #[test]

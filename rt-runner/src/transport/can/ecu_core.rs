@@ -186,6 +186,7 @@ impl EcuCore {
                 let out = self.law.update(&SuspensionSensors {
                     body_corner_velocity_mps: [f.body_velocity_mps, r.body_velocity_mps],
                     suspension_velocity_mps: [f.suspension_velocity_mps, r.suspension_velocity_mps],
+                    ..SuspensionSensors::default()
                 });
                 Some(out.force_request_n)
             }
@@ -288,6 +289,7 @@ mod tests {
             let want = reference.update(&SuspensionSensors {
                 body_corner_velocity_mps: v,
                 suspension_velocity_mps: v,
+                ..SuspensionSensors::default()
             });
             for (i, frame) in f.iter().enumerate() {
                 let (r, c) = ControllerRequest::decode(&ids, frame).unwrap();
