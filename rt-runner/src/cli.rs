@@ -30,6 +30,9 @@ pub enum Command {
     /// nothing ran), 130 stopped by a signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT or SIGUSR1: all of them
     /// ramp to the safe state first), 74 the report could not be written to stdout (closed pipe, full disk).
     Run(cmd::run::RunArgs),
+    /// Write an HTML report (inline SVG, no network) and standalone SVG figures from a
+    /// run's MCAP log, complete or truncated; `--against` overlays a second run.
+    Report(cmd::report::ReportArgs),
     /// Print a complete, commented bench config (every section `run` needs) to stdout.
     Example(cmd::example::ExampleArgs),
     /// Measure timer wake-up jitter with the loop alone (no plant), comparable with
@@ -73,6 +76,7 @@ impl Command {
         match self {
             Command::Run(_)
             | Command::Example(_)
+            | Command::Report(_)
             | Command::Jitter(_)
             | Command::Modes(_)
             | Command::Matrix(_)
@@ -92,6 +96,7 @@ impl Command {
         match self {
             Command::Run(a) => cmd::run::main(a),
             Command::Example(a) => cmd::example::main(a),
+            Command::Report(a) => cmd::report::main(a),
             Command::Jitter(a) => cmd::jitter::main(a),
             Command::Modes(a) => cmd::modes::main(a),
             Command::Matrix(a) => cmd::matrix::main(a),

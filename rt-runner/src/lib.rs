@@ -9,6 +9,7 @@ pub mod config;
 pub mod log;
 pub mod offline;
 pub(crate) mod paper;
+pub mod plot;
 pub mod process;
 pub mod report;
 pub mod rt;

@@ -4,6 +4,7 @@
 //! | file | command |
 //! | --- | --- |
 //! | `run.rs` | `run`: the closed loop in real time, and the topology dispatch |
+//! | `report.rs` (+ `report/read.rs`) | `report`: HTML + SVG figures from an MCAP log |
 //! | `example.rs` | `example`: a complete commented config on stdout |
 //! | `jitter.rs` | `jitter`: the paced loop alone, against cyclictest |
 //! | `matrix.rs`, `sweep.rs`, `modes.rs` | the offline studies (`crate::offline` computes them) |
@@ -25,6 +26,7 @@ pub mod jitter;
 pub mod latency;
 pub mod matrix;
 pub mod modes;
+pub mod report;
 pub mod rig_sim;
 pub mod run;
 pub mod shm_bench;

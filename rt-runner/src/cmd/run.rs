@@ -105,7 +105,14 @@ pub fn main(args: &RunArgs) -> CmdResult {
     let text = if args.json {
         format!("{}\n", report.to_json())
     } else {
-        report.to_text()
+        let mut text = report.to_text();
+        if let Some(p) = &report.log_path {
+            text.push_str(&format!(
+                "make a report: rt-runner report {}\n",
+                p.display()
+            ));
+        }
+        text
     };
     let reason = report.run.end_reason;
     if let Some(e) = &report.log_error {

@@ -1,0 +1,277 @@
+//! Reads a run's MCAP log record by record (so a truncated `.partial` file gives every
+//! cycle up to its first unreadable record) into columns for the report.
+
+use std::collections::BTreeMap;
+
+use mcap::read::{ChunkReader, LinearReader, Options};
+use mcap::records::Record;
+use serde::Deserialize;
+use serde_json::Value;
+
+use crate::log::mcap::{
+    CONFIG_ATTACHMENT_NAME, METADATA_NAME, TOPIC_ACTUATOR, TOPIC_FAULT, TOPIC_LOGGER_STATUS,
+    TOPIC_PLANT_STATE, TOPIC_ROAD_INPUT, TOPIC_SUMMARY, TOPIC_TIMING,
+};
+
+fn nan() -> f64 {
+    f64::NAN
+}
+
+fn num<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+#[derive(Deserialize)]
+struct PlantMsg {
+    #[serde(deserialize_with = "num", default = "nan")]
+    sim_time_s: f64,
+    #[serde(deserialize_with = "num", default = "nan")]
+    xc_m: f64,
+    #[serde(deserialize_with = "num", default = "nan")]
+    pitch_rad: f64,
+    #[serde(deserialize_with = "num", default = "nan")]
+    x1_m: f64,
+    #[serde(deserialize_with = "num", default = "nan")]
+    x2_m: f64,
+    #[serde(deserialize_with = "num", default = "nan")]
+    body_acc_mps2: f64,
+}
+
+#[derive(Deserialize)]
+struct RoadMsg {
+    #[serde(deserialize_with = "num", default = "nan")]
+    y1_m: f64,
+    #[serde(deserialize_with = "num", default = "nan")]
+    y2_m: f64,
+}
+
+#[derive(Deserialize)]
+struct CornerMsg {
+    #[serde(deserialize_with = "num", default = "nan")]
+    commanded_n: f64,
+    #[serde(deserialize_with = "num", default = "nan")]
+    measured_n: f64,
+}
+
+#[derive(Deserialize)]
+struct ActuatorMsg {
+    front: CornerMsg,
+    rear: CornerMsg,
+}
+
+#[derive(Deserialize)]
+struct TimingMsg {
+    wake_latency_ns: i64,
+    exec_ns: u64,
+    period_ns: u64,
+    overrun: bool,
+}
+
+/// A `/fault` message.
+#[derive(Debug, Clone, Deserialize)]
+pub struct FaultMsg {
+    /// Cycle it was raised at.
+    pub cycle: u64,
+    /// Kind.
+    pub kind: String,
+    /// Numeric detail.
+    pub detail: i64,
+    /// Measured value.
+    #[serde(deserialize_with = "num", default = "nan")]
+    pub value: f64,
+    /// Limit crossed.
+    #[serde(deserialize_with = "num", default = "nan")]
+    pub limit: f64,
+}
+
+/// Everything the report draws, as columns (one entry per cycle).
+#[derive(Debug, Default)]
+pub struct RunLog {
+    /// Simulated time, s.
+    pub t: Vec<f64>,
+    /// Body bounce, m.
+    pub xc: Vec<f64>,
+    /// Pitch, rad.
+    pub pitch: Vec<f64>,
+    /// Wheel hop [front, rear], m.
+    pub wheel: [Vec<f64>; 2],
+    /// Body acceleration, m/s².
+    pub acc: Vec<f64>,
+    /// Road input [front, rear], m.
+    pub road: [Vec<f64>; 2],
+    /// Commanded force [front, rear], N.
+    pub cmd: [Vec<f64>; 2],
+    /// Measured force [front, rear], N.
+    pub meas: [Vec<f64>; 2],
+    /// Wake-up latency, ns.
+    pub latency_ns: Vec<i64>,
+    /// Execution time, ns.
+    pub exec_ns: Vec<u64>,
+    /// Period, ns.
+    pub period_ns: Vec<u64>,
+    /// Overrun flags.
+    pub overrun: Vec<bool>,
+    /// `/fault` messages.
+    pub faults: Vec<FaultMsg>,
+    /// The last `/logger/status` drop count.
+    pub status_dropped: Option<u64>,
+    /// The `/summary` message.
+    pub summary: Option<Value>,
+    /// The `halfcar-hil` metadata record.
+    pub metadata: BTreeMap<String, String>,
+    /// The config attachment's text.
+    pub config: Option<String>,
+    /// Messages read, per topic.
+    pub counts: BTreeMap<String, u64>,
+    /// Why reading stopped before the end (a truncated file), if it did.
+    pub stopped_at: Option<String>,
+    /// The file ended with its footer and magic.
+    pub complete: bool,
+}
+
+impl RunLog {
+    /// Cycles with every per-cycle channel read.
+    pub fn cycles(&self) -> usize {
+        self.t.len()
+    }
+
+    fn message(&mut self, topic: &str, data: &[u8]) -> Result<(), String> {
+        let bad = |e: serde_json::Error| format!("a {topic} message is not valid: {e}");
+        *self.counts.entry(topic.to_owned()).or_insert(0) += 1;
+        match topic {
+            TOPIC_PLANT_STATE => {
+                let m: PlantMsg = serde_json::from_slice(data).map_err(bad)?;
+                self.t.push(m.sim_time_s);
+                self.xc.push(m.xc_m);
+                self.pitch.push(m.pitch_rad);
+                self.wheel[0].push(m.x1_m);
+                self.wheel[1].push(m.x2_m);
+                self.acc.push(m.body_acc_mps2);
+            }
+            TOPIC_ROAD_INPUT => {
+                let m: RoadMsg = serde_json::from_slice(data).map_err(bad)?;
+                self.road[0].push(m.y1_m);
+                self.road[1].push(m.y2_m);
+            }
+            TOPIC_ACTUATOR => {
+                let m: ActuatorMsg = serde_json::from_slice(data).map_err(bad)?;
+                for (i, c) in [m.front, m.rear].into_iter().enumerate() {
+                    self.cmd[i].push(c.commanded_n);
+                    self.meas[i].push(c.measured_n);
+                }
+            }
+            TOPIC_TIMING => {
+                let m: TimingMsg = serde_json::from_slice(data).map_err(bad)?;
+                self.latency_ns.push(m.wake_latency_ns);
+                self.exec_ns.push(m.exec_ns);
+                self.period_ns.push(m.period_ns);
+                self.overrun.push(m.overrun);
+            }
+            TOPIC_FAULT => self.faults.push(serde_json::from_slice(data).map_err(bad)?),
+            TOPIC_LOGGER_STATUS => {
+                let v: Value = serde_json::from_slice(data).map_err(bad)?;
+                self.status_dropped = v["dropped"].as_u64();
+            }
+            TOPIC_SUMMARY => self.summary = Some(serde_json::from_slice(data).map_err(bad)?),
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// Per-cycle columns cut to the shortest, so a truncated tail never misaligns them.
+    fn align(&mut self) {
+        let n = [
+            self.t.len(),
+            self.road[0].len(),
+            self.cmd[0].len(),
+            self.latency_ns.len(),
+        ]
+        .into_iter()
+        .min()
+        .unwrap_or(0);
+        self.t.truncate(n);
+        self.xc.truncate(n);
+        self.pitch.truncate(n);
+        self.acc.truncate(n);
+        for i in 0..2 {
+            self.wheel[i].truncate(n);
+            self.road[i].truncate(n);
+            self.cmd[i].truncate(n);
+            self.meas[i].truncate(n);
+        }
+        self.latency_ns.truncate(n);
+        self.exec_ns.truncate(n);
+        self.period_ns.truncate(n);
+        self.overrun.truncate(n);
+    }
+}
+
+/// Reads `bytes` (a whole MCAP file, possibly cut short). Fails only when not even the
+/// header is readable; a damaged tail ends the read and is reported in `stopped_at`.
+pub fn read_log(bytes: &[u8]) -> Result<RunLog, String> {
+    let mut log = RunLog::default();
+    let mut topics: BTreeMap<u16, String> = BTreeMap::new();
+    let reader = LinearReader::new_with_options(bytes, Options::IgnoreEndMagic.into())
+        .map_err(|e| format!("not an MCAP file: {e}"))?;
+    let mut first = true;
+    let mut handle = |log: &mut RunLog, rec: Record<'_>| -> Result<(), String> {
+        match rec {
+            Record::Channel(c) => {
+                topics.insert(c.id, c.topic);
+            }
+            Record::Message { header, data } => {
+                if let Some(topic) = topics.get(&header.channel_id) {
+                    let topic = topic.clone();
+                    log.message(&topic, &data)?;
+                }
+            }
+            Record::Attachment { header, data, .. } if header.name == CONFIG_ATTACHMENT_NAME => {
+                log.config = Some(String::from_utf8_lossy(&data).into_owned());
+            }
+            Record::Metadata(m) if m.name == METADATA_NAME => log.metadata = m.metadata,
+            Record::Footer(_) => log.complete = true,
+            _ => {}
+        }
+        Ok(())
+    };
+    for rec in reader {
+        let rec = match rec {
+            Ok(r) => r,
+            Err(e) if first => return Err(format!("not an MCAP file: {e}")),
+            Err(e) => {
+                log.stopped_at = Some(e.to_string());
+                break;
+            }
+        };
+        first = false;
+        let result = match rec {
+            Record::Chunk { header, data } => {
+                let mut r = Ok(());
+                match ChunkReader::new(header, &data) {
+                    Ok(chunk) => {
+                        for inner in chunk {
+                            r = inner
+                                .map_err(|e| e.to_string())
+                                .and_then(|inner| handle(&mut log, inner));
+                            if r.is_err() {
+                                break;
+                            }
+                        }
+                    }
+                    Err(e) => r = Err(e.to_string()),
+                }
+                r
+            }
+            other => handle(&mut log, other),
+        };
+        if let Err(e) = result {
+            log.stopped_at = Some(e);
+            break;
+        }
+    }
+    if log.stopped_at.is_none() && !log.complete {
+        log.stopped_at = Some("the file ends without a footer".into());
+    }
+    log.align();
+    Ok(log)
+}
