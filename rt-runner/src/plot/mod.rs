@@ -261,7 +261,8 @@ impl Chart {
             None => pad(xmin, xmax),
         };
         let (y0, y1) = if log_y {
-            (0.0, ymax.max(1.0).ceil().max(1.0))
+            // Below 10^0, so a bin holding a single sample (often the max) still shows.
+            (-0.3, ymax.max(1.0).ceil().max(1.0))
         } else {
             pad(ymin, ymax)
         };
@@ -409,10 +410,16 @@ impl Chart {
         s.push_str("</g>");
         for (i, v) in self.vlines.iter().enumerate() {
             let x = f.px(v.x);
+            // Labels right of the marker, or left of it near the right edge.
+            let (tx, anchor) = if x > LEFT + 0.75 * (WIDTH - LEFT - RIGHT) {
+                (x - 3.0, "end")
+            } else {
+                (x + 3.0, "start")
+            };
             let _ = write!(
                 s,
-                r##"<line class="marker" x1="{x:.1}" y1="{pt}" x2="{x:.1}" y2="{pb}" stroke="{c}" stroke-dasharray="3 2"/><text x="{:.1}" y="{:.1}" fill="{c}">{}</text>"##,
-                x + 3.0,
+                r##"<line class="marker" x1="{x:.1}" y1="{pt}" x2="{x:.1}" y2="{pb}" stroke="{c}" stroke-dasharray="3 2"/><text x="{:.1}" y="{:.1}" fill="{c}" text-anchor="{anchor}">{}</text>"##,
+                tx,
                 pt + 12.0 + 12.0 * i as f64,
                 esc(&v.label),
                 c = v.color
@@ -437,6 +444,16 @@ impl Chart {
             .collect();
         let mut seen = Vec::new();
         let mut row = 0.0;
+        let rows = entries.len();
+        if rows > 0 {
+            let _ = write!(
+                s,
+                r##"<rect x="{:.1}" y="{:.1}" width="225" height="{:.1}" fill="#fff" fill-opacity="0.85"/>"##,
+                pr - 235.0,
+                pt + 2.0,
+                14.0 * rows as f64 + 2.0
+            );
+        }
         for (label, color, dashed) in entries {
             if seen.contains(&label) {
                 continue;
