@@ -11,7 +11,7 @@ use controller::{
 };
 use criterion::{criterion_group, criterion_main, Criterion};
 use plant::{
-    HalfCarModel, HalfCarPlant, Haversine, MetricSample, MetricsAccumulator, RoadInput,
+    AffineStep, HalfCarModel, HalfCarPlant, Haversine, MetricSample, MetricsAccumulator, RoadInput,
     RoadProfile, VehicleParams,
 };
 
@@ -94,6 +94,18 @@ fn benches(c: &mut Criterion) {
     c.bench_function("plant_rk4_step", |b| {
         b.iter(|| {
             plant.step(black_box(&road), black_box([100.0, -100.0]));
+        })
+    });
+    // The same step by the precomputed affine map (issue 13), measured side by side.
+    let map = AffineStep::new(plant.model(), plant.dt_s());
+    let mut fast = plant.clone();
+    c.bench_function("plant_affine_step", |b| {
+        b.iter(|| {
+            fast.step_affine(
+                black_box(&map),
+                black_box(&road),
+                black_box([100.0, -100.0]),
+            );
         })
     });
     c.bench_function("plant_controller_actuator_cycle", |b| b.iter(|| l.cycle()));

@@ -2,7 +2,7 @@
 
 use nalgebra::Vector2;
 
-use crate::model::{idx, Contact, HalfCarModel, StateVector, TyreModel};
+use crate::model::{idx, Contact, HalfCarModel, InputMatrix, StateVector, SystemMatrix, TyreModel};
 use crate::road::RoadInput;
 
 /// The simulated vehicle: model, state and time. Stepping never allocates.
@@ -211,6 +211,86 @@ impl HalfCarPlant {
     }
 }
 
+/// One RK4 step of the linear half-car as the exact affine map it is:
+/// z⁺ = Φ z + Γ u + Ψ₀ y(t) + Ψ½ y(t + h/2) + Ψ₁ y(t + h), with the force u held over
+/// the step. RK4 applied to ż = A z + B u + E y is linear in (z, u, y₀, y½, y₁), so each
+/// matrix is RK4 run once on a unit vector of one input with the others zero; the map
+/// then reproduces [`HalfCarPlant::step`] to rounding (a test checks 1e-12 relative over
+/// a whole pothole run) at a fraction of the arithmetic: one 8×8 and four 8×2 products
+/// instead of four derivative evaluations. Linear tyre only: the unilateral tyre switches
+/// the model inside a step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AffineStep {
+    /// Φ: the state's own propagation.
+    pub phi: SystemMatrix,
+    /// Γ: the held actuator forces.
+    pub gamma: InputMatrix,
+    /// Ψ₀, Ψ½, Ψ₁: the road heights at t, t + h/2 and t + h.
+    pub psi: [InputMatrix; 3],
+}
+
+impl AffineStep {
+    /// The map of one RK4 step of `h` seconds for `model` (linear tyre).
+    pub fn new(model: &HalfCarModel, h: f64) -> Self {
+        let f = |z: &StateVector, u: &Vector2<f64>, y: &Vector2<f64>| {
+            model.derivative_by_matrices(z, u, y)
+        };
+        // One RK4 step with the three road samples given separately.
+        let rk4 = |z: StateVector, u: Vector2<f64>, y: [Vector2<f64>; 3]| {
+            let k1 = f(&z, &u, &y[0]);
+            let k2 = f(&(z + k1 * (0.5 * h)), &u, &y[1]);
+            let k3 = f(&(z + k2 * (0.5 * h)), &u, &y[1]);
+            let k4 = f(&(z + k3 * h), &u, &y[2]);
+            z + (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0)
+        };
+        let zero2 = Vector2::zeros();
+        let mut phi = SystemMatrix::zeros();
+        for j in 0..8 {
+            let mut e = StateVector::zeros();
+            e[j] = 1.0;
+            phi.set_column(j, &rk4(e, zero2, [zero2; 3]));
+        }
+        let mut gamma = InputMatrix::zeros();
+        let mut psi = [InputMatrix::zeros(); 3];
+        for k in 0..2 {
+            let mut e = Vector2::zeros();
+            e[k] = 1.0;
+            gamma.set_column(k, &rk4(StateVector::zeros(), e, [zero2; 3]));
+            for (s, m) in psi.iter_mut().enumerate() {
+                let mut y = [zero2; 3];
+                y[s] = e;
+                m.set_column(k, &rk4(StateVector::zeros(), zero2, y));
+            }
+        }
+        Self { phi, gamma, psi }
+    }
+
+    /// z⁺ for `z`, the held force `u` and the road samples `y` at t, t + h/2, t + h.
+    #[inline]
+    pub fn apply(&self, z: &StateVector, u: &Vector2<f64>, y: &[Vector2<f64>; 3]) -> StateVector {
+        self.phi * z + self.gamma * u + self.psi[0] * y[0] + self.psi[1] * y[1] + self.psi[2] * y[2]
+    }
+}
+
+impl HalfCarPlant {
+    /// One step by a precomputed [`AffineStep`] of this plant's model and step (the fast
+    /// integrator of studies); the same result as [`Self::step`] to rounding.
+    #[inline]
+    pub fn step_affine(&mut self, map: &AffineStep, road: &RoadInput, force_n: [f64; 2]) {
+        let dt = self.dt_s;
+        let t = self.time_s;
+        let y = [
+            Vector2::from(road.heights_m(t)),
+            Vector2::from(road.heights_m(t + 0.5 * dt)),
+            Vector2::from(road.heights_m(t + dt)),
+        ];
+        self.first_stage = None;
+        self.state = map.apply(&self.state, &Vector2::from(force_n), &y);
+        self.step_count += 1;
+        self.time_s = self.step_count as f64 * dt;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -219,6 +299,20 @@ mod tests {
 
     fn flat() -> RoadInput {
         RoadInput::new(RoadProfile::Flat, 10.0, 2.776).unwrap()
+    }
+
+    /// The paper's 100 mm × 300 mm pothole, reached by the front tyre at `start_s`.
+    fn pothole(v_mps: f64, start_s: f64, wheelbase_m: f64) -> RoadInput {
+        RoadInput::new(
+            RoadProfile::Pothole(Haversine {
+                start_m: start_s * v_mps,
+                depth_m: 0.1,
+                width_m: 0.3,
+            }),
+            v_mps,
+            wheelbase_m,
+        )
+        .unwrap()
     }
 
     fn free_vibration_error(dt: f64) -> f64 {
@@ -294,16 +388,7 @@ mod tests {
     #[test]
     fn pothole_pulls_front_wheel_down_first_then_rear_after_tau() {
         let v = 40.0 / 3.6;
-        let road = RoadInput::new(
-            RoadProfile::Pothole(Haversine {
-                start_m: 1.0 * v,
-                depth_m: 0.1,
-                width_m: 0.3,
-            }),
-            v,
-            2.776,
-        )
-        .unwrap();
+        let road = pothole(v, 1.0, 2.776);
         let mut plant = HalfCarPlant::new(HalfCarModel::new(&VehicleParams::default()), 1e-3);
         let threshold = -1e-3;
         let (mut t_front, mut t_rear) = (None, None);
@@ -335,12 +420,7 @@ mod tests {
         let p = VehicleParams::default();
         let model = HalfCarModel::new(&p).with_tyre(TyreModel::Unilateral);
         let v = 20.0 / 3.6;
-        let pothole = Haversine {
-            start_m: 0.1 * v,
-            depth_m: 0.1,
-            width_m: 0.3,
-        };
-        let road = RoadInput::new(RoadProfile::Pothole(pothole), v, p.wheelbase_m).unwrap();
+        let road = pothole(v, 0.1, p.wheelbase_m);
         let run = |dt: f64, located: bool| {
             let mut plant = HalfCarPlant::new(model.clone(), dt);
             let n = (1.0 / dt).round() as u64;
@@ -379,5 +459,35 @@ mod tests {
             e_across > 10.0 * e_loc,
             "across {e_across} vs located {e_loc}"
         );
+    }
+
+    /// The affine map is RK4: a whole 40 km/h pothole run with a varying force stays
+    /// within 1e-12 of the RK4 state, relative to the state's size.
+    #[test]
+    fn the_affine_map_reproduces_rk4_over_a_pothole_run() {
+        let p = VehicleParams::default();
+        let v = 40.0 / 3.6;
+        let road = pothole(v, 0.2, p.wheelbase_m);
+        let model = HalfCarModel::new(&p);
+        let map = AffineStep::new(&model, 1e-3);
+        let (mut a, mut b) = (
+            HalfCarPlant::new(model.clone(), 1e-3),
+            HalfCarPlant::new(model, 1e-3),
+        );
+        let mut worst = 0.0f64;
+        for k in 0..3000 {
+            let f = [
+                800.0 * (k as f64 * 0.013).sin(),
+                -500.0 * (k as f64 * 0.007).cos(),
+            ];
+            a.step(&road, f);
+            b.step_affine(&map, &road, f);
+            let scale = a.state().amax().max(1e-6);
+            worst = worst.max((a.state() - b.state()).amax() / scale);
+        }
+        assert!(worst < 1e-12, "affine vs RK4: {worst:e} relative");
+        // And it is not trivially equal: a map of another step size differs.
+        let other = AffineStep::new(&HalfCarModel::new(&p), 2e-3);
+        assert!((other.phi - map.phi).amax() > 1e-6);
     }
 }

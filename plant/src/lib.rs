@@ -20,7 +20,7 @@ pub mod stability;
 
 pub use comfort::{IsoWeighting, WeightedAccumulator, WeightedMetrics, WeightingFilter};
 pub use envelope::{EnvelopeQuantity, EnvelopeViolation, PhysicalEnvelope};
-pub use integrator::{HalfCarPlant, PlantOutputs};
+pub use integrator::{AffineStep, HalfCarPlant, PlantOutputs};
 pub use lqr::{LqrDesign, LqrError, LqrWeights};
 pub use metrics::{MetricSample, MetricsAccumulator, RideMetrics};
 pub use model::{Contact, HalfCarModel, StateVector, TyreModel};
