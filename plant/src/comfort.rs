@@ -189,6 +189,8 @@ pub struct WeightedAccumulator {
     sum2: f64,
     sum4_dt: f64,
     running2: f64,
+    /// The running RMS's averaging weight per sample, dt / [`MTVV_TAU_S`].
+    running_alpha: f64,
     mtvv2: f64,
     peak: f64,
 }
@@ -205,6 +207,7 @@ impl WeightedAccumulator {
             sum2: 0.0,
             sum4_dt: 0.0,
             running2: 0.0,
+            running_alpha: dt_s / MTVV_TAU_S,
             mtvv2: 0.0,
             peak: 0.0,
         }
@@ -219,8 +222,7 @@ impl WeightedAccumulator {
         self.n += 1;
         self.sum2 += y2;
         self.sum4_dt += y2 * y2 * dt;
-        let alpha = dt / MTVV_TAU_S;
-        self.running2 += alpha * (y2 - self.running2);
+        self.running2 += self.running_alpha * (y2 - self.running2);
         self.mtvv2 = self.mtvv2.max(self.running2);
         self.peak = self.peak.max(y.abs());
     }

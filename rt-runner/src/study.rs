@@ -116,7 +116,8 @@ fn metric_of(r: &CaseResult, name: &str) -> f64 {
 #[derive(Debug, Clone)]
 pub struct Study {
     file: StudyFile,
-    base_text: String,
+    /// The base config, parsed once; each case sets its factors on a copy.
+    base_table: toml::Table,
     base_dir: PathBuf,
     horizon_s: f64,
     metrics: Vec<String>,
@@ -279,15 +280,16 @@ impl Study {
                     ))
                 }
             };
+        let base_table: toml::Table = base_text
+            .parse()
+            .map_err(|e: toml::de::Error| err("base", e.message()))?;
         let mut levels = Vec::new();
         for (i, f) in file.factors.iter().enumerate() {
             let key = format!("factor[{i}] ({})", f.key);
             levels.push(factor_levels(f, file.design).map_err(|e| err(&key, e))?);
             // The key must exist: set it to its first level and parse.
             let probe = levels[i].first().copied().unwrap_or(f.mean.unwrap_or(0.0));
-            let mut t: toml::Table = base_text
-                .parse()
-                .map_err(|e: toml::de::Error| err("base", e.message()))?;
+            let mut t = base_table.clone();
             set_key(&mut t, &f.key, probe)?;
             BenchConfig::from_toml(&toml::to_string(&t).unwrap_or_default(), &base_dir)
                 .map_err(|e| err(&key, format!("not a settable numeric config key: {e}")))?;
@@ -310,7 +312,7 @@ impl Study {
         Ok(Self {
             horizon_s: file.horizon_s.unwrap_or(base.run.duration_s),
             file,
-            base_text,
+            base_table,
             base_dir,
             metrics,
             levels,
@@ -362,25 +364,24 @@ impl Study {
             .collect()
     }
 
-    /// The base config with case `i`'s values, as TOML.
-    pub fn case_toml(&self, i: usize) -> Result<String, String> {
-        let mut t: toml::Table = self
-            .base_text
-            .parse()
-            .map_err(|e: toml::de::Error| err("base", e.message()))?;
+    /// The base config with case `i`'s values.
+    fn case_table(&self, i: usize) -> Result<toml::Table, String> {
+        let mut t = self.base_table.clone();
         for (f, v) in self.file.factors.iter().zip(self.case_values(i)) {
             set_key(&mut t, &f.key, v)?;
         }
-        toml::to_string(&t).map_err(|e| err("base", e))
+        Ok(t)
+    }
+
+    /// The base config with case `i`'s values, as TOML.
+    pub fn case_toml(&self, i: usize) -> Result<String, String> {
+        toml::to_string(&self.case_table(i)?).map_err(|e| err("base", e))
     }
 
     /// Case `i` as a config that runs from anywhere: [`Self::case_toml`] with
     /// `vehicle.file` made absolute (for `worst-case.toml`).
     pub fn case_toml_standalone(&self, i: usize) -> Result<String, String> {
-        let mut t: toml::Table = self
-            .case_toml(i)?
-            .parse()
-            .map_err(|e: toml::de::Error| err("base", e.message()))?;
+        let mut t = self.case_table(i)?;
         let dir = std::fs::canonicalize(&self.base_dir).unwrap_or_else(|_| self.base_dir.clone());
         if let Some(toml::Value::Table(v)) = t.get_mut("vehicle") {
             if let Some(toml::Value::String(f)) = v.get_mut("file") {
@@ -721,8 +722,11 @@ mod tests {
     use super::*;
 
     fn study(design: &str, extra: &str) -> Result<Study, String> {
+        // One directory per call: the tests run in parallel and share designs.
+        static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = CALLS.fetch_add(1, Ordering::Relaxed);
         let dir = std::env::temp_dir().join(format!(
-            "halfcar-study-unit-{}-{design}",
+            "halfcar-study-unit-{}-{design}-{n}",
             std::process::id()
         ));
         std::fs::create_dir_all(&dir).unwrap();
