@@ -11,6 +11,7 @@ pub mod offline;
 pub(crate) mod paper;
 pub mod plot;
 pub mod process;
+pub mod progress;
 pub mod report;
 pub mod rt;
 pub mod rt_loop;
