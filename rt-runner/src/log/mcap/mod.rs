@@ -769,6 +769,68 @@ mod tests {
         }
     }
 
+    /// The chunk indexes go through the side file (so the writer's memory stays flat over a
+    /// long run) and must still all arrive in the summary section, in order, each pointing
+    /// at its chunk: an indexed reader (Foxglove, Python's SeekingReader) relies on them.
+    #[test]
+    fn thousands_of_chunks_are_all_indexed_and_the_side_file_is_gone() {
+        const N: u64 = 6_000;
+        let path = temp_path("many-chunks");
+        let opts = LoggerOptions {
+            // About two cycles per chunk: thousands of chunks, as an hour-long run has.
+            chunk_size: 2 * 1024,
+            ..options(&path)
+        };
+        let logger = McapLogger::start(opts).unwrap();
+        let sink = logger.sink();
+        for i in 0..N {
+            let t = 1_000_000_000 + i * 1_000_000;
+            assert!(sink.push_blocking(LogMessage::Cycle(synthetic_cycle(i, t))));
+        }
+        logger
+            .finish(json!({ "cycles": N }), BTreeMap::new())
+            .unwrap();
+
+        let rb = read_back(&path);
+        let stats = rb.summary.stats.as_ref().unwrap();
+        let indexes = &rb.summary.chunk_indexes;
+        assert!(indexes.len() > 1_000, "only {} chunks", indexes.len());
+        assert_eq!(indexes.len() as u32, stats.chunk_count);
+        let mut indexed_messages = 0;
+        for (k, index) in indexes.iter().enumerate() {
+            if k > 0 {
+                assert!(index.chunk_start_offset > indexes[k - 1].chunk_start_offset);
+                assert!(index.message_start_time >= indexes[k - 1].message_end_time);
+            }
+            // 0x06 is the Chunk opcode: the index points at its chunk, not just somewhere.
+            assert_eq!(
+                rb.bytes[index.chunk_start_offset as usize], 0x06,
+                "chunk {k}"
+            );
+            for msg in rb.summary.stream_chunk(&rb.bytes, index).unwrap() {
+                msg.unwrap();
+                indexed_messages += 1;
+            }
+        }
+        assert_eq!(
+            indexed_messages, stats.message_count,
+            "every message is in a chunk found through the index"
+        );
+        for topic in PER_CYCLE_TOPICS {
+            assert_eq!(rb.by_topic[topic].len() as u64, N, "{topic}");
+        }
+        let dir = path.parent().unwrap();
+        let stem = path.file_name().unwrap().to_string_lossy().into_owned();
+        let leftovers: Vec<_> = std::fs::read_dir(dir)
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with(&stem) && n.contains("chunk-index"))
+            .collect();
+        assert!(leftovers.is_empty(), "side files left: {leftovers:?}");
+        std::fs::remove_file(&path).unwrap();
+    }
+
     #[test]
     fn writes_and_reads_back_cycles_faults_and_frames() {
         const N: u64 = 2_500;

@@ -85,6 +85,30 @@ pub(super) struct WriterState {
     pub(super) cpu_time: Duration,
 }
 
+/// An unlinked side file next to the log for the writer's chunk indexes (the patched mcap
+/// writer's `spill_chunk_indexes`): upstream keeps ~380 B per closed chunk in memory until
+/// `finish`, ~13 MiB an hour at a 100 ms flush interval, so a soak's memory would never be
+/// flat. It sits on the log's own file system (not a tmpfs in RAM) and vanishes with the
+/// process, even after a SIGKILL.
+fn chunk_index_spill(log_path: &std::path::Path) -> Result<File, LogError> {
+    let mut name = log_path.as_os_str().to_owned();
+    name.push(format!(".chunk-index.{}", std::process::id()));
+    let spill_path = std::path::PathBuf::from(name);
+    let create_err = |source| LogError::Create {
+        path: spill_path.clone(),
+        source,
+    };
+    let spill = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .open(&spill_path)
+        .map_err(create_err)?;
+    std::fs::remove_file(&spill_path).map_err(create_err)?;
+    Ok(spill)
+}
+
 impl WriterState {
     pub(super) fn create(opts: &LoggerOptions) -> Result<WriterState, LogError> {
         let path = opts.file_path();
@@ -119,6 +143,7 @@ impl WriterState {
             .chunk_size(None)
             .create(BufWriter::with_capacity(64 * 1024, file))
             .map_err(write_err)?;
+        writer.spill_chunk_indexes(chunk_index_spill(&path)?);
 
         let mut channel_ids = [0; TOPICS.len()];
         let no_metadata = BTreeMap::new();
