@@ -54,6 +54,14 @@ pub fn rk4_amplification(z: Complex<f64>) -> f64 {
     (one + z * (one + z * 0.5 * (one + z / 3.0 * (one + z * 0.25)))).norm()
 }
 
+/// |R(z)|², the same polynomial without the square root: the stability scan evaluates it
+/// thousands of times per eigenvalue, and `hypot` was most of a config check's time.
+#[inline]
+fn rk4_amplification_sq(z: Complex<f64>) -> f64 {
+    let one = Complex::new(1.0, 0.0);
+    (one + z * (one + z * 0.5 * (one + z / 3.0 * (one + z * 0.25)))).norm_sqr()
+}
+
 /// One eigenvalue of A (one of each complex-conjugate pair) and what RK4 does to it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ModeAmplification {
@@ -179,7 +187,12 @@ fn eigen_max_stable_dt_s(lambda: Complex<f64>) -> f64 {
         return 0.0;
     }
     let dir = lambda / mag;
-    let unstable_at = |r: f64| !is_stable(rk4_amplification(dir * r));
+    const LIMIT_SQ: f64 = (1.0 + AMPLIFICATION_MARGIN) * (1.0 + AMPLIFICATION_MARGIN);
+    let unstable_at = |r: f64| {
+        // Written as "not stable" so that NaN counts as unstable, as in `is_stable`.
+        let stable = rk4_amplification_sq(dir * r) <= LIMIT_SQ;
+        !stable
+    };
     const R_MAX: f64 = 8.0;
     const SCAN_STEPS: usize = 4000;
     let mut lo = 0.0;

@@ -130,8 +130,8 @@ extern "C" fn on_stop_signal(sig: libc::c_int) {
     STOP_REQUESTED.store(true, Ordering::Relaxed);
 }
 
-/// Installs the handlers of [`STOP_SIGNALS`], which request a safe stop. `cli::main_with`
-/// calls it first thing, before any config is read, so a signal at any point after start
+/// Installs the handlers of [`STOP_SIGNALS`], which request a safe stop. `main` calls it
+/// first thing, before parsing the arguments (and `cli::main_with` again, for embedders), so a signal at any point after start
 /// ends in the safe state and a clean exit; calling it again is harmless.
 ///
 /// `SA_RESTART` is set so that ordinary blocking I/O (the log writer) is not broken by the

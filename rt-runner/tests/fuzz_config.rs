@@ -19,7 +19,8 @@
 //! * every error displays, and an error about a key names it in backquotes;
 //! * an accepted config validates again (idempotent), its period is RK4-stable for its
 //!   vehicle, its transport sections validate when the topology uses them, and
-//!   `model_setup` and `require_sections` never panic.
+//!   `model_setup` (for ISO 8608 roads of at most [`MAX_BUILT_ISO_SAMPLES`]) and
+//!   `require_sections` never panic.
 
 use std::fmt::Write as _;
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -391,6 +392,22 @@ fn raw(r: &mut Rng) -> String {
     String::from_utf8_lossy(&bytes).into_owned()
 }
 
+/// ISO 8608 roads longer than this (in samples) are not built by `model_setup` here: each
+/// sample costs a few hundred cosines (a 10 s road at 0.05 m is 2 000 samples, the worst
+/// accepted one 5e7), and 80% of the target's time went into generating them. Generation is
+/// the same loop at any length, and `plant`'s road tests cover it.
+const MAX_BUILT_ISO_SAMPLES: f64 = 2_000.0;
+
+/// Samples of the ISO 8608 road `model_setup` would generate (0 for other roads).
+fn iso_samples(cfg: &BenchConfig) -> f64 {
+    match &cfg.road.profile {
+        rt_runner::config::ProfileSpec::Iso8608 { spacing_m, .. } => {
+            cfg.road.speed_kmh / 3.6 * cfg.run.duration_s / spacing_m.unwrap_or(0.05)
+        }
+        _ => 0.0,
+    }
+}
+
 /// Checks one input; `Ok(true)` if it was accepted.
 fn check(text: &str, base: &Path) -> Result<bool, String> {
     let out = catch_unwind(AssertUnwindSafe(|| BenchConfig::from_toml(text, base)))
@@ -419,7 +436,9 @@ fn check(text: &str, base: &Path) -> Result<bool, String> {
                 cfg.validate_can().map_err(|e| format!("can: {e}"))?;
             }
             catch_unwind(AssertUnwindSafe(|| {
-                let _ = cfg.model_setup();
+                if iso_samples(&cfg) <= MAX_BUILT_ISO_SAMPLES {
+                    let _ = cfg.model_setup();
+                }
                 let _ = cfg.require_sections("run", RUN_SECTIONS);
             }))
             .map_err(|_| "model_setup or require_sections panicked".to_string())?;

@@ -100,6 +100,29 @@ fn signal(child: &Child, sig: i32) {
     unsafe { libc::kill(child.id() as i32, sig) };
 }
 
+/// Waits until `child` has its SIGINT handler installed (bit 2 of `SigCgt` in
+/// /proc/PID/status), the first thing `main` does. Before that the kernel's default action
+/// applies, and on a loaded machine exec and the dynamic loader alone can take longer than a
+/// test's few milliseconds: "5 ms after start" is measured from here.
+fn wait_for_sigint_handler(child: &Child) {
+    let status = format!("/proc/{}/status", child.id());
+    let t0 = Instant::now();
+    loop {
+        let caught = std::fs::read_to_string(&status).ok().and_then(|text| {
+            let hex = text.lines().find_map(|l| l.strip_prefix("SigCgt:"))?;
+            u64::from_str_radix(hex.trim(), 16).ok()
+        });
+        if caught.is_some_and(|mask| mask & (1 << (libc::SIGINT - 1)) != 0) {
+            return;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "the runner never installed a SIGINT handler ({status}: {caught:?})"
+        );
+        std::thread::sleep(Duration::from_micros(200));
+    }
+}
+
 fn stderr_of(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
@@ -197,7 +220,7 @@ fn a_signal_while_reading_the_config_from_stdin_is_a_clean_exit() {
 fn a_sigint_right_after_start_ends_in_a_finished_log_or_a_clean_exit() {
     let dir = workdir("early");
     let cfg = config(&dir, "pothole-40kmh.toml", &[]);
-    for delay_ms in [5u64, 15, 40] {
+    for delay_ms in [0u64, 5, 15, 40] {
         let log = dir.join(format!("early-{delay_ms}.mcap"));
         let mut child = rt(&[
             "run",
@@ -211,6 +234,7 @@ fn a_sigint_right_after_start_ends_in_a_finished_log_or_a_clean_exit() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
+        wait_for_sigint_handler(&child);
         std::thread::sleep(Duration::from_millis(delay_ms));
         signal(&child, libc::SIGINT);
         let st = wait_at_most(&mut child, Duration::from_secs(10));
