@@ -9,6 +9,7 @@ pub mod config;
 pub mod log;
 pub mod offline;
 pub(crate) mod paper;
+pub mod paper_figures;
 pub mod plot;
 pub mod process;
 pub mod progress;

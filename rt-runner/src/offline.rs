@@ -222,6 +222,16 @@ pub fn measured_min_period(cfg: &BenchConfig) -> Result<(u64, u64), ConfigError>
     Ok((min_us.max(MIN_PERIOD_FLOOR_US), cycle_ns))
 }
 
+/// How many cases [`matrix_setups`] makes of `cfg` (for a progress bar, without building
+/// them): per speed one passive case, then one LQR case or one per error signal.
+pub fn matrix_case_count(cfg: &BenchConfig) -> usize {
+    let active = match cfg.controller.law {
+        crate::config::ControlLawKind::Lqr => 1,
+        _ => cfg.matrix.error_signals.len(),
+    };
+    cfg.matrix.speeds_kmh.len() * (1 + active)
+}
+
 /// The cases of the matrix: per speed, passive then active for each error signal.
 pub fn matrix_setups(cfg: &BenchConfig) -> Result<Vec<(f64, ModelSetup)>, ConfigError> {
     let mut out = Vec::new();
@@ -259,9 +269,50 @@ pub fn matrix_setups(cfg: &BenchConfig) -> Result<Vec<(f64, ModelSetup)>, Config
     Ok(out)
 }
 
+/// The time history of one matrix case that the paper's Figs 14–25 draw, one entry per
+/// plant cycle.
+#[derive(Debug, Clone, Default)]
+pub struct CaseTrace {
+    /// Simulated time, s.
+    pub t_s: Vec<f64>,
+    /// Body bounce x_c, m.
+    pub xc_m: Vec<f64>,
+    /// Body acceleration, m/s².
+    pub body_acc_mps2: Vec<f64>,
+    /// Pitch, rad.
+    pub pitch_rad: Vec<f64>,
+    /// Actuator force as the rig measured it [front u1, rear u2], N.
+    pub force_n: [Vec<f64>; 2],
+}
+
+impl CaseTrace {
+    fn push(&mut self, rec: &CycleRecord) {
+        self.t_s.push(rec.sim_time_s);
+        self.xc_m.push(rec.state.xc_m);
+        self.body_acc_mps2.push(rec.state.body_acc_mps2);
+        self.pitch_rad.push(rec.state.pitch_rad);
+        for (a, f) in self.force_n.iter_mut().enumerate() {
+            f.push(rec.actuator[a].measured_n);
+        }
+    }
+}
+
 /// Runs the matrix; with `csv_dir`, writes every time history there.
 pub fn run_matrix(cfg: &BenchConfig, csv_dir: Option<&Path>) -> Result<Vec<CaseResult>, String> {
+    run_matrix_traced(cfg, csv_dir, false, &crate::progress::Progress::hidden())
+        .map(|(results, _)| results)
+}
+
+/// [`run_matrix`], also returning each case's [`CaseTrace`] when `traces` (in the order of
+/// the results; empty otherwise) and advancing `progress` by one per case.
+pub fn run_matrix_traced(
+    cfg: &BenchConfig,
+    csv_dir: Option<&Path>,
+    traces: bool,
+    progress: &crate::progress::Progress,
+) -> Result<(Vec<CaseResult>, Vec<CaseTrace>), String> {
     let setups = matrix_setups(cfg).map_err(|e| e.to_string())?;
+    let mut traced = Vec::new();
     if let Some(dir) = csv_dir {
         std::fs::create_dir_all(dir)
             .map_err(|e| format!("cannot create CSV directory {}: {e}", dir.display()))?;
@@ -275,7 +326,11 @@ pub fn run_matrix(cfg: &BenchConfig, csv_dir: Option<&Path>) -> Result<Vec<CaseR
         if let Some(buf) = csv.as_mut() {
             buf.push_str("t_s,xc_m,pitch_rad,x1_m,x2_m,xc_dot_mps,pitch_rate_radps,x1_dot_mps,x2_dot_mps,body_acc_mps2,y1_m,y2_m,error_front_mps,error_rear_mps,command_front_n,command_rear_n,force_front_n,force_rear_n\n");
         }
+        let mut trace = traces.then(CaseTrace::default);
         let r = run_case(setup, cfg.matrix.horizon_s, *v, |rec| {
+            if let Some(tr) = trace.as_mut() {
+                tr.push(rec);
+            }
             if let Some(buf) = csv.as_mut() {
                 let s = &rec.state;
                 let _ = writeln!(
@@ -295,8 +350,10 @@ pub fn run_matrix(cfg: &BenchConfig, csv_dir: Option<&Path>) -> Result<Vec<CaseR
                 .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
         }
         results.push(r);
+        traced.extend(trace);
+        progress.inc(1);
     }
-    Ok(results)
+    Ok((results, traced))
 }
 
 fn dev(ours: f64, theirs: f64) -> String {
@@ -538,6 +595,23 @@ pub(crate) fn perturbations(cfg: &BenchConfig) -> Vec<Perturbation> {
 
 /// Runs the Table 9 sensitivity study on both cores.
 pub fn run_sweep(cfg: &BenchConfig) -> Result<Vec<SweepCase>, ConfigError> {
+    run_sweep_with(cfg, &crate::progress::Progress::hidden())
+}
+
+/// How many cases [`run_sweep`] runs for `cfg` (each a passive and an active run).
+pub fn sweep_case_count(cfg: &BenchConfig) -> usize {
+    let signals = match cfg.controller.law {
+        crate::config::ControlLawKind::Lqr => cfg.sweep.error_signals.len().min(1),
+        _ => cfg.sweep.error_signals.len(),
+    };
+    perturbations(cfg).len() * signals
+}
+
+/// [`run_sweep`], advancing `progress` by one per finished case (from the worker threads).
+pub fn run_sweep_with(
+    cfg: &BenchConfig,
+    progress: &crate::progress::Progress,
+) -> Result<Vec<SweepCase>, ConfigError> {
     let sw = &cfg.sweep;
     let base = cfg.model_setup_at(sw.speed_kmh, sw.horizon_s)?;
     let mut jobs = Vec::new();
@@ -645,6 +719,7 @@ pub fn run_sweep(cfg: &BenchConfig) -> Result<Vec<SweepCase>, ConfigError> {
                     }
                 };
                 slots.lock().unwrap()[i] = Some(case);
+                progress.inc(1);
             });
         }
     });

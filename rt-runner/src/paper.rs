@@ -23,3 +23,46 @@ pub fn table_10(speed_kmh: f64) -> Option<(f64, f64, f64, f64)> {
         .find(|r| (r.0 - speed_kmh).abs() < 1e-9)
         .map(|r| (r.1, r.2, r.3, r.4))
 }
+
+/// A Table 11 row: (metric, unit, passive lo–hi, active lo–hi, improvement as printed).
+/// `None`: the paper gives "N/A".
+pub type Table11Row = (
+    &'static str,
+    &'static str,
+    Option<(f64, f64)>,
+    (f64, f64),
+    &'static str,
+);
+
+/// Table 11, the summary ranges over 20–60 km/h.
+pub const TABLE_11: [Table11Row; 5] = [
+    (
+        "RMS body acceleration",
+        "m/s²",
+        Some((1.81, 2.05)),
+        (1.43, 1.62),
+        "17 – 21%",
+    ),
+    (
+        "Peak body displacement",
+        "m",
+        Some((0.08, 0.12)),
+        (0.05, 0.08),
+        "20 – 40%",
+    ),
+    (
+        "RMS pitch angle",
+        "rad",
+        Some((0.045, 0.062)),
+        (0.021, 0.035),
+        "35.5 – 54.3%",
+    ),
+    ("Settling time", "s", Some((3.2, 4.5)), (1.6, 2.2), "≈ 50%"),
+    (
+        "Actuator utilisation (peak force)",
+        "N",
+        None,
+        (3600.0, 4800.0),
+        "Avg. 72% of limit",
+    ),
+];

@@ -60,7 +60,10 @@ class Figures(HTMLParser):
         self.figures = {}
         self.current = None
         self.metrics = {}
+        self.baseline = {}
         self.cell = None
+        self.texts = {}
+        self.in_text = False
 
     def handle_starttag(self, tag, attrs):
         a = dict(attrs)
@@ -72,16 +75,25 @@ class Figures(HTMLParser):
         elif tag == "td" and a.get("data-key"):
             self.cell = a["data-key"]
             self.metrics[self.cell] = {"value": float(a["data-value"]), "text": ""}
+        elif tag == "td" and a.get("data-baseline-key"):
+            self.baseline[a["data-baseline-key"]] = float(a["data-value"])
+        elif tag == "text" and self.current:
+            self.in_text = True
+            self.texts.setdefault(self.current, []).append("")
 
     def handle_endtag(self, tag):
         if tag == "svg":
             self.current = None
         if tag == "td":
             self.cell = None
+        if tag == "text":
+            self.in_text = False
 
     def handle_data(self, data):
         if self.cell:
             self.metrics[self.cell]["text"] += data
+        if self.in_text and self.current:
+            self.texts[self.current][-1] += data
 
 
 def python_counts(path):
@@ -207,6 +219,101 @@ class ReportInBrowserTest(unittest.TestCase):
         self.assertTrue(m, rep.stdout)
         self.assertGreater(int(m.group(1)), 0)
         self.assertTrue(os.path.exists(os.path.join(self.dir, "cut.report", "report.html")))
+
+    def test_every_time_history_marks_the_pothole_at_both_tyres(self):
+        # Expected from the config, independently of the runner: the front tyre reaches the
+        # pothole at start_s, the rear one τ = wheelbase / v later.
+        import tomllib
+        with open(os.path.join(ROOT, "bench-configs", "pothole-40kmh.toml"), "rb") as f:
+            cfg = tomllib.load(f)
+        with open(os.path.join(ROOT, "bench-configs", cfg["vehicle"]["file"]), "rb") as f:
+            wheelbase = tomllib.load(f)["wheelbase_m"]
+        t0 = cfg["road"]["profile"]["start_s"]
+        tau = wheelbase / (cfg["road"]["speed_kmh"] / 3.6)
+        want = [f"front pothole t = {t0:.3f} s", f"rear pothole t = {t0 + tau:.3f} s"]
+        texts = self.dom().texts
+        time_figs = ["body-acceleration", "body-displacement", "pitch", "wheel-hop",
+                     "suspension-deflection", "tyre-force", "force-front", "force-rear",
+                     "force-rate"]
+        for name in time_figs:
+            labels = [t.strip() for t in texts.get("fig-" + name, [])]
+            for w in want:
+                self.assertIn(w, labels, f"{name}: no marker {w!r}")
+        for name in ("latency", "exec-time"):
+            self.assertFalse(any("pothole" in t for t in texts.get("fig-" + name, [])))
+
+    def test_metrics_table_has_the_passive_baseline_that_run_printed(self):
+        # `run --json` computed the baseline in the run; the report computes it again
+        # offline from the config attachment: they must agree.
+        dom = self.dom()
+        want = self.run_json["control"]["passive_baseline"]
+        self.assertIsNotNone(want, "the main job is active, so run printed a baseline")
+        for key in ("rms_acc_mps2", "peak_acc_mps2", "peak_disp_m", "rms_pitch_rad"):
+            self.assertIn(key, dom.baseline, sorted(dom.baseline)[:20])
+            self.assertAlmostEqual(dom.baseline[key], want[key], delta=abs(want[key]) * 1e-9,
+                                   msg=key)
+        # and it is not the run's own column copied
+        self.assertNotAlmostEqual(dom.baseline["rms_acc_mps2"],
+                                  dom.metrics["rms_acc_mps2"]["value"], places=6)
+
+    def test_links_section_of_an_in_process_run(self):
+        with open(self.html, encoding="utf-8") as f:
+            html = f.read()
+        self.assertIn("<h2>Links</h2>", html)
+        self.assertIn("controller link: in process, no link statistics", html)
+        self.assertIn("actuators link: in process, no link statistics", html)
+
+    def test_open_never_fails_and_says_why_it_did_not_open(self):
+        env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+        out = os.path.join(self.dir, "open1")
+        rep = subprocess.run([self.exe, "report", self.log, "--out", out, "--open"],
+                             capture_output=True, text=True, timeout=120, env=env)
+        self.assertEqual(rep.returncode, 0, rep.stderr)
+        html = os.path.join(out, "report.html")
+        self.assertIn(f"not opened: no display (DISPLAY and WAYLAND_DISPLAY are unset); "
+                      f"open {html} in a browser", rep.stdout)
+        env.update(DISPLAY=":99", PATH="/nonexistent")
+        rep = subprocess.run([self.exe, "report", self.log, "--out", out, "--open"],
+                             capture_output=True, text=True, timeout=120, env=env)
+        self.assertEqual(rep.returncode, 0, rep.stderr)
+        self.assertIn("not opened: xdg-open is not installed", rep.stdout)
+        self.assertIn(f"open {html} in a browser", rep.stdout)
+
+    def test_every_channel_schema_is_foxglove_json_schema_and_every_message_validates(self):
+        # Foxglove reads MCAP JSON channels with schema encoding "jsonschema", message
+        # encoding "json", a top-level "type": "object" schema, internal $refs only and
+        # base64 strings for binary; its own published schemas are draft 2020-12.
+        from jsonschema import Draft202012Validator
+        from mcap.reader import make_reader
+        with open(self.log, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            validators, counts = {}, {}
+            for ch in summary.channels.values():
+                sc = summary.schemas[ch.schema_id]
+                self.assertEqual(sc.encoding, "jsonschema", ch.topic)
+                self.assertEqual(ch.message_encoding, "json", ch.topic)
+                schema = json.loads(sc.data)
+                self.assertEqual(schema.get("$schema"),
+                                 "https://json-schema.org/draft/2020-12/schema", ch.topic)
+                self.assertEqual(schema.get("type"), "object", ch.topic)
+                Draft202012Validator.check_schema(schema)
+                text = sc.data.decode()
+                for ref in re.findall(r'"\$ref"\s*:\s*"([^"]*)"', text):
+                    self.assertTrue(ref.startswith("#"), f"{ch.topic}: external $ref {ref}")
+                for enc in re.findall(r'"contentEncoding"\s*:\s*"([^"]*)"', text):
+                    self.assertEqual(enc, "base64", ch.topic)
+                validators[ch.topic] = Draft202012Validator(schema)
+                counts[ch.topic] = 0
+            f.seek(0)
+            for _, channel, message in make_reader(f).iter_messages():
+                errors = list(validators[channel.topic].iter_errors(json.loads(message.data)))
+                self.assertEqual(errors, [], f"{channel.topic}: {errors[:1]}")
+                counts[channel.topic] += 1
+        for topic in ("/plant/state", "/road/input", "/controller", "/actuator", "/timing",
+                      "/logger/status", "/summary"):
+            self.assertGreater(counts.get(topic, 0), 0, f"{topic}: no message validated")
+        self.assertEqual(counts["/plant/state"], self.run_json["cycles"])
 
     def test_typescript_reader_counts_match_python(self):
         ts = ts_counts(self.log)

@@ -13,6 +13,8 @@ use std::time::Duration;
 
 use serde::Serialize;
 
+mod cyclictest;
+
 use crate::cmd::args::parse_duration;
 use crate::config::{PolicyName, SchedulingSection};
 use crate::process::{self, CmdError, CmdResult, Exit};
@@ -52,6 +54,13 @@ pub struct JitterArgs {
     /// Print JSON instead of the cyclictest-style text.
     #[arg(long)]
     pub json: bool,
+    /// cyclictest's `-h` output as it printed it (`cyclictest -q -h N … > FILE`): our
+    /// wake-up latency histogram is drawn over it into `--svg`, with both p50/p99/max.
+    #[arg(long, value_name = "FILE")]
+    pub against_cyclictest: Option<std::path::PathBuf>,
+    /// Where `--against-cyclictest` writes its picture.
+    #[arg(long, value_name = "SVG", default_value = "jitter-vs-cyclictest.svg")]
+    pub svg: std::path::PathBuf,
 }
 
 /// `rt-runner jitter`.
@@ -78,6 +87,24 @@ pub fn main(a: &JitterArgs) -> CmdResult {
             a.duration, a.interval_us
         )));
     }
+    // Read and check cyclictest's file before measuring, so a bad file costs no run.
+    let against = match &a.against_cyclictest {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).map_err(|e| {
+                CmdError::refused(format!(
+                    "jitter: `--against-cyclictest` {}: {e}",
+                    p.display()
+                ))
+            })?;
+            Some(cyclictest::parse(&text).map_err(|e| {
+                CmdError::refused(format!(
+                    "jitter: `--against-cyclictest` {}: {e}",
+                    p.display()
+                ))
+            })?)
+        }
+        None => None,
+    };
     let section = SchedulingSection {
         policy: a.policy,
         priority: a.priority,
@@ -107,10 +134,30 @@ pub fn main(a: &JitterArgs) -> CmdResult {
         }
         e => CmdError::fault(format!("jitter: {e}")),
     })?;
-    let text = if a.json {
-        format!("{}\n", report.to_json_string())
-    } else {
-        report.cyclictest_text()
+    let overlay = match &against {
+        Some(ct) => Some(write_overlay(&report, ct, &a.svg).map_err(CmdError::fault)?),
+        None => None,
+    };
+    let text = match (a.json, overlay) {
+        (true, None) => format!("{}\n", report.to_json_string()),
+        (true, Some(v)) => {
+            let mut j = serde_json::to_value(report.to_json()).map_err(|e| CmdError::fault(e.to_string()))?;
+            j["against_cyclictest"] = v;
+            format!("{}\n", serde_json::to_string_pretty(&j).unwrap_or_default())
+        }
+        (false, None) => report.cyclictest_text(),
+        (false, Some(v)) => format!(
+            "{}against cyclictest ({} wakes): p50 {} / {} µs, p99 {} / {} µs, max {} / {} µs (rt-runner / cyclictest)\npicture: {}\n",
+            report.cyclictest_text(),
+            v["cyclictest"]["cycles"],
+            v["rt_runner"]["p50_us"],
+            v["cyclictest"]["p50_us"],
+            v["rt_runner"]["p99_us"],
+            v["cyclictest"]["p99_us"],
+            v["rt_runner"]["max_us"],
+            v["cyclictest"]["max_us"],
+            a.svg.display()
+        ),
     };
     let outcome = if process::stop_requested() {
         Exit::Interrupted
@@ -178,6 +225,8 @@ pub struct JitterReport {
     pub cpu_dma_latency: StepOutcome,
     /// Latency, loop-body time and period statistics.
     pub timing: TimingSummary,
+    /// The wake-up latencies as (whole µs, count), as cyclictest's `-h` counts them.
+    pub latency_us: Vec<(u64, u64)>,
 }
 
 /// Serialisable form of [`JitterReport`]; field names are the JSON keys.
@@ -342,8 +391,45 @@ pub fn run_jitter(opts: &JitterOptions, stop: &AtomicBool) -> Result<JitterRepor
             stopped_early: m.stopped_early,
             cpu_dma_latency,
             timing: m.timing,
+            latency_us: m.latency_us,
         })
     })
+}
+
+/// Draws our histogram over cyclictest's into `svg`; returns both summaries (whole µs,
+/// truncated as cyclictest reports them).
+fn write_overlay(
+    report: &JitterReport,
+    ct: &cyclictest::CyclictestHistogram,
+    svg: &std::path::Path,
+) -> Result<serde_json::Value, String> {
+    let (ours, over) = cyclictest::bucket_ours(&report.latency_us, ct.counts.len());
+    let max_us = report.timing.latency.max_ns / 1000;
+    let chart = cyclictest::overlay_chart(&ours, over, max_us, ct);
+    std::fs::write(svg, chart.to_svg()).map_err(|e| format!("jitter: {}: {e}", svg.display()))?;
+    let ours_ct = cyclictest::CyclictestHistogram {
+        threads: 1,
+        counts: ours,
+        overflows: over,
+        min_us: report.timing.latency.min_ns / 1000,
+        max_us,
+    };
+    let side = |h: &cyclictest::CyclictestHistogram| {
+        serde_json::json!({
+            "cycles": h.cycles(),
+            "overflows": h.overflows,
+            "p50_us": h.percentile_us(0.5),
+            "p99_us": h.percentile_us(0.99),
+            "max_us": h.max_us,
+        })
+    };
+    Ok(serde_json::json!({
+        "svg": svg.display().to_string(),
+        "histogram_us": ct.counts.len(),
+        "cyclictest_threads": ct.threads,
+        "rt_runner": side(&ours_ct),
+        "cyclictest": side(ct),
+    }))
 }
 
 /// What the measurement thread hands back.
@@ -354,6 +440,7 @@ struct Measured {
     elapsed_ns: u64,
     stopped_early: bool,
     timing: TimingSummary,
+    latency_us: Vec<(u64, u64)>,
 }
 
 /// Body of the measurement thread.
@@ -385,6 +472,7 @@ fn measure(opts: &JitterOptions, cycles: u64, stop: &AtomicBool) -> Result<Measu
         elapsed_ns,
         stopped_early,
         timing: stats.summary(),
+        latency_us: stats.latency_us_counts(),
     })
 }
 

@@ -1,11 +1,38 @@
 //! `rt-runner matrix`: the paper's test matrix offline, compared with Table 10. Exit 1 when
 //! a case diverged (its plant state became non-finite or left the physical envelope).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use crate::config::{BenchConfig, MATRIX_SECTIONS};
-use crate::offline;
+use crate::offline::{self, CaseResult, CaseTrace};
+use crate::paper_figures;
 use crate::process::{self, CmdError, CmdResult, Exit};
+use crate::progress::Progress;
+
+/// Writes each figure as `DIR/<id>.svg` and `DIR/summary.html`; returns the summary's path
+/// and the figure file names.
+fn write_plots(
+    cfg: &BenchConfig,
+    results: &[CaseResult],
+    traces: &[CaseTrace],
+    dir: &Path,
+) -> Result<(PathBuf, Vec<String>), String> {
+    let figs = paper_figures::figures(cfg, results, traces)?;
+    std::fs::create_dir_all(dir)
+        .map_err(|e| format!("cannot create plot directory {}: {e}", dir.display()))?;
+    let mut names = Vec::with_capacity(figs.len());
+    for f in &figs {
+        let name = format!("{}.svg", f.chart.id);
+        let path = dir.join(&name);
+        std::fs::write(&path, f.chart.to_svg())
+            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        names.push(name);
+    }
+    let html = dir.join("summary.html");
+    std::fs::write(&html, paper_figures::summary_html(cfg, results, &figs))
+        .map_err(|e| format!("cannot write {}: {e}", html.display()))?;
+    Ok((html, names))
+}
 
 /// Options of `rt-runner matrix`.
 #[derive(Debug, clap::Args)]
@@ -18,6 +45,10 @@ pub struct MatrixArgs {
     /// Write every case's time history as CSV into this directory.
     #[arg(long, value_name = "DIR")]
     pub csv: Option<PathBuf>,
+    /// Draw the paper's Figs 14–25 (passive vs active per speed) as SVG into this
+    /// directory, with summary.html (Tables 10 and 11 next to the paper's numbers).
+    #[arg(long, value_name = "DIR")]
+    pub plots: Option<PathBuf>,
 }
 
 /// `rt-runner matrix`.
@@ -26,21 +57,44 @@ pub fn main(args: &MatrixArgs) -> CmdResult {
     cfg.require_sections("matrix", MATRIX_SECTIONS)
         .map_err(|e| CmdError::refused(e.to_string()))?;
     let t0 = std::time::Instant::now();
-    let results = offline::run_matrix(&cfg, args.csv.as_deref())
-        .map_err(|e| CmdError::or_interrupted(e, CmdError::fault))?;
+    let progress = Progress::new(offline::matrix_case_count(&cfg) as u64, "matrix", args.json);
+    let (results, traces) =
+        offline::run_matrix_traced(&cfg, args.csv.as_deref(), args.plots.is_some(), &progress)
+            .map_err(|e| CmdError::or_interrupted(e, CmdError::fault))?;
+    progress.finish();
     if process::stop_requested() {
         return Err(CmdError::interrupted("matrix: stopped by a signal"));
     }
+    let plots = match &args.plots {
+        Some(dir) => Some(write_plots(&cfg, &results, &traces, dir).map_err(CmdError::fault)?),
+        None => None,
+    };
     let wall = t0.elapsed();
     let text = if args.json {
-        format!("{}\n", offline::matrix_json(&results))
+        let mut v = offline::matrix_json(&results);
+        if let (Some((html, figs)), Some(dir)) = (&plots, &args.plots) {
+            v["plots"] = serde_json::json!({
+                "dir": dir.display().to_string(),
+                "summary": html.display().to_string(),
+                "figures": figs,
+            });
+        }
+        format!("{v}\n")
     } else {
-        format!(
+        let mut t = format!(
             "{}\n{} cases in {:.1} ms wall time\n",
             offline::matrix_report(&results),
             results.len(),
             wall.as_secs_f64() * 1e3
-        )
+        );
+        if let Some((html, figs)) = &plots {
+            t.push_str(&format!(
+                "plots: {} figures (paper Figs 14–25) and {}\n",
+                figs.len(),
+                html.display()
+            ));
+        }
+        t
     };
     let failed = offline::divergence_message(
         "matrix",

@@ -14,6 +14,7 @@ use serde_json::Value;
 use crate::config::BenchConfig;
 use crate::plot::{esc, histogram, Chart, HLine, Series, VLine};
 use crate::process::{self, CmdError, CmdResult, Exit};
+use crate::progress::Progress;
 
 pub use read::{read_log, RunLog};
 
@@ -28,6 +29,10 @@ pub struct ReportArgs {
     /// A second run to overlay on every time history, with a delta table.
     #[arg(long)]
     pub against: Option<PathBuf>,
+    /// Open report.html with `xdg-open` when done; when it cannot, says why and prints the
+    /// path (the command still succeeds).
+    #[arg(long)]
+    pub open: bool,
 }
 
 /// What the report needs from the vehicle and the actuator limits.
@@ -45,6 +50,10 @@ pub struct Limits {
     pub slew: f64,
     /// Where these came from.
     pub source: String,
+    /// The road's events (front and rear tyre reaching the pothole, …) as (label, time s).
+    pub events: Vec<(String, f64)>,
+    /// The config attachment, parsed, when it resolved.
+    pub config: Option<BenchConfig>,
 }
 
 /// Parses the config attachment, resolving its vehicle file against the likely places.
@@ -66,7 +75,11 @@ fn limits(log: &RunLog, mcap: &Path) -> Limits {
         PathBuf::from("bench-configs"),
         dir.join("../bench-configs"),
     ] {
-        match BenchConfig::from_toml(text, &base).and_then(|c| limits_of(&c)) {
+        match BenchConfig::from_toml(text, &base).and_then(|c| {
+            let mut l = limits_of(&c)?;
+            l.config = Some(c);
+            Ok(l)
+        }) {
             Ok(mut l) => {
                 l.source = format!(
                     "the config attachment (vehicle files from {})",
@@ -82,6 +95,13 @@ fn limits(log: &RunLog, mcap: &Path) -> Limits {
 
 fn limits_of(cfg: &BenchConfig) -> Result<Limits, crate::config::ConfigError> {
     let (p, _) = cfg.vehicle()?;
+    // τ = wheelbase / v, as plant::RoadInput delays the rear tyre.
+    let speed_mps = cfg.road.speed_kmh / 3.6;
+    let tau_s = if speed_mps > 0.0 {
+        p.wheelbase_m / speed_mps
+    } else {
+        0.0
+    };
     Ok(Limits {
         l: [p.cg_to_front_axle_m, p.cg_to_rear_axle_m],
         kt: [p.front_tyre_n_per_m, p.rear_tyre_n_per_m],
@@ -89,6 +109,8 @@ fn limits_of(cfg: &BenchConfig) -> Result<Limits, crate::config::ConfigError> {
         fmax: cfg.actuator.max_force_n,
         slew: cfg.actuator.max_slew_n_per_s,
         source: String::new(),
+        events: cfg.road.profile.events(tau_s),
+        config: None,
     })
 }
 
@@ -297,6 +319,16 @@ fn time_figures(runs: &[Run<'_>], lim: &Limits) -> Vec<Chart> {
     }
     figs.extend(force);
     figs.push(rate);
+    // The road's events (from the main run's config) on every time axis.
+    for (label, t) in &lim.events {
+        for c in figs.iter_mut() {
+            c.vlines.push(VLine {
+                label: label.clone(),
+                x: *t,
+                color: "#2a8a2a",
+            });
+        }
+    }
     // Faults and trips of the main run on every time axis.
     let r = &runs[0];
     for f in &r.log.faults {
@@ -403,8 +435,34 @@ fn timing_figures(log: &RunLog, t: &[f64]) -> (Vec<Chart>, String) {
     (figs, table)
 }
 
-/// The `/summary` metrics as a table, each cell carrying its key and full value.
-fn metrics_table(summary: Option<&Value>) -> String {
+/// The passive baseline of the run's road, vehicle and horizon, computed offline from the
+/// config attachment exactly as `run` computes the one it prints
+/// ([`crate::report::ControlSummary::of`]). The horizon is the run's metric sample count
+/// from `/summary` (or, in a truncated log, the recovered cycles) times the period.
+fn passive_baseline(log: &RunLog, lim: &Limits) -> Result<Value, String> {
+    let cfg = lim
+        .config
+        .as_ref()
+        .ok_or("the config attachment is missing or did not resolve")?;
+    let setup = cfg.model_setup().map_err(|e| e.to_string())?;
+    if setup.law_name() == "passive" {
+        return Err("the run is passive itself".into());
+    }
+    let samples = log
+        .summary
+        .as_ref()
+        .and_then(|s| s.pointer("/run/metrics/samples"))
+        .and_then(Value::as_u64)
+        .unwrap_or(log.cycles() as u64);
+    let horizon_s = samples as f64 * cfg.dt_s();
+    let control = crate::report::ControlSummary::of(&setup, horizon_s, cfg.road.speed_kmh);
+    let m = control.passive.ok_or("no baseline for a passive law")?;
+    serde_json::to_value(m).map_err(|e| e.to_string())
+}
+
+/// The `/summary` metrics as a table, each cell carrying its key and full value, with the
+/// passive baseline's value of the same key next to it (`data-baseline-key`).
+fn metrics_table(summary: Option<&Value>, baseline: &Result<Value, String>) -> String {
     let Some(m) = summary
         .and_then(|s| s.get("run"))
         .and_then(|r| r.get("metrics"))
@@ -412,42 +470,128 @@ fn metrics_table(summary: Option<&Value>) -> String {
     else {
         return "<p>No <code>/summary</code> (the run did not finish writing its log): the metrics are not in the file.</p>".into();
     };
-    let mut s = String::from(
-        r#"<table id="metrics"><tr><th>metric</th><th>front / value</th><th>rear</th></tr>"#,
+    let mut s = String::new();
+    match baseline {
+        Ok(_) => s.push_str("<p>Passive baseline: the same road, vehicle and horizon with the actuators off, computed offline from the config attachment (as <code>run</code> prints it).</p>"),
+        Err(why) => {
+            let _ = write!(s, "<p>No passive baseline: {}.</p>", esc(why));
+        }
+    }
+    s.push_str(
+        r#"<table id="metrics"><tr><th>metric</th><th>front / value</th><th>rear</th><th>passive baseline: front / value</th><th>rear</th></tr>"#,
     );
-    let cell = |k: &str, v: &Value| match v.as_f64() {
+    let cell = |attr: &str, k: &str, v: Option<&Value>| match v.and_then(Value::as_f64) {
         Some(x) => format!(
-            r#"<td data-key="{}" data-value="{x:e}">{}</td>"#,
+            r#"<td {attr}="{}" data-value="{x:e}">{}</td>"#,
             esc(k),
             fmt_num(x)
         ),
-        None => format!("<td>{}</td>", esc(&v.to_string())),
+        None => match v {
+            Some(v) if !v.is_null() => format!("<td>{}</td>", esc(&v.to_string())),
+            _ => "<td></td>".into(),
+        },
     };
-    let row = |s: &mut String, k: &str, v: &Value| match v {
+    let base = baseline.as_ref().ok();
+    let row = |s: &mut String, k: &str, v: &Value, b: Option<&Value>| match v {
         Value::Array(a) if a.len() == 2 => {
             let _ = write!(
                 s,
-                "<tr><th>{}</th>{}{}</tr>",
+                "<tr><th>{}</th>{}{}{}{}</tr>",
                 esc(k),
-                cell(&format!("{k}.0"), &a[0]),
-                cell(&format!("{k}.1"), &a[1])
+                cell("data-key", &format!("{k}.0"), Some(&a[0])),
+                cell("data-key", &format!("{k}.1"), Some(&a[1])),
+                cell(
+                    "data-baseline-key",
+                    &format!("{k}.0"),
+                    b.and_then(|b| b.get(0))
+                ),
+                cell(
+                    "data-baseline-key",
+                    &format!("{k}.1"),
+                    b.and_then(|b| b.get(1))
+                )
             );
         }
         _ => {
-            let _ = write!(s, "<tr><th>{}</th>{}<td></td></tr>", esc(k), cell(k, v));
+            let _ = write!(
+                s,
+                "<tr><th>{}</th>{}<td></td>{}<td></td></tr>",
+                esc(k),
+                cell("data-key", k, Some(v)),
+                cell("data-baseline-key", k, b)
+            );
         }
     };
     for (k, v) in m {
         match v {
             Value::Object(o) => {
                 for (k2, v2) in o {
-                    row(&mut s, &format!("{k}.{k2}"), v2);
+                    let b = base.and_then(|b| b.get(k)).and_then(|b| b.get(k2));
+                    row(&mut s, &format!("{k}.{k2}"), v2, b);
                 }
             }
-            _ => row(&mut s, k, v),
+            _ => row(&mut s, k, v, base.and_then(|b| b.get(k))),
         }
     }
     s.push_str("</table>");
+    s
+}
+
+/// Flattens a JSON object into (dotted key, value) rows.
+fn flatten(prefix: &str, v: &Value, out: &mut Vec<(String, String)>) {
+    match v {
+        Value::Object(o) => {
+            for (k, v) in o {
+                let key = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                flatten(&key, v, out);
+            }
+        }
+        Value::String(s) => out.push((prefix.into(), s.clone())),
+        other => out.push((prefix.into(), other.to_string())),
+    }
+}
+
+/// The CAN and shm link statistics of `/summary` (`run.links`: round trips, misses, E2E
+/// errors, …; whatever the link kept), one table per side; in-process links keep none.
+fn link_table(log: &RunLog) -> String {
+    let Some(links) = log.summary.as_ref().and_then(|s| s.pointer("/run/links")) else {
+        return "<p>No <code>/summary</code>: the link statistics are not in the file.</p>".into();
+    };
+    let mut s = String::new();
+    let mut any = false;
+    for side in ["controller", "actuators"] {
+        let v = &links[side];
+        if v.is_null() {
+            let _ = write!(s, "<p>{side} link: in process, no link statistics.</p>");
+            continue;
+        }
+        any = true;
+        let mut rows = Vec::new();
+        flatten("", v, &mut rows);
+        let _ = write!(
+            s,
+            r#"<h3>{side} link</h3><table class="link" id="link-{side}"><tr><th>counter</th><th>value</th></tr>"#
+        );
+        for (k, v) in rows {
+            let _ = write!(
+                s,
+                r#"<tr><th>{}</th><td data-link-key="{side}.{}">{}</td></tr>"#,
+                esc(&k),
+                esc(&k),
+                esc(&v)
+            );
+        }
+        s.push_str("</table>");
+    }
+    if let Some(n) = log.counts.get(crate::log::mcap::TOPIC_CAN_FRAMES) {
+        let _ = write!(s, "<p>/can/frames: {n} messages in the log.</p>");
+    } else if any {
+        s.push_str("<p>/can/frames: none in the log.</p>");
+    }
     s
 }
 
@@ -633,6 +777,9 @@ table{border-collapse:collapse;margin:.5em 0;font-size:13px}th,td{border:1px sol
 td{font-variant-numeric:tabular-nums}svg.figure{display:block;margin:.6em 0;border:1px solid #ddd}\
 pre{background:#f6f6f6;padding:.6em;font-size:12px;overflow:auto;max-height:24em}";
 
+/// Figures in every report: nine time histories and three timing figures.
+pub const FIGURE_COUNT: usize = 12;
+
 /// The report of `main` (and of the `--against` pair), written into `out`. Returns the
 /// path of `report.html` and the number of figures.
 pub fn write_report(
@@ -640,6 +787,17 @@ pub fn write_report(
     main: &RunLog,
     against: Option<(&Path, &RunLog)>,
     out: &Path,
+) -> Result<(PathBuf, usize), String> {
+    write_report_with(main_path, main, against, out, &Progress::hidden())
+}
+
+/// [`write_report`], advancing `progress` by one per figure written.
+pub fn write_report_with(
+    main_path: &Path,
+    main: &RunLog,
+    against: Option<(&Path, &RunLog)>,
+    out: &Path,
+    progress: &Progress,
 ) -> Result<(PathBuf, usize), String> {
     let lim = limits(main, main_path);
     let stem = |p: &Path| {
@@ -676,7 +834,12 @@ pub fn write_report(
     html.push_str("<h2>Run</h2>");
     html.push_str(&header(main, main_path, &lim));
     html.push_str("<h2>Ride metrics (from /summary)</h2>");
-    html.push_str(&metrics_table(main.summary.as_ref()));
+    html.push_str(&metrics_table(
+        main.summary.as_ref(),
+        &passive_baseline(main, &lim),
+    ));
+    html.push_str("<h2>Links</h2>");
+    html.push_str(&link_table(main));
     if runs.len() > 1 {
         let _ = write!(
             html,
@@ -694,6 +857,7 @@ pub fn write_report(
         std::fs::write(out.join(format!("{}.svg", c.id)), &svg)
             .map_err(|e| format!("{}: {e}", out.display()))?;
         count += 1;
+        progress.inc(1);
     }
     html.push_str("<h2>Timing</h2>");
     html.push_str(&timing_table);
@@ -703,6 +867,7 @@ pub fn write_report(
         std::fs::write(out.join(format!("{}.svg", c.id)), &svg)
             .map_err(|e| format!("{}: {e}", out.display()))?;
         count += 1;
+        progress.inc(1);
     }
     if let Some(cfg) = &main.config {
         let _ = write!(
@@ -737,30 +902,81 @@ pub fn default_out(log: &Path) -> PathBuf {
     log.with_file_name(format!("{name}.report"))
 }
 
+/// How long `--open` waits for `xdg-open` to report a failure before leaving it running.
+const OPEN_WAIT: std::time::Duration = std::time::Duration::from_secs(3);
+
+/// Opens `path` with `xdg-open`; the line to print either way. Never an error: a report
+/// that was written is the command's result, a browser is a convenience.
+fn open_report(path: &Path) -> String {
+    let manual = format!("open {} in a browser", path.display());
+    let has_display = ["DISPLAY", "WAYLAND_DISPLAY"]
+        .iter()
+        .any(|k| std::env::var_os(k).is_some_and(|v| !v.is_empty()));
+    if !has_display {
+        return format!("not opened: no display (DISPLAY and WAYLAND_DISPLAY are unset); {manual}");
+    }
+    let child = std::process::Command::new("xdg-open")
+        .arg(path)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn();
+    let mut child = match child {
+        Ok(c) => c,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return format!(
+                "not opened: xdg-open is not installed (apt-get install xdg-utils); {manual}"
+            )
+        }
+        Err(e) => return format!("not opened: xdg-open could not start ({e}); {manual}"),
+    };
+    let until = Instant::now() + OPEN_WAIT;
+    while Instant::now() < until {
+        match child.try_wait() {
+            Ok(Some(st)) if st.success() => return format!("opened {} (xdg-open)", path.display()),
+            Ok(Some(st)) => return format!("not opened: xdg-open failed ({st}); {manual}"),
+            Ok(None) => std::thread::sleep(std::time::Duration::from_millis(50)),
+            Err(e) => return format!("not opened: {e}; {manual}"),
+        }
+    }
+    // Still running: some openers stay until the browser exits; the report is on its way.
+    format!("opening {} (xdg-open still running)", path.display())
+}
+
 /// `rt-runner report`. Exit codes: 0 written, 2 an unreadable log, 1 the report could not
 /// be written.
 pub fn main(args: &ReportArgs) -> CmdResult {
     let start = Instant::now();
+    let logs = 1 + u64::from(args.against.is_some());
+    let progress = Progress::new(logs + FIGURE_COUNT as u64, "report", false);
     let main_log = load(&args.log)?;
+    progress.inc(1);
     let other = match &args.against {
         Some(p) => Some((p.as_path(), load(p)?)),
         None => None,
     };
+    progress.inc(logs - 1);
     let out = args.out.clone().unwrap_or_else(|| default_out(&args.log));
-    let (path, figures) = write_report(
+    let (path, figures) = write_report_with(
         &args.log,
         &main_log,
         other.as_ref().map(|(p, l)| (*p, l)),
         &out,
+        &progress,
     )
     .map_err(CmdError::fault)?;
-    let text = format!(
+    progress.finish();
+    let mut text = format!(
         "{}\nreport: {} ({figures} figures, also as SVG in {}) in {:.2} s\n",
         recovery_line(&main_log),
         path.display(),
         out.display(),
         start.elapsed().as_secs_f64()
     );
+    if args.open {
+        text.push_str(&open_report(&path));
+        text.push('\n');
+    }
     process::emit(&text, Exit::Completed)
 }
 
@@ -785,6 +1001,53 @@ mod tests {
         }
         let summary = serde_json::json!({ "cycles": cycles, "metrics": { "rms_acc_mps2": 0.25 } });
         logger.finish(summary, Default::default()).unwrap();
+    }
+
+    #[test]
+    fn the_link_table_shows_every_counter_a_can_run_summarises() {
+        use crate::transport::can::{CanCounters, CanLinkStats, E2eCounts};
+        use crate::transport::LinkStats;
+        let stats = LinkStats::Can(CanLinkStats {
+            counters: CanCounters {
+                frames_tx: 20_004,
+                feedback_rx: 19_990,
+                stale_feedback: 7,
+                e2e_feedback: E2eCounts {
+                    ok: 19_980,
+                    wrong_crc: 3,
+                    ..Default::default()
+                },
+                ..Default::default()
+            },
+            peer_lost: Some("rig heartbeat lost"),
+            e2e_state: ["valid".into(), "invalid".into()],
+            rig_state: None,
+        });
+        let mut log = RunLog {
+            summary: Some(serde_json::json!({ "run": { "links": {
+                "controller": LinkStats::None,
+                "actuators": stats,
+            } } })),
+            ..Default::default()
+        };
+        log.counts
+            .insert(crate::log::mcap::TOPIC_CAN_FRAMES.into(), 40_008);
+        let t = link_table(&log);
+        for (k, v) in [
+            ("counters.frames_tx", "20004"),
+            ("counters.feedback_rx", "19990"),
+            ("counters.stale_feedback", "7"),
+            ("counters.e2e_feedback.wrong_crc", "3"),
+            ("counters.e2e_feedback.ok", "19980"),
+            ("peer_lost", "rig heartbeat lost"),
+        ] {
+            let cell = format!(r#"data-link-key="actuators.{k}">{v}</td>"#);
+            assert!(t.contains(&cell), "{cell} not in {t}");
+        }
+        assert!(t.contains("controller link: in process, no link statistics"));
+        assert!(t.contains("/can/frames: 40008 messages"));
+        let none = link_table(&RunLog::default());
+        assert!(none.contains("No <code>/summary</code>"), "{none}");
     }
 
     #[test]

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use crate::config::{BenchConfig, SWEEP_SECTIONS};
 use crate::offline;
 use crate::process::{self, CmdError, CmdResult, Exit};
+use crate::progress::Progress;
 
 /// Options of `rt-runner sweep`.
 #[derive(Debug, clap::Args)]
@@ -21,7 +22,10 @@ pub fn main(args: &SweepArgs) -> CmdResult {
     let cfg = BenchConfig::load(&args.config).map_err(|e| CmdError::refused(e.to_string()))?;
     cfg.require_sections("sweep", SWEEP_SECTIONS)
         .map_err(|e| CmdError::refused(e.to_string()))?;
-    let cases = offline::run_sweep(&cfg).map_err(|e| CmdError::refused(e.to_string()))?;
+    let progress = Progress::new(offline::sweep_case_count(&cfg) as u64, "sweep", args.json);
+    let cases =
+        offline::run_sweep_with(&cfg, &progress).map_err(|e| CmdError::refused(e.to_string()))?;
+    progress.finish();
     if process::stop_requested() {
         return Err(CmdError::interrupted("sweep: stopped by a signal"));
     }

@@ -233,6 +233,43 @@ impl Default for ProfileSpec {
     }
 }
 
+impl ProfileSpec {
+    /// The times at which each tyre reaches the road's feature (the pothole, bump or step;
+    /// a sweep's start and end; a rough section's start), as (label, time s) with the rear
+    /// tyre `rear_delay_s` (τ = wheelbase / v) after the front. A flat or CSV road has none.
+    pub fn events(&self, rear_delay_s: f64) -> Vec<(String, f64)> {
+        let both = |what: &str, t: f64| {
+            vec![
+                (format!("front {what} t = {t:.3} s"), t),
+                (
+                    format!("rear {what} t = {:.3} s", t + rear_delay_s),
+                    t + rear_delay_s,
+                ),
+            ]
+        };
+        match *self {
+            ProfileSpec::Pothole { start_s, .. } => both("pothole", start_s),
+            ProfileSpec::Bump { start_s, .. } => both("bump", start_s),
+            ProfileSpec::Step { start_s, .. } => both("step", start_s),
+            ProfileSpec::SineSweep {
+                start_s,
+                duration_s,
+                ..
+            } => vec![
+                (format!("sweep start t = {start_s:.3} s"), start_s),
+                (
+                    format!("sweep end t = {:.3} s", start_s + duration_s),
+                    start_s + duration_s,
+                ),
+            ],
+            ProfileSpec::Iso8608 {
+                start_s: Some(t), ..
+            } if t > 0.0 => vec![(format!("rough road from t = {t:.3} s"), t)],
+            _ => Vec::new(),
+        }
+    }
+}
+
 /// Time at which the front tyre reaches the pothole in the default cases, s. The paper
 /// does not state t0; its Section IV-A puts the front-impact acceleration peak at
 /// t ≈ 2.12 s at 20 km/h, which a pothole entered at 2.1 s reproduces (the peak falls

@@ -79,6 +79,9 @@ pub struct Chart {
     pub x_range: Option<(f64, f64)>,
     /// Points drawn as markers rather than a line (overruns).
     pub points: Vec<Series>,
+    /// Text written into the SVG's `<metadata>` element (escaped), e.g. a digest of the
+    /// exact data series that a staleness test compares.
+    pub metadata: Option<String>,
 }
 
 /// Plot size in pixels.
@@ -289,6 +292,9 @@ impl Chart {
             r##"<rect width="{WIDTH}" height="{HEIGHT}" fill="#fff"/><text x="{LEFT}" y="18" font-size="13" font-weight="bold">{}</text>"##,
             esc(&self.title)
         );
+        if let Some(m) = &self.metadata {
+            let _ = write!(s, "<metadata>{}</metadata>", esc(m));
+        }
         let (pl, pr, pt, pb) = (LEFT, WIDTH - RIGHT, TOP, HEIGHT - BOTTOM);
         // Grid and ticks.
         for t in nice_ticks(f.x0, f.x1, 10) {

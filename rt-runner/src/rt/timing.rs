@@ -188,6 +188,23 @@ impl TimingStats {
         self.last_latency_ns = 0;
     }
 
+    /// The wake-up latencies as (whole µs, count), ascending, truncated to the microsecond
+    /// as cyclictest's `-h` histogram counts them (negative latencies as 0). Each histogram
+    /// bucket goes by its lowest value, so a sample within the 3-digit resolution of a µs
+    /// edge (64 ns at 100 µs) may land one µs low. Allocates: after the loop.
+    pub fn latency_us_counts(&self) -> Vec<(u64, u64)> {
+        let h = &self.latency.hist;
+        let mut out: Vec<(u64, u64)> = Vec::new();
+        for v in h.iter_recorded() {
+            let us = h.lowest_equivalent(v.value_iterated_to()) / 1000;
+            match out.last_mut() {
+                Some((u, c)) if *u == us => *c += v.count_at_value(),
+                _ => out.push((us, v.count_at_value())),
+            }
+        }
+        out
+    }
+
     /// Percentiles and counts of everything recorded; allocates, so not for the loop.
     pub fn summary(&self) -> TimingSummary {
         TimingSummary {
