@@ -25,6 +25,11 @@
 # The busy and steal time of every window is printed, so a ratio can be judged by how
 # quiet its window was.
 #
+# Pictures: in round 0 (not in concurrent mode), each rt-runner run draws its wake-up
+# latency histogram over cyclictest's own `-h` histogram of the same round, into
+# JITTER_SVG_DIR (default .) as jitter-vs-cyclictest-{fifo,deadline}.svg
+# (`rt-runner jitter --against-cyclictest FILE`).
+#
 # RT_RUNNER overrides the rt-runner binary (default $CARGO_TARGET_DIR or target,
 # /release/rt-runner, built if missing). Needs root (cyclictest -p, SCHED_DEADLINE,
 # apt-get for rt-tests when cyclictest is missing).
@@ -51,6 +56,8 @@ P99_LIMIT=1.2
 MAX_LIMIT=2.0
 
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
+SVG_DIR=${JITTER_SVG_DIR:-.}
+mkdir -p "$SVG_DIR"
 TARGET_DIR=${CARGO_TARGET_DIR:-$ROOT/target}
 WORK=$(mktemp -d)
 trap 'rm -rf "$WORK"' EXIT
@@ -93,7 +100,15 @@ run_tool() { # TOOL ROUND
                 cyclictest "${CT_ARGS[@]}" >"$out.out"
             fi
             ;;
-        fifo | deadline) "$BIN" jitter "${RR_ARGS[@]}" --policy "$1" >"$out.json" ;;
+        fifo | deadline)
+            # Round 0 of a sequential or interleaved run has cyclictest's histogram of the
+            # same round already (it runs first): draw this run's histogram over it.
+            local pic=()
+            if [ "$2" = 0 ] && [ -s "$WORK/cyclictest.0.out" ] && [ "$MODE" != concurrent ]; then
+                pic=(--against-cyclictest "$WORK/cyclictest.0.out" --svg "$SVG_DIR/jitter-vs-cyclictest-$1.svg")
+            fi
+            "$BIN" jitter "${RR_ARGS[@]}" --policy "$1" "${pic[@]}" >"$out.json"
+            ;;
     esac
 }
 TOOLS=(cyclictest fifo deadline)
@@ -210,6 +225,10 @@ for t in ("fifo", "deadline"):
 print(f"deadline / fifo: p50 {ratio(agg['deadline'][0], agg['fifo'][0]):.2f}, "
       f"p99 {ratio(agg['deadline'][1], agg['fifo'][1]):.2f}, "
       f"max {ratio(agg['deadline'][2], agg['fifo'][2]):.2f}")
+for pol in ("fifo", "deadline"):
+    pic = info[pol][0].get("against_cyclictest")
+    if pic:
+        print(f"picture: {pic['svg']} (rt-runner {pol} over cyclictest -h, round 0)")
 print("PASS" if ok else "FAIL")
 sys.exit(0 if ok else 1)
 PY

@@ -225,7 +225,9 @@ pub fn overlay_chart(
             });
         }
     }
-    c.x_range = Some((0.0, range as f64));
+    // Up to the larger max (cyclictest's -h range is often far wider than any wake).
+    let upper = ((ours_max_us.max(ct.max_us) as f64) * 1.05 + 1.0).min(range as f64);
+    c.x_range = Some((0.0, upper));
     c
 }
 
