@@ -315,6 +315,27 @@ class ReportInBrowserTest(unittest.TestCase):
             self.assertGreater(counts.get(topic, 0), 0, f"{topic}: no message validated")
         self.assertEqual(counts["/plant/state"], self.run_json["cycles"])
 
+    def test_progress_bars_only_on_a_terminal_and_never_with_json(self):
+        # `script` gives the command a pseudo-terminal; through a pipe there is none.
+        if not shutil.which("script"):
+            raise AssertionError("script (util-linux) is not installed")
+        import shlex
+        matrix = [self.exe, "matrix", os.path.join(ROOT, "bench-configs", "paper-matrix.toml")]
+        report = [self.exe, "report", self.log, "--out", os.path.join(self.dir, "bar")]
+        for cmd, bar in ((matrix, "matrix ["), (report, "report [")):
+            tty = subprocess.run(["script", "-qec", shlex.join(cmd) + " >/dev/null", "/dev/null"],
+                                 capture_output=True, text=True, timeout=120, cwd=ROOT)
+            self.assertEqual(tty.returncode, 0, tty.stdout[-2000:])
+            self.assertIn(bar, tty.stdout, f"{cmd[1]}: no bar on a terminal")
+            piped = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT)
+            self.assertEqual(piped.returncode, 0, piped.stderr)
+            self.assertNotIn(bar, piped.stderr, f"{cmd[1]}: a bar without a terminal")
+        quiet = subprocess.run(["script", "-qec", shlex.join(matrix + ["--json"]) + " >/dev/null",
+                                "/dev/null"], capture_output=True, text=True, timeout=120,
+                               cwd=ROOT)
+        self.assertEqual(quiet.returncode, 0, quiet.stdout[-2000:])
+        self.assertNotIn("matrix [", quiet.stdout, "a bar in --json mode")
+
     def test_typescript_reader_counts_match_python(self):
         ts = ts_counts(self.log)
         self.assertEqual(ts["reader"], "indexed")
