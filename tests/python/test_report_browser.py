@@ -9,6 +9,13 @@
   same messages per topic as the Python `mcap` reader, on the run's log and on a truncated
   copy of it (the Python side then reads records up to the first incomplete one).
 
+* The report's content: the pothole marked at both tyres on every time history (expected from
+  the config), the passive baseline column equal to the one `run --json` printed, the link
+  statistics of an shm run (controller over iceoryx2) equal to `run --json`'s, `--open`
+  never failing, progress bars only on a terminal and never with --json.
+* Foxglove: every channel's schema is `jsonschema` draft 2020-12 with a top-level object
+  (Python `jsonschema` check_schema), and every logged message validates against it.
+
 Every missing tool (the rt-runner binary, chromium, node, tests/ts/node_modules) is a
 failure, never a skip. RT_RUNNER names the binary; by default the host suite's debug build.
 """
@@ -335,6 +342,62 @@ class ReportInBrowserTest(unittest.TestCase):
                                cwd=ROOT)
         self.assertEqual(quiet.returncode, 0, quiet.stdout[-2000:])
         self.assertNotIn("matrix [", quiet.stdout, "a bar in --json mode")
+
+    def test_link_statistics_of_an_shm_run_are_the_ones_run_printed(self):
+        # The controller in its own process over iceoryx2, on a bench id of its own; the
+        # report's link table (from the MCAP's /summary) must hold every counter `run
+        # --json` printed, with the same value.
+        with open(os.path.join(ROOT, "bench-configs", "shm-closed-loop.toml")) as f:
+            text = f.read()
+        vehicle = os.path.join(ROOT, "bench-configs", "vehicles", "camry-2009.toml")
+        log = os.path.join(self.dir, "shm.mcap")
+        text = (text.replace('bench_id = "shm0"', f'bench_id = "rpt{os.getpid()}"')
+                .replace('file = "vehicles/camry-2009.toml"', f'file = "{vehicle}"'))
+        cfg = os.path.join(self.dir, "shm.toml")
+        with open(cfg, "w") as f:
+            f.write(text)
+        ctrl = subprocess.Popen([self.exe, "controller", cfg, "--policy", "other"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            run = subprocess.run([self.exe, "run", cfg, "--duration", "2", "--policy", "other",
+                                  "--log", log, "--overwrite", "--json"],
+                                 capture_output=True, text=True, timeout=120)
+        finally:
+            try:
+                ctrl.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                ctrl.kill()
+                ctrl.wait()
+        self.assertIn(run.returncode, (0, 1), run.stderr)  # 1: a stall tripped the loop
+        want = json.loads(run.stdout)["links"]["controller"]
+        self.assertIsNotNone(want, run.stdout[:2000])
+        out = os.path.join(self.dir, "shm-report")
+        rep = subprocess.run([self.exe, "report", log, "--out", out], capture_output=True,
+                             text=True, timeout=120)
+        self.assertEqual(rep.returncode, 0, rep.stderr)
+        with open(os.path.join(out, "report.html"), encoding="utf-8") as f:
+            page = f.read()
+        cells = dict(re.findall(r'data-link-key="([^"]*)">([^<]*)<', page))
+
+        def flat(prefix, v):
+            if isinstance(v, dict):
+                for k, x in v.items():
+                    yield from flat(f"{prefix}.{k}", x)
+            else:
+                yield prefix, v
+
+        import html as html_mod
+        for key, v in flat("controller", want):
+            self.assertIn(key, cells, sorted(cells))
+            shown = html_mod.unescape(cells[key])
+            expect = v if isinstance(v, str) else json.dumps(v, separators=(",", ":"))
+            if isinstance(v, float):
+                self.assertAlmostEqual(float(shown), v, delta=abs(v) * 1e-12, msg=key)
+            else:
+                self.assertEqual(shown, expect, key)
+        for key in ("controller.answers", "controller.missed", "controller.rtt_us.p99"):
+            self.assertIn(key, cells)
+        self.assertIn("actuators link: in process, no link statistics", page)
 
     def test_typescript_reader_counts_match_python(self):
         ts = ts_counts(self.log)
