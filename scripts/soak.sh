@@ -14,8 +14,9 @@
 # Pass criteria (exit 0 only if all hold; exit 1 otherwise, with every failed criterion):
 #   * the run completes (end_reason "completed", exit 0);
 #   * 0 log records dropped and no log error;
-#   * RSS flat after warm-up: max - min of VmRSS over the samples taken after the first
-#     WARMUP_S seconds within 1 MiB;
+#   * RSS flat after warm-up: max - min of VmRSS over the samples taken while the loop runs,
+#     after the first WARMUP_S seconds, within 1 MiB (finalising the log afterwards frees
+#     memory; those samples are printed, not judged);
 #   * no fd growth: the open-fd count after warm-up never exceeds its value at warm-up;
 #   * the MCAP file is valid with exactly one message per cycle on every per-cycle channel
 #     (tests/python/check_mcap.py --expect-cycles N --max-dropped 0; runs over 600 s use
@@ -86,10 +87,11 @@ echo "soak: run ended with exit $RC after $(( SECONDS - START )) s," \
      "load $(cut -d' ' -f1-3 /proc/loadavg)"
 
 set +e
-python3 - "$WORK" "$WARMUP_S" "$RC" "$LOG" "${LEAN[@]}" <<'PY'
+python3 - "$WORK" "$WARMUP_S" "$RC" "$LOG" "$DURATION" "${LEAN[@]}" <<'PY'
 import json, subprocess, sys
 work, warmup, rc, log = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
-lean = sys.argv[5:]
+duration = int(sys.argv[5])
+lean = sys.argv[6:]
 fails = []
 try:
     with open(f"{work}/summary.json") as f:
@@ -98,7 +100,11 @@ except Exception as e:
     print(open(f"{work}/stderr.txt").read())
     raise SystemExit(f"soak: FAIL: no JSON summary ({e}), exit {rc}")
 samples = [tuple(map(int, l.split())) for l in open(f"{work}/samples.txt") if l.strip()]
-after = [s for s in samples if s[0] >= warmup]
+# Judged: the samples while the loop runs. The loop runs for at least DURATION s of wall
+# time (plant time never runs ahead of the wall clock); after it, finalising the log frees
+# memory and closes files, which is neither growth nor a leak (an hour's log took 15 s).
+after = [s for s in samples if warmup <= s[0] < duration]
+final = [s for s in samples if s[0] >= duration]
 if rc != 0 or summary["end_reason"] != "completed":
     fails.append(f"run ended {summary['end_reason']!r}, exit {rc}")
 dropped = summary["log"]["dropped"]
@@ -116,6 +122,10 @@ else:
     print(f"soak: RSS {min(rss)}..{max(rss)} KiB after warm-up (spread {growth} KiB; "
           f"{after[0][1]} KiB at warm-up, {after[-1][1]} KiB at the end), "
           f"fds {fd_warm} at warm-up, {min(fds)}..{max(fds)} after ({len(after)} samples)")
+    if final:
+        print(f"soak: while finalising (not judged): RSS {min(s[1] for s in final)}.."
+              f"{max(s[1] for s in final)} KiB, fds {min(s[2] for s in final)}.."
+              f"{max(s[2] for s in final)} ({len(final)} samples)")
     if growth > 1024:
         fails.append(f"RSS spread {growth} KiB after warm-up (limit 1024)")
     if max(fds) > fd_warm:
