@@ -1,7 +1,12 @@
 //! Speed of the numerical core: one plant step, one plant+controller+actuator step
-//! (what the 1 kHz loop does per cycle), and a whole 10 s run.
+//! (what the 1 kHz loop does per cycle), and a whole 10 s run, each with the RK4 and the
+//! affine integrator side by side so that their ratio is measured under the same load.
 //!
-//! Target (issue: plant/controller foundation): ≤ 100 ns per plant+controller step.
+//! Targets: ≤ 100 ns per plant+controller step (plant/controller foundation); issue 13:
+//! affine plant step ≤ 30 ns, full cycle (plant + controller + actuator + metrics)
+//! ≤ 80 ns. The `full_10s_*` benches are the paper's pothole case, 10 000 cycles: their
+//! time / 10 000 is the full cycle on a real case (the single-cycle benches drift off the
+//! pothole onto a flat road after a few milliseconds of simulated time).
 
 use std::hint::black_box;
 
@@ -9,7 +14,7 @@ use controller::{
     ActuatorLimits, ActuatorModel, CommandEnvelope, ControllerMode, ErrorSignal, PidGains,
     SkyhookPid, SuspensionSensors,
 };
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use plant::{
     AffineStep, HalfCarModel, HalfCarPlant, Haversine, MetricSample, MetricsAccumulator, RoadInput,
     RoadProfile, VehicleParams,
@@ -23,10 +28,12 @@ struct Loop {
     act: [ActuatorModel; 2],
     metrics: MetricsAccumulator,
     force: [f64; 2],
+    /// `Some`: the affine integrator; `None`: RK4.
+    affine: Option<AffineStep>,
 }
 
 impl Loop {
-    fn new() -> Self {
+    fn new(affine: bool) -> Self {
         let p = VehicleParams::default();
         let v = 40.0 / 3.6;
         let lim = ActuatorLimits::PAPER;
@@ -53,6 +60,7 @@ impl Loop {
             act: [ActuatorModel::new(lim, 1e-3), ActuatorModel::new(lim, 1e-3)],
             metrics: MetricsAccumulator::new(p.static_tyre_load_n(), 5000.0, 1e-3),
             force: [0.0; 2],
+            affine: affine.then(|| AffineStep::new(&HalfCarModel::new(&p), 1e-3)),
         }
     }
 
@@ -79,12 +87,15 @@ impl Loop {
             dynamic_tyre_force_n: out.dynamic_tyre_force_n,
             pitch_acc_radps2: out.pitch_acc_radps2,
         });
-        self.plant.step(&self.road, self.force);
+        match &self.affine {
+            Some(map) => self.plant.step_affine(map, &self.road, self.force),
+            None => self.plant.step(&self.road, self.force),
+        }
     }
 }
 
 fn benches(c: &mut Criterion) {
-    let mut l = Loop::new();
+    let mut l = Loop::new(false);
     // Park the plant inside the pothole window so the road's cos() runs every step.
     for _ in 0..2100 {
         l.cycle();
@@ -108,16 +119,30 @@ fn benches(c: &mut Criterion) {
             );
         })
     });
-    c.bench_function("plant_controller_actuator_cycle", |b| b.iter(|| l.cycle()));
-    c.bench_function("full_10s_run_active_40kmh", |b| {
-        b.iter(|| {
-            let mut l = Loop::new();
-            for _ in 0..10_000 {
-                l.cycle();
-            }
-            black_box(l.metrics.finish())
-        })
+    let mut fast_loop = Loop::new(true);
+    for _ in 0..2100 {
+        fast_loop.cycle();
+    }
+    c.bench_function("plant_controller_actuator_cycle_rk4", |b| {
+        b.iter(|| l.cycle())
     });
+    c.bench_function("plant_controller_actuator_cycle_affine", |b| {
+        b.iter(|| fast_loop.cycle())
+    });
+    let mut g = c.benchmark_group("full_10s_run_active_40kmh");
+    g.throughput(Throughput::Elements(10_000));
+    for (name, affine) in [("rk4", false), ("affine", true)] {
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let mut l = Loop::new(affine);
+                for _ in 0..10_000 {
+                    l.cycle();
+                }
+                black_box(l.metrics.finish())
+            })
+        });
+    }
+    g.finish();
 }
 
 criterion_group!(core, benches);

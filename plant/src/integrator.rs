@@ -16,6 +16,19 @@ pub struct HalfCarPlant {
     /// ż and y at the current time for the force last observed: the loop calls
     /// `observe` and then `step` with the same force, so RK4's first stage is reused.
     first_stage: Option<FirstStage>,
+    /// The road heights last sampled by the affine step at its end time (and by
+    /// `observe`), so the next cycle's `observe` and step do not evaluate them again.
+    road_cache: Option<RoadSample>,
+}
+
+/// Road heights [y1, y2] sampled at one time from one road. Valid only for a call with
+/// the bit-identical time on the same `RoadInput` (by address): a road is a pure
+/// function of time, so a hit returns exactly what a fresh evaluation would.
+#[derive(Clone, Copy, Debug)]
+struct RoadSample {
+    t_bits: u64,
+    road_addr: usize,
+    y_m: [f64; 2],
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -59,6 +72,7 @@ impl HalfCarPlant {
             step_count: 0,
             dt_s,
             first_stage: None,
+            road_cache: None,
         }
     }
 
@@ -76,6 +90,16 @@ impl HalfCarPlant {
     pub fn set_state(&mut self, z: StateVector) {
         self.state = z;
         self.first_stage = None;
+        self.road_cache = None;
+    }
+
+    /// Road heights at `t_s`, from the cache when it holds exactly this time and road.
+    #[inline]
+    fn road_at(&self, road: &RoadInput, t_s: f64) -> [f64; 2] {
+        match self.road_cache {
+            Some(c) if c.t_bits == t_s.to_bits() && c.road_addr == road_addr(road) => c.y_m,
+            _ => road.heights_m(t_s),
+        }
     }
 
     /// Simulated time, s. Computed as steps × dt so it does not drift by summation.
@@ -92,7 +116,12 @@ impl HalfCarPlant {
     /// (it enters the accelerations). A following [`Self::step`] with the same force
     /// reuses the derivative computed here (so pass the same road to both).
     pub fn observe(&mut self, road: &RoadInput, force_n: [f64; 2]) -> PlantOutputs {
-        let y = road.heights_m(self.time_s);
+        let y = self.road_at(road, self.time_s);
+        self.road_cache = Some(RoadSample {
+            t_bits: self.time_s.to_bits(),
+            road_addr: road_addr(road),
+            y_m: y,
+        });
         let z = &self.state;
         let dz = self
             .model
@@ -211,22 +240,29 @@ impl HalfCarPlant {
     }
 }
 
+fn road_addr(road: &RoadInput) -> usize {
+    core::ptr::from_ref(road) as usize
+}
+
 /// One RK4 step of the linear half-car as the exact affine map it is:
 /// z⁺ = Φ z + Γ u + Ψ₀ y(t) + Ψ½ y(t + h/2) + Ψ₁ y(t + h), with the force u held over
 /// the step. RK4 applied to ż = A z + B u + E y is linear in (z, u, y₀, y½, y₁), so each
 /// matrix is RK4 run once on a unit vector of one input with the others zero; the map
 /// then reproduces [`HalfCarPlant::step`] to rounding (a test checks 1e-12 relative over
-/// a whole pothole run) at a fraction of the arithmetic: one 8×8 and four 8×2 products
-/// instead of four derivative evaluations. Linear tyre only: the unilateral tyre switches
-/// the model inside a step.
+/// a whole pothole run) at a fraction of the arithmetic: one 8×16 product instead of
+/// four derivative evaluations. Linear tyre only: the unilateral tyre switches the model
+/// inside a step.
+///
+/// The matrices are stored as the sixteen columns of [Φ | Γ | Ψ₀ | Ψ½ | Ψ₁] in plain
+/// arrays: the product is then sixteen column updates of an 8-vector, which the compiler
+/// keeps in SIMD registers (nalgebra's generic products of five small matrices built
+/// four temporaries and were a third slower).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AffineStep {
-    /// Φ: the state's own propagation.
-    pub phi: SystemMatrix,
-    /// Γ: the held actuator forces.
-    pub gamma: InputMatrix,
-    /// Ψ₀, Ψ½, Ψ₁: the road heights at t, t + h/2 and t + h.
-    pub psi: [InputMatrix; 3],
+    /// Columns: 0–7 Φ (state), 8–9 Γ (held forces), 10–11 Ψ₀, 12–13 Ψ½, 14–15 Ψ₁
+    /// (front and rear road heights at t, t + h/2, t + h).
+    cols: [[f64; 8]; 16],
+    simd: Simd,
 }
 
 impl AffineStep {
@@ -244,50 +280,175 @@ impl AffineStep {
             z + (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0)
         };
         let zero2 = Vector2::zeros();
-        let mut phi = SystemMatrix::zeros();
+        let mut cols = [[0.0; 8]; 16];
+        let mut put = |j: usize, v: StateVector| cols[j].copy_from_slice(v.as_slice());
         for j in 0..8 {
             let mut e = StateVector::zeros();
             e[j] = 1.0;
-            phi.set_column(j, &rk4(e, zero2, [zero2; 3]));
+            put(j, rk4(e, zero2, [zero2; 3]));
         }
-        let mut gamma = InputMatrix::zeros();
-        let mut psi = [InputMatrix::zeros(); 3];
         for k in 0..2 {
             let mut e = Vector2::zeros();
             e[k] = 1.0;
-            gamma.set_column(k, &rk4(StateVector::zeros(), e, [zero2; 3]));
-            for (s, m) in psi.iter_mut().enumerate() {
+            put(8 + k, rk4(StateVector::zeros(), e, [zero2; 3]));
+            for s in 0..3 {
                 let mut y = [zero2; 3];
                 y[s] = e;
-                m.set_column(k, &rk4(StateVector::zeros(), zero2, y));
+                put(10 + 2 * s + k, rk4(StateVector::zeros(), zero2, y));
             }
         }
-        Self { phi, gamma, psi }
+        Self {
+            cols,
+            simd: Simd::detect(),
+        }
+    }
+
+    /// Φ, the state's own propagation.
+    pub fn phi(&self) -> SystemMatrix {
+        SystemMatrix::from_fn(|r, c| self.cols[c][r])
+    }
+
+    /// Γ, the response to the held actuator forces.
+    pub fn gamma(&self) -> InputMatrix {
+        InputMatrix::from_fn(|r, c| self.cols[8 + c][r])
+    }
+
+    /// Ψ₀, Ψ½, Ψ₁: the response to the road heights at t, t + h/2 and t + h.
+    pub fn psi(&self) -> [InputMatrix; 3] {
+        [0, 1, 2].map(|s| InputMatrix::from_fn(|r, c| self.cols[10 + 2 * s + c][r]))
     }
 
     /// z⁺ for `z`, the held force `u` and the road samples `y` at t, t + h/2, t + h.
     #[inline]
     pub fn apply(&self, z: &StateVector, u: &Vector2<f64>, y: &[Vector2<f64>; 3]) -> StateVector {
-        self.phi * z + self.gamma * u + self.psi[0] * y[0] + self.psi[1] * y[1] + self.psi[2] * y[2]
+        let mut zs = [0.0; 8];
+        zs.copy_from_slice(z.as_slice());
+        let w = [
+            u[0], u[1], y[0][0], y[0][1], y[1][0], y[1][1], y[2][0], y[2][1],
+        ];
+        StateVector::from(self.apply_arrays(&zs, &w))
     }
+
+    /// [`Self::apply`] on plain arrays: `w` = [u₁, u₂, y₁(t), y₂(t), y₁(t+h/2),
+    /// y₂(t+h/2), y₁(t+h), y₂(t+h)].
+    ///
+    /// On x86-64 with AVX-512F or AVX (detected at run time) the same kernel is compiled
+    /// for the wider vectors. Multiplications and additions stay separate (no FMA) and
+    /// in the same order, so every path gives the same bits: a study's rows do not
+    /// depend on which machine of a cluster ran them.
+    #[inline]
+    pub fn apply_arrays(&self, z: &[f64; 8], w: &[f64; 8]) -> [f64; 8] {
+        #[cfg(target_arch = "x86_64")]
+        {
+            match self.simd {
+                Simd::Avx512 => {
+                    // SAFETY: `Simd::Avx512` is only set when the CPU reports avx512f.
+                    return unsafe { affine_kernel_avx512(&self.cols, z, w) };
+                }
+                Simd::Avx => {
+                    // SAFETY: `Simd::Avx` is only set when the CPU reports avx.
+                    return unsafe { affine_kernel_avx(&self.cols, z, w) };
+                }
+                Simd::Baseline => {}
+            }
+        }
+        affine_kernel(&self.cols, z, w)
+    }
+}
+
+/// The widest vector unit [`AffineStep`] may use on this CPU.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Simd {
+    Baseline,
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    Avx,
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    Avx512,
+}
+
+impl Simd {
+    fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                return Simd::Avx512;
+            }
+            if std::is_x86_feature_detected!("avx") {
+                return Simd::Avx;
+            }
+        }
+        Simd::Baseline
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn affine_kernel_avx512(c: &[[f64; 8]; 16], z: &[f64; 8], w: &[f64; 8]) -> [f64; 8] {
+    affine_kernel(c, z, w)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+fn affine_kernel_avx(c: &[[f64; 8]; 16], z: &[f64; 8], w: &[f64; 8]) -> [f64; 8] {
+    affine_kernel(c, z, w)
+}
+
+/// Σⱼ cⱼ·zⱼ + Σⱼ c₈₊ⱼ·wⱼ as four independent partial sums: one accumulator would chain
+/// sixteen dependent additions (16 × the add latency); four chain four each.
+#[inline(always)]
+fn affine_kernel(c: &[[f64; 8]; 16], z: &[f64; 8], w: &[f64; 8]) -> [f64; 8] {
+    let mut acc = [[0.0f64; 8]; 4];
+    for r in 0..8 {
+        acc[0][r] = c[0][r] * z[0];
+        acc[1][r] = c[4][r] * z[4];
+        acc[2][r] = c[8][r] * w[0];
+        acc[3][r] = c[12][r] * w[4];
+    }
+    for j in 1..4 {
+        for r in 0..8 {
+            acc[0][r] += c[j][r] * z[j];
+            acc[1][r] += c[4 + j][r] * z[4 + j];
+            acc[2][r] += c[8 + j][r] * w[j];
+            acc[3][r] += c[12 + j][r] * w[4 + j];
+        }
+    }
+    let mut out = [0.0; 8];
+    for r in 0..8 {
+        out[r] = (acc[0][r] + acc[1][r]) + (acc[2][r] + acc[3][r]);
+    }
+    out
 }
 
 impl HalfCarPlant {
     /// One step by a precomputed [`AffineStep`] of this plant's model and step (the fast
     /// integrator of studies); the same result as [`Self::step`] to rounding.
+    ///
+    /// The road heights at the step's end are kept and reused by the next `observe` and
+    /// step when they ask for the bit-identical time on the same road (so a cycle
+    /// evaluates the road twice, not four times); drive one plant over one road, or call
+    /// [`Self::set_state`] (which clears the cache) before changing it in place.
     #[inline]
     pub fn step_affine(&mut self, map: &AffineStep, road: &RoadInput, force_n: [f64; 2]) {
         let dt = self.dt_s;
         let t = self.time_s;
-        let y = [
-            Vector2::from(road.heights_m(t)),
-            Vector2::from(road.heights_m(t + 0.5 * dt)),
-            Vector2::from(road.heights_m(t + dt)),
-        ];
+        let y0 = self.road_at(road, t);
+        let yh = road.heights_m(t + 0.5 * dt);
+        let t1 = t + dt;
+        let y1 = road.heights_m(t1);
         self.first_stage = None;
-        self.state = map.apply(&self.state, &Vector2::from(force_n), &y);
+        let mut z = [0.0; 8];
+        z.copy_from_slice(self.state.as_slice());
+        let w = [
+            force_n[0], force_n[1], y0[0], y0[1], yh[0], yh[1], y1[0], y1[1],
+        ];
+        self.state = StateVector::from(map.apply_arrays(&z, &w));
         self.step_count += 1;
         self.time_s = self.step_count as f64 * dt;
+        self.road_cache = Some(RoadSample {
+            t_bits: t1.to_bits(),
+            road_addr: road_addr(road),
+            y_m: y1,
+        });
     }
 }
 
@@ -488,6 +649,135 @@ mod tests {
         assert!(worst < 1e-12, "affine vs RK4: {worst:e} relative");
         // And it is not trivially equal: a map of another step size differs.
         let other = AffineStep::new(&HalfCarModel::new(&p), 2e-3);
-        assert!((other.phi - map.phi).amax() > 1e-6);
+        assert!((other.phi() - map.phi()).amax() > 1e-6);
+    }
+
+    /// Steps `plant` by the affine map with the road cache cleared before every step,
+    /// so every road height is evaluated afresh: the reference for the cached path.
+    fn affine_uncached(plant: &mut HalfCarPlant, map: &AffineStep, road: &RoadInput, f: [f64; 2]) {
+        let z = *plant.state();
+        plant.set_state(z);
+        plant.step_affine(map, road, f);
+    }
+
+    fn kerb(v_mps: f64, at_s: f64) -> RoadInput {
+        RoadInput::new(
+            RoadProfile::Step {
+                start_m: v_mps * at_s,
+                height_m: 0.05,
+            },
+            v_mps,
+            2.776,
+        )
+        .unwrap()
+    }
+
+    /// The road cache returns exactly what a fresh evaluation would, on a road with a
+    /// discontinuity where it matters most: a kerb placed between the distance at a
+    /// step's end time t + h and at the next step's start (k + 1)·h, where the two times
+    /// differ in their last bit, so a cache keyed loosely would put the front tyre on
+    /// the wrong side of the kerb. With and without an `observe` between the steps the
+    /// cached run is bit-identical to the uncached one, and within 1e-12 of RK4.
+    #[test]
+    fn the_road_cache_is_exact_across_a_discontinuity() {
+        let p = VehicleParams::default();
+        let v = 36.0 / 3.6;
+        let (dt, mut start_m) = (1e-3, None);
+        for k in 300..1000u32 {
+            let (end, next) = (f64::from(k) * dt + dt, f64::from(k + 1) * dt);
+            if v * end != v * next {
+                start_m = Some((v * end).max(v * next));
+                break;
+            }
+        }
+        let start_m = start_m.expect("a step whose end and next start differ");
+        let road = RoadInput::new(
+            RoadProfile::Step {
+                start_m,
+                height_m: 0.05,
+            },
+            v,
+            2.776,
+        )
+        .unwrap();
+        let model = HalfCarModel::new(&p);
+        let map = AffineStep::new(&model, 1e-3);
+        let mut cached = HalfCarPlant::new(model.clone(), 1e-3);
+        let mut observed = HalfCarPlant::new(model.clone(), 1e-3);
+        let mut fresh = HalfCarPlant::new(model.clone(), 1e-3);
+        let mut rk4 = HalfCarPlant::new(model, 1e-3);
+        let mut worst = 0.0f64;
+        for k in 0..1500 {
+            let f = [300.0 * (k as f64 * 0.01).sin(), 0.0];
+            cached.step_affine(&map, &road, f);
+            let out = observed.observe(&road, f);
+            assert_eq!(out.road_m, road.heights_m(observed.time_s()), "step {k}");
+            observed.step_affine(&map, &road, f);
+            affine_uncached(&mut fresh, &map, &road, f);
+            rk4.step(&road, f);
+            for i in 0..8 {
+                assert_eq!(
+                    cached.state()[i].to_bits(),
+                    fresh.state()[i].to_bits(),
+                    "step {k}"
+                );
+                assert_eq!(
+                    observed.state()[i].to_bits(),
+                    fresh.state()[i].to_bits(),
+                    "step {k}"
+                );
+            }
+            let scale = rk4.state().amax().max(1e-6);
+            worst = worst.max((rk4.state() - cached.state()).amax() / scale);
+        }
+        // The kerb did move the car (the test is not over a flat road).
+        assert!(
+            rk4.state()[idx::X1].abs() > 1e-3,
+            "{}",
+            rk4.state()[idx::X1]
+        );
+        assert!(worst < 1e-12, "cached affine vs RK4: {worst:e}");
+    }
+
+    /// Changing road mid-run (another `RoadInput`), or resetting the state, never reuses
+    /// a height sampled from the old road.
+    #[test]
+    fn the_road_cache_follows_a_change_of_road_and_a_reset() {
+        let p = VehicleParams::default();
+        let v = 40.0 / 3.6;
+        let (a, b) = (pothole(v, 0.1, p.wheelbase_m), kerb(v, 0.3));
+        let model = HalfCarModel::new(&p);
+        let map = AffineStep::new(&model, 1e-3);
+        let mut cached = HalfCarPlant::new(model.clone(), 1e-3);
+        let mut fresh = HalfCarPlant::new(model, 1e-3);
+        for k in 0..600 {
+            // Road a, then b from step 200; a reset to rest at step 400 on road a again.
+            let road = if (200..400).contains(&k) { &b } else { &a };
+            if k == 400 {
+                cached.set_state(StateVector::zeros());
+                fresh.set_state(StateVector::zeros());
+            }
+            cached.observe(road, [0.0; 2]);
+            cached.step_affine(&map, road, [0.0; 2]);
+            affine_uncached(&mut fresh, &map, road, [0.0; 2]);
+            assert_eq!(cached.state(), fresh.state(), "step {k}");
+        }
+    }
+
+    /// Every vector width of the affine kernel gives the same bits (no FMA, one order).
+    #[test]
+    fn the_affine_kernel_gives_the_same_bits_on_every_simd_path() {
+        let map = AffineStep::new(&HalfCarModel::new(&VehicleParams::default()), 1e-3);
+        for k in 0..200u32 {
+            let x = |i: u32| {
+                ((k * 16 + i) as f64 * 0.618_033_988_7).sin() * 10f64.powi((i % 7) as i32 - 3)
+            };
+            let z: [f64; 8] = core::array::from_fn(|i| x(i as u32));
+            let w: [f64; 8] = core::array::from_fn(|i| x(8 + i as u32));
+            let dispatched = map.apply_arrays(&z, &w);
+            let baseline = affine_kernel(&map.cols, &z, &w);
+            assert_eq!(dispatched.map(f64::to_bits), baseline.map(f64::to_bits));
+        }
+        eprintln!("affine kernel path on this CPU: {:?}", map.simd);
     }
 }
