@@ -14,11 +14,11 @@ use controller::{
     HydraulicPressure, LimitDetector, SuspensionSensors, TripAction,
 };
 use plant::{
-    HalfCarModel, HalfCarPlant, MetricSample, MetricsAccumulator, PhysicalEnvelope, PlantOutputs,
-    RideMetrics, RoadInput,
+    AffineStep, HalfCarModel, HalfCarPlant, MetricSample, MetricsAccumulator, PhysicalEnvelope,
+    PlantOutputs, RideMetrics, RoadInput, TyreModel,
 };
 
-use crate::config::{ModelSetup, SafetySection};
+use crate::config::{IntegratorKind, ModelSetup, SafetySection};
 use crate::log::record::{
     ActuatorRecord, CornerControlRecord, CycleRecord, PlantStateRecord, RoadRecord,
 };
@@ -366,6 +366,8 @@ impl TripLog {
 /// The closed loop: plant, road, links, envelope, supervisor, interlocks and metrics.
 pub struct Bench<A: ActuatorLink, C: ControllerLink> {
     plant: HalfCarPlant,
+    /// The plant's step as an affine map when `plant.integrator = "affine"`.
+    affine: Option<AffineStep>,
     road: RoadInput,
     actuators: A,
     controller: C,
@@ -437,6 +439,10 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
                 a.max_force_n,
                 setup.dt_s,
             ),
+            // The map is exact only for the linear tyre (config validation refuses the
+            // pair); a unilateral setup built in code keeps RK4 and its contact events.
+            affine: (setup.integrator == IntegratorKind::Affine && setup.tyre == TyreModel::Linear)
+                .then(|| AffineStep::new(&model, setup.dt_s)),
             plant: HalfCarPlant::new(model, setup.dt_s),
             road: setup.road.clone(),
             actuators,
@@ -912,7 +918,12 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
                 dynamic_tyre_force_n: out.dynamic_tyre_force_n,
                 pitch_acc_radps2: out.pitch_acc_radps2,
             });
-            self.plant.step(&self.road, self.applied_force_n);
+            match &self.affine {
+                Some(map) => self
+                    .plant
+                    .step_affine(map, &self.road, self.applied_force_n),
+                None => self.plant.step(&self.road, self.applied_force_n),
+            }
             self.plant_cycles += 1;
         }
         self.cycle += 1;

@@ -773,3 +773,44 @@ pub fn modes_report(vehicle: &VehicleParams, vehicle_name: &str, dt_s: f64) -> S
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::IntegratorKind;
+
+    /// `plant.integrator = "affine"` reaches the offline engine: the paper's 40 km/h
+    /// pothole case gives the RK4 figures to 1e-9 relative, and not the same bits (so
+    /// the affine map, not RK4, ran).
+    #[test]
+    fn the_affine_integrator_runs_offline_and_matches_rk4() {
+        let cfg = BenchConfig::paper_default();
+        let rk4 = cfg.model_setup_at(40.0, 10.0).unwrap();
+        assert_eq!(rk4.integrator, IntegratorKind::Rk4, "the default");
+        let affine = ModelSetup {
+            integrator: IntegratorKind::Affine,
+            ..rk4.clone()
+        };
+        let (a, b) = (
+            run_case(&rk4, 10.0, 40.0, |_| {}),
+            run_case(&affine, 10.0, 40.0, |_| {}),
+        );
+        assert!(!a.diverged() && !b.diverged());
+        assert_eq!(a.metrics.samples, 10_000);
+        let pairs = [
+            (a.rms_acc_mps2, b.rms_acc_mps2),
+            (a.peak_acc_mps2, b.peak_acc_mps2),
+            (a.rms_pitch_deg, b.rms_pitch_deg),
+            (a.peak_force_n[0], b.peak_force_n[0]),
+            (a.metrics.wk_body_acc.vdv, b.metrics.wk_body_acc.vdv),
+        ];
+        for (x, y) in pairs {
+            assert!((x - y).abs() <= 1e-9 * x.abs(), "rk4 {x} vs affine {y}");
+        }
+        assert_ne!(
+            a.rms_acc_mps2.to_bits(),
+            b.rms_acc_mps2.to_bits(),
+            "identical bits: the affine integrator did not run"
+        );
+    }
+}

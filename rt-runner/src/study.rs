@@ -15,16 +15,14 @@
 //! Floats are written in Rust's shortest round-trip form, so a merged file re-parses to
 //! the same bits and the summary computed from it is identical to the unsharded one.
 
+use controller::ControllerMode;
+use rayon::prelude::*;
+use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
-use controller::ControllerMode;
-use serde::Deserialize;
-
-use crate::config::{read_input_file, BenchConfig, MAX_TOML_BYTES};
+use crate::config::{read_input_file, BenchConfig, IntegratorKind, MAX_TOML_BYTES};
 use crate::offline::{self, CaseResult};
 
 /// `[[factor]]`: one config key varied by the study.
@@ -118,6 +116,12 @@ pub struct Study {
     file: StudyFile,
     /// The base config, parsed once; each case sets its factors on a copy.
     base_table: toml::Table,
+    /// The base config loaded (its vehicle file read once for every case).
+    base: BenchConfig,
+    /// The integrator of every case: the base's `plant.integrator`, else `affine` for
+    /// the linear tyre (a study's 10^5 cases are where the 2.5× of the step pays) and
+    /// `rk4` for the unilateral one.
+    integrator: IntegratorKind,
     base_dir: PathBuf,
     horizon_s: f64,
     metrics: Vec<String>,
@@ -291,7 +295,7 @@ impl Study {
             let probe = levels[i].first().copied().unwrap_or(f.mean.unwrap_or(0.0));
             let mut t = base_table.clone();
             set_key(&mut t, &f.key, probe)?;
-            BenchConfig::from_toml(&toml::to_string(&t).unwrap_or_default(), &base_dir)
+            BenchConfig::from_table(t, &base)
                 .map_err(|e| err(&key, format!("not a settable numeric config key: {e}")))?;
         }
         let cases = match file.design {
@@ -309,10 +313,16 @@ impl Study {
             base_text.as_bytes(),
             fnv1a(text.as_bytes(), 0xcbf2_9ce4_8422_2325),
         );
+        let integrator = base.plant.integrator.unwrap_or(match base.tyre_model() {
+            plant::TyreModel::Linear => IntegratorKind::Affine,
+            plant::TyreModel::Unilateral => IntegratorKind::Rk4,
+        });
         Ok(Self {
             horizon_s: file.horizon_s.unwrap_or(base.run.duration_s),
             file,
             base_table,
+            base,
+            integrator,
             base_dir,
             metrics,
             levels,
@@ -364,13 +374,28 @@ impl Study {
             .collect()
     }
 
-    /// The base config with case `i`'s values.
+    /// The base config with case `i`'s values, and the study's integrator written out
+    /// (so that `worst-case.toml` re-runs with `rt-runner run` on the same integrator).
     fn case_table(&self, i: usize) -> Result<toml::Table, String> {
         let mut t = self.base_table.clone();
         for (f, v) in self.file.factors.iter().zip(self.case_values(i)) {
             set_key(&mut t, &f.key, v)?;
         }
+        let plant = t
+            .entry("plant")
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        if let Some(p) = plant.as_table_mut() {
+            p.insert(
+                "integrator".into(),
+                toml::Value::String(self.integrator.as_str().into()),
+            );
+        }
         Ok(t)
+    }
+
+    /// The integrator every case runs with.
+    pub fn integrator(&self) -> IntegratorKind {
+        self.integrator
     }
 
     /// The base config with case `i`'s values, as TOML.
@@ -396,8 +421,10 @@ impl Study {
     /// Runs case `i`: passive and the base config's controller.
     pub fn run(&self, i: usize) -> Row {
         let values = self.case_values(i);
-        let outcome = self.case_toml(i).and_then(|text| {
-            let cfg = BenchConfig::from_toml(&text, &self.base_dir).map_err(|e| e.to_string())?;
+        let outcome = self.case_table(i).and_then(|table| {
+            // From the table, not its text: no TOML written and parsed per case, and the
+            // vehicle file is the one read at load.
+            let cfg = BenchConfig::from_table(table, &self.base).map_err(|e| e.to_string())?;
             let setup = cfg
                 .model_setup_at(cfg.road.speed_kmh, self.horizon_s)
                 .map_err(|e| e.to_string())?;
@@ -466,37 +493,38 @@ impl Study {
         (k..self.cases).step_by(n.max(1))
     }
 
-    /// Runs `cases` on `threads` threads (default every core); rows in case order.
-    /// `progress` is called with the number done.
+    /// Runs `cases` on a rayon pool of `threads` threads (default every core); rows in
+    /// case order whatever the scheduling (each row depends only on its case index).
+    /// `progress` is called once per finished case. A stop signal skips the cases not
+    /// yet started, so the rows returned are then fewer than `cases`.
     pub fn run_all(
         &self,
         cases: &[usize],
         threads: Option<usize>,
-        progress: impl Fn(usize) + Sync,
-    ) -> Vec<Row> {
+        progress: impl Fn() + Sync,
+    ) -> Result<Vec<Row>, String> {
         let threads = threads
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
             .max(1);
-        let next = AtomicUsize::new(0);
-        let done = AtomicUsize::new(0);
-        let rows = Mutex::new(Vec::with_capacity(cases.len()));
-        std::thread::scope(|s| {
-            for _ in 0..threads {
-                s.spawn(|| loop {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|k| format!("study-{k}"))
+            .build()
+            .map_err(|e| format!("cannot start {threads} study threads: {e}"))?;
+        let rows: Vec<Option<Row>> = pool.install(|| {
+            cases
+                .par_iter()
+                .map(|&i| {
                     if crate::process::stop_requested() {
-                        break;
+                        return None;
                     }
-                    let k = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&i) = cases.get(k) else { break };
                     let row = self.run(i);
-                    rows.lock().unwrap_or_else(|p| p.into_inner()).push(row);
-                    progress(done.fetch_add(1, Ordering::Relaxed) + 1);
-                });
-            }
+                    progress();
+                    Some(row)
+                })
+                .collect()
         });
-        let mut rows = rows.into_inner().unwrap_or_else(|p| p.into_inner());
-        rows.sort_by_key(|r| r.case);
-        rows
+        Ok(rows.into_iter().flatten().collect())
     }
 
     /// The metrics kept, in column order.
@@ -724,7 +752,7 @@ mod tests {
     fn study(design: &str, extra: &str) -> Result<Study, String> {
         // One directory per call: the tests run in parallel and share designs.
         static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-        let n = CALLS.fetch_add(1, Ordering::Relaxed);
+        let n = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let dir = std::env::temp_dir().join(format!(
             "halfcar-study-unit-{}-{design}-{n}",
             std::process::id()

@@ -153,6 +153,9 @@ fn the_worst_case_reruns_with_run() {
     let worst = out.join("worst-case.toml");
     let body = std::fs::read_to_string(&worst).unwrap();
     assert!(body.contains("front_damper_ns_per_m"), "{body}");
+    // The base leaves the integrator unset: the study ran the affine map (linear tyre)
+    // and says so, so that `run` re-runs the case on the same integrator.
+    assert!(body.contains("integrator = \"affine\""), "{body}");
     // From another directory: its paths are absolute.
     let o = Command::new(exe())
         .current_dir(std::env::temp_dir())
@@ -166,4 +169,33 @@ fn the_worst_case_reruns_with_run() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", text(&o));
+}
+
+/// The rows do not depend on the number of worker threads: one and two threads (and
+/// rayon's work stealing between them) write the same bytes.
+#[test]
+fn one_and_two_threads_write_the_same_bytes() {
+    let dir = workdir("threads");
+    let s = study_file(&dir, MC);
+    let s = s.to_str().unwrap();
+    let out = |n: &str| {
+        let d = dir.join(format!("t{n}"));
+        let o = rt(&["study", s, "--threads", n, "--out", d.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", text(&o));
+        d
+    };
+    let (one, two) = (out("1"), out("2"));
+    for f in ["cases.csv", "summary.json", "summary.txt"] {
+        let a = std::fs::read(one.join(f)).unwrap();
+        let b = std::fs::read(two.join(f)).unwrap();
+        assert!(a == b, "{f} differs between 1 and 2 threads");
+    }
+    // worst-case.toml names its own path in its first line; the config below it is the same.
+    let body = |d: &Path| {
+        let t = std::fs::read_to_string(d.join("worst-case.toml")).unwrap();
+        t.lines().skip(1).collect::<Vec<_>>().join("\n")
+    };
+    assert_eq!(body(&one), body(&two));
+    let rows = std::fs::read_to_string(one.join("cases.csv")).unwrap();
+    assert_eq!(rows.lines().count(), 24, "{rows}");
 }

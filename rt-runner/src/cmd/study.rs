@@ -2,10 +2,10 @@
 //! Monte Carlo and design-of-experiments studies ([`crate::study`]), sharded for a job
 //! array and merged back.
 
-use std::io::IsTerminal as _;
 use std::path::{Path, PathBuf};
 
 use crate::process::{self, CmdError, CmdResult, Exit};
+use crate::progress::Progress;
 use crate::study::{summary, Row, Study};
 
 /// Options of `rt-runner study`.
@@ -108,18 +108,12 @@ pub fn main(args: &StudyArgs) -> CmdResult {
     std::fs::create_dir_all(&args.out).map_err(|e| io(&args.out, e))?;
     let (k, n) = args.shard.unwrap_or((0, 1));
     let cases: Vec<usize> = study.shard_cases(k, n).collect();
-    let tty = std::io::stderr().is_terminal();
-    let total = cases.len();
     let t0 = std::time::Instant::now();
-    let rows = study.run_all(&cases, args.threads, |done| {
-        if tty && (done % 64 == 0 || done == total) {
-            let rate = done as f64 / t0.elapsed().as_secs_f64().max(1e-9);
-            eprint!("\rstudy: {done}/{total} cases, {rate:.0}/s   ");
-        }
-    });
-    if tty {
-        eprintln!();
-    }
+    let bar = Progress::new(cases.len() as u64, "study", false);
+    let rows = study
+        .run_all(&cases, args.threads, || bar.inc(1))
+        .map_err(CmdError::refused)?;
+    bar.finish();
     if process::stop_requested() {
         return Err(CmdError::interrupted(
             "study: stopped by a signal; no rows written",

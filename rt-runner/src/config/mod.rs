@@ -108,6 +108,9 @@ pub struct BenchConfig {
     /// Road and speed.
     #[serde(default)]
     pub road: RoadSection,
+    /// Plant integration (`integrator`).
+    #[serde(default)]
+    pub plant: PlantSection,
     /// Controller mode, error signal and gains.
     #[serde(default)]
     pub controller: ControllerSection,
@@ -182,6 +185,25 @@ impl BenchConfig {
         cfg.base_dir = base_dir.to_path_buf();
         cfg.source_text = text.to_string();
         cfg.vehicle_file = cfg.read_vehicle_file()?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// A config from a TOML table already parsed, with `base`'s directory: what a study
+    /// does per case (the base config's table with the case's factors set), without
+    /// writing the table out and parsing it again. The vehicle file is read again only
+    /// when the table names another one than `base`. Unknown keys and every range are
+    /// checked exactly as by [`Self::from_toml`]; `source_text` stays empty.
+    pub fn from_table(table: toml::Table, base: &BenchConfig) -> Result<Self, ConfigError> {
+        let sections = table.keys().cloned().collect();
+        let mut cfg: BenchConfig = table.try_into().map_err(|e| toml_error(&e))?;
+        cfg.sections = sections;
+        cfg.base_dir = base.base_dir.clone();
+        cfg.vehicle_file = if cfg.vehicle.file == base.vehicle.file {
+            base.vehicle_file.clone()
+        } else {
+            cfg.read_vehicle_file()?
+        };
         cfg.validate()?;
         Ok(cfg)
     }

@@ -13,8 +13,8 @@ use std::os::unix::fs::FileTypeExt as _;
 use std::path::Path;
 
 use super::{
-    camry_spec, toml_error, BenchConfig, ConfigError, ControlLawKind, ProfileSpec, VehicleSpec,
-    MAX_CSV_BYTES, MAX_TOML_BYTES,
+    camry_spec, toml_error, BenchConfig, ConfigError, ControlLawKind, IntegratorKind, ProfileSpec,
+    VehicleSpec, MAX_CSV_BYTES, MAX_TOML_BYTES,
 };
 
 /// Reads an input file (`what`: "config file", "vehicle file", "CSV road") as UTF-8 text.
@@ -119,6 +119,8 @@ pub struct ModelSetup {
     pub vehicle_name: String,
     /// Tyre model (`vehicle.tyre`).
     pub tyre: plant::TyreModel,
+    /// Integrator (`plant.integrator`, RK4 when unset).
+    pub integrator: IntegratorKind,
     /// Road as the tyres see it.
     pub road: RoadInput,
     /// Controller mode.
@@ -307,6 +309,7 @@ impl BenchConfig {
             vehicle,
             vehicle_name,
             tyre: self.tyre_model(),
+            integrator: self.plant.integrator.unwrap_or(IntegratorKind::Rk4),
             road,
             mode: self.controller.mode,
             error_signal: self.controller.error_signal,

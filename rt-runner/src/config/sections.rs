@@ -19,6 +19,39 @@ pub enum Placement {
     Shm,
 }
 
+/// How the plant is integrated (`plant.integrator`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum IntegratorKind {
+    /// Fixed-step RK4 on the equations of motion (`plant::HalfCarPlant::step`): works
+    /// with either tyre model, and locates the unilateral tyre's contact events.
+    Rk4,
+    /// The same RK4 step as a precomputed affine map (`plant::AffineStep`): within 1e-12
+    /// of `rk4`, about 2.5× faster per step; the linear tyre only, since the map is
+    /// exact only for a time-invariant linear plant.
+    Affine,
+}
+
+impl IntegratorKind {
+    /// The name in config.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            IntegratorKind::Rk4 => "rk4",
+            IntegratorKind::Affine => "affine",
+        }
+    }
+}
+
+/// `[plant]`: how the plant is simulated.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantSection {
+    /// `"rk4"` or `"affine"`; unset: `rk4`, except in `rt-runner study`, which uses
+    /// `affine` for a linear tyre (see docs: the default keeps every real-time and
+    /// reproduction result on the reference integrator).
+    pub integrator: Option<IntegratorKind>,
+}
+
 /// `[run]`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -4,7 +4,8 @@
 use plant::{HalfCarModel, VehicleParams};
 
 use super::{
-    BenchConfig, ConfigError, ControlLawKind, OverrunName, Placement, PolicyName, ProfileSpec,
+    BenchConfig, ConfigError, ControlLawKind, IntegratorKind, OverrunName, Placement, PolicyName,
+    ProfileSpec,
 };
 
 /// Longest `run.bench_id`, characters. The id goes into iceoryx2 node and service names
@@ -168,6 +169,16 @@ impl BenchConfig {
             return Err(ConfigError::new(
                 "run.bench_id",
                 format!("= {shown}: expected 1 to {MAX_BENCH_ID_LEN} letters, digits, '-' and '_'"),
+            ));
+        }
+        if self.plant.integrator == Some(IntegratorKind::Affine)
+            && self.tyre_model() == plant::TyreModel::Unilateral
+        {
+            return Err(ConfigError::new(
+                "plant.integrator",
+                "= \"affine\" needs the linear tyre (vehicle.tyre = \"linear\"): the affine map \
+                 is exact only for the linear plant, and the unilateral tyre switches the model \
+                 inside a step; use integrator = \"rk4\"",
             ));
         }
         positive("road.speed_kmh", self.road.speed_kmh)?;
@@ -734,6 +745,31 @@ mod tests {
         let e = c.validate().unwrap_err();
         assert_eq!(e.key, "controller.law");
         assert!(e.message.contains("shm"), "{e}");
+    }
+
+    /// The affine map is exact only for the linear plant: with the unilateral tyre it is
+    /// refused by key; an unknown integrator is refused by serde naming the choices.
+    #[test]
+    fn the_affine_integrator_needs_the_linear_tyre() {
+        let mut c = BenchConfig::paper_default();
+        c.plant.integrator = Some(IntegratorKind::Affine);
+        c.validate().unwrap();
+        c.vehicle.tyre = Some(plant::TyreModel::Unilateral);
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.key, "plant.integrator");
+        assert!(e.message.contains("rk4"), "{e}");
+        c.plant.integrator = Some(IntegratorKind::Rk4);
+        c.validate().unwrap();
+        let e = BenchConfig::from_toml(
+            "[plant]\nintegrator = \"euler\"\n",
+            std::path::Path::new("."),
+        )
+        .unwrap_err();
+        let shown = e.to_string();
+        assert!(
+            shown.contains("integrator") && shown.contains("rk4") && shown.contains("affine"),
+            "{shown}"
+        );
     }
 
     #[test]
