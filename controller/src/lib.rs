@@ -10,6 +10,7 @@
 pub mod actuator;
 pub mod envelope;
 pub mod interlock;
+pub mod observer;
 pub mod pid;
 pub mod skyhook;
 pub mod state_feedback;
@@ -20,6 +21,7 @@ pub use interlock::{
     check_enable_force, persistence_cycles_from_ms, BumplessEnable, FollowingErrorMonitor,
     FollowingErrorTrip, HydraulicPressure, LimitDetector, TripAction,
 };
+pub use observer::{KalmanObserver, ObservedStateFeedback};
 pub use pid::{Pid, PidGains, PidTerms};
 pub use skyhook::{ControllerMode, ControllerOutput, ErrorSignal, SkyhookPid, SuspensionSensors};
 pub use state_feedback::{ControlLaw, StateFeedback};

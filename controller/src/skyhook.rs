@@ -41,6 +41,10 @@ pub struct SuspensionSensors {
     /// The actuator forces applied to the plant this cycle [front, rear], N (the measured
     /// feedback).
     pub actuator_force_n: [f64; 2],
+    /// What a car's sensors read, with their noise: front and rear corner body
+    /// accelerations (m/s²), front and rear suspension deflections (m), front and rear
+    /// wheel accelerations (m/s²). The LQG law's observer estimates the state from these.
+    pub measurements: [f64; 6],
 }
 
 /// One controller update: the force requests and the PID internals.

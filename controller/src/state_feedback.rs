@@ -1,6 +1,7 @@
 //! Full-state feedback u = −K x (the LQR law; the gain is designed offline) and
 //! [`ControlLaw`], the one controller type the bench runs.
 
+use crate::observer::ObservedStateFeedback;
 use crate::pid::PidTerms;
 use crate::skyhook::{ControllerOutput, SkyhookPid, SuspensionSensors};
 
@@ -30,16 +31,22 @@ impl StateFeedback {
         &self.k
     }
 
-    /// One sample.
+    /// One sample on the true plant state.
     #[inline]
     pub fn update(&self, s: &SuspensionSensors) -> ControllerOutput {
+        self.update_state(&s.state, &s.actuator_force_n)
+    }
+
+    /// One sample on a given state `x` (e.g. an observer's estimate) and measured forces.
+    #[inline]
+    pub fn update_state(&self, x: &[f64; 8], force_n: &[f64; 2]) -> ControllerOutput {
         let mut out = ControllerOutput::default();
         for (i, row) in self.k.iter().enumerate() {
             let mut u = 0.0;
-            for (kij, xj) in row.iter().zip(s.state.iter()) {
+            for (kij, xj) in row.iter().zip(x.iter()) {
                 u -= kij * xj;
             }
-            for (kij, fj) in self.k_force[i].iter().zip(s.actuator_force_n.iter()) {
+            for (kij, fj) in self.k_force[i].iter().zip(force_n.iter()) {
                 u -= kij * fj;
             }
             let sat = u.clamp(-self.force_limit_n, self.force_limit_n);
@@ -56,12 +63,17 @@ impl StateFeedback {
 }
 
 /// The control law a bench runs: the paper's skyhook-PID or full-state feedback.
+// The LQG variant carries its observer's matrices (about 2 KB). Boxing it would need a heap,
+// which the ECU build does not have; the law is built once per run and never moved per cycle.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum ControlLaw {
     /// Two SISO skyhook-PID loops (also the passive mode).
     SkyhookPid(SkyhookPid),
     /// u = −K x.
     StateFeedback(StateFeedback),
+    /// u = −K x̂, x̂ from a steady-state Kalman observer on the car's sensors (LQG).
+    ObservedStateFeedback(ObservedStateFeedback),
 }
 
 impl ControlLaw {
@@ -71,13 +83,16 @@ impl ControlLaw {
         match self {
             ControlLaw::SkyhookPid(c) => c.update(s),
             ControlLaw::StateFeedback(c) => c.update(s),
+            ControlLaw::ObservedStateFeedback(c) => c.update(s),
         }
     }
 
     /// Clears any internal state.
     pub fn reset(&mut self) {
-        if let ControlLaw::SkyhookPid(c) = self {
-            c.reset();
+        match self {
+            ControlLaw::SkyhookPid(c) => c.reset(),
+            ControlLaw::ObservedStateFeedback(c) => c.observer.reset(),
+            ControlLaw::StateFeedback(_) => {}
         }
     }
 }
@@ -85,6 +100,12 @@ impl ControlLaw {
 impl From<SkyhookPid> for ControlLaw {
     fn from(c: SkyhookPid) -> Self {
         ControlLaw::SkyhookPid(c)
+    }
+}
+
+impl From<ObservedStateFeedback> for ControlLaw {
+    fn from(c: ObservedStateFeedback) -> Self {
+        ControlLaw::ObservedStateFeedback(c)
     }
 }
 

@@ -43,6 +43,8 @@ pub struct PlantOutputs {
     pub body_corner_velocity_mps: [f64; 2],
     /// Dynamic tyre force [front, rear], N (compression positive).
     pub dynamic_tyre_force_n: [f64; 2],
+    /// Wheel vertical accelerations [ẍ1, ẍ2], m/s².
+    pub wheel_acc_mps2: [f64; 2],
 }
 
 impl HalfCarPlant {
@@ -109,6 +111,7 @@ impl HalfCarPlant {
             suspension_velocity_mps: self.model.suspension_velocity_mps(z),
             body_corner_velocity_mps: self.model.body_corner_velocity_mps(z),
             dynamic_tyre_force_n: self.model.dynamic_tyre_force_n(z, &y),
+            wheel_acc_mps2: [dz[idx::X1_DOT], dz[idx::X2_DOT]],
         }
     }
 

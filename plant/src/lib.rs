@@ -10,6 +10,7 @@
 pub mod comfort;
 pub mod envelope;
 pub mod integrator;
+pub mod kalman;
 pub mod lqr;
 pub mod metrics;
 pub mod modal;
@@ -21,6 +22,7 @@ pub mod stability;
 pub use comfort::{IsoWeighting, WeightedAccumulator, WeightedMetrics, WeightingFilter};
 pub use envelope::{EnvelopeQuantity, EnvelopeViolation, PhysicalEnvelope};
 pub use integrator::{AffineStep, HalfCarPlant, PlantOutputs};
+pub use kalman::{ObserverDesign, ObserverKind, ObserverSpec, SensorNoise};
 pub use lqr::{LqrDesign, LqrError, LqrWeights};
 pub use metrics::{MetricSample, MetricsAccumulator, RideMetrics};
 pub use model::{Contact, HalfCarModel, StateVector, TyreModel};

@@ -366,6 +366,8 @@ impl TripLog {
 /// The closed loop: plant, road, links, envelope, supervisor, interlocks and metrics.
 pub struct Bench<A: ActuatorLink, C: ControllerLink> {
     plant: HalfCarPlant,
+    /// The noise of the car's sensors (`SuspensionSensors::measurements`), seeded.
+    sensor_noise: plant::SensorNoise,
     road: RoadInput,
     actuators: A,
     controller: C,
@@ -438,6 +440,7 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
                 setup.dt_s,
             ),
             plant: HalfCarPlant::new(model, setup.dt_s),
+            sensor_noise: setup.sensor_noise(),
             road: setup.road.clone(),
             actuators,
             controller,
@@ -818,11 +821,16 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
         // 2. Supervise: the lifecycle and the interlocks.
         let out = self.plant.observe(&self.road, self.applied_force_n);
         self.supervise(fresh, t_mono_ns, &out);
+        let mut measurements = plant::kalman::measure(self.plant.model(), &out);
+        // Drawn every cycle, whatever the phase, so the noise sequence depends only on the
+        // seed and the cycle count.
+        self.sensor_noise.corrupt(&mut measurements);
         let sensors = SuspensionSensors {
             body_corner_velocity_mps: out.body_corner_velocity_mps,
             suspension_velocity_mps: out.suspension_velocity_mps,
             state: out.state,
             actuator_force_n: self.applied_force_n,
+            measurements,
         };
 
         // 3. Update: the controller runs only under force control.

@@ -17,6 +17,8 @@ pub struct ControlSummary {
     pub pid: Option<(&'static str, controller::PidGains)>,
     /// The LQR design (weights, K, residual), so the run can be reproduced.
     pub lqr: Option<plant::LqrDesign>,
+    /// The Kalman observer of the LQG law (noise, residual, error spectral radius).
+    pub observer: Option<plant::ObserverDesign>,
     /// The passive baseline of the same road, vehicle and horizon, computed offline.
     pub passive: Option<plant::RideMetrics>,
 }
@@ -43,6 +45,7 @@ impl ControlSummary {
             pid: (law == "skyhook_pid")
                 .then(|| (crate::offline::signal_name(setup.error_signal), setup.gains)),
             lqr: setup.lqr.clone(),
+            observer: setup.observer.clone(),
             passive,
         }
     }
@@ -55,6 +58,13 @@ impl ControlSummary {
                 "derivative_filter_n": g.derivative_filter_n, "anti_windup_kb": g.anti_windup_kb,
             })),
             "lqr": self.lqr.as_ref().map(lqr_design_json),
+            "observer": self.observer.as_ref().map(|o| json!({
+                "spec": o.spec,
+                "gain": o.l,
+                "relative_residual": o.relative_residual,
+                "error_spectral_radius": o.spectral_radius,
+                "error_std": o.error_std,
+            })),
             "passive_baseline": self.passive,
         })
     }
@@ -73,6 +83,27 @@ pub fn lqr_design_json(d: &plant::LqrDesign) -> serde_json::Value {
         "dare_relative_residual": d.relative_residual,
         "closed_loop_spectral_radius": d.spectral_radius,
     })
+}
+
+/// The LQG observer's design as text: the sensor noise, the road model and how well the
+/// filter Riccati equation is solved.
+pub fn observer_design_text(o: &plant::ObserverDesign) -> String {
+    let sp = &o.spec;
+    format!(
+        "Kalman observer (LQG): x estimated from corner body accelerations (noise std {} m/s²), suspension deflections ({} m) and wheel accelerations ({} m/s²), seed {}\n  road model: change per sample std {} m, correlation {} s; filter DARE residual {:.1e}, error spectral radius {:.6}\n  steady-state error std: ẋc {:.2e} m/s, φ̇ {:.2e} rad/s, x1 {:.2e} m, road y1 {:.2e} m\n",
+        sp.body_acc_noise_mps2,
+        sp.deflection_noise_m,
+        sp.wheel_acc_noise_mps2,
+        sp.seed,
+        sp.road_noise_m,
+        sp.road_correlation_s,
+        o.relative_residual,
+        o.spectral_radius,
+        o.error_std[4],
+        o.error_std[5],
+        o.error_std[2],
+        o.error_std[8],
+    )
 }
 
 /// The LQR design as text: the weights and K, u = −K x.
@@ -349,6 +380,11 @@ impl ControlSummary {
         }
         if let Some(d) = &self.lqr {
             for line in lqr_design_text(d).lines() {
+                let _ = writeln!(s, "  {line}");
+            }
+        }
+        if let Some(o) = &self.observer {
+            for line in observer_design_text(o).lines() {
                 let _ = writeln!(s, "  {line}");
             }
         }

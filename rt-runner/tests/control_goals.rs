@@ -110,3 +110,35 @@ fn tune_is_deterministic_and_refuses_an_unsafe_derivative_filter() {
     let e = tune::tune(&cfg, |_, _| {}).unwrap_err();
     assert_eq!(e.key, "controller.derivative_filter_n");
 }
+
+#[test]
+fn lqg_on_the_cars_sensors_is_still_a_real_gain_over_passive() {
+    // The shipped LQR gain fed by the steady-state Kalman estimate from noisy corner
+    // accelerometers, deflection sensors and wheel accelerometers (control/lqg.toml).
+    let cfg = BenchConfig::load(&repo("bench-configs/control/lqg.toml")).unwrap();
+    let lqr = BenchConfig::load(&repo("bench-configs/control/lqr.toml")).unwrap();
+    assert_eq!(
+        cfg.controller.lqr, lqr.controller.lqr,
+        "lqg.toml must run the gain of lqr.toml"
+    );
+    assert_eq!(cfg.model_setup().unwrap().law_name(), "lqg");
+    let rs = evaluate("bench-configs/control/lqg.toml");
+    let full = evaluate("bench-configs/control/lqr.toml");
+    let table = tune::comparison_table("lqg", &rs) + &tune::comparison_table("lqr", &full);
+    // The best-law goals hold with the observer too (docs/control.md: 29.3 / 30.2 / 39.1%,
+    // pitch >= 51.3%).
+    assert!(worst(&rs, SpeedResult::rms_reduction) >= 0.21, "{table}");
+    assert!(average(&rs, SpeedResult::rms_reduction) >= 0.30, "{table}");
+    assert!(worst(&rs, SpeedResult::pitch_reduction) >= 0.50, "{table}");
+    // And the estimate costs little against the full-state ideal, at every speed.
+    for (o, f) in rs.iter().zip(&full) {
+        assert!(
+            o.rms_reduction() >= f.rms_reduction() - 0.03,
+            "{} km/h: {table}",
+            o.speed_kmh
+        );
+    }
+    // Noise is seeded: the same config gives the same figures.
+    let again = evaluate("bench-configs/control/lqg.toml");
+    assert_eq!(rs[1].active.rms_acc_mps2, again[1].active.rms_acc_mps2);
+}

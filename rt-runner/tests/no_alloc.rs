@@ -156,3 +156,30 @@ fn lqr_cycle_does_not_allocate() {
         "the LQR commanded force"
     );
 }
+
+/// The LQG law (the LQR gain on the Kalman estimate from the noisy sensors) on the same
+/// cycle: the observer's update and the seeded noise are fixed-size, heap-free.
+#[test]
+fn lqg_cycle_does_not_allocate() {
+    let cfg = BenchConfig::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs/control/lqg.toml"),
+    )
+    .unwrap();
+    let setup = cfg.model_setup_at(40.0, 3.5).unwrap();
+    assert_eq!(setup.law_name(), "lqg");
+    let mut bench = Bench::in_process(&setup, SafetyLimits::default());
+    for _ in 0..200 {
+        bench.cycle(0, u64::MAX);
+    }
+    start_counting();
+    for _ in 0..3_300 {
+        std::hint::black_box(bench.cycle(0, u64::MAX));
+    }
+    let allocations = stop_counting();
+    assert_eq!(allocations, 0, "sizes {:?}", counted_sizes());
+    assert_eq!(bench.phase(), BenchPhase::Active);
+    assert!(
+        bench.metrics().peak_force_n[0] > 1000.0,
+        "the LQG commanded force"
+    );
+}

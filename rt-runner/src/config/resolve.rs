@@ -89,14 +89,30 @@ impl ModelSetup {
         )
     }
 
-    /// The control law this setup runs: passive (zero force), the skyhook-PID, or the
-    /// LQR state feedback with the designed gain.
+    /// The control law this setup runs: passive (zero force), the skyhook-PID, the LQR
+    /// state feedback with the designed gain, or that gain on the Kalman estimate (LQG).
     pub fn control_law(&self) -> ControlLaw {
         match (&self.lqr, self.mode) {
             (Some(d), ControllerMode::Active) => {
-                StateFeedback::new(d.k, d.k_force, self.actuator.max_force_n).into()
+                let feedback = StateFeedback::new(d.k, d.k_force, self.actuator.max_force_n);
+                match &self.observer {
+                    Some(o) => controller::ObservedStateFeedback {
+                        feedback,
+                        observer: controller::KalmanObserver::new(o.a, o.b, o.c, o.d, o.l),
+                    }
+                    .into(),
+                    None => feedback.into(),
+                }
             }
             _ => self.skyhook().into(),
+        }
+    }
+
+    /// The sensors' noise source (zero noise without an observer: nothing reads it).
+    pub fn sensor_noise(&self) -> plant::SensorNoise {
+        match &self.observer {
+            Some(o) => plant::SensorNoise::new(o.spec.noise_std(), o.spec.seed),
+            None => plant::SensorNoise::new([0.0; 6], 1),
         }
     }
 
@@ -104,6 +120,7 @@ impl ModelSetup {
     pub fn law_name(&self) -> &'static str {
         match (self.mode, &self.lqr) {
             (ControllerMode::Passive, _) => "passive",
+            (_, Some(_)) if self.observer.is_some() => "lqg",
             (_, Some(_)) => "lqr",
             _ => "skyhook_pid",
         }
@@ -134,6 +151,8 @@ pub struct ModelSetup {
     /// The LQR design when `controller.law = "lqr"` (designed on the configured vehicle;
     /// a sweep that perturbs `vehicle` keeps this gain).
     pub lqr: Option<plant::LqrDesign>,
+    /// The Kalman observer when `controller.observer.kind = "kalman"` (with `lqr`).
+    pub observer: Option<plant::ObserverDesign>,
 }
 
 impl BenchConfig {
@@ -277,6 +296,40 @@ impl BenchConfig {
         })
     }
 
+    /// The Kalman observer for `vehicle` from `[controller.observer]`, or `None` with
+    /// `kind = "none"`; errors name the key.
+    pub fn observer_design(
+        &self,
+        vehicle: &VehicleParams,
+    ) -> Result<Option<plant::ObserverDesign>, ConfigError> {
+        let spec = &self.controller.observer;
+        if spec.kind == plant::ObserverKind::None {
+            return Ok(None);
+        }
+        if self.controller.law != ControlLawKind::Lqr {
+            return Err(ConfigError::new(
+                "controller.observer.kind",
+                format!(
+                    "= \"kalman\" with law = \"{}\": the observer feeds the LQR state feedback; use law = \"lqr\" or kind = \"none\"",
+                    self.controller.law.name()
+                ),
+            ));
+        }
+        plant::kalman::design_observer(&plant::HalfCarModel::new(vehicle), spec, self.dt_s())
+            .map(Some)
+            .map_err(|e| match e {
+                plant::LqrError::BadWeight {
+                    field,
+                    value,
+                    expected,
+                } => ConfigError::new(
+                    format!("controller.observer.{field}"),
+                    format!("= {value}: expected {expected}"),
+                ),
+                other => ConfigError::new("controller.observer", other.to_string()),
+            })
+    }
+
     /// Resolves everything for a run at the configured speed.
     pub fn model_setup(&self) -> Result<ModelSetup, ConfigError> {
         self.model_setup_at(self.road.speed_kmh, self.run.duration_s)
@@ -302,8 +355,10 @@ impl BenchConfig {
             ControlLawKind::Lqr => Some(self.lqr_design(&vehicle)?),
             ControlLawKind::SkyhookPid => None,
         };
+        let observer = self.observer_design(&vehicle)?;
         Ok(ModelSetup {
             lqr,
+            observer,
             vehicle,
             vehicle_name,
             tyre: self.tyre_model(),

@@ -261,7 +261,14 @@ pub struct ControllerSection {
     pub law: ControlLawKind,
     /// LQR weights (`[controller.lqr]`), used with `law = "lqr"`.
     pub lqr: LqrSection,
+    /// `[controller.observer]`: with `kind = "kalman"` the LQR feeds back a steady-state
+    /// Kalman estimate from the car's sensors (LQG) instead of the true state.
+    pub observer: ObserverSection,
 }
+
+/// `[controller.observer]` ([`plant::ObserverSpec`]): `kind` (`none` or `kalman`), the
+/// sensor noise stds, the road process noise of the design and the noise seed.
+pub type ObserverSection = plant::ObserverSpec;
 
 /// `controller.law`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
@@ -295,6 +302,7 @@ impl Default for ControllerSection {
         Self {
             law: ControlLawKind::SkyhookPid,
             lqr: LqrSection::default(),
+            observer: ObserverSection::default(),
             mode: ControllerMode::Active,
             error_signal: ErrorSignal::Relative,
             kp: g.kp,

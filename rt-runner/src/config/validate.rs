@@ -225,6 +225,7 @@ impl BenchConfig {
             }
             self.lqr_design(&vehicle)?;
         }
+        self.observer_design(&vehicle)?;
 
         let s = &self.scheduling;
         if !(1..=99).contains(&s.priority) {
@@ -717,6 +718,20 @@ mod tests {
         let mut c = BenchConfig::paper_default();
         c.run.bench_id = "no spaces allowed".into();
         assert_eq!(key_of(&c), "run.bench_id");
+    }
+
+    #[test]
+    fn observer_errors_name_the_key() {
+        let mut c = BenchConfig::default();
+        c.controller.observer.kind = plant::ObserverKind::Kalman;
+        // The observer feeds the LQR: with the skyhook-PID it is refused.
+        assert_eq!(key_of(&c), "controller.observer.kind");
+        c.controller.law = ControlLawKind::Lqr;
+        c.controller.observer.wheel_acc_noise_mps2 = 0.0;
+        assert_eq!(key_of(&c), "controller.observer.wheel_acc_noise_mps2");
+        c.controller.observer.wheel_acc_noise_mps2 = 0.5;
+        c.controller.observer.road_correlation_s = f64::NAN;
+        assert_eq!(key_of(&c), "controller.observer.road_correlation_s");
     }
 
     #[test]
