@@ -57,14 +57,19 @@ pub fn peak_tyre(r: &CaseResult) -> f64 {
     f.max(b)
 }
 
-/// Runs the config's law against passive at every matrix speed.
+/// Runs the config's law against passive at every matrix speed, the speeds in parallel
+/// (rayon). Each case is an independent deterministic simulation and the results are
+/// collected in speed order, so the outcome does not depend on the thread count.
 pub fn evaluate(cfg: &BenchConfig) -> Result<Vec<SpeedResult>, ConfigError> {
-    let mut out = Vec::new();
-    for &v in &cfg.matrix.speeds_kmh {
-        let base = cfg.model_setup_at(v, cfg.matrix.horizon_s)?;
-        out.push(evaluate_setup(&base, cfg.matrix.horizon_s, v));
-    }
-    Ok(out)
+    use rayon::prelude::*;
+    cfg.matrix
+        .speeds_kmh
+        .par_iter()
+        .map(|&v| {
+            let base = cfg.model_setup_at(v, cfg.matrix.horizon_s)?;
+            Ok(evaluate_setup(&base, cfg.matrix.horizon_s, v))
+        })
+        .collect()
 }
 
 /// One speed: `setup` passive and active.

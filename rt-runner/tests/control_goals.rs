@@ -142,3 +142,31 @@ fn lqg_on_the_cars_sensors_is_still_a_real_gain_over_passive() {
     let again = evaluate("bench-configs/control/lqg.toml");
     assert_eq!(rs[1].active.rms_acc_mps2, again[1].active.rms_acc_mps2);
 }
+
+#[test]
+fn tune_gives_the_same_result_on_one_and_two_threads() {
+    // The speeds run in parallel (rayon); the search must not depend on the thread count.
+    let mut cfg = BenchConfig::load(&repo("bench-configs/tune-skyhook.toml")).unwrap();
+    cfg.matrix.horizon_s = 4.0;
+    cfg.tune.starts = 2;
+    cfg.tune.iterations = 5;
+    let on = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| tune::tune(&cfg, |_, _| {}).unwrap())
+    };
+    let (one, two) = (on(1), on(2));
+    assert_eq!(tune::snippet(&one.best), tune::snippet(&two.best));
+    assert_eq!(one.best_score.to_bits(), two.best_score.to_bits());
+    assert_eq!(one.evaluations, two.evaluations);
+    let rms = |o: &tune::TuneOutcome| -> Vec<u64> {
+        o.results
+            .iter()
+            .map(|r| r.active.rms_acc_mps2.to_bits())
+            .collect()
+    };
+    assert_eq!(rms(&one), rms(&two));
+    assert_eq!(one.results.len(), 3, "the three speeds");
+}

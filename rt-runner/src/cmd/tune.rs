@@ -36,7 +36,9 @@ pub fn main(args: &TuneArgs) -> CmdResult {
     let best = if args.evaluate {
         cfg.clone()
     } else {
+        let bar = crate::progress::Progress::new(u64::from(cfg.tune.starts), "tune: starts", false);
         let out = tune::tune(&cfg, |start, best| {
+            bar.inc(1);
             eprintln!(
                 "tune: start {start}/{} done, best score {best:.4} ({:.1} s)",
                 cfg.tune.starts,
@@ -44,6 +46,7 @@ pub fn main(args: &TuneArgs) -> CmdResult {
             );
         })
         .map_err(|e| CmdError::refused(e.to_string()))?;
+        bar.finish();
         if process::stop_requested() {
             return Err(CmdError::interrupted("tune: stopped by a signal"));
         }
