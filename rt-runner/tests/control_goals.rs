@@ -110,3 +110,63 @@ fn tune_is_deterministic_and_refuses_an_unsafe_derivative_filter() {
     let e = tune::tune(&cfg, |_, _| {}).unwrap_err();
     assert_eq!(e.key, "controller.derivative_filter_n");
 }
+
+#[test]
+fn lqg_on_the_cars_sensors_is_still_a_real_gain_over_passive() {
+    // The shipped LQR gain fed by the steady-state Kalman estimate from noisy corner
+    // accelerometers, deflection sensors and wheel accelerometers (control/lqg.toml).
+    let cfg = BenchConfig::load(&repo("bench-configs/control/lqg.toml")).unwrap();
+    let lqr = BenchConfig::load(&repo("bench-configs/control/lqr.toml")).unwrap();
+    assert_eq!(
+        cfg.controller.lqr, lqr.controller.lqr,
+        "lqg.toml must run the gain of lqr.toml"
+    );
+    assert_eq!(cfg.model_setup().unwrap().law_name(), "lqg");
+    let rs = evaluate("bench-configs/control/lqg.toml");
+    let full = evaluate("bench-configs/control/lqr.toml");
+    let table = tune::comparison_table("lqg", &rs) + &tune::comparison_table("lqr", &full);
+    // The best-law goals hold with the observer too (docs/control.md: 29.3 / 30.2 / 39.1%,
+    // pitch >= 51.3%).
+    assert!(worst(&rs, SpeedResult::rms_reduction) >= 0.21, "{table}");
+    assert!(average(&rs, SpeedResult::rms_reduction) >= 0.30, "{table}");
+    assert!(worst(&rs, SpeedResult::pitch_reduction) >= 0.50, "{table}");
+    // And the estimate costs little against the full-state ideal, at every speed.
+    for (o, f) in rs.iter().zip(&full) {
+        assert!(
+            o.rms_reduction() >= f.rms_reduction() - 0.03,
+            "{} km/h: {table}",
+            o.speed_kmh
+        );
+    }
+    // Noise is seeded: the same config gives the same figures.
+    let again = evaluate("bench-configs/control/lqg.toml");
+    assert_eq!(rs[1].active.rms_acc_mps2, again[1].active.rms_acc_mps2);
+}
+
+#[test]
+fn tune_gives_the_same_result_on_one_and_two_threads() {
+    // The speeds run in parallel (rayon); the search must not depend on the thread count.
+    let mut cfg = BenchConfig::load(&repo("bench-configs/tune-skyhook.toml")).unwrap();
+    cfg.matrix.horizon_s = 4.0;
+    cfg.tune.starts = 2;
+    cfg.tune.iterations = 5;
+    let on = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| tune::tune(&cfg, |_, _| {}).unwrap())
+    };
+    let (one, two) = (on(1), on(2));
+    assert_eq!(tune::snippet(&one.best), tune::snippet(&two.best));
+    assert_eq!(one.best_score.to_bits(), two.best_score.to_bits());
+    assert_eq!(one.evaluations, two.evaluations);
+    let rms = |o: &tune::TuneOutcome| -> Vec<u64> {
+        o.results
+            .iter()
+            .map(|r| r.active.rms_acc_mps2.to_bits())
+            .collect()
+    };
+    assert_eq!(rms(&one), rms(&two));
+    assert_eq!(one.results.len(), 3, "the three speeds");
+}
