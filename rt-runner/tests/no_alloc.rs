@@ -129,57 +129,44 @@ fn real_time_cycle_does_not_allocate_through_the_ramp_and_the_exit() {
     assert!(stats.written_faults >= 2, "{stats:?}");
 }
 
-/// The LQR law (designed with the actuator, u = −K x − K_f f) on the same cycle: the
-/// design allocates once at setup, the per-cycle update never.
-#[test]
-fn lqr_cycle_does_not_allocate() {
+/// Runs `config`'s state-feedback law (`law_name`) through the pothole (front at t = 2.1 s)
+/// and its lift-off on the in-process bench, counting allocations after a warm-up.
+fn assert_state_feedback_cycle_does_not_allocate(config: &str, law_name: &str) {
     let cfg = BenchConfig::load(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs/control/lqr.toml"),
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../bench-configs")
+            .join(config),
     )
     .unwrap();
     let setup = cfg.model_setup_at(40.0, 3.5).unwrap();
-    assert_eq!(setup.law_name(), "lqr");
+    assert_eq!(setup.law_name(), law_name);
     let mut bench = Bench::in_process(&setup, SafetyLimits::default());
     for _ in 0..200 {
         bench.cycle(0, u64::MAX);
     }
     start_counting();
-    // Through the pothole (front at t = 2.1 s) and its lift-off.
     for _ in 0..3_300 {
         std::hint::black_box(bench.cycle(0, u64::MAX));
     }
     let allocations = stop_counting();
-    assert_eq!(allocations, 0, "sizes {:?}", counted_sizes());
+    assert_eq!(allocations, 0, "{law_name}: sizes {:?}", counted_sizes());
     assert_eq!(bench.phase(), BenchPhase::Active);
     assert!(
         bench.metrics().peak_force_n[0] > 1000.0,
-        "the LQR commanded force"
+        "the {law_name} law commanded force"
     );
+}
+
+/// The LQR law (designed with the actuator, u = −K x − K_f f) on the same cycle: the
+/// design allocates once at setup, the per-cycle update never.
+#[test]
+fn lqr_cycle_does_not_allocate() {
+    assert_state_feedback_cycle_does_not_allocate("control/lqr.toml", "lqr");
 }
 
 /// The LQG law (the LQR gain on the Kalman estimate from the noisy sensors) on the same
 /// cycle: the observer's update and the seeded noise are fixed-size, heap-free.
 #[test]
 fn lqg_cycle_does_not_allocate() {
-    let cfg = BenchConfig::load(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs/control/lqg.toml"),
-    )
-    .unwrap();
-    let setup = cfg.model_setup_at(40.0, 3.5).unwrap();
-    assert_eq!(setup.law_name(), "lqg");
-    let mut bench = Bench::in_process(&setup, SafetyLimits::default());
-    for _ in 0..200 {
-        bench.cycle(0, u64::MAX);
-    }
-    start_counting();
-    for _ in 0..3_300 {
-        std::hint::black_box(bench.cycle(0, u64::MAX));
-    }
-    let allocations = stop_counting();
-    assert_eq!(allocations, 0, "sizes {:?}", counted_sizes());
-    assert_eq!(bench.phase(), BenchPhase::Active);
-    assert!(
-        bench.metrics().peak_force_n[0] > 1000.0,
-        "the LQG commanded force"
-    );
+    assert_state_feedback_cycle_does_not_allocate("control/lqg.toml", "lqg");
 }

@@ -285,17 +285,7 @@ impl BenchConfig {
             self.dt_s(),
             self.actuator.bandwidth_hz,
         )
-        .map_err(|e| match e {
-            plant::LqrError::BadWeight {
-                field,
-                value,
-                expected,
-            } => ConfigError::new(
-                format!("controller.lqr.{field}"),
-                format!("= {value}: expected {expected}"),
-            ),
-            other => ConfigError::new("controller.lqr", other.to_string()),
-        })
+        .map_err(|e| design_error("controller.lqr", e))
     }
 
     /// The Kalman observer for `vehicle` from `[controller.observer]`, or `None` with
@@ -319,17 +309,7 @@ impl BenchConfig {
         }
         plant::kalman::design_observer(&plant::HalfCarModel::new(vehicle), spec, self.dt_s())
             .map(Some)
-            .map_err(|e| match e {
-                plant::LqrError::BadWeight {
-                    field,
-                    value,
-                    expected,
-                } => ConfigError::new(
-                    format!("controller.observer.{field}"),
-                    format!("= {value}: expected {expected}"),
-                ),
-                other => ConfigError::new("controller.observer", other.to_string()),
-            })
+            .map_err(|e| design_error("controller.observer", e))
     }
 
     /// Resolves everything for a run at the configured speed.
@@ -372,5 +352,20 @@ impl BenchConfig {
             actuator: self.actuator.limits(),
             dt_s: self.dt_s(),
         })
+    }
+}
+
+/// An offline design's error as a config error naming the key under `section`.
+fn design_error(section: &str, e: plant::LqrError) -> ConfigError {
+    match e {
+        plant::LqrError::BadWeight {
+            field,
+            value,
+            expected,
+        } => ConfigError::new(
+            format!("{section}.{field}"),
+            format!("= {value}: expected {expected}"),
+        ),
+        other => ConfigError::new(section, other.to_string()),
     }
 }
