@@ -379,6 +379,12 @@ impl SensorNoise {
     /// Adds one sample of noise to each measurement.
     #[inline]
     pub fn corrupt(&mut self, y: &mut [f64; MEASUREMENTS]) {
+        // Without an observer every std is 0 (`ModelSetup::sensor_noise`): the draws would
+        // add exactly nothing, and the bench calls this every cycle, so skip their ln, sqrt
+        // and sin/cos.
+        if self.std == [0.0; MEASUREMENTS] {
+            return;
+        }
         for (yi, std) in y.iter_mut().zip(self.std) {
             *yi += std * self.gaussian();
         }

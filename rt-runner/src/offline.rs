@@ -222,16 +222,6 @@ pub fn measured_min_period(cfg: &BenchConfig) -> Result<(u64, u64), ConfigError>
     Ok((min_us.max(MIN_PERIOD_FLOOR_US), cycle_ns))
 }
 
-/// How many cases [`matrix_setups`] makes of `cfg` (for a progress bar, without building
-/// them): per speed one passive case, then one LQR case or one per error signal.
-pub fn matrix_case_count(cfg: &BenchConfig) -> usize {
-    let active = match cfg.controller.law {
-        crate::config::ControlLawKind::Lqr => 1,
-        _ => cfg.matrix.error_signals.len(),
-    };
-    cfg.matrix.speeds_kmh.len() * (1 + active)
-}
-
 /// The cases of the matrix: per speed, passive then active for each error signal.
 pub fn matrix_setups(cfg: &BenchConfig) -> Result<Vec<(f64, ModelSetup)>, ConfigError> {
     let mut out = Vec::new();
@@ -304,7 +294,8 @@ pub fn run_matrix(cfg: &BenchConfig, csv_dir: Option<&Path>) -> Result<Vec<CaseR
 }
 
 /// [`run_matrix`], also returning each case's [`CaseTrace`] when `traces` (in the order of
-/// the results; empty otherwise) and advancing `progress` by one per case.
+/// the results; empty otherwise), adding its cases to `progress`'s total and advancing it by one
+/// per case.
 pub fn run_matrix_traced(
     cfg: &BenchConfig,
     csv_dir: Option<&Path>,
@@ -312,6 +303,7 @@ pub fn run_matrix_traced(
     progress: &crate::progress::Progress,
 ) -> Result<(Vec<CaseResult>, Vec<CaseTrace>), String> {
     let setups = matrix_setups(cfg).map_err(|e| e.to_string())?;
+    progress.add_total(setups.len() as u64);
     let mut traced = Vec::new();
     if let Some(dir) = csv_dir {
         std::fs::create_dir_all(dir)
@@ -598,16 +590,8 @@ pub fn run_sweep(cfg: &BenchConfig) -> Result<Vec<SweepCase>, ConfigError> {
     run_sweep_with(cfg, &crate::progress::Progress::hidden())
 }
 
-/// How many cases [`run_sweep`] runs for `cfg` (each a passive and an active run).
-pub fn sweep_case_count(cfg: &BenchConfig) -> usize {
-    let signals = match cfg.controller.law {
-        crate::config::ControlLawKind::Lqr => cfg.sweep.error_signals.len().min(1),
-        _ => cfg.sweep.error_signals.len(),
-    };
-    perturbations(cfg).len() * signals
-}
-
-/// [`run_sweep`], advancing `progress` by one per finished case (from the worker threads).
+/// [`run_sweep`], adding the cases it builds to `progress`'s total and advancing it by
+/// one per finished case (from the worker threads).
 pub fn run_sweep_with(
     cfg: &BenchConfig,
     progress: &crate::progress::Progress,
@@ -648,6 +632,7 @@ pub fn run_sweep_with(
         .unwrap_or(1)
         .clamp(1, 8);
     let next = std::sync::atomic::AtomicUsize::new(0);
+    progress.add_total(jobs.len() as u64);
     let mut results: Vec<Option<SweepCase>> = vec![None; jobs.len()];
     let slots = std::sync::Mutex::new(&mut results);
     std::thread::scope(|s| {

@@ -42,6 +42,14 @@ impl Progress {
         self.bar.is_some()
     }
 
+    /// Adds `n` units to the total, from whoever learns of the work: the engine that builds
+    /// the cases or the figures, not the command that shows the bar.
+    pub fn add_total(&self, n: u64) {
+        if let Some(bar) = &self.bar {
+            bar.inc_length(n);
+        }
+    }
+
     /// Advances by `n` units; safe to call from several threads (`&self`).
     pub fn inc(&self, n: u64) {
         if let Some(bar) = &self.bar {

@@ -57,7 +57,7 @@ pub fn main(args: &MatrixArgs) -> CmdResult {
     cfg.require_sections("matrix", MATRIX_SECTIONS)
         .map_err(|e| CmdError::refused(e.to_string()))?;
     let t0 = std::time::Instant::now();
-    let progress = Progress::new(offline::matrix_case_count(&cfg) as u64, "matrix", args.json);
+    let progress = Progress::new(0, "matrix", args.json);
     let (results, traces) =
         offline::run_matrix_traced(&cfg, args.csv.as_deref(), args.plots.is_some(), &progress)
             .map_err(|e| CmdError::or_interrupted(e, CmdError::fault))?;

@@ -777,9 +777,6 @@ table{border-collapse:collapse;margin:.5em 0;font-size:13px}th,td{border:1px sol
 td{font-variant-numeric:tabular-nums}svg.figure{display:block;margin:.6em 0;border:1px solid #ddd}\
 pre{background:#f6f6f6;padding:.6em;font-size:12px;overflow:auto;max-height:24em}";
 
-/// Figures in every report: nine time histories and three timing figures.
-pub const FIGURE_COUNT: usize = 12;
-
 /// The report of `main` (and of the `--against` pair), written into `out`. Returns the
 /// path of `report.html` and the number of figures.
 pub fn write_report(
@@ -849,26 +846,26 @@ pub fn write_report_with(
         );
         html.push_str(&delta_table(&runs[0], &runs[1]));
     }
-    html.push_str("<h2>Time histories</h2>");
-    let mut count = 0;
-    for c in &time {
+    progress.add_total((time.len() + timing.len()) as u64);
+    // Each figure goes inline into the page and out as its own SVG file.
+    let emit = |html: &mut String, c: &Chart| -> Result<(), String> {
         let svg = c.to_svg();
         html.push_str(&svg);
         std::fs::write(out.join(format!("{}.svg", c.id)), &svg)
             .map_err(|e| format!("{}: {e}", out.display()))?;
-        count += 1;
         progress.inc(1);
+        Ok(())
+    };
+    html.push_str("<h2>Time histories</h2>");
+    for c in &time {
+        emit(&mut html, c)?;
     }
     html.push_str("<h2>Timing</h2>");
     html.push_str(&timing_table);
     for c in &timing {
-        let svg = c.to_svg();
-        html.push_str(&svg);
-        std::fs::write(out.join(format!("{}.svg", c.id)), &svg)
-            .map_err(|e| format!("{}: {e}", out.display()))?;
-        count += 1;
-        progress.inc(1);
+        emit(&mut html, c)?;
     }
+    let count = time.len() + timing.len();
     if let Some(cfg) = &main.config {
         let _ = write!(
             html,
@@ -948,7 +945,7 @@ fn open_report(path: &Path) -> String {
 pub fn main(args: &ReportArgs) -> CmdResult {
     let start = Instant::now();
     let logs = 1 + u64::from(args.against.is_some());
-    let progress = Progress::new(logs + FIGURE_COUNT as u64, "report", false);
+    let progress = Progress::new(logs, "report", false);
     let main_log = load(&args.log)?;
     progress.inc(1);
     let other = match &args.against {

@@ -22,7 +22,7 @@ pub fn main(args: &SweepArgs) -> CmdResult {
     let cfg = BenchConfig::load(&args.config).map_err(|e| CmdError::refused(e.to_string()))?;
     cfg.require_sections("sweep", SWEEP_SECTIONS)
         .map_err(|e| CmdError::refused(e.to_string()))?;
-    let progress = Progress::new(offline::sweep_case_count(&cfg) as u64, "sweep", args.json);
+    let progress = Progress::new(0, "sweep", args.json);
     let cases =
         offline::run_sweep_with(&cfg, &progress).map_err(|e| CmdError::refused(e.to_string()))?;
     progress.finish();
