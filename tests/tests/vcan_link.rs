@@ -49,15 +49,37 @@ fn ids(cfg: &BenchConfig) -> CanIdMap {
     CanIdMap::new(cfg.can.base_id).unwrap()
 }
 
+/// When a test's fault starts, in the bench's cycles.
+#[derive(Clone, Copy, Debug)]
+enum Onset {
+    /// At this cycle (rig answers count from the first command).
+    Cycle(u64),
+    /// This many cycles after the first enabled command (rig-sim's `--stop-after-force`
+    /// counts from force control, so a slow connect in a loaded guest does not eat it).
+    AfterForce(u64),
+}
+
 /// Runs a bench against a rig with `rig_args`, expects the safe state within
 /// `onset..=onset + timeout + slack`, and checks every command frame on the bus.
 fn expect_safe_state(base_id: u16, rig_args: &[&str], onset: u64, slack: u64) -> Outcome {
+    expect_safe_state_at(base_id, rig_args, Onset::Cycle(onset), slack)
+}
+
+fn expect_safe_state_at(base_id: u16, rig_args: &[&str], onset: Onset, slack: u64) -> Outcome {
     let cfg = config(base_id);
     let _rig = rig(&cfg, rig_args);
     let cap = Capture::start(&cfg.can.iface);
     let out = run_bench(&cfg, 3000, |_| {});
     let frames = cap.finish();
     let entered = out.entered.expect("never left Running");
+    let onset = match onset {
+        Onset::Cycle(k) => k,
+        Onset::AfterForce(n) => {
+            out.first_enabled
+                .unwrap_or_else(|| panic!("force control never began: {out:#?}"))
+                + n
+        }
+    };
     let last_ok = onset + u64::from(TIMEOUT_CYCLES) + slack;
     assert!(
         (onset..=last_ok).contains(&entered),
@@ -245,8 +267,16 @@ fn short_drop_burst_is_tolerated() {
 
 #[test]
 fn rig_that_stops_answering_reaches_the_safe_state() {
+    // Counted from force control: under a loaded emulator the connect alone can take
+    // more cycles than a count from the first command leaves (the bench then never
+    // armed and failed `rig_not_ready` instead).
     let stop = ONSET.to_string();
-    let out = expect_safe_state(base::STOP, &["--stop-after", &stop], ONSET + 1, 0);
+    let out = expect_safe_state_at(
+        base::STOP,
+        &["--stop-after-force", &stop],
+        Onset::AfterForce(ONSET + 1),
+        0,
+    );
     assert_eq!(
         out.reason,
         Some(SafeReason::FeedbackLost(LinkFault::NoNewData)),

@@ -23,6 +23,7 @@
 //! | `--corrupt-crc-every N` | CRC byte flipped if n % N == 0 |
 //! | `--repeat-counter-every N` | sent with the previous answer's alive counter if n % N == 0 |
 //! | `--stop-after N` | nothing sent for n > N (the heartbeat goes on) |
+//! | `--stop-after-force N` | nothing sent once the axle has followed more than N `Force` commands (counted from the first, however long connecting took), ever after |
 //! | `--fault-after N` | fault flag and RigStatus `Fault` from n > N |
 //! | `--delay-us D` | every answer sent D µs after its command arrived |
 //! | `--inject-from S` | the `--*-every` faults, `--force-scale` and `--delay-us` apply only from answer S on |
@@ -98,6 +99,10 @@ pub struct RigSimArgs {
     /// Stop answering after N answers per axle (the heartbeat continues).
     #[arg(long, value_name = "N")]
     pub stop_after: Option<u64>,
+    /// Stop answering for good once an axle has followed more than N `Force` commands
+    /// (the count starts at force control, not at the first command).
+    #[arg(long, value_name = "N")]
+    pub stop_after_force: Option<u64>,
     /// The `--*-every` faults and `--delay-us` apply only from answer S on (default 1).
     #[arg(long, value_name = "S", default_value_t = 1)]
     pub inject_from: u64,
@@ -315,6 +320,7 @@ pub fn setup(args: &RigSimArgs) -> Result<RigSetup, String> {
         corrupt_crc_every: args.corrupt_crc_every,
         repeat_counter_every: args.repeat_counter_every,
         stop_after: args.stop_after,
+        stop_after_force: args.stop_after_force,
         fault_after: args.fault_after,
         inject_from: args.inject_from,
         specimen_break_after: args.specimen_break_after,

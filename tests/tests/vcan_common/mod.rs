@@ -341,6 +341,8 @@ pub struct Outcome {
     pub can: CanCounters,
     /// Largest |measured force| while running, N.
     pub max_measured_n: f64,
+    /// First cycle whose command enabled an actuator (force control began).
+    pub first_enabled: Option<u64>,
     /// Every interlock trip.
     pub trips: Vec<Trip>,
 }
@@ -356,6 +358,7 @@ pub fn run_bench(cfg: &BenchConfig, max_cycles: u64, mut each: impl FnMut(u64)) 
     let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
     let mut bench = Bench::new(&setup, link, controller, safety);
     let mut entered = None;
+    let mut first_enabled = None;
     let mut max_measured_n = 0.0f64;
     let budget = budget_ns();
     let mut k = 0;
@@ -366,6 +369,9 @@ pub fn run_bench(cfg: &BenchConfig, max_cycles: u64, mut each: impl FnMut(u64)) 
         }
         each(k);
         let rec = bench.cycle(monotonic_now_ns(), monotonic_now_ns() + budget);
+        if first_enabled.is_none() && rec.actuator.iter().any(|a| a.enabled) {
+            first_enabled = Some(k);
+        }
         if entered.is_none() && bench.safe_reason().is_some() {
             entered = Some(k);
         }
@@ -390,6 +396,7 @@ pub fn run_bench(cfg: &BenchConfig, max_cycles: u64, mut each: impl FnMut(u64)) 
         bench: *bench.counters(),
         can: *bench.actuator_link().counters(),
         max_measured_n,
+        first_enabled,
         trips: bench.trips().copied().collect(),
     }
 }

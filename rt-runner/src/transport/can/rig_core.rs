@@ -70,6 +70,10 @@ pub struct FaultPlan {
     pub repeat_counter_every: Option<u64>,
     /// `--stop-after`.
     pub stop_after: Option<u64>,
+    /// `--stop-after-force N`: silent for good once the axle has followed N `Force`
+    /// commands (counted from the first one, so however long the runner took to connect
+    /// and arm, the silence starts N cycles into force control).
+    pub stop_after_force: Option<u64>,
     /// `--fault-after`.
     pub fault_after: Option<u64>,
     /// `--inject-from` (0 and 1 both mean from the first answer).
@@ -396,7 +400,7 @@ pub struct RigStats {
     pub corrupted: u64,
     /// Answers sent with a repeated counter.
     pub repeated: u64,
-    /// Commands not answered (`--stop-after`).
+    /// Commands not answered (`--stop-after`, `--stop-after-force`).
     pub silent: u64,
     /// Error frames seen.
     pub error_frames: u64,
@@ -414,6 +418,8 @@ pub struct RigStats {
     pub rearms: u64,
     /// `Force` commands refused (answered as disabled: latched, not ready or faulted).
     pub force_refused: u64,
+    /// `Force` commands followed, per axle (what `--stop-after-force` counts).
+    pub force_followed: [u64; 2],
 }
 
 /// The rig's logic, free of I/O: command frame in, feedback frame out.
@@ -757,7 +763,18 @@ impl RigCore {
         };
         let force = self.step_axle(i, target, !follow, now_ns);
         self.rearm(i, cmd.mode);
-        let action = self.behaviour.faults.action(n);
+        if follow {
+            self.stats.force_followed[i] += 1;
+        }
+        let faults = &self.behaviour.faults;
+        let action = if faults
+            .stop_after_force
+            .is_some_and(|s| self.stats.force_followed[i] > s)
+        {
+            FaultAction::Silent
+        } else {
+            faults.action(n)
+        };
         let counter = match action {
             FaultAction::Silent => {
                 self.stats.silent += 1;
@@ -1286,6 +1303,32 @@ mod tests {
         assert_eq!(d.status().state, NodeState::Running);
         assert_following(&d.cycle(ActuatorMode::Force, 100.0));
         assert_eq!(d.rig.stats().estops, 1);
+    }
+
+    #[test]
+    fn stop_after_force_counts_from_force_control_and_stays_silent() {
+        let mut d = Drive::new(RigBehaviour {
+            faults: FaultPlan {
+                stop_after_force: Some(5),
+                ..Default::default()
+            },
+            ..Default::default()
+        });
+        // However long the runner stays disabled, those answers do not count.
+        for _ in 0..40 {
+            d.cycle(ActuatorMode::Disabled, 0.0);
+        }
+        for _ in 0..5 {
+            assert_following(&d.cycle(ActuatorMode::Force, 200.0));
+        }
+        d.advance(1);
+        assert!(d.send(0, ActuatorMode::Force, 200.0).is_none());
+        assert!(d.send(1, ActuatorMode::Force, 200.0).is_none());
+        // The silence is for good, whatever the runner sends next.
+        d.advance(1);
+        assert!(d.send(0, ActuatorMode::Disabled, 0.0).is_none());
+        assert_eq!(d.rig.stats().force_followed, [6, 6]);
+        assert_eq!(d.rig.stats().silent, 3);
     }
 
     #[test]
