@@ -27,13 +27,13 @@ extern "C" {
 /* Every payload's first field. The runner refuses a hello answer with another value and
  * a peer must refuse a runner hello with another value. Bumped together with the ".vN"
  * suffix of the type names on any change of layout, flags or semantics. */
-#define HALFCAR_SHM_ABI_VERSION 2u
+#define HALFCAR_SHM_ABI_VERSION 3u
 
 /* ---- iceoryx2 payload type names --------------------------------------------------- */
 
-#define HALFCAR_SHM_SENSOR_TYPE_NAME "halfcar::SensorFeedbackSample.v2"
-#define HALFCAR_SHM_COMMAND_TYPE_NAME "halfcar::ActuatorCommandSample.v2"
-#define HALFCAR_SHM_FEEDBACK_TYPE_NAME "halfcar::ActuatorFeedbackSample.v2"
+#define HALFCAR_SHM_SENSOR_TYPE_NAME "halfcar::SensorFeedbackSample.v3"
+#define HALFCAR_SHM_COMMAND_TYPE_NAME "halfcar::ActuatorCommandSample.v3"
+#define HALFCAR_SHM_FEEDBACK_TYPE_NAME "halfcar::ActuatorFeedbackSample.v3"
 
 /* ---- service and node names (printf formats; the argument is run.bench_id) ---------- */
 
@@ -72,7 +72,7 @@ extern "C" {
 #define HALFCAR_SHM_FLAG_HELLO (1u << 0)
 /* runner -> peer: the run is over; answer with FLAG_STOP and exit. peer -> runner: ack. */
 #define HALFCAR_SHM_FLAG_STOP (1u << 1)
-/* sensor sample: body_acc_mps2 holds a measurement (today never set: the field is NaN). */
+/* sensor sample: body_acc_mps2 holds a measurement (set on every cycle sample). */
 #define HALFCAR_SHM_FLAG_BODY_ACC_VALID (1u << 2)
 /* rig -> runner: the command violated the rig's own force/slew check. */
 #define HALFCAR_SHM_FLAG_ENVELOPE_VIOLATION (1u << 3)
@@ -85,6 +85,9 @@ extern "C" {
 #define HALFCAR_SHM_FLAG_PRESSURE_LOW (1u << 7)
 /* runner -> rig: the runner is in a fault; latch the safe state. */
 #define HALFCAR_SHM_FLAG_RUNNER_FAULT (1u << 8)
+/* sensor sample: state, actuator_force_n and measurements hold this cycle's plant state,
+ * measured forces and car sensors (set on every cycle sample). */
+#define HALFCAR_SHM_FLAG_PLANT_STATE_VALID (1u << 9)
 
 /* ---- sequence numbers --------------------------------------------------------------- */
 
@@ -110,6 +113,12 @@ typedef struct halfcar_sensor_feedback_sample {
     double suspension_velocity_mps[2];  /* relative suspension velocity, m/s */
     double body_acc_mps2;             /* NaN unless HALFCAR_SHM_FLAG_BODY_ACC_VALID */
     double pitch_rate_radps;          /* (v_rear - v_front) / wheelbase, rad/s */
+    /* HALFCAR_SHM_FLAG_PLANT_STATE_VALID: what the state-feedback laws need. */
+    double state[8];                  /* xc m, pitch rad, x1 m, x2 m, and their rates */
+    double actuator_force_n[2];       /* forces applied to the plant this cycle, N */
+    double measurements[6];           /* car sensors with their noise: corner body acc
+                                         [2] m/s^2, suspension deflection [2] m, wheel
+                                         acc [2] m/s^2 */
 } halfcar_sensor_feedback_sample;
 
 /* controller -> runner: the answer to the sensor sample with the same seq (also runner ->
@@ -144,7 +153,7 @@ typedef struct halfcar_actuator_feedback_sample {
 } halfcar_actuator_feedback_sample;
 
 #if defined(__STDC_VERSION__) && __STDC_VERSION__ >= 201112L
-_Static_assert(sizeof(halfcar_sensor_feedback_sample) == 80, "sensor sample: 80 bytes");
+_Static_assert(sizeof(halfcar_sensor_feedback_sample) == 208, "sensor sample: 208 bytes");
 _Static_assert(sizeof(halfcar_actuator_command_sample) == 152, "command sample: 152 bytes");
 _Static_assert(sizeof(halfcar_actuator_feedback_sample) == 56, "feedback sample: 56 bytes");
 _Static_assert(_Alignof(halfcar_sensor_feedback_sample) == 8, "8-byte aligned");
@@ -156,11 +165,11 @@ _Static_assert(offsetof(halfcar_actuator_command_sample, error_mps) == 72, "no h
  * config_fingerprint and the fingerprinted values (in the order of the fingerprint
  * functions below) in fields a hello has no other use for:
  *   sensor sample: body_corner_velocity_mps[0..1], suspension_velocity_mps[0..1],
- *                  body_acc_mps2, pitch_rate_radps, then the bits of runner_mono_ns (as a
- *                  double): kp, ki, kd, derivative_filter_n, anti_windup_kb, max_force_n,
- *                  period_us (7 of the 9 values).
+ *                  body_acc_mps2, pitch_rate_radps, state[0..7], actuator_force_n[0..1],
+ *                  measurements[0..5], then the bits of runner_mono_ns (as a double):
+ *                  the first 23 values (all 9 of the skyhook-PID fingerprint).
  *   command sample (the controller's answer): force_n[0..1], error_mps[0..1], p_n[0..1],
- *                  i_n[0..1], d_n[0..1] (the 9 values), unsaturated_n unused.
+ *                  i_n[0..1], d_n[0..1], unsaturated_n[0..1] (the first 12 values).
  * A controller answers every hello with FLAG_HELLO, the same seq, its own ABI version, its
  * own fingerprint and (optionally) its values, so that the runner can name the first key
  * that differs. On a mismatch it answers first, then refuses. */
@@ -189,9 +198,22 @@ static inline uint64_t halfcar_shm_f64_bits(double v) {
 #define HALFCAR_SHM_ERROR_RELATIVE 0
 #define HALFCAR_SHM_ERROR_ABSOLUTE 1
 
+/* The fingerprint of `n` values with `tag` (1 controller, 2 rig). */
+static inline uint64_t halfcar_shm_fingerprint(uint64_t tag, const double *v, size_t n) {
+    uint64_t h = halfcar_shm_fnv1a_word(HALFCAR_SHM_FNV_OFFSET, tag);
+    for (size_t i = 0; i < n; i++) h = halfcar_shm_fnv1a_word(h, halfcar_shm_f64_bits(v[i]));
+    return h;
+}
+
 /* The controller fingerprint: [controller] kp, ki, kd, derivative_filter_n,
  * anti_windup_kb, actuator.max_force_n, run.period_us, controller.mode (MODE_*) and
- * controller.error_signal (ERROR_*), in this order, tag 1. */
+ * controller.error_signal (ERROR_*), in this order, tag 1. This is the whole fingerprint
+ * of law = "skyhook_pid" and of a passive run. An active state-feedback law appends, in
+ * this order: controller.law (1 lqr, 2 lqg), the designed gain K[front][0..7],
+ * K[rear][0..7], K_f[front][0..1], K_f[rear][0..1] (as `rt-runner run` prints them), and
+ * for the lqg [controller.observer] body_acc_noise_mps2, deflection_noise_m,
+ * wheel_acc_noise_mps2, road_noise_m, road_correlation_s, seed: use
+ * halfcar_shm_fingerprint(1, values, 30 or 36). */
 static inline uint64_t halfcar_shm_controller_fingerprint(double kp, double ki, double kd,
                                                           double derivative_filter_n,
                                                           double anti_windup_kb,
@@ -199,9 +221,7 @@ static inline uint64_t halfcar_shm_controller_fingerprint(double kp, double ki, 
                                                           int mode, int error_signal) {
     const double v[9] = {kp, ki, kd, derivative_filter_n, anti_windup_kb,
                          max_force_n, period_us, (double)mode, (double)error_signal};
-    uint64_t h = halfcar_shm_fnv1a_word(HALFCAR_SHM_FNV_OFFSET, 1);
-    for (int i = 0; i < 9; i++) h = halfcar_shm_fnv1a_word(h, halfcar_shm_f64_bits(v[i]));
-    return h;
+    return halfcar_shm_fingerprint(1, v, 9);
 }
 
 /* The rig fingerprint: actuator.max_slew_n_per_s, actuator.max_force_n, run.period_us,
@@ -209,9 +229,7 @@ static inline uint64_t halfcar_shm_controller_fingerprint(double kp, double ki, 
 static inline uint64_t halfcar_shm_rig_fingerprint(double max_slew_n_per_s, double max_force_n,
                                                    double period_us, double bandwidth_hz) {
     const double v[4] = {max_slew_n_per_s, max_force_n, period_us, bandwidth_hz};
-    uint64_t h = halfcar_shm_fnv1a_word(HALFCAR_SHM_FNV_OFFSET, 2);
-    for (int i = 0; i < 4; i++) h = halfcar_shm_fnv1a_word(h, halfcar_shm_f64_bits(v[i]));
-    return h;
+    return halfcar_shm_fingerprint(2, v, 4);
 }
 
 #ifdef __cplusplus

@@ -14,26 +14,27 @@ refused (ABI or configuration mismatch), 130 a signal.
 import argparse, ctypes, os, struct, sys, time, tomllib
 import iceoryx2 as iox2
 
-ABI_VERSION, FLAG_HELLO, FLAG_STOP, STOP_SEQ = 2, 1 << 0, 1 << 1, (1 << 64) - 1
+ABI_VERSION, FLAG_HELLO, FLAG_STOP, STOP_SEQ = 3, 1 << 0, 1 << 1, (1 << 64) - 1
 U32, U64, F64, F2 = ctypes.c_uint32, ctypes.c_uint64, ctypes.c_double, ctypes.c_double * 2
 HEADER = [("abi_version", U32), ("flags", U32), ("seq", U64), ("runner_mono_ns", U64), ("config_fingerprint", U64)]
 
 
-class Sensor(ctypes.Structure):  # halfcar_sensor_feedback_sample, 80 bytes
+class Sensor(ctypes.Structure):  # halfcar_sensor_feedback_sample, 208 bytes
     _fields_ = HEADER + [("body_corner_velocity_mps", F2), ("suspension_velocity_mps", F2),
-                         ("body_acc_mps2", F64), ("pitch_rate_radps", F64)]
-    type_name = staticmethod(lambda: "halfcar::SensorFeedbackSample.v2")
+                         ("body_acc_mps2", F64), ("pitch_rate_radps", F64), ("state", F64 * 8),
+                         ("actuator_force_n", F2), ("measurements", F64 * 6)]
+    type_name = staticmethod(lambda: "halfcar::SensorFeedbackSample.v3")
 
 
 class Command(ctypes.Structure):  # halfcar_actuator_command_sample, 152 bytes
     _fields_ = HEADER + [("peer_rx_mono_ns", U64), ("peer_tx_mono_ns", U64), ("force_n", F2),
                          ("enabled", ctypes.c_uint8 * 2), ("reserved", ctypes.c_uint8 * 6), ("error_mps", F2),
                          ("p_n", F2), ("i_n", F2), ("d_n", F2), ("unsaturated_n", F2)]
-    type_name = staticmethod(lambda: "halfcar::ActuatorCommandSample.v2")
+    type_name = staticmethod(lambda: "halfcar::ActuatorCommandSample.v3")
 
 
 # The same layouts as struct formats, for the cycle path: one C call each way.
-SENSOR, COMMAND = struct.Struct("<IIQQQ6d"), struct.Struct("<IIQQQQQ2d2B6x10d")
+SENSOR, COMMAND = struct.Struct("<IIQQQ22d"), struct.Struct("<IIQQQQQ2d2B6x10d")
 assert (SENSOR.size, COMMAND.size) == (ctypes.sizeof(Sensor), ctypes.sizeof(Command))
 
 
@@ -83,6 +84,11 @@ def main():
     with open(o.config, "rb") if o.config != "-" else sys.stdin.buffer as f:  # "-": TOML on stdin
         cfg = tomllib.load(f)
     bench = o.bench_id or cfg.get("run", {}).get("bench_id", "bench0")
+    law = cfg.get("controller", {}).get("law", "skyhook_pid")
+    if law != "skyhook_pid":  # the runner would refuse the fingerprint; say why first
+        print(f"controller.py: refused: `controller.law` = \"{law}\": this example implements the skyhook-PID "
+              f"only (`rt-runner controller` serves every law)", file=sys.stderr)
+        return 2
     fl = fields(cfg)
     v = [x for _, x in fl]
     fp, lim, period_ns, lead_ns = fingerprint(v), v[5], int(v[6]) * 1000, o.spin_lead_us * 1000
@@ -155,7 +161,7 @@ def main():
             rx = now()
             raw = ctypes.string_at(sample.payload_ptr, SENSOR.size)
             del sample
-            _, flags, seq, stamp, _, bf, br, sf, sr, _, _ = SENSOR.unpack(raw)
+            _, flags, seq, stamp, _, bf, br, sf, sr, *_ = SENSOR.unpack(raw)
             if not flags & (FLAG_HELLO | FLAG_STOP):  # a cycle: the hot path
                 e = (-sf, -sr) if relative else (-bf, -br)
                 t = [pids[0].update(e[0], lim), pids[1].update(e[1], lim)] if active else [(0.0,) * 6] * 2
@@ -177,9 +183,10 @@ def main():
                 why = None
                 if s.abi_version != o.abi_version:
                     why = f"the runner speaks shm wire ABI version {s.abi_version}, this client version {o.abi_version}"
-                elif s.config_fingerprint != fp:  # the runner's hello has room for 7 values
+                elif s.config_fingerprint != fp:  # the runner's hello carries its first 23 values
                     theirs = [*s.body_corner_velocity_mps, *s.suspension_velocity_mps, s.body_acc_mps2,
-                              s.pitch_rate_radps, struct.unpack("<d", struct.pack("<Q", s.runner_mono_ns))[0]]
+                              s.pitch_rate_radps, *s.state, *s.actuator_force_n, *s.measurements,
+                              struct.unpack("<d", struct.pack("<Q", s.runner_mono_ns))[0]]
                     diff = [f"`{k}` = {t} in the runner, {x} here" for (k, x), t in zip(fl, theirs) if x != t]
                     why = "the runner uses a different configuration: " + (
                         diff[0] if diff else f"fingerprint {s.config_fingerprint:016x} there, {fp:016x} here")

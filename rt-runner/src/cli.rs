@@ -65,7 +65,8 @@ pub enum Command {
     /// Check the rig's own watchdog: silent and corrupted-CRC runners must take it to a
     /// latched safe state within a limit; PASS/FAIL per case.
     WatchdogVerify(cmd::watchdog_verify::WatchdogVerifyArgs),
-    /// Run the skyhook-PID controller in its own process for `run.controller = "shm"` (iceoryx2).
+    /// Run the configured control law (skyhook-PID, LQR or LQG) in its own process for
+    /// `run.controller = "shm"` (iceoryx2).
     ///
     /// Start it with the runner's config, before or after `rt-runner run`. Exit codes: 0 the
     /// runner finished, 1 the runner died or never came, 2 refused (bench id in use, config

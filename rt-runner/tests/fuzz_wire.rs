@@ -100,6 +100,11 @@ fn report(target: &str, seed: u64, n: u64, secs: f64) {
 }
 
 /// Reads `T` from arbitrary bytes, as a subscriber sees a sample a peer wrote.
+/// The controller fingerprint's fields of `cfg`'s resolved setup.
+fn controller_fields_of(cfg: &BenchConfig) -> Vec<FingerprintField> {
+    controller_fields(&cfg.model_setup().expect("valid config"))
+}
+
 fn from_bytes<T: Copy>(bytes: &[u8]) -> T {
     assert!(bytes.len() >= std::mem::size_of::<T>());
     // SAFETY: every payload is #[repr(C)] plain data of integers and floats (enables
@@ -145,14 +150,14 @@ fn decode_any_bytes_never_panics_and_the_envelope_holds() {
     let seed = seed(1);
     let mut r = Rng(seed);
     let cfg = BenchConfig::paper_default();
-    let (cf, rf) = (controller_fields(&cfg), rig_fields(&cfg));
+    let (cf, rf) = (controller_fields_of(&cfg), rig_fields(&cfg));
     let a = &cfg.actuator;
     let mut env = CommandEnvelope::new(a.max_force_n, a.max_slew_n_per_s, cfg.dt_s()).unwrap();
     let step = env.max_step_n();
     let mut prev = [0.0f64; 2];
     let t0 = Instant::now();
     for k in 0..n {
-        let bytes = random_bytes(&mut r, 160);
+        let bytes = random_bytes(&mut r, 208);
         let fail = |what: &str, why: String| -> ! {
             panic!("FUZZ_SEED={seed:#x}, execution {k}, {what}: {why}\nbytes {bytes:02x?}")
         };
@@ -255,11 +260,18 @@ fn hello_values_round_trip_and_name_the_changed_key() {
     let seed = seed(2);
     let mut r = Rng(seed);
     let cfg = BenchConfig::paper_default();
-    let (cf, rf) = (controller_fields(&cfg), rig_fields(&cfg));
+    let (cf, rf) = (controller_fields_of(&cfg), rig_fields(&cfg));
+    // The LQG's 36 values: more than either hello has room for.
+    let mut lqg = cfg.clone();
+    lqg.controller.law = rt_runner::config::ControlLawKind::Lqr;
+    lqg.controller.observer.kind = plant::ObserverKind::Kalman;
+    let gf = controller_fields_of(&lqg);
     let t0 = Instant::now();
     for k in 0..n {
         hello_round_trip::<SensorFeedbackSample>(&mut r, &cf, "runner -> controller", seed, k);
         hello_round_trip::<ActuatorCommandSample>(&mut r, &cf, "controller -> runner", seed, k);
+        hello_round_trip::<SensorFeedbackSample>(&mut r, &gf, "runner -> lqg controller", seed, k);
+        hello_round_trip::<ActuatorCommandSample>(&mut r, &gf, "lqg controller -> runner", seed, k);
         hello_round_trip::<ActuatorCommandSample>(&mut r, &rf, "runner -> rig", seed, k);
         hello_round_trip::<ActuatorFeedbackSample>(&mut r, &rf, "rig -> runner", seed, k);
     }

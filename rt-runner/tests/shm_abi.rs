@@ -17,11 +17,11 @@ use rt_runner::transport::shm::wire::{self, *};
 /// `(field, offset, size)`.
 type Field = (&'static str, usize, usize);
 
-/// The v2 layout, written out: `(struct, size, fields)`.
+/// The v3 layout, written out: `(struct, size, fields)`.
 const EXPECTED: [(&str, usize, &[Field]); 3] = [
     (
         "halfcar_sensor_feedback_sample",
-        80,
+        208,
         &[
             ("abi_version", 0, 4),
             ("flags", 4, 4),
@@ -32,6 +32,9 @@ const EXPECTED: [(&str, usize, &[Field]); 3] = [
             ("suspension_velocity_mps", 48, 16),
             ("body_acc_mps2", 64, 8),
             ("pitch_rate_radps", 72, 8),
+            ("state", 80, 64),
+            ("actuator_force_n", 144, 16),
+            ("measurements", 160, 48),
         ],
     ),
     (
@@ -72,7 +75,7 @@ const EXPECTED: [(&str, usize, &[Field]); 3] = [
 
 #[test]
 fn the_rust_layout_is_the_documented_one_without_hidden_padding() {
-    assert_eq!(ABI_VERSION, 2);
+    assert_eq!(ABI_VERSION, 3);
     for (l, (name, size, fields)) in wire::layouts().iter().zip(EXPECTED) {
         assert_eq!(l.name, name);
         assert_eq!((l.size, l.align), (size, 8), "{name}");
@@ -166,7 +169,7 @@ fn the_c_header_matches_the_rust_side() {
             put(format!("field {}.{f}", l.name), format!("{off} {sz}"));
         }
     }
-    let consts: [(&str, u64); 19] = [
+    let consts: [(&str, u64); 20] = [
         ("ABI_VERSION", ABI_VERSION.into()),
         ("FLAG_HELLO", FLAG_HELLO.into()),
         ("FLAG_STOP", FLAG_STOP.into()),
@@ -177,6 +180,7 @@ fn the_c_header_matches_the_rust_side() {
         ("FLAG_RIG_ENABLED_REAR", FLAG_RIG_ENABLED_REAR.into()),
         ("FLAG_PRESSURE_LOW", FLAG_PRESSURE_LOW.into()),
         ("FLAG_RUNNER_FAULT", FLAG_RUNNER_FAULT.into()),
+        ("FLAG_PLANT_STATE_VALID", FLAG_PLANT_STATE_VALID.into()),
         ("HELLO_SEQ_BASE", HELLO_SEQ_BASE),
         ("STOP_SEQ", STOP_SEQ),
         ("QOS_MAX_PUBLISHERS", qos::MAX_PUBLISHERS as u64),

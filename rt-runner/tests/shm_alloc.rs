@@ -137,8 +137,9 @@ fn shm_cycle_allocates_exactly_once_per_loaned_sample() {
     let mut ctrl = Proc::spawn(&["controller", path.to_str().unwrap()]);
     let mut rig = Proc::spawn(&["shm-rig", path.to_str().unwrap()]);
     let (n, links) = count(&cfg, &dir, 2, || {
-        let a = ShmActuators::connect(&ShmLinkConfig::rig(&cfg), &setup, pr).unwrap();
-        let c = ShmController::connect(&ShmLinkConfig::controller(&cfg), &setup, pc).unwrap();
+        let a = ShmActuators::connect(&ShmLinkConfig::rig(&cfg, &setup), &setup, pr).unwrap();
+        let c =
+            ShmController::connect(&ShmLinkConfig::controller(&cfg, &setup), &setup, pc).unwrap();
         Bench::new(
             &setup,
             a,
@@ -170,7 +171,8 @@ fn shm_cycle_allocates_exactly_once_per_loaned_sample() {
     let pc = session.peer(PeerSlot::Controller);
     let mut ctrl = Proc::spawn(&["controller", path.to_str().unwrap()]);
     let (n, links) = count(&cfg, &dir, 1, || {
-        let c = ShmController::connect(&ShmLinkConfig::controller(&cfg), &setup, pc).unwrap();
+        let c =
+            ShmController::connect(&ShmLinkConfig::controller(&cfg, &setup), &setup, pc).unwrap();
         let a = InProcessActuators::new(setup.actuator, setup.dt_s);
         Bench::new(
             &setup,

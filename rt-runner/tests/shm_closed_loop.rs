@@ -1,7 +1,8 @@
 //! The controller in its own process (`run.controller = "shm"` + `rt-runner controller`)
 //! computes what the in-process controller computes: without missed answers the two runs
 //! of one config are identical, with a few (held commands) `metrics.rms_acc_mps2` agrees
-//! within 0.5 %.
+//! within 0.5 %. For every law: the skyhook-PID (the corner velocities), the LQR (the
+//! plant state and measured forces on the wire) and the LQG (the six noisy car sensors).
 
 mod shm_common;
 
@@ -15,10 +16,37 @@ const ATTEMPTS: usize = 3;
 
 #[test]
 fn two_process_closed_loop_matches_in_process() {
-    let dir = WorkDir::new("closed-loop");
-    let in_process =
-        Cfg::new("in-process", "in-process", "shmtest-closed-loop").write(&dir, "inproc.toml");
-    let shm = Cfg::new("shm", "in-process", "shmtest-closed-loop").write(&dir, "shm.toml");
+    closed_loop_matches_in_process("shmtest-closed-loop", "skyhook_pid", "");
+}
+
+#[test]
+fn two_process_lqr_matches_in_process() {
+    closed_loop_matches_in_process(
+        "shmtest-closed-loop-lqr",
+        "lqr",
+        "[controller.lqr]\nbody_acc = 1.0\npitch = 2905.0\npitch_rate = 75.9\nforce = 0.003\nactuator_model = true\n",
+    );
+}
+
+#[test]
+fn two_process_lqg_matches_in_process() {
+    closed_loop_matches_in_process(
+        "shmtest-closed-loop-lqg",
+        "lqr",
+        "[controller.lqr]\nbody_acc = 1.0\npitch = 2905.0\npitch_rate = 75.9\nforce = 0.003\nactuator_model = true\n\n[controller.observer]\nkind = \"kalman\"\n",
+    );
+}
+
+/// `law` with `extra` TOML, in process and over shm with `rt-runner controller`.
+fn closed_loop_matches_in_process(id: &'static str, law: &'static str, extra: &str) {
+    let dir = WorkDir::new(id);
+    let cfg = |controller| Cfg {
+        law,
+        extra: extra.to_string(),
+        ..Cfg::new(controller, "in-process", id)
+    };
+    let in_process = cfg("in-process").write(&dir, "inproc.toml");
+    let shm = cfg("shm").write(&dir, "shm.toml");
 
     let (st, reference, err) = run_json(&in_process, &["--duration", "4", "--no-log"]);
     assert!(st.success(), "in-process run failed: {err}");
@@ -45,6 +73,8 @@ fn two_process_closed_loop_matches_in_process() {
         assert!(st.success(), "shm run failed ({st}):\n{err}\n{v}");
         assert_eq!(v["end_reason"], "completed", "{v}");
         assert_eq!(v["topology"]["controller"], "shm");
+        let expected_law = if extra.contains("kalman") { "lqg" } else { law };
+        assert_eq!(v["control"]["law"], expected_law, "{v}");
         let c = &v["links"]["controller"];
         let answers = c["answers"].as_u64().unwrap();
         let missed = v["counters"]["controller_missed"].as_u64().unwrap();

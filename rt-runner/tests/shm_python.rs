@@ -151,18 +151,18 @@ fn a_client_with_another_abi_version_or_config_is_refused_on_both_sides() {
     let (err, perr) = refused_pair(
         &dir,
         &Cfg::new("shm", "in-process", id),
-        &["--abi-version", "3"],
+        &["--abi-version", "4"],
     );
     assert!(
         err.contains(&format!("the controller of bench '{id}' (pid "))
             && err.contains(
-                "speaks shm wire ABI version 3, this runner version 2 (HALFCAR_SHM_ABI_VERSION in include/halfcar_shm.h)"
+                "speaks shm wire ABI version 4, this runner version 3 (HALFCAR_SHM_ABI_VERSION in include/halfcar_shm.h)"
             ),
         "runner: {err}"
     );
     assert!(
         perr.contains(&format!(
-            "bench '{id}': refused: the runner speaks shm wire ABI version 2, this client version 3"
+            "bench '{id}': refused: the runner speaks shm wire ABI version 3, this client version 4"
         )),
         "client: {perr}"
     );

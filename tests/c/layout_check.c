@@ -30,6 +30,9 @@ int main(void) {
     FIELD(halfcar_sensor_feedback_sample, suspension_velocity_mps);
     FIELD(halfcar_sensor_feedback_sample, body_acc_mps2);
     FIELD(halfcar_sensor_feedback_sample, pitch_rate_radps);
+    FIELD(halfcar_sensor_feedback_sample, state);
+    FIELD(halfcar_sensor_feedback_sample, actuator_force_n);
+    FIELD(halfcar_sensor_feedback_sample, measurements);
 
     STRUCT(halfcar_actuator_command_sample);
     FIELD(halfcar_actuator_command_sample, abi_version);
@@ -67,6 +70,7 @@ int main(void) {
     CONST(HALFCAR_SHM_FLAG_RIG_ENABLED_REAR);
     CONST(HALFCAR_SHM_FLAG_PRESSURE_LOW);
     CONST(HALFCAR_SHM_FLAG_RUNNER_FAULT);
+    CONST(HALFCAR_SHM_FLAG_PLANT_STATE_VALID);
     CONST(HALFCAR_SHM_HELLO_SEQ_BASE);
     CONST(HALFCAR_SHM_STOP_SEQ);
     CONST(HALFCAR_SHM_QOS_MAX_PUBLISHERS);

@@ -211,6 +211,7 @@ impl PeerArgs {
     pub fn spec(
         &self,
         cfg: &BenchConfig,
+        setup: &ModelSetup,
         role: Role,
         services: (String, String),
         fingerprint: u64,
@@ -224,7 +225,7 @@ impl PeerArgs {
             fingerprint,
             fields: match role {
                 Role::Rig => crate::transport::shm::wire::rig_fields(cfg),
-                _ => crate::transport::shm::wire::controller_fields(cfg),
+                _ => crate::transport::shm::wire::controller_fields(setup),
             },
             connect_timeout_ns: cfg.shm.connect_timeout_ms * 1_000_000,
             runner_timeout_ns: cfg.shm.peer_timeout_ms * 1_000_000,

@@ -1,10 +1,10 @@
-//! `rt-runner controller CONFIG`: the skyhook-PID controller in its own process,
-//! answering the runner's sensor samples over iceoryx2.
+//! `rt-runner controller CONFIG`: the configured control law (skyhook-PID, LQR or LQG)
+//! in its own process, answering the runner's sensor samples over iceoryx2.
 
 use controller::SuspensionSensors;
 
 use crate::cmd::args::PeerArgs;
-use crate::process::{CmdError, CmdResult};
+use crate::process::CmdResult;
 use crate::rt::{monotonic_now_ns, sleep_until_ns};
 use crate::transport::shm::peer::ServeEnd;
 use crate::transport::shm::service::{Role, ServiceNames};
@@ -36,32 +36,31 @@ pub struct ControllerArgs {
 pub fn main(args: &ControllerArgs) -> CmdResult {
     let tag = "rt-runner controller";
     let (cfg, setup) = args.peer.load()?;
-    if setup.lqr.is_some() {
-        // The shm wire types carry the corner velocities, not the plant state.
-        return Err(CmdError::refused(
-            "config error: `controller.law` = \"lqr\": full-state feedback needs the whole plant state, which the shm controller transport does not carry; this process serves `law = \"skyhook_pid\"` only",
-        ));
-    }
     let bench_id = cfg.run.bench_id.clone();
     let names = ServiceNames::new(&bench_id);
     let spec = args.peer.spec(
         &cfg,
+        &setup,
         Role::Controller,
         (names.controller_sensor, names.controller_command),
         controller_fingerprint(&setup),
         !args.no_spin,
     );
-    let mut pid = setup.skyhook();
+    // The same law, built the same way, as the runner would run in process: the sample
+    // carries everything any of them reads.
+    let mut law = setup.control_law();
     let fingerprint = spec.fingerprint;
     let (delay_ns, every) = (args.answer_delay_us * 1000, args.delay_every);
     let mut delayed = 0u64;
     let (end, stats) = args
         .peer
         .serve(tag, &cfg, &spec, |s: &SensorFeedbackSample, rx_ns| {
-            let out = pid.update(&SuspensionSensors {
+            let out = law.update(&SuspensionSensors {
                 body_corner_velocity_mps: s.body_corner_velocity_mps,
                 suspension_velocity_mps: s.suspension_velocity_mps,
-                ..SuspensionSensors::default()
+                state: s.state,
+                actuator_force_n: s.actuator_force_n,
+                measurements: s.measurements,
             });
             if delay_ns > 0 && (s.seq + 1).is_multiple_of(every) {
                 // A sleep, not a spin: a forced-late controller must not hog a CPU the

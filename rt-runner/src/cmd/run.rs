@@ -213,7 +213,7 @@ pub fn run(cfg: &BenchConfig, progress: bool) -> Result<RunReport, CmdError> {
                 peer(crate::transport::shm::PeerSlot::Rig).expect("shm session for shm actuators");
             with_controller(cfg, &setup, controller_peer, progress, |_sink| {
                 crate::transport::shm::ShmActuators::connect(
-                    &crate::transport::shm::ShmLinkConfig::rig(cfg),
+                    &crate::transport::shm::ShmLinkConfig::rig(cfg, &setup),
                     &setup,
                     rig_peer,
                 )
@@ -252,7 +252,7 @@ where
                 // output could be commanded.
                 let actuators = make_actuators(sink)?;
                 let controller = crate::transport::shm::ShmController::connect(
-                    &crate::transport::shm::ShmLinkConfig::controller(cfg),
+                    &crate::transport::shm::ShmLinkConfig::controller(cfg, setup),
                     setup,
                     peer,
                 )?;

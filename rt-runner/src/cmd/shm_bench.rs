@@ -85,6 +85,7 @@ pub fn echo_main(args: &ShmEchoArgs) -> CmdResult {
     let names = ServiceNames::new(&cfg.run.bench_id);
     let spec = args.peer.spec(
         &cfg,
+        &setup,
         Role::Echo,
         (names.bench_ping, names.bench_pong),
         controller_fingerprint(&setup),
@@ -324,7 +325,7 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
         fingerprint: controller_fingerprint(&setup),
         connect_timeout_ns: cfg.shm.connect_timeout_ms * 1_000_000,
         peer_command: "rt-runner shm-echo",
-        fields: crate::transport::shm::wire::controller_fields(&cfg),
+        fields: crate::transport::shm::wire::controller_fields(&setup),
         stop: crate::process::stop_flag(),
     };
     let controller_peer = session.peer(PeerSlot::Controller);
@@ -337,15 +338,18 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
     let outcome = std::thread::scope(|s| {
         s.spawn(|| -> Result<_, String> {
             let rt = apply_rt(&req).map_err(|e| format!("scheduling: {e}"))?;
-            let mut ctrl =
-                ShmController::connect(&ShmLinkConfig::controller(&cfg), &setup, controller_peer)?;
+            let mut ctrl = ShmController::connect(
+                &ShmLinkConfig::controller(&cfg, &setup),
+                &setup,
+                controller_peer,
+            )?;
             let mut ping: Exchange<SensorFeedbackSample, ActuatorCommandSample> =
                 Exchange::connect(ping_spec, echo_peer)?;
             let mut py_ctrl = match py_peer {
                 Some(peer) => {
                     let link = ShmLinkConfig {
                         bench_id: py_id.clone(),
-                        ..ShmLinkConfig::controller(&cfg)
+                        ..ShmLinkConfig::controller(&cfg, &setup)
                     };
                     Some(ShmController::connect(&link, &setup, peer)?)
                 }

@@ -253,6 +253,7 @@ pub fn main(args: &ShmRigArgs) -> CmdResult {
     let names = ServiceNames::new(&bench_id);
     let spec = args.peer.spec(
         &cfg,
+        &setup,
         Role::Rig,
         (names.rig_command, names.rig_feedback),
         rig_fingerprint(&setup),

@@ -223,15 +223,12 @@ impl BenchConfig {
         })?;
         self.validate_actuator_plausibility()?;
         if c.law == ControlLawKind::Lqr {
-            if matches!(r.controller, Placement::Shm | Placement::Can) {
-                let via = if r.controller == Placement::Shm {
-                    "the shm controller transport does"
-                } else {
-                    "an ECU's CAN sensor frames do"
-                };
+            // The shm wire (ABI v3) carries the plant state, the measured forces and the
+            // six car sensors; the ECU's CAN frames carry only what a car's bus has.
+            if r.controller == Placement::Can {
                 return Err(ConfigError::new(
                     "controller.law",
-                    format!("= \"lqr\": full-state feedback needs the whole plant state, which {via} not carry; run the controller \"in-process\" (`run.controller`) or use `law = \"skyhook_pid\"`"),
+                    "= \"lqr\": full-state feedback needs the whole plant state, which an ECU's CAN sensor frames do not carry; run the controller \"in-process\" or over \"shm\" (`run.controller`), or use `law = \"skyhook_pid\"`",
                 ));
             }
             self.lqr_design(&vehicle)?;
@@ -746,7 +743,7 @@ mod tests {
     }
 
     #[test]
-    fn lqr_errors_name_the_weight_and_refuse_the_shm_controller() {
+    fn lqr_errors_name_the_weight_and_refuse_the_can_controller() {
         let mut c = BenchConfig::paper_default();
         c.controller.law = ControlLawKind::Lqr;
         c.validate().unwrap();
@@ -756,10 +753,13 @@ mod tests {
         c.controller.lqr.pitch = -1.0;
         assert_eq!(key_of(&c), "controller.lqr.pitch");
         c.controller.lqr.pitch = 0.0;
+        // The shm wire carries the state; an ECU's CAN frames do not.
         c.run.controller = Placement::Shm;
+        c.validate().unwrap();
+        c.run.controller = Placement::Can;
         let e = c.validate().unwrap_err();
         assert_eq!(e.key, "controller.law");
-        assert!(e.message.contains("shm"), "{e}");
+        assert!(e.message.contains("CAN"), "{e}");
     }
 
     /// The affine map is exact only for the linear plant: with the unilateral tyre it is

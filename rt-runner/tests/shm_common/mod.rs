@@ -57,6 +57,8 @@ pub struct Cfg {
     pub extra: String,
     /// `controller.kp`.
     pub kp: f64,
+    /// `controller.law`.
+    pub law: &'static str,
 }
 
 impl Cfg {
@@ -69,6 +71,7 @@ impl Cfg {
             controller_timeout_cycles: 5,
             extra: String::new(),
             kp: 1200.0,
+            law: "skyhook_pid",
         }
     }
 
@@ -101,6 +104,7 @@ width_m = 0.300
 
 [controller]
 mode = "active"
+law = "{law}"
 error_signal = "relative"
 kp = {kp:?}
 ki = 450.0
@@ -137,6 +141,7 @@ peer_timeout_ms = 50
             controller = self.controller,
             actuators = self.actuators,
             bench_id = self.bench_id,
+            law = self.law,
             vehicle = vehicle.display(),
             kp = self.kp,
             log = log.display(),

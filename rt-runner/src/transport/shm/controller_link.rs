@@ -7,12 +7,12 @@ use super::service::Role;
 use super::watch::PeerHandle;
 use super::wire::{
     controller_fingerprint, controller_output, ActuatorCommandSample, SensorFeedbackSample,
-    ABI_VERSION, FLAG_HELLO,
+    ABI_VERSION, FLAG_BODY_ACC_VALID, FLAG_HELLO, FLAG_PLANT_STATE_VALID,
 };
 use super::ShmLinkConfig;
 use crate::config::ModelSetup;
 use crate::rt::monotonic_now_ns;
-use crate::transport::{ControllerLink, LinkFault, LinkStats};
+use crate::transport::{BodySensors, ControllerLink, LinkFault, LinkStats};
 
 /// Counters of the controller exchange (reported at the end, never logged per cycle).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
@@ -45,6 +45,8 @@ pub struct ShmController {
     x: Exchange<SensorFeedbackSample, ActuatorCommandSample>,
     budget_ns: u64,
     wheelbase_m: f64,
+    /// This cycle's body (CG) acceleration, from [`ControllerLink::observe`].
+    body_acc_mps2: f64,
     counters: ShmControllerCounters,
     window: AnswerWindow,
     rtt_ns: hdrhistogram::Histogram<u64>,
@@ -120,6 +122,7 @@ impl ShmController {
             x,
             budget_ns: link.budget_us * 1000,
             wheelbase_m: setup.vehicle.cg_to_front_axle_m + setup.vehicle.cg_to_rear_axle_m,
+            body_acc_mps2: f64::NAN,
             counters: ShmControllerCounters::default(),
             window: AnswerWindow::default(),
             rtt_ns: hdrhistogram::Histogram::new_with_bounds(1, 1_000_000_000, 3)
@@ -154,6 +157,11 @@ impl ShmController {
 
 impl ControllerLink for ShmController {
     #[inline]
+    fn observe(&mut self, body: &BodySensors) {
+        self.body_acc_mps2 = body.body_acc_mps2;
+    }
+
+    #[inline]
     fn update(
         &mut self,
         cycle: u64,
@@ -170,11 +178,13 @@ impl ControllerLink for ShmController {
             config_fingerprint: self.x.spec.fingerprint,
             body_corner_velocity_mps: v,
             suspension_velocity_mps: sensors.suspension_velocity_mps,
-            // The bench hands controller links only the corner velocities.
-            body_acc_mps2: f64::NAN,
+            body_acc_mps2: self.body_acc_mps2,
             // Rigid body: front = ẋc − L1·φ̇, rear = ẋc + L2·φ̇.
             pitch_rate_radps: (v[1] - v[0]) / self.wheelbase_m,
-            flags: 0,
+            state: sensors.state,
+            actuator_force_n: sensors.actuator_force_n,
+            measurements: sensors.measurements,
+            flags: FLAG_BODY_ACC_VALID | FLAG_PLANT_STATE_VALID,
         };
         // The loan is iceoryx2's one unavoidable heap allocation per send (docs/shm.md).
         let sent = match self.x.publisher.loan_uninit() {

@@ -85,7 +85,23 @@ hello_slots!(
         suspension_velocity_mps[0],
         suspension_velocity_mps[1],
         body_acc_mps2,
-        pitch_rate_radps
+        pitch_rate_radps,
+        state[0],
+        state[1],
+        state[2],
+        state[3],
+        state[4],
+        state[5],
+        state[6],
+        state[7],
+        actuator_force_n[0],
+        actuator_force_n[1],
+        measurements[0],
+        measurements[1],
+        measurements[2],
+        measurements[3],
+        measurements[4],
+        measurements[5]
     ],
     [runner_mono_ns]
 );

@@ -31,7 +31,7 @@ pub use service::{PeerState, Role, ServiceNames};
 pub use session::RunnerSession;
 pub use watch::{PeerHandle, PeerSlot};
 
-use crate::config::BenchConfig;
+use crate::config::{BenchConfig, ModelSetup};
 
 /// What a runner's shm link needs from the config (its slice of `[run]` and `[shm]`).
 #[derive(Debug, Clone, PartialEq)]
@@ -49,22 +49,23 @@ pub struct ShmLinkConfig {
 }
 
 impl ShmLinkConfig {
-    /// The controller link of `cfg` (budget `shm.answer_budget_us`).
-    pub fn controller(cfg: &BenchConfig) -> Self {
+    /// The controller link of `cfg` (budget `shm.answer_budget_us`), for the controller
+    /// its `setup` resolves to.
+    pub fn controller(cfg: &BenchConfig, setup: &ModelSetup) -> Self {
         Self {
             bench_id: cfg.run.bench_id.clone(),
             connect_timeout_ms: cfg.shm.connect_timeout_ms,
             budget_us: cfg.shm.answer_budget_us,
-            controller_fields: wire::controller_fields(cfg),
+            controller_fields: wire::controller_fields(setup),
             rig_fields: wire::rig_fields(cfg),
         }
     }
 
     /// The rig link of `cfg` (budget `shm.feedback_budget_us`).
-    pub fn rig(cfg: &BenchConfig) -> Self {
+    pub fn rig(cfg: &BenchConfig, setup: &ModelSetup) -> Self {
         Self {
             budget_us: cfg.shm.feedback_budget_us,
-            ..Self::controller(cfg)
+            ..Self::controller(cfg, setup)
         }
     }
 }

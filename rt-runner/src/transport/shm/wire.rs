@@ -23,8 +23,8 @@ use crate::config::{BenchConfig, ModelSetup};
 pub const FLAG_HELLO: u32 = 1 << 0;
 /// Runner → peer: the run is over, answer with `FLAG_STOP` and exit. Peer → runner: ack.
 pub const FLAG_STOP: u32 = 1 << 1;
-/// Sensor sample: `body_acc_mps2` holds a measurement (the bench interface does not pass
-/// one to controller links today, so the runner leaves this clear and the field NaN).
+/// Sensor sample: `body_acc_mps2` holds a measurement (the runner sets it on every cycle
+/// sample; a hello or stop sample carries none).
 pub const FLAG_BODY_ACC_VALID: u32 = 1 << 2;
 /// Rig → runner: the command violated the rig's own force/slew envelope check.
 pub const FLAG_ENVELOPE_VIOLATION: u32 = 1 << 3;
@@ -40,6 +40,10 @@ pub const FLAG_RIG_ENABLED_REAR: u32 = 1 << 6;
 pub const FLAG_PRESSURE_LOW: u32 = 1 << 7;
 /// Runner → rig: the runner is in a fault; the rig latches its safe state.
 pub const FLAG_RUNNER_FAULT: u32 = 1 << 8;
+/// Sensor sample: `state`, `actuator_force_n` and `measurements` hold this cycle's plant
+/// state, measured forces and car sensors (what the state-feedback laws need; the runner
+/// sets it on every cycle sample).
+pub const FLAG_PLANT_STATE_VALID: u32 = 1 << 9;
 
 /// `seq` of hello samples: far above any cycle number, so a late hello echo can never be
 /// taken for a cycle's answer.
@@ -51,14 +55,14 @@ pub const STOP_SEQ: u64 = u64::MAX;
 /// conventions and the fingerprint algorithm. Every payload carries it in its first four
 /// bytes; the hello handshake refuses a peer that sends another one. Bump it, the
 /// `.vN` suffix of the type names and `include/halfcar_shm.h` together.
-pub const ABI_VERSION: u32 = 2;
+pub const ABI_VERSION: u32 = 3;
 
 /// Type name of [`SensorFeedbackSample`] (iceoryx2 compares it when a service is opened).
-pub const SENSOR_TYPE_NAME: &str = "halfcar::SensorFeedbackSample.v2";
+pub const SENSOR_TYPE_NAME: &str = "halfcar::SensorFeedbackSample.v3";
 /// Type name of [`ActuatorCommandSample`].
-pub const COMMAND_TYPE_NAME: &str = "halfcar::ActuatorCommandSample.v2";
+pub const COMMAND_TYPE_NAME: &str = "halfcar::ActuatorCommandSample.v3";
 /// Type name of [`ActuatorFeedbackSample`].
-pub const FEEDBACK_TYPE_NAME: &str = "halfcar::ActuatorFeedbackSample.v2";
+pub const FEEDBACK_TYPE_NAME: &str = "halfcar::ActuatorFeedbackSample.v3";
 
 /// Runner → controller, once per cycle while the bench is running.
 ///
@@ -66,7 +70,7 @@ pub const FEEDBACK_TYPE_NAME: &str = "halfcar::ActuatorFeedbackSample.v2";
 /// `runner_mono_ns`, `config_fingerprint`, at offsets 0, 4, 8, 16, 24.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("halfcar::SensorFeedbackSample.v2")]
+#[type_name("halfcar::SensorFeedbackSample.v3")]
 pub struct SensorFeedbackSample {
     /// [`ABI_VERSION`] of the sender.
     pub abi_version: u32,
@@ -86,13 +90,23 @@ pub struct SensorFeedbackSample {
     pub body_acc_mps2: f64,
     /// Body pitch rate, rad/s (rigid-body estimate from the two corner velocities).
     pub pitch_rate_radps: f64,
+    /// The plant state x = [xc, φ, x1, x2, ẋc, φ̇, ẋ1, ẋ2] (m, rad, m, m, m/s, rad/s, m/s,
+    /// m/s), what full-state feedback needs; NaN unless `FLAG_PLANT_STATE_VALID`.
+    pub state: [f64; 8],
+    /// The actuator forces applied to the plant this cycle [front, rear], N (the measured
+    /// feedback the LQR's force gain and the observer use).
+    pub actuator_force_n: [f64; 2],
+    /// The car's sensors, with their configured noise: corner body accelerations [front,
+    /// rear] (m/s²), suspension deflections [front, rear] (m), wheel accelerations [front,
+    /// rear] (m/s²): the LQG observer's input.
+    pub measurements: [f64; 6],
 }
 
 /// Controller → runner (answer to the sensor sample with the same `seq`), and runner →
 /// rig (the command after the safety envelope; PID fields zero).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("halfcar::ActuatorCommandSample.v2")]
+#[type_name("halfcar::ActuatorCommandSample.v3")]
 pub struct ActuatorCommandSample {
     /// [`ABI_VERSION`] of the sender.
     pub abi_version: u32,
@@ -129,7 +143,7 @@ pub struct ActuatorCommandSample {
 /// Rig → runner: measured force after applying the command with the same `seq`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("halfcar::ActuatorFeedbackSample.v2")]
+#[type_name("halfcar::ActuatorFeedbackSample.v3")]
 pub struct ActuatorFeedbackSample {
     /// [`ABI_VERSION`] of the sender.
     pub abi_version: u32,
@@ -215,7 +229,10 @@ pub fn layouts() -> [Layout; 3] {
                 body_corner_velocity_mps,
                 suspension_velocity_mps,
                 body_acc_mps2,
-                pitch_rate_radps
+                pitch_rate_radps,
+                state,
+                actuator_force_n,
+                measurements
             ]
         ),
         layout_of!(
@@ -255,7 +272,7 @@ pub fn layouts() -> [Layout; 3] {
     ]
 }
 
-const _: () = assert!(core::mem::size_of::<SensorFeedbackSample>() == 80);
+const _: () = assert!(core::mem::size_of::<SensorFeedbackSample>() == 208);
 const _: () = assert!(core::mem::size_of::<ActuatorCommandSample>() == 152);
 const _: () = assert!(core::mem::size_of::<ActuatorFeedbackSample>() == 56);
 
@@ -306,6 +323,7 @@ impl FingerprintField {
         let names: &[&str] = match key {
             "controller.mode" => &["passive", "active"],
             "controller.error_signal" => &["relative", "absolute"],
+            "controller.law" => &["skyhook_pid", "lqr", "lqg"],
             _ => &[],
         };
         match names.get(value as usize) {
@@ -357,15 +375,100 @@ fn period_us_of(dt_s: f64) -> f64 {
     (dt_s * 1e6).round()
 }
 
-/// The fields of [`controller_fingerprint`], from a config.
-pub fn controller_fields(cfg: &BenchConfig) -> Vec<FingerprintField> {
-    controller_fields_of(
-        cfg.controller.mode,
-        cfg.controller.error_signal,
-        &cfg.controller.gains(),
-        cfg.actuator.max_force_n,
-        cfg.run.period_us as f64,
-    )
+/// Config keys of the designed LQR gain entries in a fingerprint, `K[axle][state]`.
+const LQR_K_KEYS: [[&str; 8]; 2] = [
+    [
+        "controller.lqr: designed K[front][xc]",
+        "controller.lqr: designed K[front][pitch]",
+        "controller.lqr: designed K[front][x1]",
+        "controller.lqr: designed K[front][x2]",
+        "controller.lqr: designed K[front][xc_dot]",
+        "controller.lqr: designed K[front][pitch_rate]",
+        "controller.lqr: designed K[front][x1_dot]",
+        "controller.lqr: designed K[front][x2_dot]",
+    ],
+    [
+        "controller.lqr: designed K[rear][xc]",
+        "controller.lqr: designed K[rear][pitch]",
+        "controller.lqr: designed K[rear][x1]",
+        "controller.lqr: designed K[rear][x2]",
+        "controller.lqr: designed K[rear][xc_dot]",
+        "controller.lqr: designed K[rear][pitch_rate]",
+        "controller.lqr: designed K[rear][x1_dot]",
+        "controller.lqr: designed K[rear][x2_dot]",
+    ],
+];
+
+/// Config keys of the designed force-gain entries, `K_f[axle][force]`.
+const LQR_KF_KEYS: [[&str; 2]; 2] = [
+    [
+        "controller.lqr: designed K_f[front][front force]",
+        "controller.lqr: designed K_f[front][rear force]",
+    ],
+    [
+        "controller.lqr: designed K_f[rear][front force]",
+        "controller.lqr: designed K_f[rear][rear force]",
+    ],
+];
+
+/// The fields of [`controller_fingerprint`], from a resolved setup: the skyhook-PID's
+/// nine (the whole fingerprint of `law = "skyhook_pid"` and of passive runs, unchanged
+/// since ABI v2), then for a state-feedback law `controller.law` (1 = lqr, 2 = lqg), the
+/// designed gains K and K_f (they carry the vehicle, the weights and the period), and for
+/// the LQG the observer's configuration (its design follows from it and the vehicle).
+pub fn controller_fields(setup: &ModelSetup) -> Vec<FingerprintField> {
+    let mut fields = controller_fields_of(
+        setup.mode,
+        setup.error_signal,
+        &setup.gains,
+        setup.actuator.max_force_n,
+        period_us_of(setup.dt_s),
+    );
+    let Some(lqr) = setup
+        .lqr
+        .as_ref()
+        .filter(|_| setup.mode == ControllerMode::Active)
+    else {
+        return fields;
+    };
+    let f = |key, value| FingerprintField { key, value };
+    let law = if setup.observer.is_some() { 2.0 } else { 1.0 };
+    fields.push(f("controller.law", law));
+    for (axle, keys) in LQR_K_KEYS.iter().enumerate() {
+        for (j, key) in keys.iter().enumerate() {
+            fields.push(f(key, lqr.k[axle][j]));
+        }
+    }
+    for (axle, keys) in LQR_KF_KEYS.iter().enumerate() {
+        for (j, key) in keys.iter().enumerate() {
+            fields.push(f(key, lqr.k_force[axle][j]));
+        }
+    }
+    if let Some(o) = &setup.observer {
+        let spec = &o.spec;
+        fields.extend([
+            f(
+                "controller.observer.body_acc_noise_mps2",
+                spec.body_acc_noise_mps2,
+            ),
+            f(
+                "controller.observer.deflection_noise_m",
+                spec.deflection_noise_m,
+            ),
+            f(
+                "controller.observer.wheel_acc_noise_mps2",
+                spec.wheel_acc_noise_mps2,
+            ),
+            f("controller.observer.road_noise_m", spec.road_noise_m),
+            f(
+                "controller.observer.road_correlation_s",
+                spec.road_correlation_s,
+            ),
+            // Exact for any seed below 2^53; a larger one still differs in its bits.
+            f("controller.observer.seed", spec.seed as f64),
+        ]);
+    }
+    fields
 }
 
 /// The fields of [`rig_fingerprint`], from a config.
@@ -375,24 +478,16 @@ pub fn rig_fields(cfg: &BenchConfig) -> Vec<FingerprintField> {
 
 /// Everything that makes a remote controller compute something different from the
 /// in-process one: gains, force limit (saturation and anti-windup), period, mode and error
-/// signal. Both sides compare it at the hello exchange, so a controller started with
-/// another config is refused.
+/// signal, and for the state-feedback laws the designed gains and the observer settings
+/// ([`controller_fields`]). Both sides compare it at the hello exchange, so a controller
+/// started with another config is refused.
 ///
 /// The slew limit is deliberately not in it: the controller never sees it (the runner's
 /// command envelope applies it to every outgoing command, whatever the controller asks
 /// for), so two configs that differ only in the slew limit compute the same requests.
 /// It is in [`rig_fingerprint`], where it changes what the rig does.
 pub fn controller_fingerprint(setup: &ModelSetup) -> u64 {
-    fingerprint_of(
-        1,
-        &controller_fields_of(
-            setup.mode,
-            setup.error_signal,
-            &setup.gains,
-            setup.actuator.max_force_n,
-            period_us_of(setup.dt_s),
-        ),
-    )
+    fingerprint_of(1, &controller_fields(setup))
 }
 
 /// The rig's counterpart of [`controller_fingerprint`]: actuator limits and period.
@@ -425,41 +520,103 @@ pub fn first_difference(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::ControlLawKind;
+
+    fn fields(cfg: &BenchConfig) -> Vec<FingerprintField> {
+        controller_fields(&cfg.model_setup().unwrap())
+    }
+
+    fn values(cfg: &BenchConfig) -> Vec<f64> {
+        fields(cfg).iter().map(|f| f.value).collect()
+    }
+
+    fn lqr(observer: bool) -> BenchConfig {
+        let mut cfg = BenchConfig::paper_default();
+        cfg.controller.law = ControlLawKind::Lqr;
+        if observer {
+            cfg.controller.observer.kind = plant::ObserverKind::Kalman;
+        }
+        cfg
+    }
 
     #[test]
-    fn fields_from_the_config_give_the_fingerprint_of_its_setup() {
-        let mut cfg = BenchConfig::paper_default();
-        cfg.controller.kp = 1300.0;
-        cfg.run.period_us = 2000;
-        let setup = cfg.model_setup().unwrap();
+    fn the_skyhook_fingerprint_has_the_nine_pid_fields_and_the_state_feedback_laws_more() {
+        let sky = fields(&BenchConfig::paper_default());
+        assert_eq!(sky.len(), 9);
+        assert_eq!(sky[0].key, "controller.kp");
+        let l = fields(&lqr(false));
+        let g = fields(&lqr(true));
+        // law, K (16), K_f (4); the LQG adds its six observer settings.
+        assert_eq!((l.len(), g.len()), (9 + 1 + 16 + 4, 9 + 1 + 16 + 4 + 6));
+        assert_eq!(l[..9], sky[..]);
         assert_eq!(
-            fingerprint_of(1, &controller_fields(&cfg)),
-            controller_fingerprint(&setup)
+            (l[9].key, l[9].value, g[9].value),
+            ("controller.law", 1.0, 2.0)
         );
+        let setup = lqr(false).model_setup().unwrap();
+        let k = setup.lqr.unwrap().k;
+        assert_eq!(l[10].value.to_bits(), k[0][0].to_bits());
+        assert_eq!(l[10 + 8 + 5].value.to_bits(), k[1][5].to_bits());
+        let mut passive = lqr(false);
+        passive.controller.mode = ControllerMode::Passive;
         assert_eq!(
-            fingerprint_of(2, &rig_fields(&cfg)),
-            rig_fingerprint(&setup)
+            fields(&passive).len(),
+            9,
+            "a passive run feeds nothing back"
+        );
+    }
+
+    #[test]
+    fn another_vehicle_changes_the_lqr_fingerprint_through_its_gain() {
+        let a = lqr(false);
+        let mut b = lqr(false);
+        b.vehicle.sprung_mass_kg = Some(800.0);
+        let (sa, sb) = (a.model_setup().unwrap(), b.model_setup().unwrap());
+        assert_ne!(controller_fingerprint(&sa), controller_fingerprint(&sb));
+        let why = first_difference(&fields(&a), &values(&b), "here", "there").unwrap();
+        assert!(
+            why.starts_with("`controller.lqr: designed K[front]"),
+            "{why}"
+        );
+        let mut c = lqr(true);
+        c.controller.observer.seed = 99;
+        let why = first_difference(&fields(&lqr(true)), &values(&c), "here", "there").unwrap();
+        assert_eq!(why, "`controller.observer.seed` = 99 there, 1 here");
+        let why = first_difference(&fields(&lqr(false)), &values(&lqr(true)), "here", "there");
+        assert_eq!(
+            why.unwrap(),
+            "`controller.law` = \"lqg\" there, \"lqr\" here"
         );
     }
 
     #[test]
     fn a_mismatch_names_the_first_differing_key_and_both_values() {
-        let ours = controller_fields(&BenchConfig::paper_default());
+        let ours = fields(&BenchConfig::paper_default());
         let mut other = BenchConfig::paper_default();
         other.controller.ki = 500.0;
         other.controller.error_signal = ErrorSignal::Absolute;
-        let theirs: Vec<f64> = controller_fields(&other).iter().map(|f| f.value).collect();
         assert_eq!(
-            first_difference(&ours, &theirs, "here", "in the controller").unwrap(),
+            first_difference(&ours, &values(&other), "here", "in the controller").unwrap(),
             "`controller.ki` = 500 in the controller, 450 here"
         );
         other.controller.ki = 450.0;
-        let theirs: Vec<f64> = controller_fields(&other).iter().map(|f| f.value).collect();
+        let theirs = values(&other);
         assert_eq!(
             first_difference(&ours, &theirs, "here", "there").unwrap(),
             "`controller.error_signal` = \"absolute\" there, \"relative\" here"
         );
         assert_eq!(first_difference(&ours, &theirs[..8], "a", "b"), None);
+    }
+
+    #[test]
+    fn the_rig_fields_give_the_rig_fingerprint() {
+        let mut cfg = BenchConfig::paper_default();
+        cfg.run.period_us = 2000;
+        let setup = cfg.model_setup().unwrap();
+        assert_eq!(
+            fingerprint_of(2, &rig_fields(&cfg)),
+            rig_fingerprint(&setup)
+        );
     }
 
     #[test]
