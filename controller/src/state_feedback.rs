@@ -40,6 +40,18 @@ impl StateFeedback {
     /// One sample on a given state `x` (e.g. an observer's estimate) and measured forces.
     #[inline]
     pub fn update_state(&self, x: &[f64; 8], force_n: &[f64; 2]) -> ControllerOutput {
+        self.update_state_plus(x, force_n, &[0.0; 2])
+    }
+
+    /// u = −K x − K_f f − `extra_n` (the comfort law's −K_w w), saturated. With
+    /// `extra_n` zero this is bit for bit [`Self::update_state`]: u − 0.0 is u.
+    #[inline]
+    fn update_state_plus(
+        &self,
+        x: &[f64; 8],
+        force_n: &[f64; 2],
+        extra_n: &[f64; 2],
+    ) -> ControllerOutput {
         let mut out = ControllerOutput::default();
         for (i, row) in self.k.iter().enumerate() {
             let mut u = 0.0;
@@ -49,6 +61,7 @@ impl StateFeedback {
             for (kij, fj) in self.k_force[i].iter().zip(force_n.iter()) {
                 u -= kij * fj;
             }
+            u -= extra_n[i];
             let sat = u.clamp(-self.force_limit_n, self.force_limit_n);
             out.force_request_n[i] = if sat.is_finite() { sat } else { 0.0 };
             out.terms[i] = PidTerms {
@@ -62,6 +75,96 @@ impl StateFeedback {
     }
 }
 
+/// Number of states of the comfort law's Wk filter (Annex A's four biquads, two each).
+pub const WK_STATES: usize = 8;
+
+/// The discrete ISO 2631-1 Wk filter the comfort law runs (designed offline by
+/// `plant::lqr`, in state space: w⁺ = A w + B a), and what drives it: the body (CG)
+/// acceleration a = C_a x + D_a f from the state and the measured forces.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WkFilter {
+    /// A_w.
+    pub a: [[f64; WK_STATES]; WK_STATES],
+    /// B_w, filter-state units per m/s².
+    pub b: [f64; WK_STATES],
+    /// C_a, m/s² per unit of each plant state.
+    pub c_acc: [f64; 8],
+    /// D_a, m/s² per N of each actuator force [front, rear].
+    pub d_acc_per_n: [f64; 2],
+}
+
+/// The frequency-weighted ("comfort") LQR law: u = −K x − K_f f − K_w w, with w the
+/// state of the Wk filter on the body acceleration, kept here and advanced once per
+/// sample. Fixed arrays, no heap.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WeightedStateFeedback {
+    feedback: StateFeedback,
+    filter: WkFilter,
+    k_wk: [[f64; WK_STATES]; 2],
+    w: [f64; WK_STATES],
+}
+
+impl WeightedStateFeedback {
+    /// The law with gains `feedback` (K, K_f), the filter and K_w (rows [front, rear], N
+    /// per filter-state unit), starting from a filter at rest.
+    pub fn new(feedback: StateFeedback, filter: WkFilter, k_wk: [[f64; WK_STATES]; 2]) -> Self {
+        Self {
+            feedback,
+            filter,
+            k_wk,
+            w: [0.0; WK_STATES],
+        }
+    }
+
+    /// The filter state w (m/s²-scaled delay registers).
+    pub fn filter_state(&self) -> &[f64; WK_STATES] {
+        &self.w
+    }
+
+    /// One sample on the true plant state.
+    #[inline]
+    pub fn update(&mut self, s: &SuspensionSensors) -> ControllerOutput {
+        self.update_state(&s.state, &s.actuator_force_n)
+    }
+
+    /// One sample: the command from this sample's filter state (the design's w_k, which
+    /// has not yet seen a_k), then w advanced with a_k = C_a x + D_a f.
+    #[inline]
+    pub fn update_state(&mut self, x: &[f64; 8], force_n: &[f64; 2]) -> ControllerOutput {
+        let mut extra = [0.0; 2];
+        for (e, row) in extra.iter_mut().zip(&self.k_wk) {
+            for (kij, wj) in row.iter().zip(&self.w) {
+                *e += kij * wj;
+            }
+        }
+        let out = self.feedback.update_state_plus(x, force_n, &extra);
+        let f = &self.filter;
+        let mut a = f.d_acc_per_n[0] * force_n[0] + f.d_acc_per_n[1] * force_n[1];
+        for (cj, xj) in f.c_acc.iter().zip(x) {
+            a += cj * xj;
+        }
+        // A non-finite sample must not poison the filter for the rest of the run: the
+        // filter holds its state for this sample (the command was already made safe).
+        if a.is_finite() {
+            let mut next = [0.0; WK_STATES];
+            for (ni, (ai, bi)) in next.iter_mut().zip(f.a.iter().zip(&f.b)) {
+                let mut v = bi * a;
+                for (aij, wj) in ai.iter().zip(&self.w) {
+                    v += aij * wj;
+                }
+                *ni = v;
+            }
+            self.w = next;
+        }
+        out
+    }
+
+    /// Back to a filter at rest.
+    pub fn reset(&mut self) {
+        self.w = [0.0; WK_STATES];
+    }
+}
+
 /// The control law a bench runs: the paper's skyhook-PID or full-state feedback.
 // The LQG variant carries its observer's matrices (about 2 KB). Boxing it would need a heap,
 // which the ECU build does not have; the law is built once per run and never moved per cycle.
@@ -72,6 +175,9 @@ pub enum ControlLaw {
     SkyhookPid(SkyhookPid),
     /// u = −K x.
     StateFeedback(StateFeedback),
+    /// u = −K x − K_f f − K_w w, w the Wk filter on the body acceleration (the comfort
+    /// LQR).
+    WeightedStateFeedback(WeightedStateFeedback),
     /// u = −K x̂, x̂ from a steady-state Kalman observer on the car's sensors (LQG).
     ObservedStateFeedback(ObservedStateFeedback),
 }
@@ -83,6 +189,7 @@ impl ControlLaw {
         match self {
             ControlLaw::SkyhookPid(c) => c.update(s),
             ControlLaw::StateFeedback(c) => c.update(s),
+            ControlLaw::WeightedStateFeedback(c) => c.update(s),
             ControlLaw::ObservedStateFeedback(c) => c.update(s),
         }
     }
@@ -92,6 +199,7 @@ impl ControlLaw {
         match self {
             ControlLaw::SkyhookPid(c) => c.reset(),
             ControlLaw::ObservedStateFeedback(c) => c.observer.reset(),
+            ControlLaw::WeightedStateFeedback(c) => c.reset(),
             ControlLaw::StateFeedback(_) => {}
         }
     }
@@ -106,6 +214,12 @@ impl From<SkyhookPid> for ControlLaw {
 impl From<ObservedStateFeedback> for ControlLaw {
     fn from(c: ObservedStateFeedback) -> Self {
         ControlLaw::ObservedStateFeedback(c)
+    }
+}
+
+impl From<WeightedStateFeedback> for ControlLaw {
+    fn from(c: WeightedStateFeedback) -> Self {
+        ControlLaw::WeightedStateFeedback(c)
     }
 }
 
@@ -133,5 +247,67 @@ mod tests {
         assert_eq!(c.update(&s).force_request_n[0], -5000.0);
         s.state[4] = f64::NAN;
         assert_eq!(c.update(&s).force_request_n[0], 0.0);
+    }
+
+    /// A one-state toy filter w⁺ = 0.5 w + a with a = 2 x₀ + 0.001 f₀, K_w = [10, −20].
+    fn toy_weighted() -> WeightedStateFeedback {
+        let mut k = [[0.0; 8]; 2];
+        k[0][0] = 100.0;
+        let mut filter = WkFilter {
+            a: [[0.0; WK_STATES]; WK_STATES],
+            b: [0.0; WK_STATES],
+            c_acc: [0.0; 8],
+            d_acc_per_n: [0.001, 0.0],
+        };
+        filter.a[0][0] = 0.5;
+        filter.b[0] = 1.0;
+        filter.c_acc[0] = 2.0;
+        let mut k_wk = [[0.0; WK_STATES]; 2];
+        k_wk[0][0] = 10.0;
+        k_wk[1][0] = -20.0;
+        WeightedStateFeedback::new(StateFeedback::new(k, [[0.0; 2]; 2], 5000.0), filter, k_wk)
+    }
+
+    #[test]
+    fn the_weighted_law_feeds_back_the_filter_state_it_advances() {
+        let mut c = toy_weighted();
+        let mut s = SuspensionSensors::default();
+        s.state[0] = 1.0;
+        s.actuator_force_n = [1000.0, 0.0];
+        // Sample 0: w = 0, so u = −K x only; then w = 0.5·0 + (2·1 + 0.001·1000) = 3.
+        assert_eq!(c.update(&s).force_request_n, [-100.0, 0.0]);
+        assert_eq!(c.filter_state()[0], 3.0);
+        // Sample 1: u = −100 − 10·3 and +20·3; then w = 1.5 + 3.
+        assert_eq!(c.update(&s).force_request_n, [-130.0, 60.0]);
+        assert_eq!(c.filter_state()[0], 4.5);
+        // A non-finite acceleration holds the filter; reset clears it.
+        s.state[0] = f64::NAN;
+        assert_eq!(c.update(&s).force_request_n, [0.0, 0.0]);
+        assert_eq!(c.filter_state()[0], 4.5);
+        let mut law = ControlLaw::from(c);
+        law.reset();
+        let ControlLaw::WeightedStateFeedback(c) = law else {
+            unreachable!()
+        };
+        assert_eq!(c.filter_state(), &[0.0; WK_STATES]);
+    }
+
+    #[test]
+    fn a_zero_filter_gain_is_the_plain_law_bit_for_bit() {
+        let mut k = [[0.0; 8]; 2];
+        k[0] = [1.1e4, -3.3e3, 7.7e2, 1.9e1, 2.3e3, -4.1e2, 5.5e1, -6.7];
+        k[1] = [-2.2e4, 3.1e3, -7.1e2, 1.3e1, -2.9e3, 4.7e2, -5.3e1, 6.1];
+        let plain = StateFeedback::new(k, [[0.37, -0.01], [0.02, 0.41]], 5000.0);
+        let mut c = toy_weighted();
+        c.feedback = plain;
+        c.k_wk = [[0.0; WK_STATES]; 2];
+        let mut s = SuspensionSensors::default();
+        for i in 0..50 {
+            let t = i as f64 * 0.37;
+            s.state = core::array::from_fn(|j| (t + j as f64).sin() * 1e-2);
+            s.actuator_force_n = [t.cos() * 900.0, -t.sin() * 700.0];
+            let (a, b) = (plain.update(&s), c.update(&s));
+            assert_eq!(a.force_request_n, b.force_request_n);
+        }
     }
 }

@@ -156,6 +156,14 @@ impl WeightingFilter {
             .fold(x, |acc, s| s.step(acc))
     }
 
+    /// The discrete sections in filtering order, each as (b, a) of
+    /// H(z) = (b0 + b1 z⁻¹ + b2 z⁻²) / (1 + a1 z⁻¹ + a2 z⁻²). The comfort LQR
+    /// (`crate::lqr`) realises this cascade in state space, so that its cost weights the
+    /// very signal the Wk metrics report.
+    pub fn sections(&self) -> impl Iterator<Item = ([f64; 3], [f64; 2])> + '_ {
+        self.sections[..self.n].iter().map(|s| (s.b, s.a))
+    }
+
     /// The digital filter's gain at `f_hz`.
     pub fn gain(&self, f_hz: f64) -> f64 {
         let w_t = 2.0 * PI * f_hz * self.dt_s;

@@ -17,6 +17,23 @@
 //!
 //! is solved with the structured doubling algorithm (quadratic convergence) on the
 //! cross-term-free form, and K = (R + BᵀXB)⁻¹(BᵀXA + Nᵀ), so that u = −K z.
+//!
+//! **Comfort (frequency-weighted) design.** With `body_acc_wk` > 0 the design state is
+//! augmented with w, the state of the ISO 2631-1 Wk filter driven by the sampled body
+//! acceleration a = C_a z + D_a f: w⁺ = A_w w + B_w a, a_w = C_w w + D_w a, and the cost
+//! gains `body_acc_wk`·a_w². (A_w, B_w, C_w, D_w) is the state-space realisation of
+//! [`crate::comfort::WeightingFilter`]'s Wk cascade at the loop period, all four Annex A
+//! sections (band-limiting high-pass 0.4 Hz and low-pass 100 Hz, a–v transition Ht,
+//! upward step Hs), so the cost weights exactly the signal the Wk-RMS metric reports.
+//! Dropping the band limits would save four states but shift the weight by 16% at
+//! 0.5 Hz (the high-pass, next to the ≈ 1 Hz body modes) and at 80 Hz (the low-pass);
+//! the run-time cost of eight filter states is a few dozen multiply-adds per cycle.
+//! The filter is driven by the acceleration at the sample instants, as the law runs it
+//! (and as an accelerometer would feed it), not by the continuous acceleration between
+//! samples: a joint ZOH of plant and filter would need the whole state in the filter's
+//! update and would no longer be the filter the metric applies. The plant part stays the
+//! ZOH above; with `actuator_model` the force f in a = C_a z + D_a f is the applied-force
+//! state, otherwise the input. The gain gets eight more columns, u = −K z − K_f f − K_w w.
 
 use nalgebra::{DMatrix, SMatrix};
 
@@ -49,6 +66,10 @@ pub struct LqrWeights {
     pub tyre_deflection: f64,
     /// Actuator force at each corner, 1/kN² (with `actuator_model`: the command).
     pub force: f64,
+    /// ISO 2631-1 Wk-weighted body (CG) vertical acceleration, 1/(m/s²)². Above 0 the
+    /// design model carries the Wk filter's eight states (the "comfort" LQR); 0 (the
+    /// default) is the design without them, bit for bit.
+    pub body_acc_wk: f64,
     /// Design on the plant augmented with the actuator: the first-order lag at
     /// `[actuator] bandwidth_hz` and the one cycle of transport delay, so that the measured
     /// force is a state (fed back with its own gain). Without it the design is on the
@@ -71,10 +92,115 @@ pub struct LqrDesign {
     pub k_force: [[f64; 2]; 2],
     /// ‖DARE residual‖_F / ‖X‖_F.
     pub relative_residual: f64,
-    /// Largest |eigenvalue| of the closed loop A_d − B_d K (< 1: stable).
+    /// Largest |eigenvalue| of the closed loop A_d − B_d K of the design model (< 1:
+    /// stable; with `body_acc_wk` > 0 on the state augmented with the Wk filter).
     pub spectral_radius: f64,
     /// Doubling iterations used.
     pub iterations: u32,
+    /// The Wk filter and its gain when `weights.body_acc_wk` > 0.
+    pub wk: Option<WkDesign>,
+}
+
+/// Number of states of the Wk filter in the comfort design (four biquads).
+pub const WK_STATES: usize = 8;
+
+/// The discrete Wk filter in state space: w⁺ = A w + B a, a_w = C w + D a, with a the
+/// body acceleration in m/s² (the filter states are in m/s² too).
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
+pub struct WkFilterModel {
+    /// State transition A_w.
+    pub a: [[f64; WK_STATES]; WK_STATES],
+    /// Input column B_w.
+    pub b: [f64; WK_STATES],
+    /// Output row C_w.
+    pub c: [f64; WK_STATES],
+    /// Feedthrough D_w.
+    pub d: f64,
+}
+
+/// The comfort part of a design: the filter the law runs, what drives it, and its gain.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
+pub struct WkDesign {
+    /// The discrete Wk filter at the design's `dt_s`.
+    pub filter: WkFilterModel,
+    /// C_a: body (CG) acceleration per unit of each plant state, a = C_a z + D_a f.
+    pub c_acc: [f64; 8],
+    /// D_a: body acceleration per N of each actuator force [front, rear], m/s² per N.
+    pub d_acc_per_n: [f64; 2],
+    /// K_w, rows [front, rear]: N per filter-state unit (m/s²).
+    pub k_wk: [[f64; WK_STATES]; 2],
+}
+
+impl WkFilterModel {
+    /// The state-space realisation of [`crate::comfort::WeightingFilter`]'s Wk cascade at
+    /// `dt_s`: each transposed-direct-form-II biquad is x ↦ (A_i, B_i, C_i, D_i) with its
+    /// two delay registers as states, and the sections are chained in series.
+    pub fn new(dt_s: f64) -> Self {
+        let wk = crate::comfort::WeightingFilter::new(crate::comfort::IsoWeighting::Wk, dt_s);
+        let mut a = DMatrix::<f64>::zeros(0, 0);
+        let mut b = DMatrix::<f64>::zeros(0, 1);
+        let mut c = DMatrix::<f64>::zeros(1, 0);
+        let mut d = 1.0;
+        for ([b0, b1, b2], [a1, a2]) in wk.sections() {
+            // y = b0 x + s0, s0⁺ = b1 x − a1 y + s1, s1⁺ = b2 x − a2 y.
+            let ai = DMatrix::from_row_slice(2, 2, &[-a1, 1.0, -a2, 0.0]);
+            let bi = DMatrix::from_column_slice(2, 1, &[b1 - a1 * b0, b2 - a2 * b0]);
+            let ci = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
+            // Series: the section's input is the cascade's output so far, C x + D u.
+            let n = a.nrows();
+            let mut an = DMatrix::<f64>::zeros(n + 2, n + 2);
+            an.view_mut((0, 0), (n, n)).copy_from(&a);
+            an.view_mut((n, 0), (2, n)).copy_from(&(&bi * &c));
+            an.view_mut((n, n), (2, 2)).copy_from(&ai);
+            let mut bn = DMatrix::<f64>::zeros(n + 2, 1);
+            bn.view_mut((0, 0), (n, 1)).copy_from(&b);
+            bn.view_mut((n, 0), (2, 1)).copy_from(&(&bi * d));
+            let mut cn = DMatrix::<f64>::zeros(1, n + 2);
+            cn.view_mut((0, 0), (1, n)).copy_from(&(&c * b0));
+            cn.view_mut((0, n), (1, 2)).copy_from(&ci);
+            (a, b, c, d) = (an, bn, cn, b0 * d);
+        }
+        assert_eq!(a.nrows(), WK_STATES, "Wk has four sections");
+        Self {
+            a: core::array::from_fn(|i| core::array::from_fn(|j| a[(i, j)])),
+            b: core::array::from_fn(|i| b[i]),
+            c: core::array::from_fn(|j| c[j]),
+            d,
+        }
+    }
+
+    /// One sample: returns a_w and advances the state `w`.
+    pub fn step(&self, w: &mut [f64; WK_STATES], a_mps2: f64) -> f64 {
+        let y = self.c.iter().zip(w.iter()).map(|(c, x)| c * x).sum::<f64>() + self.d * a_mps2;
+        let next: [f64; WK_STATES] = core::array::from_fn(|i| {
+            self.a[i]
+                .iter()
+                .zip(w.iter())
+                .map(|(a, x)| a * x)
+                .sum::<f64>()
+                + self.b[i] * a_mps2
+        });
+        *w = next;
+        y
+    }
+
+    /// |C (zI − A)⁻¹ B + D| at z = e^(j2πf·dt).
+    pub fn gain(&self, f_hz: f64, dt_s: f64) -> f64 {
+        use nalgebra::Complex;
+        let z = Complex::from_polar(1.0, 2.0 * std::f64::consts::PI * f_hz * dt_s);
+        let m = DMatrix::<Complex<f64>>::from_fn(WK_STATES, WK_STATES, |i, j| {
+            let eye = if i == j { z } else { Complex::new(0.0, 0.0) };
+            eye - Complex::new(self.a[i][j], 0.0)
+        });
+        let b = DMatrix::<Complex<f64>>::from_fn(WK_STATES, 1, |i, _| Complex::new(self.b[i], 0.0));
+        let Some(x) = m.lu().solve(&b) else {
+            return f64::INFINITY;
+        };
+        let h = (0..WK_STATES).fold(Complex::new(self.d, 0.0), |acc, i| acc + x[i] * self.c[i]);
+        h.norm()
+    }
 }
 
 /// Why a design failed.
@@ -106,6 +232,7 @@ impl Default for LqrWeights {
             suspension_travel: 0.0,
             tyre_deflection: 0.0,
             force: 0.01,
+            body_acc_wk: 0.0,
             actuator_model: false,
         }
     }
@@ -122,6 +249,7 @@ impl LqrWeights {
             ("pitch_rate", self.pitch_rate),
             ("suspension_travel", self.suspension_travel),
             ("tyre_deflection", self.tyre_deflection),
+            ("body_acc_wk", self.body_acc_wk),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(LqrError::BadWeight {
@@ -322,7 +450,18 @@ pub fn design(
 ) -> Result<LqrDesign, LqrError> {
     weights.validate()?;
     let (ad, bd) = discretise_zoh(&model.a, &(model.b * FORCE_SCALE_N), dt_s);
-    let [a, b, q, r, n] = if weights.actuator_model {
+    let wk_filter = (weights.body_acc_wk > 0.0).then(|| WkFilterModel::new(dt_s));
+    let [a, b, q, r, n] = if let Some(filter) = &wk_filter {
+        with_wk_filter(
+            model,
+            weights,
+            filter,
+            &ad,
+            &bd,
+            dt_s,
+            actuator_bandwidth_hz,
+        )
+    } else if weights.actuator_model {
         augmented(model, weights, &ad, &bd, dt_s, actuator_bandwidth_hz)
     } else {
         let (q, r, n) = discrete_weights(model, weights);
@@ -355,15 +494,27 @@ pub fn design(
     }
     let mut k = [[0.0; 8]; 2];
     let mut k_force = [[0.0; 2]; 2];
+    let force_states = if weights.actuator_model { 2 } else { 0 };
     for i in 0..2 {
         for j in 0..8 {
             k[i][j] = k_kn[(i, j)] * FORCE_SCALE_N;
         }
-        for j in 0..k_kn.ncols() - 8 {
+        for j in 0..force_states {
             // kN per kN: the same in N per N.
             k_force[i][j] = k_kn[(i, 8 + j)];
         }
     }
+    let wk = wk_filter.map(|filter| {
+        let (c, d, _) = outputs(model, weights);
+        WkDesign {
+            filter,
+            c_acc: core::array::from_fn(|j| c[(0, j)]),
+            d_acc_per_n: core::array::from_fn(|j| d[(0, j)] / FORCE_SCALE_N),
+            k_wk: core::array::from_fn(|i| {
+                core::array::from_fn(|j| k_kn[(i, 8 + force_states + j)] * FORCE_SCALE_N)
+            }),
+        }
+    });
     Ok(LqrDesign {
         weights: *weights,
         dt_s,
@@ -372,7 +523,87 @@ pub fn design(
         relative_residual,
         spectral_radius,
         iterations,
+        wk,
     })
+}
+
+/// The design model augmented with the Wk filter (and, with `actuator_model`, the
+/// actuator as in [`augmented`]): ξ = [z, (f), w], input u (kN). The filter is driven by
+/// the sampled body acceleration a = C_a z + D_a f (f the applied-force state with the
+/// actuator model, the input without), and the cost adds `body_acc_wk`·a_w² with
+/// a_w = C_w w + D_w a, feedthrough included (Q, R, N as in the module doc).
+fn with_wk_filter(
+    model: &HalfCarModel,
+    w: &LqrWeights,
+    filter: &WkFilterModel,
+    ad: &SystemMatrix,
+    bd: &InputMatrix,
+    dt_s: f64,
+    bandwidth_hz: f64,
+) -> [DMatrix<f64>; 5] {
+    let (c, d, wm) = outputs(model, w);
+    // The base model and its cost outputs y = C_y ξ + D_y u; the acceleration row
+    // a = C_ab ξ + D_ab u.
+    let (base_a, base_b, cy, dy, c_ab, d_ab) = if w.actuator_model {
+        let [a, b, ..] = augmented(model, w, ad, bd, dt_s, bandwidth_hz);
+        let mut cy = DMatrix::<f64>::zeros(OUTPUTS, 10);
+        cy.view_mut((0, 0), (OUTPUTS, 8)).copy_from(&c);
+        cy.view_mut((0, 8), (OUTPUTS, 2)).copy_from(&d);
+        let c_ab = cy.rows(0, 1).into_owned();
+        (
+            a,
+            b,
+            cy,
+            DMatrix::zeros(OUTPUTS, 2),
+            c_ab,
+            DMatrix::zeros(1, 2),
+        )
+    } else {
+        let cy = DMatrix::from_column_slice(OUTPUTS, 8, c.as_slice());
+        let dy = DMatrix::from_column_slice(OUTPUTS, 2, d.as_slice());
+        let (c_ab, d_ab) = (cy.rows(0, 1).into_owned(), dy.rows(0, 1).into_owned());
+        (
+            DMatrix::from_column_slice(8, 8, ad.as_slice()),
+            DMatrix::from_column_slice(8, 2, bd.as_slice()),
+            cy,
+            dy,
+            c_ab,
+            d_ab,
+        )
+    };
+    let nb = base_a.nrows();
+    let n = nb + WK_STATES;
+    let aw = DMatrix::from_fn(WK_STATES, WK_STATES, |i, j| filter.a[i][j]);
+    let bw = DMatrix::from_fn(WK_STATES, 1, |i, _| filter.b[i]);
+    let cw = DMatrix::from_fn(1, WK_STATES, |_, j| filter.c[j]);
+    let mut a = DMatrix::<f64>::zeros(n, n);
+    a.view_mut((0, 0), (nb, nb)).copy_from(&base_a);
+    a.view_mut((nb, 0), (WK_STATES, nb))
+        .copy_from(&(&bw * &c_ab));
+    a.view_mut((nb, nb), (WK_STATES, WK_STATES)).copy_from(&aw);
+    let mut b = DMatrix::<f64>::zeros(n, 2);
+    b.view_mut((0, 0), (nb, 2)).copy_from(&base_b);
+    b.view_mut((nb, 0), (WK_STATES, 2))
+        .copy_from(&(&bw * &d_ab));
+    // Outputs: the plain ones, then a_w.
+    let mut ya = DMatrix::<f64>::zeros(OUTPUTS + 1, n);
+    ya.view_mut((0, 0), (OUTPUTS, nb)).copy_from(&cy);
+    ya.view_mut((OUTPUTS, 0), (1, nb))
+        .copy_from(&(&c_ab * filter.d));
+    ya.view_mut((OUTPUTS, nb), (1, WK_STATES)).copy_from(&cw);
+    let mut yd = DMatrix::<f64>::zeros(OUTPUTS + 1, 2);
+    yd.view_mut((0, 0), (OUTPUTS, 2)).copy_from(&dy);
+    yd.view_mut((OUTPUTS, 0), (1, 2))
+        .copy_from(&(&d_ab * filter.d));
+    let mut wy = DMatrix::<f64>::zeros(OUTPUTS + 1, OUTPUTS + 1);
+    wy.view_mut((0, 0), (OUTPUTS, OUTPUTS))
+        .copy_from(&DMatrix::from_column_slice(OUTPUTS, OUTPUTS, wm.as_slice()));
+    wy[(OUTPUTS, OUTPUTS)] = w.body_acc_wk;
+    let q = ya.transpose() * &wy * &ya;
+    let q = (&q + q.transpose()) * 0.5;
+    let r = yd.transpose() * &wy * &yd + DMatrix::<f64>::identity(2, 2) * w.force;
+    let nn = ya.transpose() * &wy * &yd;
+    [a, b, q, r, nn]
 }
 
 #[cfg(test)]
@@ -389,6 +620,7 @@ mod tests {
             suspension_travel: 1e3,
             tyre_deflection: 1e4,
             force: 1e-2,
+            body_acc_wk: 0.0,
             actuator_model: false,
         }
     }
@@ -489,6 +721,250 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A comfort design on top of `weights()` (the Wk weight at 30× body_acc, as the
+    /// preset's order of magnitude).
+    fn comfort(actuator_model: bool) -> LqrWeights {
+        LqrWeights {
+            body_acc_wk: 30.0,
+            actuator_model,
+            ..weights()
+        }
+    }
+
+    #[test]
+    fn the_wk_realisation_is_the_metric_filter_and_matches_annex_a() {
+        let dt = 1e-3;
+        let ss = WkFilterModel::new(dt);
+        let mut metric = crate::comfort::WeightingFilter::new(crate::comfort::IsoWeighting::Wk, dt);
+        // Time domain: the same output sample by sample on a broadband input.
+        let mut w = [0.0; WK_STATES];
+        let mut worst = 0.0f64;
+        let mut peak = 0.0f64;
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        for k in 0..20_000 {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            let noise = (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+            let x = noise + (2.0 * std::f64::consts::PI * 1.3 * k as f64 * dt).sin();
+            let (y_ss, y_metric) = (ss.step(&mut w, x), metric.step(x));
+            worst = worst.max((y_ss - y_metric).abs());
+            peak = peak.max(y_metric.abs());
+        }
+        assert!(
+            worst < 1e-9 * peak,
+            "state space vs biquads: {worst} of {peak}"
+        );
+        // Frequency domain, 0.5–80 Hz: the digital biquads to 1e-9, and Annex A's
+        // analogue Wk (Ht·Hs with the band limits) within 1.5%, the tolerance the
+        // standard's Table 3 test of `comfort` uses.
+        for i in 0..=60 {
+            let f = 0.5 * (80.0f64 / 0.5).powf(i as f64 / 60.0);
+            let g = ss.gain(f, dt);
+            let digital = metric.gain(f);
+            let analog = crate::comfort::IsoWeighting::Wk.analog_gain(f);
+            assert!(
+                (g / digital - 1.0).abs() < 1e-9,
+                "{f} Hz: {g} vs biquads {digital}"
+            );
+            assert!(
+                (g / analog - 1.0).abs() < 0.015,
+                "{f} Hz: {g} vs Annex A {analog}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_comfort_design_solves_its_dare_and_stabilises_the_augmented_loop() {
+        let model = HalfCarModel::new(&VehicleParams::default());
+        let dt = 1e-3;
+        for actuator_model in [false, true] {
+            let w = comfort(actuator_model);
+            let d = design(&model, &w, dt, 50.0).unwrap();
+            assert!(
+                d.relative_residual < 1e-9,
+                "residual {}",
+                d.relative_residual
+            );
+            assert!(d.spectral_radius < 1.0, "rho {}", d.spectral_radius);
+            let wk = d.wk.expect("body_acc_wk > 0 designs the filter gain");
+            assert!(
+                wk.k_wk.iter().flatten().any(|v| v.abs() > 1.0),
+                "{:?}",
+                wk.k_wk
+            );
+            // The closed loop rebuilt from what the law runs (N, not kN; the filter driven
+            // by a = C_a z + D_a f from the design's C_a, D_a) has the design's spectrum.
+            let (ad, bd) = discretise_zoh(&model.a, &model.b, dt);
+            let nf = if actuator_model { 2 } else { 0 };
+            let n = 8 + nf + WK_STATES;
+            let alpha = 1.0 - (-dt * 2.0 * std::f64::consts::PI * 50.0).exp();
+            let k = DMatrix::from_fn(2, n, |i, j| match j {
+                0..=7 => d.k[i][j],
+                _ if j < 8 + nf => d.k_force[i][j - 8],
+                _ => wk.k_wk[i][j - 8 - nf],
+            });
+            let mut m = DMatrix::<f64>::zeros(n, n);
+            m.view_mut((0, 0), (8, 8)).copy_from(&ad);
+            let ca = DMatrix::from_fn(1, 8, |_, j| wk.c_acc[j]);
+            let da = DMatrix::from_fn(1, 2, |_, j| wk.d_acc_per_n[j]);
+            let bw = DMatrix::from_fn(WK_STATES, 1, |i, _| wk.filter.b[i]);
+            let fw = 8 + nf;
+            m.view_mut((fw, fw), (WK_STATES, WK_STATES))
+                .copy_from(&DMatrix::from_fn(WK_STATES, WK_STATES, |i, j| {
+                    wk.filter.a[i][j]
+                }));
+            m.view_mut((fw, 0), (WK_STATES, 8)).copy_from(&(&bw * &ca));
+            let bd = DMatrix::from_column_slice(8, 2, bd.as_slice());
+            if actuator_model {
+                // z⁺ = A z + B f, f⁺ = (1 − α) f + α u, w⁺ = A_w w + B_w (C_a z + D_a f).
+                m.view_mut((0, 8), (8, 2)).copy_from(&bd);
+                m.view_mut((fw, 8), (WK_STATES, 2)).copy_from(&(&bw * &da));
+                let mut fr = DMatrix::<f64>::zeros(2, n);
+                fr.view_mut((0, 8), (2, 2))
+                    .copy_from(&(DMatrix::<f64>::identity(2, 2) * (1.0 - alpha)));
+                fr -= &k * alpha;
+                m.view_mut((8, 0), (2, n)).copy_from(&fr);
+            } else {
+                // u = −K ξ applied directly: z⁺ = A z + B u, the filter sees D_a u.
+                let top = m.view((0, 0), (8, n)).into_owned() - &bd * &k;
+                m.view_mut((0, 0), (8, n)).copy_from(&top);
+                let low = m.view((fw, 0), (WK_STATES, n)).into_owned() - &bw * &da * &k;
+                m.view_mut((fw, 0), (WK_STATES, n)).copy_from(&low);
+            }
+            let rho = m
+                .complex_eigenvalues()
+                .iter()
+                .map(|l| l.norm())
+                .fold(0.0, f64::max);
+            assert!(
+                (rho - d.spectral_radius).abs() < 1e-9,
+                "actuator_model {actuator_model}: rebuilt {rho} vs design {}",
+                d.spectral_radius
+            );
+        }
+    }
+
+    #[test]
+    fn a_zero_wk_weight_is_the_old_design_and_the_filter_states_decouple() {
+        let model = HalfCarModel::new(&VehicleParams::default());
+        let dt = 1e-3;
+        for actuator_model in [false, true] {
+            let w = LqrWeights {
+                actuator_model,
+                ..weights()
+            };
+            // The public path: no filter, no extra columns.
+            let old = design(&model, &w, dt, 50.0).unwrap();
+            assert!(old.wk.is_none());
+            // The augmented model with a zero Wk weight: the filter is observed by nothing
+            // in the cost, so X and K on the plant states are the old ones and K_w = 0.
+            let filter = WkFilterModel::new(dt);
+            let (ad, bd) = discretise_zoh(&model.a, &(model.b * FORCE_SCALE_N), dt);
+            let [a, b, q, r, n] = with_wk_filter(&model, &w, &filter, &ad, &bd, dt, 50.0);
+            let (x, _) = solve_dare(&a, &b, &q, &r, &n).unwrap();
+            let s = &r + b.transpose() * &x * &b;
+            let k = s
+                .lu()
+                .solve(&(b.transpose() * &x * &a + n.transpose()))
+                .unwrap();
+            let nb = a.nrows() - WK_STATES;
+            let k_old = DMatrix::from_fn(2, nb, |i, j| {
+                if j < 8 {
+                    old.k[i][j] / FORCE_SCALE_N
+                } else {
+                    old.k_force[i][j - 8]
+                }
+            });
+            let k_plant = k.columns(0, nb).into_owned();
+            assert!(
+                (&k_plant - &k_old).norm() < 1e-9 * k_old.norm(),
+                "{k_plant} vs {k_old}"
+            );
+            assert!(k.columns(nb, WK_STATES).norm() < 1e-9 * k_old.norm());
+        }
+    }
+
+    #[test]
+    fn the_comfort_gain_lowers_the_wk_cost_against_the_plain_gain() {
+        // On the augmented model, the comfort K is optimal for the cost with the Wk term:
+        // the plain K (K_w = 0) is a stabilising competitor and must cost more, and the
+        // simulated cost of the comfort K is ξ0ᵀ X ξ0.
+        let model = HalfCarModel::new(&VehicleParams::default());
+        let dt = 1e-3;
+        let w = comfort(true);
+        let plain = design(
+            &model,
+            &LqrWeights {
+                body_acc_wk: 0.0,
+                ..w
+            },
+            dt,
+            50.0,
+        )
+        .unwrap();
+        let filter = WkFilterModel::new(dt);
+        let (ad, bd) = discretise_zoh(&model.a, &(model.b * FORCE_SCALE_N), dt);
+        let [a, b, q, r, n] = with_wk_filter(&model, &w, &filter, &ad, &bd, dt, 50.0);
+        let (x, _) = solve_dare(&a, &b, &q, &r, &n).unwrap();
+        let s = &r + b.transpose() * &x * &b;
+        let k = s
+            .lu()
+            .solve(&(b.transpose() * &x * &a + n.transpose()))
+            .unwrap();
+        let mut k_plain = DMatrix::<f64>::zeros(2, a.nrows());
+        for i in 0..2 {
+            for j in 0..8 {
+                k_plain[(i, j)] = plain.k[i][j] / FORCE_SCALE_N;
+            }
+            for j in 0..2 {
+                k_plain[(i, 8 + j)] = plain.k_force[i][j];
+            }
+        }
+        let mut xi0 = nalgebra::DVector::<f64>::zeros(a.nrows());
+        xi0[idx::XC] = 0.01;
+        xi0[idx::X1_DOT] = 0.5;
+        xi0[idx::X2] = -0.01;
+        let cost = |k: &DMatrix<f64>| {
+            let mut xi = xi0.clone();
+            let mut j = 0.0;
+            for _ in 0..30_000 {
+                let u = -(k * &xi);
+                j += (xi.transpose() * &q * &xi)[(0, 0)]
+                    + 2.0 * (xi.transpose() * &n * &u)[(0, 0)]
+                    + (u.transpose() * &r * &u)[(0, 0)];
+                xi = &a * &xi + &b * &u;
+            }
+            j
+        };
+        let (j_comfort, j_plain) = (cost(&k), cost(&k_plain));
+        let j_riccati = (xi0.transpose() * &x * &xi0)[(0, 0)];
+        assert!(
+            (j_comfort / j_riccati - 1.0).abs() < 1e-6,
+            "{j_comfort} vs {j_riccati}"
+        );
+        assert!(
+            j_comfort < j_plain,
+            "comfort {j_comfort} vs plain {j_plain}"
+        );
+    }
+
+    #[test]
+    fn rejects_a_negative_wk_weight() {
+        let model = HalfCarModel::new(&VehicleParams::default());
+        let w = LqrWeights {
+            body_acc_wk: -1.0,
+            ..weights()
+        };
+        assert!(matches!(
+            design(&model, &w, 1e-3, 50.0),
+            Err(LqrError::BadWeight {
+                field: "body_acc_wk",
+                ..
+            })
+        ));
     }
 
     #[test]

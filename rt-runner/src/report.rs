@@ -82,6 +82,9 @@ pub fn lqr_design_json(d: &plant::LqrDesign) -> serde_json::Value {
         "state": ["xc_m", "pitch_rad", "x1_m", "x2_m", "xc_dot_mps", "pitch_rate_radps", "x1_dot_mps", "x2_dot_mps"],
         "dare_relative_residual": d.relative_residual,
         "closed_loop_spectral_radius": d.spectral_radius,
+        // The comfort design's Wk filter (A_w, B_w, C_w, D_w), its drive a = C_a x + D_a f
+        // and K_w: with K and K_f, everything the law runs.
+        "wk": d.wk,
     })
 }
 
@@ -131,6 +134,17 @@ pub fn lqr_design_text(d: &plant::LqrDesign) -> String {
             "  designed with the actuator lag and delay: u also has -K_f f on the measured forces, K_f front [{:+.4}, {:+.4}], rear [{:+.4}, {:+.4}]",
             d.k_force[0][0], d.k_force[0][1], d.k_force[1][0], d.k_force[1][1]
         );
+    }
+    if let Some(wk) = &d.wk {
+        let _ = writeln!(
+            s,
+            "  frequency-weighted (comfort): body_acc_wk {:e} on the ISO 2631-1 Wk-weighted body acceleration; u also has -K_w w, w the 8 states of the Wk filter (Annex A, 4 biquads) on a = C_a x + D_a f; the residual and spectral radius above are on the augmented model",
+            w.body_acc_wk
+        );
+        for (name, row) in ["front", "rear"].iter().zip(&wk.k_wk) {
+            let cells: Vec<String> = row.iter().map(|v| format!("{v:+.4e}")).collect();
+            let _ = writeln!(s, "  K_w {name:<5} [{}]", cells.join(", "));
+        }
     }
     s
 }

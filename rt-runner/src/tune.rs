@@ -2,8 +2,9 @@
 //! matrix speeds (offline, the same [`crate::bench::Bench`] cycle and actuator chain as
 //! every run). Nelder–Mead in log10 parameter space with seeded multi-starts.
 //!
-//! The score, to maximise, is `tune.worst_weight` × the worst speed's RMS
-//! body-acceleration reduction plus the average reduction, minus penalties for a worst
+//! The score, to maximise, is `tune.worst_weight` × the worst speed's reduction of the
+//! `tune.objective` (RMS body acceleration by default, or its Wk-weighted RMS or VDV)
+//! plus the average reduction, minus penalties for a worst RMS
 //! reduction below `tune.min_rms_reduction`, a pitch reduction below
 //! `tune.min_pitch_reduction`, a tyre-force RMS increase above
 //! `tune.max_tyre_force_increase`, and a run that did not settle (divergence).
@@ -12,7 +13,7 @@ use std::fmt::Write as _;
 
 use controller::ControllerMode;
 
-use crate::config::{BenchConfig, ConfigError, ControlLawKind, ModelSetup};
+use crate::config::{BenchConfig, ConfigError, ControlLawKind, ModelSetup, TuneObjective};
 use crate::offline::{run_case, CaseResult};
 
 /// One speed's comparison.
@@ -30,6 +31,30 @@ impl SpeedResult {
     /// 1 − active/passive RMS body acceleration.
     pub fn rms_reduction(&self) -> f64 {
         1.0 - self.active.rms_acc_mps2 / self.passive.rms_acc_mps2
+    }
+    /// 1 − active/passive ISO 2631-1 Wk-weighted RMS body acceleration.
+    pub fn wk_rms_reduction(&self) -> f64 {
+        1.0 - self.active.metrics.wk_body_acc.rms / self.passive.metrics.wk_body_acc.rms
+    }
+    /// 1 − active/passive vibration dose value (Wk-weighted).
+    pub fn vdv_reduction(&self) -> f64 {
+        1.0 - self.active.metrics.wk_body_acc.vdv / self.passive.metrics.wk_body_acc.vdv
+    }
+    /// active/passive − 1 of the peak wheel hop (the larger wheel).
+    pub fn wheel_hop_increase(&self) -> f64 {
+        let hop = |r: &CaseResult| {
+            let [f, b] = r.metrics.peak_wheel_hop_m;
+            f.max(b)
+        };
+        hop(&self.active) / hop(&self.passive) - 1.0
+    }
+    /// The reduction of `objective`.
+    pub fn objective_reduction(&self, objective: TuneObjective) -> f64 {
+        match objective {
+            TuneObjective::Rms => self.rms_reduction(),
+            TuneObjective::WkRms => self.wk_rms_reduction(),
+            TuneObjective::Vdv => self.vdv_reduction(),
+        }
     }
     /// 1 − active/passive RMS pitch.
     pub fn pitch_reduction(&self) -> f64 {
@@ -102,11 +127,13 @@ pub fn evaluate_setup(setup: &ModelSetup, horizon_s: f64, speed_kmh: f64) -> Spe
 /// The score of a set of results (higher is better).
 pub fn score(cfg: &BenchConfig, rs: &[SpeedResult]) -> f64 {
     let t = &cfg.tune;
+    let objective = |r: &SpeedResult| r.objective_reduction(t.objective);
+    let min_objective = rs.iter().map(objective).fold(f64::INFINITY, f64::min);
+    let avg = rs.iter().map(objective).sum::<f64>() / rs.len().max(1) as f64;
     let min = rs
         .iter()
         .map(SpeedResult::rms_reduction)
         .fold(f64::INFINITY, f64::min);
-    let avg = rs.iter().map(SpeedResult::rms_reduction).sum::<f64>() / rs.len().max(1) as f64;
     let pitch = rs
         .iter()
         .map(SpeedResult::pitch_reduction)
@@ -118,7 +145,7 @@ pub fn score(cfg: &BenchConfig, rs: &[SpeedResult]) -> f64 {
     let unsettled = rs.iter().any(|r| {
         r.active.settling_s >= cfg.matrix.horizon_s - 0.5 || !r.active.rms_acc_mps2.is_finite()
     });
-    let mut s = t.worst_weight * min + avg;
+    let mut s = t.worst_weight * min_objective + avg;
     s -= 4.0 * (t.min_rms_reduction - min).max(0.0);
     s -= 4.0 * (t.min_pitch_reduction - pitch).max(0.0);
     s -= 4.0 * (tyre - t.max_tyre_force_increase).max(0.0);
@@ -135,8 +162,9 @@ struct Param {
     hi: f64,
 }
 
-fn params(law: ControlLawKind, dt_s: f64) -> Vec<Param> {
-    match law {
+fn params(cfg: &BenchConfig) -> Vec<Param> {
+    let dt_s = cfg.dt_s();
+    match cfg.controller.law {
         ControlLawKind::Lqr => [
             "body_velocity",
             "pitch",
@@ -146,6 +174,8 @@ fn params(law: ControlLawKind, dt_s: f64) -> Vec<Param> {
             "force",
         ]
         .into_iter()
+        // A comfort (Wk) start searches its weight too; a plain one stays plain.
+        .chain((cfg.controller.lqr.body_acc_wk > 0.0).then_some("body_acc_wk"))
         .map(|name| Param {
             name,
             lo: -8.0,
@@ -189,6 +219,7 @@ fn get(cfg: &BenchConfig, name: &str) -> f64 {
         "suspension_travel" => l.suspension_travel,
         "tyre_deflection" => l.tyre_deflection,
         "force" => l.force,
+        "body_acc_wk" => l.body_acc_wk,
         "kp" => c.kp,
         "ki" => c.ki,
         "kd" => c.kd,
@@ -207,6 +238,7 @@ fn set(cfg: &mut BenchConfig, name: &str, v: f64) {
         "suspension_travel" => &mut l.suspension_travel,
         "tyre_deflection" => &mut l.tyre_deflection,
         "force" => &mut l.force,
+        "body_acc_wk" => &mut l.body_acc_wk,
         "kp" => &mut c.kp,
         "ki" => &mut c.ki,
         "kd" => &mut c.kd,
@@ -253,7 +285,7 @@ pub fn tune(
     cfg: &BenchConfig,
     mut progress: impl FnMut(u32, f64),
 ) -> Result<TuneOutcome, ConfigError> {
-    let ps = params(cfg.controller.law, cfg.dt_s());
+    let ps = params(cfg);
     let n_dt = cfg.controller.derivative_filter_n * cfg.dt_s();
     if cfg.controller.law == ControlLawKind::SkyhookPid && n_dt >= 0.9 + 1e-12 {
         // The search keeps N·dt ≤ 0.9: under forward Euler the derivative filter's pole
@@ -427,6 +459,9 @@ pub fn snippet(cfg: &BenchConfig) -> String {
             ] {
                 let _ = writeln!(s, "{k} = {}", fmt_g(v));
             }
+            if l.body_acc_wk > 0.0 {
+                let _ = writeln!(s, "body_acc_wk = {}", fmt_g(l.body_acc_wk));
+            }
             let _ = writeln!(s, "actuator_model = {}", l.actuator_model);
         }
         ControlLawKind::SkyhookPid => {
@@ -514,6 +549,52 @@ pub fn comparison_table(title: &str, rs: &[SpeedResult]) -> String {
     s
 }
 
+/// The per-speed comfort table against passive: ISO 2631-1 Wk-weighted RMS and VDV of
+/// the body acceleration, and the peak wheel hop.
+pub fn comfort_table(rs: &[SpeedResult]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "ISO 2631-1 comfort against passive (Wk-weighted body acceleration; wheel hop: > 0 is the road-holding cost):"
+    );
+    let _ = writeln!(
+        s,
+        "{:>5} | {:>7} {:>7} {:>7} | {:>7} {:>7} {:>7} | {:>7} {:>7} {:>7}",
+        "km/h", "Wk p", "Wk", "change", "VDV p", "VDV", "change", "hop p", "hop", "change"
+    );
+    for r in rs {
+        let (p, a) = (&r.passive.metrics, &r.active.metrics);
+        let hop = |m: &plant::RideMetrics| m.peak_wheel_hop_m[0].max(m.peak_wheel_hop_m[1]) * 1e3;
+        let _ = writeln!(
+            s,
+            "{:>5.0} | {:>7.4} {:>7.4} {:>+6.1}% | {:>7.4} {:>7.4} {:>+6.1}% | {:>5.1}mm {:>5.1}mm {:>+6.1}%",
+            r.speed_kmh,
+            p.wk_body_acc.rms,
+            a.wk_body_acc.rms,
+            -r.wk_rms_reduction() * 100.0,
+            p.wk_body_acc.vdv,
+            a.wk_body_acc.vdv,
+            -r.vdv_reduction() * 100.0,
+            hop(p),
+            hop(a),
+            r.wheel_hop_increase() * 100.0,
+        );
+    }
+    let n = rs.len().max(1) as f64;
+    let min = rs
+        .iter()
+        .map(SpeedResult::wk_rms_reduction)
+        .fold(f64::INFINITY, f64::min);
+    let avg = rs.iter().map(SpeedResult::wk_rms_reduction).sum::<f64>() / n;
+    let _ = writeln!(
+        s,
+        "Wk-RMS reduction: worst {:.1}%, average {:.1}%",
+        min * 100.0,
+        avg * 100.0
+    );
+    s
+}
+
 /// The law on the Table 9 vehicle variants (`[sweep]` fractions) at every matrix speed,
 /// the gains kept from the nominal design: the worst-case RMS and pitch reductions.
 pub fn robustness_report(cfg: &BenchConfig) -> Result<String, ConfigError> {
@@ -535,6 +616,7 @@ pub fn robustness_report(cfg: &BenchConfig) -> Result<String, ConfigError> {
     );
     let (mut worst, mut worst_pitch) = (f64::INFINITY, f64::INFINITY);
     let (mut worst_name, mut worst_pitch_name) = (String::new(), String::new());
+    let (mut worst_wk, mut worst_wk_name) = (f64::INFINITY, String::new());
     for (name, f) in crate::offline::perturbations(cfg) {
         let mut row = format!("{name:<16}");
         for &v in &cfg.matrix.speeds_kmh {
@@ -556,6 +638,10 @@ pub fn robustness_report(cfg: &BenchConfig) -> Result<String, ConfigError> {
                 worst_pitch = pitch;
                 worst_pitch_name = format!("{name} at {v:.0} km/h");
             }
+            if r.wk_rms_reduction() < worst_wk {
+                worst_wk = r.wk_rms_reduction();
+                worst_wk_name = format!("{name} at {v:.0} km/h");
+            }
         }
         let _ = writeln!(s, "{row}");
     }
@@ -564,6 +650,11 @@ pub fn robustness_report(cfg: &BenchConfig) -> Result<String, ConfigError> {
         "worst RMS reduction {:.1}% ({worst_name}); worst pitch reduction {:.1}% ({worst_pitch_name})",
         worst * 100.0,
         worst_pitch * 100.0
+    );
+    let _ = writeln!(
+        s,
+        "worst Wk-RMS reduction {:.1}% ({worst_wk_name})",
+        worst_wk * 100.0
     );
     Ok(s)
 }

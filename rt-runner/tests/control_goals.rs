@@ -58,6 +58,36 @@ fn lqr_meets_the_comfort_goals() {
 }
 
 #[test]
+fn the_comfort_preset_lowers_the_wk_rms_below_the_plain_lqr() {
+    // control/comfort.toml: the LQR designed with the Wk filter in the model, tuned for the
+    // Wk-weighted RMS (tune-comfort.toml). docs/control.md measures 27.8 / 30.0 / 38.3% Wk-RMS
+    // reduction at 20/40/60 km/h, against 25.2 / 27.0 / 36.9% for control/lqr.toml; the
+    // floors are those minus about two points.
+    let cfg = BenchConfig::load(&repo("bench-configs/control/comfort.toml")).unwrap();
+    let design = cfg.model_setup().unwrap().lqr.expect("an LQR design");
+    assert!(design.wk.is_some(), "comfort.toml must be the Wk design");
+    let rs = evaluate("bench-configs/control/comfort.toml");
+    let plain = evaluate("bench-configs/control/lqr.toml");
+    let table = tune::comparison_table("comfort", &rs)
+        + &tune::comfort_table(&rs)
+        + &tune::comparison_table("lqr", &plain)
+        + &tune::comfort_table(&plain);
+    for ((r, p), floor) in rs.iter().zip(&plain).zip([0.26, 0.28, 0.36]) {
+        let v = r.speed_kmh;
+        assert!(r.wk_rms_reduction() >= floor, "{v} km/h: {table}");
+        assert!(
+            r.active.metrics.wk_body_acc.rms < p.active.metrics.wk_body_acc.rms,
+            "{v} km/h: the comfort preset must beat the plain LQR's Wk-RMS: {table}"
+        );
+        // The other goals still hold, and the road-holding cost stays bounded (measured
+        // at most +24.9% tyre-force RMS).
+        assert!(r.rms_reduction() >= 0.21, "{v} km/h: {table}");
+        assert!(r.pitch_reduction() >= 0.50, "{v} km/h: {table}");
+        assert!(r.tyre_force_increase() <= 0.27, "{v} km/h: {table}");
+    }
+}
+
+#[test]
 fn tuned_skyhook_regression_floor() {
     let rs = evaluate("bench-configs/control/skyhook-tuned.toml");
     let table = tune::comparison_table("skyhook-tuned", &rs);

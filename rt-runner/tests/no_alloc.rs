@@ -164,6 +164,23 @@ fn lqr_cycle_does_not_allocate() {
     assert_state_feedback_cycle_does_not_allocate("control/lqr.toml", "lqr");
 }
 
+/// The comfort law (the LQR designed with the ISO 2631-1 Wk filter, u = −K x − K_f f −
+/// K_w w) on the same cycle: the filter state and its update are fixed-size arrays.
+#[test]
+fn comfort_cycle_does_not_allocate() {
+    let cfg = BenchConfig::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../bench-configs/control/comfort.toml"),
+    )
+    .unwrap();
+    let law = cfg.model_setup_at(40.0, 3.5).unwrap().control_law();
+    assert!(
+        matches!(law, controller::ControlLaw::WeightedStateFeedback(_)),
+        "comfort.toml must run the Wk-weighted law: {law:?}"
+    );
+    assert_state_feedback_cycle_does_not_allocate("control/comfort.toml", "lqr");
+}
+
 /// The LQG law (the LQR gain on the Kalman estimate from the noisy sensors) on the same
 /// cycle: the observer's update and the seeded noise are fixed-size, heap-free.
 #[test]

@@ -52,8 +52,8 @@ pub fn main(args: &TuneArgs) -> CmdResult {
         }
         let _ = writeln!(
             text,
-            "Best parameters (score {:.4} = worst_weight x worst + average RMS reduction, minus penalties; {} evaluations):\n",
-            out.best_score, out.evaluations
+            "Best parameters (score {:.4} = worst_weight x worst + average {} reduction, minus penalties; {} evaluations):\n",
+            out.best_score, cfg.tune.objective.name(), out.evaluations
         );
         text.push_str(&tune::snippet(&out.best));
         text.push('\n');
@@ -73,6 +73,8 @@ pub fn main(args: &TuneArgs) -> CmdResult {
         "Against passive (change < 0 is better for RMS a and pitch; tyre force: > 0 is the road-holding cost):",
         &rs,
     ));
+    text.push('\n');
+    text.push_str(&tune::comfort_table(&rs));
     if let Some(d) = rs.first().and_then(|r| {
         cfg.model_setup_at(r.speed_kmh, cfg.matrix.horizon_s)
             .ok()

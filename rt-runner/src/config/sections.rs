@@ -766,6 +766,34 @@ pub struct TuneSection {
     pub min_pitch_reduction: f64,
     /// Largest dynamic tyre-force RMS increase over passive (penalised above), fraction.
     pub max_tyre_force_increase: f64,
+    /// What the score's worst and average reductions are of (the `min_rms_reduction`
+    /// floor stays on the plain RMS).
+    pub objective: TuneObjective,
+}
+
+/// `tune.objective`: the ride quantity whose reduction against passive the search
+/// maximises.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TuneObjective {
+    /// RMS body (CG) acceleration.
+    #[default]
+    Rms,
+    /// ISO 2631-1 Wk-weighted RMS body acceleration.
+    WkRms,
+    /// Vibration dose value of the Wk-weighted body acceleration.
+    Vdv,
+}
+
+impl TuneObjective {
+    /// The name as in config.
+    pub fn name(self) -> &'static str {
+        match self {
+            TuneObjective::Rms => "rms",
+            TuneObjective::WkRms => "wk_rms",
+            TuneObjective::Vdv => "vdv",
+        }
+    }
 }
 
 impl Default for TuneSection {
@@ -780,6 +808,7 @@ impl Default for TuneSection {
             min_rms_reduction: 0.0,
             min_pitch_reduction: 0.5,
             max_tyre_force_increase: 0.5,
+            objective: TuneObjective::Rms,
         }
     }
 }

@@ -762,6 +762,40 @@ mod tests {
         assert!(e.message.contains("shm"), "{e}");
     }
 
+    /// `controller.lqr.body_acc_wk`: finite and >= 0; the comfort design runs on the full
+    /// state only, so with the Kalman observer it is refused by key, saying why.
+    #[test]
+    fn the_wk_weight_is_checked_and_refused_with_the_observer() {
+        let mut c = BenchConfig::paper_default();
+        c.controller.law = ControlLawKind::Lqr;
+        c.controller.lqr.body_acc_wk = 1.0;
+        c.validate().unwrap();
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            c.controller.lqr.body_acc_wk = bad;
+            let e = c.validate().unwrap_err();
+            assert_eq!(e.key, "controller.lqr.body_acc_wk");
+            assert!(e.message.contains(">= 0"), "{e}");
+        }
+        c.controller.lqr.body_acc_wk = 1.0;
+        c.controller.observer.kind = plant::ObserverKind::Kalman;
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.key, "controller.lqr.body_acc_wk");
+        assert!(e.message.contains("kind = \"none\""), "{e}");
+        c.controller.lqr.body_acc_wk = 0.0;
+        c.validate().unwrap();
+        // It comes from TOML under its documented name, and its law is the comfort one.
+        let c = BenchConfig::from_toml(
+            "[controller]\nlaw = \"lqr\"\n[controller.lqr]\nbody_acc_wk = 2.5\n",
+            std::path::Path::new("."),
+        )
+        .unwrap();
+        let law = c.model_setup().unwrap().control_law();
+        assert!(
+            matches!(law, controller::ControlLaw::WeightedStateFeedback(_)),
+            "{law:?}"
+        );
+    }
+
     /// The affine map is exact only for the linear plant: with the unilateral tyre it is
     /// refused by key; an unknown integrator is refused by serde naming the choices.
     #[test]
