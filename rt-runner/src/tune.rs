@@ -658,3 +658,27 @@ pub fn robustness_report(cfg: &BenchConfig) -> Result<String, ConfigError> {
     );
     Ok(s)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The Wk weight is a search parameter of a comfort start only: a plain LQR start stays
+    /// a plain design (its `body_acc_wk` is not searched away from 0).
+    #[test]
+    fn the_wk_weight_is_searched_only_from_a_comfort_start() {
+        let mut cfg = BenchConfig::paper_default();
+        cfg.controller.law = ControlLawKind::Lqr;
+        let names = |c: &BenchConfig| params(c).iter().map(|p| p.name).collect::<Vec<_>>();
+        assert!(!names(&cfg).contains(&"body_acc_wk"));
+        cfg.controller.lqr.body_acc_wk = 0.3;
+        assert_eq!(names(&cfg).last(), Some(&"body_acc_wk"));
+        set(&mut cfg, "body_acc_wk", 7.0);
+        assert_eq!(get(&cfg, "body_acc_wk"), 7.0);
+        assert!(
+            snippet(&cfg).contains("body_acc_wk = 7.000"),
+            "{}",
+            snippet(&cfg)
+        );
+    }
+}

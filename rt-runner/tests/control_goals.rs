@@ -88,6 +88,35 @@ fn the_comfort_preset_lowers_the_wk_rms_below_the_plain_lqr() {
 }
 
 #[test]
+fn the_wk_objective_scores_the_wk_rms_and_the_search_keeps_it_deterministic() {
+    let mut cfg = BenchConfig::load(&repo("bench-configs/tune-comfort.toml")).unwrap();
+    assert_eq!(cfg.tune.objective, rt_runner::config::TuneObjective::WkRms);
+    cfg.matrix.speeds_kmh = vec![40.0];
+    cfg.tune.starts = 1;
+    cfg.tune.iterations = 3;
+    let a = tune::tune(&cfg, |_, _| {}).unwrap();
+    // At the start no constraint is active (RMS, pitch and tyre force are inside their
+    // limits), so the score is (worst_weight + 1) x the Wk-RMS reduction of the one speed,
+    // not of the plain RMS.
+    let r = &a.start[0];
+    let table = tune::comparison_table("start", &a.start) + &tune::comfort_table(&a.start);
+    assert!(r.rms_reduction() > cfg.tune.min_rms_reduction, "{table}");
+    let expected = (cfg.tune.worst_weight + 1.0) * r.wk_rms_reduction();
+    assert!(
+        (tune::score(&cfg, &a.start) - expected).abs() < 1e-12,
+        "{table}"
+    );
+    assert!(
+        (r.wk_rms_reduction() - r.rms_reduction()).abs() > 0.01,
+        "{table}"
+    );
+    assert!(a.best_score >= tune::score(&cfg, &a.start));
+    let b = tune::tune(&cfg, |_, _| {}).unwrap();
+    assert_eq!(tune::snippet(&a.best), tune::snippet(&b.best));
+    assert!(tune::snippet(&a.best).contains("body_acc_wk = "));
+}
+
+#[test]
 fn tuned_skyhook_regression_floor() {
     let rs = evaluate("bench-configs/control/skyhook-tuned.toml");
     let table = tune::comparison_table("skyhook-tuned", &rs);
