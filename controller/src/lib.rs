@@ -24,7 +24,9 @@ pub use interlock::{
 pub use observer::{KalmanObserver, ObservedStateFeedback};
 pub use pid::{Pid, PidGains, PidTerms};
 pub use skyhook::{ControllerMode, ControllerOutput, ErrorSignal, SkyhookPid, SuspensionSensors};
-pub use state_feedback::{ControlLaw, StateFeedback, WeightedStateFeedback, WkFilter, WK_STATES};
+pub use state_feedback::{
+    ControlLaw, StateFeedback, WeightedStateFeedback, WkFilter, WkState, WK_STATES,
+};
 
 /// A controller or actuator parameter outside its allowed range.
 #[derive(Clone, Copy, Debug, PartialEq)]

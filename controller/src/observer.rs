@@ -3,7 +3,7 @@
 //! state feedback on its estimate.
 
 use crate::skyhook::{ControllerOutput, SuspensionSensors};
-use crate::state_feedback::StateFeedback;
+use crate::state_feedback::{StateFeedback, WkState};
 
 /// Number of measurements the observer reads ([`SuspensionSensors::measurements`]).
 pub const MEASUREMENTS: usize = 6;
@@ -90,16 +90,31 @@ pub struct ObservedStateFeedback {
     pub feedback: StateFeedback,
     /// The observer.
     pub observer: KalmanObserver,
+    /// The comfort design's Wk filter and gain, driven by the estimate (`None`: the plain
+    /// LQR gain).
+    pub wk: Option<WkState>,
 }
 
 impl ObservedStateFeedback {
-    /// One sample: estimate, then u = −K x̂ − K_f f.
+    /// One sample: estimate, then u = −K x̂ − K_f f (− K_w w, w the Wk filter on the
+    /// estimated body acceleration C_a x̂ + D_a f, with the comfort design).
     #[inline]
     pub fn update(&mut self, s: &SuspensionSensors) -> ControllerOutput {
         let xi = self.observer.update(&s.measurements, &s.actuator_force_n);
         let mut x = [0.0; 8];
         x.copy_from_slice(&xi[..8]);
-        self.feedback.update_state(&x, &s.actuator_force_n)
+        match &mut self.wk {
+            Some(wk) => wk.update(&self.feedback, &x, &s.actuator_force_n),
+            None => self.feedback.update_state(&x, &s.actuator_force_n),
+        }
+    }
+
+    /// Back to the static equilibrium and a filter at rest.
+    pub fn reset(&mut self) {
+        self.observer.reset();
+        if let Some(wk) = &mut self.wk {
+            wk.reset();
+        }
     }
 }
 
@@ -129,6 +144,37 @@ mod tests {
         let x = o.update(&y, &[0.0; 2]);
         assert_eq!(x[0], 0.25 + 0.25 * 0.75);
         assert_eq!(x[1], 0.0);
+    }
+
+    #[test]
+    fn the_comfort_lqg_filters_the_estimated_acceleration_and_resets() {
+        // The toy observer estimates x₀ = 0.5 from y₀ = 1; the Wk term is a one-state
+        // filter w⁺ = w + 2 x̂₀ with K_w = [100, 0], so the second sample commands −100.
+        let mut filter = crate::WkFilter {
+            a: [[0.0; crate::WK_STATES]; crate::WK_STATES],
+            b: [0.0; crate::WK_STATES],
+            c_acc: [0.0; 8],
+            d_acc_per_n: [0.0; 2],
+        };
+        filter.a[0][0] = 1.0;
+        filter.b[0] = 1.0;
+        filter.c_acc[0] = 2.0;
+        let mut k_wk = [[0.0; crate::WK_STATES]; 2];
+        k_wk[0][0] = 100.0;
+        let mut law = ObservedStateFeedback {
+            feedback: StateFeedback::new([[0.0; 8]; 2], [[0.0; 2]; 2], 5000.0),
+            observer: toy(0.5),
+            wk: Some(WkState::new(filter, k_wk)),
+        };
+        let mut s = SuspensionSensors::default();
+        s.measurements[0] = 1.0;
+        assert_eq!(law.update(&s).force_request_n, [0.0, 0.0]);
+        assert_eq!(law.wk.unwrap().state()[0], 1.0);
+        assert_eq!(law.update(&s).force_request_n, [-100.0, 0.0]);
+        law.reset();
+        assert_eq!(law.wk.unwrap().state()[0], 0.0);
+        s.measurements[0] = 0.0;
+        assert_eq!(law.update(&s).force_request_n, [0.0, 0.0]);
     }
 
     #[test]

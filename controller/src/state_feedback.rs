@@ -46,7 +46,7 @@ impl StateFeedback {
     /// u = −K x − K_f f − `extra_n` (the comfort law's −K_w w), saturated. With
     /// `extra_n` zero this is bit for bit [`Self::update_state`]: u − 0.0 is u.
     #[inline]
-    fn update_state_plus(
+    pub(crate) fn update_state_plus(
         &self,
         x: &[f64; 8],
         force_n: &[f64; 2],
@@ -93,23 +93,19 @@ pub struct WkFilter {
     pub d_acc_per_n: [f64; 2],
 }
 
-/// The frequency-weighted ("comfort") LQR law: u = −K x − K_f f − K_w w, with w the
-/// state of the Wk filter on the body acceleration, kept here and advanced once per
-/// sample. Fixed arrays, no heap.
+/// The Wk filter state of the comfort law and its gain: what the comfort law adds to a
+/// state feedback, on the true state or on an observer's estimate. Fixed arrays, no heap.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct WeightedStateFeedback {
-    feedback: StateFeedback,
+pub struct WkState {
     filter: WkFilter,
     k_wk: [[f64; WK_STATES]; 2],
     w: [f64; WK_STATES],
 }
 
-impl WeightedStateFeedback {
-    /// The law with gains `feedback` (K, K_f), the filter and K_w (rows [front, rear], N
-    /// per filter-state unit), starting from a filter at rest.
-    pub fn new(feedback: StateFeedback, filter: WkFilter, k_wk: [[f64; WK_STATES]; 2]) -> Self {
+impl WkState {
+    /// The filter at rest with K_w (rows [front, rear], N per filter-state unit).
+    pub fn new(filter: WkFilter, k_wk: [[f64; WK_STATES]; 2]) -> Self {
         Self {
-            feedback,
             filter,
             k_wk,
             w: [0.0; WK_STATES],
@@ -117,27 +113,25 @@ impl WeightedStateFeedback {
     }
 
     /// The filter state w (m/s²-scaled delay registers).
-    pub fn filter_state(&self) -> &[f64; WK_STATES] {
+    pub fn state(&self) -> &[f64; WK_STATES] {
         &self.w
     }
 
-    /// One sample on the true plant state.
+    /// K_w w, N [front, rear]: the command's filter term at this sample.
     #[inline]
-    pub fn update(&mut self, s: &SuspensionSensors) -> ControllerOutput {
-        self.update_state(&s.state, &s.actuator_force_n)
-    }
-
-    /// One sample: the command from this sample's filter state (the design's w_k, which
-    /// has not yet seen a_k), then w advanced with a_k = C_a x + D_a f.
-    #[inline]
-    pub fn update_state(&mut self, x: &[f64; 8], force_n: &[f64; 2]) -> ControllerOutput {
-        let mut extra = [0.0; 2];
-        for (e, row) in extra.iter_mut().zip(&self.k_wk) {
+    pub fn feedback_n(&self) -> [f64; 2] {
+        let mut out = [0.0; 2];
+        for (e, row) in out.iter_mut().zip(&self.k_wk) {
             for (kij, wj) in row.iter().zip(&self.w) {
                 *e += kij * wj;
             }
         }
-        let out = self.feedback.update_state_plus(x, force_n, &extra);
+        out
+    }
+
+    /// Advances w with this sample's body acceleration a = C_a x + D_a f.
+    #[inline]
+    pub fn advance(&mut self, x: &[f64; 8], force_n: &[f64; 2]) {
         let f = &self.filter;
         let mut a = f.d_acc_per_n[0] * force_n[0] + f.d_acc_per_n[1] * force_n[1];
         for (cj, xj) in f.c_acc.iter().zip(x) {
@@ -156,12 +150,62 @@ impl WeightedStateFeedback {
             }
             self.w = next;
         }
+    }
+
+    /// One sample of `feedback` with the filter term: the command from this sample's w
+    /// (the design's w_k, which has not yet seen a_k), then w advanced with a_k.
+    #[inline]
+    pub fn update(
+        &mut self,
+        feedback: &StateFeedback,
+        x: &[f64; 8],
+        force_n: &[f64; 2],
+    ) -> ControllerOutput {
+        let out = feedback.update_state_plus(x, force_n, &self.feedback_n());
+        self.advance(x, force_n);
         out
     }
 
     /// Back to a filter at rest.
     pub fn reset(&mut self) {
         self.w = [0.0; WK_STATES];
+    }
+}
+
+/// The frequency-weighted ("comfort") LQR law: u = −K x − K_f f − K_w w, with w the
+/// state of the Wk filter on the body acceleration, kept here and advanced once per
+/// sample. Fixed arrays, no heap.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WeightedStateFeedback {
+    feedback: StateFeedback,
+    wk: WkState,
+}
+
+impl WeightedStateFeedback {
+    /// The law with gains `feedback` (K, K_f), the filter and K_w (rows [front, rear], N
+    /// per filter-state unit), starting from a filter at rest.
+    pub fn new(feedback: StateFeedback, filter: WkFilter, k_wk: [[f64; WK_STATES]; 2]) -> Self {
+        Self {
+            feedback,
+            wk: WkState::new(filter, k_wk),
+        }
+    }
+
+    /// The filter state w (m/s²-scaled delay registers).
+    pub fn filter_state(&self) -> &[f64; WK_STATES] {
+        self.wk.state()
+    }
+
+    /// One sample on the true plant state.
+    #[inline]
+    pub fn update(&mut self, s: &SuspensionSensors) -> ControllerOutput {
+        self.wk
+            .update(&self.feedback, &s.state, &s.actuator_force_n)
+    }
+
+    /// Back to a filter at rest.
+    pub fn reset(&mut self) {
+        self.wk.reset();
     }
 }
 
@@ -198,7 +242,7 @@ impl ControlLaw {
     pub fn reset(&mut self) {
         match self {
             ControlLaw::SkyhookPid(c) => c.reset(),
-            ControlLaw::ObservedStateFeedback(c) => c.observer.reset(),
+            ControlLaw::ObservedStateFeedback(c) => c.reset(),
             ControlLaw::WeightedStateFeedback(c) => c.reset(),
             ControlLaw::StateFeedback(_) => {}
         }
@@ -300,7 +344,7 @@ mod tests {
         let plain = StateFeedback::new(k, [[0.37, -0.01], [0.02, 0.41]], 5000.0);
         let mut c = toy_weighted();
         c.feedback = plain;
-        c.k_wk = [[0.0; WK_STATES]; 2];
+        c.wk.k_wk = [[0.0; WK_STATES]; 2];
         let mut s = SuspensionSensors::default();
         for i in 0..50 {
             let t = i as f64 * 0.37;

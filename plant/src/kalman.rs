@@ -288,14 +288,21 @@ pub fn design_observer(
 /// The closed loop of the bench's linear model with the LQG law: the car and the road
 /// model ξ (10), the measured force f (2, the 50 Hz lag at `actuator_bandwidth_hz` with
 /// one cycle of delay, f⁺ = (1 − α) f + α c) and the observer's prediction ξ̂⁻ (10), with
-/// c = −K x̂ − K_f f. Returns the largest |eigenvalue| of its 22×22 transition matrix
-/// (< 1: stable; no noise, saturation or slew limit).
+/// c = −K x̂ − K_f f; with the comfort design also the Wk filter w (8) on the estimated
+/// body acceleration C_a x̂ + D_a f, and c has −K_w w. Returns its transition matrix
+/// (22×22, or 30×30 with the filter) and largest |eigenvalue| (< 1: stable; no noise,
+/// saturation or slew limit).
 pub fn lqg_closed_loop(
     lqr: &crate::lqr::LqrDesign,
     obs: &ObserverDesign,
     actuator_bandwidth_hz: f64,
 ) -> (DMatrix<f64>, f64) {
-    let n = 2 * STATES + 2;
+    let nw = if lqr.wk.is_some() {
+        crate::lqr::WK_STATES
+    } else {
+        0
+    };
+    let n = 2 * STATES + 2 + nw;
     let alpha = 1.0 - (-lqr.dt_s * 2.0 * core::f64::consts::PI * actuator_bandwidth_hz).exp();
     let a = DMatrix::from_fn(STATES, STATES, |i, j| obs.a[i][j]);
     let b = DMatrix::from_fn(STATES, 2, |i, j| obs.b[i][j]);
@@ -324,6 +331,22 @@ pub fn lqg_closed_loop(
     m.view_mut((p, p), (STATES, STATES))
         .copy_from(&(&a * &i_lc));
     m.view_mut((p, f), (STATES, 2)).copy_from(&b);
+    if let Some(wk) = &lqr.wk {
+        let w = p + STATES;
+        let kw = DMatrix::from_fn(2, nw, |i, j| wk.k_wk[i][j]);
+        m.view_mut((f, w), (2, nw)).copy_from(&(-&kw * alpha));
+        // w⁺ = A_w w + B_w (C_a x̂ + D_a f), x̂ as above.
+        let bw = DMatrix::from_fn(nw, 1, |i, _| wk.filter.b[i]);
+        let ca = DMatrix::from_fn(1, STATES, |_, j| if j < 8 { wk.c_acc[j] } else { 0.0 });
+        let da = DMatrix::from_fn(1, 2, |_, j| wk.d_acc_per_n[j]);
+        m.view_mut((w, xi), (nw, STATES))
+            .copy_from(&(&bw * &ca * &lc));
+        m.view_mut((w, p), (nw, STATES))
+            .copy_from(&(&bw * &ca * &i_lc));
+        m.view_mut((w, f), (nw, 2)).copy_from(&(&bw * &da));
+        m.view_mut((w, w), (nw, nw))
+            .copy_from(&DMatrix::from_fn(nw, nw, |i, j| wk.filter.a[i][j]));
+    }
     let rho = m
         .complex_eigenvalues()
         .iter()
@@ -594,6 +617,81 @@ mod tests {
                 .abs()
                 < 1e-9
         );
+    }
+
+    #[test]
+    fn the_comfort_lqg_closed_loop_is_stable_and_separates() {
+        // The comfort design (the Wk filter in the model, driven at run time by the
+        // estimated acceleration): the 30-state loop's spectrum is the comfort state
+        // feedback's (18, its design closed loop), the observer error's (10) and the road
+        // model's two poles.
+        let model = HalfCarModel::new(&VehicleParams::default());
+        let obs = design_observer(&model, &spec(), 1e-3).unwrap();
+        let w = crate::lqr::LqrWeights {
+            body_acc_wk: 10.0,
+            force: 4.3,
+            ..lqr().weights
+        };
+        let k = crate::lqr::design(&model, &w, 1e-3, 50.0).unwrap();
+        let wk = k.wk.expect("a comfort design");
+        let (m, rho) = lqg_closed_loop(&k, &obs, 50.0);
+        assert_eq!(m.nrows(), 2 * STATES + 2 + crate::lqr::WK_STATES);
+        assert!(rho < 1.0, "comfort LQG closed loop rho {rho}");
+        let mut got: Vec<f64> = m.complex_eigenvalues().iter().map(|x| x.norm()).collect();
+        let a = DMatrix::from_fn(STATES, STATES, |i, j| obs.a[i][j]);
+        let l = DMatrix::from_fn(STATES, 6, |i, j| obs.l[i][j]);
+        let c = DMatrix::from_fn(6, STATES, |i, j| obs.c[i][j]);
+        let err = &a * (DMatrix::<f64>::identity(STATES, STATES) - &l * &c);
+        let mut want: Vec<f64> = err.complex_eigenvalues().iter().map(|x| x.norm()).collect();
+        // The full-state comfort loop [z, f, w], built from the run-time pieces.
+        let nw = crate::lqr::WK_STATES;
+        let alpha = 1.0 - (-1e-3 * 2.0 * core::f64::consts::PI * 50.0_f64).exp();
+        let mut sf = DMatrix::<f64>::zeros(10 + nw, 10 + nw);
+        sf.view_mut((0, 0), (8, 8))
+            .copy_from(&a.view((0, 0), (8, 8)));
+        sf.view_mut((0, 8), (8, 2))
+            .copy_from(&DMatrix::from_fn(8, 2, |i, j| obs.b[i][j]));
+        for i in 0..2 {
+            for j in 0..8 {
+                sf[(8 + i, j)] = -alpha * k.k[i][j];
+            }
+            for j in 0..2 {
+                sf[(8 + i, 8 + j)] =
+                    -alpha * k.k_force[i][j] + if i == j { 1.0 - alpha } else { 0.0 };
+            }
+            for j in 0..nw {
+                sf[(8 + i, 10 + j)] = -alpha * wk.k_wk[i][j];
+            }
+        }
+        for i in 0..nw {
+            for j in 0..8 {
+                sf[(10 + i, j)] = wk.filter.b[i] * wk.c_acc[j];
+            }
+            for j in 0..2 {
+                sf[(10 + i, 8 + j)] = wk.filter.b[i] * wk.d_acc_per_n[j];
+            }
+            for j in 0..nw {
+                sf[(10 + i, 10 + j)] = wk.filter.a[i][j];
+            }
+        }
+        let sf_rho = sf
+            .complex_eigenvalues()
+            .iter()
+            .map(|x| x.norm())
+            .fold(0.0, f64::max);
+        assert!(
+            (sf_rho - k.spectral_radius).abs() < 1e-9,
+            "{sf_rho} vs {}",
+            k.spectral_radius
+        );
+        want.extend(sf.complex_eigenvalues().iter().map(|x| x.norm()));
+        want.extend([a[(8, 8)], a[(9, 9)]]);
+        got.sort_by(f64::total_cmp);
+        want.sort_by(f64::total_cmp);
+        assert_eq!(got.len(), want.len());
+        for (g, w) in got.iter().zip(&want) {
+            assert!((g - w).abs() < 1e-6, "{got:?}\n{want:?}");
+        }
     }
 
     #[test]

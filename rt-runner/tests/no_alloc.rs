@@ -181,6 +181,13 @@ fn comfort_cycle_does_not_allocate() {
     assert_state_feedback_cycle_does_not_allocate("control/comfort.toml", "lqr");
 }
 
+/// The comfort LQG law (the Wk-weighted gain on the Kalman estimate, the Wk filter on the
+/// estimated acceleration): observer, filter and noise all fixed-size.
+#[test]
+fn comfort_lqg_cycle_does_not_allocate() {
+    assert_state_feedback_cycle_does_not_allocate("control/comfort-lqg.toml", "lqg");
+}
+
 /// The LQG law (the LQR gain on the Kalman estimate from the noisy sensors) on the same
 /// cycle: the observer's update and the seeded noise are fixed-size, heap-free.
 #[test]

@@ -95,23 +95,24 @@ impl ModelSetup {
         match (&self.lqr, self.mode) {
             (Some(d), ControllerMode::Active) => {
                 let feedback = StateFeedback::new(d.k, d.k_force, self.actuator.max_force_n);
+                let filter = |wk: &plant::lqr::WkDesign| controller::WkFilter {
+                    a: wk.filter.a,
+                    b: wk.filter.b,
+                    c_acc: wk.c_acc,
+                    d_acc_per_n: wk.d_acc_per_n,
+                };
                 match (&self.observer, &d.wk) {
-                    (Some(o), _) => controller::ObservedStateFeedback {
+                    (Some(o), wk) => controller::ObservedStateFeedback {
                         feedback,
                         observer: controller::KalmanObserver::new(o.a, o.b, o.c, o.d, o.l),
+                        wk: wk
+                            .as_ref()
+                            .map(|wk| controller::WkState::new(filter(wk), wk.k_wk)),
                     }
                     .into(),
-                    (None, Some(wk)) => controller::WeightedStateFeedback::new(
-                        feedback,
-                        controller::WkFilter {
-                            a: wk.filter.a,
-                            b: wk.filter.b,
-                            c_acc: wk.c_acc,
-                            d_acc_per_n: wk.d_acc_per_n,
-                        },
-                        wk.k_wk,
-                    )
-                    .into(),
+                    (None, Some(wk)) => {
+                        controller::WeightedStateFeedback::new(feedback, filter(wk), wk.k_wk).into()
+                    }
                     (None, None) => feedback.into(),
                 }
             }
@@ -315,17 +316,6 @@ impl BenchConfig {
                 format!(
                     "= \"kalman\" with law = \"{}\": the observer feeds the LQR state feedback; use law = \"lqr\" or kind = \"none\"",
                     self.controller.law.name()
-                ),
-            ));
-        }
-        let wk = self.controller.lqr.body_acc_wk;
-        if wk != 0.0 {
-            // The Wk filter is driven by the acceleration computed from the full state; on
-            // the estimate, the 22-state LQG closed-loop check would not cover it.
-            return Err(ConfigError::new(
-                "controller.lqr.body_acc_wk",
-                format!(
-                    "= {wk} with [controller.observer] kind = \"kalman\": the frequency-weighted (Wk) LQR runs on the full state only; set body_acc_wk = 0 or kind = \"none\""
                 ),
             ));
         }

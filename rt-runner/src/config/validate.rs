@@ -762,10 +762,10 @@ mod tests {
         assert!(e.message.contains("shm"), "{e}");
     }
 
-    /// `controller.lqr.body_acc_wk`: finite and >= 0; the comfort design runs on the full
-    /// state only, so with the Kalman observer it is refused by key, saying why.
+    /// `controller.lqr.body_acc_wk`: finite and >= 0, refused by key otherwise; with the
+    /// Kalman observer the filter runs on the estimate.
     #[test]
-    fn the_wk_weight_is_checked_and_refused_with_the_observer() {
+    fn the_wk_weight_is_checked_and_runs_with_or_without_the_observer() {
         let mut c = BenchConfig::paper_default();
         c.controller.law = ControlLawKind::Lqr;
         c.controller.lqr.body_acc_wk = 1.0;
@@ -778,11 +778,18 @@ mod tests {
         }
         c.controller.lqr.body_acc_wk = 1.0;
         c.controller.observer.kind = plant::ObserverKind::Kalman;
-        let e = c.validate().unwrap_err();
-        assert_eq!(e.key, "controller.lqr.body_acc_wk");
-        assert!(e.message.contains("kind = \"none\""), "{e}");
-        c.controller.lqr.body_acc_wk = 0.0;
         c.validate().unwrap();
+        let law = c.model_setup().unwrap().control_law();
+        assert!(
+            matches!(law, controller::ControlLaw::ObservedStateFeedback(o) if o.wk.is_some()),
+            "{law:?}"
+        );
+        c.controller.lqr.body_acc_wk = 0.0;
+        let law = c.model_setup().unwrap().control_law();
+        assert!(
+            matches!(law, controller::ControlLaw::ObservedStateFeedback(o) if o.wk.is_none()),
+            "{law:?}"
+        );
         // It comes from TOML under its documented name, and its law is the comfort one.
         let c = BenchConfig::from_toml(
             "[controller]\nlaw = \"lqr\"\n[controller.lqr]\nbody_acc_wk = 2.5\n",
