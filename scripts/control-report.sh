@@ -8,7 +8,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RT_RUNNER=${RT_RUNNER:-"cargo run --release -q -p rt-runner --"}
-for law in paper-relative paper-absolute skyhook-tuned lqr lqg comfort; do
+for law in paper-relative paper-absolute skyhook-tuned lqr lqg comfort comfort-lqg; do
     echo "=== bench-configs/control/$law.toml"
     $RT_RUNNER tune "bench-configs/control/$law.toml" --evaluate
     echo
