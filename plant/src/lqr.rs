@@ -776,6 +776,57 @@ mod tests {
         }
     }
 
+    /// The closed loop of the design model [z, (f), w] in N built from what the law runs:
+    /// K, K_f, K_w, the filter and its drive C_a, D_a from `d`, the ZOH plant per N and,
+    /// with `actuator_model`, the lag with its one-cycle delay.
+    fn runtime_closed_loop(
+        model: &HalfCarModel,
+        d: &LqrDesign,
+        dt: f64,
+        bandwidth_hz: f64,
+    ) -> DMatrix<f64> {
+        let actuator_model = d.weights.actuator_model;
+        let wk = d.wk.expect("a comfort design");
+        let (ad, bd) = discretise_zoh(&model.a, &model.b, dt);
+        let nf = if actuator_model { 2 } else { 0 };
+        let n = 8 + nf + WK_STATES;
+        let alpha = 1.0 - (-dt * 2.0 * std::f64::consts::PI * bandwidth_hz).exp();
+        let k = DMatrix::from_fn(2, n, |i, j| match j {
+            0..=7 => d.k[i][j],
+            _ if j < 8 + nf => d.k_force[i][j - 8],
+            _ => wk.k_wk[i][j - 8 - nf],
+        });
+        let mut m = DMatrix::<f64>::zeros(n, n);
+        m.view_mut((0, 0), (8, 8)).copy_from(&ad);
+        let ca = DMatrix::from_fn(1, 8, |_, j| wk.c_acc[j]);
+        let da = DMatrix::from_fn(1, 2, |_, j| wk.d_acc_per_n[j]);
+        let bw = DMatrix::from_fn(WK_STATES, 1, |i, _| wk.filter.b[i]);
+        let fw = 8 + nf;
+        m.view_mut((fw, fw), (WK_STATES, WK_STATES))
+            .copy_from(&DMatrix::from_fn(WK_STATES, WK_STATES, |i, j| {
+                wk.filter.a[i][j]
+            }));
+        m.view_mut((fw, 0), (WK_STATES, 8)).copy_from(&(&bw * &ca));
+        let bd = DMatrix::from_column_slice(8, 2, bd.as_slice());
+        if actuator_model {
+            // z⁺ = A z + B f, f⁺ = (1 − α) f + α u, w⁺ = A_w w + B_w (C_a z + D_a f).
+            m.view_mut((0, 8), (8, 2)).copy_from(&bd);
+            m.view_mut((fw, 8), (WK_STATES, 2)).copy_from(&(&bw * &da));
+            let mut fr = DMatrix::<f64>::zeros(2, n);
+            fr.view_mut((0, 8), (2, 2))
+                .copy_from(&(DMatrix::<f64>::identity(2, 2) * (1.0 - alpha)));
+            fr -= &k * alpha;
+            m.view_mut((8, 0), (2, n)).copy_from(&fr);
+        } else {
+            // u = −K ξ applied directly: z⁺ = A z + B u, the filter sees D_a u.
+            let top = m.view((0, 0), (8, n)).into_owned() - &bd * &k;
+            m.view_mut((0, 0), (8, n)).copy_from(&top);
+            let low = m.view((fw, 0), (WK_STATES, n)).into_owned() - &bw * &da * &k;
+            m.view_mut((fw, 0), (WK_STATES, n)).copy_from(&low);
+        }
+        m
+    }
+
     #[test]
     fn the_comfort_design_solves_its_dare_and_stabilises_the_augmented_loop() {
         let model = HalfCarModel::new(&VehicleParams::default());
@@ -797,43 +848,7 @@ mod tests {
             );
             // The closed loop rebuilt from what the law runs (N, not kN; the filter driven
             // by a = C_a z + D_a f from the design's C_a, D_a) has the design's spectrum.
-            let (ad, bd) = discretise_zoh(&model.a, &model.b, dt);
-            let nf = if actuator_model { 2 } else { 0 };
-            let n = 8 + nf + WK_STATES;
-            let alpha = 1.0 - (-dt * 2.0 * std::f64::consts::PI * 50.0).exp();
-            let k = DMatrix::from_fn(2, n, |i, j| match j {
-                0..=7 => d.k[i][j],
-                _ if j < 8 + nf => d.k_force[i][j - 8],
-                _ => wk.k_wk[i][j - 8 - nf],
-            });
-            let mut m = DMatrix::<f64>::zeros(n, n);
-            m.view_mut((0, 0), (8, 8)).copy_from(&ad);
-            let ca = DMatrix::from_fn(1, 8, |_, j| wk.c_acc[j]);
-            let da = DMatrix::from_fn(1, 2, |_, j| wk.d_acc_per_n[j]);
-            let bw = DMatrix::from_fn(WK_STATES, 1, |i, _| wk.filter.b[i]);
-            let fw = 8 + nf;
-            m.view_mut((fw, fw), (WK_STATES, WK_STATES))
-                .copy_from(&DMatrix::from_fn(WK_STATES, WK_STATES, |i, j| {
-                    wk.filter.a[i][j]
-                }));
-            m.view_mut((fw, 0), (WK_STATES, 8)).copy_from(&(&bw * &ca));
-            let bd = DMatrix::from_column_slice(8, 2, bd.as_slice());
-            if actuator_model {
-                // z⁺ = A z + B f, f⁺ = (1 − α) f + α u, w⁺ = A_w w + B_w (C_a z + D_a f).
-                m.view_mut((0, 8), (8, 2)).copy_from(&bd);
-                m.view_mut((fw, 8), (WK_STATES, 2)).copy_from(&(&bw * &da));
-                let mut fr = DMatrix::<f64>::zeros(2, n);
-                fr.view_mut((0, 8), (2, 2))
-                    .copy_from(&(DMatrix::<f64>::identity(2, 2) * (1.0 - alpha)));
-                fr -= &k * alpha;
-                m.view_mut((8, 0), (2, n)).copy_from(&fr);
-            } else {
-                // u = −K ξ applied directly: z⁺ = A z + B u, the filter sees D_a u.
-                let top = m.view((0, 0), (8, n)).into_owned() - &bd * &k;
-                m.view_mut((0, 0), (8, n)).copy_from(&top);
-                let low = m.view((fw, 0), (WK_STATES, n)).into_owned() - &bw * &da * &k;
-                m.view_mut((fw, 0), (WK_STATES, n)).copy_from(&low);
-            }
+            let m = runtime_closed_loop(&model, &d, dt, 50.0);
             let rho = m
                 .complex_eigenvalues()
                 .iter()
@@ -845,6 +860,60 @@ mod tests {
                 d.spectral_radius
             );
         }
+    }
+
+    #[test]
+    fn the_run_time_law_follows_the_design_closed_loop() {
+        // controller::WeightedStateFeedback on the design's own discrete model (the ZOH
+        // plant, the actuator lag with its one-cycle delay, no saturation) reproduces
+        // ξ⁺ = M ξ of the augmented closed loop, filter state included: the law commands
+        // from w_k and then advances the filter with a_k, as the design assumes.
+        let model = HalfCarModel::new(&VehicleParams::default());
+        let dt = 1e-3;
+        let d = design(&model, &comfort(true), dt, 50.0).unwrap();
+        let wk = d.wk.unwrap();
+        let m = runtime_closed_loop(&model, &d, dt, 50.0);
+        let mut law = controller::WeightedStateFeedback::new(
+            controller::StateFeedback::new(d.k, d.k_force, 1e12),
+            controller::WkFilter {
+                a: wk.filter.a,
+                b: wk.filter.b,
+                c_acc: wk.c_acc,
+                d_acc_per_n: wk.d_acc_per_n,
+            },
+            wk.k_wk,
+        );
+        let (ad, bd) = discretise_zoh(&model.a, &model.b, dt);
+        let alpha = 1.0 - (-dt * 2.0 * std::f64::consts::PI * 50.0).exp();
+        let mut z = nalgebra::SVector::<f64, 8>::zeros();
+        z[idx::XC] = 0.01;
+        z[idx::X1_DOT] = 0.5;
+        z[idx::PITCH_RATE] = -0.2;
+        let mut f = [300.0, -200.0];
+        let mut xi = nalgebra::DVector::<f64>::zeros(m.nrows());
+        xi.rows_mut(0, 8).copy_from(&z);
+        xi[8] = f[0];
+        xi[9] = f[1];
+        let mut s = controller::SuspensionSensors::default();
+        let mut worst = 0.0f64;
+        for _ in 0..3000 {
+            s.state = core::array::from_fn(|i| z[i]);
+            s.actuator_force_n = f;
+            let u = law.update(&s).force_request_n;
+            z = ad * z + bd * nalgebra::Vector2::from(f);
+            f = core::array::from_fn(|i| (1.0 - alpha) * f[i] + alpha * u[i]);
+            xi = &m * &xi;
+            let scale = xi.rows(0, 8).norm().max(1e-6);
+            worst = worst.max((xi.rows(0, 8) - z).norm() / scale);
+            let w = law.filter_state();
+            let wscale = xi.rows(10, WK_STATES).norm().max(1e-6);
+            let werr = (0..WK_STATES)
+                .map(|i| (xi[10 + i] - w[i]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            worst = worst.max(werr / wscale);
+        }
+        assert!(worst < 1e-9, "law vs design closed loop: {worst}");
     }
 
     #[test]
