@@ -88,18 +88,14 @@ fn the_comfort_preset_lowers_the_wk_rms_below_the_plain_lqr() {
 }
 
 #[test]
-fn the_comfort_gain_on_the_kalman_estimate_still_beats_the_plain_lqg_on_wk_rms() {
-    // control/comfort-lqg.toml: the comfort gain with the Wk filter driven by the estimate
-    // from the six noisy sensors of control/lqg.toml. docs/control.md: Wk-RMS reduction
-    // 27.3 / 29.0 / 37.2% against 25.3 / 26.7 / 36.0% for the plain LQG; floors about two
-    // points below.
+fn the_comfort_design_on_the_kalman_estimate_still_beats_the_plain_lqg_on_wk_rms() {
+    // control/comfort-lqg.toml: the comfort design (weights tuned with the observer in the
+    // loop, tune-comfort-lqg.toml) with the Wk filter driven by the estimate from the six
+    // noisy sensors of control/lqg.toml. docs/control.md: Wk-RMS reduction 27.2 / 28.8 /
+    // 37.0% against 25.3 / 26.7 / 36.0% for the plain LQG; floors about two points below.
     let cfg = BenchConfig::load(&repo("bench-configs/control/comfort-lqg.toml")).unwrap();
-    let comfort = BenchConfig::load(&repo("bench-configs/control/comfort.toml")).unwrap();
     let lqg = BenchConfig::load(&repo("bench-configs/control/lqg.toml")).unwrap();
-    assert_eq!(
-        cfg.controller.lqr, comfort.controller.lqr,
-        "the comfort gain"
-    );
+    assert!(cfg.controller.lqr.body_acc_wk > 0.0, "a comfort design");
     assert_eq!(
         cfg.controller.observer, lqg.controller.observer,
         "the LQG sensors"
@@ -110,6 +106,7 @@ fn the_comfort_gain_on_the_kalman_estimate_still_beats_the_plain_lqg_on_wk_rms()
         + &tune::comfort_table(&rs)
         + &tune::comparison_table("lqg", &plain)
         + &tune::comfort_table(&plain);
+    assert!(average(&rs, SpeedResult::rms_reduction) >= 0.30, "{table}");
     for ((r, p), floor) in rs.iter().zip(&plain).zip([0.25, 0.27, 0.35]) {
         let v = r.speed_kmh;
         assert!(r.wk_rms_reduction() >= floor, "{v} km/h: {table}");
@@ -117,9 +114,10 @@ fn the_comfort_gain_on_the_kalman_estimate_still_beats_the_plain_lqg_on_wk_rms()
             r.active.metrics.wk_body_acc.rms < p.active.metrics.wk_body_acc.rms,
             "{v} km/h: {table}"
         );
+        // The best-law goals hold on the estimate too.
         assert!(r.rms_reduction() >= 0.21, "{v} km/h: {table}");
-        // The pitch goal (50%) is NOT met at 60 km/h (40.0% measured): a regression floor.
-        assert!(r.pitch_reduction() >= 0.38, "{v} km/h: {table}");
+        assert!(r.pitch_reduction() >= 0.50, "{v} km/h: {table}");
+        assert!(r.tyre_force_increase() <= 0.27, "{v} km/h: {table}");
     }
 }
 
