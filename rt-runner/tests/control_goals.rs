@@ -58,6 +58,99 @@ fn lqr_meets_the_comfort_goals() {
 }
 
 #[test]
+fn the_comfort_preset_lowers_the_wk_rms_below_the_plain_lqr() {
+    // control/comfort.toml: the LQR designed with the Wk filter in the model, tuned for the
+    // Wk-weighted RMS (tune-comfort.toml). docs/control.md measures 27.8 / 30.0 / 38.3% Wk-RMS
+    // reduction at 20/40/60 km/h, against 25.2 / 27.0 / 36.9% for control/lqr.toml; the
+    // floors are those minus about two points.
+    let cfg = BenchConfig::load(&repo("bench-configs/control/comfort.toml")).unwrap();
+    let design = cfg.model_setup().unwrap().lqr.expect("an LQR design");
+    assert!(design.wk.is_some(), "comfort.toml must be the Wk design");
+    let rs = evaluate("bench-configs/control/comfort.toml");
+    let plain = evaluate("bench-configs/control/lqr.toml");
+    let table = tune::comparison_table("comfort", &rs)
+        + &tune::comfort_table(&rs)
+        + &tune::comparison_table("lqr", &plain)
+        + &tune::comfort_table(&plain);
+    for ((r, p), floor) in rs.iter().zip(&plain).zip([0.26, 0.28, 0.36]) {
+        let v = r.speed_kmh;
+        assert!(r.wk_rms_reduction() >= floor, "{v} km/h: {table}");
+        assert!(
+            r.active.metrics.wk_body_acc.rms < p.active.metrics.wk_body_acc.rms,
+            "{v} km/h: the comfort preset must beat the plain LQR's Wk-RMS: {table}"
+        );
+        // The other goals still hold, and the road-holding cost stays bounded (measured
+        // at most +24.9% tyre-force RMS).
+        assert!(r.rms_reduction() >= 0.21, "{v} km/h: {table}");
+        assert!(r.pitch_reduction() >= 0.50, "{v} km/h: {table}");
+        assert!(r.tyre_force_increase() <= 0.27, "{v} km/h: {table}");
+    }
+}
+
+#[test]
+fn the_comfort_design_on_the_kalman_estimate_still_beats_the_plain_lqg_on_wk_rms() {
+    // control/comfort-lqg.toml: the comfort design (weights tuned with the observer in the
+    // loop, tune-comfort-lqg.toml) with the Wk filter driven by the estimate from the six
+    // noisy sensors of control/lqg.toml. docs/control.md: Wk-RMS reduction 27.2 / 28.8 /
+    // 37.0% against 25.3 / 26.7 / 36.0% for the plain LQG; floors about two points below.
+    let cfg = BenchConfig::load(&repo("bench-configs/control/comfort-lqg.toml")).unwrap();
+    let lqg = BenchConfig::load(&repo("bench-configs/control/lqg.toml")).unwrap();
+    assert!(cfg.controller.lqr.body_acc_wk > 0.0, "a comfort design");
+    assert_eq!(
+        cfg.controller.observer, lqg.controller.observer,
+        "the LQG sensors"
+    );
+    let rs = evaluate("bench-configs/control/comfort-lqg.toml");
+    let plain = evaluate("bench-configs/control/lqg.toml");
+    let table = tune::comparison_table("comfort lqg", &rs)
+        + &tune::comfort_table(&rs)
+        + &tune::comparison_table("lqg", &plain)
+        + &tune::comfort_table(&plain);
+    assert!(average(&rs, SpeedResult::rms_reduction) >= 0.30, "{table}");
+    for ((r, p), floor) in rs.iter().zip(&plain).zip([0.25, 0.27, 0.35]) {
+        let v = r.speed_kmh;
+        assert!(r.wk_rms_reduction() >= floor, "{v} km/h: {table}");
+        assert!(
+            r.active.metrics.wk_body_acc.rms < p.active.metrics.wk_body_acc.rms,
+            "{v} km/h: {table}"
+        );
+        // The best-law goals hold on the estimate too.
+        assert!(r.rms_reduction() >= 0.21, "{v} km/h: {table}");
+        assert!(r.pitch_reduction() >= 0.50, "{v} km/h: {table}");
+        assert!(r.tyre_force_increase() <= 0.27, "{v} km/h: {table}");
+    }
+}
+
+#[test]
+fn the_wk_objective_scores_the_wk_rms_and_the_search_keeps_it_deterministic() {
+    let mut cfg = BenchConfig::load(&repo("bench-configs/tune-comfort.toml")).unwrap();
+    assert_eq!(cfg.tune.objective, rt_runner::config::TuneObjective::WkRms);
+    cfg.matrix.speeds_kmh = vec![40.0];
+    cfg.tune.starts = 1;
+    cfg.tune.iterations = 3;
+    let a = tune::tune(&cfg, |_, _| {}).unwrap();
+    // At the start no constraint is active (RMS, pitch and tyre force are inside their
+    // limits), so the score is (worst_weight + 1) x the Wk-RMS reduction of the one speed,
+    // not of the plain RMS.
+    let r = &a.start[0];
+    let table = tune::comparison_table("start", &a.start) + &tune::comfort_table(&a.start);
+    assert!(r.rms_reduction() > cfg.tune.min_rms_reduction, "{table}");
+    let expected = (cfg.tune.worst_weight + 1.0) * r.wk_rms_reduction();
+    assert!(
+        (tune::score(&cfg, &a.start) - expected).abs() < 1e-12,
+        "{table}"
+    );
+    assert!(
+        (r.wk_rms_reduction() - r.rms_reduction()).abs() > 0.01,
+        "{table}"
+    );
+    assert!(a.best_score >= tune::score(&cfg, &a.start));
+    let b = tune::tune(&cfg, |_, _| {}).unwrap();
+    assert_eq!(tune::snippet(&a.best), tune::snippet(&b.best));
+    assert!(tune::snippet(&a.best).contains("body_acc_wk = "));
+}
+
+#[test]
 fn tuned_skyhook_regression_floor() {
     let rs = evaluate("bench-configs/control/skyhook-tuned.toml");
     let table = tune::comparison_table("skyhook-tuned", &rs);

@@ -95,13 +95,25 @@ impl ModelSetup {
         match (&self.lqr, self.mode) {
             (Some(d), ControllerMode::Active) => {
                 let feedback = StateFeedback::new(d.k, d.k_force, self.actuator.max_force_n);
-                match &self.observer {
-                    Some(o) => controller::ObservedStateFeedback {
+                let filter = |wk: &plant::lqr::WkDesign| controller::WkFilter {
+                    a: wk.filter.a,
+                    b: wk.filter.b,
+                    c_acc: wk.c_acc,
+                    d_acc_per_n: wk.d_acc_per_n,
+                };
+                match (&self.observer, &d.wk) {
+                    (Some(o), wk) => controller::ObservedStateFeedback {
                         feedback,
                         observer: controller::KalmanObserver::new(o.a, o.b, o.c, o.d, o.l),
+                        wk: wk
+                            .as_ref()
+                            .map(|wk| controller::WkState::new(filter(wk), wk.k_wk)),
                     }
                     .into(),
-                    None => feedback.into(),
+                    (None, Some(wk)) => {
+                        controller::WeightedStateFeedback::new(feedback, filter(wk), wk.k_wk).into()
+                    }
+                    (None, None) => feedback.into(),
                 }
             }
             _ => self.skyhook().into(),
