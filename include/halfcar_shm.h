@@ -210,10 +210,11 @@ static inline uint64_t halfcar_shm_fingerprint(uint64_t tag, const double *v, si
  * controller.error_signal (ERROR_*), in this order, tag 1. This is the whole fingerprint
  * of law = "skyhook_pid" and of a passive run. An active state-feedback law appends, in
  * this order: controller.law (1 lqr, 2 lqg), the designed gain K[front][0..7],
- * K[rear][0..7], K_f[front][0..1], K_f[rear][0..1] (as `rt-runner run` prints them), and
- * for the lqg [controller.observer] body_acc_noise_mps2, deflection_noise_m,
- * wheel_acc_noise_mps2, road_noise_m, road_correlation_s, seed: use
- * halfcar_shm_fingerprint(1, values, 30 or 36). */
+ * K[rear][0..7], K_f[front][0..1], K_f[rear][0..1] (as `rt-runner run` prints them),
+ * [controller.lqr] body_acc_wk (0 without the comfort filter), and for the lqg
+ * [controller.observer] body_acc_noise_mps2, deflection_noise_m, wheel_acc_noise_mps2,
+ * road_noise_m, road_correlation_s, seed: use halfcar_shm_fingerprint(1, values, 31 or
+ * 37). */
 static inline uint64_t halfcar_shm_controller_fingerprint(double kp, double ki, double kd,
                                                           double derivative_filter_n,
                                                           double anti_windup_kb,

@@ -261,7 +261,7 @@ fn hello_values_round_trip_and_name_the_changed_key() {
     let mut r = Rng(seed);
     let cfg = BenchConfig::paper_default();
     let (cf, rf) = (controller_fields_of(&cfg), rig_fields(&cfg));
-    // The LQG's 36 values: more than either hello has room for.
+    // The LQG's 37 values: more than either hello has room for.
     let mut lqg = cfg.clone();
     lqg.controller.law = rt_runner::config::ControlLawKind::Lqr;
     lqg.controller.observer.kind = plant::ObserverKind::Kalman;

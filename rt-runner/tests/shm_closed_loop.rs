@@ -2,7 +2,8 @@
 //! computes what the in-process controller computes: without missed answers the two runs
 //! of one config are identical, with a few (held commands) `metrics.rms_acc_mps2` agrees
 //! within 0.5 %. For every law: the skyhook-PID (the corner velocities), the LQR (the
-//! plant state and measured forces on the wire) and the LQG (the six noisy car sensors).
+//! plant state and measured forces on the wire), the comfort LQR (its Wk filter in the
+//! controller process) and the LQG (the six noisy car sensors).
 
 mod shm_common;
 
@@ -34,6 +35,16 @@ fn two_process_lqg_matches_in_process() {
         "shmtest-closed-loop-lqg",
         "lqr",
         "[controller.lqr]\nbody_acc = 1.0\npitch = 2905.0\npitch_rate = 75.9\nforce = 0.003\nactuator_model = true\n\n[controller.observer]\nkind = \"kalman\"\n",
+    );
+}
+
+#[test]
+fn two_process_comfort_lqr_matches_in_process() {
+    // control/comfort.toml's weights: the law's Wk filter runs in the controller process.
+    closed_loop_matches_in_process(
+        "shmtest-closed-loop-wk",
+        "lqr",
+        "[controller.lqr]\nbody_acc = 1.0\nbody_velocity = 0.0000002907\npitch = 95137.0\npitch_rate = 10.82\nsuspension_travel = 3.088\ntyre_deflection = 0.01316\nforce = 4.339\nbody_acc_wk = 10.37\nactuator_model = true\n",
     );
 }
 

@@ -414,8 +414,9 @@ const LQR_KF_KEYS: [[&str; 2]; 2] = [
 /// The fields of [`controller_fingerprint`], from a resolved setup: the skyhook-PID's
 /// nine (the whole fingerprint of `law = "skyhook_pid"` and of passive runs, unchanged
 /// since ABI v2), then for a state-feedback law `controller.law` (1 = lqr, 2 = lqg), the
-/// designed gains K and K_f (they carry the vehicle, the weights and the period), and for
-/// the LQG the observer's configuration (its design follows from it and the vehicle).
+/// designed gains K and K_f (they carry the vehicle, the weights and the period), the
+/// comfort weight `controller.lqr.body_acc_wk` (0: no Wk filter in the law), and for the
+/// LQG the observer's configuration (its design follows from it and the vehicle).
 pub fn controller_fields(setup: &ModelSetup) -> Vec<FingerprintField> {
     let mut fields = controller_fields_of(
         setup.mode,
@@ -444,6 +445,7 @@ pub fn controller_fields(setup: &ModelSetup) -> Vec<FingerprintField> {
             fields.push(f(key, lqr.k_force[axle][j]));
         }
     }
+    fields.push(f("controller.lqr.body_acc_wk", lqr.weights.body_acc_wk));
     if let Some(o) = &setup.observer {
         let spec = &o.spec;
         fields.extend([
@@ -546,8 +548,11 @@ mod tests {
         assert_eq!(sky[0].key, "controller.kp");
         let l = fields(&lqr(false));
         let g = fields(&lqr(true));
-        // law, K (16), K_f (4); the LQG adds its six observer settings.
-        assert_eq!((l.len(), g.len()), (9 + 1 + 16 + 4, 9 + 1 + 16 + 4 + 6));
+        // law, K (16), K_f (4), the Wk weight; the LQG adds its six observer settings.
+        assert_eq!(
+            (l.len(), g.len()),
+            (9 + 1 + 16 + 4 + 1, 9 + 1 + 16 + 4 + 1 + 6)
+        );
         assert_eq!(l[..9], sky[..]);
         assert_eq!(
             (l[9].key, l[9].value, g[9].value),
@@ -587,6 +592,14 @@ mod tests {
             why.unwrap(),
             "`controller.law` = \"lqg\" there, \"lqr\" here"
         );
+        // The comfort weight changes K too; the weight itself is a field.
+        let mut w = lqr(false);
+        w.controller.lqr.body_acc_wk = 1.0;
+        let (pw, pl) = (w.model_setup().unwrap(), lqr(false).model_setup().unwrap());
+        assert_ne!(controller_fingerprint(&pw), controller_fingerprint(&pl));
+        let wf = fields(&w);
+        assert_eq!(wf[30].key, "controller.lqr.body_acc_wk");
+        assert_eq!((wf[30].value, fields(&lqr(false))[30].value), (1.0, 0.0));
     }
 
     #[test]
