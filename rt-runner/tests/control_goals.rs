@@ -160,9 +160,9 @@ fn tuned_skyhook_regression_floor() {
 }
 
 #[test]
-fn the_main_job_runs_the_tuned_lqr_and_beats_passive() {
+fn the_main_job_runs_the_comfort_preset_and_beats_passive() {
     let main = BenchConfig::load(&repo("bench-configs/pothole-40kmh.toml")).unwrap();
-    let lqr = BenchConfig::load(&repo("bench-configs/control/lqr.toml")).unwrap();
+    let lqr = BenchConfig::load(&repo("bench-configs/control/comfort.toml")).unwrap();
     assert_eq!(main.controller.law, lqr.controller.law);
     assert_eq!(
         main.controller.lqr, lqr.controller.lqr,
