@@ -36,6 +36,9 @@ class Command(ctypes.Structure):  # halfcar_actuator_command_sample, 152 bytes
 # The same layouts as struct formats, for the cycle path: one C call each way.
 SENSOR, COMMAND = struct.Struct("<IIQQQ22d"), struct.Struct("<IIQQQQQ2d2B6x10d")
 assert (SENSOR.size, COMMAND.size) == (ctypes.sizeof(Sensor), ctypes.sizeof(Command))
+# The skyhook-PID reads only the header and the velocities: the hot path copies 64 bytes of
+# the 208 (the state, forces and car sensors of ABI v3 are for the state-feedback laws).
+SENSOR_HOT = struct.Struct("<IIQQQ4d")
 
 
 def fields(cfg):
@@ -159,9 +162,10 @@ def main():
                     last = time.monotonic()
                 continue
             rx = now()
-            raw = ctypes.string_at(sample.payload_ptr, SENSOR.size)
+            _, flags, seq, stamp, _, bf, br, sf, sr = SENSOR_HOT.unpack(ctypes.string_at(sample.payload_ptr, SENSOR_HOT.size))
+            if flags & (FLAG_HELLO | FLAG_STOP):
+                raw = ctypes.string_at(sample.payload_ptr, SENSOR.size)
             del sample
-            _, flags, seq, stamp, _, bf, br, sf, sr, *_ = SENSOR.unpack(raw)
             if not flags & (FLAG_HELLO | FLAG_STOP):  # a cycle: the hot path
                 e = (-sf, -sr) if relative else (-bf, -br)
                 t = [pids[0].update(e[0], lim), pids[1].update(e[1], lim)] if active else [(0.0,) * 6] * 2
