@@ -1,5 +1,6 @@
 //! Offline (unpaced) runs: the paper's test matrix, the sensitivity sweep and modal
-//! analysis. They run the same [`Bench`] cycle as the real-time loop.
+//! analysis. They run the same [`Bench`] cycle as the real-time loop. Studies run
+//! [`lean`], the same physics without the rig supervisor.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -12,6 +13,8 @@ use crate::bench::{Bench, BenchCounters, BenchPhase, SafetyLimits};
 use crate::config::{BenchConfig, ConfigError, ModelSetup};
 use crate::log::record::CycleRecord;
 use crate::paper;
+
+pub mod lean;
 
 /// Where an offline case diverged: its plant state became non-finite or left the
 /// plant's physical envelope ([`plant::PhysicalEnvelope`], the check behind the

@@ -4,8 +4,8 @@
 //! together bit for bit.
 //!
 //! A case is the base config with each factor's key set to the case's value, run twice
-//! offline ([`crate::offline::run_case`]): passive, and with the base config's
-//! controller. Case `i`'s values depend only on the study file and `i` (a per-case
+//! offline in the lean cycle ([`crate::offline::lean`], bit for bit the metrics of
+//! [`crate::offline::run_case`]): passive, and with the base config's controller. Case `i`'s values depend only on the study file and `i` (a per-case
 //! random stream for Monte Carlo; per-factor permutations from the seed for the Latin
 //! hypercube), so rows are the same in any execution order and on any number of shards.
 //!
@@ -23,7 +23,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::config::{read_input_file, BenchConfig, IntegratorKind, MAX_TOML_BYTES};
-use crate::offline::{self, CaseResult};
+use crate::offline;
 
 /// `[[factor]]`: one config key varied by the study.
 #[derive(Debug, Clone, Deserialize)]
@@ -95,8 +95,8 @@ pub const METRICS: [&str; 7] = [
     "peak_wheel_hop_m",
 ];
 
-fn metric_of(r: &CaseResult, name: &str) -> f64 {
-    let m = &r.metrics;
+/// The value of the kept metric `name` (one of [`METRICS`]) in `m`; NaN for another name.
+pub fn metric_of(m: &plant::RideMetrics, name: &str) -> f64 {
     let max2 = |a: [f64; 2]| a[0].abs().max(a[1].abs());
     match name {
         "rms_acc_mps2" => m.rms_acc_mps2,
@@ -418,27 +418,38 @@ impl Study {
         toml::to_string(&t).map_err(|e| err("base", e))
     }
 
-    /// Runs case `i`: passive and the base config's controller.
+    /// Case `i`'s resolved model (its controller as in the base config) and speed, km/h.
+    pub fn case_setup(&self, i: usize) -> Result<(crate::config::ModelSetup, f64), String> {
+        let table = self.case_table(i)?;
+        // From the table, not its text: no TOML written and parsed per case, and the
+        // vehicle file is the one read at load.
+        let cfg = BenchConfig::from_table(table, &self.base).map_err(|e| e.to_string())?;
+        let setup = cfg
+            .model_setup_at(cfg.road.speed_kmh, self.horizon_s)
+            .map_err(|e| e.to_string())?;
+        Ok((setup, cfg.road.speed_kmh))
+    }
+
+    /// Simulated horizon of every case, s.
+    pub fn horizon_s(&self) -> f64 {
+        self.horizon_s
+    }
+
+    /// Runs case `i`: passive and the base config's controller, in the lean offline
+    /// cycle ([`offline::lean`]: the `Bench`'s physics and metrics bit for bit, without
+    /// the rig supervisor a virtual rig does not need).
     pub fn run(&self, i: usize) -> Row {
         let values = self.case_values(i);
-        let outcome = self.case_table(i).and_then(|table| {
-            // From the table, not its text: no TOML written and parsed per case, and the
-            // vehicle file is the one read at load.
-            let cfg = BenchConfig::from_table(table, &self.base).map_err(|e| e.to_string())?;
-            let setup = cfg
-                .model_setup_at(cfg.road.speed_kmh, self.horizon_s)
-                .map_err(|e| e.to_string())?;
-            let passive = offline::run_case(
+        let outcome = self.case_setup(i).map(|(setup, _)| {
+            let passive = offline::lean::run_lean_case(
                 &crate::config::ModelSetup {
                     mode: ControllerMode::Passive,
                     ..setup.clone()
                 },
                 self.horizon_s,
-                cfg.road.speed_kmh,
-                |_| {},
             );
-            let active = offline::run_case(&setup, self.horizon_s, cfg.road.speed_kmh, |_| {});
-            Ok((passive, active))
+            let active = offline::lean::run_lean_case(&setup, self.horizon_s);
+            (passive, active)
         });
         match outcome {
             Ok((p, a)) => {
@@ -447,18 +458,18 @@ impl Study {
                 } else {
                     "ok"
                 };
-                let pick = |r: &CaseResult| {
+                let pick = |m: &plant::RideMetrics| {
                     self.metrics
                         .iter()
-                        .map(|m| metric_of(r, m))
+                        .map(|name| metric_of(m, name))
                         .collect::<Vec<_>>()
                 };
                 Row {
                     case: i,
                     values,
                     status: status.into(),
-                    passive: pick(&p),
-                    active: pick(&a),
+                    passive: pick(&p.metrics),
+                    active: pick(&a.metrics),
                 }
             }
             Err(e) => Row {
