@@ -376,13 +376,20 @@ impl SensorNoise {
         r * t.cos()
     }
 
+    /// Every std is 0: [`Self::corrupt`] adds nothing and draws nothing, so a caller may
+    /// skip it.
+    #[inline]
+    pub fn is_silent(&self) -> bool {
+        self.std == [0.0; MEASUREMENTS]
+    }
+
     /// Adds one sample of noise to each measurement.
     #[inline]
     pub fn corrupt(&mut self, y: &mut [f64; MEASUREMENTS]) {
         // Without an observer every std is 0 (`ModelSetup::sensor_noise`): the draws would
         // add exactly nothing, and the bench calls this every cycle, so skip their ln, sqrt
         // and sin/cos.
-        if self.std == [0.0; MEASUREMENTS] {
+        if self.is_silent() {
             return;
         }
         for (yi, std) in y.iter_mut().zip(self.std) {

@@ -1,14 +1,22 @@
 //! Wall time of the paper's test matrix (Table 6: 3 speeds × passive/active, 10 s at 1 kHz),
 //! through the same `Bench` cycle the real-time loop runs. Target: well under 50 ms for
 //! the six paper cases.
+//!
+//! `offline_10s_active_40kmh/*`: one 10 s case (10 000 cycles) of the paper's pothole at
+//! 40 km/h with the skyhook-PID, through the `Bench` with its rig supervisor (what
+//! `study` ran before the lean cycle) and through the lean cycle (plant + controller +
+//! envelope + actuators + metrics: issue 13's "full cycle", target ≤ 80 ns), side by side
+//! so the ratio is measured under one load. `lean_kept` is what `study` runs now.
 
 use std::hint::black_box;
 use std::path::Path;
 
 use controller::ErrorSignal;
+use criterion::Throughput;
 use criterion::{criterion_group, criterion_main, Criterion};
-use rt_runner::config::BenchConfig;
-use rt_runner::offline::run_matrix;
+use rt_runner::config::{BenchConfig, IntegratorKind, ModelSetup};
+use rt_runner::offline::lean::{run_kept_case, run_lean_case};
+use rt_runner::offline::{run_case, run_matrix};
 
 fn benches(c: &mut Criterion) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs/paper-matrix.toml");
@@ -23,6 +31,27 @@ fn benches(c: &mut Criterion) {
     g.bench_function("nine_cases_both_error_signals", |b| {
         b.iter(|| black_box(run_matrix(&nine, None).unwrap()))
     });
+    g.finish();
+
+    let base = nine.model_setup_at(40.0, 10.0).unwrap();
+    let mut g = c.benchmark_group("offline_10s_active_40kmh");
+    g.throughput(Throughput::Elements(10_000));
+    for integrator in [IntegratorKind::Rk4, IntegratorKind::Affine] {
+        let setup = ModelSetup {
+            integrator,
+            ..base.clone()
+        };
+        let name = integrator.as_str();
+        g.bench_function(format!("bench_{name}"), |b| {
+            b.iter(|| black_box(run_case(&setup, 10.0, 40.0, |_| {})))
+        });
+        g.bench_function(format!("lean_{name}"), |b| {
+            b.iter(|| black_box(run_lean_case(&setup, 10.0)))
+        });
+        g.bench_function(format!("lean_kept_{name}"), |b| {
+            b.iter(|| black_box(run_kept_case(&setup, 10.0)))
+        });
+    }
     g.finish();
 }
 

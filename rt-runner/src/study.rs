@@ -437,39 +437,40 @@ impl Study {
 
     /// Runs case `i`: passive and the base config's controller, in the lean offline
     /// cycle ([`offline::lean`]: the `Bench`'s physics and metrics bit for bit, without
-    /// the rig supervisor a virtual rig does not need).
+    /// the rig supervisor a virtual rig does not need), accumulating only the kept
+    /// metrics.
     pub fn run(&self, i: usize) -> Row {
         let values = self.case_values(i);
         let outcome = self.case_setup(i).map(|(setup, _)| {
-            let passive = offline::lean::run_lean_case(
+            let passive = offline::lean::run_kept_case(
                 &crate::config::ModelSetup {
                     mode: ControllerMode::Passive,
                     ..setup.clone()
                 },
                 self.horizon_s,
             );
-            let active = offline::lean::run_lean_case(&setup, self.horizon_s);
+            let active = offline::lean::run_kept_case(&setup, self.horizon_s);
             (passive, active)
         });
         match outcome {
-            Ok((p, a)) => {
-                let status = if p.diverged() || a.diverged() {
+            Ok(((p, p_div), (a, a_div))) => {
+                let status = if p_div.is_some() || a_div.is_some() {
                     "diverged"
                 } else {
                     "ok"
                 };
-                let pick = |m: &plant::RideMetrics| {
+                let pick = |m: &offline::lean::KeptMetrics| {
                     self.metrics
                         .iter()
-                        .map(|name| metric_of(m, name))
+                        .map(|name| m.value(name))
                         .collect::<Vec<_>>()
                 };
                 Row {
                     case: i,
                     values,
                     status: status.into(),
-                    passive: pick(&p.metrics),
-                    active: pick(&a.metrics),
+                    passive: pick(&p),
+                    active: pick(&a),
                 }
             }
             Err(e) => Row {

@@ -1,5 +1,6 @@
-//! The lean offline cycle (`offline::lean`, what `study` runs) against the full `Bench`
-//! of `offline::run_case`: every metric bit for bit, the same envelope counters (on the
+//! The lean offline cycle (`offline::lean`, what `study` runs, with every metric and with
+//! only the kept ones) against the full `Bench` of `offline::run_case`: every metric bit
+//! for bit, the same envelope counters (on the
 //! cases that complete), and the same divergence (cycle, time, quantity, value) on cases that diverge. Metrics are
 //! compared through `{:?}`, which prints every field of `RideMetrics` in the shortest
 //! form that round-trips, so two strings are equal exactly when every f64 has the same
@@ -10,8 +11,9 @@ use std::path::{Path, PathBuf};
 use controller::ControllerMode;
 use rt_runner::bench::SafetyLimits;
 use rt_runner::config::{BenchConfig, IntegratorKind, ModelSetup};
-use rt_runner::offline::lean::{run_lean_case, virtual_rig_connect_cycles};
+use rt_runner::offline::lean::{run_kept_case, run_lean_case, virtual_rig_connect_cycles};
 use rt_runner::offline::{matrix_setups, run_case, CaseResult};
+use rt_runner::study::{metric_of, METRICS};
 
 fn repo(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
@@ -40,6 +42,17 @@ fn assert_same(what: &str, setup: &ModelSetup, horizon_s: f64) -> CaseResult {
         panic!("{what}: metrics differ: {}", diff.join("; "));
     }
     assert_eq!(bench.divergence, lean.divergence, "{what}: divergence");
+    // What `study` runs: only the kept metrics' accumulators.
+    let (kept, kept_divergence) = run_kept_case(setup, horizon_s);
+    for m in METRICS {
+        let (b, k) = (metric_of(&bench.metrics, m), kept.value(m));
+        assert_eq!(
+            b.to_bits(),
+            k.to_bits(),
+            "{what}: kept {m}: bench {b}, kept {k}"
+        );
+    }
+    assert_eq!(bench.divergence, kept_divergence, "{what}: kept divergence");
     let c = &bench.counters;
     // On the diverged cycle the Bench's `plant_diverged` trip still sends one ramp-down
     // command through the envelope (possibly slew-limited); the lean case stops before

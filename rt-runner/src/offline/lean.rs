@@ -16,12 +16,15 @@
 //! the metrics sample, the plant step. The Bench's connect phase is reproduced where it
 //! touches the physics: it draws the sensor noise once per connect cycle and the
 //! actuators sit at exactly zero. The envelope check on the observed state runs once per
-//! cycle. `offline_lean` tests check every metric bit for bit against `run_case`.
+//! cycle, as |v| ≤ limit on the nine values (the full check only to name a violation).
+//! A study accumulates only the metrics it keeps ([`KeptMetrics`]). `offline_lean` tests
+//! check every metric bit for bit against `run_case`.
 
 use controller::{ActuatorModel, BumplessEnable, CommandEnvelope, ControlLaw, SuspensionSensors};
 use plant::{
-    AffineStep, EnvelopeViolation, HalfCarModel, HalfCarPlant, MetricSample, MetricsAccumulator,
-    PhysicalEnvelope, RideMetrics, RoadInput, SensorNoise, TyreModel,
+    AffineStep, EnvelopeViolation, HalfCarModel, HalfCarPlant, IsoWeighting, MetricSample,
+    MetricsAccumulator, PhysicalEnvelope, RideMetrics, RoadInput, SensorNoise, TyreModel,
+    WeightingFilter,
 };
 
 use super::{mode_name, Divergence};
@@ -36,14 +39,160 @@ pub fn virtual_rig_connect_cycles(limits: &SafetyLimits) -> u64 {
     u64::from(limits.ready_cycles) + 1
 }
 
+/// Where a lean case's metric samples go: every metric ([`MetricsAccumulator`]) or only
+/// the accumulators a study keeps ([`KeptMetrics`]).
+pub trait MetricSink {
+    /// Adds one sample.
+    fn push(&mut self, s: &MetricSample);
+}
+
+impl MetricSink for MetricsAccumulator {
+    #[inline]
+    fn push(&mut self, s: &MetricSample) {
+        MetricsAccumulator::push(self, s);
+    }
+}
+
+/// The accumulators behind the metrics a study keeps ([`crate::study::METRICS`]), with the
+/// arithmetic of [`MetricsAccumulator`] and [`crate::study::metric_of`] in the same order,
+/// so every value has the same bits. What each metric needs:
+///
+/// | metric | accumulator |
+/// | --- | --- |
+/// | `rms_acc_mps2` | Σ a², n |
+/// | `rms_pitch_rad` | Σ φ², n |
+/// | `peak_acc_mps2` | max \|a\| |
+/// | `peak_force_n` | max \|F\| per axle |
+/// | `wk_rms_mps2` | the ISO 2631 Wk chain (4 biquads) on a, Σ (Wk a)², n |
+/// | `rms_tyre_force_n` | Σ F_tyre² per axle, n |
+/// | `peak_wheel_hop_m` | max \|x\| per wheel |
+///
+/// None needs the We pitch chain (3 more biquads), VDV, MTVV, the crest factor, the
+/// settling time, deflections, lift-off or unloaded time, which the full accumulator
+/// updates every cycle: they are left out.
+#[derive(Debug, Clone, Copy)]
+pub struct KeptMetrics {
+    n: u64,
+    sum_acc2: f64,
+    sum_pitch2: f64,
+    peak_acc: f64,
+    peak_force: [f64; 2],
+    wk: WeightingFilter,
+    sum_wk2: f64,
+    sum_dyn_tyre2: [f64; 2],
+    peak_wheel: [f64; 2],
+}
+
+impl KeptMetrics {
+    /// Fresh accumulators for samples every `dt_s` (the Wk filter is designed for it).
+    pub fn new(dt_s: f64) -> Self {
+        Self {
+            n: 0,
+            sum_acc2: 0.0,
+            sum_pitch2: 0.0,
+            peak_acc: 0.0,
+            peak_force: [0.0; 2],
+            wk: WeightingFilter::new(IsoWeighting::Wk, dt_s),
+            sum_wk2: 0.0,
+            sum_dyn_tyre2: [0.0; 2],
+            peak_wheel: [0.0; 2],
+        }
+    }
+
+    /// The value of the kept metric `name` (one of [`crate::study::METRICS`]): the same
+    /// bits as `study::metric_of` on the full [`RideMetrics`]; NaN for another name.
+    pub fn value(&self, name: &str) -> f64 {
+        let n = self.n.max(1) as f64;
+        let max2 = |a: [f64; 2]| a[0].abs().max(a[1].abs());
+        match name {
+            "rms_acc_mps2" => (self.sum_acc2 / n).sqrt(),
+            "rms_pitch_rad" => (self.sum_pitch2 / n).sqrt(),
+            "peak_acc_mps2" => self.peak_acc,
+            "peak_force_n" => max2(self.peak_force),
+            "wk_rms_mps2" => (self.sum_wk2 / n).sqrt(),
+            "rms_tyre_force_n" => max2(self.sum_dyn_tyre2.map(|s| (s / n).sqrt())),
+            "peak_wheel_hop_m" => max2(self.peak_wheel),
+            _ => f64::NAN,
+        }
+    }
+}
+
+impl MetricSink for KeptMetrics {
+    #[inline]
+    fn push(&mut self, s: &MetricSample) {
+        self.n += 1;
+        let a = s.body_acc_mps2.abs();
+        self.sum_acc2 += s.body_acc_mps2 * s.body_acc_mps2;
+        self.sum_pitch2 += s.pitch_rad * s.pitch_rad;
+        if a > self.peak_acc {
+            self.peak_acc = a;
+        }
+        for i in 0..2 {
+            self.peak_wheel[i] = self.peak_wheel[i].max(s.wheel_disp_m[i].abs());
+            self.peak_force[i] = self.peak_force[i].max(s.actuator_force_n[i].abs());
+            self.sum_dyn_tyre2[i] += s.dynamic_tyre_force_n[i] * s.dynamic_tyre_force_n[i];
+        }
+        let y = self.wk.step(s.body_acc_mps2);
+        self.sum_wk2 += y * y;
+    }
+}
+
+/// [`PhysicalEnvelope::check`] with the common case (all inside) as nine |v| ≤ limit
+/// tests and no early exit: with finite limits that is `check`'s verdict (a NaN or
+/// infinite v fails it too), and `check` itself runs only to name the violation, or on
+/// every cycle when a limit is not finite.
+#[derive(Debug, Clone, Copy)]
+struct FastEnvelope {
+    envelope: PhysicalEnvelope,
+    /// The limits in `check`'s order: the state, then the body acceleration.
+    limits: [f64; 9],
+    finite: bool,
+}
+
+impl FastEnvelope {
+    fn new(e: PhysicalEnvelope) -> Self {
+        let limits = [
+            e.max_displacement_m,
+            e.max_pitch_rad,
+            e.max_displacement_m,
+            e.max_displacement_m,
+            e.max_velocity_mps,
+            e.max_pitch_rate_radps,
+            e.max_velocity_mps,
+            e.max_velocity_mps,
+            e.max_acceleration_mps2,
+        ];
+        Self {
+            envelope: e,
+            limits,
+            finite: limits.iter().all(|l| l.is_finite()),
+        }
+    }
+
+    #[inline]
+    fn check(&self, state: &[f64; 8], body_acc_mps2: f64) -> Result<(), EnvelopeViolation> {
+        let mut inside = body_acc_mps2.abs() <= self.limits[8];
+        for (v, limit) in state.iter().zip(&self.limits) {
+            inside &= v.abs() <= *limit;
+        }
+        if inside && self.finite {
+            Ok(())
+        } else {
+            self.envelope.check(state, body_acc_mps2)
+        }
+    }
+}
+
 /// One case's closed loop: plant, road, control law, bumpless enable, command envelope,
-/// two actuator models and the metrics; no I/O and no allocation per cycle.
+/// two actuator models and the metrics sink `M`; no I/O and no allocation per cycle.
 #[derive(Debug, Clone)]
-pub struct LeanCase {
+pub struct LeanCase<M: MetricSink = MetricsAccumulator> {
     plant: HalfCarPlant,
     /// The plant's step as an affine map (`plant.integrator = "affine"`, linear tyre).
     affine: Option<AffineStep>,
-    sensor_noise: SensorNoise,
+    /// `None` when silent (no observer): the Bench's `corrupt` then adds and draws
+    /// nothing.
+    sensor_noise: Option<SensorNoise>,
     road: RoadInput,
     law: ControlLaw,
     bumpless: BumplessEnable,
@@ -51,8 +200,8 @@ pub struct LeanCase {
     actuators: [ActuatorModel; 2],
     /// The command written last cycle: what the actuators answer this cycle.
     command_n: [f64; 2],
-    metrics: MetricsAccumulator,
-    plant_envelope: PhysicalEnvelope,
+    metrics: M,
+    plant_envelope: FastEnvelope,
     plant_cycles: u64,
     counters: LeanCounters,
 }
@@ -89,10 +238,27 @@ impl LeanOutcome {
     }
 }
 
-impl LeanCase {
+impl LeanCase<MetricsAccumulator> {
     /// A case for a resolved model (validated with its config), at the state the
-    /// in-process `Bench` is in at its first plant cycle.
+    /// in-process `Bench` is in at its first plant cycle, with every metric.
     pub fn new(setup: &ModelSetup) -> Self {
+        let metrics = MetricsAccumulator::new(
+            setup.vehicle.static_tyre_load_n(),
+            setup.actuator.max_force_n,
+            setup.dt_s,
+        );
+        Self::with_metrics(setup, metrics)
+    }
+
+    /// The metrics so far.
+    pub fn metrics(&self) -> RideMetrics {
+        self.metrics.finish()
+    }
+}
+
+impl<M: MetricSink> LeanCase<M> {
+    /// [`LeanCase::new`] with the metric samples going to `metrics`.
+    pub fn with_metrics(setup: &ModelSetup, metrics: M) -> Self {
         let limits = SafetyLimits::default();
         let model = HalfCarModel::new(&setup.vehicle).with_tyre(setup.tyre);
         let a = setup.actuator;
@@ -104,15 +270,11 @@ impl LeanCase {
             sensor_noise.corrupt(&mut discard);
         }
         Self {
-            metrics: MetricsAccumulator::new(
-                setup.vehicle.static_tyre_load_n(),
-                a.max_force_n,
-                setup.dt_s,
-            ),
+            metrics,
             affine: (setup.integrator == IntegratorKind::Affine && setup.tyre == TyreModel::Linear)
                 .then(|| AffineStep::new(&model, setup.dt_s)),
             plant: HalfCarPlant::new(model, setup.dt_s),
-            sensor_noise,
+            sensor_noise: (!sensor_noise.is_silent()).then_some(sensor_noise),
             road: setup.road.clone(),
             law: setup.control_law(),
             // The Bench starts the ramp from the measured force at enable, which a rig
@@ -128,7 +290,7 @@ impl LeanCase {
             // Stepped on zero through the connect phase, the models stay at exactly 0.
             actuators: [ActuatorModel::new(a, setup.dt_s); 2],
             command_n: [0.0; 2],
-            plant_envelope: limits.plant_envelope,
+            plant_envelope: FastEnvelope::new(limits.plant_envelope),
             plant_cycles: 0,
             counters: LeanCounters::default(),
         }
@@ -144,9 +306,9 @@ impl LeanCase {
         self.plant.time_s()
     }
 
-    /// The metrics so far.
-    pub fn metrics(&self) -> RideMetrics {
-        self.metrics.finish()
+    /// The metric sink.
+    pub fn sink(&self) -> &M {
+        &self.metrics
     }
 
     /// The command envelope's counters so far.
@@ -166,7 +328,9 @@ impl LeanCase {
         let out = self.plant.observe(&self.road, applied_n);
         let inside = self.plant_envelope.check(&out.state, out.body_acc_mps2);
         let mut measurements = plant::kalman::measure(self.plant.model(), &out);
-        self.sensor_noise.corrupt(&mut measurements);
+        if let Some(noise) = &mut self.sensor_noise {
+            noise.corrupt(&mut measurements);
+        }
         let z = out.state;
         self.metrics.push(&MetricSample {
             t_s: self.plant.time_s(),
@@ -204,12 +368,13 @@ impl LeanCase {
     }
 }
 
-/// Runs one case for `horizon_s` with the lean cycle: the same metrics, bit for bit, and
-/// the same divergence as [`super::run_case`], without the rig supervisor.
-pub fn run_lean_case(setup: &ModelSetup, horizon_s: f64) -> LeanOutcome {
-    let mut case = LeanCase::new(setup);
+/// Runs `case` for `horizon_s`; the divergence if it diverged.
+fn run_to_end<M: MetricSink>(
+    case: &mut LeanCase<M>,
+    setup: &ModelSetup,
+    horizon_s: f64,
+) -> Option<Divergence> {
     let cycles = (horizon_s / setup.dt_s).round() as u64;
-    let mut divergence = None;
     while case.plant_cycles < cycles {
         // A stop signal cuts a long case short; the command then exits 130.
         if case.plant_cycles.is_multiple_of(4096) && crate::process::stop_requested() {
@@ -217,19 +382,91 @@ pub fn run_lean_case(setup: &ModelSetup, horizon_s: f64) -> LeanOutcome {
         }
         let t_s = case.time_s();
         if let Err(v) = case.cycle() {
-            divergence = Some(Divergence::new(
+            return Some(Divergence::new(
                 mode_name(setup.mode),
                 case.plant_cycles,
                 t_s,
                 v,
             ));
-            break;
         }
     }
+    None
+}
+
+/// Runs one case for `horizon_s` with the lean cycle: the same metrics, bit for bit, and
+/// the same divergence as [`super::run_case`], without the rig supervisor.
+pub fn run_lean_case(setup: &ModelSetup, horizon_s: f64) -> LeanOutcome {
+    let mut case = LeanCase::new(setup);
+    let divergence = run_to_end(&mut case, setup, horizon_s);
     LeanOutcome {
         metrics: case.metrics(),
         divergence,
         plant_cycles: case.plant_cycles,
         counters: case.counters,
+    }
+}
+
+/// [`run_lean_case`] accumulating only what a study keeps ([`KeptMetrics`]): the kept
+/// values and the divergence are the same bits.
+pub fn run_kept_case(setup: &ModelSetup, horizon_s: f64) -> (KeptMetrics, Option<Divergence>) {
+    let mut case = LeanCase::with_metrics(setup, KeptMetrics::new(setup.dt_s));
+    let divergence = run_to_end(&mut case, setup, horizon_s);
+    (case.metrics, divergence)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The per-cycle test gives `PhysicalEnvelope::check`'s verdict, and its violation,
+    /// for each of the nine values at, just past and far past its limit, NaN and ±∞;
+    /// and with a limit that is not finite.
+    /// A verdict with its values as bits (a NaN value equals itself).
+    fn bits(r: Result<(), EnvelopeViolation>) -> Option<(plant::EnvelopeQuantity, u64, u64)> {
+        r.err()
+            .map(|v| (v.quantity, v.value.to_bits(), v.limit.to_bits()))
+    }
+
+    #[test]
+    fn the_fast_envelope_check_is_physical_envelopes_check() {
+        for e in [
+            PhysicalEnvelope::DEFAULT,
+            PhysicalEnvelope {
+                max_velocity_mps: f64::INFINITY,
+                ..PhysicalEnvelope::DEFAULT
+            },
+            PhysicalEnvelope {
+                max_pitch_rad: f64::NAN,
+                ..PhysicalEnvelope::DEFAULT
+            },
+        ] {
+            let fast = FastEnvelope::new(e);
+            let inside = [0.01, -0.001, 0.02, -0.03, 0.1, -0.2, 1.0, -2.0];
+            assert_eq!(bits(fast.check(&inside, 3.0)), bits(e.check(&inside, 3.0)));
+            for i in 0..9 {
+                let limit = fast.limits[i];
+                for v in [
+                    limit,
+                    -limit,
+                    limit * (1.0 + f64::EPSILON),
+                    -limit * 1.5,
+                    f64::NAN,
+                    f64::INFINITY,
+                    f64::NEG_INFINITY,
+                ] {
+                    let (mut z, mut acc) = (inside, 3.0);
+                    if i < 8 {
+                        z[i] = v;
+                    } else {
+                        acc = v;
+                    }
+                    assert_eq!(
+                        bits(fast.check(&z, acc)),
+                        bits(e.check(&z, acc)),
+                        "value {i} = {v}, envelope {e:?}"
+                    );
+                }
+            }
+        }
     }
 }
