@@ -196,6 +196,8 @@ pub struct LeanCase<M: MetricSink = MetricsAccumulator> {
     road: RoadInput,
     law: ControlLaw,
     bumpless: BumplessEnable,
+    /// `bumpless.is_done()`, cached.
+    bumpless_done: bool,
     envelope: CommandEnvelope,
     actuators: [ActuatorModel; 2],
     /// The command written last cycle: what the actuators answer this cycle.
@@ -285,6 +287,7 @@ impl<M: MetricSink> LeanCase<M> {
                 setup.dt_s,
             )
             .expect("enable slew validated with the config"),
+            bumpless_done: false,
             envelope: CommandEnvelope::new(a.max_force_n, a.max_slew_n_per_s, setup.dt_s)
                 .expect("actuator limits validated with the config"),
             // Stepped on zero through the connect phase, the models stay at exactly 0.
@@ -351,7 +354,16 @@ impl<M: MetricSink> LeanCase<M> {
             actuator_force_n: applied_n,
             measurements,
         });
-        let request = self.bumpless.apply(output.force_request_n);
+        // Once both axles have handed over, the ramp passes the request through (a
+        // non-finite one as zero); skipping its state also skips a store-forwarding
+        // stall on its output array, ~6% of a study case in `perf`.
+        let request = if self.bumpless_done {
+            output.force_request_n.map(finite_or_zero)
+        } else {
+            let r = self.bumpless.apply(output.force_request_n);
+            self.bumpless_done = self.bumpless.is_done();
+            r
+        };
         let (command_n, flags) = self.envelope.apply(request);
         for i in 0..2 {
             self.counters.force_clipped += flags.force_clipped[i] as u64;
@@ -365,6 +377,16 @@ impl<M: MetricSink> LeanCase<M> {
         }
         self.plant_cycles += 1;
         Ok(())
+    }
+}
+
+/// What `BumplessEnable::apply` passes on for an axle that has handed over.
+#[inline]
+fn finite_or_zero(x: f64) -> f64 {
+    if x.is_finite() {
+        x
+    } else {
+        0.0
     }
 }
 
