@@ -7,6 +7,8 @@
 //! ≤ 80 ns. The `full_10s_*` benches are the paper's pothole case, 10 000 cycles: their
 //! time / 10 000 is the full cycle on a real case (the single-cycle benches drift off the
 //! pothole onto a flat road after a few milliseconds of simulated time).
+//! `plant_affine_step_batch8` steps eight cases in the lanes of one `AffineBatch`, next to
+//! `plant_affine_kernel`, the scalar kernel alone (both without the road).
 
 use std::hint::black_box;
 
@@ -119,6 +121,34 @@ fn benches(c: &mut Criterion) {
             );
         })
     });
+    // Eight cases' steps in the lanes of one batch (issue 13's structure of arrays):
+    // criterion's time per batch over 8 is the step per case.
+    let maps: [AffineStep; 8] = std::array::from_fn(|l| {
+        let mut p = VehicleParams::default();
+        p.sprung_mass_kg *= 0.9 + 0.025 * l as f64;
+        AffineStep::new(&HalfCarModel::new(&p), 1e-3)
+    });
+    let batch = plant::AffineBatch::new(&maps);
+    // State i of every lane starts at the parked plant's; a held force and road (the
+    // lanes settle to a static deflection, never to subnormal numbers).
+    let mut zb: [[f64; 8]; 8] = std::array::from_fn(|i| [plant.state()[i]; 8]);
+    let wb = [100.0, -100.0, -0.05, -0.04, -0.05, -0.04, -0.05, -0.04].map(|v| [v; 8]);
+    // The scalar kernel alone (no road, no nalgebra state), what one batch lane does.
+    let mut zs: [f64; 8] = std::array::from_fn(|i| plant.state()[i]);
+    let ws = [100.0, -100.0, -0.05, -0.04, -0.05, -0.04, -0.05, -0.04];
+    c.bench_function("plant_affine_kernel", |b| {
+        b.iter(|| {
+            zs = maps[0].apply_arrays(black_box(&zs), black_box(&ws));
+        })
+    });
+    let mut g = c.benchmark_group("plant_affine_step_batch8");
+    g.throughput(Throughput::Elements(8));
+    g.bench_function("8_cases", |b| {
+        b.iter(|| {
+            zb = batch.apply(black_box(&zb), black_box(&wb));
+        })
+    });
+    g.finish();
     let mut fast_loop = Loop::new(true);
     for _ in 0..2100 {
         fast_loop.cycle();

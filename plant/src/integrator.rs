@@ -422,6 +422,114 @@ fn affine_kernel(c: &[[f64; 8]; 16], z: &[f64; 8], w: &[f64; 8]) -> [f64; 8] {
     out
 }
 
+/// `L` cases' [`AffineStep`]s as one structure of arrays: every matrix entry, state and
+/// input is an `[f64; L]` over the cases (lanes), so each operation of the kernel is one
+/// loop over the lanes, which the compiler turns into vector instructions (8 lanes = one
+/// AVX-512 register). A study's cases differ in their parameters, not in their structure,
+/// so a batch of them steps together.
+///
+/// Per lane the kernel does the products and sums of [`AffineStep::apply_arrays`] in the
+/// same order and without FMA, so every lane has the bits of its own scalar step.
+#[derive(Clone, Debug)]
+pub struct AffineBatch<const L: usize> {
+    /// `cols[j][r][l]`: column `j`, row `r` of lane `l`'s map (columns as in
+    /// [`AffineStep`]). Boxed: 1 KiB per lane.
+    cols: Box<[[[f64; L]; 8]; 16]>,
+    simd: Simd,
+}
+
+impl<const L: usize> AffineBatch<L> {
+    /// The batch of `maps`, lane `l` being `maps[l]`.
+    pub fn new(maps: &[AffineStep; L]) -> Self {
+        let mut cols = Box::new([[[0.0; L]; 8]; 16]);
+        for (l, m) in maps.iter().enumerate() {
+            for j in 0..16 {
+                for r in 0..8 {
+                    cols[j][r][l] = m.cols[j][r];
+                }
+            }
+        }
+        Self {
+            cols,
+            simd: Simd::detect(),
+        }
+    }
+
+    /// z⁺ of every lane: `z[i][l]` is state `i` of lane `l`, `w` the inputs as in
+    /// [`AffineStep::apply_arrays`], lane by lane.
+    #[inline]
+    pub fn apply(&self, z: &[[f64; L]; 8], w: &[[f64; L]; 8]) -> [[f64; L]; 8] {
+        #[cfg(target_arch = "x86_64")]
+        {
+            match self.simd {
+                Simd::Avx512 => {
+                    // SAFETY: `Simd::Avx512` is only set when the CPU reports avx512f.
+                    return unsafe { batch_kernel_avx512(&self.cols, z, w) };
+                }
+                Simd::Avx => {
+                    // SAFETY: `Simd::Avx` is only set when the CPU reports avx.
+                    return unsafe { batch_kernel_avx(&self.cols, z, w) };
+                }
+                Simd::Baseline => {}
+            }
+        }
+        batch_kernel(&self.cols, z, w)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn batch_kernel_avx512<const L: usize>(
+    c: &[[[f64; L]; 8]; 16],
+    z: &[[f64; L]; 8],
+    w: &[[f64; L]; 8],
+) -> [[f64; L]; 8] {
+    batch_kernel(c, z, w)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+fn batch_kernel_avx<const L: usize>(
+    c: &[[[f64; L]; 8]; 16],
+    z: &[[f64; L]; 8],
+    w: &[[f64; L]; 8],
+) -> [[f64; L]; 8] {
+    batch_kernel(c, z, w)
+}
+
+/// [`affine_kernel`] lane by lane: the same four partial sums in the same order. One row
+/// at a time, so the four accumulators are four `[f64; L]` (four registers at L = 8)
+/// instead of 4 × 8 × L values that would not fit in the register file.
+#[inline(always)]
+fn batch_kernel<const L: usize>(
+    c: &[[[f64; L]; 8]; 16],
+    z: &[[f64; L]; 8],
+    w: &[[f64; L]; 8],
+) -> [[f64; L]; 8] {
+    let mut out = [[0.0; L]; 8];
+    for r in 0..8 {
+        let mut acc = [[0.0f64; L]; 4];
+        for l in 0..L {
+            acc[0][l] = c[0][r][l] * z[0][l];
+            acc[1][l] = c[4][r][l] * z[4][l];
+            acc[2][l] = c[8][r][l] * w[0][l];
+            acc[3][l] = c[12][r][l] * w[4][l];
+        }
+        for j in 1..4 {
+            for l in 0..L {
+                acc[0][l] += c[j][r][l] * z[j][l];
+                acc[1][l] += c[4 + j][r][l] * z[4 + j][l];
+                acc[2][l] += c[8 + j][r][l] * w[j][l];
+                acc[3][l] += c[12 + j][r][l] * w[4 + j][l];
+            }
+        }
+        for l in 0..L {
+            out[r][l] = (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]);
+        }
+    }
+    out
+}
+
 impl HalfCarPlant {
     /// One step by a precomputed [`AffineStep`] of this plant's model and step (the fast
     /// integrator of studies); the same result as [`Self::step`] to rounding.
@@ -458,6 +566,48 @@ impl HalfCarPlant {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A batch of eight different vehicles, stepped together for 3000 steps with inputs
+    /// that differ per lane, gives each lane the bits of its own scalar affine step.
+    #[test]
+    fn an_affine_batch_gives_each_lane_the_bits_of_its_scalar_step() {
+        const L: usize = 8;
+        let maps: [AffineStep; L] = std::array::from_fn(|l| {
+            let mut p = VehicleParams::default();
+            p.sprung_mass_kg *= 0.8 + 0.05 * l as f64;
+            p.front_damper_ns_per_m *= 1.2 - 0.04 * l as f64;
+            AffineStep::new(&HalfCarModel::new(&p), 1e-3)
+        });
+        assert_ne!(maps[0], maps[1], "the lanes are different cases");
+        let batch = AffineBatch::new(&maps);
+        let mut scalar = [[0.0; 8]; L];
+        let mut z = [[0.0; L]; 8];
+        for k in 0..3000 {
+            let mut w = [[0.0; L]; 8];
+            for (l, zl) in scalar.iter_mut().enumerate() {
+                let t = k as f64 * 1e-3 + l as f64 * 0.1;
+                let wl: [f64; 8] = std::array::from_fn(|i| {
+                    let amp = if i < 2 { 800.0 } else { 0.02 };
+                    amp * (40.0 * t + i as f64).sin()
+                });
+                for i in 0..8 {
+                    w[i][l] = wl[i];
+                }
+                *zl = maps[l].apply_arrays(zl, &wl);
+            }
+            z = batch.apply(&z, &w);
+            for (l, zl) in scalar.iter().enumerate() {
+                for i in 0..8 {
+                    assert_eq!(
+                        z[i][l].to_bits(),
+                        zl[i].to_bits(),
+                        "step {k}, lane {l}, state {i}"
+                    );
+                }
+            }
+        }
+        assert!(z[0].iter().all(|v| v.abs() > 0.0), "the lanes moved");
+    }
     use crate::params::VehicleParams;
     use crate::road::{Haversine, RoadProfile};
 

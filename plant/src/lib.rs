@@ -21,7 +21,7 @@ pub mod stability;
 
 pub use comfort::{IsoWeighting, WeightedAccumulator, WeightedMetrics, WeightingFilter};
 pub use envelope::{EnvelopeQuantity, EnvelopeViolation, PhysicalEnvelope};
-pub use integrator::{AffineStep, HalfCarPlant, PlantOutputs};
+pub use integrator::{AffineBatch, AffineStep, HalfCarPlant, PlantOutputs};
 pub use kalman::{ObserverDesign, ObserverKind, ObserverSpec, SensorNoise};
 pub use lqr::{LqrDesign, LqrError, LqrWeights};
 pub use metrics::{MetricSample, MetricsAccumulator, RideMetrics};
