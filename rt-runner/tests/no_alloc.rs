@@ -170,3 +170,38 @@ fn lqr_cycle_does_not_allocate() {
 fn lqg_cycle_does_not_allocate() {
     assert_state_feedback_cycle_does_not_allocate("control/lqg.toml", "lqg");
 }
+
+/// The lean offline cycle of `study` (`offline::lean`, with only the kept metrics and
+/// with every metric) through the pothole: the case allocates at construction, its cycles
+/// never. The LQG preset has the observer and the sensor noise; the paper default the
+/// skyhook-PID.
+#[test]
+fn lean_study_cycle_does_not_allocate() {
+    use rt_runner::offline::lean::{KeptMetrics, LeanCase};
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs");
+    for cfg in [
+        BenchConfig::paper_default(),
+        BenchConfig::load(&dir.join("control/lqg.toml")).unwrap(),
+    ] {
+        let setup = cfg.model_setup_at(40.0, 3.5).unwrap();
+        let mut kept = LeanCase::with_metrics(&setup, KeptMetrics::new(setup.dt_s));
+        let mut full = LeanCase::new(&setup);
+        for _ in 0..200 {
+            kept.cycle().unwrap();
+            full.cycle().unwrap();
+        }
+        start_counting();
+        for _ in 0..3_300 {
+            kept.cycle().unwrap();
+            full.cycle().unwrap();
+        }
+        let allocations = stop_counting();
+        let law = setup.law_name();
+        assert_eq!(allocations, 0, "{law}: sizes {:?}", counted_sizes());
+        assert_eq!(kept.plant_cycles(), 3_500, "{law}");
+        assert!(
+            kept.sink().value("peak_force_n") > 1000.0,
+            "the {law} law commanded force"
+        );
+    }
+}
