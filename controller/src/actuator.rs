@@ -63,11 +63,11 @@ impl Default for ActuatorLimits {
 /// The lag is discretised exactly for a command held over the step.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ActuatorModel {
-    limits: ActuatorLimits,
-    lag_coeff: f64,
-    max_step_n: f64,
-    lag_state_n: f64,
-    force_n: f64,
+    pub(crate) limits: ActuatorLimits,
+    pub(crate) lag_coeff: f64,
+    pub(crate) max_step_n: f64,
+    pub(crate) lag_state_n: f64,
+    pub(crate) force_n: f64,
 }
 
 impl ActuatorModel {

@@ -31,9 +31,9 @@ pub struct EnvelopeFlags {
 /// receiver can check frame by frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CommandEnvelope {
-    max_force_n: f64,
-    max_step_n: f64,
-    last_n: [f64; 2],
+    pub(crate) max_force_n: f64,
+    pub(crate) max_step_n: f64,
+    pub(crate) last_n: [f64; 2],
 }
 
 impl CommandEnvelope {

@@ -10,6 +10,7 @@
 pub mod actuator;
 pub mod envelope;
 pub mod interlock;
+pub mod lanes;
 pub mod observer;
 pub mod pid;
 pub mod skyhook;

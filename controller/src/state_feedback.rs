@@ -9,9 +9,9 @@ use crate::skyhook::{ControllerOutput, SkyhookPid, SuspensionSensors};
 /// the force limit. No state, no heap: one 2×8 product per sample.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StateFeedback {
-    k: [[f64; 8]; 2],
-    k_force: [[f64; 2]; 2],
-    force_limit_n: f64,
+    pub(crate) k: [[f64; 8]; 2],
+    pub(crate) k_force: [[f64; 2]; 2],
+    pub(crate) force_limit_n: f64,
 }
 
 impl StateFeedback {

@@ -11,6 +11,7 @@ pub mod comfort;
 pub mod envelope;
 pub mod integrator;
 pub mod kalman;
+pub mod lanes;
 pub mod lqr;
 pub mod metrics;
 pub mod modal;

@@ -61,7 +61,7 @@ pub struct HalfCarModel {
     pub b: InputMatrix,
     /// Disturbance matrix E = [0; M⁻¹E_m].
     pub e: InputMatrix,
-    coeffs: Coeffs,
+    pub(crate) coeffs: Coeffs,
     tyre: TyreModel,
     /// Static tyre loads [front, rear], N: what a unilateral tyre can give up.
     static_tyre_n: [f64; 2],
@@ -85,19 +85,19 @@ pub type Contact = [bool; 2];
 
 /// Scalar coefficients for the fast derivative.
 #[derive(Clone, Copy, Debug, PartialEq)]
-struct Coeffs {
-    l1: f64,
-    l2: f64,
-    k1: f64,
-    k2: f64,
-    c1: f64,
-    c2: f64,
-    kt1: f64,
-    kt2: f64,
-    inv_m: f64,
-    inv_iy: f64,
-    inv_m1: f64,
-    inv_m2: f64,
+pub(crate) struct Coeffs {
+    pub(crate) l1: f64,
+    pub(crate) l2: f64,
+    pub(crate) k1: f64,
+    pub(crate) k2: f64,
+    pub(crate) c1: f64,
+    pub(crate) c2: f64,
+    pub(crate) kt1: f64,
+    pub(crate) kt2: f64,
+    pub(crate) inv_m: f64,
+    pub(crate) inv_iy: f64,
+    pub(crate) inv_m1: f64,
+    pub(crate) inv_m2: f64,
 }
 
 impl HalfCarModel {

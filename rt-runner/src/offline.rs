@@ -14,6 +14,7 @@ use crate::config::{BenchConfig, ConfigError, ModelSetup};
 use crate::log::record::CycleRecord;
 use crate::paper;
 
+pub mod batch;
 pub mod lean;
 
 /// Where an offline case diverged: its plant state became non-finite or left the

@@ -132,6 +132,9 @@ pub struct Study {
     /// FNV-1a of the study file and the base config: shards of different studies never
     /// merge.
     pub fingerprint: u64,
+    /// [`Self::run_all`] batches the cases ([`offline::batch`]); off for the scalar
+    /// reference.
+    batched: bool,
 }
 
 fn err(key: &str, msg: impl std::fmt::Display) -> String {
@@ -329,6 +332,7 @@ impl Study {
             lhs_perm,
             cases,
             fingerprint,
+            batched: true,
         })
     }
 
@@ -440,18 +444,67 @@ impl Study {
     /// the rig supervisor a virtual rig does not need), accumulating only the kept
     /// metrics.
     pub fn run(&self, i: usize) -> Row {
+        self.run_cases(&[i], false).pop().expect("one row per case")
+    }
+
+    /// Runs `cases` (one row each, in order), the batchable ones
+    /// [`offline::batch::LANES`] at a time in the batched lean cycle
+    /// ([`offline::batch`]): each row has the same bytes as [`Self::run`] of its case
+    /// alone, whatever the batch it ran in.
+    pub fn run_batch(&self, cases: &[usize]) -> Vec<Row> {
+        self.run_cases(cases, true)
+    }
+
+    /// [`Self::run_batch`] when `batched`, else [`Self::run`] case by case.
+    fn run_cases(&self, cases: &[usize], batched: bool) -> Vec<Row> {
+        let run = |setups: &[crate::config::ModelSetup]| {
+            if batched {
+                offline::batch::run_kept_cases(setups, self.horizon_s)
+            } else {
+                setups
+                    .iter()
+                    .map(|s| offline::lean::run_kept_case(s, self.horizon_s))
+                    .collect()
+            }
+        };
+        let setups: Vec<Result<crate::config::ModelSetup, String>> = cases
+            .iter()
+            .map(|&i| self.case_setup(i).map(|(setup, _)| setup))
+            .collect();
+        let valid: Vec<crate::config::ModelSetup> = setups
+            .iter()
+            .filter_map(|s| s.as_ref().ok().cloned())
+            .collect();
+        let passive: Vec<crate::config::ModelSetup> = valid
+            .iter()
+            .map(|s| crate::config::ModelSetup {
+                mode: ControllerMode::Passive,
+                ..s.clone()
+            })
+            .collect();
+        let mut passive = run(&passive).into_iter();
+        let mut active = run(&valid).into_iter();
+        cases
+            .iter()
+            .zip(setups)
+            .map(|(&i, setup)| {
+                let outcome = setup.map(|_| {
+                    let p = passive.next().expect("a passive run per valid case");
+                    let a = active.next().expect("an active run per valid case");
+                    (p, a)
+                });
+                self.row(i, outcome)
+            })
+            .collect()
+    }
+
+    /// Case `i`'s row from its passive and active runs, or from why it is invalid.
+    fn row(
+        &self,
+        i: usize,
+        outcome: Result<(offline::batch::KeptOutcome, offline::batch::KeptOutcome), String>,
+    ) -> Row {
         let values = self.case_values(i);
-        let outcome = self.case_setup(i).map(|(setup, _)| {
-            let passive = offline::lean::run_kept_case(
-                &crate::config::ModelSetup {
-                    mode: ControllerMode::Passive,
-                    ..setup.clone()
-                },
-                self.horizon_s,
-            );
-            let active = offline::lean::run_kept_case(&setup, self.horizon_s);
-            (passive, active)
-        });
         match outcome {
             Ok(((p, p_div), (a, a_div))) => {
                 let status = if p_div.is_some() || a_div.is_some() {
@@ -507,6 +560,9 @@ impl Study {
 
     /// Runs `cases` on a rayon pool of `threads` threads (default every core); rows in
     /// case order whatever the scheduling (each row depends only on its case index).
+    /// Consecutive cases go [`offline::batch::LANES`] to a task through
+    /// [`Self::run_batch`], or one by one through [`Self::run`] after
+    /// [`Self::set_batched`]`(false)`: the same rows either way.
     /// `progress` is called once per finished case. A stop signal skips the cases not
     /// yet started, so the rows returned are then fewer than `cases`.
     pub fn run_all(
@@ -523,20 +579,35 @@ impl Study {
             .thread_name(|k| format!("study-{k}"))
             .build()
             .map_err(|e| format!("cannot start {threads} study threads: {e}"))?;
-        let rows: Vec<Option<Row>> = pool.install(|| {
+        // One task per batch of consecutive cases: a row depends only on its case, so
+        // neither the grouping nor the scheduling changes a byte.
+        let rows: Vec<Vec<Row>> = pool.install(|| {
             cases
-                .par_iter()
-                .map(|&i| {
+                .par_chunks(if self.batched {
+                    offline::batch::LANES
+                } else {
+                    1
+                })
+                .map(|chunk| {
                     if crate::process::stop_requested() {
-                        return None;
+                        return Vec::new();
                     }
-                    let row = self.run(i);
-                    progress();
-                    Some(row)
+                    let rows = self.run_cases(chunk, self.batched);
+                    for _ in &rows {
+                        progress();
+                    }
+                    rows
                 })
                 .collect()
         });
         Ok(rows.into_iter().flatten().collect())
+    }
+
+    /// Whether [`Self::run_all`] runs batchable cases in the batched lean cycle (the
+    /// default) or every case in the scalar one (`study --scalar`: the reference, and
+    /// its timing). The rows are the same bytes.
+    pub fn set_batched(&mut self, on: bool) {
+        self.batched = on;
     }
 
     /// The metrics kept, in column order.

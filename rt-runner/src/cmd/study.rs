@@ -26,6 +26,10 @@ pub struct StudyArgs {
     /// Worker threads (default: every core).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Run every case in the scalar lean cycle instead of eight to a batch: the
+    /// reference the batched rows are checked against, byte for byte.
+    #[arg(long)]
+    pub scalar: bool,
 }
 
 /// `rt-runner study merge`.
@@ -103,8 +107,9 @@ pub fn main(args: &StudyArgs) -> CmdResult {
             "study: give a study file (rt-runner study STUDY.toml) or `merge DIR --study STUDY.toml`",
         ));
     };
-    let study =
+    let mut study =
         Study::load(path).map_err(|e| CmdError::refused(format!("{}: {e}", path.display())))?;
+    study.set_batched(!args.scalar);
     std::fs::create_dir_all(&args.out).map_err(|e| io(&args.out, e))?;
     let (k, n) = args.shard.unwrap_or((0, 1));
     let cases: Vec<usize> = study.shard_cases(k, n).collect();

@@ -72,15 +72,15 @@ impl MetricSink for MetricsAccumulator {
 /// updates every cycle: they are left out.
 #[derive(Debug, Clone, Copy)]
 pub struct KeptMetrics {
-    n: u64,
-    sum_acc2: f64,
-    sum_pitch2: f64,
-    peak_acc: f64,
-    peak_force: [f64; 2],
-    wk: WeightingFilter,
-    sum_wk2: f64,
-    sum_dyn_tyre2: [f64; 2],
-    peak_wheel: [f64; 2],
+    pub(super) n: u64,
+    pub(super) sum_acc2: f64,
+    pub(super) sum_pitch2: f64,
+    pub(super) peak_acc: f64,
+    pub(super) peak_force: [f64; 2],
+    pub(super) wk: WeightingFilter,
+    pub(super) sum_wk2: f64,
+    pub(super) sum_dyn_tyre2: [f64; 2],
+    pub(super) peak_wheel: [f64; 2],
 }
 
 impl KeptMetrics {
@@ -142,15 +142,15 @@ impl MetricSink for KeptMetrics {
 /// infinite v fails it too), and `check` itself runs only to name the violation, or on
 /// every cycle when a limit is not finite.
 #[derive(Debug, Clone, Copy)]
-struct FastEnvelope {
+pub(super) struct FastEnvelope {
     envelope: PhysicalEnvelope,
     /// The limits in `check`'s order: the state, then the body acceleration.
-    limits: [f64; 9],
-    finite: bool,
+    pub(super) limits: [f64; 9],
+    pub(super) finite: bool,
 }
 
 impl FastEnvelope {
-    fn new(e: PhysicalEnvelope) -> Self {
+    pub(super) fn new(e: PhysicalEnvelope) -> Self {
         let limits = [
             e.max_displacement_m,
             e.max_pitch_rad,
@@ -170,7 +170,11 @@ impl FastEnvelope {
     }
 
     #[inline]
-    fn check(&self, state: &[f64; 8], body_acc_mps2: f64) -> Result<(), EnvelopeViolation> {
+    pub(super) fn check(
+        &self,
+        state: &[f64; 8],
+        body_acc_mps2: f64,
+    ) -> Result<(), EnvelopeViolation> {
         let mut inside = body_acc_mps2.abs() <= self.limits[8];
         for (v, limit) in state.iter().zip(&self.limits) {
             inside &= v.abs() <= *limit;

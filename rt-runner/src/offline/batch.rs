@@ -1,0 +1,397 @@
+//! The batched lean cycle: [`LANES`] study cases stepped together, one per lane of a
+//! vector register, each lane with the bits of its own [`run_kept_case`].
+//!
+//! The lanes are structures of arrays ([`plant::lanes`], [`controller::lanes`] and
+//! [`KeptLanes`] here): each operation of the scalar lean cycle becomes one loop over the
+//! lanes in the same order and without FMA. What stays per lane and scalar: the road
+//! heights (each case has its own road), the bumpless enable ramp (a few hundred cycles
+//! at the start, until every lane has handed over), and naming an envelope violation
+//! (only when a lane leaves the envelope; the inside test itself is vectorised).
+//!
+//! The class batched: linear tyre, affine integrator, and either passive or the plain
+//! LQR state feedback ([`ControlLaw::StateFeedback`]), which read the state and the
+//! measured forces only, never the noisy measurements ([`BatchClass::of`]). Every other
+//! case, and a batch whose cases do not share one step, keeps the scalar lean cycle.
+//! A lane that diverges keeps its metrics and divergence as of that cycle, as the
+//! scalar case stops there, and is then held at rest while the others go on.
+
+// Lane loops index several arrays in lockstep by the lane, which is the form LLVM
+// vectorises; iterator zips over five arrays would only hide that.
+#![allow(clippy::needless_range_loop)]
+
+use controller::lanes::{ActuatorLanes, EnvelopeLanes, StateFeedbackLanes};
+use controller::{
+    ActuatorModel, BumplessEnable, CommandEnvelope, ControlLaw, ControllerMode, StateFeedback,
+};
+use plant::lanes::{PlantLanes, WeightingLanes};
+use plant::{HalfCarModel, IsoWeighting, RoadInput, TyreModel, WeightingFilter};
+
+use super::lean::{run_kept_case, FastEnvelope, KeptMetrics};
+use super::{mode_name, Divergence};
+use crate::bench::SafetyLimits;
+use crate::config::{IntegratorKind, ModelSetup};
+
+/// Cases per batch: eight f64 lanes are one AVX-512 register (two AVX ones).
+pub const LANES: usize = 8;
+
+/// Whether a case can run in a batch lane.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BatchClass {
+    /// Passive or the plain state feedback, linear tyre, affine step: batchable.
+    Lane,
+    /// Any other law, tyre or integrator: the scalar lean cycle.
+    Scalar,
+}
+
+impl BatchClass {
+    /// The class of `setup`.
+    pub fn of(setup: &ModelSetup) -> Self {
+        let law_ok = match setup.control_law() {
+            ControlLaw::StateFeedback(_) => true,
+            ControlLaw::SkyhookPid(s) => s.mode() == ControllerMode::Passive,
+            _ => false,
+        };
+        if law_ok && setup.integrator == IntegratorKind::Affine && setup.tyre == TyreModel::Linear {
+            BatchClass::Lane
+        } else {
+            BatchClass::Scalar
+        }
+    }
+}
+
+/// [`KeptMetrics`] over `L` lanes: the same accumulators, lane by lane, in the same
+/// order.
+#[derive(Debug, Clone, Copy)]
+pub struct KeptLanes<const L: usize> {
+    n: u64,
+    sum_acc2: [f64; L],
+    sum_pitch2: [f64; L],
+    peak_acc: [f64; L],
+    peak_force: [[f64; L]; 2],
+    wk: WeightingLanes<L>,
+    sum_wk2: [f64; L],
+    sum_dyn_tyre2: [[f64; L]; 2],
+    peak_wheel: [[f64; L]; 2],
+    dt_s: f64,
+}
+
+impl<const L: usize> KeptLanes<L> {
+    /// Fresh accumulators for samples every `dt_s`.
+    pub fn new(dt_s: f64) -> Self {
+        Self {
+            n: 0,
+            sum_acc2: [0.0; L],
+            sum_pitch2: [0.0; L],
+            peak_acc: [0.0; L],
+            peak_force: [[0.0; L]; 2],
+            wk: WeightingLanes::new(IsoWeighting::Wk, dt_s),
+            sum_wk2: [0.0; L],
+            sum_dyn_tyre2: [[0.0; L]; 2],
+            peak_wheel: [[0.0; L]; 2],
+            dt_s,
+        }
+    }
+
+    /// One sample per lane: `KeptMetrics::push`'s fields, `[lane]` or `[axle][lane]`.
+    #[inline]
+    fn push(
+        &mut self,
+        body_acc_mps2: &[f64; L],
+        z: &[[f64; L]; 8],
+        actuator_force_n: &[[f64; L]; 2],
+        dynamic_tyre_force_n: &[[f64; L]; 2],
+    ) {
+        self.n += 1;
+        for l in 0..L {
+            let acc = body_acc_mps2[l];
+            let a = acc.abs();
+            self.sum_acc2[l] += acc * acc;
+            self.sum_pitch2[l] += z[1][l] * z[1][l];
+            if a > self.peak_acc[l] {
+                self.peak_acc[l] = a;
+            }
+        }
+        for i in 0..2 {
+            for l in 0..L {
+                self.peak_wheel[i][l] = self.peak_wheel[i][l].max(z[2 + i][l].abs());
+                self.peak_force[i][l] = self.peak_force[i][l].max(actuator_force_n[i][l].abs());
+                let d = dynamic_tyre_force_n[i][l];
+                self.sum_dyn_tyre2[i][l] += d * d;
+            }
+        }
+        let y = self.wk.step(body_acc_mps2);
+        for l in 0..L {
+            self.sum_wk2[l] += y[l] * y[l];
+        }
+    }
+
+    /// Lane `lane`'s accumulators as a [`KeptMetrics`] (its [`KeptMetrics::value`]s;
+    /// the Wk filter's state, which no value reads, is not carried over).
+    pub fn lane(&self, lane: usize) -> KeptMetrics {
+        KeptMetrics {
+            n: self.n,
+            sum_acc2: self.sum_acc2[lane],
+            sum_pitch2: self.sum_pitch2[lane],
+            peak_acc: self.peak_acc[lane],
+            peak_force: [self.peak_force[0][lane], self.peak_force[1][lane]],
+            wk: WeightingFilter::new(IsoWeighting::Wk, self.dt_s),
+            sum_wk2: self.sum_wk2[lane],
+            sum_dyn_tyre2: [self.sum_dyn_tyre2[0][lane], self.sum_dyn_tyre2[1][lane]],
+            peak_wheel: [self.peak_wheel[0][lane], self.peak_wheel[1][lane]],
+        }
+    }
+}
+
+/// What one lane's case came to: [`run_kept_case`]'s result.
+pub type KeptOutcome = (KeptMetrics, Option<Divergence>);
+
+/// `L` cases of the batch class in one closed loop (see the module doc); no allocation
+/// per cycle.
+#[derive(Debug, Clone)]
+pub struct KeptBatch<const L: usize = LANES> {
+    plant: PlantLanes<L>,
+    roads: [RoadInput; L],
+    law: StateFeedbackLanes<L>,
+    bumpless: [BumplessEnable; L],
+    /// Every live lane's ramp has handed over: requests pass through.
+    bumpless_done: bool,
+    envelope: EnvelopeLanes<L>,
+    /// Front and rear actuators.
+    actuators: [ActuatorLanes<L>; 2],
+    /// The commands written last cycle, `[axle][lane]`.
+    command_n: [[f64; L]; 2],
+    metrics: KeptLanes<L>,
+    plant_envelope: FastEnvelope,
+    /// The road heights at the end of the last step and that time's bits: the next
+    /// cycle's heights when its time has the same bits (as the scalar plant's cache).
+    road_end: ([[f64; L]; 2], u64),
+    plant_cycles: u64,
+    modes: [&'static str; L],
+    /// `Some` once a lane's case is over.
+    outcomes: [Option<KeptOutcome>; L],
+}
+
+impl<const L: usize> KeptBatch<L> {
+    /// The batch of `setups` (lane `l` is `setups[l]`), at the state the scalar
+    /// [`super::lean::LeanCase`] is in at its first plant cycle.
+    ///
+    /// # Panics
+    /// If a setup is not of [`BatchClass::Lane`] or the setups do not share one step
+    /// `dt_s` (callers check with [`batchable`]).
+    pub fn new(setups: &[&ModelSetup; L]) -> Self {
+        assert!(
+            batchable(setups),
+            "a batch needs batch-class cases with one dt_s"
+        );
+        let dt_s = setups[0].dt_s;
+        let limits = SafetyLimits::default();
+        // The scalar case draws the sensor noise through the connect cycles and every
+        // cycle after; neither law of the class reads the measurements it corrupts, so
+        // a lane draws none.
+        let models: [HalfCarModel; L] = std::array::from_fn(|l| {
+            HalfCarModel::new(&setups[l].vehicle).with_tyre(setups[l].tyre)
+        });
+        let laws: [Option<StateFeedback>; L] =
+            std::array::from_fn(|l| match setups[l].control_law() {
+                ControlLaw::StateFeedback(f) => Some(f),
+                _ => None,
+            });
+        let actuator_models: [ActuatorModel; L] =
+            std::array::from_fn(|l| ActuatorModel::new(setups[l].actuator, dt_s));
+        let envelopes: [CommandEnvelope; L] = std::array::from_fn(|l| {
+            let a = setups[l].actuator;
+            CommandEnvelope::new(a.max_force_n, a.max_slew_n_per_s, dt_s)
+                .expect("actuator limits validated with the config")
+        });
+        let roads: [RoadInput; L] = std::array::from_fn(|l| setups[l].road.clone());
+        let mut road_now = [[0.0; L]; 2];
+        for (l, road) in roads.iter().enumerate() {
+            let y = road.heights_m(0.0);
+            road_now[0][l] = y[0];
+            road_now[1][l] = y[1];
+        }
+        Self {
+            plant: PlantLanes::new(&std::array::from_fn(|l| &models[l]), dt_s),
+            roads,
+            law: StateFeedbackLanes::new(&laws),
+            bumpless: std::array::from_fn(|l| {
+                BumplessEnable::new(
+                    limits
+                        .enable_slew_n_per_s
+                        .min(setups[l].actuator.max_slew_n_per_s),
+                    dt_s,
+                )
+                .expect("enable slew validated with the config")
+            }),
+            bumpless_done: false,
+            envelope: EnvelopeLanes::new(&envelopes),
+            actuators: [ActuatorLanes::new(&actuator_models); 2],
+            command_n: [[0.0; L]; 2],
+            metrics: KeptLanes::new(dt_s),
+            plant_envelope: FastEnvelope::new(limits.plant_envelope),
+            road_end: (road_now, 0.0f64.to_bits()),
+            plant_cycles: 0,
+            modes: std::array::from_fn(|l| mode_name(setups[l].mode)),
+            outcomes: std::array::from_fn(|_| None),
+        }
+    }
+
+    /// Plant cycles run so far.
+    pub fn plant_cycles(&self) -> u64 {
+        self.plant_cycles
+    }
+
+    /// Lanes whose case is still running.
+    pub fn live_lanes(&self) -> usize {
+        self.outcomes.iter().filter(|o| o.is_none()).count()
+    }
+
+    /// The road heights of every lane at `t_s`.
+    #[inline]
+    fn heights(&self, t_s: f64) -> [[f64; L]; 2] {
+        let mut y = [[0.0; L]; 2];
+        for (l, road) in self.roads.iter().enumerate() {
+            let h = road.heights_m(t_s);
+            y[0][l] = h[0];
+            y[1][l] = h[1];
+        }
+        y
+    }
+
+    /// One cycle of every lane, the scalar [`super::lean::LeanCase::cycle`]'s steps in
+    /// its order. A lane that leaves the envelope ends its case here (its sample of this
+    /// cycle counted).
+    #[inline]
+    pub fn cycle(&mut self) {
+        let applied_n = [
+            self.actuators[0].step(&self.command_n[0]),
+            self.actuators[1].step(&self.command_n[1]),
+        ];
+        let t_s = self.plant.time_s();
+        let y0 = if self.road_end.1 == t_s.to_bits() {
+            self.road_end.0
+        } else {
+            self.heights(t_s)
+        };
+        let out = self.plant.observe(&applied_n, &y0);
+        let z = *self.plant.state();
+        let lim = &self.plant_envelope.limits;
+        let mut all_inside = self.plant_envelope.finite;
+        for l in 0..L {
+            let mut inside = out.body_acc_mps2[l].abs() <= lim[8];
+            for j in 0..8 {
+                inside &= z[j][l].abs() <= lim[j];
+            }
+            all_inside &= inside;
+        }
+        self.metrics.push(
+            &out.body_acc_mps2,
+            &z,
+            &applied_n,
+            &out.dynamic_tyre_force_n,
+        );
+        if !all_inside {
+            self.end_lanes_outside(&z, &out.body_acc_mps2, t_s);
+        }
+        let request = self.law.update(&z, &applied_n);
+        let request = if self.bumpless_done {
+            request.map(|r| r.map(finite_or_zero))
+        } else {
+            self.ramp(request)
+        };
+        self.command_n = self.envelope.apply(&request);
+        let dt = self.plant.dt_s();
+        let yh = self.heights(t_s + 0.5 * dt);
+        let t1 = t_s + dt;
+        let y1 = self.heights(t1);
+        self.plant.step(&applied_n, &y0, &yh, &y1);
+        self.road_end = (y1, t1.to_bits());
+        self.plant_cycles += 1;
+    }
+
+    /// The bumpless ramp lane by lane (its state is per lane and short-lived).
+    fn ramp(&mut self, request: [[f64; L]; 2]) -> [[f64; L]; 2] {
+        let mut out = [[0.0; L]; 2];
+        let mut done = true;
+        for l in 0..L {
+            let r = self.bumpless[l].apply([request[0][l], request[1][l]]);
+            out[0][l] = r[0];
+            out[1][l] = r[1];
+            done &= self.outcomes[l].is_some() || self.bumpless[l].is_done();
+        }
+        self.bumpless_done = done;
+        out
+    }
+
+    /// Ends the case of every live lane the full envelope check refuses.
+    #[cold]
+    fn end_lanes_outside(&mut self, z: &[[f64; L]; 8], body_acc_mps2: &[f64; L], t_s: f64) {
+        for l in 0..L {
+            if self.outcomes[l].is_some() {
+                continue;
+            }
+            let state: [f64; 8] = std::array::from_fn(|j| z[j][l]);
+            if let Err(v) = self.plant_envelope.check(&state, body_acc_mps2[l]) {
+                let d = Divergence::new(self.modes[l], self.plant_cycles, t_s, v);
+                self.outcomes[l] = Some((self.metrics.lane(l), Some(d)));
+                self.plant.rest_lane(l);
+            }
+        }
+    }
+
+    /// Runs every lane for `horizon_s` (or until every lane's case is over); each lane's
+    /// [`run_kept_case`] result.
+    pub fn run(mut self, horizon_s: f64) -> [KeptOutcome; L] {
+        let cycles = (horizon_s / self.plant.dt_s()).round() as u64;
+        while self.plant_cycles < cycles && self.live_lanes() > 0 {
+            // A stop signal cuts a long case short; the command then exits 130.
+            if self.plant_cycles.is_multiple_of(4096) && crate::process::stop_requested() {
+                break;
+            }
+            self.cycle();
+        }
+        let metrics = self.metrics;
+        let mut outcomes = self.outcomes;
+        std::array::from_fn(|l| {
+            outcomes[l]
+                .take()
+                .unwrap_or_else(|| (metrics.lane(l), None))
+        })
+    }
+}
+
+/// What `BumplessEnable::apply` passes on for an axle that has handed over.
+#[inline(always)]
+fn finite_or_zero(x: f64) -> f64 {
+    if x.is_finite() {
+        x
+    } else {
+        0.0
+    }
+}
+
+/// Whether `setups` can share a batch: all of [`BatchClass::Lane`] with one `dt_s`.
+pub fn batchable(setups: &[&ModelSetup]) -> bool {
+    setups.iter().all(|s| {
+        BatchClass::of(s) == BatchClass::Lane && s.dt_s.to_bits() == setups[0].dt_s.to_bits()
+    })
+}
+
+/// [`run_kept_case`] of each of `setups` (one per case, in order), the batchable ones
+/// [`LANES`] at a time: a short last batch is padded with copies of its first case,
+/// whose results are dropped. When `setups` are not all batchable together, every case
+/// runs the scalar lean cycle. The results are the same bits either way.
+pub fn run_kept_cases(setups: &[ModelSetup], horizon_s: f64) -> Vec<KeptOutcome> {
+    let refs: Vec<&ModelSetup> = setups.iter().collect();
+    if setups.is_empty() || !batchable(&refs) {
+        return setups.iter().map(|s| run_kept_case(s, horizon_s)).collect();
+    }
+    let mut out = Vec::with_capacity(setups.len());
+    for chunk in refs.chunks(LANES) {
+        let lanes: [&ModelSetup; LANES] =
+            std::array::from_fn(|l| *chunk.get(l).unwrap_or(&chunk[0]));
+        let results = KeptBatch::<LANES>::new(&lanes).run(horizon_s);
+        out.extend(results.into_iter().take(chunk.len()));
+    }
+    out
+}

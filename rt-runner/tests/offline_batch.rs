@@ -1,0 +1,200 @@
+//! The batched lean cycle (`offline::batch`, eight study cases per vector register)
+//! against the scalar lean cycle it replaces (`offline::lean::run_kept_case`, itself held
+//! to the full `Bench` by `offline_lean`): every kept metric bit for bit and the same
+//! divergence, lane by lane, on batches that mix vehicles, roads, actuators, passive and
+//! active cases, lanes that diverge on different cycles among lanes that do not, and a
+//! padded last batch. And `study`'s batched rows against its case-by-case rows, byte for
+//! byte.
+
+use std::path::{Path, PathBuf};
+
+use controller::ControllerMode;
+use rt_runner::config::{BenchConfig, IntegratorKind, ModelSetup};
+use rt_runner::offline::batch::{batchable, run_kept_cases, BatchClass, KeptOutcome, LANES};
+use rt_runner::offline::lean::run_kept_case;
+use rt_runner::study::{Study, METRICS};
+
+fn repo(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
+}
+
+fn load(rel: &str) -> BenchConfig {
+    BenchConfig::load(&repo(rel)).unwrap_or_else(|e| panic!("{rel}: {e}"))
+}
+
+/// The plain LQR of the studies at `speed_kmh`, on the affine step, 10 s.
+fn lqr_at(speed_kmh: f64) -> ModelSetup {
+    let cfg = load("bench-configs/control/lqr.toml");
+    ModelSetup {
+        integrator: IntegratorKind::Affine,
+        ..cfg.model_setup_at(speed_kmh, 10.0).unwrap()
+    }
+}
+
+fn with_mode(s: &ModelSetup, mode: ControllerMode) -> ModelSetup {
+    ModelSetup { mode, ..s.clone() }
+}
+
+/// Each of `outcomes` against the scalar `run_kept_case` of its setup: every kept metric
+/// with the same bits, the same divergence (through `{:?}`, so a NaN value compares).
+fn assert_lanes_are_scalar(what: &str, setups: &[ModelSetup], outcomes: &[KeptOutcome]) {
+    assert_eq!(outcomes.len(), setups.len(), "{what}: one outcome per case");
+    for (l, (s, (kept, div))) in setups.iter().zip(outcomes).enumerate() {
+        let (want, want_div) = run_kept_case(s, 10.0);
+        for m in METRICS {
+            let (b, w) = (kept.value(m), want.value(m));
+            assert_eq!(
+                b.to_bits(),
+                w.to_bits(),
+                "{what}: case {l} {m}: batched {b}, scalar {w}"
+            );
+        }
+        assert_eq!(
+            format!("{div:?}"),
+            format!("{want_div:?}"),
+            "{what}: case {l} divergence"
+        );
+    }
+}
+
+/// Eleven cases (a full batch and a padded one of three): different vehicles, roads,
+/// speeds and actuators per lane, passive and active lanes side by side, three lanes
+/// that diverge on three different cycles (a 1 m pothole passive and active, and an
+/// LQR gain of the wrong sign) among lanes that run the 10 s.
+#[test]
+fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
+    let base = lqr_at(40.0);
+    let mut heavy = base.clone();
+    heavy.vehicle.sprung_mass_kg *= 1.1;
+    let mut soft = base.clone();
+    soft.vehicle.front_damper_ns_per_m *= 0.8;
+    soft.vehicle.rear_tyre_n_per_m *= 1.2;
+    let mut deep_cfg = load("bench-configs/control/lqr.toml");
+    if let rt_runner::config::ProfileSpec::Pothole { depth_m, .. } = &mut deep_cfg.road.profile {
+        *depth_m = 1.0;
+    } else {
+        panic!("lqr.toml is a pothole");
+    }
+    let deep = ModelSetup {
+        integrator: IntegratorKind::Affine,
+        ..deep_cfg.model_setup_at(40.0, 10.0).unwrap()
+    };
+    let mut wrong_sign = base.clone();
+    let design = wrong_sign.lqr.as_mut().expect("lqr.toml designs an LQR");
+    for row in &mut design.k {
+        for k in row.iter_mut() {
+            *k *= -1.5;
+        }
+    }
+    let mut slow = base.clone();
+    slow.actuator.bandwidth_hz = 30.0;
+    slow.actuator.max_force_n = 2500.0;
+    slow.actuator.max_slew_n_per_s = 60_000.0;
+    let mut light = lqr_at(80.0);
+    light.vehicle.sprung_mass_kg *= 0.9;
+    let active = ControllerMode::Active;
+    let passive = ControllerMode::Passive;
+    let setups = vec![
+        with_mode(&base, active),
+        with_mode(&base, passive),
+        with_mode(&heavy, active),
+        with_mode(&deep, active),
+        with_mode(&soft, passive),
+        with_mode(&wrong_sign, active),
+        with_mode(&slow, active),
+        with_mode(&light, active),
+        with_mode(&deep, passive),
+        with_mode(&soft, active),
+        with_mode(&light, passive),
+    ];
+    let refs: Vec<&ModelSetup> = setups.iter().collect();
+    assert!(batchable(&refs), "every case is of the batch class");
+    assert!(setups.len() % LANES != 0, "the last batch is padded");
+    let outcomes = run_kept_cases(&setups, 10.0);
+    assert_lanes_are_scalar("mixed batch", &setups, &outcomes);
+    // The test means something: lanes diverge on different cycles, others run through.
+    let mut cycles: Vec<u64> = outcomes
+        .iter()
+        .filter_map(|(_, d)| d.as_ref().map(|d| d.cycle))
+        .collect();
+    cycles.dedup();
+    assert!(
+        cycles.len() >= 3,
+        "three lanes diverge on different cycles: {cycles:?}"
+    );
+    assert!(
+        outcomes.iter().filter(|(_, d)| d.is_none()).count() >= 7,
+        "most lanes run the 10 s"
+    );
+    // The same cases in another grouping (the padded batch first) give the same bits.
+    let mut rotated = setups.clone();
+    rotated.rotate_left(5);
+    let outcomes = run_kept_cases(&rotated, 10.0);
+    assert_lanes_are_scalar("rotated batch", &rotated, &outcomes);
+}
+
+/// What the batch cannot run keeps the scalar cycle: the class says so, and a list
+/// with one such case runs every case scalar, with the same results.
+#[test]
+fn cases_outside_the_class_run_scalar_with_the_same_results() {
+    let base = lqr_at(40.0);
+    let comfort = load("bench-configs/pothole-40kmh.toml")
+        .model_setup_at(40.0, 10.0)
+        .unwrap();
+    let skyhook = ModelSetup {
+        integrator: IntegratorKind::Affine,
+        ..load("bench-configs/paper-matrix.toml")
+            .model_setup_at(40.0, 10.0)
+            .unwrap()
+    };
+    let rk4 = ModelSetup {
+        integrator: IntegratorKind::Rk4,
+        ..base.clone()
+    };
+    let unilateral = ModelSetup {
+        tyre: plant::TyreModel::Unilateral,
+        ..base.clone()
+    };
+    assert_eq!(BatchClass::of(&base), BatchClass::Lane);
+    assert_eq!(
+        BatchClass::of(&with_mode(&skyhook, ControllerMode::Passive)),
+        BatchClass::Lane,
+        "passive is zero force whatever the law"
+    );
+    for (what, s) in [
+        ("comfort Wk law", &comfort),
+        ("skyhook-PID", &with_mode(&skyhook, ControllerMode::Active)),
+        ("RK4", &rk4),
+        ("unilateral tyre", &unilateral),
+    ] {
+        assert_eq!(BatchClass::of(s), BatchClass::Scalar, "{what}");
+    }
+    let mut other_dt = base.clone();
+    other_dt.dt_s = 5e-4;
+    assert!(!batchable(&[&base, &other_dt]), "one step per batch");
+    let setups = vec![
+        base.clone(),
+        with_mode(&skyhook, ControllerMode::Active),
+        base,
+    ];
+    let outcomes = run_kept_cases(&setups, 10.0);
+    assert_lanes_are_scalar("mixed classes", &setups, &outcomes);
+}
+
+/// `study`'s rows from batches (two full and a padded one) have the bytes of the rows
+/// it runs case by case, and do not depend on where a batch starts.
+#[test]
+fn study_rows_from_batches_are_the_case_by_case_rows() {
+    let study = Study::load(&repo("bench-configs/studies/mc-100k.toml")).unwrap();
+    let cases: Vec<usize> = (0..21).collect();
+    let single: Vec<String> = cases.iter().map(|&i| study.run(i).to_csv()).collect();
+    let batched: Vec<String> = study.run_batch(&cases).iter().map(|r| r.to_csv()).collect();
+    assert_eq!(batched, single);
+    let shifted: Vec<String> = study
+        .run_batch(&cases[3..])
+        .iter()
+        .map(|r| r.to_csv())
+        .collect();
+    assert_eq!(shifted, single[3..]);
+    assert!(single.iter().all(|r| r.contains(",ok,")), "{single:?}");
+}
