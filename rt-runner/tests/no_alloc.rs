@@ -229,3 +229,54 @@ fn lean_study_cycle_does_not_allocate() {
         );
     }
 }
+
+/// The batched lean cycle of `study` (`offline::batch`: eight cases, here the plain LQR
+/// on eight different vehicles, half of them passive) through the pothole and the
+/// enable ramp: the batch allocates at construction, its cycles never.
+#[test]
+fn batched_study_cycle_does_not_allocate() {
+    use controller::ControllerMode;
+    use rt_runner::config::{IntegratorKind, ModelSetup};
+    use rt_runner::offline::batch::{batchable, KeptBatch, LANES};
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs");
+    let base = BenchConfig::load(&dir.join("control/lqr.toml"))
+        .unwrap()
+        .model_setup_at(40.0, 3.5)
+        .unwrap();
+    let setups: [ModelSetup; LANES] = std::array::from_fn(|l| {
+        let mut s = ModelSetup {
+            integrator: IntegratorKind::Affine,
+            mode: if l % 2 == 0 {
+                ControllerMode::Active
+            } else {
+                ControllerMode::Passive
+            },
+            ..base.clone()
+        };
+        s.vehicle.sprung_mass_kg *= 0.9 + 0.025 * l as f64;
+        s
+    });
+    let refs: [&ModelSetup; LANES] = std::array::from_fn(|l| &setups[l]);
+    assert!(batchable(&refs), "a batch-class set");
+    let mut batch = KeptBatch::<LANES>::new(&refs);
+    // Only the first cycles: the enable ramp is still running when counting starts.
+    batch.cycle();
+    start_counting();
+    for _ in 1..3_500 {
+        batch.cycle();
+    }
+    let allocations = stop_counting();
+    assert_eq!(allocations, 0, "sizes {:?}", counted_sizes());
+    assert_eq!(batch.plant_cycles(), 3_500);
+    assert_eq!(batch.live_lanes(), LANES, "no lane diverged");
+    let outcomes = batch.run(3.5);
+    assert!(
+        outcomes[0].0.value("peak_force_n") > 1000.0,
+        "the active lanes commanded force"
+    );
+    assert_eq!(
+        outcomes[1].0.value("peak_force_n"),
+        0.0,
+        "passive lanes none"
+    );
+}

@@ -169,6 +169,32 @@ pub struct KeptBatch<const L: usize = LANES> {
     modes: [&'static str; L],
     /// `Some` once a lane's case is over.
     outcomes: [Option<KeptOutcome>; L],
+    isa: Isa,
+}
+
+/// The widest vector unit the cycle may be compiled for on this CPU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Isa {
+    Baseline,
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    Avx,
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    Avx512,
+}
+
+impl Isa {
+    fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
+            if std::is_x86_feature_detected!("avx") {
+                return Isa::Avx;
+            }
+        }
+        Isa::Baseline
+    }
 }
 
 impl<const L: usize> KeptBatch<L> {
@@ -233,6 +259,7 @@ impl<const L: usize> KeptBatch<L> {
             plant_cycles: 0,
             modes: std::array::from_fn(|l| mode_name(setups[l].mode)),
             outcomes: std::array::from_fn(|_| None),
+            isa: Isa::detect(),
         }
     }
 
@@ -261,8 +288,44 @@ impl<const L: usize> KeptBatch<L> {
     /// One cycle of every lane, the scalar [`super::lean::LeanCase::cycle`]'s steps in
     /// its order. A lane that leaves the envelope ends its case here (its sample of this
     /// cycle counted).
+    ///
+    /// The binary is built for baseline x86-64 (two f64 per SSE2 register); on a CPU
+    /// with AVX-512F or AVX (detected once, at `new`) the whole cycle is compiled again
+    /// for the wider registers. Rust never contracts a·b + c into an FMA, so every
+    /// path gives the same bits (as [`plant::AffineStep`]'s kernels).
     #[inline]
     pub fn cycle(&mut self) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            match self.isa {
+                Isa::Avx512 => {
+                    // SAFETY: `Isa::Avx512` is only set when the CPU reports avx512f.
+                    return unsafe { self.cycle_avx512() };
+                }
+                Isa::Avx => {
+                    // SAFETY: `Isa::Avx` is only set when the CPU reports avx.
+                    return unsafe { self.cycle_avx() };
+                }
+                Isa::Baseline => {}
+            }
+        }
+        self.cycle_lanes()
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn cycle_avx512(&mut self) {
+        self.cycle_lanes()
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    fn cycle_avx(&mut self) {
+        self.cycle_lanes()
+    }
+
+    #[inline(always)]
+    fn cycle_lanes(&mut self) {
         let applied_n = [
             self.actuators[0].step(&self.command_n[0]),
             self.actuators[1].step(&self.command_n[1]),
