@@ -6,7 +6,13 @@
 //! 40 km/h with the skyhook-PID, through the `Bench` with its rig supervisor (what
 //! `study` ran before the lean cycle) and through the lean cycle (plant + controller +
 //! envelope + actuators + metrics: issue 13's "full cycle", target ≤ 80 ns), side by side
-//! so the ratio is measured under one load. `lean_kept` is what `study` runs now.
+//! so the ratio is measured under one load. `lean_kept` is what `study` ran before the
+//! batch.
+//!
+//! `study_case_lqr_40kmh/*`: the same 10 s case with the plain LQR (`control/lqr.toml`,
+//! the studies' base) on the affine step, the scalar lean cycle against the batched one
+//! (`offline::batch`, eight cases per run, counted as 8 × 10 000 elements so the
+//! per-element time is per case-cycle), side by side.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -15,6 +21,7 @@ use controller::ErrorSignal;
 use criterion::Throughput;
 use criterion::{criterion_group, criterion_main, Criterion};
 use rt_runner::config::{BenchConfig, IntegratorKind, ModelSetup};
+use rt_runner::offline::batch::{KeptBatch, LANES};
 use rt_runner::offline::lean::{run_kept_case, run_lean_case};
 use rt_runner::offline::{run_case, run_matrix};
 
@@ -52,6 +59,29 @@ fn benches(c: &mut Criterion) {
             b.iter(|| black_box(run_kept_case(&setup, 10.0)))
         });
     }
+    g.finish();
+
+    let lqr = BenchConfig::load(&path.with_file_name("control/lqr.toml")).unwrap();
+    let setup = ModelSetup {
+        integrator: IntegratorKind::Affine,
+        ..lqr.model_setup_at(40.0, 10.0).unwrap()
+    };
+    // Eight different vehicles, as a study's batch is.
+    let lanes: [ModelSetup; LANES] = std::array::from_fn(|l| {
+        let mut s = setup.clone();
+        s.vehicle.sprung_mass_kg *= 0.92 + 0.02 * l as f64;
+        s
+    });
+    let refs: [&ModelSetup; LANES] = std::array::from_fn(|l| &lanes[l]);
+    let mut g = c.benchmark_group("study_case_lqr_40kmh");
+    g.throughput(Throughput::Elements(10_000));
+    g.bench_function("lean_kept_affine", |b| {
+        b.iter(|| black_box(run_kept_case(&setup, 10.0)))
+    });
+    g.throughput(Throughput::Elements(10_000 * LANES as u64));
+    g.bench_function("batch8_kept_affine", |b| {
+        b.iter(|| black_box(KeptBatch::<LANES>::new(&refs).run(10.0)))
+    });
     g.finish();
 }
 

@@ -57,10 +57,11 @@ fn assert_lanes_are_scalar(what: &str, setups: &[ModelSetup], outcomes: &[KeptOu
     }
 }
 
-/// Eleven cases (a full batch and a padded one of three): different vehicles, roads,
-/// speeds and actuators per lane, passive and active lanes side by side, three lanes
-/// that diverge on three different cycles (a 1 m pothole passive and active, and an
-/// LQR gain of the wrong sign) among lanes that run the 10 s.
+/// Twelve cases (a full batch and a padded one of four): different vehicles, roads,
+/// speeds and actuators per lane, passive and active lanes side by side, a kerb at t = 0
+/// (the enable ramp at work), three lanes that diverge on three different cycles (a 1 m
+/// pothole passive and active, and an LQR gain of the wrong sign) among lanes that run
+/// the 10 s.
 #[test]
 fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
     let base = lqr_at(40.0);
@@ -90,6 +91,18 @@ fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
     slow.actuator.bandwidth_hz = 30.0;
     slow.actuator.max_force_n = 2500.0;
     slow.actuator.max_slew_n_per_s = 60_000.0;
+    // A kerb at the start: the LQR asks for force from the second cycle, faster than
+    // the enable ramp allows, so the ramp shapes the first commands.
+    let mut kerb = base.clone();
+    kerb.road = plant::RoadInput::new(
+        plant::RoadProfile::Step {
+            start_m: 0.0,
+            height_m: 0.08,
+        },
+        40.0 / 3.6,
+        kerb.vehicle.wheelbase_m,
+    )
+    .unwrap();
     let mut light = lqr_at(80.0);
     light.vehicle.sprung_mass_kg *= 0.9;
     let active = ControllerMode::Active;
@@ -106,6 +119,7 @@ fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
         with_mode(&deep, passive),
         with_mode(&soft, active),
         with_mode(&light, passive),
+        with_mode(&kerb, active),
     ];
     let refs: Vec<&ModelSetup> = setups.iter().collect();
     assert!(batchable(&refs), "every case is of the batch class");
@@ -123,7 +137,7 @@ fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
         "three lanes diverge on different cycles: {cycles:?}"
     );
     assert!(
-        outcomes.iter().filter(|(_, d)| d.is_none()).count() >= 7,
+        outcomes.iter().filter(|(_, d)| d.is_none()).count() >= 8,
         "most lanes run the 10 s"
     );
     // The same cases in another grouping (the padded batch first) give the same bits.
