@@ -458,3 +458,59 @@ pub fn run_kept_cases(setups: &[ModelSetup], horizon_s: f64) -> Vec<KeptOutcome>
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::BenchConfig;
+
+    /// Every instruction-set path of the cycle (the baseline build and the AVX one, which
+    /// a CPU with AVX-512 never picks on its own) gives each lane its scalar case's bits.
+    #[test]
+    fn every_instruction_set_path_gives_the_scalar_bits() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../bench-configs/control/lqr.toml");
+        let base = ModelSetup {
+            integrator: IntegratorKind::Affine,
+            ..BenchConfig::load(&path)
+                .unwrap()
+                .model_setup_at(40.0, 3.0)
+                .unwrap()
+        };
+        let setups: [ModelSetup; LANES] = std::array::from_fn(|l| {
+            let mut s = base.clone();
+            s.vehicle.sprung_mass_kg *= 0.9 + 0.03 * l as f64;
+            if l % 3 == 1 {
+                s.mode = ControllerMode::Passive;
+            }
+            s
+        });
+        let refs: [&ModelSetup; LANES] = std::array::from_fn(|l| &setups[l]);
+        let want: Vec<KeptOutcome> = setups.iter().map(|s| run_kept_case(s, 3.0)).collect();
+        let mut isas = vec![Isa::Baseline];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx") {
+                isas.push(Isa::Avx);
+            }
+            if std::is_x86_feature_detected!("avx512f") {
+                isas.push(Isa::Avx512);
+            }
+        }
+        for isa in isas {
+            let mut batch = KeptBatch::<LANES>::new(&refs);
+            batch.isa = isa;
+            let got = batch.run(3.0);
+            for (l, ((k, d), (w, wd))) in got.iter().zip(&want).enumerate() {
+                assert_eq!(d.is_none(), wd.is_none(), "{isa:?} lane {l}");
+                for m in crate::study::METRICS {
+                    assert_eq!(
+                        k.value(m).to_bits(),
+                        w.value(m).to_bits(),
+                        "{isa:?} lane {l} {m}"
+                    );
+                }
+            }
+        }
+    }
+}
