@@ -11,6 +11,7 @@ pub mod comfort;
 pub mod envelope;
 pub mod integrator;
 pub mod kalman;
+pub mod lanes;
 pub mod lqr;
 pub mod metrics;
 pub mod modal;
@@ -21,7 +22,7 @@ pub mod stability;
 
 pub use comfort::{IsoWeighting, WeightedAccumulator, WeightedMetrics, WeightingFilter};
 pub use envelope::{EnvelopeQuantity, EnvelopeViolation, PhysicalEnvelope};
-pub use integrator::{AffineStep, HalfCarPlant, PlantOutputs};
+pub use integrator::{AffineBatch, AffineStep, HalfCarPlant, PlantOutputs};
 pub use kalman::{ObserverDesign, ObserverKind, ObserverSpec, SensorNoise};
 pub use lqr::{LqrDesign, LqrError, LqrWeights};
 pub use metrics::{MetricSample, MetricsAccumulator, RideMetrics};

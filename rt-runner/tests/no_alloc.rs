@@ -194,3 +194,89 @@ fn comfort_lqg_cycle_does_not_allocate() {
 fn lqg_cycle_does_not_allocate() {
     assert_state_feedback_cycle_does_not_allocate("control/lqg.toml", "lqg");
 }
+
+/// The lean offline cycle of `study` (`offline::lean`, with only the kept metrics and
+/// with every metric) through the pothole: the case allocates at construction, its cycles
+/// never. The LQG preset has the observer and the sensor noise; the paper default the
+/// skyhook-PID.
+#[test]
+fn lean_study_cycle_does_not_allocate() {
+    use rt_runner::offline::lean::{KeptMetrics, LeanCase};
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs");
+    for cfg in [
+        BenchConfig::paper_default(),
+        BenchConfig::load(&dir.join("control/lqg.toml")).unwrap(),
+    ] {
+        let setup = cfg.model_setup_at(40.0, 3.5).unwrap();
+        let mut kept = LeanCase::with_metrics(&setup, KeptMetrics::new(setup.dt_s));
+        let mut full = LeanCase::new(&setup);
+        for _ in 0..200 {
+            kept.cycle().unwrap();
+            full.cycle().unwrap();
+        }
+        start_counting();
+        for _ in 0..3_300 {
+            kept.cycle().unwrap();
+            full.cycle().unwrap();
+        }
+        let allocations = stop_counting();
+        let law = setup.law_name();
+        assert_eq!(allocations, 0, "{law}: sizes {:?}", counted_sizes());
+        assert_eq!(kept.plant_cycles(), 3_500, "{law}");
+        assert!(
+            kept.sink().value("peak_force_n") > 1000.0,
+            "the {law} law commanded force"
+        );
+    }
+}
+
+/// The batched lean cycle of `study` (`offline::batch`: eight cases, here the plain LQR
+/// on eight different vehicles, half of them passive) through the pothole and the
+/// enable ramp: the batch allocates at construction, its cycles never.
+#[test]
+fn batched_study_cycle_does_not_allocate() {
+    use controller::ControllerMode;
+    use rt_runner::config::{IntegratorKind, ModelSetup};
+    use rt_runner::offline::batch::{batchable, KeptBatch, LANES};
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs");
+    let base = BenchConfig::load(&dir.join("control/lqr.toml"))
+        .unwrap()
+        .model_setup_at(40.0, 3.5)
+        .unwrap();
+    let setups: [ModelSetup; LANES] = std::array::from_fn(|l| {
+        let mut s = ModelSetup {
+            integrator: IntegratorKind::Affine,
+            mode: if l % 2 == 0 {
+                ControllerMode::Active
+            } else {
+                ControllerMode::Passive
+            },
+            ..base.clone()
+        };
+        s.vehicle.sprung_mass_kg *= 0.9 + 0.025 * l as f64;
+        s
+    });
+    let refs: [&ModelSetup; LANES] = std::array::from_fn(|l| &setups[l]);
+    assert!(batchable(&refs), "a batch-class set");
+    let mut batch = KeptBatch::<LANES>::new(&refs);
+    // Only the first cycles: the enable ramp is still running when counting starts.
+    batch.cycle();
+    start_counting();
+    for _ in 1..3_500 {
+        batch.cycle();
+    }
+    let allocations = stop_counting();
+    assert_eq!(allocations, 0, "sizes {:?}", counted_sizes());
+    assert_eq!(batch.plant_cycles(), 3_500);
+    assert_eq!(batch.live_lanes(), LANES, "no lane diverged");
+    let outcomes = batch.run(3.5);
+    assert!(
+        outcomes[0].0.value("peak_force_n") > 1000.0,
+        "the active lanes commanded force"
+    );
+    assert_eq!(
+        outcomes[1].0.value("peak_force_n"),
+        0.0,
+        "passive lanes none"
+    );
+}
