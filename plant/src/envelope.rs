@@ -170,13 +170,10 @@ impl PhysicalEnvelope {
         }
     }
 
-    /// Checks the state z = [xc, φ, x1, x2, ẋc, φ̇, ẋ1, ẋ2] (as in
-    /// [`PlantOutputs::state`]) and the body acceleration, m/s². A non-finite value is
-    /// always a violation, whatever the limit (so is any value if a limit is NaN). The
-    /// first violation in state order, then the acceleration, is returned.
+    /// The limits in [`Self::check`]'s order: the state z, then the body acceleration.
     #[inline]
-    pub fn check(&self, state: &[f64; 8], body_acc_mps2: f64) -> Result<(), EnvelopeViolation> {
-        let limits = [
+    pub fn limits(&self) -> [f64; 9] {
+        [
             self.max_displacement_m,
             self.max_pitch_rad,
             self.max_displacement_m,
@@ -185,13 +182,24 @@ impl PhysicalEnvelope {
             self.max_pitch_rate_radps,
             self.max_velocity_mps,
             self.max_velocity_mps,
-        ];
-        // One pass with no early exit on the common path: all inside.
-        let mut ok = within(body_acc_mps2, self.max_acceleration_mps2);
+            self.max_acceleration_mps2,
+        ]
+    }
+
+    /// Checks the state z = [xc, φ, x1, x2, ẋc, φ̇, ẋ1, ẋ2] (as in
+    /// [`PlantOutputs::state`]) and the body acceleration, m/s². A non-finite value is
+    /// always a violation, whatever the limit (so is any value if a limit is NaN). The
+    /// first violation in state order, then the acceleration, is returned.
+    #[inline]
+    pub fn check(&self, state: &[f64; 8], body_acc_mps2: f64) -> Result<(), EnvelopeViolation> {
+        let limits = self.limits();
+        // One pass with no early exit on the common path: all inside. `<=` is false for
+        // NaN, so with finite limits "all inside" also proves every value finite.
+        let mut inside = body_acc_mps2.abs() <= limits[8];
         for i in 0..8 {
-            ok &= within(state[i], limits[i]);
+            inside &= state[i].abs() <= limits[i];
         }
-        if ok {
+        if inside && limits.iter().all(|l| l.is_finite()) {
             return Ok(());
         }
         for i in 0..8 {
@@ -202,6 +210,10 @@ impl PhysicalEnvelope {
                     limit: limits[i],
                 });
             }
+        }
+        // Reached with every value inside too, when a limit is not finite.
+        if within(body_acc_mps2, self.max_acceleration_mps2) {
+            return Ok(());
         }
         Err(EnvelopeViolation {
             quantity: EnvelopeQuantity::BodyAcceleration,
@@ -289,6 +301,83 @@ mod tests {
     use super::*;
 
     const REST: [f64; 8] = [0.0; 8];
+
+    /// The first violation in order, value by value: what `check`'s one-pass verdict
+    /// must agree with.
+    fn reference(e: &PhysicalEnvelope, z: &[f64; 8], acc: f64) -> Result<(), EnvelopeViolation> {
+        for (i, q) in EnvelopeQuantity::STATE.iter().enumerate() {
+            if !within(z[i], e.limit(*q)) {
+                return Err(EnvelopeViolation {
+                    quantity: *q,
+                    value: z[i],
+                    limit: e.limit(*q),
+                });
+            }
+        }
+        if within(acc, e.max_acceleration_mps2) {
+            Ok(())
+        } else {
+            Err(EnvelopeViolation {
+                quantity: EnvelopeQuantity::BodyAcceleration,
+                value: acc,
+                limit: e.max_acceleration_mps2,
+            })
+        }
+    }
+
+    /// A verdict with its values as bits (a NaN value equals itself).
+    fn bits(r: Result<(), EnvelopeViolation>) -> Option<(EnvelopeQuantity, u64, u64)> {
+        r.err()
+            .map(|v| (v.quantity, v.value.to_bits(), v.limit.to_bits()))
+    }
+
+    /// The one-pass test gives the value-by-value verdict, and its violation, for each of
+    /// the nine values at, just past and far past its limit, NaN and ±∞; and with a limit
+    /// that is not finite.
+    #[test]
+    fn the_one_pass_check_is_the_value_by_value_verdict() {
+        for e in [
+            PhysicalEnvelope::DEFAULT,
+            PhysicalEnvelope {
+                max_velocity_mps: f64::INFINITY,
+                ..PhysicalEnvelope::DEFAULT
+            },
+            PhysicalEnvelope {
+                max_pitch_rad: f64::NAN,
+                ..PhysicalEnvelope::DEFAULT
+            },
+        ] {
+            let inside = [0.01, -0.001, 0.02, -0.03, 0.1, -0.2, 1.0, -2.0];
+            assert_eq!(
+                bits(e.check(&inside, 3.0)),
+                bits(reference(&e, &inside, 3.0))
+            );
+            for i in 0..9 {
+                let limit = e.limits()[i];
+                for v in [
+                    limit,
+                    -limit,
+                    limit * (1.0 + f64::EPSILON),
+                    -limit * 1.5,
+                    f64::NAN,
+                    f64::INFINITY,
+                    f64::NEG_INFINITY,
+                ] {
+                    let (mut z, mut acc) = (inside, 3.0);
+                    if i < 8 {
+                        z[i] = v;
+                    } else {
+                        acc = v;
+                    }
+                    assert_eq!(
+                        bits(e.check(&z, acc)),
+                        bits(reference(&e, &z, acc)),
+                        "value {i} = {v}, envelope {e:?}"
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn rest_is_inside_and_each_quantity_is_named() {

@@ -24,9 +24,9 @@ use controller::{
     ActuatorModel, BumplessEnable, CommandEnvelope, ControlLaw, ControllerMode, StateFeedback,
 };
 use plant::lanes::{PlantLanes, WeightingLanes};
-use plant::{HalfCarModel, IsoWeighting, RoadInput, TyreModel, WeightingFilter};
+use plant::{HalfCarModel, IsoWeighting, PhysicalEnvelope, RoadInput, TyreModel, WeightingFilter};
 
-use super::lean::{run_kept_case, FastEnvelope, KeptMetrics};
+use super::lean::{run_kept_case, KeptMetrics};
 use super::{mode_name, Divergence};
 use crate::bench::SafetyLimits;
 use crate::config::{IntegratorKind, ModelSetup};
@@ -161,7 +161,7 @@ pub struct KeptBatch<const L: usize = LANES> {
     /// The commands written last cycle, `[axle][lane]`.
     command_n: [[f64; L]; 2],
     metrics: KeptLanes<L>,
-    plant_envelope: FastEnvelope,
+    plant_envelope: PhysicalEnvelope,
     /// The road heights at the end of the last step and that time's bits: the next
     /// cycle's heights when its time has the same bits (as the scalar plant's cache).
     road_end: ([[f64; L]; 2], u64),
@@ -254,7 +254,7 @@ impl<const L: usize> KeptBatch<L> {
             actuators: [ActuatorLanes::new(&actuator_models); 2],
             command_n: [[0.0; L]; 2],
             metrics: KeptLanes::new(dt_s),
-            plant_envelope: FastEnvelope::new(limits.plant_envelope),
+            plant_envelope: limits.plant_envelope,
             road_end: (road_now, 0.0f64.to_bits()),
             plant_cycles: 0,
             modes: std::array::from_fn(|l| mode_name(setups[l].mode)),
@@ -338,8 +338,9 @@ impl<const L: usize> KeptBatch<L> {
         };
         let out = self.plant.observe(&applied_n, &y0);
         let z = *self.plant.state();
-        let lim = &self.plant_envelope.limits;
-        let mut all_inside = self.plant_envelope.finite;
+        // `PhysicalEnvelope::check`'s one-pass verdict, lane by lane.
+        let lim = self.plant_envelope.limits();
+        let mut all_inside = lim.iter().all(|l| l.is_finite());
         for l in 0..L {
             let mut inside = out.body_acc_mps2[l].abs() <= lim[8];
             for j in 0..8 {

@@ -137,56 +137,6 @@ impl MetricSink for KeptMetrics {
     }
 }
 
-/// [`PhysicalEnvelope::check`] with the common case (all inside) as nine |v| ≤ limit
-/// tests and no early exit: with finite limits that is `check`'s verdict (a NaN or
-/// infinite v fails it too), and `check` itself runs only to name the violation, or on
-/// every cycle when a limit is not finite.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct FastEnvelope {
-    envelope: PhysicalEnvelope,
-    /// The limits in `check`'s order: the state, then the body acceleration.
-    pub(super) limits: [f64; 9],
-    pub(super) finite: bool,
-}
-
-impl FastEnvelope {
-    pub(super) fn new(e: PhysicalEnvelope) -> Self {
-        let limits = [
-            e.max_displacement_m,
-            e.max_pitch_rad,
-            e.max_displacement_m,
-            e.max_displacement_m,
-            e.max_velocity_mps,
-            e.max_pitch_rate_radps,
-            e.max_velocity_mps,
-            e.max_velocity_mps,
-            e.max_acceleration_mps2,
-        ];
-        Self {
-            envelope: e,
-            limits,
-            finite: limits.iter().all(|l| l.is_finite()),
-        }
-    }
-
-    #[inline]
-    pub(super) fn check(
-        &self,
-        state: &[f64; 8],
-        body_acc_mps2: f64,
-    ) -> Result<(), EnvelopeViolation> {
-        let mut inside = body_acc_mps2.abs() <= self.limits[8];
-        for (v, limit) in state.iter().zip(&self.limits) {
-            inside &= v.abs() <= *limit;
-        }
-        if inside && self.finite {
-            Ok(())
-        } else {
-            self.envelope.check(state, body_acc_mps2)
-        }
-    }
-}
-
 /// One case's closed loop: plant, road, control law, bumpless enable, command envelope,
 /// two actuator models and the metrics sink `M`; no I/O and no allocation per cycle.
 #[derive(Debug, Clone)]
@@ -207,7 +157,7 @@ pub struct LeanCase<M: MetricSink = MetricsAccumulator> {
     /// The command written last cycle: what the actuators answer this cycle.
     command_n: [f64; 2],
     metrics: M,
-    plant_envelope: FastEnvelope,
+    plant_envelope: PhysicalEnvelope,
     plant_cycles: u64,
     counters: LeanCounters,
 }
@@ -297,7 +247,7 @@ impl<M: MetricSink> LeanCase<M> {
             // Stepped on zero through the connect phase, the models stay at exactly 0.
             actuators: [ActuatorModel::new(a, setup.dt_s); 2],
             command_n: [0.0; 2],
-            plant_envelope: FastEnvelope::new(limits.plant_envelope),
+            plant_envelope: limits.plant_envelope,
             plant_cycles: 0,
             counters: LeanCounters::default(),
         }
@@ -438,61 +388,4 @@ pub fn run_kept_case(setup: &ModelSetup, horizon_s: f64) -> (KeptMetrics, Option
     let mut case = LeanCase::with_metrics(setup, KeptMetrics::new(setup.dt_s));
     let divergence = run_to_end(&mut case, setup, horizon_s);
     (case.metrics, divergence)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// The per-cycle test gives `PhysicalEnvelope::check`'s verdict, and its violation,
-    /// for each of the nine values at, just past and far past its limit, NaN and ±∞;
-    /// and with a limit that is not finite.
-    /// A verdict with its values as bits (a NaN value equals itself).
-    fn bits(r: Result<(), EnvelopeViolation>) -> Option<(plant::EnvelopeQuantity, u64, u64)> {
-        r.err()
-            .map(|v| (v.quantity, v.value.to_bits(), v.limit.to_bits()))
-    }
-
-    #[test]
-    fn the_fast_envelope_check_is_physical_envelopes_check() {
-        for e in [
-            PhysicalEnvelope::DEFAULT,
-            PhysicalEnvelope {
-                max_velocity_mps: f64::INFINITY,
-                ..PhysicalEnvelope::DEFAULT
-            },
-            PhysicalEnvelope {
-                max_pitch_rad: f64::NAN,
-                ..PhysicalEnvelope::DEFAULT
-            },
-        ] {
-            let fast = FastEnvelope::new(e);
-            let inside = [0.01, -0.001, 0.02, -0.03, 0.1, -0.2, 1.0, -2.0];
-            assert_eq!(bits(fast.check(&inside, 3.0)), bits(e.check(&inside, 3.0)));
-            for i in 0..9 {
-                let limit = fast.limits[i];
-                for v in [
-                    limit,
-                    -limit,
-                    limit * (1.0 + f64::EPSILON),
-                    -limit * 1.5,
-                    f64::NAN,
-                    f64::INFINITY,
-                    f64::NEG_INFINITY,
-                ] {
-                    let (mut z, mut acc) = (inside, 3.0);
-                    if i < 8 {
-                        z[i] = v;
-                    } else {
-                        acc = v;
-                    }
-                    assert_eq!(
-                        bits(fast.check(&z, acc)),
-                        bits(e.check(&z, acc)),
-                        "value {i} = {v}, envelope {e:?}"
-                    );
-                }
-            }
-        }
-    }
 }
