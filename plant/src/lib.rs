@@ -32,4 +32,6 @@ pub use road::{
     Haversine, Iso8608Class, Iso8608Spec, RoadError, RoadInput, RoadProfile, SineSweep,
     TabulatedRoad,
 };
-pub use stability::{check_step, max_stable_dt_s, ModeAmplification, StepStability, UnstableStep};
+pub use stability::{
+    check_step, max_stable_dt_s, step_is_stable, ModeAmplification, StepStability, UnstableStep,
+};

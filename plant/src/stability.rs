@@ -339,6 +339,25 @@ pub fn max_stable_dt_s(model: &HalfCarModel) -> Option<f64> {
     round_down_stable(&modes, h)
 }
 
+/// [`check_step`]'s verdict alone: `true` exactly when it returns `Ok`. It computes the
+/// eigenvalues and their amplifications only, not the modes' shapes and stable
+/// periods that explain a refusal, so a study validating 10^5 cars pays microseconds,
+/// not the full analysis.
+///
+/// # Panics
+/// If `dt_s` is not finite and > 0, as [`check_step`].
+pub fn step_is_stable(model: &HalfCarModel, dt_s: f64) -> bool {
+    assert!(dt_s.is_finite() && dt_s > 0.0, "dt_s must be > 0");
+    let Some(eigs) = eigenvalues(model) else {
+        return false;
+    };
+    // The worst mode as `check_step` picks it (total order: a NaN is the worst).
+    eigs.iter()
+        .map(|&l| rk4_amplification(l * dt_s))
+        .max_by(f64::total_cmp)
+        .is_some_and(is_stable)
+}
+
 /// Checks that RK4 at period `dt_s` cannot diverge on this model: every eigenvalue λ of A
 /// must have |R(hλ)| ≤ 1 + [`AMPLIFICATION_MARGIN`]. Runs once at configuration time
 /// (it allocates and takes well under a millisecond).
@@ -499,6 +518,44 @@ mod tests {
             check_step(&model, dt).unwrap();
         }
         assert!(max_stable_dt_s(&model).unwrap() > 20e-3);
+    }
+
+    /// The quick verdict is `check_step`'s, on each side of every car's limit, for
+    /// undamped, stiff, feather-light and non-finite cars.
+    #[test]
+    fn the_quick_verdict_is_check_steps_verdict() {
+        let mut cars = vec![VehicleParams::default()];
+        let mut p = VehicleParams::default();
+        p.front_damper_ns_per_m = 0.0;
+        p.rear_damper_ns_per_m = 0.0;
+        cars.push(p);
+        let mut p = VehicleParams::default();
+        p.front_tyre_n_per_m = 1e15;
+        cars.push(p);
+        let mut p = VehicleParams::default();
+        p.sprung_mass_kg = 1e-9;
+        cars.push(p);
+        let mut p = VehicleParams::default();
+        p.sprung_mass_kg = 0.0;
+        cars.push(p);
+        let (mut stable, mut unstable) = (0, 0);
+        for p in &cars {
+            let model = HalfCarModel::new(p);
+            let limit = max_stable_dt_s(&model).unwrap_or(1e-3);
+            for dt in [1e-6, 1e-3, limit, limit + 1e-6, limit * 1.5, 50e-3] {
+                let full = check_step(&model, dt).is_ok();
+                assert_eq!(step_is_stable(&model, dt), full, "{p:?} at {dt} s");
+                if full {
+                    stable += 1;
+                } else {
+                    unstable += 1;
+                }
+            }
+        }
+        assert!(
+            stable >= 5 && unstable >= 5,
+            "{stable} stable, {unstable} not"
+        );
     }
 
     #[test]

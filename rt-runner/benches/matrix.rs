@@ -78,6 +78,11 @@ fn benches(c: &mut Criterion) {
     g.bench_function("lean_kept_affine", |b| {
         b.iter(|| black_box(run_kept_case(&setup, 10.0)))
     });
+    // One case alone in a batch of one lane: the scalar case's arithmetic in the lean
+    // structure-of-arrays cycle (no nalgebra state, no outputs the kept metrics skip).
+    g.bench_function("batch1_kept_affine", |b| {
+        b.iter(|| black_box(KeptBatch::<1>::new(&[&setup]).run(10.0)))
+    });
     g.throughput(Throughput::Elements(10_000 * LANES as u64));
     g.bench_function("batch8_kept_affine", |b| {
         b.iter(|| black_box(KeptBatch::<LANES>::new(&refs).run(10.0)))

@@ -427,9 +427,10 @@ impl Study {
         let table = self.case_table(i)?;
         // From the table, not its text: no TOML written and parsed per case, and the
         // vehicle file is the one read at load.
-        let cfg = BenchConfig::from_table(table, &self.base).map_err(|e| e.to_string())?;
+        let (cfg, designs) =
+            BenchConfig::from_table_designed(table, &self.base).map_err(|e| e.to_string())?;
         let setup = cfg
-            .model_setup_at(cfg.road.speed_kmh, self.horizon_s)
+            .model_setup_designed(cfg.road.speed_kmh, self.horizon_s, designs)
             .map_err(|e| e.to_string())?;
         Ok((setup, cfg.road.speed_kmh))
     }

@@ -103,11 +103,31 @@ fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
         kerb.vehicle.wheelbase_m,
     )
     .unwrap();
+    // Both wheels already up a kerb at t = 0 and the front axle's gains zeroed: the
+    // front hands over on the second cycle and the rear's ramp goes on alone (in the
+    // other lanes the rear hands over first), so a batch that took one axle's handover
+    // for the lane's would pass the rear's requests through unramped.
+    let mut front_idle = base.clone();
+    front_idle.road = plant::RoadInput::new(
+        plant::RoadProfile::Step {
+            start_m: -5.0,
+            height_m: 0.08,
+        },
+        40.0 / 3.6,
+        front_idle.vehicle.wheelbase_m,
+    )
+    .unwrap();
+    let design = front_idle.lqr.as_mut().expect("lqr.toml designs an LQR");
+    design.k[0] = [0.0; 8];
+    design.k_force[0] = [0.0; 2];
     let mut light = lqr_at(80.0);
     light.vehicle.sprung_mass_kg *= 0.9;
     let active = ControllerMode::Active;
     let passive = ControllerMode::Passive;
+    // `front_idle` first: in either grouping below it shares no batch with `kerb`,
+    // whose front ramp outlasts its rear one.
     let setups = vec![
+        with_mode(&front_idle, active),
         with_mode(&base, active),
         with_mode(&base, passive),
         with_mode(&heavy, active),
@@ -145,6 +165,43 @@ fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
     rotated.rotate_left(5);
     let outcomes = run_kept_cases(&rotated, 10.0);
     assert_lanes_are_scalar("rotated batch", &rotated, &outcomes);
+}
+
+/// A study's usual batch: one road shared by every lane (evaluated once and broadcast)
+/// and a batch of passive lanes only (which skips the law, ramp, envelope and actuator,
+/// as their force is +0.0 throughout), with vehicles that differ per lane and a lane
+/// that diverges (a 15 kg body on the car's springs exceeds 100 m/s² in the pothole).
+#[test]
+fn a_shared_road_and_an_all_passive_batch_keep_the_scalar_bits() {
+    let base = lqr_at(40.0);
+    let vehicles: Vec<ModelSetup> = (0..LANES)
+        .map(|l| {
+            let mut s = base.clone();
+            s.vehicle.sprung_mass_kg *= 0.85 + 0.04 * l as f64;
+            s.vehicle.rear_damper_ns_per_m *= 1.2 - 0.05 * l as f64;
+            if l == 5 {
+                s.vehicle.sprung_mass_kg = 15.0;
+            }
+            s
+        })
+        .collect();
+    assert!(vehicles.iter().all(|s| s.road == base.road), "one road");
+    for mode in [ControllerMode::Active, ControllerMode::Passive] {
+        let setups: Vec<ModelSetup> = vehicles.iter().map(|s| with_mode(s, mode)).collect();
+        let outcomes = run_kept_cases(&setups, 10.0);
+        assert_lanes_are_scalar(&format!("{mode:?} shared road"), &setups, &outcomes);
+        let diverged: Vec<usize> = outcomes
+            .iter()
+            .enumerate()
+            .filter_map(|(l, (_, d))| d.as_ref().map(|_| l))
+            .collect();
+        assert_eq!(diverged, [5], "{mode:?}: only the 15 kg body diverges");
+        let peak_force = outcomes[0].0.value("peak_force_n");
+        match mode {
+            ControllerMode::Passive => assert_eq!(peak_force.to_bits(), 0.0f64.to_bits()),
+            _ => assert!(peak_force > 100.0, "{peak_force}"),
+        }
+    }
 }
 
 /// What the batch cannot run keeps the scalar cycle: the class says so, and a list

@@ -70,21 +70,51 @@ fn shard_header(study: &Study, k: usize, n: usize, rows: usize) -> String {
     )
 }
 
+/// Writes `path` through a hidden temporary file beside it, renamed into place once
+/// whole: a full disk, a crash or a signal never leaves a truncated result, and the
+/// file of an earlier run stays as it was until the new one is complete. The rows are
+/// streamed out, not first gathered into one string (31 MB for 10^5 cases).
+fn write_whole(
+    path: &Path,
+    fill: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
+) -> Result<(), CmdError> {
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
+    let tmp = path.with_file_name(format!(".{name}.partial"));
+    let written = std::fs::File::create(&tmp).and_then(|f| {
+        let mut w = std::io::BufWriter::with_capacity(1 << 16, f);
+        fill(&mut w)?;
+        w.into_inner().map_err(|e| e.into_error())?.sync_all()
+    });
+    if let Err(e) = written.and_then(|()| std::fs::rename(&tmp, path)) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io(path, e));
+    }
+    Ok(())
+}
+
+/// `header`, if any, the CSV header line, then one line per row.
+fn write_rows(
+    w: &mut dyn std::io::Write,
+    header: Option<&str>,
+    study: &Study,
+    rows: &[Row],
+) -> std::io::Result<()> {
+    if let Some(h) = header {
+        writeln!(w, "{h}")?;
+    }
+    writeln!(w, "{}", study.header())?;
+    for r in rows {
+        writeln!(w, "{}", r.to_csv())?;
+    }
+    Ok(())
+}
+
 /// Writes cases.csv, summary.txt, summary.json and worst-case.toml for `rows`.
 fn write_results(study: &Study, rows: &[Row], dir: &Path) -> Result<String, CmdError> {
-    let mut csv = study.header();
-    csv.push('\n');
-    for r in rows {
-        csv.push_str(&r.to_csv());
-        csv.push('\n');
-    }
-    let p = dir.join("cases.csv");
-    std::fs::write(&p, csv).map_err(|e| io(&p, e))?;
+    write_whole(&dir.join("cases.csv"), |w| write_rows(w, None, study, rows))?;
     let (text, json, worst) = summary(study, rows);
-    let p = dir.join("summary.txt");
-    std::fs::write(&p, &text).map_err(|e| io(&p, e))?;
-    let p = dir.join("summary.json");
-    std::fs::write(&p, format!("{json:#}\n")).map_err(|e| io(&p, e))?;
+    write_whole(&dir.join("summary.txt"), |w| w.write_all(text.as_bytes()))?;
+    write_whole(&dir.join("summary.json"), |w| writeln!(w, "{json:#}"))?;
     if let Some(w) = worst {
         let toml = study.case_toml_standalone(w).map_err(CmdError::fault)?;
         let p = dir.join("worst-case.toml");
@@ -92,7 +122,7 @@ fn write_results(study: &Study, rows: &[Row], dir: &Path) -> Result<String, CmdE
             "# The study's worst case (#{w}): re-run it with `rt-runner run {}`.\n",
             p.display()
         );
-        std::fs::write(&p, note + &toml).map_err(|e| io(&p, e))?;
+        write_whole(&p, |w| write!(w, "{note}{toml}"))?;
     }
     Ok(text)
 }
@@ -126,16 +156,9 @@ pub fn main(args: &StudyArgs) -> CmdResult {
     }
     let elapsed = t0.elapsed().as_secs_f64();
     if args.shard.is_some() {
-        let mut csv = shard_header(&study, k, n, rows.len());
-        csv.push('\n');
-        csv.push_str(&study.header());
-        csv.push('\n');
-        for r in &rows {
-            csv.push_str(&r.to_csv());
-            csv.push('\n');
-        }
         let p = args.out.join(format!("shard-{k}-of-{n}.csv"));
-        std::fs::write(&p, csv).map_err(|e| io(&p, e))?;
+        let header = shard_header(&study, k, n, rows.len());
+        write_whole(&p, |w| write_rows(w, Some(&header), &study, &rows))?;
         return process::emit(
             &format!(
                 "study shard {k}/{n}: {} cases in {elapsed:.1} s → {}\n",
@@ -264,4 +287,34 @@ fn merge(dir: &Path, study_path: &Path) -> CmdResult {
         ),
         Exit::Completed,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A write that fails half way keeps the earlier file and leaves no partial one; a
+    /// whole write replaces it.
+    #[test]
+    fn a_result_file_is_replaced_whole_or_not_at_all() {
+        let dir = std::env::temp_dir().join(format!("study-write-whole-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("cases.csv");
+        std::fs::write(&p, "earlier run\n").unwrap();
+        let e = write_whole(&p, |w| {
+            w.write_all(b"case,status\n0,ok\n")?;
+            Err(std::io::Error::other("disk full"))
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("cases.csv: disk full"), "{e}");
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "earlier run\n");
+        let left: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(left, ["cases.csv"], "no partial file is left");
+        write_whole(&p, |w| w.write_all(b"case,status\n0,ok\n")).unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "case,status\n0,ok\n");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

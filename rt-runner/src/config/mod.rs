@@ -17,6 +17,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
+pub(crate) use resolve::Designs;
 pub use resolve::{read_input_file, ModelSetup};
 pub use sections::*;
 
@@ -195,6 +196,15 @@ impl BenchConfig {
     /// when the table names another one than `base`. Unknown keys and every range are
     /// checked exactly as by [`Self::from_toml`]; `source_text` stays empty.
     pub fn from_table(table: toml::Table, base: &BenchConfig) -> Result<Self, ConfigError> {
+        Self::from_table_designed(table, base).map(|(cfg, _)| cfg)
+    }
+
+    /// [`Self::from_table`], keeping the offline designs its validation computed, for
+    /// [`Self::model_setup_designed`].
+    pub(crate) fn from_table_designed(
+        table: toml::Table,
+        base: &BenchConfig,
+    ) -> Result<(Self, Designs), ConfigError> {
         let sections = table.keys().cloned().collect();
         let mut cfg: BenchConfig = table.try_into().map_err(|e| toml_error(&e))?;
         cfg.sections = sections;
@@ -204,8 +214,8 @@ impl BenchConfig {
         } else {
             cfg.read_vehicle_file()?
         };
-        cfg.validate()?;
-        Ok(cfg)
+        let designs = cfg.validate_designing()?;
+        Ok((cfg, designs))
     }
 
     /// Refuses a config that lacks any of `needed` (e.g. [`RUN_SECTIONS`]), naming every

@@ -139,6 +139,16 @@ impl ModelSetup {
     }
 }
 
+/// The offline designs a config's controller needs (LQR gain, Kalman observer), for the
+/// configured vehicle at the loop period.
+#[derive(Debug, Clone)]
+pub(crate) struct Designs {
+    /// `Some` when `controller.law = "lqr"`.
+    pub(crate) lqr: Option<plant::LqrDesign>,
+    /// `Some` when `controller.observer.kind = "kalman"`.
+    pub(crate) observer: Option<plant::ObserverDesign>,
+}
+
 /// Everything needed to build the plant, road, controller and actuators, resolved.
 #[derive(Debug, Clone)]
 pub struct ModelSetup {
@@ -345,14 +355,39 @@ impl BenchConfig {
     ) -> Result<ModelSetup, ConfigError> {
         let (vehicle, vehicle_name) = self.vehicle()?;
         let road = self.road_for(speed_kmh, vehicle.wheelbase_m, horizon_s)?;
-        let lqr = match self.controller.law {
-            ControlLawKind::Lqr => Some(self.lqr_design(&vehicle)?),
-            ControlLawKind::SkyhookPid => None,
+        let designs = Designs {
+            lqr: match self.controller.law {
+                ControlLawKind::Lqr => Some(self.lqr_design(&vehicle)?),
+                ControlLawKind::SkyhookPid => None,
+            },
+            observer: self.observer_design(&vehicle)?,
         };
-        let observer = self.observer_design(&vehicle)?;
-        Ok(ModelSetup {
-            lqr,
-            observer,
+        Ok(self.assemble_setup(vehicle, vehicle_name, road, designs))
+    }
+
+    /// [`Self::model_setup_at`] with the designs this config's validation computed
+    /// ([`BenchConfig::from_table_designed`]): the same setup without designing again.
+    pub(crate) fn model_setup_designed(
+        &self,
+        speed_kmh: f64,
+        horizon_s: f64,
+        designs: Designs,
+    ) -> Result<ModelSetup, ConfigError> {
+        let (vehicle, vehicle_name) = self.vehicle()?;
+        let road = self.road_for(speed_kmh, vehicle.wheelbase_m, horizon_s)?;
+        Ok(self.assemble_setup(vehicle, vehicle_name, road, designs))
+    }
+
+    fn assemble_setup(
+        &self,
+        vehicle: VehicleParams,
+        vehicle_name: String,
+        road: RoadInput,
+        designs: Designs,
+    ) -> ModelSetup {
+        ModelSetup {
+            lqr: designs.lqr,
+            observer: designs.observer,
             vehicle,
             vehicle_name,
             tyre: self.tyre_model(),
@@ -363,7 +398,7 @@ impl BenchConfig {
             gains: self.controller.gains(),
             actuator: self.actuator.limits(),
             dt_s: self.dt_s(),
-        })
+        }
     }
 }
 

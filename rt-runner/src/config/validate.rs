@@ -4,8 +4,8 @@
 use plant::{HalfCarModel, VehicleParams};
 
 use super::{
-    BenchConfig, ConfigError, ControlLawKind, IntegratorKind, OverrunName, Placement, PolicyName,
-    ProfileSpec,
+    BenchConfig, ConfigError, ControlLawKind, Designs, IntegratorKind, OverrunName, Placement,
+    PolicyName, ProfileSpec,
 };
 
 /// Longest `run.bench_id`, characters. The id goes into iceoryx2 node and service names
@@ -136,6 +136,13 @@ impl BenchConfig {
 
     /// Checks every value; the first problem is returned, naming its key.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.validate_designing().map(|_| ())
+    }
+
+    /// [`Self::validate`], keeping the offline designs it had to compute to check the
+    /// weights (for [`Self::model_setup_designed`], so that a study case designs its LQR
+    /// once, not twice).
+    pub(crate) fn validate_designing(&self) -> Result<Designs, ConfigError> {
         let r = &self.run;
         finite_in(
             "run.duration_s",
@@ -194,20 +201,25 @@ impl BenchConfig {
         let (vehicle, _) = self.vehicle()?;
         validate_wheelbase(&vehicle)?;
         // The plant must be able to take the period: RK4 diverges beyond its stability
-        // limit, which the wheel-hop modes set (26.2 ms for the paper's car).
-        plant::check_step(&HalfCarModel::new(&vehicle), self.dt_s()).map_err(|u| {
-            let fix = u
-                .max_stable_dt_s
-                .map(|m| format!("; expected `run.period_us` <= {}", (m * 1e6).round() as u64))
-                .unwrap_or_default();
-            ConfigError::new(
-                "run.period_us",
-                format!(
-                    "= {}: the plant cannot run at this period: {u}{fix}",
-                    r.period_us
-                ),
-            )
-        })?;
+        // limit, which the wheel-hop modes set (26.2 ms for the paper's car). The quick
+        // verdict first; the full analysis (modes, largest stable period) only to explain
+        // a refusal.
+        let model = HalfCarModel::new(&vehicle);
+        if !plant::step_is_stable(&model, self.dt_s()) {
+            plant::check_step(&model, self.dt_s()).map_err(|u| {
+                let fix = u
+                    .max_stable_dt_s
+                    .map(|m| format!("; expected `run.period_us` <= {}", (m * 1e6).round() as u64))
+                    .unwrap_or_default();
+                ConfigError::new(
+                    "run.period_us",
+                    format!(
+                        "= {}: the plant cannot run at this period: {u}{fix}",
+                        r.period_us
+                    ),
+                )
+            })?;
+        }
         let c = &self.controller;
         c.gains().validate(self.dt_s()).map_err(|e| {
             ConfigError::new(
@@ -231,9 +243,14 @@ impl BenchConfig {
                     "= \"lqr\": full-state feedback needs the whole plant state, which an ECU's CAN sensor frames do not carry; run the controller \"in-process\" or over \"shm\" (`run.controller`), or use `law = \"skyhook_pid\"`",
                 ));
             }
-            self.lqr_design(&vehicle)?;
         }
-        self.observer_design(&vehicle)?;
+        let designs = Designs {
+            lqr: match c.law {
+                ControlLawKind::Lqr => Some(self.lqr_design(&vehicle)?),
+                ControlLawKind::SkyhookPid => None,
+            },
+            observer: self.observer_design(&vehicle)?,
+        };
 
         let s = &self.scheduling;
         if !(1..=99).contains(&s.priority) {
@@ -385,7 +402,7 @@ impl BenchConfig {
         if r.controller == Placement::Shm || r.actuators == Placement::Shm {
             self.validate_shm()?;
         }
-        Ok(())
+        Ok(designs)
     }
 
     /// Checks `[can]`: the interface names and the base ids, and that the rig's and
@@ -699,6 +716,40 @@ fn validate_wheelbase(v: &VehicleParams) -> Result<(), ConfigError> {
 mod tests {
     use super::*;
     use crate::config::{camry_spec, VehicleSpec};
+
+    /// A study case keeps the designs its validation computed: they are the ones
+    /// `model_setup_at` designs for the case's own car (not the base config's), for the
+    /// skyhook, the LQR, the comfort LQR and the LQG.
+    #[test]
+    fn the_designs_validation_keeps_are_the_ones_a_setup_designs() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs");
+        for rel in [
+            "paper-40kmh.toml",
+            "control/lqr.toml",
+            "control/comfort.toml",
+            "control/lqg.toml",
+        ] {
+            let base = BenchConfig::load(&dir.join(rel)).unwrap();
+            let mut table: toml::Table = base.source_text.parse().unwrap();
+            table
+                .entry("vehicle")
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+                .as_table_mut()
+                .unwrap()
+                .insert("sprung_mass_kg".into(), toml::Value::Float(812.5));
+            let (cfg, designs) = BenchConfig::from_table_designed(table, &base).unwrap();
+            let kept = cfg.model_setup_designed(40.0, 2.0, designs).unwrap();
+            let fresh = cfg.model_setup_at(40.0, 2.0).unwrap();
+            assert_eq!(format!("{kept:?}"), format!("{fresh:?}"), "{rel}");
+            assert_eq!(kept.vehicle.sprung_mass_kg, 812.5, "{rel}");
+            let base_setup = base.model_setup_at(40.0, 2.0).unwrap();
+            assert_eq!(kept.lqr.is_some(), rel != "paper-40kmh.toml", "{rel}");
+            assert_eq!(kept.observer.is_some(), rel == "control/lqg.toml", "{rel}");
+            if let (Some(k), Some(b)) = (&kept.lqr, &base_setup.lqr) {
+                assert_ne!(k.k, b.k, "{rel}: designed for the case's car");
+            }
+        }
+    }
 
     fn key_of(cfg: &BenchConfig) -> String {
         cfg.validate().expect_err("must be refused").key

@@ -4,7 +4,8 @@
 //! The lanes are structures of arrays ([`plant::lanes`], [`controller::lanes`] and
 //! [`KeptLanes`] here): each operation of the scalar lean cycle becomes one loop over the
 //! lanes in the same order and without FMA. What stays per lane and scalar: the road
-//! heights (each case has its own road), the bumpless enable ramp (a few hundred cycles
+//! heights when the cases drive different roads (a shared road is evaluated once per
+//! time), the bumpless enable ramp (a few hundred cycles
 //! at the start, until every lane has handed over), and naming an envelope violation
 //! (only when a lane leaves the envelope; the inside test itself is vectorised).
 //!
@@ -151,6 +152,13 @@ pub type KeptOutcome = (KeptMetrics, Option<Divergence>);
 pub struct KeptBatch<const L: usize = LANES> {
     plant: PlantLanes<L>,
     roads: [RoadInput; L],
+    /// Every lane drives the same road (a study that varies the car, not the road): the
+    /// heights are evaluated once per time and broadcast, the same values per lane.
+    shared_road: bool,
+    /// Every lane is passive: the command, and so the applied force, is +0.0 on every
+    /// cycle (the envelope, the ramp and the actuator map +0.0 to +0.0 from rest), so
+    /// the cycle skips them.
+    all_passive: bool,
     law: StateFeedbackLanes<L>,
     bumpless: [BumplessEnable; L],
     /// Every live lane's ramp has handed over: requests pass through.
@@ -230,6 +238,8 @@ impl<const L: usize> KeptBatch<L> {
                 .expect("actuator limits validated with the config")
         });
         let roads: [RoadInput; L] = std::array::from_fn(|l| setups[l].road.clone());
+        let shared_road = roads.iter().all(|r| r == &roads[0]);
+        let all_passive = laws.iter().all(Option::is_none);
         let mut road_now = [[0.0; L]; 2];
         for (l, road) in roads.iter().enumerate() {
             let y = road.heights_m(0.0);
@@ -239,6 +249,8 @@ impl<const L: usize> KeptBatch<L> {
         Self {
             plant: PlantLanes::new(&std::array::from_fn(|l| &models[l]), dt_s),
             roads,
+            shared_road,
+            all_passive,
             law: StateFeedbackLanes::new(&laws),
             bumpless: std::array::from_fn(|l| {
                 BumplessEnable::new(
@@ -276,6 +288,10 @@ impl<const L: usize> KeptBatch<L> {
     /// The road heights of every lane at `t_s`.
     #[inline]
     fn heights(&self, t_s: f64) -> [[f64; L]; 2] {
+        if self.shared_road {
+            let h = self.roads[0].heights_m(t_s);
+            return [[h[0]; L], [h[1]; L]];
+        }
         let mut y = [[0.0; L]; 2];
         for (l, road) in self.roads.iter().enumerate() {
             let h = road.heights_m(t_s);
@@ -326,10 +342,14 @@ impl<const L: usize> KeptBatch<L> {
 
     #[inline(always)]
     fn cycle_lanes(&mut self) {
-        let applied_n = [
-            self.actuators[0].step(&self.command_n[0]),
-            self.actuators[1].step(&self.command_n[1]),
-        ];
+        let applied_n = if self.all_passive {
+            [[0.0; L]; 2]
+        } else {
+            [
+                self.actuators[0].step(&self.command_n[0]),
+                self.actuators[1].step(&self.command_n[1]),
+            ]
+        };
         let t_s = self.plant.time_s();
         let y0 = if self.road_end.1 == t_s.to_bits() {
             self.road_end.0
@@ -357,13 +377,15 @@ impl<const L: usize> KeptBatch<L> {
         if !all_inside {
             self.end_lanes_outside(&z, &out.body_acc_mps2, t_s);
         }
-        let request = self.law.update(&z, &applied_n);
-        let request = if self.bumpless_done {
-            request.map(|r| r.map(finite_or_zero))
-        } else {
-            self.ramp(request)
-        };
-        self.command_n = self.envelope.apply(&request);
+        if !self.all_passive {
+            let request = self.law.update(&z, &applied_n);
+            let request = if self.bumpless_done {
+                request.map(|r| r.map(finite_or_zero))
+            } else {
+                self.ramp(request)
+            };
+            self.command_n = self.envelope.apply(&request);
+        }
         let dt = self.plant.dt_s();
         let yh = self.heights(t_s + 0.5 * dt);
         let t1 = t_s + dt;
