@@ -355,14 +355,20 @@ impl BenchConfig {
     ) -> Result<ModelSetup, ConfigError> {
         let (vehicle, vehicle_name) = self.vehicle()?;
         let road = self.road_for(speed_kmh, vehicle.wheelbase_m, horizon_s)?;
-        let designs = Designs {
+        let designs = self.designs(&vehicle)?;
+        Ok(self.assemble_setup(vehicle, vehicle_name, road, designs))
+    }
+
+    /// The offline designs for `vehicle`: the LQR when `controller.law = "lqr"`, the
+    /// observer when `[controller.observer]` asks for one; errors name the key.
+    pub(crate) fn designs(&self, vehicle: &VehicleParams) -> Result<Designs, ConfigError> {
+        Ok(Designs {
             lqr: match self.controller.law {
-                ControlLawKind::Lqr => Some(self.lqr_design(&vehicle)?),
+                ControlLawKind::Lqr => Some(self.lqr_design(vehicle)?),
                 ControlLawKind::SkyhookPid => None,
             },
-            observer: self.observer_design(&vehicle)?,
-        };
-        Ok(self.assemble_setup(vehicle, vehicle_name, road, designs))
+            observer: self.observer_design(vehicle)?,
+        })
     }
 
     /// [`Self::model_setup_at`] with the designs this config's validation computed

@@ -234,23 +234,15 @@ impl BenchConfig {
             )
         })?;
         self.validate_actuator_plausibility()?;
-        if c.law == ControlLawKind::Lqr {
-            // The shm wire (ABI v3) carries the plant state, the measured forces and the
-            // six car sensors; the ECU's CAN frames carry only what a car's bus has.
-            if r.controller == Placement::Can {
-                return Err(ConfigError::new(
-                    "controller.law",
-                    "= \"lqr\": full-state feedback needs the whole plant state, which an ECU's CAN sensor frames do not carry; run the controller \"in-process\" or over \"shm\" (`run.controller`), or use `law = \"skyhook_pid\"`",
-                ));
-            }
+        // The shm wire (ABI v3) carries the plant state, the measured forces and the six
+        // car sensors; the ECU's CAN frames carry only what a car's bus has.
+        if c.law == ControlLawKind::Lqr && r.controller == Placement::Can {
+            return Err(ConfigError::new(
+                "controller.law",
+                "= \"lqr\": full-state feedback needs the whole plant state, which an ECU's CAN sensor frames do not carry; run the controller \"in-process\" or over \"shm\" (`run.controller`), or use `law = \"skyhook_pid\"`",
+            ));
         }
-        let designs = Designs {
-            lqr: match c.law {
-                ControlLawKind::Lqr => Some(self.lqr_design(&vehicle)?),
-                ControlLawKind::SkyhookPid => None,
-            },
-            observer: self.observer_design(&vehicle)?,
-        };
+        let designs = self.designs(&vehicle)?;
 
         let s = &self.scheduling;
         if !(1..=99).contains(&s.priority) {
