@@ -170,11 +170,17 @@ pub fn main(args: &StudyArgs) -> CmdResult {
     }
     let text = write_results(&study, &rows, &args.out)?;
     let failed = rows.iter().filter(|r| r.status != "ok").count();
+    // Per thread too: what sizes a Slurm shard (one array task per core).
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    let rate = rows.len() as f64 / elapsed.max(1e-9);
     process::emit(
         &format!(
-            "{text}{} cases in {elapsed:.1} s ({:.0} cases/s) → {}\n",
+            "{text}{} cases in {elapsed:.1} s ({rate:.0} cases/s, {:.0} per thread on {threads}) → {}\n",
             rows.len(),
-            rows.len() as f64 / elapsed.max(1e-9),
+            rate / threads as f64,
             args.out.display()
         ),
         if failed == 0 {
