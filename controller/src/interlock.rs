@@ -487,8 +487,11 @@ fn severity_n(error_n: f64) -> f64 {
     }
 }
 
+/// `x`, or zero when it is not finite: how the enable ramp (and the command envelope)
+/// take a non-finite request, and what the ramp passes on for an axle that has handed
+/// over.
 #[inline]
-fn finite_or_zero(x: f64) -> f64 {
+pub fn finite_or_zero(x: f64) -> f64 {
     if x.is_finite() {
         x
     } else {

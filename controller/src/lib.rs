@@ -19,8 +19,8 @@ pub mod state_feedback;
 pub use actuator::{ActuatorLimits, ActuatorModel};
 pub use envelope::{ActuatorCommand, CommandEnvelope, EnvelopeFlags};
 pub use interlock::{
-    check_enable_force, persistence_cycles_from_ms, BumplessEnable, FollowingErrorMonitor,
-    FollowingErrorTrip, HydraulicPressure, LimitDetector, TripAction,
+    check_enable_force, finite_or_zero, persistence_cycles_from_ms, BumplessEnable,
+    FollowingErrorMonitor, FollowingErrorTrip, HydraulicPressure, LimitDetector, TripAction,
 };
 pub use observer::{KalmanObserver, ObservedStateFeedback};
 pub use pid::{Pid, PidGains, PidTerms};

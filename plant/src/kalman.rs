@@ -26,7 +26,7 @@
 use nalgebra::{DMatrix, SMatrix};
 
 use crate::integrator::PlantOutputs;
-use crate::lqr::{dare_residual, solve_dare, LqrError};
+use crate::lqr::{dare_residual, solve_dare, spectral_radius, LqrError};
 use crate::model::{idx, HalfCarModel};
 
 /// Number of measurements.
@@ -262,11 +262,7 @@ pub fn design_observer(
         .ok_or_else(|| LqrError::NoSolution("C P Cᵀ + V is singular".into()))?;
     let l = lt.transpose();
     let err = &a * (DMatrix::<f64>::identity(STATES, STATES) - &l * &cm);
-    let spectral_radius = err
-        .complex_eigenvalues()
-        .iter()
-        .map(|x| x.norm())
-        .fold(0.0, f64::max);
+    let spectral_radius = spectral_radius(&err);
     if spectral_radius.is_nan() || spectral_radius >= 1.0 {
         return Err(LqrError::NoSolution(format!(
             "the observer error dynamics are not stable (spectral radius {spectral_radius})"
@@ -347,11 +343,7 @@ pub fn lqg_closed_loop(
         m.view_mut((w, w), (nw, nw))
             .copy_from(&DMatrix::from_fn(nw, nw, |i, j| wk.filter.a[i][j]));
     }
-    let rho = m
-        .complex_eigenvalues()
-        .iter()
-        .map(|x| x.norm())
-        .fold(0.0, f64::max);
+    let rho = spectral_radius(&m);
     (m, rho)
 }
 
@@ -681,11 +673,7 @@ mod tests {
                 sf[(10 + i, 10 + j)] = wk.filter.a[i][j];
             }
         }
-        let sf_rho = sf
-            .complex_eigenvalues()
-            .iter()
-            .map(|x| x.norm())
-            .fold(0.0, f64::max);
+        let sf_rho = spectral_radius(&sf);
         assert!(
             (sf_rho - k.spectral_radius).abs() < 1e-9,
             "{sf_rho} vs {}",

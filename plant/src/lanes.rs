@@ -13,6 +13,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use crate::comfort::{IsoWeighting, WeightingFilter};
+use crate::envelope::PhysicalEnvelope;
 use crate::integrator::{AffineBatch, AffineStep};
 use crate::model::{HalfCarModel, TyreModel};
 
@@ -148,6 +149,27 @@ impl<const L: usize> PlantLanes<L> {
     }
 }
 
+/// [`PhysicalEnvelope::check`]'s one-pass verdict over `L` lanes: whether every lane's
+/// state `z[state][lane]` and body acceleration are inside (and so finite). Only when it
+/// is `false` does a lane need the scalar check, which names its violation.
+#[inline]
+pub fn all_inside<const L: usize>(
+    envelope: &PhysicalEnvelope,
+    z: &[[f64; L]; 8],
+    body_acc_mps2: &[f64; L],
+) -> bool {
+    let lim = envelope.limits();
+    let mut all = lim.iter().all(|l| l.is_finite());
+    for l in 0..L {
+        let mut inside = body_acc_mps2[l].abs() <= lim[8];
+        for j in 0..8 {
+            inside &= z[j][l].abs() <= lim[j];
+        }
+        all &= inside;
+    }
+    all
+}
+
 /// `L` [`WeightingFilter`]s of one weighting and one sample time (the coefficients are
 /// shared, the filter states are per lane).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -269,6 +291,44 @@ mod tests {
             lanes.state()[2].iter().any(|x| x.abs() > 1e-4),
             "the pothole moved the wheels"
         );
+    }
+
+    /// The lanes' verdict is "every lane's `check` is `Ok`", for each value of each lane
+    /// at, past and far past its limit, NaN and ±∞, and with a limit that is not finite.
+    #[test]
+    fn all_inside_is_every_lanes_check() {
+        for e in [
+            PhysicalEnvelope::DEFAULT,
+            PhysicalEnvelope {
+                max_pitch_rad: f64::NAN,
+                ..PhysicalEnvelope::DEFAULT
+            },
+        ] {
+            let z0: [[f64; L]; 8] =
+                core::array::from_fn(|j| core::array::from_fn(|l| 0.01 * (j + l) as f64 - 0.05));
+            let acc0: [f64; L] = core::array::from_fn(|l| 2.0 - l as f64);
+            let verdict = |z: &[[f64; L]; 8], acc: &[f64; L]| {
+                (0..L).all(|l| e.check(&core::array::from_fn(|j| z[j][l]), acc[l]).is_ok())
+            };
+            assert_eq!(all_inside(&e, &z0, &acc0), verdict(&z0, &acc0));
+            let mut outside = 0;
+            for i in 0..9 {
+                let limit = e.limits()[i];
+                for v in [limit, limit * 1.5, f64::NAN, f64::NEG_INFINITY] {
+                    let (mut z, mut acc) = (z0, acc0);
+                    let lane = (i + 3) % L;
+                    if i < 8 {
+                        z[i][lane] = v;
+                    } else {
+                        acc[lane] = v;
+                    }
+                    let want = verdict(&z, &acc);
+                    outside += usize::from(!want);
+                    assert_eq!(all_inside(&e, &z, &acc), want, "value {i} = {v}, {e:?}");
+                }
+            }
+            assert!(outside >= 27, "{outside} cases outside");
+        }
     }
 
     #[test]

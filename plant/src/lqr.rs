@@ -376,6 +376,15 @@ pub fn solve_dare(
     ))
 }
 
+/// The largest |eigenvalue| of `m` (< 1: a stable discrete loop); NaN when an eigenvalue
+/// is.
+pub(crate) fn spectral_radius(m: &DMatrix<f64>) -> f64 {
+    m.complex_eigenvalues()
+        .iter()
+        .map(|l| l.norm())
+        .fold(0.0, f64::max)
+}
+
 /// ‖DARE residual‖_F / ‖X‖_F for a candidate X.
 pub fn dare_residual(
     a: &DMatrix<f64>,
@@ -482,11 +491,7 @@ pub fn design(
         .ok_or_else(|| LqrError::NoSolution("R + BᵀXB is singular".into()))?;
     let relative_residual = dare_residual(&a, &b, &q, &r, &n, &x);
     let closed = &a - &b * &k_kn;
-    let spectral_radius = closed
-        .complex_eigenvalues()
-        .iter()
-        .map(|l| l.norm())
-        .fold(0.0, f64::max);
+    let spectral_radius = spectral_radius(&closed);
     if spectral_radius.is_nan() || spectral_radius >= 1.0 {
         return Err(LqrError::NoSolution(format!(
             "the closed loop is not stable (spectral radius {spectral_radius})"
@@ -733,6 +738,26 @@ mod tests {
         }
     }
 
+    /// The Wk-augmented design model of `w` at `dt` (50 Hz actuator) as [A, B, Q, R, N],
+    /// its DARE solution X and the gain K = (R + BᵀXB)⁻¹(BᵀXA + Nᵀ), in kN, built here
+    /// and not read from `design`.
+    fn wk_augmented_gain(
+        model: &HalfCarModel,
+        w: &LqrWeights,
+        dt: f64,
+    ) -> ([DMatrix<f64>; 5], DMatrix<f64>, DMatrix<f64>) {
+        let filter = WkFilterModel::new(dt);
+        let (ad, bd) = discretise_zoh(&model.a, &(model.b * FORCE_SCALE_N), dt);
+        let [a, b, q, r, n] = with_wk_filter(model, w, &filter, &ad, &bd, dt, 50.0);
+        let (x, _) = solve_dare(&a, &b, &q, &r, &n).unwrap();
+        let s = &r + b.transpose() * &x * &b;
+        let k = s
+            .lu()
+            .solve(&(b.transpose() * &x * &a + n.transpose()))
+            .unwrap();
+        ([a, b, q, r, n], x, k)
+    }
+
     #[test]
     fn the_wk_realisation_is_the_metric_filter_and_matches_annex_a() {
         let dt = 1e-3;
@@ -849,11 +874,7 @@ mod tests {
             // The closed loop rebuilt from what the law runs (N, not kN; the filter driven
             // by a = C_a z + D_a f from the design's C_a, D_a) has the design's spectrum.
             let m = runtime_closed_loop(&model, &d, dt, 50.0);
-            let rho = m
-                .complex_eigenvalues()
-                .iter()
-                .map(|l| l.norm())
-                .fold(0.0, f64::max);
+            let rho = spectral_radius(&m);
             assert!(
                 (rho - d.spectral_radius).abs() < 1e-9,
                 "actuator_model {actuator_model}: rebuilt {rho} vs design {}",
@@ -930,15 +951,7 @@ mod tests {
             assert!(old.wk.is_none());
             // The augmented model with a zero Wk weight: the filter is observed by nothing
             // in the cost, so X and K on the plant states are the old ones and K_w = 0.
-            let filter = WkFilterModel::new(dt);
-            let (ad, bd) = discretise_zoh(&model.a, &(model.b * FORCE_SCALE_N), dt);
-            let [a, b, q, r, n] = with_wk_filter(&model, &w, &filter, &ad, &bd, dt, 50.0);
-            let (x, _) = solve_dare(&a, &b, &q, &r, &n).unwrap();
-            let s = &r + b.transpose() * &x * &b;
-            let k = s
-                .lu()
-                .solve(&(b.transpose() * &x * &a + n.transpose()))
-                .unwrap();
+            let ([a, ..], _, k) = wk_augmented_gain(&model, &w, dt);
             let nb = a.nrows() - WK_STATES;
             let k_old = DMatrix::from_fn(2, nb, |i, j| {
                 if j < 8 {
@@ -974,15 +987,7 @@ mod tests {
             50.0,
         )
         .unwrap();
-        let filter = WkFilterModel::new(dt);
-        let (ad, bd) = discretise_zoh(&model.a, &(model.b * FORCE_SCALE_N), dt);
-        let [a, b, q, r, n] = with_wk_filter(&model, &w, &filter, &ad, &bd, dt, 50.0);
-        let (x, _) = solve_dare(&a, &b, &q, &r, &n).unwrap();
-        let s = &r + b.transpose() * &x * &b;
-        let k = s
-            .lu()
-            .solve(&(b.transpose() * &x * &a + n.transpose()))
-            .unwrap();
+        let ([a, b, q, r, n], x, k) = wk_augmented_gain(&model, &w, dt);
         let mut k_plain = DMatrix::<f64>::zeros(2, a.nrows());
         for i in 0..2 {
             for j in 0..8 {

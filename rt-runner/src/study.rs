@@ -422,17 +422,15 @@ impl Study {
         toml::to_string(&t).map_err(|e| err("base", e))
     }
 
-    /// Case `i`'s resolved model (its controller as in the base config) and speed, km/h.
-    pub fn case_setup(&self, i: usize) -> Result<(crate::config::ModelSetup, f64), String> {
+    /// Case `i`'s resolved model (its controller as in the base config).
+    pub fn case_setup(&self, i: usize) -> Result<crate::config::ModelSetup, String> {
         let table = self.case_table(i)?;
         // From the table, not its text: no TOML written and parsed per case, and the
         // vehicle file is the one read at load.
         let (cfg, designs) =
             BenchConfig::from_table_designed(table, &self.base).map_err(|e| e.to_string())?;
-        let setup = cfg
-            .model_setup_designed(cfg.road.speed_kmh, self.horizon_s, designs)
-            .map_err(|e| e.to_string())?;
-        Ok((setup, cfg.road.speed_kmh))
+        cfg.model_setup_designed(cfg.road.speed_kmh, self.horizon_s, designs)
+            .map_err(|e| e.to_string())
     }
 
     /// Simulated horizon of every case, s.
@@ -468,13 +466,11 @@ impl Study {
                     .collect()
             }
         };
-        let setups: Vec<Result<crate::config::ModelSetup, String>> = cases
+        // The valid setups run; each case keeps only whether it had one, or why not.
+        let mut valid: Vec<crate::config::ModelSetup> = Vec::with_capacity(cases.len());
+        let setups: Vec<Result<(), String>> = cases
             .iter()
-            .map(|&i| self.case_setup(i).map(|(setup, _)| setup))
-            .collect();
-        let valid: Vec<crate::config::ModelSetup> = setups
-            .iter()
-            .filter_map(|s| s.as_ref().ok().cloned())
+            .map(|&i| self.case_setup(i).map(|s| valid.push(s)))
             .collect();
         let passive: Vec<crate::config::ModelSetup> = valid
             .iter()
@@ -489,7 +485,7 @@ impl Study {
             .iter()
             .zip(setups)
             .map(|(&i, setup)| {
-                let outcome = setup.map(|_| {
+                let outcome = setup.map(|()| {
                     let p = passive.next().expect("a passive run per valid case");
                     let a = active.next().expect("an active run per valid case");
                     (p, a)

@@ -42,11 +42,7 @@ impl SpeedResult {
     }
     /// active/passive − 1 of the peak wheel hop (the larger wheel).
     pub fn wheel_hop_increase(&self) -> f64 {
-        let hop = |r: &CaseResult| {
-            let [f, b] = r.metrics.peak_wheel_hop_m;
-            f.max(b)
-        };
-        hop(&self.active) / hop(&self.passive) - 1.0
+        peak_hop_m(&self.active) / peak_hop_m(&self.passive) - 1.0
     }
     /// The reduction of `objective`.
     pub fn objective_reduction(&self, objective: TuneObjective) -> f64 {
@@ -80,6 +76,22 @@ pub fn tyre_rms(r: &CaseResult) -> f64 {
 pub fn peak_tyre(r: &CaseResult) -> f64 {
     let [f, b] = r.metrics.peak_dynamic_tyre_force_n;
     f.max(b)
+}
+
+/// Peak wheel hop over both wheels, m.
+pub fn peak_hop_m(r: &CaseResult) -> f64 {
+    let [f, b] = r.metrics.peak_wheel_hop_m;
+    f.max(b)
+}
+
+/// The worst (smallest) of `f` over the speeds; +∞ for none.
+fn worst_of(rs: &[SpeedResult], f: impl Fn(&SpeedResult) -> f64) -> f64 {
+    rs.iter().map(f).fold(f64::INFINITY, f64::min)
+}
+
+/// The mean of `f` over the speeds; 0 for none.
+fn average_of(rs: &[SpeedResult], f: impl Fn(&SpeedResult) -> f64) -> f64 {
+    rs.iter().map(f).sum::<f64>() / rs.len().max(1) as f64
 }
 
 /// Runs the config's law against passive at every matrix speed, the speeds in parallel
@@ -128,16 +140,10 @@ pub fn evaluate_setup(setup: &ModelSetup, horizon_s: f64, speed_kmh: f64) -> Spe
 pub fn score(cfg: &BenchConfig, rs: &[SpeedResult]) -> f64 {
     let t = &cfg.tune;
     let objective = |r: &SpeedResult| r.objective_reduction(t.objective);
-    let min_objective = rs.iter().map(objective).fold(f64::INFINITY, f64::min);
-    let avg = rs.iter().map(objective).sum::<f64>() / rs.len().max(1) as f64;
-    let min = rs
-        .iter()
-        .map(SpeedResult::rms_reduction)
-        .fold(f64::INFINITY, f64::min);
-    let pitch = rs
-        .iter()
-        .map(SpeedResult::pitch_reduction)
-        .fold(f64::INFINITY, f64::min);
+    let min_objective = worst_of(rs, objective);
+    let avg = average_of(rs, objective);
+    let min = worst_of(rs, SpeedResult::rms_reduction);
+    let pitch = worst_of(rs, SpeedResult::pitch_reduction);
     let tyre = rs
         .iter()
         .map(SpeedResult::tyre_force_increase)
@@ -529,16 +535,9 @@ pub fn comparison_table(title: &str, rs: &[SpeedResult]) -> String {
             r.active.counters.slew_limited as f64 / cycles * 100.0,
         );
     }
-    let n = rs.len().max(1) as f64;
-    let min = rs
-        .iter()
-        .map(SpeedResult::rms_reduction)
-        .fold(f64::INFINITY, f64::min);
-    let avg = rs.iter().map(SpeedResult::rms_reduction).sum::<f64>() / n;
-    let pitch = rs
-        .iter()
-        .map(SpeedResult::pitch_reduction)
-        .fold(f64::INFINITY, f64::min);
+    let min = worst_of(rs, SpeedResult::rms_reduction);
+    let avg = average_of(rs, SpeedResult::rms_reduction);
+    let pitch = worst_of(rs, SpeedResult::pitch_reduction);
     let _ = writeln!(
         s,
         "RMS reduction: worst {:.1}%, average {:.1}%; pitch reduction: worst {:.1}%",
@@ -564,7 +563,6 @@ pub fn comfort_table(rs: &[SpeedResult]) -> String {
     );
     for r in rs {
         let (p, a) = (&r.passive.metrics, &r.active.metrics);
-        let hop = |m: &plant::RideMetrics| m.peak_wheel_hop_m[0].max(m.peak_wheel_hop_m[1]) * 1e3;
         let _ = writeln!(
             s,
             "{:>5.0} | {:>7.4} {:>7.4} {:>+6.1}% | {:>7.4} {:>7.4} {:>+6.1}% | {:>5.1}mm {:>5.1}mm {:>+6.1}%",
@@ -575,17 +573,13 @@ pub fn comfort_table(rs: &[SpeedResult]) -> String {
             p.wk_body_acc.vdv,
             a.wk_body_acc.vdv,
             -r.vdv_reduction() * 100.0,
-            hop(p),
-            hop(a),
+            peak_hop_m(&r.passive) * 1e3,
+            peak_hop_m(&r.active) * 1e3,
             r.wheel_hop_increase() * 100.0,
         );
     }
-    let n = rs.len().max(1) as f64;
-    let min = rs
-        .iter()
-        .map(SpeedResult::wk_rms_reduction)
-        .fold(f64::INFINITY, f64::min);
-    let avg = rs.iter().map(SpeedResult::wk_rms_reduction).sum::<f64>() / n;
+    let min = worst_of(rs, SpeedResult::wk_rms_reduction);
+    let avg = average_of(rs, SpeedResult::wk_rms_reduction);
     let _ = writeln!(
         s,
         "Wk-RMS reduction: worst {:.1}%, average {:.1}%",

@@ -249,7 +249,7 @@ fn study_rows_are_the_benchs_metrics() {
     for i in 0..3 {
         let row = study.run(i);
         assert_eq!(row.status, "ok", "case {i}");
-        let (setup, _) = study.case_setup(i).unwrap();
+        let setup = study.case_setup(i).unwrap();
         assert_eq!(
             setup.integrator,
             IntegratorKind::Affine,

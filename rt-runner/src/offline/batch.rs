@@ -22,7 +22,8 @@
 
 use controller::lanes::{ActuatorLanes, EnvelopeLanes, StateFeedbackLanes};
 use controller::{
-    ActuatorModel, BumplessEnable, CommandEnvelope, ControlLaw, ControllerMode, StateFeedback,
+    finite_or_zero, ActuatorModel, BumplessEnable, CommandEnvelope, ControlLaw, ControllerMode,
+    StateFeedback,
 };
 use plant::lanes::{PlantLanes, WeightingLanes};
 use plant::{HalfCarModel, IsoWeighting, PhysicalEnvelope, RoadInput, TyreModel, WeightingFilter};
@@ -358,16 +359,7 @@ impl<const L: usize> KeptBatch<L> {
         };
         let out = self.plant.observe(&applied_n, &y0);
         let z = *self.plant.state();
-        // `PhysicalEnvelope::check`'s one-pass verdict, lane by lane.
-        let lim = self.plant_envelope.limits();
-        let mut all_inside = lim.iter().all(|l| l.is_finite());
-        for l in 0..L {
-            let mut inside = out.body_acc_mps2[l].abs() <= lim[8];
-            for j in 0..8 {
-                inside &= z[j][l].abs() <= lim[j];
-            }
-            all_inside &= inside;
-        }
+        let all_inside = plant::lanes::all_inside(&self.plant_envelope, &z, &out.body_acc_mps2);
         self.metrics.push(
             &out.body_acc_mps2,
             &z,
@@ -443,16 +435,6 @@ impl<const L: usize> KeptBatch<L> {
                 .take()
                 .unwrap_or_else(|| (metrics.lane(l), None))
         })
-    }
-}
-
-/// What `BumplessEnable::apply` passes on for an axle that has handed over.
-#[inline(always)]
-fn finite_or_zero(x: f64) -> f64 {
-    if x.is_finite() {
-        x
-    } else {
-        0.0
     }
 }
 

@@ -20,7 +20,9 @@
 //! A study accumulates only the metrics it keeps ([`KeptMetrics`]). `offline_lean` tests
 //! check every metric bit for bit against `run_case`.
 
-use controller::{ActuatorModel, BumplessEnable, CommandEnvelope, ControlLaw, SuspensionSensors};
+use controller::{
+    finite_or_zero, ActuatorModel, BumplessEnable, CommandEnvelope, ControlLaw, SuspensionSensors,
+};
 use plant::{
     AffineStep, EnvelopeViolation, HalfCarModel, HalfCarPlant, IsoWeighting, MetricSample,
     MetricsAccumulator, PhysicalEnvelope, RideMetrics, RoadInput, SensorNoise, TyreModel,
@@ -331,16 +333,6 @@ impl<M: MetricSink> LeanCase<M> {
         }
         self.plant_cycles += 1;
         Ok(())
-    }
-}
-
-/// What `BumplessEnable::apply` passes on for an axle that has handed over.
-#[inline]
-fn finite_or_zero(x: f64) -> f64 {
-    if x.is_finite() {
-        x
-    } else {
-        0.0
     }
 }
 
