@@ -182,15 +182,19 @@ fn lockstep_closed_loop(s: &Setup, plant_cycles: u64) -> (f64, f64, u64, u64) {
         next_ns = now + period_ns as u64;
         b.cycle(now, now + budget);
     };
+    let started_ns = rt_runner::rt::monotonic_now_ns();
     while bench.plant_cycles() < plant_cycles && bench.phase() != BenchPhase::Safe {
         cycle(&mut bench);
     }
     assert_eq!(
         bench.phase(),
         BenchPhase::Active,
-        "{:?} {:?}",
+        "{:?} after {:.3} s: {:?}; rig {:?}; rig link {:?}",
         bench.safe_reason(),
-        bench.counters()
+        (rt_runner::rt::monotonic_now_ns() - started_ns) as f64 * 1e-9,
+        bench.counters(),
+        bench.rig_report(),
+        bench.actuator_link().counters(),
     );
     let (rms, missed, done) = (
         bench.metrics().rms_acc_mps2,
