@@ -3,16 +3,21 @@
 //! (lanes) and every operation a plain loop over the lanes, which the compiler turns into
 //! vector instructions.
 //!
-//! These duplicate the arithmetic of [`ActuatorModel::step`], [`CommandEnvelope::apply`]
-//! and [`StateFeedback::update_state`] lane by lane, in the same order and without FMA,
-//! so that each lane has the bits of its scalar type (the tests below hold them to
-//! that); a change to one must be made to both.
+//! Their cycle functions are `#[inline(always)]`: the batched cycle is compiled again
+//! for AVX and AVX-512 (`rt-runner`'s `offline::batch`), and a function it calls but does
+//! not inline runs with the baseline's two lanes per register (measured: the comfort
+//! law's update at a third of a study's time, out of line).
+//!
+//! These duplicate the arithmetic of [`ActuatorModel::step`], [`CommandEnvelope::apply`],
+//! [`StateFeedback::update_state`] and [`WeightedStateFeedback::update`] lane by lane, in
+//! the same order and without FMA, so that each lane has the bits of its scalar type (the
+//! tests below hold them to that); a change to one must be made to both.
 
 // Lane loops index several arrays in lockstep by the lane, which is the form LLVM
 // vectorises; iterator zips over five arrays would only hide that.
 #![allow(clippy::needless_range_loop)]
 
-use crate::{ActuatorModel, CommandEnvelope, StateFeedback};
+use crate::{ActuatorModel, CommandEnvelope, StateFeedback, WeightedStateFeedback, WK_STATES};
 
 /// `f64::clamp` as core writes it (two compares, no NaN special case), so a lane
 /// clamps to the same bits; without its `min <= max` assertion, which the lanes'
@@ -53,7 +58,7 @@ impl<const L: usize> ActuatorLanes<L> {
 
     /// [`ActuatorModel::step`] on every lane: `command_n[l]` held on lane `l`; the new
     /// output forces.
-    #[inline]
+    #[inline(always)]
     pub fn step(&mut self, command_n: &[f64; L]) -> [f64; L] {
         for l in 0..L {
             self.lag_state_n[l] += self.lag_coeff[l] * (command_n[l] - self.lag_state_n[l]);
@@ -92,7 +97,7 @@ impl<const L: usize> EnvelopeLanes<L> {
 
     /// [`CommandEnvelope::apply`] on every lane: `request_n[axle][lane]`; the commands in
     /// the same layout.
-    #[inline]
+    #[inline(always)]
     pub fn apply(&mut self, request_n: &[[f64; L]; 2]) -> [[f64; L]; 2] {
         for (last, request) in self.last_n.iter_mut().zip(request_n) {
             for l in 0..L {
@@ -111,7 +116,40 @@ impl<const L: usize> EnvelopeLanes<L> {
     }
 }
 
-/// `L` control laws that are each either a [`StateFeedback`] or passive (zero force).
+/// The law of one lane of [`StateFeedbackLanes`].
+// The comfort variant carries its filter (about 1 KB); a box would need a heap, which the
+// ECU build does not have, and the lanes are built once per batch, never per cycle.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FeedbackLane {
+    /// Zero force, as the passive skyhook requests.
+    Passive,
+    /// u = −K x − K_f f ([`StateFeedback`]).
+    Plain(StateFeedback),
+    /// u = −K x − K_f f − K_w w with its Wk filter w ([`WeightedStateFeedback`], the
+    /// comfort law), the filter at the state the law is in.
+    Weighted(WeightedStateFeedback),
+}
+
+/// The Wk filter part of the comfort law over `L` lanes (zero on the other lanes).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct WkLanes<const L: usize> {
+    /// `k_wk[axle][filter state][lane]`.
+    k_wk: [[[f64; L]; WK_STATES]; 2],
+    /// `a[i][j][lane]`: A_w.
+    a: [[[f64; L]; WK_STATES]; WK_STATES],
+    /// `b[i][lane]`: B_w.
+    b: [[f64; L]; WK_STATES],
+    /// `c_acc[state][lane]`: C_a.
+    c_acc: [[f64; L]; 8],
+    /// `d_acc_per_n[axle][lane]`: D_a.
+    d_acc_per_n: [[f64; L]; 2],
+    /// `w[i][lane]`: the filter state.
+    w: [[f64; L]; WK_STATES],
+}
+
+/// `L` control laws that are each a [`StateFeedback`], a [`WeightedStateFeedback`] or
+/// passive (zero force).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StateFeedbackLanes<const L: usize> {
     /// `k[axle][state][lane]`.
@@ -121,38 +159,82 @@ pub struct StateFeedbackLanes<const L: usize> {
     force_limit_n: [f64; L],
     /// Lanes without a law request exactly zero, as the passive skyhook does.
     passive: [bool; L],
+    /// `Some` when a lane runs the comfort law; the plain lanes' filter is all zeros and
+    /// their K_w w term is +0.0, which leaves u's bits as they are (u − 0.0 is u).
+    wk: Option<WkLanes<L>>,
 }
 
 impl<const L: usize> StateFeedbackLanes<L> {
     /// Lane `l` runs `laws[l]`, or is passive when it is `None`.
     pub fn new(laws: &[Option<StateFeedback>; L]) -> Self {
+        Self::of(&laws.map(|law| law.map_or(FeedbackLane::Passive, FeedbackLane::Plain)))
+    }
+
+    /// Lane `l` runs `laws[l]`.
+    pub fn of(laws: &[FeedbackLane; L]) -> Self {
         let mut s = Self {
             k: [[[0.0; L]; 8]; 2],
             k_force: [[[0.0; L]; 2]; 2],
             force_limit_n: [0.0; L],
             passive: [true; L],
+            wk: None,
         };
         for (l, law) in laws.iter().enumerate() {
-            if let Some(f) = law {
-                for i in 0..2 {
+            let f = match law {
+                FeedbackLane::Passive => continue,
+                FeedbackLane::Plain(f) => f,
+                FeedbackLane::Weighted(w) => {
+                    let wk = s.wk.get_or_insert(WkLanes {
+                        k_wk: [[[0.0; L]; WK_STATES]; 2],
+                        a: [[[0.0; L]; WK_STATES]; WK_STATES],
+                        b: [[0.0; L]; WK_STATES],
+                        c_acc: [[0.0; L]; 8],
+                        d_acc_per_n: [[0.0; L]; 2],
+                        w: [[0.0; L]; WK_STATES],
+                    });
+                    let (filter, state) = (&w.wk.filter, &w.wk);
+                    for i in 0..WK_STATES {
+                        for axle in 0..2 {
+                            wk.k_wk[axle][i][l] = state.k_wk[axle][i];
+                        }
+                        for j in 0..WK_STATES {
+                            wk.a[i][j][l] = filter.a[i][j];
+                        }
+                        wk.b[i][l] = filter.b[i];
+                        wk.w[i][l] = state.w[i];
+                    }
                     for j in 0..8 {
-                        s.k[i][j][l] = f.k[i][j];
+                        wk.c_acc[j][l] = filter.c_acc[j];
                     }
-                    for j in 0..2 {
-                        s.k_force[i][j][l] = f.k_force[i][j];
+                    for axle in 0..2 {
+                        wk.d_acc_per_n[axle][l] = filter.d_acc_per_n[axle];
                     }
+                    &w.feedback
                 }
-                s.force_limit_n[l] = f.force_limit_n;
-                s.passive[l] = false;
+            };
+            for i in 0..2 {
+                for j in 0..8 {
+                    s.k[i][j][l] = f.k[i][j];
+                }
+                for j in 0..2 {
+                    s.k_force[i][j][l] = f.k_force[i][j];
+                }
             }
+            s.force_limit_n[l] = f.force_limit_n;
+            s.passive[l] = false;
         }
         s
     }
 
-    /// [`StateFeedback::update_state`]'s force requests on every lane (0.0 on a passive
-    /// lane): `x[state][lane]`, `force_n[axle][lane]`; the requests `[axle][lane]`.
-    #[inline]
-    pub fn update(&self, x: &[[f64; L]; 8], force_n: &[[f64; L]; 2]) -> [[f64; L]; 2] {
+    /// Each lane's law on `x[state][lane]` and `force_n[axle][lane]`: the force requests
+    /// `[axle][lane]` (0.0 on a passive lane). A comfort lane's filter then advances
+    /// with this sample, as [`WeightedStateFeedback::update`] does.
+    #[inline(always)]
+    pub fn update(&mut self, x: &[[f64; L]; 8], force_n: &[[f64; L]; 2]) -> [[f64; L]; 2] {
+        let extra_n = match &self.wk {
+            Some(wk) => wk.feedback_n(),
+            None => [[0.0; L]; 2],
+        };
         let mut out = [[0.0; L]; 2];
         for i in 0..2 {
             let mut u = [0.0f64; L];
@@ -166,6 +248,11 @@ impl<const L: usize> StateFeedbackLanes<L> {
                     u[l] -= kj[l] * fj[l];
                 }
             }
+            if self.wk.is_some() {
+                for l in 0..L {
+                    u[l] -= extra_n[i][l];
+                }
+            }
             for l in 0..L {
                 let sat = clamp(u[l], -self.force_limit_n[l], self.force_limit_n[l]);
                 out[i][l] = if self.passive[l] || !sat.is_finite() {
@@ -175,7 +262,59 @@ impl<const L: usize> StateFeedbackLanes<L> {
                 };
             }
         }
+        if let Some(wk) = &mut self.wk {
+            wk.advance(x, force_n);
+        }
         out
+    }
+}
+
+impl<const L: usize> WkLanes<L> {
+    /// [`crate::WkState::feedback_n`] per lane: K_w w, `[axle][lane]`.
+    #[inline(always)]
+    fn feedback_n(&self) -> [[f64; L]; 2] {
+        let mut out = [[0.0; L]; 2];
+        for (e, row) in out.iter_mut().zip(&self.k_wk) {
+            for (kij, wj) in row.iter().zip(&self.w) {
+                for l in 0..L {
+                    e[l] += kij[l] * wj[l];
+                }
+            }
+        }
+        out
+    }
+
+    /// [`crate::WkState::advance`] per lane: a = D_a f + C_a x, and w⁺ = B_w a + A_w w
+    /// where a is finite (elsewhere the lane's filter holds).
+    #[inline(always)]
+    fn advance(&mut self, x: &[[f64; L]; 8], force_n: &[[f64; L]; 2]) {
+        let mut a = [0.0; L];
+        for l in 0..L {
+            a[l] = self.d_acc_per_n[0][l] * force_n[0][l] + self.d_acc_per_n[1][l] * force_n[1][l];
+        }
+        for (cj, xj) in self.c_acc.iter().zip(x) {
+            for l in 0..L {
+                a[l] += cj[l] * xj[l];
+            }
+        }
+        let mut next = [[0.0; L]; WK_STATES];
+        for (ni, (ai, bi)) in next.iter_mut().zip(self.a.iter().zip(&self.b)) {
+            for l in 0..L {
+                ni[l] = bi[l] * a[l];
+            }
+            for (aij, wj) in ai.iter().zip(&self.w) {
+                for l in 0..L {
+                    ni[l] += aij[l] * wj[l];
+                }
+            }
+        }
+        for (wi, ni) in self.w.iter_mut().zip(&next) {
+            for l in 0..L {
+                if a[l].is_finite() {
+                    wi[l] = ni[l];
+                }
+            }
+        }
     }
 }
 
@@ -243,6 +382,88 @@ mod tests {
         }
     }
 
+    /// Lanes 0, 3 and 6 run the comfort law (each its own filter and K_w, one started
+    /// away from rest), lane 5 is passive, the rest plain: every lane's requests have the
+    /// bits of its scalar law over 5 000 samples of wild inputs, whose non-finite values
+    /// make the filters hold.
+    #[test]
+    fn each_comfort_lane_has_the_bits_of_its_weighted_law() {
+        use crate::WkFilter;
+        let plain = |l: usize| {
+            let k = core::array::from_fn(|i| {
+                core::array::from_fn(|j| 800.0 * (j as f64 - 3.0) * (1.0 + 0.07 * (i + l) as f64))
+            });
+            StateFeedback::new(k, [[0.02, -0.1 * l as f64], [0.2, 0.01]], 4500.0)
+        };
+        let mut scalar: [FeedbackLane; L] = core::array::from_fn(|l| match l {
+            5 => FeedbackLane::Passive,
+            0 | 3 | 6 => {
+                let s = 1.0 + 0.05 * l as f64;
+                let filter = WkFilter {
+                    // Stable: diagonal 0.9, off-diagonal ±0.01 (spectral radius < 1).
+                    a: core::array::from_fn(|i| {
+                        core::array::from_fn(|j| {
+                            if i == j {
+                                0.9
+                            } else {
+                                0.01 * (i as f64 - j as f64) * s
+                            }
+                        })
+                    }),
+                    b: core::array::from_fn(|i| 0.1 * (i + 1) as f64 * s),
+                    c_acc: core::array::from_fn(|j| (j as f64 - 4.0) * 0.3 * s),
+                    d_acc_per_n: [1e-3 * s, -7e-4],
+                };
+                let k_wk = [0, 1]
+                    .map(|i| core::array::from_fn(|j| 50.0 * (j as f64 - 2.0 * i as f64) * s));
+                let mut law = WeightedStateFeedback::new(plain(l), filter, k_wk);
+                if l == 6 {
+                    law.wk.w = core::array::from_fn(|i| 0.01 * i as f64);
+                }
+                FeedbackLane::Weighted(law)
+            }
+            _ => FeedbackLane::Plain(plain(l)),
+        });
+        let mut lanes = StateFeedbackLanes::of(&scalar);
+        let mut held = 0;
+        for k in 0..5_000 {
+            let x: [[f64; L]; 8] = core::array::from_fn(|j| {
+                core::array::from_fn(|l| match wild(k * 10 + j as u64, l) {
+                    v if v.is_finite() => v * 1e-4,
+                    v => v,
+                })
+            });
+            let f: [[f64; L]; 2] =
+                [0, 1].map(|i| core::array::from_fn(|l| wild(k * 10 + 8 + i, l) * 1e-2));
+            let out = lanes.update(&x, &f);
+            for l in 0..L {
+                let xl: [f64; 8] = core::array::from_fn(|j| x[j][l]);
+                let fl = [f[0][l], f[1][l]];
+                let want = match &mut scalar[l] {
+                    FeedbackLane::Passive => [0.0; 2],
+                    FeedbackLane::Plain(law) => law.update_state(&xl, &fl).force_request_n,
+                    FeedbackLane::Weighted(law) => {
+                        let before = law.wk.w;
+                        let r = law.wk.update(&law.feedback, &xl, &fl).force_request_n;
+                        held += usize::from(law.wk.w == before);
+                        r
+                    }
+                };
+                for i in 0..2 {
+                    assert_eq!(out[i][l].to_bits(), want[i].to_bits(), "cycle {k} lane {l}");
+                }
+            }
+        }
+        // The wild inputs exercise both branches of the filter: held and advanced.
+        assert!(held > 100 && held < 3 * 5_000 - 100, "{held} held samples");
+        for l in [0, 3, 6] {
+            let FeedbackLane::Weighted(law) = &scalar[l] else {
+                unreachable!()
+            };
+            assert!(law.wk.w.iter().all(|v| v.is_finite()) && law.wk.w.iter().any(|&v| v != 0.0));
+        }
+    }
+
     #[test]
     fn each_law_lane_has_the_bits_of_its_state_feedback_or_is_passive_zero() {
         let laws: [Option<StateFeedback>; L] = core::array::from_fn(|l| {
@@ -256,7 +477,7 @@ mod tests {
                 StateFeedback::new(k, kf, 4000.0 + 100.0 * l as f64)
             })
         });
-        let lanes = StateFeedbackLanes::new(&laws);
+        let mut lanes = StateFeedbackLanes::new(&laws);
         for k in 0..5_000 {
             let x: [[f64; L]; 8] = core::array::from_fn(|j| {
                 core::array::from_fn(|l| match wild(k * 10 + j as u64, l) {

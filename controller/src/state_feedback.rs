@@ -97,9 +97,9 @@ pub struct WkFilter {
 /// state feedback, on the true state or on an observer's estimate. Fixed arrays, no heap.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WkState {
-    filter: WkFilter,
-    k_wk: [[f64; WK_STATES]; 2],
-    w: [f64; WK_STATES],
+    pub(crate) filter: WkFilter,
+    pub(crate) k_wk: [[f64; WK_STATES]; 2],
+    pub(crate) w: [f64; WK_STATES],
 }
 
 impl WkState {
@@ -177,8 +177,8 @@ impl WkState {
 /// sample. Fixed arrays, no heap.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WeightedStateFeedback {
-    feedback: StateFeedback,
-    wk: WkState,
+    pub(crate) feedback: StateFeedback,
+    pub(crate) wk: WkState,
 }
 
 impl WeightedStateFeedback {

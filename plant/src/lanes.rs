@@ -8,6 +8,8 @@
 //! tests below hold every lane to its scalar plant, and a change to one must be made to
 //! both.
 
+// The lane functions are `#[inline(always)]` so that the batched cycle's AVX and AVX-512
+// copies (rt-runner's `offline::batch`) vectorise them at their width.
 // Lane loops index several arrays in lockstep by the lane, which is the form LLVM
 // vectorises; iterator zips over five arrays would only hide that.
 #![allow(clippy::needless_range_loop)]
@@ -106,7 +108,7 @@ impl<const L: usize> PlantLanes<L> {
     /// The body acceleration and dynamic tyre forces now, with `force_n[axle][lane]`
     /// applied and the road at `road_m[axle][lane]`: [`crate::HalfCarPlant::observe`]'s
     /// `body_acc_mps2` and `dynamic_tyre_force_n`, lane by lane.
-    #[inline]
+    #[inline(always)]
     pub fn observe(&self, force_n: &[[f64; L]; 2], road_m: &[[f64; L]; 2]) -> LaneOutputs<L> {
         let z = &self.z;
         let mut out = LaneOutputs {
@@ -132,7 +134,7 @@ impl<const L: usize> PlantLanes<L> {
     /// One step of every lane, [`crate::HalfCarPlant::step_affine`]'s: the force
     /// `force_n[axle][lane]` held, the road `[axle][lane]` at t (`y0`), t + dt/2 (`yh`)
     /// and t + dt (`y1`).
-    #[inline]
+    #[inline(always)]
     pub fn step(
         &mut self,
         force_n: &[[f64; L]; 2],
@@ -152,7 +154,7 @@ impl<const L: usize> PlantLanes<L> {
 /// [`PhysicalEnvelope::check`]'s one-pass verdict over `L` lanes: whether every lane's
 /// state `z[state][lane]` and body acceleration are inside (and so finite). Only when it
 /// is `false` does a lane need the scalar check, which names its violation.
-#[inline]
+#[inline(always)]
 pub fn all_inside<const L: usize>(
     envelope: &PhysicalEnvelope,
     z: &[[f64; L]; 8],
@@ -200,7 +202,7 @@ impl<const L: usize> WeightingLanes<L> {
     }
 
     /// Filters one sample per lane.
-    #[inline]
+    #[inline(always)]
     pub fn step(&mut self, x: &[f64; L]) -> [f64; L] {
         let mut acc = *x;
         for k in 0..self.n {

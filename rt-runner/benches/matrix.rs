@@ -9,10 +9,12 @@
 //! so the ratio is measured under one load. `lean_kept` is what `study` ran before the
 //! batch.
 //!
-//! `study_case_lqr_40kmh/*`: the same 10 s case with the plain LQR (`control/lqr.toml`,
-//! the studies' base) on the affine step, the scalar lean cycle against the batched one
-//! (`offline::batch`, eight cases per run, counted as 8 × 10 000 elements so the
-//! per-element time is per case-cycle), side by side.
+//! `study_case_lqr_40kmh/*` and `study_case_comfort_40kmh/*`: the same 10 s case with the
+//! plain LQR (`control/lqr.toml`, the studies' base) and with the comfort preset (the
+//! main job's Wk-weighted LQR, `control/comfort.toml`) on the affine step, the scalar
+//! lean cycle against the batched one (`offline::batch`, one case alone and eight cases
+//! per run, counted as 8 × 10 000 elements so the per-element time is per case-cycle),
+//! side by side.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -61,33 +63,38 @@ fn benches(c: &mut Criterion) {
     }
     g.finish();
 
-    let lqr = BenchConfig::load(&path.with_file_name("control/lqr.toml")).unwrap();
-    let setup = ModelSetup {
-        integrator: IntegratorKind::Affine,
-        ..lqr.model_setup_at(40.0, 10.0).unwrap()
-    };
-    // Eight different vehicles, as a study's batch is.
-    let lanes: [ModelSetup; LANES] = std::array::from_fn(|l| {
-        let mut s = setup.clone();
-        s.vehicle.sprung_mass_kg *= 0.92 + 0.02 * l as f64;
-        s
-    });
-    let refs: [&ModelSetup; LANES] = std::array::from_fn(|l| &lanes[l]);
-    let mut g = c.benchmark_group("study_case_lqr_40kmh");
-    g.throughput(Throughput::Elements(10_000));
-    g.bench_function("lean_kept_affine", |b| {
-        b.iter(|| black_box(run_kept_case(&setup, 10.0)))
-    });
-    // One case alone in a batch of one lane: the scalar case's arithmetic in the lean
-    // structure-of-arrays cycle (no nalgebra state, no outputs the kept metrics skip).
-    g.bench_function("batch1_kept_affine", |b| {
-        b.iter(|| black_box(KeptBatch::<1>::new(&[&setup]).run(10.0)))
-    });
-    g.throughput(Throughput::Elements(10_000 * LANES as u64));
-    g.bench_function("batch8_kept_affine", |b| {
-        b.iter(|| black_box(KeptBatch::<LANES>::new(&refs).run(10.0)))
-    });
-    g.finish();
+    for (group, file) in [
+        ("study_case_lqr_40kmh", "control/lqr.toml"),
+        ("study_case_comfort_40kmh", "control/comfort.toml"),
+    ] {
+        let cfg = BenchConfig::load(&path.with_file_name(file)).unwrap();
+        let setup = ModelSetup {
+            integrator: IntegratorKind::Affine,
+            ..cfg.model_setup_at(40.0, 10.0).unwrap()
+        };
+        // Eight different vehicles, as a study's batch is.
+        let lanes: [ModelSetup; LANES] = std::array::from_fn(|l| {
+            let mut s = setup.clone();
+            s.vehicle.sprung_mass_kg *= 0.92 + 0.02 * l as f64;
+            s
+        });
+        let refs: [&ModelSetup; LANES] = std::array::from_fn(|l| &lanes[l]);
+        let mut g = c.benchmark_group(group);
+        g.throughput(Throughput::Elements(10_000));
+        g.bench_function("lean_kept_affine", |b| {
+            b.iter(|| black_box(run_kept_case(&setup, 10.0)))
+        });
+        // One case alone in a batch of one lane: the scalar case's arithmetic in the lean
+        // structure-of-arrays cycle (no nalgebra state, no outputs the kept metrics skip).
+        g.bench_function("batch1_kept_affine", |b| {
+            b.iter(|| black_box(KeptBatch::<1>::new(&[&setup]).run(10.0)))
+        });
+        g.throughput(Throughput::Elements(10_000 * LANES as u64));
+        g.bench_function("batch8_kept_affine", |b| {
+            b.iter(|| black_box(KeptBatch::<LANES>::new(&refs).run(10.0)))
+        });
+        g.finish();
+    }
 }
 
 criterion_group!(matrix, benches);

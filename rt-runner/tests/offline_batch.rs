@@ -31,6 +31,16 @@ fn lqr_at(speed_kmh: f64) -> ModelSetup {
     }
 }
 
+/// The comfort preset (the Wk-weighted LQR the main job runs) at `speed_kmh`, on the
+/// affine step, 10 s.
+fn comfort_at(speed_kmh: f64) -> ModelSetup {
+    let cfg = load("bench-configs/control/comfort.toml");
+    ModelSetup {
+        integrator: IntegratorKind::Affine,
+        ..cfg.model_setup_at(speed_kmh, 10.0).unwrap()
+    }
+}
+
 fn with_mode(s: &ModelSetup, mode: ControllerMode) -> ModelSetup {
     ModelSetup { mode, ..s.clone() }
 }
@@ -57,11 +67,11 @@ fn assert_lanes_are_scalar(what: &str, setups: &[ModelSetup], outcomes: &[KeptOu
     }
 }
 
-/// Twelve cases (a full batch and a padded one of four): different vehicles, roads,
-/// speeds and actuators per lane, passive and active lanes side by side, a kerb at t = 0
-/// (the enable ramp at work), three lanes that diverge on three different cycles (a 1 m
-/// pothole passive and active, and an LQR gain of the wrong sign) among lanes that run
-/// the 10 s.
+/// Seventeen cases (two full batches and a padded one): different vehicles, roads,
+/// speeds and actuators per lane, passive, plain-LQR and comfort (Wk filter) lanes side
+/// by side, kerbs at t = 0 (the enable ramp at work), lanes that diverge on different
+/// cycles (a 1 m pothole passive, plain and comfort, and an LQR gain of the wrong sign)
+/// among lanes that run the 10 s.
 #[test]
 fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
     let base = lqr_at(40.0);
@@ -122,6 +132,18 @@ fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
     design.k_force[0] = [0.0; 2];
     let mut light = lqr_at(80.0);
     light.vehicle.sprung_mass_kg *= 0.9;
+    let comfort = comfort_at(40.0);
+    let mut comfort_heavy = comfort_at(60.0);
+    comfort_heavy.vehicle.sprung_mass_kg *= 1.15;
+    comfort_heavy.vehicle.rear_damper_ns_per_m *= 0.7;
+    let comfort_slow = ModelSetup {
+        actuator: slow.actuator,
+        ..comfort.clone()
+    };
+    let comfort_deep = ModelSetup {
+        road: deep.road.clone(),
+        ..comfort.clone()
+    };
     let active = ControllerMode::Active;
     let passive = ControllerMode::Passive;
     // `front_idle` first: in either grouping below it shares no batch with `kerb`,
@@ -140,6 +162,10 @@ fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
         with_mode(&soft, active),
         with_mode(&light, passive),
         with_mode(&kerb, active),
+        with_mode(&comfort, active),
+        with_mode(&comfort_deep, active),
+        with_mode(&comfort_slow, active),
+        with_mode(&comfort_heavy, active),
     ];
     let refs: Vec<&ModelSetup> = setups.iter().collect();
     assert!(batchable(&refs), "every case is of the batch class");
@@ -156,6 +182,17 @@ fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
         cycles.len() >= 3,
         "three lanes diverge on different cycles: {cycles:?}"
     );
+    assert!(
+        outcomes[14].1.is_some(),
+        "the comfort law in a 1 m pothole diverges"
+    );
+    for l in [13, 15, 16] {
+        assert!(outcomes[l].1.is_none(), "comfort lane {l} runs the 10 s");
+        assert!(
+            outcomes[l].0.value("peak_force_n") > 100.0,
+            "comfort lane {l} acts"
+        );
+    }
     assert!(
         outcomes.iter().filter(|(_, d)| d.is_none()).count() >= 8,
         "most lanes run the 10 s"
@@ -209,9 +246,12 @@ fn a_shared_road_and_an_all_passive_batch_keep_the_scalar_bits() {
 #[test]
 fn cases_outside_the_class_run_scalar_with_the_same_results() {
     let base = lqr_at(40.0);
-    let comfort = load("bench-configs/pothole-40kmh.toml")
-        .model_setup_at(40.0, 10.0)
-        .unwrap();
+    let lqg = ModelSetup {
+        integrator: IntegratorKind::Affine,
+        ..load("bench-configs/control/lqg.toml")
+            .model_setup_at(40.0, 10.0)
+            .unwrap()
+    };
     let skyhook = ModelSetup {
         integrator: IntegratorKind::Affine,
         ..load("bench-configs/paper-matrix.toml")
@@ -228,12 +268,17 @@ fn cases_outside_the_class_run_scalar_with_the_same_results() {
     };
     assert_eq!(BatchClass::of(&base), BatchClass::Lane);
     assert_eq!(
+        BatchClass::of(&comfort_at(40.0)),
+        BatchClass::Lane,
+        "the comfort law reads the state and the measured forces only"
+    );
+    assert_eq!(
         BatchClass::of(&with_mode(&skyhook, ControllerMode::Passive)),
         BatchClass::Lane,
         "passive is zero force whatever the law"
     );
     for (what, s) in [
-        ("comfort Wk law", &comfort),
+        ("LQG (the observer reads the noisy sensors)", &lqg),
         ("skyhook-PID", &with_mode(&skyhook, ControllerMode::Active)),
         ("RK4", &rk4),
         ("unilateral tyre", &unilateral),
@@ -253,19 +298,22 @@ fn cases_outside_the_class_run_scalar_with_the_same_results() {
 }
 
 /// `study`'s rows from batches (two full and a padded one) have the bytes of the rows
-/// it runs case by case, and do not depend on where a batch starts.
+/// it runs case by case, and do not depend on where a batch starts: for the plain LQR
+/// study and for the comfort preset's.
 #[test]
 fn study_rows_from_batches_are_the_case_by_case_rows() {
-    let study = Study::load(&repo("bench-configs/studies/mc-100k.toml")).unwrap();
-    let cases: Vec<usize> = (0..21).collect();
-    let single: Vec<String> = cases.iter().map(|&i| study.run(i).to_csv()).collect();
-    let batched: Vec<String> = study.run_batch(&cases).iter().map(|r| r.to_csv()).collect();
-    assert_eq!(batched, single);
-    let shifted: Vec<String> = study
-        .run_batch(&cases[3..])
-        .iter()
-        .map(|r| r.to_csv())
-        .collect();
-    assert_eq!(shifted, single[3..]);
-    assert!(single.iter().all(|r| r.contains(",ok,")), "{single:?}");
+    for file in ["mc-100k.toml", "comfort-mass-speed.toml"] {
+        let study = Study::load(&repo("bench-configs/studies").join(file)).unwrap();
+        let cases: Vec<usize> = (0..21).collect();
+        let single: Vec<String> = cases.iter().map(|&i| study.run(i).to_csv()).collect();
+        let batched: Vec<String> = study.run_batch(&cases).iter().map(|r| r.to_csv()).collect();
+        assert_eq!(batched, single, "{file}");
+        let shifted: Vec<String> = study
+            .run_batch(&cases[3..])
+            .iter()
+            .map(|r| r.to_csv())
+            .collect();
+        assert_eq!(shifted, single[3..], "{file}");
+        assert!(single.iter().all(|r| r.contains(",ok,")), "{file}: {single:?}");
+    }
 }

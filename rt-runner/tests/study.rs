@@ -199,3 +199,26 @@ fn one_and_two_threads_write_the_same_bytes() {
     let rows = std::fs::read_to_string(one.join("cases.csv")).unwrap();
     assert_eq!(rows.lines().count(), 24, "{rows}");
 }
+
+/// Every study shipped in `bench-configs/studies` loads (its base, factors and metrics
+/// are valid) and its first case runs to an `ok` row: a user's copy starts from a study
+/// that works.
+#[test]
+fn every_shipped_study_loads_and_runs_its_first_case() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs/studies");
+    let mut names = Vec::new();
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let study = rt_runner::study::Study::load(&path)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            let row = study.run(0).to_csv();
+            assert!(row.contains(",ok,"), "{}: case 0: {row}", path.display());
+            names.push(path.file_name().unwrap().to_string_lossy().into_owned());
+        }
+    }
+    names.sort();
+    for want in ["comfort-mass-speed.toml", "mass-speed.toml", "mc-100k.toml"] {
+        assert!(names.iter().any(|n| n == want), "{want} missing: {names:?}");
+    }
+}

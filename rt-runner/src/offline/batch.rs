@@ -9,9 +9,10 @@
 //! at the start, until every lane has handed over), and naming an envelope violation
 //! (only when a lane leaves the envelope; the inside test itself is vectorised).
 //!
-//! The class batched: linear tyre, affine integrator, and either passive or the plain
-//! LQR state feedback ([`ControlLaw::StateFeedback`]), which read the state and the
-//! measured forces only, never the noisy measurements ([`BatchClass::of`]). Every other
+//! The class batched: linear tyre, affine integrator, and passive, the plain LQR state
+//! feedback ([`ControlLaw::StateFeedback`]) or the comfort LQR with its Wk filter
+//! ([`ControlLaw::WeightedStateFeedback`]), which read the state and the measured forces
+//! only, never the noisy measurements ([`BatchClass::of`]). Every other
 //! case, and a batch whose cases do not share one step, keeps the scalar lean cycle.
 //! A lane that diverges keeps its metrics and divergence as of that cycle, as the
 //! scalar case stops there, and is then held at rest while the others go on.
@@ -20,10 +21,9 @@
 // vectorises; iterator zips over five arrays would only hide that.
 #![allow(clippy::needless_range_loop)]
 
-use controller::lanes::{ActuatorLanes, EnvelopeLanes, StateFeedbackLanes};
+use controller::lanes::{ActuatorLanes, EnvelopeLanes, FeedbackLane, StateFeedbackLanes};
 use controller::{
     finite_or_zero, ActuatorModel, BumplessEnable, CommandEnvelope, ControlLaw, ControllerMode,
-    StateFeedback,
 };
 use plant::lanes::{PlantLanes, WeightingLanes};
 use plant::{HalfCarModel, IsoWeighting, PhysicalEnvelope, RoadInput, TyreModel, WeightingFilter};
@@ -39,7 +39,8 @@ pub const LANES: usize = 8;
 /// Whether a case can run in a batch lane.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BatchClass {
-    /// Passive or the plain state feedback, linear tyre, affine step: batchable.
+    /// Passive, the plain or the comfort state feedback, linear tyre, affine step:
+    /// batchable.
     Lane,
     /// Any other law, tyre or integrator: the scalar lean cycle.
     Scalar,
@@ -49,7 +50,7 @@ impl BatchClass {
     /// The class of `setup`.
     pub fn of(setup: &ModelSetup) -> Self {
         let law_ok = match setup.control_law() {
-            ControlLaw::StateFeedback(_) => true,
+            ControlLaw::StateFeedback(_) | ControlLaw::WeightedStateFeedback(_) => true,
             ControlLaw::SkyhookPid(s) => s.mode() == ControllerMode::Passive,
             _ => false,
         };
@@ -95,7 +96,7 @@ impl<const L: usize> KeptLanes<L> {
     }
 
     /// One sample per lane: `KeptMetrics::push`'s fields, `[lane]` or `[axle][lane]`.
-    #[inline]
+    #[inline(always)]
     fn push(
         &mut self,
         body_acc_mps2: &[f64; L],
@@ -226,11 +227,11 @@ impl<const L: usize> KeptBatch<L> {
         let models: [HalfCarModel; L] = std::array::from_fn(|l| {
             HalfCarModel::new(&setups[l].vehicle).with_tyre(setups[l].tyre)
         });
-        let laws: [Option<StateFeedback>; L] =
-            std::array::from_fn(|l| match setups[l].control_law() {
-                ControlLaw::StateFeedback(f) => Some(f),
-                _ => None,
-            });
+        let laws: [FeedbackLane; L] = std::array::from_fn(|l| match setups[l].control_law() {
+            ControlLaw::StateFeedback(f) => FeedbackLane::Plain(f),
+            ControlLaw::WeightedStateFeedback(w) => FeedbackLane::Weighted(w),
+            _ => FeedbackLane::Passive,
+        });
         let actuator_models: [ActuatorModel; L] =
             std::array::from_fn(|l| ActuatorModel::new(setups[l].actuator, dt_s));
         let envelopes: [CommandEnvelope; L] = std::array::from_fn(|l| {
@@ -240,7 +241,7 @@ impl<const L: usize> KeptBatch<L> {
         });
         let roads: [RoadInput; L] = std::array::from_fn(|l| setups[l].road.clone());
         let shared_road = roads.iter().all(|r| r == &roads[0]);
-        let all_passive = laws.iter().all(Option::is_none);
+        let all_passive = laws.iter().all(|l| *l == FeedbackLane::Passive);
         let mut road_now = [[0.0; L]; 2];
         for (l, road) in roads.iter().enumerate() {
             let y = road.heights_m(0.0);
@@ -252,7 +253,7 @@ impl<const L: usize> KeptBatch<L> {
             roads,
             shared_road,
             all_passive,
-            law: StateFeedbackLanes::new(&laws),
+            law: StateFeedbackLanes::of(&laws),
             bumpless: std::array::from_fn(|l| {
                 BumplessEnable::new(
                     limits
@@ -473,17 +474,26 @@ mod tests {
     /// a CPU with AVX-512 never picks on its own) gives each lane its scalar case's bits.
     #[test]
     fn every_instruction_set_path_gives_the_scalar_bits() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../bench-configs/control/lqr.toml");
-        let base = ModelSetup {
-            integrator: IntegratorKind::Affine,
-            ..BenchConfig::load(&path)
-                .unwrap()
-                .model_setup_at(40.0, 3.0)
-                .unwrap()
+        let at = |file: &str| {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../bench-configs/control")
+                .join(file);
+            ModelSetup {
+                integrator: IntegratorKind::Affine,
+                ..BenchConfig::load(&path)
+                    .unwrap()
+                    .model_setup_at(40.0, 3.0)
+                    .unwrap()
+            }
         };
+        let (plain, comfort) = (at("lqr.toml"), at("comfort.toml"));
+        // Plain LQR, passive and comfort lanes side by side.
         let setups: [ModelSetup; LANES] = std::array::from_fn(|l| {
-            let mut s = base.clone();
+            let mut s = if l % 3 == 2 {
+                comfort.clone()
+            } else {
+                plain.clone()
+            };
             s.vehicle.sprung_mass_kg *= 0.9 + 0.03 * l as f64;
             if l % 3 == 1 {
                 s.mode = ControllerMode::Passive;
