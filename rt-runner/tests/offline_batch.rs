@@ -314,6 +314,9 @@ fn study_rows_from_batches_are_the_case_by_case_rows() {
             .map(|r| r.to_csv())
             .collect();
         assert_eq!(shifted, single[3..], "{file}");
-        assert!(single.iter().all(|r| r.contains(",ok,")), "{file}: {single:?}");
+        assert!(
+            single.iter().all(|r| r.contains(",ok,")),
+            "{file}: {single:?}"
+        );
     }
 }
