@@ -341,6 +341,16 @@ mod tests {
         }
     }
 
+    /// Sample `k`'s wild plant states `[state][lane]`, the finite ones scaled to metres.
+    fn wild_state(k: u64) -> [[f64; L]; 8] {
+        core::array::from_fn(|j| {
+            core::array::from_fn(|l| match wild(k * 10 + j as u64, l) {
+                v if v.is_finite() => v * 1e-4,
+                v => v,
+            })
+        })
+    }
+
     fn limits(l: usize) -> ActuatorLimits {
         ActuatorLimits {
             max_force_n: 3000.0 + 500.0 * l as f64,
@@ -427,12 +437,7 @@ mod tests {
         let mut lanes = StateFeedbackLanes::of(&scalar);
         let mut held = 0;
         for k in 0..5_000 {
-            let x: [[f64; L]; 8] = core::array::from_fn(|j| {
-                core::array::from_fn(|l| match wild(k * 10 + j as u64, l) {
-                    v if v.is_finite() => v * 1e-4,
-                    v => v,
-                })
-            });
+            let x = wild_state(k);
             let f: [[f64; L]; 2] =
                 [0, 1].map(|i| core::array::from_fn(|l| wild(k * 10 + 8 + i, l) * 1e-2));
             let out = lanes.update(&x, &f);
@@ -479,12 +484,7 @@ mod tests {
         });
         let mut lanes = StateFeedbackLanes::new(&laws);
         for k in 0..5_000 {
-            let x: [[f64; L]; 8] = core::array::from_fn(|j| {
-                core::array::from_fn(|l| match wild(k * 10 + j as u64, l) {
-                    v if v.is_finite() => v * 1e-4,
-                    v => v,
-                })
-            });
+            let x = wild_state(k);
             let f: [[f64; L]; 2] =
                 [0, 1].map(|i| core::array::from_fn(|l| wild(k * 10 + 8 + i, l)));
             let out = lanes.update(&x, &f);
