@@ -98,7 +98,9 @@ impl Loop {
 
 fn benches(c: &mut Criterion) {
     let mut l = Loop::new(false);
-    // Park the plant inside the pothole window so the road's cos() runs every step.
+    // Start the plant inside the pothole window, with a moving state; the steps criterion
+    // times drift onto the flat road after ~27 iterations (0.3 m at 40 km/h), so these
+    // figures hold no road cos() (see the module doc).
     for _ in 0..2100 {
         l.cycle();
     }
