@@ -9,7 +9,8 @@
 //! law's update at a third of a study's time, out of line).
 //!
 //! These duplicate the arithmetic of [`ActuatorModel::step`], [`CommandEnvelope::apply`],
-//! [`StateFeedback::update_state`] and [`WeightedStateFeedback::update`] lane by lane, in
+//! [`StateFeedback::update_state`], [`WeightedStateFeedback::update`] and
+//! [`SkyhookPid::update`] lane by lane, in
 //! the same order and without FMA, so that each lane has the bits of its scalar type (the
 //! tests below hold them to that); a change to one must be made to both.
 
@@ -17,7 +18,10 @@
 // vectorises; iterator zips over five arrays would only hide that.
 #![allow(clippy::needless_range_loop)]
 
-use crate::{ActuatorModel, CommandEnvelope, StateFeedback, WeightedStateFeedback, WK_STATES};
+use crate::{
+    ActuatorModel, CommandEnvelope, ControllerMode, ErrorSignal, SkyhookPid, StateFeedback,
+    WeightedStateFeedback, WK_STATES,
+};
 
 /// `f64::clamp` as core writes it (two compares, no NaN special case), so a lane
 /// clamps to the same bits; without its `min <= max` assertion, which the lanes'
@@ -318,6 +322,112 @@ impl<const L: usize> WkLanes<L> {
     }
 }
 
+/// `L` skyhook-PID laws (the paper's), one per lane, or none on a lane (zero force): two
+/// PIDs per lane on the negated suspension or body-corner velocity.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SkyhookLanes<const L: usize> {
+    /// The lane runs an active skyhook-PID.
+    active: [bool; L],
+    /// The lane's error is the suspension velocity (`Relative`), else the body corner's.
+    relative: [bool; L],
+    kp: [f64; L],
+    ki: [f64; L],
+    kd: [f64; L],
+    derivative_filter_n: [f64; L],
+    anti_windup_kb: [f64; L],
+    dt_s: [f64; L],
+    force_limit_n: [f64; L],
+    /// `integral[axle][lane]`, N.
+    integral: [[f64; L]; 2],
+    /// `filter_state[axle][lane]`: the derivative filter.
+    filter_state: [[f64; L]; 2],
+}
+
+impl<const L: usize> SkyhookLanes<L> {
+    /// Lane `l` runs `laws[l]` when it is an active skyhook-PID (both corners' PIDs as
+    /// they are; one gain set and step per law, as [`SkyhookPid::new`] makes them), and
+    /// requests zero otherwise.
+    pub fn new(laws: &[Option<SkyhookPid>; L]) -> Self {
+        let mut s = Self {
+            active: [false; L],
+            relative: [false; L],
+            kp: [0.0; L],
+            ki: [0.0; L],
+            kd: [0.0; L],
+            derivative_filter_n: [0.0; L],
+            anti_windup_kb: [0.0; L],
+            dt_s: [0.0; L],
+            force_limit_n: [0.0; L],
+            integral: [[0.0; L]; 2],
+            filter_state: [[0.0; L]; 2],
+        };
+        for (l, law) in laws.iter().enumerate() {
+            let Some(law) = law.filter(|c| c.mode == ControllerMode::Active) else {
+                continue;
+            };
+            let pid = &law.corners[0];
+            debug_assert_eq!(pid.gains, law.corners[1].gains);
+            s.active[l] = true;
+            s.relative[l] = law.error_signal == ErrorSignal::Relative;
+            s.kp[l] = pid.gains.kp;
+            s.ki[l] = pid.gains.ki;
+            s.kd[l] = pid.gains.kd;
+            s.derivative_filter_n[l] = pid.gains.derivative_filter_n;
+            s.anti_windup_kb[l] = pid.gains.anti_windup_kb;
+            s.dt_s[l] = pid.dt_s;
+            s.force_limit_n[l] = law.force_limit_n;
+            for axle in 0..2 {
+                s.integral[axle][l] = law.corners[axle].integral;
+                s.filter_state[axle][l] = law.corners[axle].filter_state;
+            }
+        }
+        s
+    }
+
+    /// Whether any lane runs a skyhook-PID.
+    pub fn any_active(&self) -> bool {
+        self.active.iter().any(|&a| a)
+    }
+
+    /// Whether lane `lane` runs a skyhook-PID.
+    pub fn is_active(&self, lane: usize) -> bool {
+        self.active[lane]
+    }
+
+    /// [`SkyhookPid::update`]'s force requests on every lane from the suspension and
+    /// body-corner velocities `[axle][lane]` (0.0 on a lane without the law; the
+    /// output clamped, not checked for finiteness, as the scalar law's).
+    #[inline(always)]
+    pub fn update(
+        &mut self,
+        suspension_velocity_mps: &[[f64; L]; 2],
+        body_corner_velocity_mps: &[[f64; L]; 2],
+    ) -> [[f64; L]; 2] {
+        let mut out = [[0.0; L]; 2];
+        for axle in 0..2 {
+            for l in 0..L {
+                let v = if self.relative[l] {
+                    suspension_velocity_mps[axle][l]
+                } else {
+                    body_corner_velocity_mps[axle][l]
+                };
+                let error = -v;
+                let p = self.kp[l] * error;
+                let d =
+                    self.derivative_filter_n[l] * (self.kd[l] * error - self.filter_state[axle][l]);
+                let i = self.integral[axle][l];
+                let unsaturated = p + i + d;
+                let output = clamp(unsaturated, -self.force_limit_n[l], self.force_limit_n[l]);
+                self.filter_state[axle][l] += self.dt_s[l] * d;
+                self.integral[axle][l] += self.dt_s[l]
+                    * (self.ki[l] * error + self.anti_windup_kb[l] * (output - unsaturated));
+                out[axle][l] = if self.active[l] { output } else { 0.0 };
+            }
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -390,6 +500,80 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Skyhook-PID lanes with different gains, limits and error signals, one in passive
+    /// mode and one without the law: each lane's requests have the bits of its scalar
+    /// [`SkyhookPid`] over 20 000 samples of wild velocities (saturating, non-finite).
+    #[test]
+    fn each_skyhook_lane_has_the_bits_of_its_scalar_law() {
+        use crate::PidGains;
+        let mut scalar: [Option<SkyhookPid>; L] = core::array::from_fn(|l| {
+            (l != 4).then(|| {
+                let gains = PidGains {
+                    kp: 1200.0 * (1.0 + 0.1 * l as f64),
+                    ki: 450.0 + 10.0 * l as f64,
+                    kd: 500.0 - 20.0 * l as f64,
+                    derivative_filter_n: 20.0 + l as f64,
+                    anti_windup_kb: 0.5 + 0.5 * l as f64,
+                };
+                let mode = if l == 6 {
+                    ControllerMode::Passive
+                } else {
+                    ControllerMode::Active
+                };
+                let signal = if l % 2 == 0 {
+                    ErrorSignal::Relative
+                } else {
+                    ErrorSignal::Absolute
+                };
+                SkyhookPid::new(mode, signal, gains, 1e-3, 3000.0 + 300.0 * l as f64)
+            })
+        });
+        let mut lanes = SkyhookLanes::new(&scalar);
+        assert!(lanes.any_active() && !lanes.is_active(4) && !lanes.is_active(6));
+        let mut saturated = 0;
+        for k in 0..20_000 {
+            // A 1.6 Hz swing of ±0.8 m/s with a little noise (the integrators wind up and
+            // unwind, the limit is reached and left), a ±10 m/s kick now and then, and
+            // non-finite ones only in the last 100 samples, as they poison a PID's state
+            // for good (in both forms).
+            let v = |i: u64, l: usize| match wild(4 * k + i, l) {
+                w if k >= 19_900 => w,
+                w if !w.is_finite() => 0.3,
+                w if k % 997 == 0 => w.clamp(-1e4, 1e4) * 1e-3,
+                w => {
+                    0.8 * (0.01 * k as f64 + (l + 2 * i as usize) as f64).sin()
+                        + w.clamp(-1e4, 1e4) * 1e-6
+                }
+            };
+            let susp: [[f64; L]; 2] = [0, 1].map(|i| core::array::from_fn(|l| v(i, l)));
+            let corner: [[f64; L]; 2] = [0, 1].map(|i| core::array::from_fn(|l| v(2 + i, l)));
+            let out = lanes.update(&susp, &corner);
+            for l in 0..L {
+                let want = match &mut scalar[l] {
+                    Some(law) => {
+                        let sensors = crate::SuspensionSensors {
+                            suspension_velocity_mps: [susp[0][l], susp[1][l]],
+                            body_corner_velocity_mps: [corner[0][l], corner[1][l]],
+                            ..Default::default()
+                        };
+                        law.update(&sensors).force_request_n
+                    }
+                    None => [0.0; 2],
+                };
+                for i in 0..2 {
+                    assert_eq!(out[i][l].to_bits(), want[i].to_bits(), "cycle {k} lane {l}");
+                    saturated += usize::from(out[i][l].abs() >= 3000.0);
+                }
+            }
+        }
+        // Both sides of the limit: of the six active lanes' 240 000 requests, between
+        // a tenth and nine tenths saturated.
+        assert!(
+            (24_000..216_000).contains(&saturated),
+            "{saturated} saturated requests"
+        );
     }
 
     /// Lanes 0, 3 and 6 run the comfort law (each its own filter and K_w, one started

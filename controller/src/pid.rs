@@ -90,10 +90,10 @@ pub struct PidTerms {
 /// I_{k+1} = I_k + dt·(Ki·e_k + Kb·(u_sat,k − u_k)).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pid {
-    gains: PidGains,
-    dt_s: f64,
-    integral: f64,
-    filter_state: f64,
+    pub(crate) gains: PidGains,
+    pub(crate) dt_s: f64,
+    pub(crate) integral: f64,
+    pub(crate) filter_state: f64,
 }
 
 impl Pid {

@@ -59,10 +59,10 @@ pub struct ControllerOutput {
 /// Two independent SISO skyhook-PID loops.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SkyhookPid {
-    mode: ControllerMode,
-    error_signal: ErrorSignal,
-    force_limit_n: f64,
-    corners: [Pid; 2],
+    pub(crate) mode: ControllerMode,
+    pub(crate) error_signal: ErrorSignal,
+    pub(crate) force_limit_n: f64,
+    pub(crate) corners: [Pid; 2],
 }
 
 impl SkyhookPid {

@@ -26,6 +26,10 @@ pub struct LaneOutputs<const L: usize> {
     pub body_acc_mps2: [f64; L],
     /// Dynamic tyre force `[axle][lane]`, N (compression positive).
     pub dynamic_tyre_force_n: [[f64; L]; 2],
+    /// Suspension deflection rate `[axle][lane]`, m/s (the skyhook-PID's relative error).
+    pub suspension_velocity_mps: [[f64; L]; 2],
+    /// Body velocity at the suspension mounts `[axle][lane]`, m/s (its absolute error).
+    pub body_corner_velocity_mps: [[f64; L]; 2],
 }
 
 /// `L` linear-tyre half-cars stepped by their affine maps, all with one step and one
@@ -105,15 +109,18 @@ impl<const L: usize> PlantLanes<L> {
         self.dt_s
     }
 
-    /// The body acceleration and dynamic tyre forces now, with `force_n[axle][lane]`
-    /// applied and the road at `road_m[axle][lane]`: [`crate::HalfCarPlant::observe`]'s
-    /// `body_acc_mps2` and `dynamic_tyre_force_n`, lane by lane.
+    /// The body acceleration, dynamic tyre forces and the skyhook-PID's velocities now,
+    /// with `force_n[axle][lane]` applied and the road at `road_m[axle][lane]`:
+    /// [`crate::HalfCarPlant::observe`]'s `body_acc_mps2`, `dynamic_tyre_force_n`,
+    /// `suspension_velocity_mps` and `body_corner_velocity_mps`, lane by lane.
     #[inline(always)]
     pub fn observe(&self, force_n: &[[f64; L]; 2], road_m: &[[f64; L]; 2]) -> LaneOutputs<L> {
         let z = &self.z;
         let mut out = LaneOutputs {
             body_acc_mps2: [0.0; L],
             dynamic_tyre_force_n: [[0.0; L]; 2],
+            suspension_velocity_mps: [[0.0; L]; 2],
+            body_corner_velocity_mps: [[0.0; L]; 2],
         };
         for l in 0..L {
             let (xc, ph, x1, x2) = (z[0][l], z[1][l], z[2][l], z[3][l]);
@@ -127,6 +134,10 @@ impl<const L: usize> PlantLanes<L> {
             out.body_acc_mps2[l] = -(f1 + f2) * self.inv_m[l];
             out.dynamic_tyre_force_n[0][l] = self.kt_front[l] * (road_m[0][l] - x1);
             out.dynamic_tyre_force_n[1][l] = self.kt_rear[l] * (road_m[1][l] - x2);
+            out.suspension_velocity_mps[0][l] = dd1;
+            out.suspension_velocity_mps[1][l] = dd2;
+            out.body_corner_velocity_mps[0][l] = vc - self.l1[l] * w;
+            out.body_corner_velocity_mps[1][l] = vc + self.l2[l] * w;
         }
         out
     }
@@ -271,11 +282,29 @@ mod tests {
                     "step {k} lane {l}"
                 );
                 for i in 0..2 {
-                    assert_eq!(
-                        out.dynamic_tyre_force_n[i][l].to_bits(),
-                        want.dynamic_tyre_force_n[i].to_bits(),
-                        "step {k} lane {l}"
-                    );
+                    for (what, got, want) in [
+                        (
+                            "tyre force",
+                            out.dynamic_tyre_force_n[i][l],
+                            want.dynamic_tyre_force_n[i],
+                        ),
+                        (
+                            "suspension velocity",
+                            out.suspension_velocity_mps[i][l],
+                            want.suspension_velocity_mps[i],
+                        ),
+                        (
+                            "corner velocity",
+                            out.body_corner_velocity_mps[i][l],
+                            want.body_corner_velocity_mps[i],
+                        ),
+                    ] {
+                        assert_eq!(
+                            got.to_bits(),
+                            want.to_bits(),
+                            "step {k} lane {l} {what} {i}"
+                        );
+                    }
                 }
                 for (j, zj) in lanes.state().iter().enumerate() {
                     assert_eq!(

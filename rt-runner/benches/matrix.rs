@@ -9,9 +9,10 @@
 //! so the ratio is measured under one load. `lean_kept` is what `study` ran before the
 //! batch.
 //!
-//! `study_case_lqr_40kmh/*` and `study_case_comfort_40kmh/*`: the same 10 s case with the
-//! plain LQR (`control/lqr.toml`, the studies' base) and with the comfort preset (the
-//! main job's Wk-weighted LQR, `control/comfort.toml`) on the affine step, the scalar
+//! `study_case_{lqr,comfort,skyhook}_40kmh/*`: the same 10 s case with the plain LQR
+//! (`control/lqr.toml`, the studies' base), the comfort preset (the main job's
+//! Wk-weighted LQR, `control/comfort.toml`) and the paper's skyhook-PID
+//! (`paper-40kmh.toml`) on the affine step, the scalar
 //! lean cycle against the batched one (`offline::batch`, one case alone and eight cases
 //! per run, counted as 8 × 10 000 elements so the per-element time is per case-cycle),
 //! side by side.
@@ -66,6 +67,7 @@ fn benches(c: &mut Criterion) {
     for (group, file) in [
         ("study_case_lqr_40kmh", "control/lqr.toml"),
         ("study_case_comfort_40kmh", "control/comfort.toml"),
+        ("study_case_skyhook_40kmh", "paper-40kmh.toml"),
     ] {
         let cfg = BenchConfig::load(&path.with_file_name(file)).unwrap();
         let setup = ModelSetup {

@@ -41,6 +41,17 @@ fn comfort_at(speed_kmh: f64) -> ModelSetup {
     }
 }
 
+/// The paper's skyhook-PID (Table 7 gains) with `signal` at `speed_kmh`, on the affine
+/// step, 10 s.
+fn skyhook_at(speed_kmh: f64, signal: controller::ErrorSignal) -> ModelSetup {
+    let mut cfg = load("bench-configs/paper-40kmh.toml");
+    cfg.controller.error_signal = signal;
+    ModelSetup {
+        integrator: IntegratorKind::Affine,
+        ..cfg.model_setup_at(speed_kmh, 10.0).unwrap()
+    }
+}
+
 fn with_mode(s: &ModelSetup, mode: ControllerMode) -> ModelSetup {
     ModelSetup { mode, ..s.clone() }
 }
@@ -67,9 +78,9 @@ fn assert_lanes_are_scalar(what: &str, setups: &[ModelSetup], outcomes: &[KeptOu
     }
 }
 
-/// Seventeen cases (two full batches and a padded one): different vehicles, roads,
-/// speeds and actuators per lane, passive, plain-LQR and comfort (Wk filter) lanes side
-/// by side, kerbs at t = 0 (the enable ramp at work), lanes that diverge on different
+/// Twenty cases (two full batches and a padded one): different vehicles, roads, speeds
+/// and actuators per lane, passive, plain-LQR, comfort (Wk filter) and skyhook-PID
+/// (relative and absolute) lanes side by side, kerbs at t = 0 (the enable ramp at work), lanes that diverge on different
 /// cycles (a 1 m pothole passive, plain and comfort, and an LQR gain of the wrong sign)
 /// among lanes that run the 10 s.
 #[test]
@@ -144,6 +155,13 @@ fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
         road: deep.road.clone(),
         ..comfort.clone()
     };
+    let skyhook = skyhook_at(40.0, controller::ErrorSignal::Relative);
+    let mut skyhook_absolute = skyhook_at(60.0, controller::ErrorSignal::Absolute);
+    skyhook_absolute.vehicle.sprung_mass_kg *= 0.85;
+    let skyhook_kerb = ModelSetup {
+        road: kerb.road.clone(),
+        ..skyhook.clone()
+    };
     let active = ControllerMode::Active;
     let passive = ControllerMode::Passive;
     // `front_idle` first: in either grouping below it shares no batch with `kerb`,
@@ -160,12 +178,16 @@ fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
         with_mode(&light, active),
         with_mode(&deep, passive),
         with_mode(&soft, active),
-        with_mode(&light, passive),
+        with_mode(&skyhook_kerb, active),
         with_mode(&kerb, active),
         with_mode(&comfort, active),
         with_mode(&comfort_deep, active),
         with_mode(&comfort_slow, active),
+        // Lane 0 of the padded batch.
+        with_mode(&skyhook, active),
+        with_mode(&light, passive),
         with_mode(&comfort_heavy, active),
+        with_mode(&skyhook_absolute, active),
     ];
     let refs: Vec<&ModelSetup> = setups.iter().collect();
     assert!(batchable(&refs), "every case is of the batch class");
@@ -186,12 +208,10 @@ fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
         outcomes[14].1.is_some(),
         "the comfort law in a 1 m pothole diverges"
     );
-    for l in [13, 15, 16] {
-        assert!(outcomes[l].1.is_none(), "comfort lane {l} runs the 10 s");
-        assert!(
-            outcomes[l].0.value("peak_force_n") > 100.0,
-            "comfort lane {l} acts"
-        );
+    // The comfort lanes (13, 15, 18) and the skyhook-PID ones (11, 16, 19).
+    for l in [13, 15, 18, 11, 16, 19] {
+        assert!(outcomes[l].1.is_none(), "lane {l} runs the 10 s");
+        assert!(outcomes[l].0.value("peak_force_n") > 100.0, "lane {l} acts");
     }
     assert!(
         outcomes.iter().filter(|(_, d)| d.is_none()).count() >= 8,
@@ -252,12 +272,7 @@ fn cases_outside_the_class_run_scalar_with_the_same_results() {
             .model_setup_at(40.0, 10.0)
             .unwrap()
     };
-    let skyhook = ModelSetup {
-        integrator: IntegratorKind::Affine,
-        ..load("bench-configs/paper-matrix.toml")
-            .model_setup_at(40.0, 10.0)
-            .unwrap()
-    };
+    let skyhook = skyhook_at(40.0, controller::ErrorSignal::Relative);
     let rk4 = ModelSetup {
         integrator: IntegratorKind::Rk4,
         ..base.clone()
@@ -273,13 +288,12 @@ fn cases_outside_the_class_run_scalar_with_the_same_results() {
         "the comfort law reads the state and the measured forces only"
     );
     assert_eq!(
-        BatchClass::of(&with_mode(&skyhook, ControllerMode::Passive)),
+        BatchClass::of(&skyhook),
         BatchClass::Lane,
-        "passive is zero force whatever the law"
+        "the skyhook-PID reads the true velocities only"
     );
     for (what, s) in [
         ("LQG (the observer reads the noisy sensors)", &lqg),
-        ("skyhook-PID", &with_mode(&skyhook, ControllerMode::Active)),
         ("RK4", &rk4),
         ("unilateral tyre", &unilateral),
     ] {
@@ -288,11 +302,7 @@ fn cases_outside_the_class_run_scalar_with_the_same_results() {
     let mut other_dt = base.clone();
     other_dt.dt_s = 5e-4;
     assert!(!batchable(&[&base, &other_dt]), "one step per batch");
-    let setups = vec![
-        base.clone(),
-        with_mode(&skyhook, ControllerMode::Active),
-        base,
-    ];
+    let setups = vec![base.clone(), lqg, skyhook, base];
     let outcomes = run_kept_cases(&setups, 10.0);
     assert_lanes_are_scalar("mixed classes", &setups, &outcomes);
 }

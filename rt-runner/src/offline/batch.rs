@@ -10,9 +10,11 @@
 //! (only when a lane leaves the envelope; the inside test itself is vectorised).
 //!
 //! The class batched: linear tyre, affine integrator, and passive, the plain LQR state
-//! feedback ([`ControlLaw::StateFeedback`]) or the comfort LQR with its Wk filter
-//! ([`ControlLaw::WeightedStateFeedback`]), which read the state and the measured forces
-//! only, never the noisy measurements ([`BatchClass::of`]). Every other
+//! feedback ([`ControlLaw::StateFeedback`]), the comfort LQR with its Wk filter
+//! ([`ControlLaw::WeightedStateFeedback`]) or the paper's skyhook-PID
+//! ([`ControlLaw::SkyhookPid`]), which read the true state, its velocities and the
+//! measured forces only, never the noisy measurements ([`BatchClass::of`]); the LQG
+//! observer reads those and stays scalar. Every other
 //! case, and a batch whose cases do not share one step, keeps the scalar lean cycle.
 //! A lane that diverges keeps its metrics and divergence as of that cycle, as the
 //! scalar case stops there, and is then held at rest while the others go on.
@@ -21,7 +23,9 @@
 // vectorises; iterator zips over five arrays would only hide that.
 #![allow(clippy::needless_range_loop)]
 
-use controller::lanes::{ActuatorLanes, EnvelopeLanes, FeedbackLane, StateFeedbackLanes};
+use controller::lanes::{
+    ActuatorLanes, EnvelopeLanes, FeedbackLane, SkyhookLanes, StateFeedbackLanes,
+};
 use controller::{
     finite_or_zero, ActuatorModel, BumplessEnable, CommandEnvelope, ControlLaw, ControllerMode,
 };
@@ -39,8 +43,8 @@ pub const LANES: usize = 8;
 /// Whether a case can run in a batch lane.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BatchClass {
-    /// Passive, the plain or the comfort state feedback, linear tyre, affine step:
-    /// batchable.
+    /// Passive, the plain or the comfort state feedback or the skyhook-PID, linear tyre,
+    /// affine step: batchable.
     Lane,
     /// Any other law, tyre or integrator: the scalar lean cycle.
     Scalar,
@@ -50,9 +54,10 @@ impl BatchClass {
     /// The class of `setup`.
     pub fn of(setup: &ModelSetup) -> Self {
         let law_ok = match setup.control_law() {
-            ControlLaw::StateFeedback(_) | ControlLaw::WeightedStateFeedback(_) => true,
-            ControlLaw::SkyhookPid(s) => s.mode() == ControllerMode::Passive,
-            _ => false,
+            ControlLaw::StateFeedback(_)
+            | ControlLaw::WeightedStateFeedback(_)
+            | ControlLaw::SkyhookPid(_) => true,
+            ControlLaw::ObservedStateFeedback(_) => false,
         };
         if law_ok && setup.integrator == IntegratorKind::Affine && setup.tyre == TyreModel::Linear {
             BatchClass::Lane
@@ -162,6 +167,8 @@ pub struct KeptBatch<const L: usize = LANES> {
     /// the cycle skips them.
     all_passive: bool,
     law: StateFeedbackLanes<L>,
+    /// The skyhook-PID lanes' laws, when there are any (their `law` lanes are passive).
+    skyhook: Option<SkyhookLanes<L>>,
     bumpless: [BumplessEnable; L],
     /// Every live lane's ramp has handed over: requests pass through.
     bumpless_done: bool,
@@ -241,7 +248,11 @@ impl<const L: usize> KeptBatch<L> {
         });
         let roads: [RoadInput; L] = std::array::from_fn(|l| setups[l].road.clone());
         let shared_road = roads.iter().all(|r| r == &roads[0]);
-        let all_passive = laws.iter().all(|l| *l == FeedbackLane::Passive);
+        let skyhook = SkyhookLanes::new(&std::array::from_fn(|l| match setups[l].control_law() {
+            ControlLaw::SkyhookPid(c) if c.mode() == ControllerMode::Active => Some(c),
+            _ => None,
+        }));
+        let all_passive = laws.iter().all(|l| *l == FeedbackLane::Passive) && !skyhook.any_active();
         let mut road_now = [[0.0; L]; 2];
         for (l, road) in roads.iter().enumerate() {
             let y = road.heights_m(0.0);
@@ -254,6 +265,7 @@ impl<const L: usize> KeptBatch<L> {
             shared_road,
             all_passive,
             law: StateFeedbackLanes::of(&laws),
+            skyhook: skyhook.any_active().then_some(skyhook),
             bumpless: std::array::from_fn(|l| {
                 BumplessEnable::new(
                     limits
@@ -371,7 +383,17 @@ impl<const L: usize> KeptBatch<L> {
             self.end_lanes_outside(&z, &out.body_acc_mps2, t_s);
         }
         if !self.all_passive {
-            let request = self.law.update(&z, &applied_n);
+            let mut request = self.law.update(&z, &applied_n);
+            if let Some(sky) = &mut self.skyhook {
+                let r = sky.update(&out.suspension_velocity_mps, &out.body_corner_velocity_mps);
+                for i in 0..2 {
+                    for l in 0..L {
+                        if sky.is_active(l) {
+                            request[i][l] = r[i][l];
+                        }
+                    }
+                }
+            }
             let request = if self.bumpless_done {
                 request.map(|r| r.map(finite_or_zero))
             } else {
@@ -476,7 +498,7 @@ mod tests {
     fn every_instruction_set_path_gives_the_scalar_bits() {
         let at = |file: &str| {
             let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../bench-configs/control")
+                .join("../bench-configs")
                 .join(file);
             ModelSetup {
                 integrator: IntegratorKind::Affine,
@@ -486,13 +508,17 @@ mod tests {
                     .unwrap()
             }
         };
-        let (plain, comfort) = (at("lqr.toml"), at("comfort.toml"));
-        // Plain LQR, passive and comfort lanes side by side.
+        let (plain, comfort, skyhook) = (
+            at("control/lqr.toml"),
+            at("control/comfort.toml"),
+            at("paper-40kmh.toml"),
+        );
+        // Plain LQR, passive, comfort and skyhook-PID lanes side by side.
         let setups: [ModelSetup; LANES] = std::array::from_fn(|l| {
-            let mut s = if l % 3 == 2 {
-                comfort.clone()
-            } else {
-                plain.clone()
+            let mut s = match l {
+                2 | 5 => comfort.clone(),
+                0 | 6 => skyhook.clone(),
+                _ => plain.clone(),
             };
             s.vehicle.sprung_mass_kg *= 0.9 + 0.03 * l as f64;
             if l % 3 == 1 {
