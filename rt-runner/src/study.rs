@@ -607,6 +607,28 @@ impl Study {
         self.batched = on;
     }
 
+    /// Which cycle [`Self::run_all`] runs the cases in, for the user: batched, or one
+    /// case at a time and why (`--scalar`, or what keeps the first valid case out of
+    /// the batch class; numeric factors cannot change the class, which the law, the
+    /// integrator and the tyre set).
+    pub fn cycle_summary(&self) -> String {
+        if !self.batched {
+            return "one case at a time (--scalar)".into();
+        }
+        let first_valid = (0..self.cases().min(64)).find_map(|i| self.case_setup(i).ok());
+        match first_valid
+            .as_ref()
+            .map(offline::batch::BatchClass::scalar_reason)
+        {
+            Some(None) => format!(
+                "batched, {} cases per vector register",
+                offline::batch::LANES
+            ),
+            Some(Some(why)) => format!("one case at a time: {why}"),
+            None => "no valid case among the first 64".into(),
+        }
+    }
+
     /// The metrics kept, in column order.
     pub fn metrics(&self) -> &[String] {
         &self.metrics

@@ -222,3 +222,69 @@ fn every_shipped_study_loads_and_runs_its_first_case() {
         assert!(names.iter().any(|n| n == want), "{want} missing: {names:?}");
     }
 }
+
+/// The final line says which cycle ran the cases: batched for a law on the true state
+/// (the comfort preset), one at a time with the reason for the LQG (its observer reads
+/// the noisy sensors) and for the RK4 integrator, and `--scalar` when asked for.
+#[test]
+fn the_final_line_names_the_cycle_and_why_not_batched() {
+    let dir = workdir("cycle");
+    let control = Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs/control");
+    let batched = study_file(&dir, MC);
+    let lqg = dir.join("lqg.toml");
+    std::fs::write(
+        &lqg,
+        format!(
+            "base = \"{}\"\nhorizon_s = 0.6\nseed = 11\n{MC}",
+            control.join("lqg.toml").display()
+        ),
+    )
+    .unwrap();
+    let rk4_base = dir.join("rk4-base.toml");
+    std::fs::write(
+        &rk4_base,
+        std::fs::read_to_string(control.join("lqr.toml"))
+            .unwrap()
+            .replace(
+                "file = \"../vehicles/",
+                &format!("file = \"{}/../vehicles/", control.display()),
+            )
+            + "\n[plant]\nintegrator = \"rk4\"\n",
+    )
+    .unwrap();
+    let rk4 = dir.join("rk4.toml");
+    std::fs::write(
+        &rk4,
+        format!("base = \"rk4-base.toml\"\nhorizon_s = 0.6\nseed = 11\n{MC}"),
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let o = out.display().to_string();
+    for (study, extra, want) in [
+        (&batched, None, "; batched, 8 cases per vector register) →"),
+        (
+            &batched,
+            Some("--scalar"),
+            "; one case at a time (--scalar)) →",
+        ),
+        (
+            &lqg,
+            None,
+            "; one case at a time: the LQG observer reads the noisy sensors) →",
+        ),
+        (
+            &rk4,
+            None,
+            "; one case at a time: plant.integrator is not \"affine\") →",
+        ),
+    ] {
+        let s = study.display().to_string();
+        let mut args = vec!["study", s.as_str(), "--out", o.as_str()];
+        args.extend(extra);
+        let r = rt(&args);
+        let t = text(&r);
+        assert!(r.status.success(), "{t}");
+        assert!(t.contains(want), "{s} {extra:?}: want `{want}` in\n{t}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

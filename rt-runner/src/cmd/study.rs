@@ -161,8 +161,9 @@ pub fn main(args: &StudyArgs) -> CmdResult {
         write_whole(&p, |w| write_rows(w, Some(&header), &study, &rows))?;
         return process::emit(
             &format!(
-                "study shard {k}/{n}: {} cases in {elapsed:.1} s → {}\n",
+                "study shard {k}/{n}: {} cases in {elapsed:.1} s ({}) → {}\n",
                 rows.len(),
+                study.cycle_summary(),
                 p.display()
             ),
             Exit::Completed,
@@ -178,9 +179,10 @@ pub fn main(args: &StudyArgs) -> CmdResult {
     let rate = rows.len() as f64 / elapsed.max(1e-9);
     process::emit(
         &format!(
-            "{text}{} cases in {elapsed:.1} s ({rate:.0} cases/s, {:.0} per thread on {threads}) → {}\n",
+            "{text}{} cases in {elapsed:.1} s ({rate:.0} cases/s, {:.0} per thread on {threads}; {}) → {}\n",
             rows.len(),
             rate / threads as f64,
+            study.cycle_summary(),
             args.out.display()
         ),
         if failed == 0 {

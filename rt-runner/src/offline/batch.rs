@@ -51,18 +51,32 @@ pub enum BatchClass {
 }
 
 impl BatchClass {
-    /// The class of `setup`.
-    pub fn of(setup: &ModelSetup) -> Self {
-        let law_ok = match setup.control_law() {
+    /// Why `setup` runs in the scalar lean cycle (what keeps it out of the class), or
+    /// `None` when it is batchable: every law but the LQG reads the true state, its
+    /// velocities and the measured forces only.
+    pub fn scalar_reason(setup: &ModelSetup) -> Option<&'static str> {
+        let observed = match setup.control_law() {
             ControlLaw::StateFeedback(_)
             | ControlLaw::WeightedStateFeedback(_)
-            | ControlLaw::SkyhookPid(_) => true,
-            ControlLaw::ObservedStateFeedback(_) => false,
+            | ControlLaw::SkyhookPid(_) => false,
+            ControlLaw::ObservedStateFeedback(_) => true,
         };
-        if law_ok && setup.integrator == IntegratorKind::Affine && setup.tyre == TyreModel::Linear {
-            BatchClass::Lane
+        if observed {
+            Some("the LQG observer reads the noisy sensors")
+        } else if setup.integrator != IntegratorKind::Affine {
+            Some("plant.integrator is not \"affine\"")
+        } else if setup.tyre != TyreModel::Linear {
+            Some("the unilateral tyre has no affine step")
         } else {
-            BatchClass::Scalar
+            None
+        }
+    }
+
+    /// The class of `setup`.
+    pub fn of(setup: &ModelSetup) -> Self {
+        match Self::scalar_reason(setup) {
+            None => BatchClass::Lane,
+            Some(_) => BatchClass::Scalar,
         }
     }
 }
