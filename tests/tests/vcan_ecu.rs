@@ -167,19 +167,11 @@ fn lockstep_closed_loop(s: &Setup, plant_cycles: u64) -> (f64, f64, u64, u64) {
     let ecu = rt_runner::transport::can::open_controller(&cfg).unwrap_or_else(|e| panic!("{e}"));
     let mut bench = Bench::new(&setup, rig, ecu, safety);
     let budget = budget_ns();
-    // Paced to the period at least: the bench counts its timeouts in cycles (the connect
-    // timeout is 250 of them at 8 ms), and unpaced cycles as fast as the answers come
-    // (~0.4 ms in the guest) would use the connect up before the rig's first 100 ms
-    // heartbeat arrives: a `rig_not_ready` no real run could meet.
-    let period_ns = setup.dt_s * 1e9;
-    let mut next_ns = rt_runner::rt::monotonic_now_ns();
+    // Paced (the connect timeout is 250 cycles at 8 ms: unpaced, they could pass before
+    // the rig's first heartbeat; see `Pacer`).
+    let mut pacer = Pacer::new(setup.dt_s);
     let mut cycle = |b: &mut Bench<_, _>| {
-        let mut now = rt_runner::rt::monotonic_now_ns();
-        if now < next_ns {
-            std::thread::sleep(Duration::from_nanos(next_ns - now));
-            now = rt_runner::rt::monotonic_now_ns();
-        }
-        next_ns = now + period_ns as u64;
+        let now = pacer.wait();
         b.cycle(now, now + budget);
     };
     let started_ns = rt_runner::rt::monotonic_now_ns();
