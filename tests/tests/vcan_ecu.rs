@@ -168,10 +168,10 @@ fn lockstep_closed_loop(s: &Setup, plant_cycles: u64) -> (f64, f64, u64, u64) {
     let mut bench = Bench::new(&setup, rig, ecu, safety);
     let budget = budget_ns();
     // Paced (the connect timeout is 250 cycles at 8 ms: unpaced, they could pass before
-    // the rig's first heartbeat; see `Pacer`).
-    let mut pacer = Pacer::new(setup.dt_s);
+    // the rig's first heartbeat; see `lockstep_pacer`).
+    let mut pacer = lockstep_pacer(&cfg);
     let mut cycle = |b: &mut Bench<_, _>| {
-        let now = pacer.wait();
+        let now = pacer.wait_next().actual_ns;
         b.cycle(now, now + budget);
     };
     let started_ns = rt_runner::rt::monotonic_now_ns();

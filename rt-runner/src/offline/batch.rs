@@ -26,9 +26,7 @@
 use controller::lanes::{
     ActuatorLanes, EnvelopeLanes, FeedbackLane, SkyhookLanes, StateFeedbackLanes,
 };
-use controller::{
-    finite_or_zero, ActuatorModel, BumplessEnable, CommandEnvelope, ControlLaw, ControllerMode,
-};
+use controller::{finite_or_zero, ActuatorModel, BumplessEnable, CommandEnvelope, ControlLaw};
 use plant::lanes::{PlantLanes, WeightingLanes};
 use plant::{HalfCarModel, IsoWeighting, PhysicalEnvelope, RoadInput, TyreModel, WeightingFilter};
 
@@ -243,12 +241,13 @@ impl<const L: usize> KeptBatch<L> {
         let dt_s = setups[0].dt_s;
         let limits = SafetyLimits::default();
         // The scalar case draws the sensor noise through the connect cycles and every
-        // cycle after; neither law of the class reads the measurements it corrupts, so
-        // a lane draws none.
+        // cycle after; no law of the class reads the measurements it corrupts, so a lane
+        // draws none.
         let models: [HalfCarModel; L] = std::array::from_fn(|l| {
             HalfCarModel::new(&setups[l].vehicle).with_tyre(setups[l].tyre)
         });
-        let laws: [FeedbackLane; L] = std::array::from_fn(|l| match setups[l].control_law() {
+        let control: [ControlLaw; L] = std::array::from_fn(|l| setups[l].control_law());
+        let laws: [FeedbackLane; L] = control.map(|c| match c {
             ControlLaw::StateFeedback(f) => FeedbackLane::Plain(f),
             ControlLaw::WeightedStateFeedback(w) => FeedbackLane::Weighted(w),
             _ => FeedbackLane::Passive,
@@ -262,8 +261,9 @@ impl<const L: usize> KeptBatch<L> {
         });
         let roads: [RoadInput; L] = std::array::from_fn(|l| setups[l].road.clone());
         let shared_road = roads.iter().all(|r| r == &roads[0]);
-        let skyhook = SkyhookLanes::new(&std::array::from_fn(|l| match setups[l].control_law() {
-            ControlLaw::SkyhookPid(c) if c.mode() == ControllerMode::Active => Some(c),
+        // A passive-mode skyhook is no lane of `skyhook` (`SkyhookLanes::new`).
+        let skyhook = SkyhookLanes::new(&control.map(|c| match c {
+            ControlLaw::SkyhookPid(c) => Some(c),
             _ => None,
         }));
         let all_passive = laws.iter().all(|l| *l == FeedbackLane::Passive) && !skyhook.any_active();
@@ -505,6 +505,7 @@ pub fn run_kept_cases(setups: &[ModelSetup], horizon_s: f64) -> Vec<KeptOutcome>
 mod tests {
     use super::*;
     use crate::config::BenchConfig;
+    use controller::ControllerMode;
 
     /// Every instruction-set path of the cycle (the baseline build and the AVX one, which
     /// a CPU with AVX-512 never picks on its own) gives each lane its scalar case's bits.

@@ -19,7 +19,7 @@ use can_protocol::{
 use rt_runner::bench::{Bench, BenchCounters, BenchPhase, SafeReason, SafetyLimits, Trip};
 use rt_runner::cmd::child::RigProcess;
 use rt_runner::config::BenchConfig;
-use rt_runner::rt::monotonic_now_ns;
+use rt_runner::rt::{monotonic_now_ns, CyclePacer, WakeMode};
 use rt_runner::transport::can::{CanCounters, FrameIo, RawCanSocket, RecvEvent};
 use rt_runner::transport::InProcessController;
 
@@ -54,37 +54,16 @@ pub fn budget_ns() -> u64 {
     }
 }
 
-/// Starts each cycle of a lockstep test loop no sooner than one period after the last
-/// (a late answer still waits up to [`budget_ns`]). The bench counts its timeouts in
-/// cycles and rig-sim's heartbeat runs on a clock, while its faults count answers:
-/// unpaced cycles, as fast as the answers come (~0.35 ms in the guest), would make a
-/// cycle-counted connect timeout, or a fault onset, shorter in time than in any real run
-/// (measured: a low-pressure onset at answer 300 came before the rig's first 100 ms
-/// heartbeat had made it ready).
-pub struct Pacer {
-    period_ns: u64,
-    next_ns: u64,
-}
-
-impl Pacer {
-    /// Cycles every `period_s` or slower.
-    pub fn new(period_s: f64) -> Self {
-        Self {
-            period_ns: (period_s * 1e9) as u64,
-            next_ns: monotonic_now_ns(),
-        }
-    }
-
-    /// Waits for the next cycle's start; its time, ns (CLOCK_MONOTONIC).
-    pub fn wait(&mut self) -> u64 {
-        let mut now = monotonic_now_ns();
-        if now < self.next_ns {
-            std::thread::sleep(Duration::from_nanos(self.next_ns - now));
-            now = monotonic_now_ns();
-        }
-        self.next_ns = now + self.period_ns;
-        now
-    }
+/// The pacer of the lockstep test loops: the run's own absolute-time grid
+/// ([`CyclePacer`], a late answer still waited for up to [`budget_ns`]), so that cycle
+/// k starts no sooner than k periods in. The bench counts its timeouts in cycles and
+/// rig-sim's heartbeat runs on a clock, while its faults count answers: unpaced cycles,
+/// as fast as the answers come (~0.35 ms in the guest), would make a cycle-counted
+/// connect timeout, or a fault onset, shorter in time than in any real run (measured: a
+/// low-pressure onset at answer 300 came before the rig's first 100 ms heartbeat had
+/// made it ready).
+pub fn lockstep_pacer(cfg: &BenchConfig) -> CyclePacer {
+    CyclePacer::new(cfg.run.period_us * 1000, WakeMode::AbsoluteSleep)
 }
 
 /// Supervisor timeout of the test benches, cycles.
@@ -394,7 +373,7 @@ pub fn run_bench(cfg: &BenchConfig, max_cycles: u64, mut each: impl FnMut(u64)) 
     let mut first_enabled = None;
     let mut max_measured_n = 0.0f64;
     let budget = budget_ns();
-    let mut pacer = Pacer::new(setup.dt_s);
+    let mut pacer = lockstep_pacer(cfg);
     let mut k = 0;
     // Ramp-down at 200 N per cycle from 5 kN takes 25 cycles; 200 is plenty.
     while k < max_cycles + 200 {
@@ -402,7 +381,7 @@ pub fn run_bench(cfg: &BenchConfig, max_cycles: u64, mut each: impl FnMut(u64)) 
             bench.request_safe_state(SafeReason::Completed);
         }
         each(k);
-        let now = pacer.wait();
+        let now = pacer.wait_next().actual_ns;
         let rec = bench.cycle(now, now + budget);
         if first_enabled.is_none() && rec.actuator.iter().any(|a| a.enabled) {
             first_enabled = Some(k);
@@ -419,7 +398,7 @@ pub fn run_bench(cfg: &BenchConfig, max_cycles: u64, mut each: impl FnMut(u64)) 
         if bench.phase() == BenchPhase::Safe {
             // A few more Disabled frames, as the real loop keeps sending until it exits.
             for _ in 0..3 {
-                let now = pacer.wait();
+                let now = pacer.wait_next().actual_ns;
                 bench.cycle(now, now + budget);
             }
             break;
