@@ -17,7 +17,9 @@ pub mod report;
 pub mod rt;
 pub mod rt_loop;
 pub mod study;
+pub mod supervisor;
 #[cfg(any(test, feature = "testing"))]
 pub mod testing;
 pub mod transport;
 pub mod tune;
+pub mod virtual_car;

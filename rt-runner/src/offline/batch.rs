@@ -282,9 +282,7 @@ impl<const L: usize> KeptBatch<L> {
             skyhook: skyhook.any_active().then_some(skyhook),
             bumpless: std::array::from_fn(|l| {
                 BumplessEnable::new(
-                    limits
-                        .enable_slew_n_per_s
-                        .min(setups[l].actuator.max_slew_n_per_s),
+                    limits.enable_ramp_slew_n_per_s(setups[l].actuator.max_slew_n_per_s),
                     dt_s,
                 )
                 .expect("enable slew validated with the config")

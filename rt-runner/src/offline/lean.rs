@@ -21,17 +21,18 @@
 //! check every metric bit for bit against `run_case`.
 
 use controller::{
-    finite_or_zero, ActuatorModel, BumplessEnable, CommandEnvelope, ControlLaw, SuspensionSensors,
+    finite_or_zero, ActuatorModel, BumplessEnable, CommandEnvelope, ControlLaw, EnvelopeFlags,
 };
 use plant::{
-    AffineStep, EnvelopeViolation, HalfCarModel, HalfCarPlant, IsoWeighting, MetricSample,
-    MetricsAccumulator, PhysicalEnvelope, RideMetrics, RoadInput, SensorNoise, TyreModel,
-    WeightingFilter,
+    EnvelopeViolation, IsoWeighting, MetricSample, MetricsAccumulator, PhysicalEnvelope,
+    RideMetrics, WeightingFilter,
 };
 
 use super::{mode_name, Divergence};
 use crate::bench::SafetyLimits;
-use crate::config::{IntegratorKind, ModelSetup};
+use crate::config::ModelSetup;
+pub use crate::virtual_car::MetricSink;
+use crate::virtual_car::VirtualCar;
 
 /// Cycles the in-process `Bench` spends before its first plant cycle with `limits`: it
 /// needs `ready_cycles` consecutive ready reports (a virtual rig is ready from its first
@@ -39,20 +40,6 @@ use crate::config::{IntegratorKind, ModelSetup};
 /// cycle. Each of these cycles draws the sensor noise once.
 pub fn virtual_rig_connect_cycles(limits: &SafetyLimits) -> u64 {
     u64::from(limits.ready_cycles) + 1
-}
-
-/// Where a lean case's metric samples go: every metric ([`MetricsAccumulator`]) or only
-/// the accumulators a study keeps ([`KeptMetrics`]).
-pub trait MetricSink {
-    /// Adds one sample.
-    fn push(&mut self, s: &MetricSample);
-}
-
-impl MetricSink for MetricsAccumulator {
-    #[inline]
-    fn push(&mut self, s: &MetricSample) {
-        MetricsAccumulator::push(self, s);
-    }
 }
 
 /// The accumulators behind the metrics a study keeps ([`crate::study::METRICS`]), with the
@@ -139,17 +126,12 @@ impl MetricSink for KeptMetrics {
     }
 }
 
-/// One case's closed loop: plant, road, control law, bumpless enable, command envelope,
-/// two actuator models and the metrics sink `M`; no I/O and no allocation per cycle.
+/// One case's closed loop: the virtual car, the control law, the bumpless enable, the
+/// command envelope and two actuator models, with the metric sink `M`; no I/O and no
+/// allocation per cycle.
 #[derive(Debug, Clone)]
 pub struct LeanCase<M: MetricSink = MetricsAccumulator> {
-    plant: HalfCarPlant,
-    /// The plant's step as an affine map (`plant.integrator = "affine"`, linear tyre).
-    affine: Option<AffineStep>,
-    /// `None` when silent (no observer): the Bench's `corrupt` then adds and draws
-    /// nothing.
-    sensor_noise: Option<SensorNoise>,
-    road: RoadInput,
+    car: VirtualCar<M>,
     law: ControlLaw,
     bumpless: BumplessEnable,
     /// `bumpless.is_done()`, cached.
@@ -158,9 +140,7 @@ pub struct LeanCase<M: MetricSink = MetricsAccumulator> {
     actuators: [ActuatorModel; 2],
     /// The command written last cycle: what the actuators answer this cycle.
     command_n: [f64; 2],
-    metrics: M,
     plant_envelope: PhysicalEnvelope,
-    plant_cycles: u64,
     counters: LeanCounters,
 }
 
@@ -173,6 +153,18 @@ pub struct LeanCounters {
     pub slew_limited: u64,
     /// Non-finite requests replaced by zero.
     pub non_finite: u64,
+}
+
+impl LeanCounters {
+    /// Counts what the command envelope did to one command.
+    #[inline]
+    fn count(&mut self, flags: &EnvelopeFlags) {
+        for i in 0..2 {
+            self.force_clipped += flags.force_clipped[i] as u64;
+            self.slew_limited += flags.slew_limited[i] as u64;
+            self.non_finite += flags.non_finite[i] as u64;
+        }
+    }
 }
 
 /// What [`run_lean_case`] returns.
@@ -200,17 +192,12 @@ impl LeanCase<MetricsAccumulator> {
     /// A case for a resolved model (validated with its config), at the state the
     /// in-process `Bench` is in at its first plant cycle, with every metric.
     pub fn new(setup: &ModelSetup) -> Self {
-        let metrics = MetricsAccumulator::new(
-            setup.vehicle.static_tyre_load_n(),
-            setup.actuator.max_force_n,
-            setup.dt_s,
-        );
-        Self::with_metrics(setup, metrics)
+        Self::with_metrics(setup, crate::virtual_car::every_metric(setup))
     }
 
     /// The metrics so far.
     pub fn metrics(&self) -> RideMetrics {
-        self.metrics.finish()
+        self.car.metrics()
     }
 }
 
@@ -218,28 +205,19 @@ impl<M: MetricSink> LeanCase<M> {
     /// [`LeanCase::new`] with the metric samples going to `metrics`.
     pub fn with_metrics(setup: &ModelSetup, metrics: M) -> Self {
         let limits = SafetyLimits::default();
-        let model = HalfCarModel::new(&setup.vehicle).with_tyre(setup.tyre);
         let a = setup.actuator;
-        let mut sensor_noise = setup.sensor_noise();
+        let mut car = VirtualCar::with_metrics(setup, metrics);
         // The Bench draws the noise every cycle whatever its phase; the draws do not
         // depend on the values they are added to.
-        let mut discard = [0.0; plant::kalman::MEASUREMENTS];
-        for _ in 0..virtual_rig_connect_cycles(&limits) {
-            sensor_noise.corrupt(&mut discard);
-        }
+        car.skip_noise(virtual_rig_connect_cycles(&limits));
         Self {
-            metrics,
-            affine: (setup.integrator == IntegratorKind::Affine && setup.tyre == TyreModel::Linear)
-                .then(|| AffineStep::new(&model, setup.dt_s)),
-            plant: HalfCarPlant::new(model, setup.dt_s),
-            sensor_noise: (!sensor_noise.is_silent()).then_some(sensor_noise),
-            road: setup.road.clone(),
+            car,
             law: setup.control_law(),
             // The Bench starts the ramp from the measured force at enable, which a rig
             // that has only seen Disabled commands holds at exactly zero: `new` starts
             // it there.
             bumpless: BumplessEnable::new(
-                limits.enable_slew_n_per_s.min(a.max_slew_n_per_s),
+                limits.enable_ramp_slew_n_per_s(a.max_slew_n_per_s),
                 setup.dt_s,
             )
             .expect("enable slew validated with the config"),
@@ -250,24 +228,23 @@ impl<M: MetricSink> LeanCase<M> {
             actuators: [ActuatorModel::new(a, setup.dt_s); 2],
             command_n: [0.0; 2],
             plant_envelope: limits.plant_envelope,
-            plant_cycles: 0,
             counters: LeanCounters::default(),
         }
     }
 
     /// Plant cycles run so far.
     pub fn plant_cycles(&self) -> u64 {
-        self.plant_cycles
+        self.car.plant_cycles()
     }
 
     /// Simulated time, s.
     pub fn time_s(&self) -> f64 {
-        self.plant.time_s()
+        self.car.time_s()
     }
 
     /// The metric sink.
     pub fn sink(&self) -> &M {
-        &self.metrics
+        self.car.sink()
     }
 
     /// The command envelope's counters so far.
@@ -284,32 +261,12 @@ impl<M: MetricSink> LeanCase<M> {
         for (i, m) in self.actuators.iter_mut().enumerate() {
             applied_n[i] = m.step(self.command_n[i]);
         }
-        let out = self.plant.observe(&self.road, applied_n);
+        let out = self.car.observe(applied_n);
         let inside = self.plant_envelope.check(&out.state, out.body_acc_mps2);
-        let mut measurements = plant::kalman::measure(self.plant.model(), &out);
-        if let Some(noise) = &mut self.sensor_noise {
-            noise.corrupt(&mut measurements);
-        }
-        let z = out.state;
-        self.metrics.push(&MetricSample {
-            t_s: self.plant.time_s(),
-            body_acc_mps2: out.body_acc_mps2,
-            body_disp_m: z[0],
-            pitch_rad: z[1],
-            wheel_disp_m: [z[2], z[3]],
-            actuator_force_n: applied_n,
-            suspension_deflection_m: out.suspension_deflection_m,
-            dynamic_tyre_force_n: out.dynamic_tyre_force_n,
-            pitch_acc_radps2: out.pitch_acc_radps2,
-        });
+        let sensors = self.car.sensors(&out, applied_n);
+        self.car.sample(&out, applied_n);
         inside?;
-        let output = self.law.update(&SuspensionSensors {
-            body_corner_velocity_mps: out.body_corner_velocity_mps,
-            suspension_velocity_mps: out.suspension_velocity_mps,
-            state: z,
-            actuator_force_n: applied_n,
-            measurements,
-        });
+        let output = self.law.update(&sensors);
         // Once both axles have handed over, the ramp passes the request through (a
         // non-finite one as zero); skipping its state also skips a store-forwarding
         // stall on its output array, ~6% of a study case in `perf`.
@@ -321,17 +278,9 @@ impl<M: MetricSink> LeanCase<M> {
             r
         };
         let (command_n, flags) = self.envelope.apply(request);
-        for i in 0..2 {
-            self.counters.force_clipped += flags.force_clipped[i] as u64;
-            self.counters.slew_limited += flags.slew_limited[i] as u64;
-            self.counters.non_finite += flags.non_finite[i] as u64;
-        }
+        self.counters.count(&flags);
         self.command_n = command_n;
-        match &self.affine {
-            Some(map) => self.plant.step_affine(map, &self.road, applied_n),
-            None => self.plant.step(&self.road, applied_n),
-        }
-        self.plant_cycles += 1;
+        self.car.advance(applied_n);
         Ok(())
     }
 }
@@ -343,16 +292,16 @@ fn run_to_end<M: MetricSink>(
     horizon_s: f64,
 ) -> Option<Divergence> {
     let cycles = (horizon_s / setup.dt_s).round() as u64;
-    while case.plant_cycles < cycles {
+    while case.plant_cycles() < cycles {
         // A stop signal cuts a long case short; the command then exits 130.
-        if case.plant_cycles.is_multiple_of(4096) && crate::process::stop_requested() {
+        if case.plant_cycles().is_multiple_of(4096) && crate::process::stop_requested() {
             break;
         }
         let t_s = case.time_s();
         if let Err(v) = case.cycle() {
             return Some(Divergence::new(
                 mode_name(setup.mode),
-                case.plant_cycles,
+                case.plant_cycles(),
                 t_s,
                 v,
             ));
@@ -369,7 +318,7 @@ pub fn run_lean_case(setup: &ModelSetup, horizon_s: f64) -> LeanOutcome {
     LeanOutcome {
         metrics: case.metrics(),
         divergence,
-        plant_cycles: case.plant_cycles,
+        plant_cycles: case.plant_cycles(),
         counters: case.counters,
     }
 }
@@ -379,5 +328,5 @@ pub fn run_lean_case(setup: &ModelSetup, horizon_s: f64) -> LeanOutcome {
 pub fn run_kept_case(setup: &ModelSetup, horizon_s: f64) -> (KeptMetrics, Option<Divergence>) {
     let mut case = LeanCase::with_metrics(setup, KeptMetrics::new(setup.dt_s));
     let divergence = run_to_end(&mut case, setup, horizon_s);
-    (case.metrics, divergence)
+    (case.car.into_sink(), divergence)
 }
