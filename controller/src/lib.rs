@@ -1,6 +1,14 @@
-//! Skyhook-PID active-suspension controller (Section III-K of the reference paper), the
-//! hydraulic actuator model (Section III-L), the command safety envelope and the pure
-//! logic of the rig interlocks.
+//! The run-time control laws of the bench, and what every command passes through.
+//!
+//! - Laws ([`ControlLaw`], the one type the bench runs): the paper's skyhook-PID (Section
+//!   III-K; [`skyhook`], [`pid`]), full-state feedback u = −K x (the LQR; [`state_feedback`]),
+//!   its comfort form with the ISO 2631-1 Wk filter state ([`WeightedStateFeedback`]), and
+//!   the LQG: the steady-state Kalman observer feeding the gain ([`observer`]). The gains
+//!   are designed offline (`plant::lqr`, `plant::kalman`); here they only run.
+//! - The hydraulic actuator model (Section III-L; [`actuator`]), the command safety
+//!   envelope ([`envelope`]) and the pure logic of the rig interlocks ([`interlock`]).
+//! - [`lanes`]: actuators, envelopes and laws as structures of arrays over `L` cases, for
+//!   the batched study cycle.
 //!
 //! `no_std` and heap-free so the same code can run on an actuator ECU. Enable the `std`
 //! feature for `std::error::Error` impls, `serde` for config (de)serialisation.

@@ -1,4 +1,13 @@
-//! Fixed-step RK4 integration of the half-car.
+//! Fixed-step integration of the half-car, and the plant that owns its state and time.
+//!
+//! - [`HalfCarPlant::step`]: classical RK4 with the force held over the step, for either
+//!   tyre; with the unilateral tyre it locates each wheel's lift-off and landing inside the
+//!   step and integrates each contact mode separately.
+//! - [`AffineStep`]: the same RK4 step of the linear plant as one precomputed affine map
+//!   (Φ, Γ, Ψ), applied by [`HalfCarPlant::step_affine`] (the studies' integrator; linear
+//!   tyre only), with AVX and AVX-512 kernels chosen at run time.
+//! - [`AffineBatch`]: `L` cases' affine maps as a structure of arrays, stepped together by
+//!   the batched study cycle, each lane with the bits of its own scalar step.
 
 use nalgebra::Vector2;
 

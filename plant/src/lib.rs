@@ -1,7 +1,14 @@
 //! The 4-DOF half-car plant of the reference paper: parameters (Table 4), equations of
-//! motion (5)–(10), a fixed-step RK4 integrator, road profiles (eq. 11 and more),
-//! modal analysis (Table 5) and ride metrics (Section III-N), plus the checks that keep
-//! a run honest: RK4 step stability ([`stability`]) and a physical envelope on the state
+//! motion (5)–(10) with the paper's linear tyre or a unilateral one that may leave the road
+//! ([`model`]), road profiles (eq. 11 and more), modal analysis (Table 5), ride metrics
+//! (Section III-N) and the ISO 2631-1 comfort weightings ([`comfort`]).
+//!
+//! Integration ([`integrator`]): fixed-step RK4 (either tyre, contact events located inside
+//! the step), its precomputed affine map for the linear tyre, and that map batched over
+//! cases ([`lanes`] holds the batched plants). Offline design, run once per config: the
+//! LQR ([`lqr`], optionally with the actuator and the Wk filter in the model) and the
+//! steady-state Kalman observer of the LQG law ([`kalman`]). And the checks that keep a
+//! run honest: RK4 step stability ([`stability`]) and a physical envelope on the state
 //! ([`envelope`]).
 //!
 //! Pure, deterministic numerics: no I/O, and [`HalfCarPlant::step`] never allocates.

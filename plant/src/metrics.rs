@@ -1,4 +1,7 @@
-//! Ride and handling metrics of Section III-N, accumulated sample by sample.
+//! Ride and handling metrics of Section III-N, accumulated sample by sample, with the
+//! ISO 2631-1 weighted body and pitch accelerations ([`crate::comfort`]) and the validity
+//! checks of the model: wheel lift-off (total tyre force below zero, which the linear tyre
+//! allows) and the time each tyre is unloaded.
 //!
 //! The accumulator is O(1) per sample and never allocates, so the real-time loop can
 //! compute the paper's metrics live instead of storing every sample.

@@ -1,4 +1,6 @@
-//! Equations of motion (5)–(8) in matrix form (9) and state space (10).
+//! Equations of motion (5)–(8) in matrix form (9) and state space (10), with the tyre model:
+//! the paper's linear tyre, or a unilateral one whose total force never goes below zero
+//! (the wheel leaves the road; [`HalfCarModel::contact`] says which wheels touch it).
 
 use nalgebra::{Matrix4, Matrix4x2, SMatrix, SVector, Vector2, Vector4};
 
