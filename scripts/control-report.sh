@@ -20,3 +20,12 @@ sed -e 's|max_slew_n_per_s = 200000.0|max_slew_n_per_s = 2000000.0|' \
     bench-configs/control/lqr.toml > "$tmp/lqr-no-slew.toml"
 echo "=== bench-configs/control/lqr.toml with max_slew_n_per_s = 2 MN/s (the 200 kN/s limit lifted)"
 $RT_RUNNER tune "$tmp/lqr-no-slew.toml" --evaluate
+echo
+# The main job on its unilateral tyre, and the plain LQR on the same tyre (docs/control.md, "The main job").
+echo "=== bench-configs/pothole-40kmh.toml (the main job: the comfort preset on the unilateral tyre)"
+$RT_RUNNER tune bench-configs/pothole-40kmh.toml --evaluate
+echo
+sed -e "s|\"../vehicles/camry-2009.toml\"|\"$PWD/bench-configs/vehicles/camry-2009.toml\"\ntyre = \"unilateral\"|" \
+    bench-configs/control/lqr.toml > "$tmp/lqr-unilateral.toml"
+echo "=== bench-configs/control/lqr.toml with vehicle.tyre = \"unilateral\""
+$RT_RUNNER tune "$tmp/lqr-unilateral.toml" --evaluate

@@ -160,21 +160,52 @@ fn tuned_skyhook_regression_floor() {
 }
 
 #[test]
-fn the_main_job_runs_the_comfort_preset_and_beats_passive() {
+fn the_main_job_runs_the_comfort_preset_on_the_unilateral_tyre_and_meets_the_goals() {
+    // The main job runs the comfort preset's law and weights on the unilateral tyre (issue
+    // 27: on the linear tyre its wheels pull on the road in the pothole). Evaluated at
+    // 20/40/60 km/h (its matrix: the defaults) against the passive baseline of the same
+    // tyre. docs/control.md measures RMS 33.8 / 37.3 / 41.2%, pitch >= 50%.
     let main = BenchConfig::load(&repo("bench-configs/pothole-40kmh.toml")).unwrap();
-    let lqr = BenchConfig::load(&repo("bench-configs/control/comfort.toml")).unwrap();
-    assert_eq!(main.controller.law, lqr.controller.law);
+    let comfort = BenchConfig::load(&repo("bench-configs/control/comfort.toml")).unwrap();
+    assert_eq!(main.controller.law, comfort.controller.law);
     assert_eq!(
-        main.controller.lqr, lqr.controller.lqr,
+        main.controller.lqr, comfort.controller.lqr,
         "pothole-40kmh.toml must run the weights docs/control.md measures"
     );
-    let setup = main.model_setup().unwrap();
-    let r = tune::evaluate_setup(&setup, main.run.duration_s, main.road.speed_kmh);
-    assert!(
-        r.rms_reduction() >= 0.21,
-        "{}",
-        tune::comparison_table("main", &[r])
-    );
+    assert_eq!(main.tyre_model(), plant::TyreModel::Unilateral);
+    assert_eq!(main.matrix.speeds_kmh, [20.0, 40.0, 60.0]);
+    let rs = evaluate("bench-configs/pothole-40kmh.toml");
+    let table = tune::comparison_table("main job (unilateral)", &rs) + &tune::comfort_table(&rs);
+    for r in &rs {
+        assert_eq!(
+            r.passive.metrics.samples, r.active.metrics.samples,
+            "{table}"
+        );
+        // The unilateral tyre never pulls: no lift-off warning, passive or active.
+        assert!(
+            !r.passive.wheel_lift_off && !r.active.wheel_lift_off,
+            "{table}"
+        );
+        assert!(r.rms_reduction() >= 0.21, "{} km/h: {table}", r.speed_kmh);
+        assert!(r.pitch_reduction() >= 0.50, "{} km/h: {table}", r.speed_kmh);
+    }
+    assert!(average(&rs, SpeedResult::rms_reduction) >= 0.30, "{table}");
+    // The baseline is the unilateral tyre's: the linear tyre's passive run differs.
+    let mut linear = main.clone();
+    linear.vehicle.tyre = Some(plant::TyreModel::Linear);
+    let lin = tune::evaluate(&linear).unwrap();
+    for (u, l) in rs.iter().zip(&lin) {
+        assert!(
+            l.passive.wheel_lift_off,
+            "{} km/h: the linear tyre lifts off",
+            l.speed_kmh
+        );
+        assert!(
+            (u.passive.rms_acc_mps2 - l.passive.rms_acc_mps2).abs() > 0.02 * l.passive.rms_acc_mps2,
+            "{} km/h: {table}",
+            u.speed_kmh
+        );
+    }
 }
 
 #[test]

@@ -16,8 +16,26 @@ fn workdir(name: &str) -> PathBuf {
     d
 }
 
-fn base() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs/pothole-40kmh.toml")
+/// The main job on the linear tyre, written into `dir` (the vehicle path made absolute).
+/// These tests are of the batched cycle and the affine map, which hold the linear tyre
+/// only; the main job itself runs the unilateral tyre, one case at a time on RK4.
+fn base(dir: &Path) -> PathBuf {
+    let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs");
+    let vehicle = configs
+        .join("vehicles/camry-2009.toml")
+        .canonicalize()
+        .unwrap();
+    let text = std::fs::read_to_string(configs.join("pothole-40kmh.toml")).unwrap();
+    let from = "tyre = \"unilateral\"";
+    assert!(text.contains(from), "pothole-40kmh.toml has no {from}");
+    let p = dir.join("main-job-linear.toml");
+    std::fs::write(
+        &p,
+        text.replace(from, "tyre = \"linear\"")
+            .replace("vehicles/camry-2009.toml", vehicle.to_str().unwrap()),
+    )
+    .unwrap();
+    p
 }
 
 fn study_file(dir: &Path, body: &str) -> PathBuf {
@@ -26,7 +44,7 @@ fn study_file(dir: &Path, body: &str) -> PathBuf {
         &p,
         format!(
             "base = \"{}\"\nhorizon_s = 0.6\nseed = 11\n{body}",
-            base().display()
+            base(dir).display()
         ),
     )
     .unwrap();
