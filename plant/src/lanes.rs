@@ -2,8 +2,9 @@
 //! batched study cycle: each lane is one case, every quantity an `[f64; L]`, every
 //! operation a plain loop over the lanes (vector instructions at L = 8).
 //!
-//! Each lane does the arithmetic of the scalar types ([`HalfCarPlant::observe`]'s body
-//! acceleration and dynamic tyre force, [`HalfCarPlant::step_affine`], the
+//! Each lane does the arithmetic of the scalar types
+//! ([`HalfCarPlant::observe`](crate::HalfCarPlant::observe)'s body acceleration and dynamic
+//! tyre force, [`HalfCarPlant::step_affine`](crate::HalfCarPlant::step_affine), the
 //! [`WeightingFilter`]) in the same order and without FMA, so it has their bits; the
 //! tests below hold every lane to its scalar plant, and a change to one must be made to
 //! both.
