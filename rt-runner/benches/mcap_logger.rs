@@ -7,15 +7,33 @@
 //!
 //! Environment: `MCAP_BENCH_COMPRESSION=zstd|lz4|none` runs one mode, `MCAP_BENCH_CHUNK_SIZE`
 //! overrides the chunk size, `MCAP_BENCH_STRICT=1` exits non-zero if the paced run drops.
+//!
+//! First, the JSON encoders side by side: the logger's (serde_json) and the former
+//! hand-written one (`src/log/mcap/json_baseline.rs`, included below), each timed over the
+//! same cycle records, with their allocations counted (the counting allocator only counts
+//! inside that window) and their bytes compared. The headroom printed at the end of each
+//! compression's line is the 1 ms period over the logger thread's CPU time per cycle record
+//! (encoding, compression and the write).
 
 use std::collections::BTreeMap;
+use std::hint::black_box;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use hdrhistogram::Histogram;
-use rt_runner::log::mcap::{LogCompression, LoggerOptions, McapLogger};
-use rt_runner::log::record::LogMessage;
-use rt_runner::testing::synthetic_cycle;
+use rt_runner::log::mcap::{CycleEncoder, LogCompression, LoggerOptions, McapLogger};
+#[allow(unused_imports)] // the baseline's `use super::…` takes what it needs
+use rt_runner::log::record::{
+    ActuatorRecord, CornerControlRecord, CycleRecord, FaultRecord, LogMessage, RawCanRecord,
+};
+use rt_runner::testing::{start_counting, stop_counting, synthetic_cycle, CountingAllocator};
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
+
+/// The former hand-written encoder, the baseline.
+#[path = "../src/log/mcap/json_baseline.rs"]
+mod baseline;
 
 /// Records per 1 ms batch: 100 × the 1 kHz cycle rate.
 const BATCH: u64 = 100;
@@ -121,6 +139,69 @@ fn flat_out(compression: LogCompression, n: u64) -> (f64, f64, u64) {
     (rate, cpu_rate, stats.bytes)
 }
 
+/// Nanoseconds per cycle record (five messages) of the current and the former encoder, the
+/// best of `rounds` alternating passes over `records`, and the allocations of each in all.
+fn encoders_side_by_side(records: &[CycleRecord], rounds: usize) -> [(f64, u64); 2] {
+    let mut new = CycleEncoder::default();
+    let mut old = baseline::JsonBuf::new();
+    let mut old_bytes = Vec::new();
+    for c in records {
+        old_bytes.clear();
+        for encode in [
+            baseline::encode_plant_state,
+            baseline::encode_road,
+            baseline::encode_controller,
+            baseline::encode_actuator,
+            baseline::encode_timing,
+        ] {
+            encode(&mut old, c);
+            old_bytes.extend_from_slice(old.bytes());
+        }
+        let mut new_bytes = Vec::new();
+        new.encode(c, |m| new_bytes.extend_from_slice(m));
+        assert_eq!(
+            new_bytes, old_bytes,
+            "cycle {}: the encoders differ",
+            c.cycle
+        );
+    }
+    let mut best = [(f64::INFINITY, 0u64); 2];
+    for _ in 0..rounds {
+        start_counting();
+        let t0 = Instant::now();
+        let mut len = 0;
+        for c in records {
+            new.encode(black_box(c), |m| len += m.len());
+        }
+        let ns = t0.elapsed().as_nanos() as f64 / records.len() as f64;
+        best[0].1 += stop_counting();
+        black_box(len);
+        best[0].0 = best[0].0.min(ns);
+
+        start_counting();
+        let t0 = Instant::now();
+        let mut len = 0;
+        for c in records {
+            let c = black_box(c);
+            baseline::encode_plant_state(&mut old, c);
+            len += old.bytes().len();
+            baseline::encode_road(&mut old, c);
+            len += old.bytes().len();
+            baseline::encode_controller(&mut old, c);
+            len += old.bytes().len();
+            baseline::encode_actuator(&mut old, c);
+            len += old.bytes().len();
+            baseline::encode_timing(&mut old, c);
+            len += old.bytes().len();
+        }
+        let ns = t0.elapsed().as_nanos() as f64 / records.len() as f64;
+        best[1].1 += stop_counting();
+        black_box(len);
+        best[1].0 = best[1].0.min(ns);
+    }
+    best
+}
+
 fn main() {
     let full = std::env::args().any(|a| a == "--bench");
     let (duration, n) = if full {
@@ -133,6 +214,23 @@ fn main() {
         BATCH * 1000,
         duration.as_secs_f64()
     );
+    let records: Vec<CycleRecord> = (0..if full { 200_000 } else { 20_000 })
+        .map(|i| synthetic_cycle(i, 1_000 + i * 1_000))
+        .collect();
+    let [(new_ns, new_allocs), (old_ns, old_allocs)] =
+        encoders_side_by_side(&records, if full { 7 } else { 3 });
+    println!(
+        "encode, 5 messages per cycle record, best of alternating passes: serde_json {new_ns:.0} \
+         ns, former hand-written {old_ns:.0} ns (ratio {:.2}); allocations {new_allocs} and \
+         {old_allocs}; the same bytes for all {} records",
+        new_ns / old_ns,
+        records.len()
+    );
+    // Deterministic, unlike drops: an allocating encoder fails every run.
+    if new_allocs > 0 {
+        println!("encode: serde_json ALLOCATED on the logger's per-cycle path");
+        std::process::exit(1);
+    }
     // MCAP_BENCH_COMPRESSION=zstd|lz4|none restricts the run (e.g. for profiling one mode).
     let only = std::env::var("MCAP_BENCH_COMPRESSION").ok();
     let mut failed = false;
@@ -153,7 +251,7 @@ fn main() {
             "{compression:?}: paced {} records in {:.2} s ({:.0}/s), dropped {}, late batches {}, \
              push p50/p99/max {}/{}/{} ns, finish {:.1} ms, {:.0} B/record | \
              flat out {:.0} records/s ({:.0} messages/s), {:.0} records per logger CPU-second, \
-             {:.0} B/record",
+             {:.0} B/record, headroom {:.0}x",
             p.records,
             p.elapsed.as_secs_f64(),
             p.records as f64 / p.elapsed.as_secs_f64(),
@@ -168,6 +266,7 @@ fn main() {
             ceiling * 5.0,
             cpu_ceiling,
             flat_bytes as f64 / n as f64,
+            cpu_ceiling / 1000.0,
         );
         if p.dropped > 0 {
             failed = true;

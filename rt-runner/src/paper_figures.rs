@@ -118,21 +118,36 @@ fn case_style(r: &CaseResult) -> (String, &'static str, bool) {
     }
 }
 
+/// Why the paper figures could not be drawn.
+#[derive(Debug, thiserror::Error)]
+pub enum FiguresError {
+    /// `results` and `traces` are not the same matrix.
+    #[error("{cases} cases but {traces} time histories")]
+    Mismatch {
+        /// Case results given.
+        cases: usize,
+        /// Time histories given.
+        traces: usize,
+    },
+    /// The config's vehicle did not resolve.
+    #[error("{0}")]
+    Vehicle(#[source] crate::config::ConfigError),
+}
+
 /// The figures for every speed of the matrix: `results` and `traces` as
 /// [`crate::offline::run_matrix_traced`] returns them (same order).
 pub fn figures(
     cfg: &BenchConfig,
     results: &[CaseResult],
     traces: &[CaseTrace],
-) -> Result<Vec<PaperFigure>, String> {
+) -> Result<Vec<PaperFigure>, FiguresError> {
     if results.len() != traces.len() {
-        return Err(format!(
-            "{} cases but {} time histories",
-            results.len(),
-            traces.len()
-        ));
+        return Err(FiguresError::Mismatch {
+            cases: results.len(),
+            traces: traces.len(),
+        });
     }
-    let (vehicle, _) = cfg.vehicle().map_err(|e| e.to_string())?;
+    let (vehicle, _) = cfg.vehicle().map_err(FiguresError::Vehicle)?;
     let fmax = cfg.actuator.max_force_n;
     type Pick = fn(&CaseTrace) -> Vec<f64>;
     // (first paper figure, file stem, title, y label, the series of a case)

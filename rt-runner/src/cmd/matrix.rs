@@ -17,7 +17,7 @@ fn write_plots(
     traces: &[CaseTrace],
     dir: &Path,
 ) -> Result<(PathBuf, Vec<String>), String> {
-    let figs = paper_figures::figures(cfg, results, traces)?;
+    let figs = paper_figures::figures(cfg, results, traces).map_err(|e| e.to_string())?;
     std::fs::create_dir_all(dir)
         .map_err(|e| format!("cannot create plot directory {}: {e}", dir.display()))?;
     let mut names = Vec::with_capacity(figs.len());

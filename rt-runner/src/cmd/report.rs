@@ -35,6 +35,36 @@ pub struct ReportArgs {
     pub open: bool,
 }
 
+/// Why `report.html` or a figure could not be written.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {source}", path.display())]
+pub struct WriteError {
+    /// The directory or file that could not be created or written.
+    pub path: PathBuf,
+    /// What the OS said.
+    pub source: std::io::Error,
+}
+
+/// Why the report shows no passive baseline.
+#[derive(Debug, thiserror::Error)]
+pub enum BaselineError {
+    /// Without the config there is no road or vehicle to run.
+    #[error("the config attachment is missing or did not resolve")]
+    NoConfig,
+    /// The config resolved but its model did not.
+    #[error("{0}")]
+    Model(#[source] crate::config::ConfigError),
+    /// The run has nothing to compare with its own law.
+    #[error("the run is passive itself")]
+    PassiveRun,
+    /// `ControlSummary` computed no baseline.
+    #[error("no baseline for a passive law")]
+    NoBaseline,
+    /// The baseline's metrics did not convert to JSON.
+    #[error("{0}")]
+    Json(#[source] serde_json::Error),
+}
+
 /// What the report needs from the vehicle and the actuator limits.
 #[derive(Debug, Clone)]
 pub struct Limits {
@@ -439,14 +469,11 @@ fn timing_figures(log: &RunLog, t: &[f64]) -> (Vec<Chart>, String) {
 /// config attachment exactly as `run` computes the one it prints
 /// ([`crate::report::ControlSummary::of`]). The horizon is the run's metric sample count
 /// from `/summary` (or, in a truncated log, the recovered cycles) times the period.
-fn passive_baseline(log: &RunLog, lim: &Limits) -> Result<Value, String> {
-    let cfg = lim
-        .config
-        .as_ref()
-        .ok_or("the config attachment is missing or did not resolve")?;
-    let setup = cfg.model_setup().map_err(|e| e.to_string())?;
+fn passive_baseline(log: &RunLog, lim: &Limits) -> Result<Value, BaselineError> {
+    let cfg = lim.config.as_ref().ok_or(BaselineError::NoConfig)?;
+    let setup = cfg.model_setup().map_err(BaselineError::Model)?;
     if setup.law_name() == "passive" {
-        return Err("the run is passive itself".into());
+        return Err(BaselineError::PassiveRun);
     }
     let samples = log
         .summary
@@ -456,13 +483,13 @@ fn passive_baseline(log: &RunLog, lim: &Limits) -> Result<Value, String> {
         .unwrap_or(log.cycles() as u64);
     let horizon_s = samples as f64 * cfg.dt_s();
     let control = crate::report::ControlSummary::of(&setup, horizon_s, cfg.road.speed_kmh);
-    let m = control.passive.ok_or("no baseline for a passive law")?;
-    serde_json::to_value(m).map_err(|e| e.to_string())
+    let m = control.passive.ok_or(BaselineError::NoBaseline)?;
+    serde_json::to_value(m).map_err(BaselineError::Json)
 }
 
 /// The `/summary` metrics as a table, each cell carrying its key and full value, with the
 /// passive baseline's value of the same key next to it (`data-baseline-key`).
-fn metrics_table(summary: Option<&Value>, baseline: &Result<Value, String>) -> String {
+fn metrics_table(summary: Option<&Value>, baseline: &Result<Value, BaselineError>) -> String {
     let Some(m) = summary
         .and_then(|s| s.get("run"))
         .and_then(|r| r.get("metrics"))
@@ -474,7 +501,7 @@ fn metrics_table(summary: Option<&Value>, baseline: &Result<Value, String>) -> S
     match baseline {
         Ok(_) => s.push_str("<p>Passive baseline: the same road, vehicle and horizon with the actuators off, computed offline from the config attachment (as <code>run</code> prints it).</p>"),
         Err(why) => {
-            let _ = write!(s, "<p>No passive baseline: {}.</p>", esc(why));
+            let _ = write!(s, "<p>No passive baseline: {}.</p>", esc(&why.to_string()));
         }
     }
     s.push_str(
@@ -784,7 +811,7 @@ pub fn write_report(
     main: &RunLog,
     against: Option<(&Path, &RunLog)>,
     out: &Path,
-) -> Result<(PathBuf, usize), String> {
+) -> Result<(PathBuf, usize), WriteError> {
     write_report_with(main_path, main, against, out, &Progress::hidden())
 }
 
@@ -795,7 +822,7 @@ pub fn write_report_with(
     against: Option<(&Path, &RunLog)>,
     out: &Path,
     progress: &Progress,
-) -> Result<(PathBuf, usize), String> {
+) -> Result<(PathBuf, usize), WriteError> {
     let lim = limits(main, main_path);
     let stem = |p: &Path| {
         p.file_name()
@@ -821,7 +848,11 @@ pub fn write_report_with(
     }
     let time = time_figures(&runs, &lim);
     let (timing, timing_table) = timing_figures(main, &runs[0].sig.t);
-    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let write_err = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| WriteError { path, source }
+    };
+    std::fs::create_dir_all(out).map_err(write_err(out))?;
     let mut html = String::with_capacity(4 << 20);
     let _ = write!(
         html,
@@ -848,11 +879,11 @@ pub fn write_report_with(
     }
     progress.add_total((time.len() + timing.len()) as u64);
     // Each figure goes inline into the page and out as its own SVG file.
-    let emit = |html: &mut String, c: &Chart| -> Result<(), String> {
+    let emit = |html: &mut String, c: &Chart| -> Result<(), WriteError> {
         let svg = c.to_svg();
         html.push_str(&svg);
-        std::fs::write(out.join(format!("{}.svg", c.id)), &svg)
-            .map_err(|e| format!("{}: {e}", out.display()))?;
+        // The error names the directory, as it always has.
+        std::fs::write(out.join(format!("{}.svg", c.id)), &svg).map_err(write_err(out))?;
         progress.inc(1);
         Ok(())
     };
@@ -875,7 +906,7 @@ pub fn write_report_with(
     }
     html.push_str("<p>Figures are also in this directory as standalone SVG files (no PNG: SVG only).</p></body></html>\n");
     let path = out.join("report.html");
-    std::fs::write(&path, html).map_err(|e| format!("{}: {e}", path.display()))?;
+    std::fs::write(&path, html).map_err(write_err(&path))?;
     Ok((path, count))
 }
 
@@ -961,7 +992,7 @@ pub fn main(args: &ReportArgs) -> CmdResult {
         &out,
         &progress,
     )
-    .map_err(CmdError::fault)?;
+    .map_err(|e| CmdError::fault(e.to_string()))?;
     progress.finish();
     let mut text = format!(
         "{}\nreport: {} ({figures} figures, also as SVG in {}) in {:.2} s\n",

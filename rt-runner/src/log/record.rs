@@ -1,10 +1,11 @@
 //! Fixed-size records the real-time thread hands to the logger thread.
 //!
 //! Everything here is `Copy` and allocation-free so that building and sending a
-//! record on the 1 kHz path costs a memcpy and a `try_send`.
+//! record on the 1 kHz path costs a memcpy and a `try_send`. The logger thread serialises
+//! them (`Serialize`, field names as the MCAP channels carry them: see `log::mcap::json`).
 
 /// Plant state of one cycle, at the start of the cycle (before the plant step).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct PlantStateRecord {
     /// Body bounce xc, m (up positive).
     pub xc_m: f64,
@@ -27,7 +28,7 @@ pub struct PlantStateRecord {
 }
 
 /// Road heights under the two tyres.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct RoadRecord {
     /// Front road input y1, m.
     pub y1_m: f64,
@@ -36,7 +37,7 @@ pub struct RoadRecord {
 }
 
 /// One corner's controller internals.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct CornerControlRecord {
     /// Error signal e, m/s.
     pub error_mps: f64,
@@ -51,7 +52,7 @@ pub struct CornerControlRecord {
 }
 
 /// One actuator's commanded and measured force.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct ActuatorRecord {
     /// Force commanded this cycle, N.
     pub commanded_n: f64,
@@ -62,7 +63,7 @@ pub struct ActuatorRecord {
 }
 
 /// Timing of one cycle.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct TimingRecord {
     /// Actual minus scheduled wake-up, ns.
     pub wake_latency_ns: i64,
@@ -98,7 +99,7 @@ pub struct CycleRecord {
 }
 
 /// A fault or safety event (rare; not per cycle).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct FaultRecord {
     /// CLOCK_MONOTONIC time, ns.
     pub t_mono_ns: u64,

@@ -13,6 +13,25 @@ use crate::log::mcap::{
     TOPIC_PLANT_STATE, TOPIC_ROAD_INPUT, TOPIC_SUMMARY, TOPIC_TIMING,
 };
 
+/// Why a log could not be read, or where reading it stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    /// Not even the header is readable.
+    #[error("not an MCAP file: {0}")]
+    NotMcap(#[source] mcap::McapError),
+    /// A message on a channel the report reads does not parse as that channel's JSON.
+    #[error("a {topic} message is not valid: {source}")]
+    BadMessage {
+        /// The message's topic.
+        topic: String,
+        /// What serde_json found.
+        source: serde_json::Error,
+    },
+    /// A record or chunk is damaged (a truncated tail, a bad CRC).
+    #[error("{0}")]
+    Damaged(#[source] mcap::McapError),
+}
+
 fn nan() -> f64 {
     f64::NAN
 }
@@ -135,8 +154,11 @@ impl RunLog {
         self.t.len()
     }
 
-    fn message(&mut self, topic: &str, data: &[u8]) -> Result<(), String> {
-        let bad = |e: serde_json::Error| format!("a {topic} message is not valid: {e}");
+    fn message(&mut self, topic: &str, data: &[u8]) -> Result<(), ReadError> {
+        let bad = |source| ReadError::BadMessage {
+            topic: topic.to_owned(),
+            source,
+        };
         *self.counts.entry(topic.to_owned()).or_insert(0) += 1;
         match topic {
             TOPIC_PLANT_STATE => {
@@ -208,13 +230,13 @@ impl RunLog {
 
 /// Reads `bytes` (a whole MCAP file, possibly cut short). Fails only when not even the
 /// header is readable; a damaged tail ends the read and is reported in `stopped_at`.
-pub fn read_log(bytes: &[u8]) -> Result<RunLog, String> {
+pub fn read_log(bytes: &[u8]) -> Result<RunLog, ReadError> {
     let mut log = RunLog::default();
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
     let reader = LinearReader::new_with_options(bytes, Options::IgnoreEndMagic.into())
-        .map_err(|e| format!("not an MCAP file: {e}"))?;
+        .map_err(ReadError::NotMcap)?;
     let mut first = true;
-    let mut handle = |log: &mut RunLog, rec: Record<'_>| -> Result<(), String> {
+    let mut handle = |log: &mut RunLog, rec: Record<'_>| -> Result<(), ReadError> {
         match rec {
             Record::Channel(c) => {
                 topics.insert(c.id, c.topic);
@@ -237,7 +259,7 @@ pub fn read_log(bytes: &[u8]) -> Result<RunLog, String> {
     for rec in reader {
         let rec = match rec {
             Ok(r) => r,
-            Err(e) if first => return Err(format!("not an MCAP file: {e}")),
+            Err(e) if first => return Err(ReadError::NotMcap(e)),
             Err(e) => {
                 log.stopped_at = Some(e.to_string());
                 break;
@@ -251,21 +273,21 @@ pub fn read_log(bytes: &[u8]) -> Result<RunLog, String> {
                     Ok(chunk) => {
                         for inner in chunk {
                             r = inner
-                                .map_err(|e| e.to_string())
+                                .map_err(ReadError::Damaged)
                                 .and_then(|inner| handle(&mut log, inner));
                             if r.is_err() {
                                 break;
                             }
                         }
                     }
-                    Err(e) => r = Err(e.to_string()),
+                    Err(e) => r = Err(ReadError::Damaged(e)),
                 }
                 r
             }
             other => handle(&mut log, other),
         };
         if let Err(e) = result {
-            log.stopped_at = Some(e);
+            log.stopped_at = Some(e.to_string());
             break;
         }
     }

@@ -85,12 +85,43 @@ mod schema;
 mod writer;
 
 use self::json::{
-    encode_actuator, encode_can, encode_controller, encode_fault, encode_plant_state, encode_road,
-    encode_timing, JsonBuf,
+    encode_actuator, encode_can, encode_controller, encode_counters, encode_fault,
+    encode_plant_state, encode_road, encode_timing, Counters, JsonBuf,
 };
 use self::writer::WriterState;
 use crate::log::record::LogMessage;
 use crate::rt::clock::{clock_ns, monotonic_now_ns as mono_now_ns};
+
+/// The logger's encoder of the five per-cycle messages, outside the logger thread: test
+/// support for `benches/mcap_logger.rs`, which times it against the former encoder.
+#[cfg(feature = "testing")]
+pub struct CycleEncoder(JsonBuf);
+
+#[cfg(feature = "testing")]
+impl Default for CycleEncoder {
+    fn default() -> Self {
+        CycleEncoder(JsonBuf::new())
+    }
+}
+
+#[cfg(feature = "testing")]
+impl CycleEncoder {
+    /// Encodes `c` as the logger does and hands each message's JSON to `out`, in
+    /// [`PER_CYCLE_TOPICS`] order.
+    pub fn encode(&mut self, c: &crate::log::record::CycleRecord, mut out: impl FnMut(&[u8])) {
+        let encoders: [fn(&mut JsonBuf, &crate::log::record::CycleRecord); 5] = [
+            encode_plant_state,
+            encode_road,
+            encode_controller,
+            encode_actuator,
+            encode_timing,
+        ];
+        for encode in encoders {
+            encode(&mut self.0, c);
+            out(self.0.bytes());
+        }
+    }
+}
 
 /// Topic of the per-cycle plant state.
 pub const TOPIC_PLANT_STATE: &str = "/plant/state";
@@ -659,8 +690,6 @@ fn drain_until_finish(
 
 #[cfg(test)]
 mod tests {
-    use super::schema::schema_for;
-    use super::writer::Topic;
     use super::*;
     use crate::log::record::{FaultRecord, RawCanRecord};
     use crate::testing::synthetic_cycle;
@@ -1225,60 +1254,5 @@ mod tests {
         assert_eq!(rb.by_topic[TOPIC_PLANT_STATE].len(), 1);
         assert_eq!(rb.by_topic[TOPIC_SUMMARY][0].1["run"], Value::Null);
         std::fs::remove_file(&path).unwrap();
-    }
-
-    #[test]
-    fn non_finite_floats_become_null_and_numbers_round_trip() {
-        let mut j = JsonBuf::new();
-        let values = [
-            0.0,
-            -0.0,
-            1.0,
-            -1.5e-300,
-            1e300,
-            f64::MIN_POSITIVE,
-            f64::MAX,
-            5e-324,
-            0.1 + 0.2,
-            123_456_789.125,
-            f64::NAN,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-        ];
-        for v in values {
-            j.begin();
-            j.f64("x", v);
-            j.end();
-            let text = std::str::from_utf8(j.bytes()).unwrap();
-            let parsed: Value =
-                serde_json::from_str(text).unwrap_or_else(|e| panic!("{text}: {e}"));
-            if v.is_finite() {
-                // serde_json's default float parser may be 1 ULP off; std's is exact.
-                let number = &text["{\"x\":".len()..text.len() - 1];
-                assert_eq!(
-                    number.parse::<f64>().unwrap().to_bits(),
-                    v.to_bits(),
-                    "{text}"
-                );
-            } else {
-                assert!(parsed["x"].is_null());
-            }
-        }
-        let mut record = synthetic_cycle(3, 4);
-        record.state.xc_m = f64::NAN;
-        encode_plant_state(&mut j, &record);
-        let parsed: Value = serde_json::from_slice(j.bytes()).unwrap();
-        assert!(parsed["xc_m"].is_null());
-        conforms(&schema_for(Topic::PlantState), &parsed).unwrap();
-    }
-
-    #[test]
-    fn strings_are_escaped() {
-        let mut j = JsonBuf::new();
-        j.begin();
-        j.str("kind", "a\"b\\c\u{1}\té");
-        j.end();
-        let parsed: Value = serde_json::from_slice(j.bytes()).unwrap();
-        assert_eq!(parsed["kind"], json!("a\"b\\c\u{1}\té"));
     }
 }

@@ -278,18 +278,14 @@ impl WriterState {
 
     /// The counter object shared by `/logger/status` and `/summary`.
     pub(super) fn encode_counters(&mut self, dropped: u64, run: Option<&Value>) {
-        let j = &mut self.json;
-        j.begin();
-        j.u64("cycles_written", self.cycles);
-        j.u64("faults_written", self.faults);
-        j.u64("can_frames_written", self.can_frames);
-        j.u64("dropped", dropped);
-        if let Some(run) = run {
-            j.key("run");
-            // Writing a Value into a Vec cannot fail, and serde_json maps non-finite to null.
-            serde_json::to_writer(&mut j.buf, run).expect("serializing a Value cannot fail");
-        }
-        j.end();
+        let counters = Counters {
+            cycles_written: self.cycles,
+            faults_written: self.faults,
+            can_frames_written: self.can_frames,
+            dropped,
+            run,
+        };
+        encode_counters(&mut self.json, &counters);
     }
 
     pub(super) fn finish(
