@@ -327,36 +327,74 @@ pub fn summary_html(cfg: &BenchConfig, results: &[CaseResult], figs: &[PaperFigu
         cfg.matrix.horizon_s,
         cfg.run.period_us
     );
-    let passive: Vec<&CaseResult> = results
-        .iter()
-        .filter(|r| r.controller == "passive")
-        .collect();
-    let mut signals: Vec<&'static str> = Vec::new();
-    for r in results.iter().filter(|r| r.controller != "passive") {
-        if !signals.contains(&r.error_signal) {
-            signals.push(r.error_signal);
+    let cases = Cases::of(results);
+    table_10(&mut s, &cases);
+    table_11(&mut s, cfg, &cases);
+    s.push_str("</table><p>Settling time: the last instant |a| exceeds 5% of its peak, from t = 0 (the pothole is entered at the configured start). \
+        docs/paper-reproduction.md discusses every disagreement.</p><h2>Figures</h2>");
+    for f in figs {
+        let _ = write!(
+            s,
+            "<img src=\"{id}.svg\" alt=\"{}\" id=\"img-{id}\">",
+            esc(&f.chart.title),
+            id = esc(&f.chart.id)
+        );
+    }
+    s.push_str("</body></html>\n");
+    s
+}
+
+/// The matrix's cases as the tables read them: the passive case of each speed, and the
+/// error signals of the active cases in order of appearance.
+struct Cases<'a> {
+    results: &'a [CaseResult],
+    passive: Vec<&'a CaseResult>,
+    signals: Vec<&'static str>,
+}
+
+impl<'a> Cases<'a> {
+    fn of(results: &'a [CaseResult]) -> Self {
+        let passive = results
+            .iter()
+            .filter(|r| r.controller == "passive")
+            .collect();
+        let mut signals: Vec<&'static str> = Vec::new();
+        for r in results.iter().filter(|r| r.controller != "passive") {
+            if !signals.contains(&r.error_signal) {
+                signals.push(r.error_signal);
+            }
+        }
+        Cases {
+            results,
+            passive,
+            signals,
         }
     }
-    let active_of = |v: f64, sig: &str| {
-        results
+
+    /// The active case at speed `v` on error signal `sig`.
+    fn active_of(&self, v: f64, sig: &str) -> Option<&'a CaseResult> {
+        self.results
             .iter()
             .find(|r| r.controller != "passive" && r.speed_kmh == v && r.error_signal == sig)
-    };
-    // Table 10.
+    }
+}
+
+/// Table 10: body acceleration, RMS and peak, per speed, against the paper.
+fn table_10(s: &mut String, cases: &Cases<'_>) {
     s.push_str("<h2>Table 10: body acceleration</h2><table id=\"table10\"><tr><th>km/h</th><th>RMS passive, paper</th><th>ours</th><th>dev</th><th>RMS active, paper</th>");
-    for sig in &signals {
+    for sig in &cases.signals {
         let _ = write!(s, "<th>ours, {}</th><th>dev</th>", esc(sig));
     }
     s.push_str("<th>peak passive, paper</th><th>ours</th><th>dev</th><th>peak active, paper</th>");
-    for sig in &signals {
+    for sig in &cases.signals {
         let _ = write!(s, "<th>ours, {}</th><th>dev</th>", esc(sig));
     }
     s.push_str("<th>RMS reduction, paper</th>");
-    for sig in &signals {
+    for sig in &cases.signals {
         let _ = write!(s, "<th>ours, {}</th>", esc(sig));
     }
     s.push_str("</tr>");
-    for p in &passive {
+    for p in &cases.passive {
         let v = p.speed_kmh;
         let t = paper::table_10(v).unwrap_or((f64::NAN, f64::NAN, f64::NAN, f64::NAN));
         let prms = fig(p, |r| r.rms_acc_mps2);
@@ -369,8 +407,10 @@ pub fn summary_html(cfg: &BenchConfig, results: &[CaseResult], figs: &[PaperFigu
             dev(prms, t.0),
             cell(t.1, 4)
         );
-        for sig in &signals {
-            let a = active_of(v, sig).map_or(f64::NAN, |r| fig(r, |r| r.rms_acc_mps2));
+        for sig in &cases.signals {
+            let a = cases
+                .active_of(v, sig)
+                .map_or(f64::NAN, |r| fig(r, |r| r.rms_acc_mps2));
             let _ = write!(s, "<td>{}</td><td>{}</td>", cell(a, 4), dev(a, t.1));
         }
         let _ = write!(
@@ -381,8 +421,10 @@ pub fn summary_html(cfg: &BenchConfig, results: &[CaseResult], figs: &[PaperFigu
             dev(ppk, t.2),
             cell(t.3, 2)
         );
-        for sig in &signals {
-            let a = active_of(v, sig).map_or(f64::NAN, |r| fig(r, |r| r.peak_acc_mps2));
+        for sig in &cases.signals {
+            let a = cases
+                .active_of(v, sig)
+                .map_or(f64::NAN, |r| fig(r, |r| r.peak_acc_mps2));
             let _ = write!(s, "<td>{}</td><td>{}</td>", cell(a, 2), dev(a, t.3));
         }
         let _ = write!(
@@ -390,20 +432,25 @@ pub fn summary_html(cfg: &BenchConfig, results: &[CaseResult], figs: &[PaperFigu
             "<td class=\"paper\">{}</td>",
             cell((1.0 - t.1 / t.0) * 100.0, 1)
         );
-        for sig in &signals {
-            let a = active_of(v, sig).map_or(f64::NAN, |r| fig(r, |r| r.rms_acc_mps2));
+        for sig in &cases.signals {
+            let a = cases
+                .active_of(v, sig)
+                .map_or(f64::NAN, |r| fig(r, |r| r.rms_acc_mps2));
             let _ = write!(s, "<td>{}</td>", cell((1.0 - a / prms) * 100.0, 1));
         }
         s.push_str("</tr>");
     }
     s.push_str("</table>");
-    // Table 11: ranges over the speeds.
+}
+
+/// Table 11: ranges over the speeds, against the paper.
+fn table_11(s: &mut String, cfg: &BenchConfig, cases: &Cases<'_>) {
     s.push_str("<h2>Table 11: summary over the speeds (ranges lo – hi)</h2><table id=\"table11\"><tr><th>metric</th><th>passive, paper</th><th>ours</th><th>active, paper</th>");
-    for sig in &signals {
+    for sig in &cases.signals {
         let _ = write!(s, "<th>ours, {}</th>", esc(&active_name(sig)));
     }
     s.push_str("<th>improvement, paper</th>");
-    for sig in &signals {
+    for sig in &cases.signals {
         let _ = write!(s, "<th>ours, {}</th>", esc(sig));
     }
     s.push_str("</tr>");
@@ -427,30 +474,32 @@ pub fn summary_html(cfg: &BenchConfig, results: &[CaseResult], figs: &[PaperFigu
             if i == 4 {
                 "0 (no actuator)".into()
             } else {
-                range(passive.iter().map(|r| fig(r, m)), digits)
+                range(cases.passive.iter().map(|r| fig(r, m)), digits)
             },
             format_args!("{} – {}", pa.0, pa.1)
         );
-        for sig in &signals {
+        for sig in &cases.signals {
             let _ = write!(
                 s,
                 "<td>{}</td>",
                 range(
-                    passive
+                    cases
+                        .passive
                         .iter()
-                        .filter_map(|p| active_of(p.speed_kmh, sig))
+                        .filter_map(|p| cases.active_of(p.speed_kmh, sig))
                         .map(|r| fig(r, m)),
                     digits
                 )
             );
         }
         let _ = write!(s, "<td class=\"paper\">{}</td>", esc(pimp));
-        for sig in &signals {
+        for sig in &cases.signals {
             let text = if i == 4 {
                 let fmax = cfg.actuator.max_force_n;
-                let util: Vec<f64> = passive
+                let util: Vec<f64> = cases
+                    .passive
                     .iter()
-                    .filter_map(|p| active_of(p.speed_kmh, sig))
+                    .filter_map(|p| cases.active_of(p.speed_kmh, sig))
                     .map(|r| fig(r, m) / fmax * 100.0)
                     .collect();
                 let mean = util.iter().sum::<f64>() / util.len().max(1) as f64;
@@ -459,8 +508,9 @@ pub fn summary_html(cfg: &BenchConfig, results: &[CaseResult], figs: &[PaperFigu
                 format!(
                     "{}%",
                     range(
-                        passive.iter().filter_map(|p| {
-                            active_of(p.speed_kmh, sig)
+                        cases.passive.iter().filter_map(|p| {
+                            cases
+                                .active_of(p.speed_kmh, sig)
                                 .map(|a| (1.0 - fig(a, m) / fig(p, m)) * 100.0)
                         }),
                         1
@@ -471,16 +521,4 @@ pub fn summary_html(cfg: &BenchConfig, results: &[CaseResult], figs: &[PaperFigu
         }
         s.push_str("</tr>");
     }
-    s.push_str("</table><p>Settling time: the last instant |a| exceeds 5% of its peak, from t = 0 (the pothole is entered at the configured start). \
-        docs/paper-reproduction.md discusses every disagreement.</p><h2>Figures</h2>");
-    for f in figs {
-        let _ = write!(
-            s,
-            "<img src=\"{id}.svg\" alt=\"{}\" id=\"img-{id}\">",
-            esc(&f.chart.title),
-            id = esc(&f.chart.id)
-        );
-    }
-    s.push_str("</body></html>\n");
-    s
 }

@@ -203,7 +203,6 @@ impl RunReport {
     /// Human-readable end-of-run summary: paper metrics next to timing statistics.
     pub fn to_text(&self) -> String {
         let m = &self.run.metrics;
-        let t = &self.run.timing;
         let mut s = String::new();
         use std::fmt::Write as _;
         let _ = writeln!(
@@ -223,80 +222,19 @@ impl RunReport {
             "scheduling: {}; wake {}",
             self.run.rt, self.run.wake_mode
         );
-        let _ = writeln!(s, "\nride metrics (paper Section III-N):");
-        let _ = writeln!(
-            s,
-            "  RMS body acceleration   {:8.4} m/s²   peak {:7.3} m/s²",
-            m.rms_acc_mps2, m.peak_acc_mps2
-        );
-        let _ = writeln!(
-            s,
-            "  peak body displacement  {:8.2} mm",
-            m.peak_disp_m * 1e3
-        );
-        let _ = writeln!(
-            s,
-            "  RMS pitch               {:8.4} °      peak {:7.4} °",
-            m.rms_pitch_rad.to_degrees(),
-            m.peak_pitch_rad.to_degrees()
-        );
-        let _ = writeln!(
-            s,
-            "  peak wheel hop f/r      {:8.2} / {:.2} mm",
-            m.peak_wheel_hop_m[0] * 1e3,
-            m.peak_wheel_hop_m[1] * 1e3
-        );
-        let _ = writeln!(s, "  settling (5% of peak)   {:8.3} s", m.settling_s);
-        let _ = writeln!(
-            s,
-            "  peak force f/r          {:8.0} / {:.0} N ({:.0}% / {:.0}% of limit)",
-            m.peak_force_n[0],
-            m.peak_force_n[1],
-            m.force_utilisation[0] * 100.0,
-            m.force_utilisation[1] * 100.0
-        );
-        let _ = writeln!(
-            s,
-            "  peak susp. deflection   {:8.2} / {:.2} mm",
-            m.peak_suspension_deflection_m[0] * 1e3,
-            m.peak_suspension_deflection_m[1] * 1e3
-        );
-        let _ = writeln!(
-            s,
-            "  peak dyn. tyre force    {:8.0} / {:.0} N",
-            m.peak_dynamic_tyre_force_n[0], m.peak_dynamic_tyre_force_n[1]
-        );
-        let (wk, we) = (&m.wk_body_acc, &m.we_pitch_acc);
-        let _ = writeln!(
-            s,
-            "  ISO 2631-1 Wk body acc. {:8.4} m/s²   VDV {:.3} m/s^1.75, MTVV {:.3} m/s², crest {:.1}",
-            wk.rms, wk.vdv, wk.mtvv, wk.crest_factor
-        );
-        let _ = writeln!(
-            s,
-            "  ISO 2631-1 We pitch acc.{:8.4} rad/s² VDV {:.3}",
-            we.rms, we.vdv
-        );
-        let _ = writeln!(
-            s,
-            "  RMS dyn. tyre force     {:8.0} / {:.0} N   unloaded {:.1} / {:.1} ms",
-            m.rms_dynamic_tyre_force_n[0],
-            m.rms_dynamic_tyre_force_n[1],
-            m.unloaded_s[0] * 1e3,
-            m.unloaded_s[1] * 1e3
-        );
-        let _ = writeln!(
-            s,
-            "  RMS susp. deflection    {:8.2} / {:.2} mm (working space)",
-            m.rms_suspension_deflection_m[0] * 1e3,
-            m.rms_suspension_deflection_m[1] * 1e3
-        );
-        if let Some(t_lift) = m.lift_off_t_s {
-            let _ = writeln!(s, "  WHEEL LIFT-OFF at t = {t_lift:.3} s: total tyre force < 0; the linear tyre model is not valid after this");
-        }
+        write_ride_metrics(&mut s, m);
         if let Some(c) = &self.control {
             s.push_str(&c.to_text(m));
         }
+        self.write_timing(&mut s);
+        self.write_events_and_log(&mut s);
+        s
+    }
+
+    /// The timing block: the cyclictest-style line, the percentiles and the time base.
+    fn write_timing(&self, s: &mut String) {
+        use std::fmt::Write as _;
+        let t = &self.run.timing;
         let _ = writeln!(s, "\ntiming (cyclictest-comparable, µs):");
         let prio = match self.run.rt.policy.priority() {
             p if p > 0 => p,
@@ -324,6 +262,11 @@ impl RunReport {
                 _ => String::new(),
             }
         );
+    }
+
+    /// The event counters, the lifecycle, the trips and where the log went.
+    fn write_events_and_log(&self, s: &mut String) {
+        use std::fmt::Write as _;
         let c = &self.run.counters;
         let _ = writeln!(
             s,
@@ -375,7 +318,82 @@ impl RunReport {
                 let _ = writeln!(s, "log: disabled");
             }
         }
-        s
+    }
+}
+
+/// The paper's ride metrics (Section III-N) and the ISO 2631-1 ones, one per line.
+fn write_ride_metrics(s: &mut String, m: &plant::RideMetrics) {
+    use std::fmt::Write as _;
+    let _ = writeln!(s, "\nride metrics (paper Section III-N):");
+    let _ = writeln!(
+        s,
+        "  RMS body acceleration   {:8.4} m/s²   peak {:7.3} m/s²",
+        m.rms_acc_mps2, m.peak_acc_mps2
+    );
+    let _ = writeln!(
+        s,
+        "  peak body displacement  {:8.2} mm",
+        m.peak_disp_m * 1e3
+    );
+    let _ = writeln!(
+        s,
+        "  RMS pitch               {:8.4} °      peak {:7.4} °",
+        m.rms_pitch_rad.to_degrees(),
+        m.peak_pitch_rad.to_degrees()
+    );
+    let _ = writeln!(
+        s,
+        "  peak wheel hop f/r      {:8.2} / {:.2} mm",
+        m.peak_wheel_hop_m[0] * 1e3,
+        m.peak_wheel_hop_m[1] * 1e3
+    );
+    let _ = writeln!(s, "  settling (5% of peak)   {:8.3} s", m.settling_s);
+    let _ = writeln!(
+        s,
+        "  peak force f/r          {:8.0} / {:.0} N ({:.0}% / {:.0}% of limit)",
+        m.peak_force_n[0],
+        m.peak_force_n[1],
+        m.force_utilisation[0] * 100.0,
+        m.force_utilisation[1] * 100.0
+    );
+    let _ = writeln!(
+        s,
+        "  peak susp. deflection   {:8.2} / {:.2} mm",
+        m.peak_suspension_deflection_m[0] * 1e3,
+        m.peak_suspension_deflection_m[1] * 1e3
+    );
+    let _ = writeln!(
+        s,
+        "  peak dyn. tyre force    {:8.0} / {:.0} N",
+        m.peak_dynamic_tyre_force_n[0], m.peak_dynamic_tyre_force_n[1]
+    );
+    let (wk, we) = (&m.wk_body_acc, &m.we_pitch_acc);
+    let _ = writeln!(
+        s,
+        "  ISO 2631-1 Wk body acc. {:8.4} m/s²   VDV {:.3} m/s^1.75, MTVV {:.3} m/s², crest {:.1}",
+        wk.rms, wk.vdv, wk.mtvv, wk.crest_factor
+    );
+    let _ = writeln!(
+        s,
+        "  ISO 2631-1 We pitch acc.{:8.4} rad/s² VDV {:.3}",
+        we.rms, we.vdv
+    );
+    let _ = writeln!(
+        s,
+        "  RMS dyn. tyre force     {:8.0} / {:.0} N   unloaded {:.1} / {:.1} ms",
+        m.rms_dynamic_tyre_force_n[0],
+        m.rms_dynamic_tyre_force_n[1],
+        m.unloaded_s[0] * 1e3,
+        m.unloaded_s[1] * 1e3
+    );
+    let _ = writeln!(
+        s,
+        "  RMS susp. deflection    {:8.2} / {:.2} mm (working space)",
+        m.rms_suspension_deflection_m[0] * 1e3,
+        m.rms_suspension_deflection_m[1] * 1e3
+    );
+    if let Some(t_lift) = m.lift_off_t_s {
+        let _ = writeln!(s, "  WHEEL LIFT-OFF at t = {t_lift:.3} s: total tyre force < 0; the linear tyre model is not valid after this");
     }
 }
 

@@ -282,6 +282,18 @@ impl Chart {
     pub fn to_svg(&self) -> String {
         let f = self.frame();
         let mut s = String::with_capacity(64 * 1024);
+        self.svg_head(&mut s);
+        self.svg_axes(&mut s, &f);
+        self.svg_data(&mut s, &f);
+        s.push_str("</g>");
+        self.svg_markers(&mut s, &f);
+        self.svg_legend(&mut s);
+        s.push_str("</svg>");
+        s
+    }
+
+    /// The `<svg>` element, the background, the title and the metadata.
+    fn svg_head(&self, s: &mut String) {
         let _ = write!(
             s,
             r##"<svg xmlns="http://www.w3.org/2000/svg" id="fig-{id}" class="figure" viewBox="0 0 {WIDTH} {HEIGHT}" width="{WIDTH}" height="{HEIGHT}" font-family="sans-serif" font-size="11">"##,
@@ -295,6 +307,10 @@ impl Chart {
         if let Some(m) = &self.metadata {
             let _ = write!(s, "<metadata>{}</metadata>", esc(m));
         }
+    }
+
+    /// Grid, ticks, the plot frame, the axis labels, and the clipped group the data goes in.
+    fn svg_axes(&self, s: &mut String, f: &Frame) {
         let (pl, pr, pt, pb) = (LEFT, WIDTH - RIGHT, TOP, HEIGHT - BOTTOM);
         // Grid and ticks.
         for t in nice_ticks(f.x0, f.x1, 10) {
@@ -340,6 +356,11 @@ impl Chart {
             pb - pt,
             id = esc(&self.id)
         );
+    }
+
+    /// Bars, limit lines, series (decimated per pixel column) and points.
+    fn svg_data(&self, s: &mut String, f: &Frame) {
+        let (pl, pr, pb) = (LEFT, WIDTH - RIGHT, HEIGHT - BOTTOM);
         if let Some(b) = &self.bars {
             let mut d = String::new();
             for (i, &c) in b.counts.iter().enumerate() {
@@ -413,7 +434,11 @@ impl Chart {
                 );
             }
         }
-        s.push_str("</g>");
+    }
+
+    /// Vertical markers with their labels, outside the clip so labels show.
+    fn svg_markers(&self, s: &mut String, f: &Frame) {
+        let (pt, pb) = (TOP, HEIGHT - BOTTOM);
         for (i, v) in self.vlines.iter().enumerate() {
             let x = f.px(v.x);
             // Labels right of the marker, or left of it near the right edge.
@@ -431,6 +456,11 @@ impl Chart {
                 c = v.color
             );
         }
+    }
+
+    /// The legend, top right: each label once.
+    fn svg_legend(&self, s: &mut String) {
+        let (pr, pt) = (WIDTH - RIGHT, TOP);
         // Legend, top right.
         let entries: Vec<(&str, &str, bool)> = self
             .series
@@ -484,8 +514,6 @@ impl Chart {
             );
             row += 1.0;
         }
-        s.push_str("</svg>");
-        s
     }
 }
 
