@@ -47,7 +47,8 @@
 //!
 //! **Loss bound after SIGKILL.** A record pushed at time t is in a closed chunk by
 //! t + `flush_interval` + [`POLL_INTERVAL`] + the time to encode the records queued before it
-//! (about 2 µs per cycle record with serde_json, 1.5 µs with the former encoder), so a SIGKILL loses at most the last `flush_interval` plus a
+//! (about 2 µs per cycle record with serde_json, 1.5 µs with the former encoder), so a
+//! SIGKILL loses at most the last `flush_interval` plus a
 //! few milliseconds of records: with `log.flush_interval_ms = 100` (the default of `run`),
 //! about 100 cycles at 1 kHz. `tests/mcap_sigkill.rs` measures it.
 //!
