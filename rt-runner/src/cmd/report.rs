@@ -2,21 +2,25 @@
 //! `report.html` (inline SVG, no script, no network) plus each figure as a standalone
 //! `.svg`, from a run's MCAP log, complete or truncated.
 
+mod figures;
 mod read;
+mod tables;
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::Args;
-use serde_json::Value;
 
 use crate::config::BenchConfig;
-use crate::plot::{esc, histogram, Chart, HLine, Series, VLine};
+use crate::plot::{esc, Chart};
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::progress::Progress;
 
-pub use read::{read_log, RunLog};
+use self::figures::{time_figures, timing_figures};
+use self::tables::{delta_table, header, link_table, metrics_table, passive_baseline};
+pub use read::{read_log, ReadError, RunLog};
+pub use tables::{recovery_line, BaselineError};
 
 /// `rt-runner report` arguments.
 #[derive(Debug, Args)]
@@ -33,6 +37,16 @@ pub struct ReportArgs {
     /// path (the command still succeeds).
     #[arg(long)]
     pub open: bool,
+}
+
+/// Why `report.html` or a figure could not be written.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {source}", path.display())]
+pub struct WriteError {
+    /// The directory or file that could not be created or written.
+    pub path: PathBuf,
+    /// What the OS said.
+    pub source: std::io::Error,
 }
 
 /// What the report needs from the vehicle and the actuator limits.
@@ -115,6 +129,7 @@ fn limits_of(cfg: &BenchConfig) -> Result<Limits, crate::config::ConfigError> {
 }
 
 /// Derived signals of one run.
+/// The signals the report derives from a run's columns.
 struct Signals {
     t: Vec<f64>,
     defl: [Vec<f64>; 2],
@@ -147,629 +162,11 @@ fn signals(log: &RunLog, lim: &Limits) -> Signals {
     s
 }
 
-/// Colours: this run, then the `--against` run.
-const COLORS: [[&str; 2]; 2] = [["#1f5fa8", "#c0392b"], ["#7fa7d9", "#e59b91"]];
-const LIMIT: &str = "#555";
-
+/// One run of the report (the main one, or the `--against` one), named for its legends.
 struct Run<'a> {
     name: String,
     log: &'a RunLog,
     sig: Signals,
-}
-
-fn series(label: &str, x: &[f64], y: &[f64], color: &'static str, dashed: bool) -> Series {
-    Series {
-        label: label.into(),
-        x: x.to_vec(),
-        y: y.to_vec(),
-        color,
-        dashed,
-    }
-}
-
-/// The time-history figures, each with every run overlaid.
-fn time_figures(runs: &[Run<'_>], lim: &Limits) -> Vec<Chart> {
-    let (t0, t1) = runs
-        .iter()
-        .flat_map(|r| [r.sig.t.first().copied(), r.sig.t.last().copied()])
-        .flatten()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
-            (a.min(v), b.max(v))
-        });
-    let range = (t1 > t0).then_some((t0, t1));
-    type Pick = fn(&Run<'_>, usize) -> Vec<f64>;
-    let scale = |v: &[f64], k: f64| v.iter().map(|x| x * k).collect::<Vec<f64>>();
-    let mut figs = Vec::new();
-    let mut fig = |id: &str, title: &str, y_label: &str, axles: &[(&str, usize)], pick: Pick| {
-        let mut c = Chart {
-            id: id.into(),
-            title: title.into(),
-            x_label: "simulated time, s".into(),
-            y_label: y_label.into(),
-            x_range: range,
-            ..Default::default()
-        };
-        for (ri, r) in runs.iter().enumerate() {
-            for &(label, a) in axles {
-                let name = match (runs.len(), label.is_empty()) {
-                    (1, true) => r.name.clone(),
-                    (1, false) => label.to_string(),
-                    (_, true) => r.name.clone(),
-                    (_, false) => format!("{label} ({})", r.name),
-                };
-                c.series
-                    .push(series(&name, &r.sig.t, &pick(r, a), COLORS[ri][a], ri > 0));
-            }
-        }
-        figs.push(c);
-        figs.len() - 1
-    };
-    let one: &[(&str, usize)] = &[("", 0)];
-    let both: &[(&str, usize)] = &[("front", 0), ("rear", 1)];
-    fig(
-        "body-acceleration",
-        "Body acceleration",
-        "m/s²",
-        one,
-        |r, _| r.log.acc.clone(),
-    );
-    fig(
-        "body-displacement",
-        "Body displacement",
-        "mm",
-        one,
-        |r, _| r.log.xc.iter().map(|v| v * 1e3).collect(),
-    );
-    fig("pitch", "Pitch (nose-down positive)", "°", one, |r, _| {
-        r.log.pitch.iter().map(|v| v.to_degrees()).collect()
-    });
-    fig("wheel-hop", "Wheel hop", "mm", both, |r, a| {
-        r.log.wheel[a].iter().map(|v| v * 1e3).collect()
-    });
-    fig(
-        "suspension-deflection",
-        "Suspension deflection",
-        "mm",
-        both,
-        |r, a| r.sig.defl[a].iter().map(|v| v * 1e3).collect(),
-    );
-    let tyre = fig("tyre-force", "Dynamic tyre force", "N", both, |r, a| {
-        r.sig.tyre[a].clone()
-    });
-    let mut force = Vec::new();
-    for (a, name) in ["front", "rear"].into_iter().enumerate() {
-        let mut c = Chart {
-            id: format!("force-{name}"),
-            title: format!("Actuator force, {name}: commanded vs measured"),
-            x_label: "simulated time, s".into(),
-            y_label: "N".into(),
-            x_range: range,
-            ..Default::default()
-        };
-        for (ri, r) in runs.iter().enumerate() {
-            let sfx = if runs.len() > 1 {
-                format!(" ({})", r.name)
-            } else {
-                String::new()
-            };
-            for (k, (what, v)) in [("commanded", &r.log.cmd[a]), ("measured", &r.log.meas[a])]
-                .into_iter()
-                .enumerate()
-            {
-                let label = format!("{what}{sfx}");
-                c.series
-                    .push(series(&label, &r.sig.t, v, COLORS[ri][k], ri > 0));
-            }
-        }
-        for y in [lim.fmax, -lim.fmax] {
-            c.hlines.push(HLine {
-                label: format!("±Fmax = {:.0} N", lim.fmax),
-                y,
-                color: LIMIT,
-            });
-        }
-        force.push(c);
-    }
-    let mut rate = Chart {
-        id: "force-rate".into(),
-        title: "Commanded force rate dF/dt".into(),
-        x_label: "simulated time, s".into(),
-        y_label: "kN/s".into(),
-        x_range: range,
-        ..Default::default()
-    };
-    for (ri, r) in runs.iter().enumerate() {
-        for (a, name) in ["front", "rear"].into_iter().enumerate() {
-            let label = if runs.len() > 1 {
-                format!("{name} ({})", r.name)
-            } else {
-                name.into()
-            };
-            rate.series.push(series(
-                &label,
-                &r.sig.t,
-                &scale(&r.sig.dfdt[a], 1e-3),
-                COLORS[ri][a],
-                ri > 0,
-            ));
-        }
-    }
-    for y in [lim.slew, -lim.slew] {
-        rate.hlines.push(HLine {
-            label: format!("±slew limit = {:.0} kN/s", lim.slew * 1e-3),
-            y: y * 1e-3,
-            color: LIMIT,
-        });
-    }
-    // Lift-off threshold and the first lift-off of the main run.
-    for (a, name) in ["front", "rear"].into_iter().enumerate() {
-        figs[tyre].hlines.push(HLine {
-            label: format!("lift-off, {name} (−{:.0} N)", lim.static_load[a]),
-            y: -lim.static_load[a],
-            color: COLORS[0][a],
-        });
-        let r = &runs[0];
-        if let Some(i) = r.sig.tyre[a].iter().position(|f| *f < -lim.static_load[a]) {
-            figs[tyre].vlines.push(VLine {
-                label: format!("first lift-off {name} t = {:.3} s", r.sig.t[i]),
-                x: r.sig.t[i],
-                color: COLORS[0][a],
-            });
-        }
-    }
-    figs.extend(force);
-    figs.push(rate);
-    // The road's events (from the main run's config) on every time axis.
-    for (label, t) in &lim.events {
-        for c in figs.iter_mut() {
-            c.vlines.push(VLine {
-                label: label.clone(),
-                x: *t,
-                color: "#2a8a2a",
-            });
-        }
-    }
-    // Faults and trips of the main run on every time axis.
-    let r = &runs[0];
-    for f in &r.log.faults {
-        if let Some(&t) = r.sig.t.get(f.cycle as usize) {
-            if f.kind.starts_with("trip") || f.kind.contains("fault") || f.kind.contains("lost") {
-                for c in figs.iter_mut() {
-                    c.vlines.push(VLine {
-                        label: f.kind.clone(),
-                        x: t,
-                        color: "#a0a",
-                    });
-                }
-            }
-        }
-    }
-    figs
-}
-
-/// The value at quantile `q` of sorted `v`.
-fn quantile(v: &[f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v[((v.len() - 1) as f64 * q).round() as usize]
-}
-
-fn timing_figures(log: &RunLog, t: &[f64]) -> (Vec<Chart>, String) {
-    let mut lat: Vec<f64> = log.latency_ns.iter().map(|&v| v as f64 * 1e-3).collect();
-    lat.sort_by(f64::total_cmp);
-    let mut exec: Vec<f64> = log.exec_ns.iter().map(|&v| v as f64 * 1e-3).collect();
-    exec.sort_by(f64::total_cmp);
-    let stats: Vec<(&str, f64)> = vec![
-        ("p50", quantile(&lat, 0.5)),
-        ("p99", quantile(&lat, 0.99)),
-        ("p99.9", quantile(&lat, 0.999)),
-        ("max", lat.last().copied().unwrap_or(f64::NAN)),
-    ];
-    let hist = |id: &str, title: &str, v: &[f64], marks: &[(&str, f64)]| {
-        let lo = v.first().copied().unwrap_or(0.0).min(0.0);
-        let hi = v.last().copied().unwrap_or(1.0);
-        Chart {
-            id: id.into(),
-            title: title.into(),
-            x_label: "µs".into(),
-            y_label: "cycles (log)".into(),
-            bars: Some(histogram(v, lo, hi, 200)),
-            log_y: true,
-            vlines: marks
-                .iter()
-                .map(|(n, x)| VLine {
-                    label: format!("{n} {x:.1} µs"),
-                    x: *x,
-                    color: "#c0392b",
-                })
-                .collect(),
-            ..Default::default()
-        }
-    };
-    let mut figs = vec![
-        hist("latency", "Wake-up latency", &lat, &stats),
-        hist(
-            "exec-time",
-            "Execution time",
-            &exec,
-            &[
-                ("p99", quantile(&exec, 0.99)),
-                ("max", exec.last().copied().unwrap_or(f64::NAN)),
-            ],
-        ),
-    ];
-    let period: Vec<f64> = log
-        .period_ns
-        .iter()
-        .map(|&p| if p == 0 { f64::NAN } else { p as f64 * 1e-3 })
-        .collect();
-    let (mut ox, mut oy) = (Vec::new(), Vec::new());
-    for (i, &o) in log.overrun.iter().enumerate() {
-        if o {
-            ox.push(t[i]);
-            oy.push(period[i]);
-        }
-    }
-    figs.push(Chart {
-        id: "period".into(),
-        title: format!("Period over time ({} overruns marked)", ox.len()),
-        x_label: "simulated time, s".into(),
-        y_label: "µs".into(),
-        series: vec![series("period", t, &period, "#1f5fa8", false)],
-        points: vec![series("overrun", &ox, &oy, "#c0392b", false)],
-        ..Default::default()
-    });
-    let mut table = String::from("<table><tr><th></th><th>p50</th><th>p99</th><th>p99.9</th><th>max</th></tr><tr><th>wake-up latency, µs</th>");
-    for (_, v) in &stats {
-        let _ = write!(table, "<td>{v:.1}</td>");
-    }
-    let _ = write!(
-        table,
-        "</tr><tr><th>execution time, µs</th><td>{:.1}</td><td>{:.1}</td><td>{:.1}</td><td>{:.1}</td></tr></table>",
-        quantile(&exec, 0.5),
-        quantile(&exec, 0.99),
-        quantile(&exec, 0.999),
-        exec.last().copied().unwrap_or(f64::NAN)
-    );
-    (figs, table)
-}
-
-/// The passive baseline of the run's road, vehicle and horizon, computed offline from the
-/// config attachment exactly as `run` computes the one it prints
-/// ([`crate::report::ControlSummary::of`]). The horizon is the run's metric sample count
-/// from `/summary` (or, in a truncated log, the recovered cycles) times the period.
-fn passive_baseline(log: &RunLog, lim: &Limits) -> Result<Value, String> {
-    let cfg = lim
-        .config
-        .as_ref()
-        .ok_or("the config attachment is missing or did not resolve")?;
-    let setup = cfg.model_setup().map_err(|e| e.to_string())?;
-    if setup.law_name() == "passive" {
-        return Err("the run is passive itself".into());
-    }
-    let samples = log
-        .summary
-        .as_ref()
-        .and_then(|s| s.pointer("/run/metrics/samples"))
-        .and_then(Value::as_u64)
-        .unwrap_or(log.cycles() as u64);
-    let horizon_s = samples as f64 * cfg.dt_s();
-    let control = crate::report::ControlSummary::of(&setup, horizon_s, cfg.road.speed_kmh);
-    let m = control.passive.ok_or("no baseline for a passive law")?;
-    serde_json::to_value(m).map_err(|e| e.to_string())
-}
-
-/// The `/summary` metrics as a table, each cell carrying its key and full value, with the
-/// passive baseline's value of the same key next to it (`data-baseline-key`).
-fn metrics_table(summary: Option<&Value>, baseline: &Result<Value, String>) -> String {
-    let Some(m) = summary
-        .and_then(|s| s.get("run"))
-        .and_then(|r| r.get("metrics"))
-        .and_then(Value::as_object)
-    else {
-        return "<p>No <code>/summary</code> (the run did not finish writing its log): the metrics are not in the file.</p>".into();
-    };
-    let mut s = String::new();
-    match baseline {
-        Ok(_) => s.push_str("<p>Passive baseline: the same road, vehicle and horizon with the actuators off, computed offline from the config attachment (as <code>run</code> prints it).</p>"),
-        Err(why) => {
-            let _ = write!(s, "<p>No passive baseline: {}.</p>", esc(why));
-        }
-    }
-    s.push_str(
-        r#"<table id="metrics"><tr><th>metric</th><th>front / value</th><th>rear</th><th>passive baseline: front / value</th><th>rear</th></tr>"#,
-    );
-    let cell = |attr: &str, k: &str, v: Option<&Value>| match v.and_then(Value::as_f64) {
-        Some(x) => format!(
-            r#"<td {attr}="{}" data-value="{x:e}">{}</td>"#,
-            esc(k),
-            fmt_num(x)
-        ),
-        None => match v {
-            Some(v) if !v.is_null() => format!("<td>{}</td>", esc(&v.to_string())),
-            _ => "<td></td>".into(),
-        },
-    };
-    let base = baseline.as_ref().ok();
-    let row = |s: &mut String, k: &str, v: &Value, b: Option<&Value>| match v {
-        Value::Array(a) if a.len() == 2 => {
-            let _ = write!(
-                s,
-                "<tr><th>{}</th>{}{}{}{}</tr>",
-                esc(k),
-                cell("data-key", &format!("{k}.0"), Some(&a[0])),
-                cell("data-key", &format!("{k}.1"), Some(&a[1])),
-                cell(
-                    "data-baseline-key",
-                    &format!("{k}.0"),
-                    b.and_then(|b| b.get(0))
-                ),
-                cell(
-                    "data-baseline-key",
-                    &format!("{k}.1"),
-                    b.and_then(|b| b.get(1))
-                )
-            );
-        }
-        _ => {
-            let _ = write!(
-                s,
-                "<tr><th>{}</th>{}<td></td>{}<td></td></tr>",
-                esc(k),
-                cell("data-key", k, Some(v)),
-                cell("data-baseline-key", k, b)
-            );
-        }
-    };
-    for (k, v) in m {
-        match v {
-            Value::Object(o) => {
-                for (k2, v2) in o {
-                    let b = base.and_then(|b| b.get(k)).and_then(|b| b.get(k2));
-                    row(&mut s, &format!("{k}.{k2}"), v2, b);
-                }
-            }
-            _ => row(&mut s, k, v, base.and_then(|b| b.get(k))),
-        }
-    }
-    s.push_str("</table>");
-    s
-}
-
-/// Flattens a JSON object into (dotted key, value) rows.
-fn flatten(prefix: &str, v: &Value, out: &mut Vec<(String, String)>) {
-    match v {
-        Value::Object(o) => {
-            for (k, v) in o {
-                let key = if prefix.is_empty() {
-                    k.clone()
-                } else {
-                    format!("{prefix}.{k}")
-                };
-                flatten(&key, v, out);
-            }
-        }
-        Value::String(s) => out.push((prefix.into(), s.clone())),
-        other => out.push((prefix.into(), other.to_string())),
-    }
-}
-
-/// The CAN and shm link statistics of `/summary` (`run.links`: round trips, misses, E2E
-/// errors, …; whatever the link kept), one table per side; in-process links keep none.
-fn link_table(log: &RunLog) -> String {
-    let Some(links) = log.summary.as_ref().and_then(|s| s.pointer("/run/links")) else {
-        return "<p>No <code>/summary</code>: the link statistics are not in the file.</p>".into();
-    };
-    let mut s = String::new();
-    let mut any = false;
-    for side in ["controller", "actuators"] {
-        let v = &links[side];
-        if v.is_null() {
-            let _ = write!(s, "<p>{side} link: in process, no link statistics.</p>");
-            continue;
-        }
-        any = true;
-        let mut rows = Vec::new();
-        flatten("", v, &mut rows);
-        let _ = write!(
-            s,
-            r#"<h3>{side} link</h3><table class="link" id="link-{side}"><tr><th>counter</th><th>value</th></tr>"#
-        );
-        for (k, v) in rows {
-            let _ = write!(
-                s,
-                r#"<tr><th>{}</th><td data-link-key="{side}.{}">{}</td></tr>"#,
-                esc(&k),
-                esc(&k),
-                esc(&v)
-            );
-        }
-        s.push_str("</table>");
-    }
-    if let Some(n) = log.counts.get(crate::log::mcap::TOPIC_CAN_FRAMES) {
-        let _ = write!(s, "<p>/can/frames: {n} messages in the log.</p>");
-    } else if any {
-        s.push_str("<p>/can/frames: none in the log.</p>");
-    }
-    s
-}
-
-fn fmt_num(x: f64) -> String {
-    let a = x.abs();
-    if !x.is_finite() {
-        "–".into()
-    } else if a != 0.0 && !(1e-3..1e6).contains(&a) {
-        format!("{x:.4e}")
-    } else {
-        format!("{x:.4}")
-    }
-}
-
-fn rms(v: &[f64]) -> f64 {
-    let (s, n) = v
-        .iter()
-        .filter(|x| x.is_finite())
-        .fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
-    (s / n.max(1) as f64).sqrt()
-}
-
-fn peak(v: &[f64]) -> f64 {
-    v.iter()
-        .filter(|x| x.is_finite())
-        .fold(0.0, |m: f64, x| m.max(x.abs()))
-}
-
-fn delta_table(a: &Run<'_>, b: &Run<'_>) -> String {
-    type Pick = for<'a, 'b> fn(&'a Run<'b>) -> &'a [f64];
-    let rows: [(&str, f64, Pick); 11] = [
-        ("body acceleration, m/s²", 1.0, |r| &r.log.acc),
-        ("body displacement, mm", 1e3, |r| &r.log.xc),
-        ("pitch, °", 180.0 / std::f64::consts::PI, |r| &r.log.pitch),
-        ("front wheel hop, mm", 1e3, |r| &r.log.wheel[0]),
-        ("rear wheel hop, mm", 1e3, |r| &r.log.wheel[1]),
-        ("front suspension deflection, mm", 1e3, |r| &r.sig.defl[0]),
-        ("rear suspension deflection, mm", 1e3, |r| &r.sig.defl[1]),
-        ("front dynamic tyre force, N", 1.0, |r| &r.sig.tyre[0]),
-        ("rear dynamic tyre force, N", 1.0, |r| &r.sig.tyre[1]),
-        ("front actuator force, N", 1.0, |r| &r.log.meas[0]),
-        ("rear actuator force, N", 1.0, |r| &r.log.meas[1]),
-    ];
-    let mut s = format!(
-        r#"<table id="delta"><tr><th>signal</th><th>RMS {a}</th><th>RMS {b}</th><th>Δ RMS</th><th>peak {a}</th><th>peak {b}</th><th>Δ peak</th></tr>"#,
-        a = esc(&a.name),
-        b = esc(&b.name)
-    );
-    let pct = |x: f64, y: f64| {
-        if x.abs() > 0.0 {
-            format!("{:+.1} %", (y - x) / x * 100.0)
-        } else {
-            "–".into()
-        }
-    };
-    for (name, k, f) in rows {
-        let (va, vb) = (f(a), f(b));
-        let (ra, rb, pa, pb) = (rms(va) * k, rms(vb) * k, peak(va) * k, peak(vb) * k);
-        let _ = write!(
-            s,
-            "<tr><th>{name}</th><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-            fmt_num(ra),
-            fmt_num(rb),
-            pct(ra, rb),
-            fmt_num(pa),
-            fmt_num(pb),
-            pct(pa, pb)
-        );
-    }
-    s.push_str("</table>");
-    s
-}
-
-fn kv_table(rows: &[(String, String)]) -> String {
-    let mut s = String::from("<table>");
-    for (k, v) in rows {
-        let _ = write!(s, "<tr><th>{}</th><td>{}</td></tr>", esc(k), esc(v));
-    }
-    s.push_str("</table>");
-    s
-}
-
-/// How much of the file was read, in words.
-pub fn recovery_line(log: &RunLog) -> String {
-    let written = log
-        .summary
-        .as_ref()
-        .and_then(|s| s["cycles_written"].as_u64());
-    match (&log.stopped_at, written) {
-        (None, Some(w)) => format!("complete file: {} cycles of {w} written", log.cycles()),
-        (None, None) => format!("complete file without /summary: {} cycles", log.cycles()),
-        (Some(why), _) => format!(
-            "truncated file: recovered {} cycles (read up to the first unreadable record: {why})",
-            log.cycles()
-        ),
-    }
-}
-
-fn header(log: &RunLog, path: &Path, lim: &Limits) -> String {
-    let run = log.summary.as_ref().map(|s| &s["run"]);
-    let get = |k: &str| {
-        run.and_then(|r| r.pointer(k))
-            .map(|v| match v {
-                Value::String(s) => s.clone(),
-                other => other.to_string(),
-            })
-            .unwrap_or_else(|| "–".into())
-    };
-    let md = |k: &str| log.metadata.get(k).cloned().unwrap_or_else(|| "–".into());
-    let dropped = log
-        .metadata
-        .get("dropped")
-        .cloned()
-        .or(log.status_dropped.map(|d| d.to_string()))
-        .unwrap_or_else(|| "–".into());
-    let rows = vec![
-        ("log".to_string(), path.display().to_string()),
-        ("recovered".into(), recovery_line(log)),
-        ("end reason".into(), get("/end_reason")),
-        ("cycles (summary)".into(), get("/cycles")),
-        ("version".into(), md("version")),
-        ("host".into(), md("host")),
-        ("kernel".into(), md("kernel")),
-        ("policy requested".into(), md("policy_requested")),
-        ("policy obtained".into(), md("policy_obtained")),
-        ("scheduling".into(), md("scheduling")),
-        (
-            "topology".into(),
-            format!(
-                "controller {}, actuators {}",
-                get("/topology/controller"),
-                get("/topology/actuators")
-            ),
-        ),
-        ("records dropped".into(), dropped),
-        (
-            "limits".into(),
-            format!(
-                "Fmax {:.0} N, slew {:.0} kN/s, static tyre loads {:.0} / {:.0} N, from {}",
-                lim.fmax,
-                lim.slew * 1e-3,
-                lim.static_load[0],
-                lim.static_load[1],
-                lim.source
-            ),
-        ),
-    ];
-    let mut s = kv_table(&rows);
-    let trips = run.and_then(|r| r.get("trips")).and_then(Value::as_array);
-    s.push_str("<h3>Trips and faults</h3>");
-    match trips {
-        Some(t) if !t.is_empty() => {
-            s.push_str("<ul>");
-            for t in t {
-                let _ = write!(s, "<li>TRIP {}</li>", esc(&t.to_string()));
-            }
-            s.push_str("</ul>");
-        }
-        _ => s.push_str("<p>trips: none</p>"),
-    }
-    if log.faults.is_empty() {
-        s.push_str("<p>/fault: no events</p>");
-    } else {
-        s.push_str("<table><tr><th>cycle</th><th>kind</th><th>detail</th><th>value</th><th>limit</th></tr>");
-        for f in &log.faults {
-            let _ = write!(
-                s,
-                "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-                f.cycle,
-                esc(&f.kind),
-                f.detail,
-                fmt_num(f.value),
-                fmt_num(f.limit)
-            );
-        }
-        s.push_str("</table>");
-    }
-    s
 }
 
 const STYLE: &str = "body{font-family:sans-serif;margin:1.5em;max-width:960px;color:#222}\
@@ -784,7 +181,7 @@ pub fn write_report(
     main: &RunLog,
     against: Option<(&Path, &RunLog)>,
     out: &Path,
-) -> Result<(PathBuf, usize), String> {
+) -> Result<(PathBuf, usize), WriteError> {
     write_report_with(main_path, main, against, out, &Progress::hidden())
 }
 
@@ -795,7 +192,7 @@ pub fn write_report_with(
     against: Option<(&Path, &RunLog)>,
     out: &Path,
     progress: &Progress,
-) -> Result<(PathBuf, usize), String> {
+) -> Result<(PathBuf, usize), WriteError> {
     let lim = limits(main, main_path);
     let stem = |p: &Path| {
         p.file_name()
@@ -821,7 +218,11 @@ pub fn write_report_with(
     }
     let time = time_figures(&runs, &lim);
     let (timing, timing_table) = timing_figures(main, &runs[0].sig.t);
-    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let write_err = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| WriteError { path, source }
+    };
+    std::fs::create_dir_all(out).map_err(write_err(out))?;
     let mut html = String::with_capacity(4 << 20);
     let _ = write!(
         html,
@@ -848,11 +249,11 @@ pub fn write_report_with(
     }
     progress.add_total((time.len() + timing.len()) as u64);
     // Each figure goes inline into the page and out as its own SVG file.
-    let emit = |html: &mut String, c: &Chart| -> Result<(), String> {
+    let emit = |html: &mut String, c: &Chart| -> Result<(), WriteError> {
         let svg = c.to_svg();
         html.push_str(&svg);
-        std::fs::write(out.join(format!("{}.svg", c.id)), &svg)
-            .map_err(|e| format!("{}: {e}", out.display()))?;
+        // The error names the directory, as it always has.
+        std::fs::write(out.join(format!("{}.svg", c.id)), &svg).map_err(write_err(out))?;
         progress.inc(1);
         Ok(())
     };
@@ -875,7 +276,7 @@ pub fn write_report_with(
     }
     html.push_str("<p>Figures are also in this directory as standalone SVG files (no PNG: SVG only).</p></body></html>\n");
     let path = out.join("report.html");
-    std::fs::write(&path, html).map_err(|e| format!("{}: {e}", path.display()))?;
+    std::fs::write(&path, html).map_err(write_err(&path))?;
     Ok((path, count))
 }
 
@@ -961,7 +362,7 @@ pub fn main(args: &ReportArgs) -> CmdResult {
         &out,
         &progress,
     )
-    .map_err(CmdError::fault)?;
+    .map_err(|e| CmdError::fault(e.to_string()))?;
     progress.finish();
     let mut text = format!(
         "{}\nreport: {} ({figures} figures, also as SVG in {}) in {:.2} s\n",
