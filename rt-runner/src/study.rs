@@ -22,8 +22,74 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use crate::config::{read_input_file, BenchConfig, IntegratorKind, MAX_TOML_BYTES};
+use crate::config::{read_input_file, BenchConfig, ConfigError, IntegratorKind, MAX_TOML_BYTES};
 use crate::offline;
+
+mod rows;
+pub use rows::{read_csv, write_csv, CsvError, Row};
+
+/// Why a study could not be loaded or run, or a case could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum StudyError {
+    /// The study file cannot be read.
+    #[error("{0}")]
+    Read(String),
+    /// The study file is not valid TOML or has an unknown key.
+    #[error("{path}: {msg}")]
+    Parse {
+        /// The study file.
+        path: String,
+        /// The TOML error.
+        msg: String,
+    },
+    /// A key of the study file (or the base config it names) is wrong.
+    #[error("`{key}`: {msg}")]
+    Key {
+        /// The key, e.g. `samples`, `base`, `factor[0] (vehicle.sprung_mass_kg)`.
+        key: String,
+        /// What was wrong and what was expected.
+        msg: String,
+    },
+    /// A case's config is refused (its row's `invalid: …` status).
+    #[error(transparent)]
+    Case(#[from] ConfigError),
+    /// The worker threads could not be started.
+    #[error("cannot start {threads} study threads: {source}")]
+    Threads {
+        /// Threads asked for.
+        threads: usize,
+        /// Why not.
+        source: rayon::ThreadPoolBuildError,
+    },
+}
+
+/// What is wrong with a `[[factor]]`'s levels.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum FactorError {
+    /// `values` with a key of another form.
+    #[error("`values` takes no `steps`, `mean` or `sd`")]
+    ValuesWithOthers,
+    /// A factorial range without enough steps.
+    #[error("a range in a full factorial needs `steps` ≥ 2")]
+    RangeSteps,
+    /// `steps` outside a factorial.
+    #[error(
+        "`steps` is for full factorial designs; Monte Carlo and LHS draw uniformly from `range`"
+    )]
+    StepsNotFactorial,
+    /// A distribution in a factorial.
+    #[error("a distribution needs design = \"monte_carlo\" or \"latin_hypercube\"")]
+    DistributionInFactorial,
+    /// A normal distribution without a finite mean and a positive sd.
+    #[error("distribution = \"normal\" needs a finite `mean` and `sd` > 0")]
+    NormalParams,
+    /// A distribution other than normal.
+    #[error("unknown distribution `{0}`; expected \"normal\" (a `range` is uniform)")]
+    UnknownDistribution(String),
+    /// None or several of the forms.
+    #[error("give exactly one of `values = [..]`, `range = [min, max]` (with `steps` for a factorial) or `distribution = \"normal\"` with `mean` and `sd`")]
+    Form,
+}
 
 /// `[[factor]]`: one config key varied by the study.
 #[derive(Debug, Clone, Deserialize)]
@@ -73,7 +139,7 @@ pub struct StudyFile {
     pub seed: u64,
     /// Simulated horizon per case, s (default: the base config's `run.duration_s`).
     pub horizon_s: Option<f64>,
-    /// Metrics to keep (default: all of [`METRICS`]).
+    /// Metrics to keep, by name (default: all of [`Metric::ALL`]).
     pub metrics: Option<Vec<String>>,
     /// Factors.
     #[serde(rename = "factor", default)]
@@ -84,30 +150,103 @@ fn default_seed() -> u64 {
     1
 }
 
-/// Metrics a study can keep, each for the passive and the active run.
+/// A metric a study can keep, each for the passive and the active run. Parsed from
+/// its name ([`Metric::name`]); an unknown name is an error listing the valid ones.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Metric {
+    /// `rms_acc_mps2`: RMS body acceleration, m/s².
+    RmsAcc,
+    /// `rms_pitch_rad`: RMS pitch, rad.
+    RmsPitch,
+    /// `peak_acc_mps2`: peak |body acceleration|, m/s².
+    PeakAcc,
+    /// `peak_force_n`: peak |actuator force|, N, the larger axle.
+    PeakForce,
+    /// `wk_rms_mps2`: ISO 2631-1 Wk-weighted RMS body acceleration, m/s².
+    WkRms,
+    /// `rms_tyre_force_n`: RMS dynamic tyre force, N, the larger axle.
+    RmsTyreForce,
+    /// `peak_wheel_hop_m`: peak wheel hop, m, the larger axle.
+    PeakWheelHop,
+}
+
+impl Metric {
+    /// Every metric, in the default column order.
+    pub const ALL: [Metric; 7] = [
+        Metric::RmsAcc,
+        Metric::RmsPitch,
+        Metric::PeakAcc,
+        Metric::PeakForce,
+        Metric::WkRms,
+        Metric::RmsTyreForce,
+        Metric::PeakWheelHop,
+    ];
+
+    /// The name in study files and CSV headers.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Metric::RmsAcc => "rms_acc_mps2",
+            Metric::RmsPitch => "rms_pitch_rad",
+            Metric::PeakAcc => "peak_acc_mps2",
+            Metric::PeakForce => "peak_force_n",
+            Metric::WkRms => "wk_rms_mps2",
+            Metric::RmsTyreForce => "rms_tyre_force_n",
+            Metric::PeakWheelHop => "peak_wheel_hop_m",
+        }
+    }
+
+    /// Its value in `m`.
+    pub fn of(self, m: &plant::RideMetrics) -> f64 {
+        let max2 = |a: [f64; 2]| a[0].abs().max(a[1].abs());
+        match self {
+            Metric::RmsAcc => m.rms_acc_mps2,
+            Metric::RmsPitch => m.rms_pitch_rad,
+            Metric::PeakAcc => m.peak_acc_mps2,
+            Metric::PeakForce => max2(m.peak_force_n),
+            Metric::WkRms => m.wk_body_acc.rms,
+            Metric::RmsTyreForce => max2(m.rms_dynamic_tyre_force_n),
+            Metric::PeakWheelHop => max2(m.peak_wheel_hop_m),
+        }
+    }
+}
+
+impl std::fmt::Display for Metric {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A metric name that is none of [`METRICS`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown metric `{0}`; expected any of {METRICS:?}")]
+pub struct UnknownMetric(pub String);
+
+impl std::str::FromStr for Metric {
+    type Err = UnknownMetric;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Metric::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| UnknownMetric(s.to_string()))
+    }
+}
+
+/// The names of [`Metric::ALL`], in order. (`offline::lean::KeptMetrics::value` still
+/// takes a name; it is to take a [`Metric`] next.)
 pub const METRICS: [&str; 7] = [
-    "rms_acc_mps2",
-    "rms_pitch_rad",
-    "peak_acc_mps2",
-    "peak_force_n",
-    "wk_rms_mps2",
-    "rms_tyre_force_n",
-    "peak_wheel_hop_m",
+    Metric::ALL[0].name(),
+    Metric::ALL[1].name(),
+    Metric::ALL[2].name(),
+    Metric::ALL[3].name(),
+    Metric::ALL[4].name(),
+    Metric::ALL[5].name(),
+    Metric::ALL[6].name(),
 ];
 
-/// The value of the kept metric `name` (one of [`METRICS`]) in `m`; NaN for another name.
-pub fn metric_of(m: &plant::RideMetrics, name: &str) -> f64 {
-    let max2 = |a: [f64; 2]| a[0].abs().max(a[1].abs());
-    match name {
-        "rms_acc_mps2" => m.rms_acc_mps2,
-        "rms_pitch_rad" => m.rms_pitch_rad,
-        "peak_acc_mps2" => m.peak_acc_mps2,
-        "peak_force_n" => max2(m.peak_force_n),
-        "wk_rms_mps2" => m.wk_body_acc.rms,
-        "rms_tyre_force_n" => max2(m.rms_dynamic_tyre_force_n),
-        "peak_wheel_hop_m" => max2(m.peak_wheel_hop_m),
-        _ => f64::NAN,
-    }
+/// The value of the kept metric `metric` in `m` ([`Metric::of`]).
+pub fn metric_of(m: &plant::RideMetrics, metric: Metric) -> f64 {
+    metric.of(m)
 }
 
 /// A loaded, checked study.
@@ -124,7 +263,7 @@ pub struct Study {
     integrator: IntegratorKind,
     base_dir: PathBuf,
     horizon_s: f64,
-    metrics: Vec<String>,
+    metrics: Vec<Metric>,
     /// Levels per factor (factorial) or the LHS permutations (one per factor).
     levels: Vec<Vec<f64>>,
     lhs_perm: Vec<Vec<usize>>,
@@ -137,13 +276,16 @@ pub struct Study {
     batched: bool,
 }
 
-fn err(key: &str, msg: impl std::fmt::Display) -> String {
-    format!("`{key}`: {msg}")
+fn err(key: &str, msg: impl std::fmt::Display) -> StudyError {
+    StudyError::Key {
+        key: key.to_string(),
+        msg: msg.to_string(),
+    }
 }
 
 /// Sets the dotted `key` of `table` to `value`, creating tables on the way; refuses a
 /// path through a value that is not a table.
-fn set_key(table: &mut toml::Table, key: &str, value: f64) -> Result<(), String> {
+fn set_key(table: &mut toml::Table, key: &str, value: f64) -> Result<(), StudyError> {
     let mut parts: Vec<&str> = key.split('.').collect();
     let last = parts.pop().filter(|s| !s.is_empty()).ok_or_else(|| {
         err(
@@ -241,10 +383,12 @@ impl Study {
     /// Reads and checks a study file: the design's needs, every factor's form, and that
     /// every factor key exists in the config (the base config is parsed with each
     /// factor set, so an unknown key is refused by name).
-    pub fn load(path: &Path) -> Result<Self, String> {
-        let text = read_input_file(path, MAX_TOML_BYTES, "study file")?;
-        let file: StudyFile =
-            toml::from_str(&text).map_err(|e| format!("{}: {}", path.display(), e.message()))?;
+    pub fn load(path: &Path) -> Result<Self, StudyError> {
+        let text = read_input_file(path, MAX_TOML_BYTES, "study file").map_err(StudyError::Read)?;
+        let file: StudyFile = toml::from_str(&text).map_err(|e| StudyError::Parse {
+            path: path.display().to_string(),
+            msg: e.message().to_string(),
+        })?;
         let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let base_path = dir.join(&file.base);
         let base_text = read_input_file(&base_path, MAX_TOML_BYTES, "study base config")
@@ -259,18 +403,12 @@ impl Study {
             return Err(err("factor", "a study needs at least one [[factor]]"));
         }
         let metrics = match &file.metrics {
-            None => METRICS.iter().map(|s| s.to_string()).collect(),
-            Some(m) => {
-                for name in m {
-                    if !METRICS.contains(&name.as_str()) {
-                        return Err(err(
-                            "metrics",
-                            format!("unknown metric `{name}`; expected any of {METRICS:?}"),
-                        ));
-                    }
-                }
-                m.clone()
-            }
+            None => Metric::ALL.to_vec(),
+            Some(m) => m
+                .iter()
+                .map(|name| name.parse())
+                .collect::<Result<_, UnknownMetric>>()
+                .map_err(|e| err("metrics", e))?,
         };
         let samples =
             match (file.design, file.samples) {
@@ -380,7 +518,7 @@ impl Study {
 
     /// The base config with case `i`'s values, and the study's integrator written out
     /// (so that `worst-case.toml` re-runs with `rt-runner run` on the same integrator).
-    fn case_table(&self, i: usize) -> Result<toml::Table, String> {
+    fn case_table(&self, i: usize) -> Result<toml::Table, StudyError> {
         let mut t = self.base_table.clone();
         for (f, v) in self.file.factors.iter().zip(self.case_values(i)) {
             set_key(&mut t, &f.key, v)?;
@@ -403,13 +541,13 @@ impl Study {
     }
 
     /// The base config with case `i`'s values, as TOML.
-    pub fn case_toml(&self, i: usize) -> Result<String, String> {
+    pub fn case_toml(&self, i: usize) -> Result<String, StudyError> {
         toml::to_string(&self.case_table(i)?).map_err(|e| err("base", e))
     }
 
     /// Case `i` as a config that runs from anywhere: [`Self::case_toml`] with
     /// `vehicle.file` made absolute (for `worst-case.toml`).
-    pub fn case_toml_standalone(&self, i: usize) -> Result<String, String> {
+    pub fn case_toml_standalone(&self, i: usize) -> Result<String, StudyError> {
         let mut t = self.case_table(i)?;
         let dir = std::fs::canonicalize(&self.base_dir).unwrap_or_else(|_| self.base_dir.clone());
         if let Some(toml::Value::Table(v)) = t.get_mut("vehicle") {
@@ -423,14 +561,12 @@ impl Study {
     }
 
     /// Case `i`'s resolved model (its controller as in the base config).
-    pub fn case_setup(&self, i: usize) -> Result<crate::config::ModelSetup, String> {
+    pub fn case_setup(&self, i: usize) -> Result<crate::config::ModelSetup, StudyError> {
         let table = self.case_table(i)?;
         // From the table, not its text: no TOML written and parsed per case, and the
         // vehicle file is the one read at load.
-        let (cfg, designs) =
-            BenchConfig::from_table_designed(table, &self.base).map_err(|e| e.to_string())?;
-        cfg.model_setup_designed(cfg.road.speed_kmh, self.horizon_s, designs)
-            .map_err(|e| e.to_string())
+        let (cfg, designs) = BenchConfig::from_table_designed(table, &self.base)?;
+        Ok(cfg.model_setup_designed(cfg.road.speed_kmh, self.horizon_s, designs)?)
     }
 
     /// Simulated horizon of every case, s.
@@ -468,7 +604,7 @@ impl Study {
         };
         // The valid setups run; each case keeps only whether it had one, or why not.
         let mut valid: Vec<crate::config::ModelSetup> = Vec::with_capacity(cases.len());
-        let setups: Vec<Result<(), String>> = cases
+        let setups: Vec<Result<(), StudyError>> = cases
             .iter()
             .map(|&i| self.case_setup(i).map(|s| valid.push(s)))
             .collect();
@@ -499,7 +635,7 @@ impl Study {
     fn row(
         &self,
         i: usize,
-        outcome: Result<(offline::batch::KeptOutcome, offline::batch::KeptOutcome), String>,
+        outcome: Result<(offline::batch::KeptOutcome, offline::batch::KeptOutcome), StudyError>,
     ) -> Row {
         let values = self.case_values(i);
         match outcome {
@@ -512,7 +648,7 @@ impl Study {
                 let pick = |m: &offline::lean::KeptMetrics| {
                     self.metrics
                         .iter()
-                        .map(|name| m.value(name))
+                        .map(|metric| m.value(metric.name()))
                         .collect::<Vec<_>>()
                 };
                 Row {
@@ -526,27 +662,32 @@ impl Study {
             Err(e) => Row {
                 case: i,
                 values,
-                status: format!("invalid: {}", e.replace([',', '\n'], ";")),
+                // The CSV writer would quote a comma or a line break, but the status
+                // keeps one line without commas: the bytes of earlier studies, and one
+                // line per case for `grep` and `wc -l`.
+                status: format!("invalid: {}", e.to_string().replace([',', '\n'], ";")),
                 passive: vec![f64::NAN; self.metrics.len()],
                 active: vec![f64::NAN; self.metrics.len()],
             },
         }
     }
 
-    /// The CSV header line.
-    pub fn header(&self) -> String {
-        let mut h = String::from("case");
-        for k in self.factor_keys() {
-            let _ = write!(h, ",{k}");
-        }
-        h.push_str(",status");
+    /// The CSV columns, in order: `case`, the factor keys, `status`, `passive_` and
+    /// `active_` each metric, `improvement_pct`.
+    pub fn columns(&self) -> Vec<String> {
+        let mut c = vec!["case".to_string()];
+        c.extend(self.factor_keys().iter().map(|k| k.to_string()));
+        c.push("status".into());
         for side in ["passive", "active"] {
-            for m in &self.metrics {
-                let _ = write!(h, ",{side}_{m}");
-            }
+            c.extend(self.metrics.iter().map(|m| format!("{side}_{m}")));
         }
-        h.push_str(",improvement_pct");
-        h
+        c.push("improvement_pct".into());
+        c
+    }
+
+    /// The CSV header line (the [`Self::columns`]; none needs quoting).
+    pub fn header(&self) -> String {
+        self.columns().join(",")
     }
 
     /// The cases of shard `k` of `n` (round robin: balanced within one case, and the
@@ -567,7 +708,7 @@ impl Study {
         cases: &[usize],
         threads: Option<usize>,
         progress: impl Fn() + Sync,
-    ) -> Result<Vec<Row>, String> {
+    ) -> Result<Vec<Row>, StudyError> {
         let threads = threads
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
             .max(1);
@@ -575,7 +716,7 @@ impl Study {
             .num_threads(threads)
             .thread_name(|k| format!("study-{k}"))
             .build()
-            .map_err(|e| format!("cannot start {threads} study threads: {e}"))?;
+            .map_err(|source| StudyError::Threads { threads, source })?;
         // One task per batch of consecutive cases: a row depends only on its case, so
         // neither the grouping nor the scheduling changes a byte.
         let rows: Vec<Vec<Row>> = pool.install(|| {
@@ -630,19 +771,19 @@ impl Study {
     }
 
     /// The metrics kept, in column order.
-    pub fn metrics(&self) -> &[String] {
+    pub fn metrics(&self) -> &[Metric] {
         &self.metrics
     }
 }
 
 /// Levels of a factorial factor; for Monte Carlo and LHS the `values` set (or empty for
 /// a continuous distribution).
-fn factor_levels(f: &FactorSpec, design: Design) -> Result<Vec<f64>, String> {
+fn factor_levels(f: &FactorSpec, design: Design) -> Result<Vec<f64>, FactorError> {
     let finite = |v: f64| v.is_finite();
     match (&f.values, f.range, &f.distribution) {
         (Some(v), None, None) if !v.is_empty() && v.iter().all(|&x| finite(x)) => {
             if f.steps.is_some() || f.mean.is_some() || f.sd.is_some() {
-                return Err("`values` takes no `steps`, `mean` or `sd`".into());
+                return Err(FactorError::ValuesWithOthers);
             }
             Ok(v.clone())
         }
@@ -651,18 +792,18 @@ fn factor_levels(f: &FactorSpec, design: Design) -> Result<Vec<f64>, String> {
                 (Design::FullFactorial, Some(n)) if n >= 2 => Ok((0..n)
                     .map(|k| lo + (hi - lo) * k as f64 / (n - 1) as f64)
                     .collect()),
-                (Design::FullFactorial, _) => Err("a range in a full factorial needs `steps` ≥ 2".into()),
+                (Design::FullFactorial, _) => Err(FactorError::RangeSteps),
                 (_, None) => Ok(vec![lo, hi]),
-                (_, Some(_)) => Err("`steps` is for full factorial designs; Monte Carlo and LHS draw uniformly from `range`".into()),
+                (_, Some(_)) => Err(FactorError::StepsNotFactorial),
             }
         }
         (None, None, Some(d)) if d == "normal" => match (design, f.mean, f.sd) {
-            (Design::FullFactorial, _, _) => Err("a distribution needs design = \"monte_carlo\" or \"latin_hypercube\"".into()),
+            (Design::FullFactorial, _, _) => Err(FactorError::DistributionInFactorial),
             (_, Some(m), Some(s)) if finite(m) && finite(s) && s > 0.0 => Ok(Vec::new()),
-            _ => Err("distribution = \"normal\" needs a finite `mean` and `sd` > 0".into()),
+            _ => Err(FactorError::NormalParams),
         },
-        (None, None, Some(d)) => Err(format!("unknown distribution `{d}`; expected \"normal\" (a `range` is uniform)")),
-        _ => Err("give exactly one of `values = [..]`, `range = [min, max]` (with `steps` for a factorial) or `distribution = \"normal\"` with `mean` and `sd`".into()),
+        (None, None, Some(d)) => Err(FactorError::UnknownDistribution(d.clone())),
+        _ => Err(FactorError::Form),
     }
 }
 
@@ -689,70 +830,6 @@ fn permutation(n: usize, seed: u64, stream: u64) -> Vec<usize> {
     p
 }
 
-/// One case's row.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Row {
-    /// Case index.
-    pub case: usize,
-    /// Factor values.
-    pub values: Vec<f64>,
-    /// `ok`, `diverged` (a failure: no figures count), or `invalid: …`.
-    pub status: String,
-    /// Passive metrics.
-    pub passive: Vec<f64>,
-    /// Active metrics.
-    pub active: Vec<f64>,
-}
-
-impl Row {
-    /// RMS improvement over passive, % (NaN unless ok; needs `rms_acc_mps2` kept first).
-    pub fn improvement_pct(&self) -> f64 {
-        if self.status != "ok" {
-            return f64::NAN;
-        }
-        (1.0 - self.active[0] / self.passive[0]) * 100.0
-    }
-
-    /// The CSV line.
-    pub fn to_csv(&self) -> String {
-        let mut s = self.case.to_string();
-        for v in &self.values {
-            let _ = write!(s, ",{v}");
-        }
-        let _ = write!(s, ",{}", self.status);
-        for v in self.passive.iter().chain(&self.active) {
-            let _ = write!(s, ",{v}");
-        }
-        let _ = write!(s, ",{}", self.improvement_pct());
-        s
-    }
-
-    /// Parses a line written by [`Self::to_csv`].
-    pub fn from_csv(line: &str, factors: usize, metrics: usize) -> Result<Self, String> {
-        let cols: Vec<&str> = line.split(',').collect();
-        let want = 1 + factors + 1 + 2 * metrics + 1;
-        if cols.len() != want {
-            return Err(format!("{} columns, expected {want}: {line}", cols.len()));
-        }
-        let num = |s: &str| s.parse::<f64>().map_err(|e| format!("`{s}`: {e}"));
-        let nums = |r: std::ops::Range<usize>| {
-            cols[r]
-                .iter()
-                .map(|s| num(s))
-                .collect::<Result<Vec<_>, _>>()
-        };
-        Ok(Self {
-            case: cols[0]
-                .parse()
-                .map_err(|e| format!("case `{}`: {e}", cols[0]))?,
-            values: nums(1..1 + factors)?,
-            status: cols[1 + factors].to_string(),
-            passive: nums(2 + factors..2 + factors + metrics)?,
-            active: nums(2 + factors + metrics..2 + factors + 2 * metrics)?,
-        })
-    }
-}
-
 /// The study's summary: main effects, the share of cases where active beats passive,
 /// and the worst case.
 pub fn summary(study: &Study, rows: &[Row]) -> (String, serde_json::Value, Option<usize>) {
@@ -763,10 +840,10 @@ pub fn summary(study: &Study, rows: &[Row]) -> (String, serde_json::Value, Optio
         .iter()
         .min_by(|a, b| a.improvement_pct().total_cmp(&b.improvement_pct()))
         .map(|r| r.case);
-    let idx = |name: &str| study.metrics.iter().position(|m| m == name);
-    let effect_metrics: Vec<(&str, usize)> = ["rms_acc_mps2", "rms_pitch_rad", "peak_force_n"]
-        .iter()
-        .filter_map(|m| idx(m).map(|i| (*m, i)))
+    let idx = |metric: Metric| study.metrics.iter().position(|m| *m == metric);
+    let effect_metrics: Vec<(&str, usize)> = [Metric::RmsAcc, Metric::RmsPitch, Metric::PeakForce]
+        .into_iter()
+        .filter_map(|m| idx(m).map(|i| (m.name(), i)))
         .collect();
     let mut text = String::new();
     let _ = writeln!(
@@ -851,7 +928,7 @@ pub fn summary(study: &Study, rows: &[Row]) -> (String, serde_json::Value, Optio
 mod tests {
     use super::*;
 
-    fn study(design: &str, extra: &str) -> Result<Study, String> {
+    fn study(design: &str, extra: &str) -> Result<Study, StudyError> {
         // One directory per call: the tests run in parallel and share designs.
         static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
         let n = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -878,15 +955,19 @@ mod tests {
         )
         .unwrap_err();
         assert!(
-            e.contains("vehicle.sprung_mass") && e.contains("unknown field"),
+            matches!(&e, StudyError::Key { key, .. } if key.contains("vehicle.sprung_mass")),
             "{e}"
         );
+        assert!(e.to_string().contains("unknown field"), "{e}");
         let e = study(
             "monte_carlo",
             "[[factor]]\nkey = \"vehicle.sprung_mass_kg\"\nrange = [700, 800]\n",
         )
         .unwrap_err();
-        assert!(e.contains("samples"), "{e}");
+        assert!(
+            matches!(&e, StudyError::Key { key, .. } if key == "samples"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -931,17 +1012,30 @@ mod tests {
     }
 
     #[test]
-    fn rows_round_trip_through_csv_bit_for_bit() {
-        let r = Row {
-            case: 3,
-            values: [0.1 + 0.2, 740.0].into(),
-            status: "ok".into(),
-            passive: vec![0.677_123_456_789_012_3, 1e-17],
-            active: vec![0.6, f64::NAN],
-        };
-        let back = Row::from_csv(&r.to_csv(), 2, 2).unwrap();
-        assert_eq!(back.to_csv(), r.to_csv());
-        assert_eq!(back.passive[0].to_bits(), r.passive[0].to_bits());
+    fn metrics_parse_by_name_and_refuse_an_unknown_one() {
+        for m in Metric::ALL {
+            assert_eq!(m.name().parse::<Metric>(), Ok(m));
+        }
+        assert_eq!(METRICS.len(), Metric::ALL.len());
+        let e = "rms_acc".parse::<Metric>().unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "unknown metric `rms_acc`; expected any of [\"rms_acc_mps2\", \"rms_pitch_rad\", \"peak_acc_mps2\", \"peak_force_n\", \"wk_rms_mps2\", \"rms_tyre_force_n\", \"peak_wheel_hop_m\"]"
+        );
+        let e = study(
+            "full_factorial",
+            "metrics = [\"rms_acc_mps2\", \"rms_acc\"]\n[[factor]]\nkey = \"vehicle.sprung_mass_kg\"\nvalues = [700, 800]\n",
+        )
+        .unwrap_err();
+        assert!(
+            matches!(&e, StudyError::Key { key, .. } if key == "metrics"),
+            "{e}"
+        );
+        assert!(
+            e.to_string()
+                .starts_with("`metrics`: unknown metric `rms_acc`"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -13,7 +13,7 @@ use rt_runner::bench::SafetyLimits;
 use rt_runner::config::{BenchConfig, IntegratorKind, ModelSetup};
 use rt_runner::offline::lean::{run_kept_case, run_lean_case, virtual_rig_connect_cycles};
 use rt_runner::offline::{matrix_setups, run_case, CaseResult};
-use rt_runner::study::{metric_of, METRICS};
+use rt_runner::study::{metric_of, Metric};
 
 fn repo(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
@@ -44,8 +44,8 @@ fn assert_same(what: &str, setup: &ModelSetup, horizon_s: f64) -> CaseResult {
     assert_eq!(bench.divergence, lean.divergence, "{what}: divergence");
     // What `study` runs: only the kept metrics' accumulators.
     let (kept, kept_divergence) = run_kept_case(setup, horizon_s);
-    for m in METRICS {
-        let (b, k) = (metric_of(&bench.metrics, m), kept.value(m));
+    for m in Metric::ALL {
+        let (b, k) = (metric_of(&bench.metrics, m), kept.value(m.name()));
         assert_eq!(
             b.to_bits(),
             k.to_bits(),
@@ -267,7 +267,7 @@ fn study_rows_are_the_benchs_metrics() {
             let want: Vec<u64> = study
                 .metrics()
                 .iter()
-                .map(|m| rt_runner::study::metric_of(&bench.metrics, m).to_bits())
+                .map(|m| rt_runner::study::metric_of(&bench.metrics, *m).to_bits())
                 .collect();
             let got: Vec<u64> = got.iter().map(|v| v.to_bits()).collect();
             assert_eq!(got, want, "case {i} {side}");

@@ -288,3 +288,82 @@ fn the_final_line_names_the_cycle_and_why_not_batched() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Rewrites the CSV part of a shard (below its `# …` line), each line's fields put
+/// through `f` (the rows here need no quoting).
+fn rewrite_shard(p: &Path, f: impl Fn(Vec<&str>) -> Vec<&str>) {
+    let text = std::fs::read_to_string(p).unwrap();
+    let mut lines = text.lines();
+    let mut out = format!("{}\n", lines.next().unwrap());
+    for l in lines {
+        out.push_str(&f(l.split(',').collect()).join(","));
+        out.push('\n');
+    }
+    std::fs::write(p, out).unwrap();
+}
+
+/// `merge` reads a shard's columns by its header: reordered columns merge to the same
+/// bytes; a shard missing a column is refused with exit 2, naming the column.
+#[test]
+fn merge_reads_columns_by_header() {
+    let dir = workdir("columns");
+    let s = study_file(&dir, &MC.replace("samples = 23", "samples = 9"));
+    let s = s.to_str().unwrap();
+    let whole = dir.join("whole");
+    let o = rt(&["study", s, "--out", whole.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let sharded = dir.join("sharded");
+    for k in 0..2 {
+        let shard = format!("{k}/2");
+        let o = rt(&[
+            "study",
+            s,
+            "--shard",
+            &shard,
+            "--out",
+            sharded.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+    }
+    let shard1 = sharded.join("shard-1-of-2.csv");
+    rewrite_shard(&shard1, |mut f| {
+        f.reverse();
+        f
+    });
+    let header = std::fs::read_to_string(&shard1).unwrap();
+    assert!(
+        header
+            .lines()
+            .nth(1)
+            .unwrap()
+            .starts_with("improvement_pct,"),
+        "{header}"
+    );
+    let o = rt(&["study", "merge", sharded.to_str().unwrap(), "--study", s]);
+    assert!(o.status.success(), "{}", text(&o));
+    for f in ["cases.csv", "summary.json", "summary.txt"] {
+        let a = std::fs::read(whole.join(f)).unwrap();
+        let b = std::fs::read(sharded.join(f)).unwrap();
+        assert!(a == b, "{f} differs after merging reordered columns");
+    }
+    // Drop `active_peak_force_n` (its position in the reversed header) from shard 1.
+    let at = header
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .position(|c| c == "active_peak_force_n")
+        .unwrap();
+    rewrite_shard(&shard1, |mut f| {
+        f.remove(at);
+        f
+    });
+    let o = rt(&["study", "merge", sharded.to_str().unwrap(), "--study", s]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o)
+            .contains("shard-1-of-2.csv: the column header has no `active_peak_force_n` column"),
+        "{}",
+        text(&o)
+    );
+}

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::progress::Progress;
-use crate::study::{summary, Row, Study};
+use crate::study::{read_csv, summary, write_csv, CsvError, Row, Study};
 
 /// Options of `rt-runner study`.
 #[derive(Debug, clap::Args)]
@@ -46,14 +46,41 @@ pub enum StudyCommand {
     },
 }
 
-fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+/// A `--shard` that is not K/N with 0 ≤ K < N.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ShardError {
+    /// No `/`.
+    #[error("`{0}`: expected K/N, e.g. 0/4")]
+    Form(String),
+    /// K or N is not a whole number (`which` is `K` or `N`).
+    #[error("{which} `{text}`: {source}")]
+    Number {
+        /// `K` or `N`.
+        which: &'static str,
+        /// The text given.
+        text: String,
+        /// Why it does not parse.
+        source: std::num::ParseIntError,
+    },
+    /// K ≥ N, or N = 0.
+    #[error("`{0}`: expected 0 ≤ K < N")]
+    Range(String),
+}
+
+fn parse_shard(s: &str) -> Result<(usize, usize), ShardError> {
     let (k, n) = s
         .split_once('/')
-        .ok_or_else(|| format!("`{s}`: expected K/N, e.g. 0/4"))?;
-    let k: usize = k.trim().parse().map_err(|e| format!("K `{k}`: {e}"))?;
-    let n: usize = n.trim().parse().map_err(|e| format!("N `{n}`: {e}"))?;
+        .ok_or_else(|| ShardError::Form(s.to_string()))?;
+    let num = |which, text: &str| {
+        text.trim().parse().map_err(|source| ShardError::Number {
+            which,
+            text: text.to_string(),
+            source,
+        })
+    };
+    let (k, n): (usize, usize) = (num("K", k)?, num("N", n)?);
     if n == 0 || k >= n {
-        return Err(format!("`{s}`: expected 0 ≤ K < N"));
+        return Err(ShardError::Range(s.to_string()));
     }
     Ok((k, n))
 }
@@ -92,7 +119,8 @@ fn write_whole(
     Ok(())
 }
 
-/// `header`, if any, the CSV header line, then one line per row.
+/// `header`, if any (a shard's `# …` line), then the CSV: its header line and one
+/// line per row.
 fn write_rows(
     w: &mut dyn std::io::Write,
     header: Option<&str>,
@@ -102,11 +130,7 @@ fn write_rows(
     if let Some(h) = header {
         writeln!(w, "{h}")?;
     }
-    writeln!(w, "{}", study.header())?;
-    for r in rows {
-        writeln!(w, "{}", r.to_csv())?;
-    }
-    Ok(())
+    write_csv(w, &study.columns(), rows)
 }
 
 /// Writes cases.csv, summary.txt, summary.json and worst-case.toml for `rows`.
@@ -116,7 +140,9 @@ fn write_results(study: &Study, rows: &[Row], dir: &Path) -> Result<String, CmdE
     write_whole(&dir.join("summary.txt"), |w| w.write_all(text.as_bytes()))?;
     write_whole(&dir.join("summary.json"), |w| writeln!(w, "{json:#}"))?;
     if let Some(w) = worst {
-        let toml = study.case_toml_standalone(w).map_err(CmdError::fault)?;
+        let toml = study
+            .case_toml_standalone(w)
+            .map_err(|e| CmdError::fault(e.to_string()))?;
         let p = dir.join("worst-case.toml");
         let note = format!(
             "# The study's worst case (#{w}): re-run it with `rt-runner run {}`.\n",
@@ -147,7 +173,7 @@ pub fn main(args: &StudyArgs) -> CmdResult {
     let bar = Progress::new(cases.len() as u64, "study", false);
     let rows = study
         .run_all(&cases, args.threads, || bar.inc(1))
-        .map_err(CmdError::refused)?;
+        .map_err(|e| CmdError::refused(e.to_string()))?;
     bar.finish();
     if process::stop_requested() {
         return Err(CmdError::interrupted(
@@ -245,13 +271,12 @@ fn merge(dir: &Path, study_path: &Path) -> CmdResult {
             missing.join(", ")
         )));
     }
-    let header = study.header();
+    let columns = study.columns();
     let (f, m) = (study.factor_keys().len(), study.metrics().len());
     let mut rows = Vec::with_capacity(study.cases());
     for (k, _, p) in &shards {
         let text = std::fs::read_to_string(p).map_err(|e| io(p, e))?;
-        let mut lines = text.lines();
-        let first = lines.next().unwrap_or_default();
+        let (first, body) = text.split_once('\n').unwrap_or((&text, ""));
         let expect = format!(
             "# halfcar-hil study {:016x} shard {k}/{n} ",
             study.fingerprint
@@ -262,20 +287,15 @@ fn merge(dir: &Path, study_path: &Path) -> CmdResult {
                 p.display()
             )));
         }
-        if lines.next() != Some(header.as_str()) {
-            return Err(CmdError::refused(format!(
-                "{}: the column header differs",
-                p.display()
-            )));
-        }
+        // By the header: a shard's columns may come in any order (another tool may
+        // have rewritten it); one missing is refused by name.
         let before = rows.len();
-        for (i, l) in lines.enumerate() {
-            rows.push(
-                Row::from_csv(l, f, m).map_err(|e| {
-                    CmdError::refused(format!("{} line {}: {e}", p.display(), i + 3))
-                })?,
-            );
-        }
+        rows.extend(read_csv(body, &columns, f, m, 2).map_err(|e| {
+            CmdError::refused(match e {
+                CsvError::Line { line, source } => format!("{} line {line}: {source}", p.display()),
+                e => format!("{}: {e}", p.display()),
+            })
+        })?);
         let expected = study.shard_cases(*k, n).count();
         if rows.len() - before != expected {
             return Err(CmdError::refused(format!(
