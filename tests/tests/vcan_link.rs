@@ -109,7 +109,11 @@ fn expect_safe_state_at(base_id: u16, rig_args: &[&str], onset: Onset, slack: u6
 fn vcan_interface_exists_and_opens() {
     let iface = iface();
     let s = RawCanSocket::open(&iface, &[0x7FF], ALL_ERRORS_MASK);
-    assert!(s.is_ok(), "{}", s.err().unwrap_or_default());
+    assert!(
+        s.is_ok(),
+        "{}",
+        s.err().map(|e| e.to_string()).unwrap_or_default()
+    );
 }
 
 #[test]
@@ -119,6 +123,16 @@ fn open_error_names_the_missing_interface() {
     let e = rt_runner::transport::can::open(&cfg)
         .err()
         .expect("opening a missing interface fails");
+    assert!(
+        matches!(
+            &e,
+            rt_runner::transport::can::CanError::Socket(
+                rt_runner::transport::can::SocketError::Open { .. }
+            )
+        ),
+        "{e}"
+    );
+    let e = e.to_string();
     assert!(
         e.contains("cannot open CAN interface `nosuchcan9`") && e.contains("No such device"),
         "{e}"

@@ -250,7 +250,7 @@ impl PeerArgs {
         let rt_req = self.rt_request(cfg);
         serve(
             spec,
-            || {
+            || -> Result<(), String> {
                 let rt = apply_peer_rt(&rt_req)?;
                 eprintln!(
                     "{tag}: bench '{}', waiting for the runner; {rt}",

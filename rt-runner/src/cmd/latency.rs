@@ -392,10 +392,10 @@ fn run(args: &LatencyArgs) -> Result<LatencyReport, CmdError> {
     } else {
         echo_thread = Some(spawn_echo_thread(&iface, echo_ids, stop_echo.clone()).map_err(fault)?);
     }
-    let mut link = crate::transport::can::open(&cfg).map_err(fault)?;
+    let mut link = crate::transport::can::open(&cfg).map_err(|e| fault(e.to_string()))?;
     link.set_frame_capture(false);
     let echo_fb = Axle::ALL.map(|a| echo_ids.id(FrameKind::ActuatorFeedback(a)));
-    let mut raw = RawCanSocket::open(&iface, &echo_fb, 0).map_err(fault)?;
+    let mut raw = RawCanSocket::open(&iface, &echo_fb, 0).map_err(|e| fault(e.to_string()))?;
     let a = &cfg.actuator;
     let result = measure(
         &mut link,

@@ -212,11 +212,11 @@ pub fn run(cfg: &BenchConfig, progress: bool) -> Result<RunReport, CmdError> {
             let rig_peer =
                 peer(crate::transport::shm::PeerSlot::Rig).expect("shm session for shm actuators");
             with_controller(cfg, &setup, controller_peer, progress, |_sink| {
-                crate::transport::shm::ShmActuators::connect(
+                Ok(crate::transport::shm::ShmActuators::connect(
                     &crate::transport::shm::ShmLinkConfig::rig(cfg, &setup),
                     &setup,
                     rig_peer,
-                )
+                )?)
             })
         }
     }
@@ -232,7 +232,7 @@ fn with_controller<A, FA>(
 ) -> Result<RunReport, CmdError>
 where
     A: ActuatorLink,
-    FA: FnOnce(Option<LogSink>) -> Result<A, String> + Send,
+    FA: FnOnce(Option<LogSink>) -> Result<A, CmdError> + Send,
 {
     let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
     match cfg.run.controller {
@@ -276,7 +276,7 @@ pub fn run_bench<A, C, F>(
 where
     A: ActuatorLink,
     C: ControllerLink,
-    F: FnOnce(Option<LogSink>) -> Result<Bench<A, C>, String> + Send,
+    F: FnOnce(Option<LogSink>) -> Result<Bench<A, C>, CmdError> + Send,
 {
     // The log path is claimed (locked, checked against the inputs and existing files,
     // directories created) before anything starts, so a path that cannot be used is
@@ -341,9 +341,9 @@ where
                 let mut bench = match make_bench(sink.clone()) {
                     Ok(b) => b,
                     Err(e) => {
-                        // A wait (a handshake, a rig) ended by a signal is a stop.
-                        let _ =
-                            tx_started.send(Err(CmdError::or_interrupted(e, CmdError::refused)));
+                        // The links' errors carry their exit code: a wait (a handshake)
+                        // ended by a signal is a stop, anything else a refusal.
+                        let _ = tx_started.send(Err(e));
                         return None;
                     }
                 };

@@ -546,16 +546,16 @@ fn run(args: &SlewVerifyArgs) -> Result<(Vec<Criterion>, String, String), CmdErr
     )?;
     process::install_stop_handlers();
     let _rig = args.target.spawn_rig(&cfg)?;
-    let ids = crate::transport::can::id_map(&cfg).map_err(cfg_err)?;
+    let ids = crate::transport::can::id_map(&cfg).map_err(|e| cfg_err(e.to_string()))?;
     let sock = RawCanSocket::open(
         &iface,
         ids.rx_ids_from(Node::Runner, Node::Rig).as_slice(),
         ALL_ERRORS_MASK,
     )
-    .map_err(fault)?;
+    .map_err(|e| fault(e.to_string()))?;
     // The link's guard is the test envelope: same force limit, test slew.
     let link_cfg = CanLinkConfig::new(ids, plan.max_force_n, plan.test_slew_n_per_s, plan.dt_s);
-    let mut link = CanActuators::new(sock, link_cfg).map_err(fault)?;
+    let mut link = CanActuators::new(sock, link_cfg).map_err(|e| fault(e.to_string()))?;
     link.set_frame_capture(false);
     let program = build_program(&plan);
     let t0 = std::time::Instant::now();

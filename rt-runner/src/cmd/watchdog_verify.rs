@@ -658,13 +658,13 @@ fn run(
             + 5e3 / (2.0 * std::f64::consts::PI * a.bandwidth_hz)
             + cfg.run.period_us as f64 * 1e-3,
     };
-    let ids = crate::transport::can::id_map(&cfg).map_err(refused)?;
+    let ids = crate::transport::can::id_map(&cfg).map_err(|e| refused(e.to_string()))?;
     let sock = RawCanSocket::open(
         &iface,
         ids.rx_ids_from(Node::Runner, Node::Rig).as_slice(),
         ALL_ERRORS_MASK,
     )
-    .map_err(fault)?;
+    .map_err(|e| fault(e.to_string()))?;
     // An answer wait as long as the rig's watchdog would itself starve the watchdog; a
     // quarter of it leaves room for a lost answer or two.
     let timeout_ms = args.target.timeout_ms.min(timing.watchdog_ms / 4).max(1);

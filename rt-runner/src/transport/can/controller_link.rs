@@ -206,16 +206,15 @@ fn saturate(spec: &can_protocol::layout::SignalSpec, v: f64) -> (f64, bool) {
 
 impl<S: FrameIo> CanController<S> {
     /// A link over `io`.
-    pub fn new(io: S, cfg: CanControllerConfig) -> Result<Self, String> {
+    pub fn new(io: S, cfg: CanControllerConfig) -> Result<Self, super::CanError> {
         let ids = cfg.ids;
-        let sm = E2eStateMachine::new(cfg.sm).map_err(|e| e.to_string())?;
-        let rx = |a| -> Result<RequestRx, String> {
+        let sm = E2eStateMachine::new(cfg.sm)?;
+        let rx = |a| -> Result<RequestRx, super::CanError> {
             Ok(RequestRx {
                 checker: E2eChecker::for_kind(
                     FrameKind::ControllerRequest(a),
                     cfg.max_delta_counter,
-                )
-                .map_err(|e| e.to_string())?,
+                )?,
                 sm,
             })
         };

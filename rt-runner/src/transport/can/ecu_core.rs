@@ -25,6 +25,8 @@ use can_protocol::{
 };
 use controller::{SkyhookPid, SuspensionSensors};
 
+use super::rig_core::FlagError;
+
 /// What the emulated ECU does wrong, and from when.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct EcuFaults {
@@ -44,19 +46,25 @@ pub struct EcuFaults {
 
 impl EcuFaults {
     /// Checks the plan: `request_n` must fit the signal, counts start at 1.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), FlagError> {
         if let Some(f) = self.request_n {
             let s = &can_protocol::layout::FORCE_REQUEST_N;
             if !(f.is_finite() && f >= s.min() && f <= s.max()) {
-                return Err(format!(
-                    "--request-n {f}: expected a force the ControllerRequest frame can carry, {} to {} N",
-                    s.min(),
-                    s.max()
+                return Err(FlagError::new(
+                    "--request-n",
+                    format!(
+                        "--request-n {f}: expected a force the ControllerRequest frame can carry, {} to {} N",
+                        s.min(),
+                        s.max()
+                    ),
                 ));
             }
         }
         if self.inject_from == 0 {
-            return Err("--inject-from 0: answers count from 1".into());
+            return Err(FlagError::new(
+                "--inject-from",
+                "--inject-from 0: answers count from 1",
+            ));
         }
         Ok(())
     }

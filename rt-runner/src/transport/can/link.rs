@@ -349,18 +349,18 @@ pub struct CanActuators<S: FrameIo = super::socket::RawCanSocket> {
 
 impl CanActuators {
     /// Opens the rig link of `cfg` over SocketCAN (same as [`super::open`]).
-    pub fn open(cfg: &crate::config::BenchConfig) -> Result<Self, String> {
+    pub fn open(cfg: &crate::config::BenchConfig) -> Result<Self, super::CanError> {
         super::open(cfg)
     }
 }
 
 impl<S: FrameIo> CanActuators<S> {
     /// A link over `io`.
-    pub fn new(io: S, cfg: CanLinkConfig) -> Result<Self, String> {
+    pub fn new(io: S, cfg: CanLinkConfig) -> Result<Self, super::CanError> {
         let ids = cfg.ids;
-        let checker = |k| E2eChecker::for_kind(k, cfg.max_delta_counter).map_err(|e| e.to_string());
-        let sm = E2eStateMachine::new(cfg.sm).map_err(|e| e.to_string())?;
-        let axle = |a| -> Result<AxleRx, String> {
+        let checker = |k| E2eChecker::for_kind(k, cfg.max_delta_counter);
+        let sm = E2eStateMachine::new(cfg.sm)?;
+        let axle = |a| -> Result<AxleRx, super::CanError> {
             Ok(AxleRx {
                 checker: checker(FrameKind::ActuatorFeedback(a))?,
                 sm,
@@ -368,7 +368,7 @@ impl<S: FrameIo> CanActuators<S> {
             })
         };
         let guard = CommandEnvelope::new(cfg.max_force_n, cfg.max_slew_n_per_s, cfg.dt_s)
-            .map_err(|e| format!("actuator.{}: {}", e.field, e.expected))?;
+            .map_err(super::CanError::Envelope)?;
         Ok(Self {
             io,
             cmd_ids: Axle::ALL.map(|a| ids.id(FrameKind::ActuatorCommand(a))),

@@ -29,20 +29,73 @@ pub use link::{
     CanActuators, CanCounters, CanLinkConfig, CanLinkStats, E2eCounts, FrameRing, PeerLostCause,
     FRAME_RING_CAPACITY,
 };
-pub use socket::{ErrorFrame, FrameIo, RawCanSocket, RecvEvent, SendError, ALL_ERRORS_MASK};
+pub use socket::{
+    ErrorFrame, FrameIo, RawCanSocket, RecvEvent, SendError, SocketError, ALL_ERRORS_MASK,
+};
 
 use crate::config::BenchConfig;
+use crate::process::{CmdError, Exit};
+
+/// Why a CAN link could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum CanError {
+    /// A base id whose frames do not fit in 11 bits (`key` is the config key that set it).
+    #[error("config error: `{key}`: {source}")]
+    IdMap {
+        /// `can.base_id` or `can.controller_base_id`.
+        key: &'static str,
+        /// Why the map cannot be built.
+        source: can_protocol::ConfigError,
+    },
+    /// The socket could not be opened.
+    #[error(transparent)]
+    Socket(#[from] SocketError),
+    /// An E2E checker or state machine configuration is out of range.
+    #[error("{0}")]
+    E2e(#[from] can_protocol::ConfigError),
+    /// The guard envelope's limits are out of range (the `[actuator]` key).
+    #[error("actuator.{}: {}", .0.field, .0.expected)]
+    Envelope(controller::LimitError),
+}
+
+impl CanError {
+    /// The exit code of a command that could not set its link up: a refusal, since
+    /// nothing was sent (bad configuration, or an interface that is missing or down).
+    pub fn exit(&self) -> Exit {
+        Exit::Refused
+    }
+}
+
+impl From<CanError> for CmdError {
+    fn from(e: CanError) -> Self {
+        CmdError {
+            exit: e.exit(),
+            msg: e.to_string(),
+        }
+    }
+}
+
+/// For the callers that still gather their set-up errors as text (`run`'s topology,
+/// `latency`, `slew-verify`, `watchdog-verify`); [`CmdError::from`] is the typed way.
+impl From<CanError> for String {
+    fn from(e: CanError) -> Self {
+        e.to_string()
+    }
+}
 
 /// The CAN ID map of a config, with an error naming `can.base_id`.
-pub fn id_map(cfg: &BenchConfig) -> Result<CanIdMap, String> {
-    CanIdMap::new(cfg.can.base_id).map_err(|e| format!("config error: `can.base_id`: {e}"))
+pub fn id_map(cfg: &BenchConfig) -> Result<CanIdMap, CanError> {
+    CanIdMap::new(cfg.can.base_id).map_err(|source| CanError::IdMap {
+        key: "can.base_id",
+        source,
+    })
 }
 
 /// Opens the rig link described by `cfg` (`[can] iface, base_id`, `[actuator]` limits as
 /// the guard envelope, `run.period_us`). The socket receives exactly the frames the
 /// runner expects from the rig (`rx_ids_from(Node::Runner, Node::Rig)`) and every error
 /// frame.
-pub fn open(cfg: &BenchConfig) -> Result<CanActuators, String> {
+pub fn open(cfg: &BenchConfig) -> Result<CanActuators, CanError> {
     let ids = id_map(cfg)?;
     let sock = RawCanSocket::open(
         cfg.can.rig_iface(),
@@ -57,19 +110,19 @@ pub fn open(cfg: &BenchConfig) -> Result<CanActuators, String> {
 }
 
 /// The controller bus's ID map, with an error naming the key that set its base id.
-pub fn controller_id_map(cfg: &BenchConfig) -> Result<CanIdMap, String> {
+pub fn controller_id_map(cfg: &BenchConfig) -> Result<CanIdMap, CanError> {
     let key = if cfg.can.controller_base_id.is_some() {
         "can.controller_base_id"
     } else {
         "can.base_id"
     };
-    CanIdMap::new(cfg.can.controller_base_id()).map_err(|e| format!("config error: `{key}`: {e}"))
+    CanIdMap::new(cfg.can.controller_base_id()).map_err(|source| CanError::IdMap { key, source })
 }
 
 /// Opens the controller ECU link of `cfg` (`run.controller = "can"`): one raw socket on
 /// `can.controller_iface` (default `can.iface`) that receives exactly the two
 /// ControllerRequest IDs (`rx_ids_from(Node::Runner, Node::Ecu)`) and every error frame.
-pub fn open_controller(cfg: &BenchConfig) -> Result<CanController, String> {
+pub fn open_controller(cfg: &BenchConfig) -> Result<CanController, CanError> {
     let ids = controller_id_map(cfg)?;
     let sock = RawCanSocket::open(
         cfg.can.controller_iface(),

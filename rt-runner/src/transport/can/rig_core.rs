@@ -24,6 +24,34 @@ use can_protocol::{
 };
 use controller::{ActuatorLimits, ActuatorModel};
 
+/// A fault-injection or specimen setting out of range: `flag` is the flag (or field)
+/// at fault, the message names it and what was expected.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{msg}")]
+pub struct FlagError {
+    /// The flag, e.g. `--drop-every` (or a field that has none, e.g. `damping_ratio`).
+    pub flag: &'static str,
+    /// The whole message.
+    pub msg: String,
+}
+
+impl FlagError {
+    /// The error of `flag`, with `msg` naming it.
+    pub fn new(flag: &'static str, msg: impl Into<String>) -> Self {
+        Self {
+            flag,
+            msg: msg.into(),
+        }
+    }
+}
+
+/// For the `rig-sim`/`ecu-sim` set-up, which still gathers its errors as text.
+impl From<FlagError> for String {
+    fn from(e: FlagError) -> Self {
+        e.msg
+    }
+}
+
 /// Consecutive valid `Disabled` commands per axle that re-arm a latched rig (default of
 /// `--rearm-frames`).
 pub const DEFAULT_REARM_FRAMES: u64 = 10;
@@ -100,24 +128,33 @@ pub struct FaultPlan {
 
 impl FaultPlan {
     /// Rejects `every` values of 0 and an e-stop clear that does not follow its opening.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), FlagError> {
         for (flag, v) in [
             ("--drop-every", self.drop_every),
             ("--corrupt-crc-every", self.corrupt_crc_every),
             ("--repeat-counter-every", self.repeat_counter_every),
         ] {
             if v == Some(0) {
-                return Err(format!("{flag} 0: expected N ≥ 1"));
+                return Err(FlagError::new(flag, format!("{flag} 0: expected N ≥ 1")));
             }
         }
         if self.estop_after == Some(0) {
-            return Err("--estop-after 0: expected N ≥ 1 (answers count from 1)".into());
+            return Err(FlagError::new(
+                "--estop-after",
+                "--estop-after 0: expected N ≥ 1 (answers count from 1)",
+            ));
         }
         match (self.estop_after, self.estop_clear_after) {
-            (None, Some(_)) => return Err("--estop-clear-after needs --estop-after".into()),
+            (None, Some(_)) => {
+                return Err(FlagError::new(
+                    "--estop-clear-after",
+                    "--estop-clear-after needs --estop-after",
+                ))
+            }
             (Some(n), Some(m)) if m <= n => {
-                return Err(format!(
-                    "--estop-clear-after {m}: expected an answer after --estop-after {n}"
+                return Err(FlagError::new(
+                    "--estop-clear-after",
+                    format!("--estop-clear-after {m}: expected an answer after --estop-after {n}"),
                 ))
             }
             _ => {}
@@ -213,30 +250,42 @@ impl SpecimenParams {
     pub const MAX_STROKE_M: f64 = 0.32;
 
     /// Stiffness and mass finite and > 0, damping ≥ 0, stroke in (0, 0.32] m.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), FlagError> {
         let positive = |v: f64| v.is_finite() && v > 0.0;
         if !positive(self.stiffness_n_per_m) {
-            return Err(format!(
-                "--specimen-stiffness-n-per-m {}: expected a finite value > 0",
-                self.stiffness_n_per_m
+            return Err(FlagError::new(
+                "--specimen-stiffness-n-per-m",
+                format!(
+                    "--specimen-stiffness-n-per-m {}: expected a finite value > 0",
+                    self.stiffness_n_per_m
+                ),
             ));
         }
         if !positive(self.mass_kg) {
-            return Err(format!(
-                "--specimen-mass-kg {}: expected a finite value > 0",
-                self.mass_kg
+            return Err(FlagError::new(
+                "--specimen-mass-kg",
+                format!(
+                    "--specimen-mass-kg {}: expected a finite value > 0",
+                    self.mass_kg
+                ),
             ));
         }
         if !(positive(self.stroke_m) && self.stroke_m <= Self::MAX_STROKE_M) {
-            return Err(format!(
-                "--stroke-m {}: expected 0 < stroke ≤ {} m (the range of displacement_m)",
-                self.stroke_m,
-                Self::MAX_STROKE_M
+            return Err(FlagError::new(
+                "--stroke-m",
+                format!(
+                    "--stroke-m {}: expected 0 < stroke ≤ {} m (the range of displacement_m)",
+                    self.stroke_m,
+                    Self::MAX_STROKE_M
+                ),
             ));
         }
         let damping_ok = self.damping_ratio.is_finite() && self.damping_ratio >= 0.0;
         if !(damping_ok && positive(self.free_speed_m_per_s)) {
-            return Err("specimen damping ≥ 0 and free speed > 0 expected".into());
+            return Err(FlagError::new(
+                "damping_ratio",
+                "specimen damping ≥ 0 and free speed > 0 expected",
+            ));
         }
         Ok(())
     }

@@ -118,7 +118,56 @@ fn is_down_errno(e: i32) -> bool {
 }
 
 /// Explains an open failure, naming the interface and the likely fix.
-fn open_error(iface: &str, e: &std::io::Error) -> String {
+/// Why a CAN socket could not be opened. All are refusals: nothing was sent.
+#[derive(Debug, thiserror::Error)]
+pub enum SocketError {
+    /// An empty or over-long interface name.
+    #[error("cannot open CAN interface `{0}`: expected an interface name of 1 to 15 characters")]
+    Name(String),
+    /// The interface cannot be resolved or bound, or the socket created (the message
+    /// names the interface and suggests a fix).
+    #[error("{msg}")]
+    Open {
+        /// The interface.
+        iface: String,
+        /// The OS error.
+        source: std::io::Error,
+        /// The whole message, with the hint.
+        msg: String,
+    },
+    /// A socket option (`what`) could not be set.
+    #[error("CAN interface `{iface}`: cannot set {what}: {source}")]
+    Option {
+        /// The interface.
+        iface: String,
+        /// The option, e.g. `CAN_RAW_FILTER`.
+        what: &'static str,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The interface is administratively down.
+    #[error("cannot use CAN interface `{0}`: it is down — `ip link set up {0}`")]
+    Down(String),
+}
+
+/// For the callers that still gather their set-up errors as text (`rig-sim`, `ecu-sim`,
+/// `latency`).
+impl From<SocketError> for String {
+    fn from(e: SocketError) -> Self {
+        e.to_string()
+    }
+}
+
+fn open_error(iface: &str, e: std::io::Error) -> SocketError {
+    let msg = open_message(iface, &e);
+    SocketError::Open {
+        iface: iface.to_string(),
+        source: e,
+        msg,
+    }
+}
+
+fn open_message(iface: &str, e: &std::io::Error) -> String {
     let hint = match e.raw_os_error() {
         Some(libc::ENODEV) => format!(
             " — is the vcan module loaded and the interface created? \
@@ -165,7 +214,7 @@ pub fn iface_is_virtual(sysfs_root: &std::path::Path, iface: &str) -> bool {
 impl RawCanSocket {
     /// Opens `iface`, receiving exactly the standard IDs in `rx_ids` and the error classes
     /// in `error_mask`. Errors name the interface and suggest a fix.
-    pub fn open(iface: &str, rx_ids: &[u16], error_mask: u32) -> Result<Self, String> {
+    pub fn open(iface: &str, rx_ids: &[u16], error_mask: u32) -> Result<Self, SocketError> {
         let filters: Vec<CanFilter> = rx_ids
             .iter()
             .map(|&id| CanFilter::new(u32::from(id), EXACT_SFF_MASK))
@@ -174,7 +223,7 @@ impl RawCanSocket {
     }
 
     /// Opens `iface` receiving every frame and every error class (a bus monitor).
-    pub fn open_monitor(iface: &str) -> Result<Self, String> {
+    pub fn open_monitor(iface: &str) -> Result<Self, SocketError> {
         Self::open_with(iface, None, ALL_ERRORS_MASK)
     }
 
@@ -182,12 +231,12 @@ impl RawCanSocket {
         iface: &str,
         filters: Option<&[CanFilter]>,
         error_mask: u32,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, SocketError> {
         if iface.is_empty() || iface.len() > 15 {
-            return Err(format!("cannot open CAN interface `{iface}`: expected an interface name of 1 to 15 characters"));
+            return Err(SocketError::Name(iface.to_string()));
         }
         // Resolve the name first: a missing interface is the common mistake.
-        let addr = CanAddr::from_iface(iface).map_err(|e| open_error(iface, &e))?;
+        let addr = CanAddr::from_iface(iface).map_err(|e| open_error(iface, e))?;
         // SAFETY: plain socket(2); the fd is owned by the CanSocket right after.
         let fd = unsafe {
             libc::socket(
@@ -197,12 +246,16 @@ impl RawCanSocket {
             )
         };
         if fd < 0 {
-            return Err(open_error(iface, &std::io::Error::last_os_error()));
+            return Err(open_error(iface, std::io::Error::last_os_error()));
         }
         // SAFETY: `fd` is a freshly created socket nobody else owns.
         let sock = CanSocket::from(unsafe { OwnedFd::from_raw_fd(fd) });
-        let setup = |what: &str, r: std::io::Result<()>| {
-            r.map_err(|e| format!("CAN interface `{iface}`: cannot set {what}: {e}"))
+        let setup = |what: &'static str, r: std::io::Result<()>| {
+            r.map_err(|source| SocketError::Option {
+                iface: iface.to_string(),
+                what,
+                source,
+            })
         };
         // Filters before bind: a bound socket with the default accept-all filter would
         // queue whatever passes in between (seen under a flood of foreign frames).
@@ -221,12 +274,10 @@ impl RawCanSocket {
             )
         };
         if r < 0 {
-            return Err(open_error(iface, &std::io::Error::last_os_error()));
+            return Err(open_error(iface, std::io::Error::last_os_error()));
         }
         if iface_is_up(iface) == Some(false) {
-            return Err(format!(
-                "cannot use CAN interface `{iface}`: it is down — `ip link set up {iface}`"
-            ));
+            return Err(SocketError::Down(iface.to_string()));
         }
         Ok(Self {
             sock,
@@ -426,8 +477,16 @@ mod tests {
         // The host kernel may lack CAN entirely or just the interface; either way the
         // message must name the interface.
         let e = RawCanSocket::open("nocan7", &[0x110], ALL_ERRORS_MASK).unwrap_err();
-        assert!(e.contains("cannot open CAN interface `nocan7`"), "{e}");
+        assert!(
+            matches!(&e, SocketError::Open { iface, .. } if iface == "nocan7"),
+            "{e}"
+        );
+        assert!(
+            e.to_string().contains("cannot open CAN interface `nocan7`"),
+            "{e}"
+        );
         let e = RawCanSocket::open("", &[], 0).unwrap_err();
-        assert!(e.contains("1 to 15 characters"), "{e}");
+        assert!(matches!(e, SocketError::Name(_)), "{e}");
+        assert!(e.to_string().contains("1 to 15 characters"), "{e}");
     }
 }

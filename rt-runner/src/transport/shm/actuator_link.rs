@@ -64,7 +64,7 @@ impl ShmActuators {
         link: &ShmLinkConfig,
         setup: &ModelSetup,
         peer: PeerHandle,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, super::exchange::ConnectError> {
         let spec = ExchangeSpec::to_peer(link, Role::Rig, rig_fingerprint(setup));
         let a = &setup.actuator;
         Ok(Self {

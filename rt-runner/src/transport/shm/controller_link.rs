@@ -115,7 +115,7 @@ impl ShmController {
         link: &ShmLinkConfig,
         setup: &ModelSetup,
         peer: PeerHandle,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, super::exchange::ConnectError> {
         let spec = ExchangeSpec::to_peer(link, Role::Controller, controller_fingerprint(setup));
         let x = Exchange::connect(spec, peer)?;
         Ok(Self {

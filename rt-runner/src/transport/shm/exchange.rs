@@ -14,7 +14,7 @@ use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 
 use super::service::{
     acquire_publisher, create_node, node_name, open_event, open_pubsub, peer_state,
-    publisher_identity, Ipc, PubSub, Role, ServiceNames,
+    publisher_identity, AcquireError, Ipc, PubSub, Role, ServiceError, ServiceNames,
 };
 use super::watch::PeerHandle;
 use super::wire::{
@@ -23,7 +23,69 @@ use super::wire::{
     FLAG_STOP, HELLO_SEQ_BASE, SENSOR_TYPE_NAME, STOP_SEQ,
 };
 use super::ShmLinkConfig;
+use crate::process::{CmdError, Exit};
 use crate::rt::monotonic_now_ns;
+
+/// Why a runner could not connect to its shm peer. Nothing was commanded in any case.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConnectError {
+    /// iceoryx2 failed (a node, a service, a port).
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    /// Another live runner holds the request publisher for this bench id.
+    #[error("{0}")]
+    InUse(String),
+    /// A stop signal arrived during the hello wait.
+    #[error("stopped by a signal while waiting for the {peer} of bench '{bench_id}'; nothing was commanded")]
+    Interrupted {
+        /// The peer's role.
+        peer: &'static str,
+        /// The bench id.
+        bench_id: String,
+    },
+    /// No peer answered the hello within the connect timeout (the message says what
+    /// to start).
+    #[error("{0}")]
+    NoPeer(String),
+    /// The peer was built for another wire ABI or runs another configuration.
+    #[error("{0}")]
+    Mismatch(String),
+    /// The peer answered the hello but left before it could be registered.
+    #[error("the {peer} of bench '{bench_id}' answered but left")]
+    PeerLeft {
+        /// The peer's role.
+        peer: &'static str,
+        /// The bench id.
+        bench_id: String,
+    },
+}
+
+impl ConnectError {
+    /// The exit code of a command that could not connect: a stop signal during the wait
+    /// is a stop (130); everything else is a refusal to start (2).
+    pub fn exit(&self) -> Exit {
+        match self {
+            ConnectError::Interrupted { .. } => Exit::Interrupted,
+            _ => Exit::Refused,
+        }
+    }
+}
+
+impl From<ConnectError> for CmdError {
+    fn from(e: ConnectError) -> Self {
+        CmdError {
+            exit: e.exit(),
+            msg: e.to_string(),
+        }
+    }
+}
+
+/// For the callers that still gather their set-up errors as text (`shm-bench`).
+impl From<ConnectError> for String {
+    fn from(e: ConnectError) -> Self {
+        e.to_string()
+    }
+}
 
 /// Access to the header fields every payload has.
 pub trait Wire: Copy + Debug + Default + ZeroCopySend + 'static {
@@ -268,22 +330,29 @@ pub struct Exchange<Req: Wire, Ans: Wire> {
 impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
     /// Opens the services, takes the request publisher and runs the hello handshake:
     /// returns once the peer answered with the same configuration fingerprint.
-    pub fn connect(spec: ExchangeSpec, peer: PeerHandle) -> Result<Self, String> {
+    pub fn connect(spec: ExchangeSpec, peer: PeerHandle) -> Result<Self, ConnectError> {
         let node = create_node(Role::Runner, &spec.bench_id)?;
         let request_svc = open_pubsub::<Req>(&node, &spec.request_service)?;
         let answer_svc = open_pubsub::<Ans>(&node, &spec.answer_service)?;
-        let publisher = acquire_publisher(&request_svc, Role::Runner, &spec.bench_id)
-            .map_err(|e| e.to_string())?;
+        let publisher =
+            acquire_publisher(&request_svc, Role::Runner, &spec.bench_id).map_err(|e| match e {
+                AcquireError::InUse(s) => ConnectError::InUse(s),
+                AcquireError::Failed(s) => ConnectError::Service(ServiceError(s)),
+            })?;
         let subscriber = answer_svc
             .subscriber_builder()
             .buffer_size(4)
             .create()
-            .map_err(|e| format!("cannot subscribe to {}: {e:?}", spec.answer_service))?;
+            .map_err(|e| {
+                ServiceError(format!(
+                    "cannot subscribe to {}: {e:?}",
+                    spec.answer_service
+                ))
+            })?;
         let event = open_event(&node, &spec.request_service)?;
-        let notifier = event
-            .notifier_builder()
-            .create()
-            .map_err(|e| format!("cannot notify on {}: {e:?}", spec.request_service))?;
+        let notifier = event.notifier_builder().create().map_err(|e| {
+            ServiceError(format!("cannot notify on {}: {e:?}", spec.request_service))
+        })?;
         let mut x = Self {
             publisher,
             subscriber,
@@ -301,20 +370,23 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
         Ok(x)
     }
 
-    fn send_control(&self, seq: u64, flags: u32) -> Result<(), String> {
+    fn send_control(&self, seq: u64, flags: u32) -> Result<(), ServiceError> {
         let sample = if flags & FLAG_HELLO != 0 {
             Req::hello(seq, self.spec.fingerprint, &self.spec.fields)
         } else {
             Req::control(seq, flags, self.spec.fingerprint)
         };
-        self.publisher
-            .send_copy(sample)
-            .map_err(|e| format!("cannot publish on {}: {e:?}", self.spec.request_service))?;
+        self.publisher.send_copy(sample).map_err(|e| {
+            ServiceError(format!(
+                "cannot publish on {}: {e:?}",
+                self.spec.request_service
+            ))
+        })?;
         let _ = self.notifier.notify();
         Ok(())
     }
 
-    fn hello(&mut self) -> Result<(), String> {
+    fn hello(&mut self) -> Result<(), ConnectError> {
         let s = &self.spec;
         let t0 = monotonic_now_ns();
         let mut n = 0u64;
@@ -322,11 +394,10 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
         let mut told = false;
         loop {
             if s.stop.load(Ordering::Relaxed) {
-                return Err(format!(
-                    "stopped by a signal while waiting for the {} of bench '{}'; nothing was commanded",
-                    s.peer.as_str(),
-                    s.bench_id
-                ));
+                return Err(ConnectError::Interrupted {
+                    peer: s.peer.as_str(),
+                    bench_id: s.bench_id.clone(),
+                });
             }
             let now = monotonic_now_ns();
             if !told && now.saturating_sub(t0) > 1_000_000_000 {
@@ -339,7 +410,7 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
                 );
             }
             if now.saturating_sub(t0) > s.connect_timeout_ns {
-                return Err(format!(
+                return Err(ConnectError::NoPeer(format!(
                     "no {} answered for bench '{}' within {:.1} s (service {}, payloads {} and {}, wire ABI version {ABI_VERSION}: a peer built for another ABI cannot open them); start `{}` with the same config",
                     s.peer.as_str(),
                     s.bench_id,
@@ -348,7 +419,7 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
                     Req::wire_type_name(),
                     Ans::wire_type_name(),
                     s.peer_command,
-                ));
+                )));
             }
             // One hello per millisecond: the peer may not be subscribed yet, and with
             // history 0 an early hello is simply lost.
@@ -363,7 +434,7 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
                 }
                 if a.abi_version() != ABI_VERSION {
                     let pid = publisher_identity(&self.answer_svc).map_or(0, |(_, p)| p);
-                    return Err(abi_mismatch(
+                    return Err(ConnectError::Mismatch(abi_mismatch(
                         a.abi_version(),
                         &format!(
                             "the {} of bench '{}' (pid {pid})",
@@ -371,7 +442,7 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
                             s.bench_id
                         ),
                         "this runner",
-                    ));
+                    )));
                 }
                 if a.fingerprint() != s.fingerprint {
                     let pid = publisher_identity(&self.answer_svc).map_or(0, |(_, p)| p);
@@ -384,19 +455,17 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
                                 s.fingerprint
                             )
                         });
-                    return Err(format!(
+                    return Err(ConnectError::Mismatch(format!(
                         "the {} of bench '{}' (pid {pid}) runs with a different configuration: {what}; start it with the same config file",
                         s.peer.as_str(),
                         s.bench_id,
-                    ));
+                    )));
                 }
-                let (id, pid) = publisher_identity(&self.answer_svc).ok_or_else(|| {
-                    format!(
-                        "the {} of bench '{}' answered but left",
-                        s.peer.as_str(),
-                        s.bench_id
-                    )
-                })?;
+                let (id, pid) =
+                    publisher_identity(&self.answer_svc).ok_or_else(|| ConnectError::PeerLeft {
+                        peer: s.peer.as_str(),
+                        bench_id: s.bench_id.clone(),
+                    })?;
                 self.peer.register(id, pid);
                 // Let the echoes of the other hellos arrive, then drop them before cycle 0.
                 std::thread::sleep(Duration::from_millis(3));

@@ -26,8 +26,8 @@ pub use actuator_link::{ShmActuatorCounters, ShmActuatorStats, ShmActuators};
 pub use controller_link::{
     AnswerWindow, OldAnswer, ShmController, ShmControllerCounters, ShmControllerStats,
 };
-pub use exchange::PeerStats;
-pub use service::{PeerState, Role, ServiceNames};
+pub use exchange::{ConnectError, PeerStats};
+pub use service::{PeerState, Role, ServiceError, ServiceNames};
 pub use session::RunnerSession;
 pub use watch::{PeerHandle, PeerSlot};
 

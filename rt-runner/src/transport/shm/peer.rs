@@ -3,9 +3,15 @@
 //! handshakes, the wait strategy and the dead-runner detection.
 
 use super::exchange::{abi_mismatch, Wire};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+
 use super::service::{
     acquire_publisher, create_node, node_name, open_event, open_pubsub, peer_state, quiet_iceoryx2,
-    sweep_dead_nodes, AcquireError, PeerState, PeerWait, Role,
+    sweep_dead_nodes, AcquireError, Ipc, PeerState, PeerWait, PubSub, Role, ServiceError,
 };
 use super::wire::{
     first_difference, FingerprintField, ABI_VERSION, FLAG_HELLO, FLAG_STOP, STOP_SEQ,
@@ -89,9 +95,9 @@ pub struct ServeStats {
 /// Serves requests until the runner stops us, dies, or a signal arrives. `answer` turns
 /// one cycle request (and its receive time) into the answer to publish; `setup_rt` runs
 /// once the ports exist, before the first request.
-pub fn serve<Req: Wire, Ans: Wire>(
+pub fn serve<Req: Wire, Ans: Wire, E: std::fmt::Display>(
     spec: &PeerSpec,
-    setup_rt: impl FnOnce() -> Result<(), String>,
+    setup_rt: impl FnOnce() -> Result<(), E>,
     stop: &std::sync::atomic::AtomicBool,
     mut answer: impl FnMut(&Req, u64) -> Ans,
 ) -> (ServeEnd, ServeStats) {
@@ -104,39 +110,19 @@ pub fn serve<Req: Wire, Ans: Wire>(
             spec.role.as_str()
         );
     }
-    let ports = (|| -> Result<_, ServeEnd> {
-        let node = create_node(spec.role, &spec.bench_id).map_err(ServeEnd::Failed)?;
-        let req_svc = open_pubsub::<Req>(&node, &spec.request_service).map_err(ServeEnd::Failed)?;
-        let ans_svc = open_pubsub::<Ans>(&node, &spec.answer_service).map_err(ServeEnd::Failed)?;
-        let publisher =
-            acquire_publisher(&ans_svc, spec.role, &spec.bench_id).map_err(|e| match e {
-                AcquireError::InUse(s) => ServeEnd::InUse(s),
-                AcquireError::Failed(s) => ServeEnd::Failed(s),
-            })?;
-        let subscriber = req_svc
-            .subscriber_builder()
-            .buffer_size(4)
-            .create()
-            .map_err(|e| {
-                ServeEnd::Failed(format!(
-                    "cannot subscribe to {}: {e:?}",
-                    spec.request_service
-                ))
-            })?;
-        let event = open_event(&node, &spec.request_service).map_err(ServeEnd::Failed)?;
-        let listener = event.listener_builder().create().map_err(|e| {
-            ServeEnd::Failed(format!("cannot listen on {}: {e:?}", spec.request_service))
-        })?;
-        Ok((
-            node, req_svc, ans_svc, publisher, subscriber, event, listener,
-        ))
-    })();
-    let (_node, req_svc, _ans_svc, publisher, subscriber, _event, listener) = match ports {
+    let ports = match open_ports::<Req, Ans>(spec) {
         Ok(p) => p,
         Err(e) => return (e, stats),
     };
+    let Ports {
+        req_svc,
+        publisher,
+        subscriber,
+        listener,
+        ..
+    } = &ports;
     if let Err(e) = setup_rt() {
-        return (ServeEnd::Failed(e), stats);
+        return (ServeEnd::Failed(e.to_string()), stats);
     }
     let runner = node_name(Role::Runner, &spec.bench_id);
     let mut wait = spec.wait;
@@ -175,43 +161,11 @@ pub fn serve<Req: Wire, Ans: Wire>(
                     Ans::hello(req.seq(), spec.fingerprint, &spec.fields),
                     &mut stats,
                 );
-                if req.abi_version() != ABI_VERSION {
-                    std::thread::sleep(std::time::Duration::from_millis(200));
-                    return (
-                        ServeEnd::Mismatch(abi_mismatch(
-                            req.abi_version(),
-                            &format!("the runner of bench '{}'", spec.bench_id),
-                            &format!("this {}", spec.role.as_str()),
-                        )),
-                        stats,
-                    );
-                }
-                if req.fingerprint() != spec.fingerprint {
+                if let Some(end) = hello_mismatch(spec, &req) {
                     // Stay a moment so the runner reads our answer (and our reason)
                     // before our publisher, and the answer with it, goes away.
                     std::thread::sleep(std::time::Duration::from_millis(200));
-                    // The runner's hello may have room for fewer values than there are
-                    // fields; the runner, which gets all of ours, always names the key.
-                    let what = first_difference(
-                        &spec.fields,
-                        &req.hello_values(),
-                        "here",
-                        "in the runner",
-                    )
-                    .unwrap_or_else(|| {
-                        format!(
-                            "fingerprint {:016x} in the runner, {:016x} here (the runner's error names the key)",
-                            req.fingerprint(),
-                            spec.fingerprint
-                        )
-                    });
-                    return (
-                        ServeEnd::Mismatch(format!(
-                            "the runner of bench '{}' uses a different configuration: {what}; start both with the same config file",
-                            spec.bench_id,
-                        )),
-                        stats,
-                    );
+                    return (end, stats);
                 }
                 continue;
             }
@@ -238,7 +192,7 @@ pub fn serve<Req: Wire, Ans: Wire>(
         if got {
             continue;
         }
-        wait.idle(&listener);
+        wait.idle(listener);
         let now = monotonic_now_ns();
         if !connected {
             if now - t_start > spec.connect_timeout_ns {
@@ -256,7 +210,7 @@ pub fn serve<Req: Wire, Ans: Wire>(
         if now - last_rx_ns > spec.runner_timeout_ns {
             // Off the hot path: only after a silence (a ramp-down, the end of a run, or a
             // dead runner). Cleanup of a dead runner frees its slots for the next run.
-            match peer_state(&req_svc, &runner, true) {
+            match peer_state(req_svc, &runner, true) {
                 PeerState::Alive | PeerState::Unknown => last_rx_ns = now,
                 st => {
                     return (
@@ -273,4 +227,82 @@ pub fn serve<Req: Wire, Ans: Wire>(
             }
         }
     }
+}
+
+/// The ports of a serving peer, created on (and bound to) the calling thread; the
+/// node, the services and the event factory live as long as the ports.
+struct Ports<Req: Wire, Ans: Wire> {
+    _node: Node<Ipc>,
+    req_svc: PubSub<Req>,
+    _ans_svc: PubSub<Ans>,
+    publisher: Publisher<Ipc, Ans, ()>,
+    subscriber: Subscriber<Ipc, Req, ()>,
+    _event: EventFactory<Ipc>,
+    listener: Listener<Ipc>,
+}
+
+/// Creates the node, the services and the ports of `spec`, taking this role's
+/// single-instance lock (the answer publisher).
+fn open_ports<Req: Wire, Ans: Wire>(spec: &PeerSpec) -> Result<Ports<Req, Ans>, ServeEnd> {
+    let failed = |e: ServiceError| ServeEnd::Failed(e.0);
+    let node = create_node(spec.role, &spec.bench_id).map_err(failed)?;
+    let req_svc = open_pubsub::<Req>(&node, &spec.request_service).map_err(failed)?;
+    let ans_svc = open_pubsub::<Ans>(&node, &spec.answer_service).map_err(failed)?;
+    let publisher =
+        acquire_publisher(&ans_svc, spec.role, &spec.bench_id).map_err(|e| match e {
+            AcquireError::InUse(s) => ServeEnd::InUse(s),
+            AcquireError::Failed(s) => ServeEnd::Failed(s),
+        })?;
+    let subscriber = req_svc
+        .subscriber_builder()
+        .buffer_size(4)
+        .create()
+        .map_err(|e| {
+            ServeEnd::Failed(format!(
+                "cannot subscribe to {}: {e:?}",
+                spec.request_service
+            ))
+        })?;
+    let event = open_event(&node, &spec.request_service).map_err(failed)?;
+    let listener = event.listener_builder().create().map_err(|e| {
+        ServeEnd::Failed(format!("cannot listen on {}: {e:?}", spec.request_service))
+    })?;
+    Ok(Ports {
+        _node: node,
+        req_svc,
+        _ans_svc: ans_svc,
+        publisher,
+        subscriber,
+        _event: event,
+        listener,
+    })
+}
+
+/// Why the runner's hello `req` cannot be served: another wire ABI, or another
+/// configuration (naming the first differing key this side can tell).
+fn hello_mismatch<Req: Wire>(spec: &PeerSpec, req: &Req) -> Option<ServeEnd> {
+    if req.abi_version() != ABI_VERSION {
+        return Some(ServeEnd::Mismatch(abi_mismatch(
+            req.abi_version(),
+            &format!("the runner of bench '{}'", spec.bench_id),
+            &format!("this {}", spec.role.as_str()),
+        )));
+    }
+    if req.fingerprint() == spec.fingerprint {
+        return None;
+    }
+    // The runner's hello may have room for fewer values than there are fields; the
+    // runner, which gets all of ours, always names the key.
+    let what = first_difference(&spec.fields, &req.hello_values(), "here", "in the runner")
+        .unwrap_or_else(|| {
+            format!(
+                "fingerprint {:016x} in the runner, {:016x} here (the runner's error names the key)",
+                req.fingerprint(),
+                spec.fingerprint
+            )
+        });
+    Some(ServeEnd::Mismatch(format!(
+        "the runner of bench '{}' uses a different configuration: {what}; start both with the same config file",
+        spec.bench_id,
+    )))
 }

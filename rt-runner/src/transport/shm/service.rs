@@ -90,8 +90,22 @@ pub fn node_name(role: Role, bench_id: &str) -> String {
     }
 }
 
-fn service_name(name: &str) -> Result<ServiceName, String> {
-    ServiceName::new(name).map_err(|e| format!("iceoryx2 service name {name:?}: {e:?}"))
+/// An iceoryx2 call that failed (a node, a service, a port): the message names it and
+/// gives iceoryx2's error, with the access problem in plain words when there is one.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct ServiceError(pub String);
+
+/// For the callers that still gather their set-up errors as text (`shm-bench`).
+impl From<ServiceError> for String {
+    fn from(e: ServiceError) -> Self {
+        e.0
+    }
+}
+
+fn service_name(name: &str) -> Result<ServiceName, ServiceError> {
+    ServiceName::new(name)
+        .map_err(|e| ServiceError(format!("iceoryx2 service name {name:?}: {e:?}")))
 }
 
 /// Silences iceoryx2's console logger (its default level prints a config warning on every
@@ -102,15 +116,19 @@ pub fn quiet_iceoryx2() {
 
 /// Creates a node named for `role`. Signal handling stays with rt-runner, which needs
 /// SIGINT/SIGTERM to ramp the actuators down instead of iceoryx2 swallowing them.
-pub fn create_node(role: Role, bench_id: &str) -> Result<Node<Ipc>, String> {
+pub fn create_node(role: Role, bench_id: &str) -> Result<Node<Ipc>, ServiceError> {
     let name = node_name(role, bench_id);
-    let node_name =
-        NodeName::new(&name).map_err(|e| format!("iceoryx2 node name {name:?}: {e:?}"))?;
+    let node_name = NodeName::new(&name)
+        .map_err(|e| ServiceError(format!("iceoryx2 node name {name:?}: {e:?}")))?;
     NodeBuilder::new()
         .name(&node_name)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
-        .map_err(|e| explain_access(format!("cannot create the iceoryx2 node {name:?}: {e:?}")))
+        .map_err(|e| {
+            ServiceError(explain_access(format!(
+                "cannot create the iceoryx2 node {name:?}: {e:?}"
+            )))
+        })
 }
 
 /// `error`, plus the reason in plain words when this user cannot use iceoryx2's
@@ -182,7 +200,7 @@ const OPEN_RETRIES: u32 = 100;
 pub fn open_pubsub<T: core::fmt::Debug + ZeroCopySend>(
     node: &Node<Ipc>,
     name: &str,
-) -> Result<PubSub<T>, String> {
+) -> Result<PubSub<T>, ServiceError> {
     let sname = service_name(name)?;
     let mut last = None;
     for _ in 0..OPEN_RETRIES {
@@ -209,14 +227,14 @@ pub fn open_pubsub<T: core::fmt::Debug + ZeroCopySend>(
             }
         }
     }
-    Err(explain_access(format!(
+    Err(ServiceError(explain_access(format!(
         "cannot open the iceoryx2 service {name:?}: {:?}",
         last.expect("at least one attempt")
-    )))
+    ))))
 }
 
 /// Opens (or creates) the event service a peer blocks on when it is not spinning.
-pub fn open_event(node: &Node<Ipc>, name: &str) -> Result<EventFactory<Ipc>, String> {
+pub fn open_event(node: &Node<Ipc>, name: &str) -> Result<EventFactory<Ipc>, ServiceError> {
     let sname = service_name(name)?;
     let mut last = None;
     for _ in 0..OPEN_RETRIES {
@@ -239,10 +257,10 @@ pub fn open_event(node: &Node<Ipc>, name: &str) -> Result<EventFactory<Ipc>, Str
             }
         }
     }
-    Err(format!(
+    Err(ServiceError(format!(
         "cannot open the iceoryx2 event {name:?}: {:?}",
         last.expect("at least one attempt")
-    ))
+    )))
 }
 
 /// Why a process may not take a role.

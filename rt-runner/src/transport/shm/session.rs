@@ -43,12 +43,12 @@ impl RunnerSession {
                 "rt-runner: shm: removed the stale resources of {swept} dead iceoryx2 node(s) left by crashed runs"
             );
         }
-        let node = create_node(Role::Runner, bench_id).map_err(AcquireError::Failed)?;
+        let failed = |e: super::service::ServiceError| AcquireError::Failed(e.0);
+        let node = create_node(Role::Runner, bench_id).map_err(failed)?;
         let names = ServiceNames::new(bench_id);
-        let lock_svc =
-            open_pubsub::<u64>(&node, &names.runner_lock).map_err(AcquireError::Failed)?;
+        let lock_svc = open_pubsub::<u64>(&node, &names.runner_lock).map_err(failed)?;
         let lock = acquire_publisher(&lock_svc, Role::Runner, bench_id)?;
-        let watch = PeerWatch::start(bench_id, realtime).map_err(AcquireError::Failed)?;
+        let watch = PeerWatch::start(bench_id, realtime).map_err(failed)?;
         Ok(Self {
             _lock: lock,
             _lock_svc: lock_svc,

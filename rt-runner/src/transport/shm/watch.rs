@@ -74,7 +74,7 @@ impl PeerWatch {
     /// Starts the watcher for `bench_id`. With `realtime`, it runs at SCHED_FIFO 1: above
     /// every normal process (a busy build must not delay the verdict past the miss
     /// limit) and below every real-time thread of the bench.
-    pub fn start(bench_id: &str, realtime: bool) -> Result<Self, String> {
+    pub fn start(bench_id: &str, realtime: bool) -> Result<Self, super::service::ServiceError> {
         let shared = Arc::new(Shared {
             bench_id: bench_id.to_string(),
             stop: AtomicBool::new(false),
@@ -93,7 +93,9 @@ impl PeerWatch {
                 }
                 watch_loop(&s)
             })
-            .map_err(|e| format!("cannot start the shm liveness watcher: {e}"))?;
+            .map_err(|e| {
+                super::service::ServiceError(format!("cannot start the shm liveness watcher: {e}"))
+            })?;
         let _ = shared.thread.set(handle.thread().clone());
         Ok(Self {
             shared,
