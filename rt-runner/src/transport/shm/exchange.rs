@@ -62,10 +62,12 @@ pub enum ConnectError {
 
 impl ConnectError {
     /// The exit code of a command that could not connect: a stop signal during the wait
-    /// is a stop (130); everything else is a refusal to start (2).
+    /// (the hello, or a service's retries) is a stop (130); everything else is a
+    /// refusal to start (2).
     pub fn exit(&self) -> Exit {
         match self {
-            ConnectError::Interrupted { .. } => Exit::Interrupted,
+            ConnectError::Interrupted { .. }
+            | ConnectError::Service(ServiceError::Interrupted(_)) => Exit::Interrupted,
             _ => Exit::Refused,
         }
     }
@@ -337,21 +339,21 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
         let publisher =
             acquire_publisher(&request_svc, Role::Runner, &spec.bench_id).map_err(|e| match e {
                 AcquireError::InUse(s) => ConnectError::InUse(s),
-                AcquireError::Failed(s) => ConnectError::Service(ServiceError(s)),
+                AcquireError::Failed(s) => ConnectError::Service(ServiceError::Failed(s)),
             })?;
         let subscriber = answer_svc
             .subscriber_builder()
             .buffer_size(4)
             .create()
             .map_err(|e| {
-                ServiceError(format!(
+                ServiceError::Failed(format!(
                     "cannot subscribe to {}: {e:?}",
                     spec.answer_service
                 ))
             })?;
         let event = open_event(&node, &spec.request_service)?;
         let notifier = event.notifier_builder().create().map_err(|e| {
-            ServiceError(format!("cannot notify on {}: {e:?}", spec.request_service))
+            ServiceError::Failed(format!("cannot notify on {}: {e:?}", spec.request_service))
         })?;
         let mut x = Self {
             publisher,
@@ -377,7 +379,7 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
             Req::control(seq, flags, self.spec.fingerprint)
         };
         self.publisher.send_copy(sample).map_err(|e| {
-            ServiceError(format!(
+            ServiceError::Failed(format!(
                 "cannot publish on {}: {e:?}",
                 self.spec.request_service
             ))
@@ -540,6 +542,40 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
             peer_pid: self.peer.pid(),
             peer_state: self.peer.state().as_str(),
             liveness_queries: self.peer.queries(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A stop during a wait is a stop (130), whether it ended the hello or a service's
+    /// retries; the other failures to connect are refusals (2), with their message.
+    #[test]
+    fn connect_errors_carry_their_exit_code() {
+        let stop = ConnectError::Interrupted {
+            peer: "rig",
+            bench_id: "b1".into(),
+        };
+        assert_eq!(stop.exit(), Exit::Interrupted);
+        assert_eq!(
+            CmdError::from(stop).msg,
+            "stopped by a signal while waiting for the rig of bench 'b1'; nothing was commanded"
+        );
+        let retries = ConnectError::Service(ServiceError::Interrupted("x".into()));
+        assert_eq!(CmdError::from(retries).exit, Exit::Interrupted);
+        for e in [
+            ConnectError::Service(ServiceError::Failed("x".into())),
+            ConnectError::InUse("x".into()),
+            ConnectError::NoPeer("x".into()),
+            ConnectError::Mismatch("x".into()),
+            ConnectError::PeerLeft {
+                peer: "controller",
+                bench_id: "b1".into(),
+            },
+        ] {
+            assert_eq!(CmdError::from(e).exit, Exit::Refused);
         }
     }
 }

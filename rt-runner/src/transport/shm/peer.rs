@@ -244,7 +244,10 @@ struct Ports<Req: Wire, Ans: Wire> {
 /// Creates the node, the services and the ports of `spec`, taking this role's
 /// single-instance lock (the answer publisher).
 fn open_ports<Req: Wire, Ans: Wire>(spec: &PeerSpec) -> Result<Ports<Req, Ans>, ServeEnd> {
-    let failed = |e: ServiceError| ServeEnd::Failed(e.0);
+    let failed = |e: ServiceError| match e {
+        ServiceError::Interrupted(_) => ServeEnd::Interrupted,
+        ServiceError::Failed(s) => ServeEnd::Failed(s),
+    };
     let node = create_node(spec.role, &spec.bench_id).map_err(failed)?;
     let req_svc = open_pubsub::<Req>(&node, &spec.request_service).map_err(failed)?;
     let ans_svc = open_pubsub::<Ans>(&node, &spec.answer_service).map_err(failed)?;

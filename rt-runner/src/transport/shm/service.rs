@@ -93,19 +93,37 @@ pub fn node_name(role: Role, bench_id: &str) -> String {
 /// An iceoryx2 call that failed (a node, a service, a port): the message names it and
 /// gives iceoryx2's error, with the access problem in plain words when there is one.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{0}")]
-pub struct ServiceError(pub String);
+pub enum ServiceError {
+    /// The call failed.
+    #[error("{0}")]
+    Failed(String),
+    /// A stop signal ended the retries of a service that was not yet open.
+    #[error("{0}")]
+    Interrupted(String),
+}
+
+impl ServiceError {
+    /// `msg` as the end of a retry loop: [`ServiceError::Interrupted`] when a stop
+    /// signal ended it, else [`ServiceError::Failed`].
+    fn after_retries(msg: String) -> Self {
+        if crate::process::stop_requested() {
+            ServiceError::Interrupted(msg)
+        } else {
+            ServiceError::Failed(msg)
+        }
+    }
+}
 
 /// For the callers that still gather their set-up errors as text (`shm-bench`).
 impl From<ServiceError> for String {
     fn from(e: ServiceError) -> Self {
-        e.0
+        e.to_string()
     }
 }
 
 fn service_name(name: &str) -> Result<ServiceName, ServiceError> {
     ServiceName::new(name)
-        .map_err(|e| ServiceError(format!("iceoryx2 service name {name:?}: {e:?}")))
+        .map_err(|e| ServiceError::Failed(format!("iceoryx2 service name {name:?}: {e:?}")))
 }
 
 /// Silences iceoryx2's console logger (its default level prints a config warning on every
@@ -119,13 +137,13 @@ pub fn quiet_iceoryx2() {
 pub fn create_node(role: Role, bench_id: &str) -> Result<Node<Ipc>, ServiceError> {
     let name = node_name(role, bench_id);
     let node_name = NodeName::new(&name)
-        .map_err(|e| ServiceError(format!("iceoryx2 node name {name:?}: {e:?}")))?;
+        .map_err(|e| ServiceError::Failed(format!("iceoryx2 node name {name:?}: {e:?}")))?;
     NodeBuilder::new()
         .name(&node_name)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
         .map_err(|e| {
-            ServiceError(explain_access(format!(
+            ServiceError::Failed(explain_access(format!(
                 "cannot create the iceoryx2 node {name:?}: {e:?}"
             )))
         })
@@ -227,7 +245,7 @@ pub fn open_pubsub<T: core::fmt::Debug + ZeroCopySend>(
             }
         }
     }
-    Err(ServiceError(explain_access(format!(
+    Err(ServiceError::after_retries(explain_access(format!(
         "cannot open the iceoryx2 service {name:?}: {:?}",
         last.expect("at least one attempt")
     ))))
@@ -257,7 +275,7 @@ pub fn open_event(node: &Node<Ipc>, name: &str) -> Result<EventFactory<Ipc>, Ser
             }
         }
     }
-    Err(ServiceError(format!(
+    Err(ServiceError::after_retries(format!(
         "cannot open the iceoryx2 event {name:?}: {:?}",
         last.expect("at least one attempt")
     )))

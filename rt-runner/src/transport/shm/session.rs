@@ -43,7 +43,7 @@ impl RunnerSession {
                 "rt-runner: shm: removed the stale resources of {swept} dead iceoryx2 node(s) left by crashed runs"
             );
         }
-        let failed = |e: super::service::ServiceError| AcquireError::Failed(e.0);
+        let failed = |e: super::service::ServiceError| AcquireError::Failed(e.to_string());
         let node = create_node(Role::Runner, bench_id).map_err(failed)?;
         let names = ServiceNames::new(bench_id);
         let lock_svc = open_pubsub::<u64>(&node, &names.runner_lock).map_err(failed)?;

@@ -94,7 +94,9 @@ impl PeerWatch {
                 watch_loop(&s)
             })
             .map_err(|e| {
-                super::service::ServiceError(format!("cannot start the shm liveness watcher: {e}"))
+                super::service::ServiceError::Failed(format!(
+                    "cannot start the shm liveness watcher: {e}"
+                ))
             })?;
         let _ = shared.thread.set(handle.thread().clone());
         Ok(Self {
