@@ -25,7 +25,7 @@ use can_protocol::{
 };
 use controller::{SkyhookPid, SuspensionSensors};
 
-use super::rig_core::FlagError;
+use super::FlagError;
 
 /// What the emulated ECU does wrong, and from when.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]

@@ -75,6 +75,34 @@ impl From<CanError> for CmdError {
     }
 }
 
+/// A fault-injection or specimen setting out of range: `flag` is the flag (or field)
+/// at fault, the message names it and what was expected.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{msg}")]
+pub struct FlagError {
+    /// The flag, e.g. `--drop-every` (or a field that has none, e.g. `damping_ratio`).
+    pub flag: &'static str,
+    /// The whole message.
+    pub msg: String,
+}
+
+impl FlagError {
+    /// The error of `flag`, with `msg` naming it.
+    pub fn new(flag: &'static str, msg: impl Into<String>) -> Self {
+        Self {
+            flag,
+            msg: msg.into(),
+        }
+    }
+}
+
+/// For the `rig-sim`/`ecu-sim` set-up, which still gathers its errors as text.
+impl From<FlagError> for String {
+    fn from(e: FlagError) -> Self {
+        e.msg
+    }
+}
+
 /// For the callers that still gather their set-up errors as text (`run`'s topology,
 /// `latency`, `slew-verify`, `watchdog-verify`); [`CmdError::from`] is the typed way.
 impl From<CanError> for String {

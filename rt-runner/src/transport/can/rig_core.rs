@@ -24,33 +24,7 @@ use can_protocol::{
 };
 use controller::{ActuatorLimits, ActuatorModel};
 
-/// A fault-injection or specimen setting out of range: `flag` is the flag (or field)
-/// at fault, the message names it and what was expected.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{msg}")]
-pub struct FlagError {
-    /// The flag, e.g. `--drop-every` (or a field that has none, e.g. `damping_ratio`).
-    pub flag: &'static str,
-    /// The whole message.
-    pub msg: String,
-}
-
-impl FlagError {
-    /// The error of `flag`, with `msg` naming it.
-    pub fn new(flag: &'static str, msg: impl Into<String>) -> Self {
-        Self {
-            flag,
-            msg: msg.into(),
-        }
-    }
-}
-
-/// For the `rig-sim`/`ecu-sim` set-up, which still gathers its errors as text.
-impl From<FlagError> for String {
-    fn from(e: FlagError) -> Self {
-        e.msg
-    }
-}
+use super::FlagError;
 
 /// Consecutive valid `Disabled` commands per axle that re-arm a latched rig (default of
 /// `--rearm-frames`).
