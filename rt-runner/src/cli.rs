@@ -130,14 +130,25 @@ impl Command {
     }
 }
 
-/// Runs the CLI; returns the process exit code. The only place where a command's
-/// result becomes an exit code and its error reaches stderr.
+/// The whole program: installs the stop handlers, parses the command line and runs it.
+/// The one place the handlers are installed (the `rt-runner` binary and the vcan
+/// suite's copy of it both call this).
 ///
-/// The stop handlers are installed first, before any config is read: from here on a
-/// signal (see [`crate::process::STOP_SIGNALS`]) is a safe stop with exit code 130,
-/// never the default action that kills the process with the actuators enabled.
-pub fn main_with(cli: Cli) -> ExitCode {
+/// The handlers come first, before the arguments are parsed or any config is read: from
+/// here on a signal (see [`crate::process::STOP_SIGNALS`]) is a safe stop with exit code
+/// 130, never the default action that kills the process with the actuators enabled.
+pub fn main() -> ExitCode {
     crate::process::install_stop_handlers();
+    main_with(Cli::parse())
+}
+
+/// Runs a parsed command line; returns the process exit code. The only place where a
+/// command's result becomes an exit code and its error reaches stderr.
+///
+/// It does not install the stop handlers: an embedder that calls it instead of [`main`]
+/// must call [`crate::process::install_stop_handlers`] first, before parsing, or a stop
+/// signal takes its default action (no safe stop).
+pub fn main_with(cli: Cli) -> ExitCode {
     match cli.command.dispatch() {
         Ok(exit) => exit.into(),
         Err(e) => {

@@ -130,9 +130,10 @@ extern "C" fn on_stop_signal(sig: libc::c_int) {
     STOP_REQUESTED.store(true, Ordering::Relaxed);
 }
 
-/// Installs the handlers of [`STOP_SIGNALS`], which request a safe stop. `main` calls it
-/// first thing, before parsing the arguments (and `cli::main_with` again, for embedders), so a signal at any point after start
-/// ends in the safe state and a clean exit; calling it again is harmless.
+/// Installs the handlers of [`STOP_SIGNALS`], which request a safe stop. `cli::main`
+/// calls it first thing, before parsing the arguments, so a signal at any point after
+/// start ends in the safe state and a clean exit; nothing else installs them (an
+/// embedder of `cli::main_with` calls it itself). Calling it again is harmless.
 ///
 /// `SA_RESTART` is set so that ordinary blocking I/O (the log writer) is not broken by the
 /// signal; the waits that must notice a stop (ppoll, poll, clock_nanosleep, the pacer, the

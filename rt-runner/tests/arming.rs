@@ -90,3 +90,149 @@ fn operator_arming_needs_arm_even_in_process() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Every subcommand that sends frames that can move a rig: each must refuse a real or
+/// unclassifiable interface without `--arm`.
+const RIG_COMMANDING: [&str; 4] = ["run", "latency", "slew-verify", "watchdog-verify"];
+/// Subcommands that take a CAN target but never command a rig: `rig-sim` is the
+/// (emulated) rig itself, `ecu-sim` sends controller requests that the bench validates
+/// and clips before anything reaches a rig (see `cmd/arming.rs`).
+const CAN_NOT_RIG_COMMANDING: [&str; 2] = ["rig-sim", "ecu-sim"];
+/// Subcommands without any CAN target.
+const NO_CAN: [&str; 13] = [
+    "report",
+    "example",
+    "jitter",
+    "modes",
+    "matrix",
+    "sweep",
+    "study",
+    "tune",
+    "controller",
+    "shm-rig",
+    "shm-bench",
+    "shm-echo",
+    "help",
+];
+
+#[test]
+fn every_subcommand_is_classified_and_each_rig_command_takes_arm() {
+    use clap::CommandFactory as _;
+    let cli = rt_runner::cli::Cli::command();
+    let mut seen = Vec::new();
+    for sub in cli.get_subcommands() {
+        let name = sub.get_name().to_string();
+        let longs: Vec<&str> = sub.get_arguments().filter_map(|a| a.get_long()).collect();
+        let takes_can = longs.contains(&"iface") || name == "run";
+        let rig = RIG_COMMANDING.contains(&name.as_str());
+        let can = CAN_NOT_RIG_COMMANDING.contains(&name.as_str());
+        assert!(
+            rig || can || NO_CAN.contains(&name.as_str()),
+            "subcommand `{name}` is not classified: add it to RIG_COMMANDING (and guard it \
+             with cmd::arming::RigGuard), CAN_NOT_RIG_COMMANDING or NO_CAN"
+        );
+        assert_eq!(
+            takes_can,
+            rig || can,
+            "`{name}`: takes a CAN target = {takes_can}, but is classified otherwise"
+        );
+        if rig {
+            assert!(longs.contains(&"arm"), "`{name}` has no --arm");
+            let alias = sub
+                .get_arguments()
+                .find(|a| a.get_long() == Some("allow-real-rig"))
+                .unwrap_or_else(|| panic!("`{name}` lost the --allow-real-rig alias"));
+            assert!(
+                alias.is_hide_set(),
+                "`{name}`: --allow-real-rig is not hidden"
+            );
+        } else {
+            assert!(
+                !longs.contains(&"arm"),
+                "`{name}` takes --arm but is not guarded here"
+            );
+        }
+        seen.push(name);
+    }
+    for name in RIG_COMMANDING.iter().chain(&CAN_NOT_RIG_COMMANDING) {
+        assert!(seen.iter().any(|s| s == name), "no subcommand `{name}`");
+    }
+}
+
+/// The arguments that point `cmd` at the interface `iface`, in a scratch `dir`.
+fn rig_command_args(cmd: &str, dir: &Path, iface: &str) -> Vec<String> {
+    if cmd == "run" {
+        let cfg = write_config(
+            dir,
+            &format!("actuators = \"can\"\n[can]\niface = \"{iface}\"\n"),
+        );
+        vec!["run".into(), cfg.display().to_string()]
+    } else {
+        vec![cmd.into(), "--iface".into(), iface.into()]
+    }
+}
+
+fn run_args(args: &[String], sysfs: &Path) -> (Option<i32>, String) {
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let out = rt_runner(&args, Some(sysfs));
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn every_rig_command_refuses_a_real_or_unknown_interface_before_opening_it() {
+    let dir = scratch("every");
+    // `can7` is real (no devices/virtual entry); `can8` is not in this sysfs at all.
+    let sys = dir.join("sys");
+    std::fs::create_dir_all(sys.join("class/net/can7")).unwrap();
+    std::fs::create_dir_all(sys.join("devices/virtual/net")).unwrap();
+    for cmd in RIG_COMMANDING {
+        for iface in ["can7", "can8"] {
+            let args = rig_command_args(cmd, &dir, iface);
+            let (code, err) = run_args(&args, &sys);
+            assert_eq!(code, Some(2), "{cmd} on {iface}: {err}");
+            assert!(
+                err.contains("--arm") && err.contains(&format!("`{iface}`")) && err.contains(cmd),
+                "{cmd} on {iface}: {err}"
+            );
+            // Refused by the guard, not by a socket that was opened and failed.
+            assert!(
+                !err.contains("cannot open CAN interface"),
+                "{cmd} on {iface}: {err}"
+            );
+            assert!(
+                !dir.join("run.mcap").exists(),
+                "{cmd} on {iface} wrote a log"
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_deprecated_allow_real_rig_still_arms_and_says_so() {
+    let dir = scratch("alias");
+    let sys = dir.join("sys");
+    std::fs::create_dir_all(sys.join("class/net/can7")).unwrap();
+    for cmd in RIG_COMMANDING {
+        let mut args = rig_command_args(cmd, &dir, "can7");
+        if cmd == "run" {
+            args.push("--no-log".into());
+        }
+        args.push("--allow-real-rig".into());
+        let (code, err) = run_args(&args, &sys);
+        assert!(
+            err.contains("--allow-real-rig is deprecated"),
+            "{cmd}: {err}"
+        );
+        // Past the guard: the (absent) interface is opened and that fails instead.
+        assert!(
+            err.contains("cannot open CAN interface `can7`"),
+            "{cmd}: {code:?} {err}"
+        );
+        assert!(!err.contains("pass --arm"), "{cmd}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

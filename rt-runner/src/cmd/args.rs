@@ -109,8 +109,8 @@ impl CanBusArgs {
     }
 }
 
-/// Which rig a CAN tool talks to, and how to start an emulated one
-/// (`latency`, `slew-verify`).
+/// Which rig a CAN tool talks to, how to start an emulated one, and the operator's
+/// `--arm` (`latency`, `slew-verify`, `watchdog-verify`: each commands the rig).
 #[derive(Debug, Clone, clap::Args)]
 pub struct CanTargetArgs {
     /// Config, interface and base id.
@@ -125,12 +125,27 @@ pub struct CanTargetArgs {
     /// Longest wait for one answer, ms.
     #[arg(long, default_value_t = 100)]
     pub timeout_ms: u64,
+    /// `--arm`: every command with a CAN target sends frames that move the rig.
+    #[command(flatten)]
+    pub arm: crate::cmd::arming::ArmArgs,
 }
 
 impl CanTargetArgs {
     /// The config with `--iface` and `--base-id` applied.
     pub fn resolve(&self) -> Result<BenchConfig, CmdError> {
         self.bus.resolve()
+    }
+
+    /// The real-rig guard of `command` on the rig interface of `cfg`: refuses (exit 2)
+    /// a real or unclassifiable interface without `--arm`. `what` says what the
+    /// command would do to the rig.
+    pub fn check_rig(
+        &self,
+        command: &'static str,
+        cfg: &BenchConfig,
+        what: &str,
+    ) -> Result<(), CmdError> {
+        crate::cmd::arming::RigGuard::new(command, &self.arm).check_iface(cfg.can.rig_iface(), what)
     }
 
     /// With `--spawn-rig`, starts `rig-sim` on the resolved interface and base id with
@@ -238,8 +253,8 @@ impl PeerArgs {
         }
     }
 
-    /// Serves `spec` until the runner stops us, dies, or a signal arrives: the stop
-    /// handlers, the scheduling of this thread, then [`serve`].
+    /// Serves `spec` until the runner stops us, dies, or a signal arrives: the
+    /// scheduling of this thread, then [`serve`] (the stop handlers are `cli::main`'s).
     pub fn serve<Req: Wire, Ans: Wire>(
         &self,
         tag: &str,

@@ -120,7 +120,6 @@ pub fn setup(args: &EcuSimArgs) -> Result<EcuSetup, String> {
 /// `rt-runner ecu-sim`.
 pub fn main(args: &EcuSimArgs) -> CmdResult {
     let setup = setup(args).map_err(CmdError::refused)?;
-    process::install_stop_handlers();
     if args.rt_priority.is_some() || args.cpu.is_some() {
         let req = crate::rt::RtRequest {
             policy: match args.rt_priority {

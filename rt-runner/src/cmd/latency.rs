@@ -25,6 +25,11 @@ use crate::rt::sleep_until_ns;
 use crate::transport::can::{CanActuators, CanCounters, FrameIo, RawCanSocket, RecvEvent};
 use crate::transport::{ActuatorLink, LinkFault};
 
+/// The probe force of the protocol path, as a fraction of `actuator.max_force_n`.
+const PROBE_FRACTION: f64 = 0.2;
+/// The probe's frequency, Hz.
+const PROBE_HZ: f64 = 5.0;
+
 /// `rt-runner latency` options.
 #[derive(Debug, Clone, clap::Args)]
 pub struct LatencyArgs {
@@ -261,9 +266,11 @@ pub fn measure(
             return Err("stopped by a signal".into());
         }
         let measuring = k >= warmup;
-        // 20% of the force limit at 5 Hz: well inside the envelope, never zero.
-        let req =
-            0.2 * max_force_n * (2.0 * std::f64::consts::PI * 5.0 * k as f64 * dt_s).sin() + 1.0;
+        // PROBE_FRACTION of the force limit at PROBE_HZ: well inside the envelope, never zero.
+        let req = PROBE_FRACTION
+            * max_force_n
+            * (2.0 * std::f64::consts::PI * PROBE_HZ * k as f64 * dt_s).sin()
+            + 1.0;
         let (force_n, _) = env.apply([req, -req]);
         let cmd = ActuatorCommand {
             force_n,
@@ -374,6 +381,16 @@ fn run(args: &LatencyArgs) -> Result<LatencyReport, CmdError> {
             args.echo_base_id, cfg.can.base_id
         )));
     }
+    // Before any child, thread or socket: the round trips are enabled Force frames.
+    args.target.check_rig(
+        "latency",
+        &cfg,
+        &format!(
+            "sends enabled Force frames ({:.0} % of actuator.max_force_n at {} Hz)",
+            PROBE_FRACTION * 100.0,
+            PROBE_HZ
+        ),
+    )?;
     let iface = cfg.can.rig_iface().to_string();
     let fault = CmdError::fault;
     let mut children = Vec::new();

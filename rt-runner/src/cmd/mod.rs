@@ -17,10 +17,12 @@
 //! | `verdict.rs` | PASS/FAIL criteria, their table and JUnit XML (the two verify commands) |
 //! | `controller.rs`, `shm_rig.rs` | the shm peer processes |
 //! | `shm_bench.rs` | `shm-bench` and its hidden echo peer |
+//! | `arming.rs` | the real-rig guard (`--arm`) of every command that can move a rig |
 //! | `args.rs` | argument groups shared by several commands |
 //! | `child.rs` | starting `rig-sim` as a child process |
 
 pub mod args;
+pub mod arming;
 pub mod child;
 pub mod controller;
 pub mod ecu_sim;

@@ -365,7 +365,6 @@ pub fn setup(args: &RigSimArgs) -> Result<RigSetup, String> {
 /// `rt-runner rig-sim`.
 pub fn main(args: &RigSimArgs) -> CmdResult {
     let setup = setup(args).map_err(CmdError::refused)?;
-    process::install_stop_handlers();
     if args.rt_priority.is_some() || args.cpu.is_some() {
         let req = crate::rt::RtRequest {
             policy: match args.rt_priority {

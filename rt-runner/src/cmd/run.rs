@@ -13,6 +13,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::bench::{Bench, SafeReason, SafetyLimits};
+use crate::cmd::arming::{ArmArgs, RigGuard};
 use crate::config::{ArmName, BenchConfig, ModelSetup, Placement, PolicyName, WakeName};
 use crate::log::mcap::{LogSink, LoggerOptions, McapLogger, PendingLog};
 use crate::process::{self, CmdError, CmdResult, Exit};
@@ -53,17 +54,17 @@ pub struct RunArgs {
     /// Print the end-of-run summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
-    /// Arm the rig: needed to drive a real (non-virtual) CAN interface, and for every run
-    /// with `safety.arm = "operator"`. Clear the rig first.
-    #[arg(long)]
-    pub arm: bool,
+    /// `--arm`: needed to drive a real (non-virtual) CAN interface, and for every run
+    /// with `safety.arm = "operator"`.
+    #[command(flatten)]
+    pub arm: ArmArgs,
 }
 
-/// Refuses a run that would drive real hardware without the operator's `--arm`. Virtual
-/// rigs (vcan, in process, shm) arm themselves unless `safety.arm = "operator"`.
-pub fn check_arming(cfg: &BenchConfig, armed_by_operator: bool) -> Result<(), CmdError> {
-    use crate::transport::can::socket::{iface_exists, iface_is_virtual, sysfs_root};
-    if armed_by_operator {
+/// Refuses a run that would drive real hardware without the operator's `--arm` (see
+/// [`RigGuard`]). Virtual rigs (vcan, in process, shm) arm themselves unless
+/// `safety.arm = "operator"`.
+pub fn check_arming(cfg: &BenchConfig, guard: &RigGuard) -> Result<(), CmdError> {
+    if guard.armed() {
         return Ok(());
     }
     if cfg.safety.arm == ArmName::Operator {
@@ -72,14 +73,7 @@ pub fn check_arming(cfg: &BenchConfig, armed_by_operator: bool) -> Result<(), Cm
         ));
     }
     if cfg.run.actuators == Placement::Can {
-        let (sys, iface) = (sysfs_root(), cfg.can.rig_iface());
-        // A missing interface is left to the open, which names the fix; nothing is sent.
-        if iface_exists(&sys, iface) && !iface_is_virtual(&sys, iface) {
-            return Err(CmdError::refused(format!(
-                "`{iface}` is a real CAN interface (not virtual): the run would drive the rig; \
-                 clear the rig and pass --arm to arm it"
-            )));
-        }
+        guard.check_iface(cfg.can.rig_iface(), "would drive the rig")?;
     }
     Ok(())
 }
@@ -98,9 +92,8 @@ pub fn main(args: &RunArgs) -> CmdResult {
         cpu: args.cpu,
     };
     apply_overrides(&mut cfg, &overrides)?;
-    check_arming(&cfg, args.arm)?;
+    check_arming(&cfg, &RigGuard::new("run", &args.arm))?;
     cfg.log.overwrite |= args.overwrite;
-    process::install_stop_handlers();
     let report = run(&cfg, !args.json)?;
     let text = if args.json {
         format!("{}\n", report.to_json())

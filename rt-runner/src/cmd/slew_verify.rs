@@ -36,7 +36,7 @@ pub struct SlewVerifyArgs {
     /// `--spawn-rig`.
     #[command(flatten)]
     pub target: CanTargetArgs,
-    /// `--junit`, `--json`, `--allow-real-rig`.
+    /// `--junit`, `--json`.
     #[command(flatten)]
     pub report: VerifyArgs,
     /// Step amplitude as a fraction of `actuator.max_force_n` (0.1..=1).
@@ -536,15 +536,15 @@ fn run(args: &SlewVerifyArgs) -> Result<(Vec<Criterion>, String, String), CmdErr
         ramp: args.ramp_tol,
         bandwidth: args.bandwidth_tol,
     };
-    args.report.check_iface(
-        &iface,
+    args.target.check_rig(
+        "slew-verify",
+        &cfg,
         &format!(
             "slew-verify commands ±{:.0} N steps at up to {:.0} kN/s (test envelope)",
             plan.step_n,
             plan.test_slew_n_per_s / 1e3
         ),
     )?;
-    process::install_stop_handlers();
     let _rig = args.target.spawn_rig(&cfg)?;
     let ids = crate::transport::can::id_map(&cfg).map_err(cfg_err)?;
     let sock = RawCanSocket::open(

@@ -6,9 +6,9 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::process::{self, CmdError, CmdResult, Exit};
-use crate::transport::can::socket::{iface_exists, iface_is_virtual, sysfs_root};
 
-/// The options every rig verification shares: its reports and the opt-in for hardware.
+/// The options every rig verification shares: its reports (the opt-in for hardware,
+/// `--arm`, is in [`crate::cmd::args::CanTargetArgs`]).
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct VerifyArgs {
     /// Write the verdicts as JUnit XML.
@@ -17,26 +17,9 @@ pub struct VerifyArgs {
     /// Print one JSON object on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
-    /// Allow driving a real (non-virtual) CAN interface.
-    #[arg(long)]
-    pub allow_real_rig: bool,
 }
 
 impl VerifyArgs {
-    /// Refuses (exit 2) a CAN interface that is not virtual unless `--allow-real-rig`;
-    /// `what` says what the command would do to the rig. A missing interface passes:
-    /// opening it names the fix.
-    pub fn check_iface(&self, iface: &str, what: &str) -> Result<(), CmdError> {
-        let sys = sysfs_root();
-        if iface_exists(&sys, iface) && !iface_is_virtual(&sys, iface) && !self.allow_real_rig {
-            return Err(CmdError::refused(format!(
-                "`{iface}` is not a virtual CAN interface: {what}; clear the rig and pass \
-                 --allow-real-rig to run it on real hardware"
-            )));
-        }
-        Ok(())
-    }
-
     /// Writes `junit` to the `--junit` file, prints `text` (or, with `--json`, the
     /// object `json(pass)`), and returns exit 0 if every criterion passed, 1 if not.
     pub fn finish(

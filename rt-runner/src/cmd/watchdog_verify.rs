@@ -614,8 +614,9 @@ fn run(
     let iface = cfg.can.rig_iface().to_string();
     let a = &cfg.actuator;
     let hold_n = args.hold_fraction * a.max_force_n;
-    args.report.check_iface(
-        &iface,
+    args.target.check_rig(
+        "watchdog-verify",
+        &cfg,
         &format!(
             "watchdog-verify holds {hold_n:.0} N on both actuators, then stops commanding them (and sends \
              corrupted frames) and relies on the rig's watchdog alone"
@@ -626,7 +627,6 @@ fn run(
     } else {
         args.cases.clone()
     };
-    process::install_stop_handlers();
     let rig = args.target.spawn_rig(&cfg)?;
     let mut timing = RigTiming {
         watchdog_ms: args.rig_watchdog_ms,

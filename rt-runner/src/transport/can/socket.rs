@@ -151,15 +151,43 @@ pub fn sysfs_root() -> std::path::PathBuf {
         .unwrap_or_else(|| "/sys".into())
 }
 
-/// True if the network interface exists under `sysfs_root`.
-pub fn iface_exists(sysfs_root: &std::path::Path, iface: &str) -> bool {
-    sysfs_root.join("class/net").join(iface).exists()
+/// What sysfs says about a CAN interface, for the real-rig guard (`cmd::arming`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum IfaceKind {
+    /// A virtual interface (vcan): present under `devices/virtual/net`, no device behind it.
+    Virtual,
+    /// Present, with a device behind it: real hardware.
+    Real,
+    /// Not classifiable (missing from sysfs, an unreadable tree, a name that is not a
+    /// plain interface name); the reason, for the refusal. The guard counts it as real.
+    Unknown(String),
 }
 
-/// True if the interface is a virtual one (vcan): it has no device behind it in sysfs.
-/// The one function that decides whether a run may drive hardware without `--arm`.
-pub fn iface_is_virtual(sysfs_root: &std::path::Path, iface: &str) -> bool {
-    sysfs_root.join("devices/virtual/net").join(iface).exists()
+/// Classifies `iface` under `sysfs_root` (see [`sysfs_root`]). The one function that
+/// decides whether an interface is virtual; it fails closed: only an interface that is
+/// positively found under `devices/virtual/net` is [`IfaceKind::Virtual`].
+pub fn classify_iface(sysfs_root: &std::path::Path, iface: &str) -> IfaceKind {
+    // A name with a `/` or a `.`/`..` would walk out of the sysfs directory and could
+    // make any path look like a virtual interface.
+    if iface.is_empty() || iface.len() > 15 || iface.contains('/') || iface == "." || iface == ".."
+    {
+        return IfaceKind::Unknown(format!("`{iface}` is not a plain interface name"));
+    }
+    let present = |p: std::path::PathBuf| -> Result<bool, String> {
+        p.try_exists()
+            .map_err(|e| format!("cannot read {}: {e}", p.display()))
+    };
+    let class = sysfs_root.join("class/net").join(iface);
+    match present(class.clone()) {
+        Err(e) => return IfaceKind::Unknown(e),
+        Ok(false) => return IfaceKind::Unknown(format!("{} is missing", class.display())),
+        Ok(true) => {}
+    }
+    match present(sysfs_root.join("devices/virtual/net").join(iface)) {
+        Ok(true) => IfaceKind::Virtual,
+        Ok(false) => IfaceKind::Real,
+        Err(e) => IfaceKind::Unknown(e),
+    }
 }
 
 impl RawCanSocket {
@@ -419,6 +447,39 @@ mod tests {
             data: [0; 8],
         };
         assert!(restarted.is_restarted());
+    }
+
+    #[test]
+    fn classification_fails_closed() {
+        let root = std::env::temp_dir().join(format!("halfcar-sysfs-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        std::fs::create_dir_all(root.join("class/net/can7")).unwrap();
+        std::fs::create_dir_all(root.join("class/net/vcan3")).unwrap();
+        std::fs::create_dir_all(root.join("devices/virtual/net/vcan3")).unwrap();
+        // Virtual only without the class entry: not positively present, so not virtual.
+        std::fs::create_dir_all(root.join("devices/virtual/net/ghost0")).unwrap();
+        assert_eq!(classify_iface(&root, "vcan3"), IfaceKind::Virtual);
+        assert_eq!(classify_iface(&root, "can7"), IfaceKind::Real);
+        for name in [
+            "can8",
+            "ghost0",
+            "",
+            "..",
+            "../../x",
+            "averyveryverylongname",
+        ] {
+            assert!(
+                matches!(classify_iface(&root, name), IfaceKind::Unknown(_)),
+                "{name:?}: {:?}",
+                classify_iface(&root, name)
+            );
+        }
+        // A sysfs root that is not there at all classifies nothing as virtual.
+        assert!(matches!(
+            classify_iface(&root.join("nope"), "vcan3"),
+            IfaceKind::Unknown(_)
+        ));
+        let _ = std::fs::remove_dir_all(&root);
     }
 
     #[test]
