@@ -8,6 +8,9 @@
 //! Environment: `MCAP_BENCH_COMPRESSION=zstd|lz4|none` runs one mode, `MCAP_BENCH_CHUNK_SIZE`
 //! overrides the chunk size, `MCAP_BENCH_STRICT=1` exits non-zero if the paced run drops.
 
+// Allowed: a standalone bench binary prints its own figures and exit status (rt-runner/clippy.toml).
+#![allow(clippy::disallowed_macros, clippy::disallowed_methods)]
+
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};

@@ -2,6 +2,9 @@
 //!
 //! `cargo run --release -p rt-runner --example jitter_demo -- --duration 20 --policy fifo --priority 80 --json`
 
+// Allowed: a standalone example binary prints and exits on its own, outside the CLI (rt-runner/clippy.toml).
+#![allow(clippy::disallowed_macros, clippy::disallowed_methods)]
+
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 

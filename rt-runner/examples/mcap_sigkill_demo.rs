@@ -9,6 +9,9 @@
 //!
 //! The automated version of this is `rt-runner/tests/mcap_sigkill.rs`.
 
+// Allowed: a standalone example binary prints and exits on its own, outside the CLI (rt-runner/clippy.toml).
+#![allow(clippy::disallowed_macros, clippy::disallowed_methods)]
+
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 

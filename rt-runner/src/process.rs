@@ -211,7 +211,15 @@ pub fn emit(text: &str, outcome: Outcome) -> CmdResult {
 /// A closing message for stderr, `rt-runner: MSG` (e.g. why a completed command exits 1).
 /// Unlike `eprintln!`, a stderr that cannot be written is ignored, never a panic.
 pub fn note(msg: &str) {
-    let _ = writeln!(std::io::stderr(), "rt-runner: {msg}");
+    stderr_line(format_args!("rt-runner: {msg}"));
+}
+
+/// One line on stderr exactly as formatted (a peer's own prefix, a progress line): the
+/// crate's `eprintln!` (which clippy.toml forbids, because it panics on a closed stderr).
+/// A stderr that cannot be written is ignored: the safe stop and the log never depend on
+/// it.
+pub fn stderr_line(line: fmt::Arguments<'_>) {
+    let _ = writeln!(std::io::stderr(), "{line}");
 }
 
 #[cfg(test)]

@@ -22,6 +22,9 @@
 //!   `model_setup` (for ISO 8608 roads of at most [`MAX_BUILT_ISO_SAMPLES`]) and
 //!   `require_sections` never panic.
 
+// Allowed: a test binary's diagnostics go to the test harness's captured output, not through `process` (rt-runner/clippy.toml).
+#![allow(clippy::disallowed_macros)]
+
 use std::fmt::Write as _;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};

@@ -19,6 +19,9 @@
 //! * **answers**: the late/stale/invalid classification of old answers matches a
 //!   reference model of the documented rule over random cycle and answer sequences.
 
+// Allowed: a test binary's diagnostics go to the test harness's captured output, not through `process` (rt-runner/clippy.toml).
+#![allow(clippy::disallowed_macros)]
+
 use std::collections::BTreeSet;
 use std::time::Instant;
 

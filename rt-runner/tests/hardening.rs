@@ -6,6 +6,9 @@
 //! The shm cases use their own bench ids (`hardening-*`). The disk-full case mounts a tiny
 //! tmpfs and needs root (CI runs as root); without root it says so and checks nothing.
 
+// Allowed: a test binary's diagnostics go to the test harness's captured output, not through `process` (rt-runner/clippy.toml).
+#![allow(clippy::disallowed_macros)]
+
 use std::io::{Read as _, Write as _};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
@@ -325,6 +328,45 @@ fn a_failed_stdout_never_panics() {
         !err.contains("panicked") && !err.contains("Broken pipe"),
         "{err}"
     );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Issue 23 item 11: a stderr that cannot be written (full, or a reader that went away)
+/// is ignored: the run completes, exits 0 and finishes its log.
+#[test]
+fn a_closed_or_full_stderr_never_panics() {
+    let dir = workdir("stderr");
+    let cfg = config(&dir, "pothole-40kmh.toml", &[]);
+    let c = cfg.to_str().unwrap();
+    for (k, full) in [(0, true), (1, false)] {
+        let log = dir.join(format!("run{k}.mcap"));
+        let mut cmd = rt(&[
+            "run",
+            c,
+            "--duration",
+            "0.3",
+            "--log",
+            log.to_str().unwrap(),
+        ]);
+        cmd.stdout(Stdio::null());
+        let st = if full {
+            // Every write fails with ENOSPC: `eprintln!` would panic (exit 101).
+            cmd.stderr(std::fs::File::create("/dev/full").unwrap());
+            wait_at_most(&mut cmd.spawn().unwrap(), Duration::from_secs(20))
+        } else {
+            // `run … 2>&1 >/dev/null | true`: the reader is gone at once (EPIPE).
+            let mut child = cmd.stderr(Stdio::piped()).spawn().unwrap();
+            drop(child.stderr.take());
+            wait_at_most(&mut child, Duration::from_secs(20))
+        };
+        assert_eq!(
+            st.code(),
+            Some(0),
+            "stderr {}: {st:?}",
+            if full { "full" } else { "closed" }
+        );
+        assert!(log.exists(), "no finished log {}", log.display());
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -6,6 +6,9 @@
 //! `mcap` crate and with `tests/python/check_mcap.py --truncated`. Python with `mcap` and
 //! `jsonschema` is required: a missing package fails the test rather than skipping it.
 
+// Allowed: a test binary's diagnostics go to the test harness's captured output, not through `process` (rt-runner/clippy.toml).
+#![allow(clippy::disallowed_macros)]
+
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};

@@ -2,6 +2,9 @@
 //! official Python reader's checks, and SIGINT brings the commands to zero at the slew
 //! limit and disables the actuators before the file is finalised.
 
+// Allowed: a test binary's diagnostics go to the test harness's captured output, not through `process` (rt-runner/clippy.toml).
+#![allow(clippy::disallowed_macros)]
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};

@@ -9,6 +9,9 @@
 //! late. Counting per cycle and by size means an allocation of ours cannot hide behind an
 //! iceoryx2 change that saves one of its own.
 
+// Allowed: a test binary's diagnostics go to the test harness's captured output, not through `process` (rt-runner/clippy.toml).
+#![allow(clippy::disallowed_macros)]
+
 mod shm_common;
 
 use std::sync::atomic::AtomicBool;

@@ -5,6 +5,9 @@
 //! plant state and measured forces on the wire), the comfort LQR (its Wk filter in the
 //! controller process) and the LQG (the six noisy car sensors).
 
+// Allowed: a test binary's diagnostics go to the test harness's captured output, not through `process` (rt-runner/clippy.toml).
+#![allow(clippy::disallowed_macros)]
+
 mod shm_common;
 
 use std::time::Duration;

@@ -10,6 +10,9 @@
 //! Python and its iceoryx2 package are required: without them these tests fail (they
 //! never skip). `HALFCAR_PYTHON` names another interpreter (default `python3`).
 
+// Allowed: a test binary's diagnostics go to the test harness's captured output, not through `process` (rt-runner/clippy.toml).
+#![allow(clippy::disallowed_macros)]
+
 mod shm_common;
 
 use std::path::{Path, PathBuf};

@@ -3,6 +3,9 @@
 //! with the controller in process and with the controller over shm too. A CAN rig that is not there is refused before
 //! the controller is waited for.
 
+// Allowed: a test binary's diagnostics go to the test harness's captured output, not through `process` (rt-runner/clippy.toml).
+#![allow(clippy::disallowed_macros)]
+
 mod shm_common;
 
 use std::time::Duration;

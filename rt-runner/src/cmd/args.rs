@@ -267,10 +267,10 @@ impl PeerArgs {
             spec,
             || {
                 let rt = apply_peer_rt(&rt_req)?;
-                eprintln!(
+                crate::process::stderr_line(format_args!(
                     "{tag}: bench '{}', waiting for the runner; {rt}",
                     spec.bench_id
-                );
+                ));
                 Ok(())
             },
             process::stop_flag(),

@@ -102,13 +102,17 @@ pub fn main(args: &ControllerArgs) -> CmdResult {
 /// Prints how a peer process ended and returns its exit code.
 pub(crate) fn report(tag: &str, bench_id: &str, end: &ServeEnd, counts: &str) -> CmdResult {
     match end {
-        ServeEnd::Stopped => eprintln!("{tag}: bench '{bench_id}': the runner finished; {counts}"),
-        ServeEnd::Interrupted => {
-            eprintln!("{tag}: bench '{bench_id}': stopped by a signal; {counts}")
+        ServeEnd::Stopped => crate::process::stderr_line(format_args!(
+            "{tag}: bench '{bench_id}': the runner finished; {counts}"
+        )),
+        ServeEnd::Interrupted => crate::process::stderr_line(format_args!(
+            "{tag}: bench '{bench_id}': stopped by a signal; {counts}"
+        )),
+        ServeEnd::InUse(m) | ServeEnd::Mismatch(m) => {
+            crate::process::stderr_line(format_args!("{tag}: {m}"))
         }
-        ServeEnd::InUse(m) | ServeEnd::Mismatch(m) => eprintln!("{tag}: {m}"),
         ServeEnd::RunnerLost(m) | ServeEnd::NoRunner(m) | ServeEnd::Failed(m) => {
-            eprintln!("{tag}: error: {m}; {counts}")
+            crate::process::stderr_line(format_args!("{tag}: error: {m}; {counts}"))
         }
     }
     Ok(end.exit())

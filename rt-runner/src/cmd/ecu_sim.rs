@@ -134,10 +134,10 @@ pub fn main(args: &EcuSimArgs) -> CmdResult {
     }
     let stats = run(args, setup).map_err(CmdError::fault)?;
     if !args.quiet {
-        eprintln!(
+        crate::process::stderr_line(format_args!(
             "ecu-sim: done {}",
             serde_json::to_string(&stats).unwrap_or_default()
-        );
+        ));
     }
     Ok(Exit::Completed)
 }

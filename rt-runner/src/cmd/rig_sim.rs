@@ -379,10 +379,10 @@ pub fn main(args: &RigSimArgs) -> CmdResult {
     }
     let stats = run(args, &setup).map_err(CmdError::fault)?;
     if !args.quiet {
-        eprintln!(
+        crate::process::stderr_line(format_args!(
             "rig-sim: done {}",
             serde_json::to_string(&stats).unwrap_or_default()
-        );
+        ));
     }
     Ok(Exit::Completed)
 }

@@ -109,13 +109,13 @@ pub fn main(args: &RunArgs) -> CmdResult {
     };
     let reason = report.run.end_reason;
     if let Some(e) = &report.log_error {
-        eprintln!("rt-runner: the MCAP log failed: {e}");
+        process::note(&format!("the MCAP log failed: {e}"));
     }
     let outcome = if reason.is_fault() {
-        eprintln!(
-            "rt-runner: run ended in the safe state after a fault: {}",
+        process::note(&format!(
+            "run ended in the safe state after a fault: {}",
             reason.as_str()
-        );
+        ));
         Exit::Fault
     } else if report.log_error.is_some() {
         Exit::Fault
@@ -369,7 +369,7 @@ where
                     }
                 }
                 let _ = tx_go.send(true);
-                eprintln!("rt-runner: {rt}");
+                process::note(&rt.to_string());
             }
             Ok(Err(e)) => {
                 let _ = handle.join();
@@ -394,7 +394,7 @@ where
             }
         }
         if tty {
-            eprintln!();
+            process::stderr_line(format_args!(""));
         }
         handle
             .join()

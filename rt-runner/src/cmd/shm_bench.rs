@@ -15,17 +15,17 @@ use serde_json::json;
 
 use crate::cmd::args::PeerArgs;
 use crate::cmd::controller::report;
-use crate::config::{BenchConfig, PolicyName};
-use crate::process::{CmdError, CmdResult, Exit};
-use crate::rt::{apply_rt, monotonic_now_ns, CyclePacer, RtRequest, WakeMode};
+use crate::config::{BenchConfig, ModelSetup, PolicyName};
+use crate::process::{self, CmdError, CmdResult, Exit};
+use crate::rt::{apply_rt, monotonic_now_ns, CyclePacer, RtObtained, RtRequest, WakeMode};
 use crate::transport::shm::exchange::{Exchange, ExchangeSpec};
 use crate::transport::shm::service::{Role, ServiceNames};
 use crate::transport::shm::session::RunnerSession;
-use crate::transport::shm::watch::PeerSlot;
+use crate::transport::shm::watch::{PeerHandle, PeerSlot};
 use crate::transport::shm::wire::{
     controller_fingerprint, ActuatorCommandSample, SensorFeedbackSample,
 };
-use crate::transport::shm::{ShmController, ShmLinkConfig};
+use crate::transport::shm::{ShmController, ShmControllerCounters, ShmLinkConfig};
 use crate::transport::ControllerLink;
 
 /// Target for the p99 round trip, µs.
@@ -228,65 +228,360 @@ impl Drop for Peers {
     }
 }
 
+/// The config of a benchmark: the file (or a minimal built-in one, handed to the peers
+/// on their stdin as `-`), with the command line applied and validated.
+struct BenchSetup {
+    cfg: BenchConfig,
+    /// What the peers get as their config argument.
+    config_arg: PathBuf,
+    /// The built-in config's text, for the peers' stdin.
+    stdin_text: Option<String>,
+}
+
+impl BenchSetup {
+    fn load(args: &ShmBenchArgs) -> Result<Self, CmdError> {
+        let refused = CmdError::refused;
+        let (mut cfg, config_arg, stdin_text) = match &args.config {
+            Some(p) => (
+                BenchConfig::load(p).map_err(|e| refused(e.to_string()))?,
+                p.clone(),
+                None,
+            ),
+            None => {
+                let text = "[run]\nbench_id = \"shm-bench\"\n[log]\nenabled = false\n".to_string();
+                (
+                    BenchConfig::from_toml(&text, Path::new("."))
+                        .map_err(|e| refused(e.to_string()))?,
+                    PathBuf::from("-"),
+                    Some(text),
+                )
+            }
+        };
+        if let Some(id) = &args.bench_id {
+            cfg.run.bench_id = id.clone();
+        }
+        if let Some(p) = args.policy {
+            cfg.scheduling.policy = p;
+        }
+        if let Some(p) = args.priority {
+            cfg.scheduling.priority = p;
+        }
+        cfg.scheduling.cpu = args.cpu;
+        cfg.validate()
+            .and_then(|()| cfg.validate_shm())
+            .map_err(|e| refused(e.to_string()))?;
+        Ok(Self {
+            cfg,
+            config_arg,
+            stdin_text,
+        })
+    }
+
+    /// The peers' priority: one below the runner's, so a spinning peer never starves it.
+    fn peer_priority(&self) -> i32 {
+        (self.cfg.scheduling.priority - 1).max(1)
+    }
+
+    /// The extra arguments of the Rust peers (`controller`, `shm-echo`).
+    fn peer_args(&self, args: &ShmBenchArgs) -> Vec<String> {
+        let mut extra = vec!["--bench-id".to_string(), self.cfg.run.bench_id.clone()];
+        extra.extend(["--priority".to_string(), self.peer_priority().to_string()]);
+        if let Some(p) = args.policy {
+            extra.extend([
+                "--policy".to_string(),
+                match p {
+                    PolicyName::Other => "other",
+                    _ => "fifo",
+                }
+                .to_string(),
+            ]);
+        }
+        if let Some(c) = args.peer_cpu {
+            extra.extend(["--cpu".to_string(), c.to_string()]);
+        }
+        extra
+    }
+
+    /// Starts the foreign (Python) controller `script` under bench id `py_id`.
+    fn spawn_python(
+        &self,
+        script: &Path,
+        py_id: &str,
+        args: &ShmBenchArgs,
+    ) -> Result<(&'static str, Child), String> {
+        let python = std::env::var("HALFCAR_PYTHON").unwrap_or_else(|_| "python3".into());
+        let mut c = Command::new(python);
+        c.arg(script)
+            .arg(&self.config_arg)
+            .args(["--bench-id", py_id]);
+        // The same policy and priority as the Rust peers (0: SCHED_OTHER).
+        let prio = match self.cfg.scheduling.policy {
+            PolicyName::Other => 0,
+            _ => self.peer_priority(),
+        };
+        c.args(["--priority", &prio.to_string()]);
+        if let Some(cpu) = args.peer_cpu {
+            c.args(["--cpu", &cpu.to_string()]);
+        }
+        Peers::spawn_command("python controller", c, self.stdin_text.as_deref())
+    }
+}
+
+/// What the benchmark thread connects to and how long it measures.
+struct Plan<'a> {
+    cfg: &'a BenchConfig,
+    setup: &'a ModelSetup,
+    ping_spec: ExchangeSpec,
+    controller_peer: PeerHandle,
+    echo_peer: PeerHandle,
+    /// The Python controller's bench id and peer handle, if there is one.
+    python: Option<(String, PeerHandle)>,
+    /// Exchanges per transport.
+    n: u64,
+    /// Exchanges per block before switching transport.
+    block: u64,
+}
+
+/// The benchmark thread's result.
+struct Measured {
+    rt: RtObtained,
+    full: Latency,
+    bare: Latency,
+    counters: ShmControllerCounters,
+    py: Option<(Latency, ShmControllerCounters)>,
+}
+
+/// One bare ping-pong: sends `seq` to the echo peer and spins for its answer until
+/// `budget_ns` after `t0`. True if it came back in time.
+fn ping_round_trip(
+    ping: &mut Exchange<SensorFeedbackSample, ActuatorCommandSample>,
+    seq: u64,
+    t0: u64,
+    budget_ns: u64,
+) -> bool {
+    let sample = SensorFeedbackSample {
+        seq,
+        runner_mono_ns: t0,
+        ..Default::default()
+    };
+    let ok = ping.publisher.send_copy(sample).is_ok();
+    let _ = ping.notifier.notify();
+    if !ok {
+        return false;
+    }
+    loop {
+        if let Ok(Some(a)) = ping.subscriber.receive() {
+            if a.seq == seq {
+                return true;
+            }
+            continue;
+        }
+        if monotonic_now_ns() - t0 > budget_ns {
+            return false;
+        }
+        core::hint::spin_loop();
+    }
+}
+
+/// The benchmark thread: connects to the peers, then alternates the transports block by
+/// block until each has `plan.n` measured exchanges.
+fn measure(plan: Plan<'_>) -> Result<Measured, String> {
+    let cfg = plan.cfg;
+    let setup = plan.setup;
+    let req = RtRequest::from_scheduling(&cfg.scheduling, cfg.run.period_us, &Default::default());
+    let period_ns = cfg.run.period_us * 1000;
+    let budget_ns = cfg.shm.answer_budget_us * 1000;
+    let (n, block) = (plan.n, plan.block);
+    let rt = apply_rt(&req).map_err(|e| format!("scheduling: {e}"))?;
+    let mut ctrl = ShmController::connect(
+        &ShmLinkConfig::controller(cfg, setup),
+        setup,
+        plan.controller_peer,
+    )?;
+    let mut ping: Exchange<SensorFeedbackSample, ActuatorCommandSample> =
+        Exchange::connect(plan.ping_spec, plan.echo_peer)?;
+    let mut py_ctrl = match plan.python {
+        Some((py_id, peer)) => {
+            let link = ShmLinkConfig {
+                bench_id: py_id,
+                ..ShmLinkConfig::controller(cfg, setup)
+            };
+            Some(ShmController::connect(&link, setup, peer)?)
+        }
+        None => None,
+    };
+    // Phase 0: our controller, 1: the bare ping-pong, 2: the Python controller.
+    let phases = if py_ctrl.is_some() { 3 } else { 2 };
+    let new_hist = || {
+        hdrhistogram::Histogram::<u64>::new_with_bounds(1, 1_000_000_000, 3)
+            .expect("static histogram bounds")
+    };
+    let mut h = [new_hist(), new_hist(), new_hist()];
+    let mut miss = [0u64; 3];
+    let mut seq = [0u64; 3];
+    let warm = 20;
+    let mut pacer = CyclePacer::new(period_ns, WakeMode::AbsoluteSleep);
+    let mut phase = 0;
+    let done = |h: &[hdrhistogram::Histogram<u64>; 3], miss: &[u64; 3]| {
+        (0..phases).all(|p| h[p].len() + miss[p] >= n)
+    };
+    while !done(&h, &miss) {
+        for k in 0..block {
+            let w = pacer.wait_next();
+            let measured = k >= warm && h[phase].len() + miss[phase] < n;
+            let t0 = monotonic_now_ns();
+            let ok = if phase == 1 {
+                ping_round_trip(&mut ping, seq[1], t0, budget_ns)
+            } else {
+                let x = seq[phase] as f64 * 1e-3;
+                let sensors = SuspensionSensors {
+                    body_corner_velocity_mps: [0.1 * x.sin(), 0.1 * x.cos()],
+                    suspension_velocity_mps: [0.05 * x.cos(), 0.05 * x.sin()],
+                    ..SuspensionSensors::default()
+                };
+                let c = match phase {
+                    0 => &mut ctrl,
+                    _ => py_ctrl
+                        .as_mut()
+                        .expect("a third phase has a Python controller"),
+                };
+                c.update(seq[phase], &sensors, w.scheduled_ns + budget_ns * 2)
+                    .is_ok()
+            };
+            let dt = monotonic_now_ns() - t0;
+            seq[phase] += 1;
+            if measured {
+                if ok {
+                    let _ = h[phase].record(dt.max(1));
+                } else {
+                    miss[phase] += 1;
+                }
+            }
+        }
+        phase = (phase + 1) % phases;
+    }
+    ctrl.stop();
+    ping.stop();
+    let py = py_ctrl.as_mut().map(|c| {
+        c.stop();
+        (Latency::of(&h[2], miss[2]), *c.counters())
+    });
+    Ok(Measured {
+        rt,
+        full: Latency::of(&h[0], miss[0]),
+        bare: Latency::of(&h[1], miss[1]),
+        counters: *ctrl.counters(),
+        py,
+    })
+}
+
+/// The report of a benchmark: one JSON object with `json`, else the table.
+fn report_text(
+    cfg: &BenchConfig,
+    plan: (u64, u64),
+    m: &Measured,
+    problems: &[String],
+    json: bool,
+) -> String {
+    use std::fmt::Write as _;
+    let (n, block) = plan;
+    let bench_id = &cfg.run.bench_id;
+    let Measured {
+        rt,
+        full,
+        bare,
+        counters,
+        py,
+    } = m;
+    let ratio_p50 = full.p50_us / bare.p50_us;
+    let ratio_p99 = full.p99_us / bare.p99_us;
+    let p99_pass = full.p99_us <= TARGET_P99_US;
+    let ratio_pass = ratio_p99 <= TARGET_RATIO;
+    if json {
+        let v = json!({
+            "bench_id": bench_id,
+            "exchanges": n,
+            "block": block,
+            "period_us": cfg.run.period_us,
+            "answer_budget_us": cfg.shm.answer_budget_us,
+            "scheduling": rt.to_string(),
+            "controller_exchange": full,
+            "bare_ping_pong": bare,
+            "controller_counters": counters,
+            "python_controller_exchange": py.map(|p| p.0),
+            "python_controller_counters": py.map(|p| p.1),
+            "ratio_python_rust": py.map(|p| json!({
+                "p50": p.0.p50_us / full.p50_us, "p99": p.0.p99_us / full.p99_us,
+            })),
+            "ratio": { "p50": ratio_p50, "p99": ratio_p99 },
+            "targets": {
+                "p99_us": TARGET_P99_US, "p99_pass": p99_pass,
+                "ratio_p99": TARGET_RATIO, "ratio_pass": ratio_pass,
+            },
+            "peer_problems": problems,
+        });
+        return format!("{v}\n");
+    }
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "shm round trip, bench '{bench_id}': {n} exchanges per transport in blocks of {block}, period {} µs, budget {} µs",
+        cfg.run.period_us, cfg.shm.answer_budget_us
+    );
+    let _ = writeln!(o, "scheduling: {rt}");
+    let _ = writeln!(
+        o,
+        "{:<24}{:>8}{:>9}{:>9}{:>9}{:>9}{:>9}{:>8}",
+        "µs", "n", "p50", "p90", "p99", "p99.9", "max", "missed"
+    );
+    let _ = writeln!(o, "{}", full.row("controller exchange"));
+    let _ = writeln!(o, "{}", bare.row("bare iceoryx2 ping-pong"));
+    if let Some((p, _)) = &py {
+        let _ = writeln!(o, "{}", p.row("python controller.py"));
+    }
+    let _ = writeln!(
+        o,
+        "ratio exchange/bare: p50 {ratio_p50:.2}, p99 {ratio_p99:.2}"
+    );
+    if let Some((p, _)) = &py {
+        let _ = writeln!(
+            o,
+            "ratio python/rust controller: p50 {:.2}, p99 {:.2}",
+            p.p50_us / full.p50_us,
+            p.p99_us / full.p99_us
+        );
+    }
+    let _ = writeln!(
+        o,
+        "targets: p99 <= {TARGET_P99_US} µs {}; p99 ratio <= {TARGET_RATIO} {}",
+        if p99_pass { "PASS" } else { "FAIL" },
+        if ratio_pass { "PASS" } else { "FAIL" }
+    );
+    for p in problems {
+        let _ = writeln!(o, "peer: {p}");
+    }
+    o
+}
+
 /// Runs `rt-runner shm-bench`.
 pub fn main(args: &ShmBenchArgs) -> CmdResult {
     let refused = CmdError::refused;
-    let (mut cfg, config_arg, stdin_text) = match &args.config {
-        Some(p) => (
-            BenchConfig::load(p).map_err(|e| refused(e.to_string()))?,
-            p.clone(),
-            None,
-        ),
-        None => {
-            let text = "[run]\nbench_id = \"shm-bench\"\n[log]\nenabled = false\n".to_string();
-            (
-                BenchConfig::from_toml(&text, Path::new("."))
-                    .map_err(|e| refused(e.to_string()))?,
-                PathBuf::from("-"),
-                Some(text),
-            )
-        }
-    };
-    if let Some(id) = &args.bench_id {
-        cfg.run.bench_id = id.clone();
-    }
-    if let Some(p) = args.policy {
-        cfg.scheduling.policy = p;
-    }
-    if let Some(p) = args.priority {
-        cfg.scheduling.priority = p;
-    }
-    cfg.scheduling.cpu = args.cpu;
-    cfg.validate()
-        .and_then(|()| cfg.validate_shm())
-        .map_err(|e| refused(e.to_string()))?;
+    let b = BenchSetup::load(args)?;
+    let cfg = &b.cfg;
     let setup = cfg.model_setup().map_err(|e| refused(e.to_string()))?;
     let bench_id = cfg.run.bench_id.clone();
+    let rt_wanted = cfg.scheduling.policy != PolicyName::Other;
 
-    let session = RunnerSession::open_for(&bench_id, cfg.scheduling.policy != PolicyName::Other)
-        .map_err(|e| refused(e.to_string()))?;
-    let mut extra = vec!["--bench-id".to_string(), bench_id.clone()];
-    let peer_prio = (cfg.scheduling.priority - 1).max(1);
-    extra.extend(["--priority".to_string(), peer_prio.to_string()]);
-    if let Some(p) = args.policy {
-        extra.extend([
-            "--policy".to_string(),
-            match p {
-                PolicyName::Other => "other",
-                _ => "fifo",
-            }
-            .to_string(),
-        ]);
-    }
-    if let Some(c) = args.peer_cpu {
-        extra.extend(["--cpu".to_string(), c.to_string()]);
-    }
-    let text = stdin_text.as_deref();
+    let session =
+        RunnerSession::open_for(&bench_id, rt_wanted).map_err(|e| refused(e.to_string()))?;
+    let extra = b.peer_args(args);
+    let text = b.stdin_text.as_deref();
     let mut peers = Peers {
         children: vec![
-            Peers::spawn("controller", "controller", &config_arg, text, &extra)
+            Peers::spawn("controller", "controller", &b.config_arg, text, &extra)
                 .map_err(CmdError::fault)?,
-            Peers::spawn("echo", "shm-echo", &config_arg, text, &extra).map_err(CmdError::fault)?,
+            Peers::spawn("echo", "shm-echo", &b.config_arg, text, &extra)
+                .map_err(CmdError::fault)?,
         ],
     };
     // The foreign controller gets a bench id (and so a runner lock) of its own.
@@ -294,222 +589,52 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
     let py_session = match &args.python {
         Some(script) => {
             let session =
-                RunnerSession::open_for(&py_id, cfg.scheduling.policy != PolicyName::Other)
-                    .map_err(|e| refused(e.to_string()))?;
-            let python = std::env::var("HALFCAR_PYTHON").unwrap_or_else(|_| "python3".into());
-            let mut c = Command::new(python);
-            c.arg(script).arg(&config_arg).args(["--bench-id", &py_id]);
-            // The same policy and priority as the Rust peers (0: SCHED_OTHER).
-            let prio = match cfg.scheduling.policy {
-                PolicyName::Other => 0,
-                _ => peer_prio,
-            };
-            c.args(["--priority", &prio.to_string()]);
-            if let Some(cpu) = args.peer_cpu {
-                c.args(["--cpu", &cpu.to_string()]);
-            }
-            peers
-                .children
-                .push(Peers::spawn_command("python controller", c, text).map_err(CmdError::fault)?);
+                RunnerSession::open_for(&py_id, rt_wanted).map_err(|e| refused(e.to_string()))?;
+            peers.children.push(
+                b.spawn_python(script, &py_id, args)
+                    .map_err(CmdError::fault)?,
+            );
             Some(session)
         }
         None => None,
     };
 
     let names = ServiceNames::new(&bench_id);
-    let ping_spec = ExchangeSpec {
-        bench_id: bench_id.clone(),
-        request_service: names.bench_ping,
-        answer_service: names.bench_pong,
-        peer: Role::Echo,
-        fingerprint: controller_fingerprint(&setup),
-        connect_timeout_ns: cfg.shm.connect_timeout_ms * 1_000_000,
-        peer_command: "rt-runner shm-echo",
-        fields: crate::transport::shm::wire::controller_fields(&setup),
-        stop: crate::process::stop_flag(),
+    let plan = Plan {
+        cfg,
+        setup: &setup,
+        ping_spec: ExchangeSpec {
+            bench_id: bench_id.clone(),
+            request_service: names.bench_ping,
+            answer_service: names.bench_pong,
+            peer: Role::Echo,
+            fingerprint: controller_fingerprint(&setup),
+            connect_timeout_ns: cfg.shm.connect_timeout_ms * 1_000_000,
+            peer_command: "rt-runner shm-echo",
+            fields: crate::transport::shm::wire::controller_fields(&setup),
+            stop: crate::process::stop_flag(),
+        },
+        controller_peer: session.peer(PeerSlot::Controller),
+        echo_peer: session.peer(PeerSlot::Rig),
+        python: py_session
+            .as_ref()
+            .map(|s| (py_id.clone(), s.peer(PeerSlot::Controller))),
+        n: args.exchanges.max(1),
+        block: args.block,
     };
-    let controller_peer = session.peer(PeerSlot::Controller);
-    let py_peer = py_session.as_ref().map(|s| s.peer(PeerSlot::Controller));
-    let echo_peer = session.peer(PeerSlot::Rig);
-    let req = RtRequest::from_scheduling(&cfg.scheduling, cfg.run.period_us, &Default::default());
-    let period_ns = cfg.run.period_us * 1000;
-    let budget_ns = cfg.shm.answer_budget_us * 1000;
-    let (n, block) = (args.exchanges.max(1), args.block);
+    let (n, block) = (plan.n, plan.block);
+    // On a thread of its own: the scheduling it asks for is the measuring thread's only.
     let outcome = std::thread::scope(|s| {
-        s.spawn(|| -> Result<_, String> {
-            let rt = apply_rt(&req).map_err(|e| format!("scheduling: {e}"))?;
-            let mut ctrl = ShmController::connect(
-                &ShmLinkConfig::controller(&cfg, &setup),
-                &setup,
-                controller_peer,
-            )?;
-            let mut ping: Exchange<SensorFeedbackSample, ActuatorCommandSample> =
-                Exchange::connect(ping_spec, echo_peer)?;
-            let mut py_ctrl = match py_peer {
-                Some(peer) => {
-                    let link = ShmLinkConfig {
-                        bench_id: py_id.clone(),
-                        ..ShmLinkConfig::controller(&cfg, &setup)
-                    };
-                    Some(ShmController::connect(&link, &setup, peer)?)
-                }
-                None => None,
-            };
-            // Phase 0: our controller, 1: the bare ping-pong, 2: the Python controller.
-            let phases = if py_ctrl.is_some() { 3 } else { 2 };
-            let new_hist = || {
-                hdrhistogram::Histogram::<u64>::new_with_bounds(1, 1_000_000_000, 3)
-                    .expect("static histogram bounds")
-            };
-            let mut h = [new_hist(), new_hist(), new_hist()];
-            let mut miss = [0u64; 3];
-            let mut seq = [0u64; 3];
-            let warm = 20;
-            let mut pacer = CyclePacer::new(period_ns, WakeMode::AbsoluteSleep);
-            let mut phase = 0;
-            let done = |h: &[hdrhistogram::Histogram<u64>; 3], miss: &[u64; 3]| {
-                (0..phases).all(|p| h[p].len() + miss[p] >= n)
-            };
-            while !done(&h, &miss) {
-                for k in 0..block {
-                    let w = pacer.wait_next();
-                    let measured = k >= warm && h[phase].len() + miss[phase] < n;
-                    let t0 = monotonic_now_ns();
-                    let ok = if phase == 1 {
-                        let sample = SensorFeedbackSample {
-                            seq: seq[1],
-                            runner_mono_ns: t0,
-                            ..Default::default()
-                        };
-                        let mut ok = ping.publisher.send_copy(sample).is_ok();
-                        let _ = ping.notifier.notify();
-                        if ok {
-                            ok = false;
-                            loop {
-                                if let Ok(Some(a)) = ping.subscriber.receive() {
-                                    if a.seq == seq[1] {
-                                        ok = true;
-                                        break;
-                                    }
-                                    continue;
-                                }
-                                if monotonic_now_ns() - t0 > budget_ns {
-                                    break;
-                                }
-                                core::hint::spin_loop();
-                            }
-                        }
-                        ok
-                    } else {
-                        let x = seq[phase] as f64 * 1e-3;
-                        let sensors = SuspensionSensors {
-                            body_corner_velocity_mps: [0.1 * x.sin(), 0.1 * x.cos()],
-                            suspension_velocity_mps: [0.05 * x.cos(), 0.05 * x.sin()],
-                            ..SuspensionSensors::default()
-                        };
-                        let c = match phase {
-                            0 => &mut ctrl,
-                            _ => py_ctrl
-                                .as_mut()
-                                .expect("a third phase has a Python controller"),
-                        };
-                        c.update(seq[phase], &sensors, w.scheduled_ns + budget_ns * 2)
-                            .is_ok()
-                    };
-                    let dt = monotonic_now_ns() - t0;
-                    seq[phase] += 1;
-                    if measured {
-                        if ok {
-                            let _ = h[phase].record(dt.max(1));
-                        } else {
-                            miss[phase] += 1;
-                        }
-                    }
-                }
-                phase = (phase + 1) % phases;
-            }
-            ctrl.stop();
-            ping.stop();
-            let py = py_ctrl.as_mut().map(|c| {
-                c.stop();
-                (Latency::of(&h[2], miss[2]), *c.counters())
-            });
-            Ok((
-                rt,
-                Latency::of(&h[0], miss[0]),
-                Latency::of(&h[1], miss[1]),
-                *ctrl.counters(),
-                py,
-            ))
-        })
-        .join()
-        .map_err(|_| "the benchmark thread panicked".to_string())?
+        s.spawn(|| measure(plan))
+            .join()
+            .map_err(|_| "the benchmark thread panicked".to_string())?
     });
     let problems = peers.finish();
     drop(session);
     drop(py_session);
-    let (rt, full, bare, counters, py) = outcome.map_err(CmdError::fault)?;
-    let ratio_p50 = full.p50_us / bare.p50_us;
-    let ratio_p99 = full.p99_us / bare.p99_us;
-    let p99_pass = full.p99_us <= TARGET_P99_US;
-    let ratio_pass = ratio_p99 <= TARGET_RATIO;
-    if args.json {
-        println!(
-            "{}",
-            json!({
-                "bench_id": bench_id,
-                "exchanges": n,
-                "block": block,
-                "period_us": cfg.run.period_us,
-                "answer_budget_us": cfg.shm.answer_budget_us,
-                "scheduling": rt.to_string(),
-                "controller_exchange": full,
-                "bare_ping_pong": bare,
-                "controller_counters": counters,
-                "python_controller_exchange": py.map(|p| p.0),
-                "python_controller_counters": py.map(|p| p.1),
-                "ratio_python_rust": py.map(|p| json!({
-                    "p50": p.0.p50_us / full.p50_us, "p99": p.0.p99_us / full.p99_us,
-                })),
-                "ratio": { "p50": ratio_p50, "p99": ratio_p99 },
-                "targets": {
-                    "p99_us": TARGET_P99_US, "p99_pass": p99_pass,
-                    "ratio_p99": TARGET_RATIO, "ratio_pass": ratio_pass,
-                },
-                "peer_problems": problems,
-            })
-        );
-    } else {
-        println!(
-            "shm round trip, bench '{bench_id}': {n} exchanges per transport in blocks of {block}, period {} µs, budget {} µs",
-            cfg.run.period_us, cfg.shm.answer_budget_us
-        );
-        println!("scheduling: {rt}");
-        println!(
-            "{:<24}{:>8}{:>9}{:>9}{:>9}{:>9}{:>9}{:>8}",
-            "µs", "n", "p50", "p90", "p99", "p99.9", "max", "missed"
-        );
-        println!("{}", full.row("controller exchange"));
-        println!("{}", bare.row("bare iceoryx2 ping-pong"));
-        if let Some((p, _)) = &py {
-            println!("{}", p.row("python controller.py"));
-        }
-        println!("ratio exchange/bare: p50 {ratio_p50:.2}, p99 {ratio_p99:.2}");
-        if let Some((p, _)) = &py {
-            println!(
-                "ratio python/rust controller: p50 {:.2}, p99 {:.2}",
-                p.p50_us / full.p50_us,
-                p.p99_us / full.p99_us
-            );
-        }
-        println!(
-            "targets: p99 <= {TARGET_P99_US} µs {}; p99 ratio <= {TARGET_RATIO} {}",
-            if p99_pass { "PASS" } else { "FAIL" },
-            if ratio_pass { "PASS" } else { "FAIL" }
-        );
-        for p in &problems {
-            println!("peer: {p}");
-        }
-    }
-    Ok(Exit::Completed)
+    let m = outcome.map_err(CmdError::fault)?;
+    process::emit(
+        &report_text(cfg, (n, block), &m, &problems, args.json),
+        Exit::Completed,
+    )
 }

@@ -39,11 +39,11 @@ pub fn main(args: &TuneArgs) -> CmdResult {
         let bar = crate::progress::Progress::new(u64::from(cfg.tune.starts), "tune: starts", false);
         let out = tune::tune(&cfg, |start, best| {
             bar.inc(1);
-            eprintln!(
+            crate::process::stderr_line(format_args!(
                 "tune: start {start}/{} done, best score {best:.4} ({:.1} s)",
                 cfg.tune.starts,
                 t0.elapsed().as_secs_f64()
-            );
+            ));
         })
         .map_err(|e| CmdError::refused(e.to_string()))?;
         bar.finish();

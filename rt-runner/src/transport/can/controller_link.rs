@@ -587,7 +587,9 @@ mod tests {
         );
         let rms = rms_of(&mut b, steps);
         let rel = (rms / reference - 1.0).abs();
-        eprintln!("ECU over loopback: rms {rms} vs in process {reference}: relative {rel:.2e}");
+        crate::process::stderr_line(format_args!(
+            "ECU over loopback: rms {rms} vs in process {reference}: relative {rel:.2e}"
+        ));
         assert!(rel < 1e-3, "{rms} vs {reference} ({rel:.2e})");
         let c = b.controller_link().counters();
         assert_eq!(c.requests_fresh, b.plant_cycles(), "{c:?}");
@@ -709,7 +711,10 @@ mod tests {
                 "bad crc" => assert!(c.e2e.wrong_crc >= 2 * 5, "{c:?}"),
                 _ => assert!(c.e2e.repeated >= 2 * 5, "{c:?}"),
             }
-            eprintln!("{name}: safe at {entered}; {}", c.summary_line());
+            crate::process::stderr_line(format_args!(
+                "{name}: safe at {entered}; {}",
+                c.summary_line()
+            ));
         }
     }
 

@@ -1358,11 +1358,11 @@ mod tests {
             }
             assert_eq!(bench.phase(), BenchPhase::Safe, "{what}");
             if std::env::var_os("LOOPBACK_PROPERTY_VERBOSE").is_some() {
-                eprintln!(
+                crate::process::stderr_line(format_args!(
                     "{what}: {:?} after {} cycles",
                     bench.safe_reason(),
                     bench.cycles()
-                );
+                ));
             }
             let cmds: Vec<CommandMsg> = h
                 .sent()

@@ -331,12 +331,12 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
             let now = monotonic_now_ns();
             if !told && now.saturating_sub(t0) > 1_000_000_000 {
                 told = true;
-                eprintln!(
+                crate::process::stderr_line(format_args!(
                     "rt-runner: shm: waiting for the {} of bench '{}' (start `{}`)",
                     s.peer.as_str(),
                     s.bench_id,
                     s.peer_command
-                );
+                ));
             }
             if now.saturating_sub(t0) > s.connect_timeout_ns {
                 return Err(format!(

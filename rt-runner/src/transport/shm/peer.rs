@@ -99,10 +99,10 @@ pub fn serve<Req: Wire, Ans: Wire>(
     quiet_iceoryx2();
     let swept = sweep_dead_nodes();
     if swept > 0 {
-        eprintln!(
+        crate::process::stderr_line(format_args!(
             "rt-runner {}: removed the stale resources of {swept} dead iceoryx2 node(s) left by crashed runs",
             spec.role.as_str()
-        );
+        ));
     }
     let ports = (|| -> Result<_, ServeEnd> {
         let node = create_node(spec.role, &spec.bench_id).map_err(ServeEnd::Failed)?;

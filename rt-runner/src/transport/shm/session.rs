@@ -39,9 +39,9 @@ impl RunnerSession {
         quiet_iceoryx2();
         let swept = sweep_dead_nodes();
         if swept > 0 {
-            eprintln!(
+            crate::process::stderr_line(format_args!(
                 "rt-runner: shm: removed the stale resources of {swept} dead iceoryx2 node(s) left by crashed runs"
-            );
+            ));
         }
         let node = create_node(Role::Runner, bench_id).map_err(AcquireError::Failed)?;
         let names = ServiceNames::new(bench_id);

@@ -230,8 +230,8 @@ fn report_lost(bench_id: &str, slot: PeerSlot, pid: u32, verdict: u8) {
     } else {
         "is gone (its iceoryx2 node no longer exists)"
     };
-    eprintln!(
+    crate::process::stderr_line(format_args!(
         "rt-runner: shm: the {} process of bench '{bench_id}' (pid {pid}) {how}; going to the safe state",
         slot.label()
-    );
+    ));
 }
