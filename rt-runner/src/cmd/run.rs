@@ -15,11 +15,12 @@ use std::time::{Duration, Instant};
 use crate::bench::{Bench, SafeReason, SafetyLimits};
 use crate::cmd::arming::{ArmArgs, RigGuard};
 use crate::config::{ArmName, BenchConfig, ModelSetup, Placement, PolicyName, WakeName};
+use crate::log::mcap::file::LogTarget;
 use crate::log::mcap::{LogSink, LoggerOptions, McapLogger, PendingLog};
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::report::RunReport;
 use crate::rt::{apply_rt, CyclePacer, RtObtained, RtRequest, WakeMode};
-use crate::rt_loop::{run_loop, LiveStats, RtLoop};
+use crate::rt_loop::{run_loop, LiveStats, LoopOutcome, RtLoop};
 use crate::transport::{ActuatorLink, ControllerLink, InProcessActuators, InProcessController};
 
 /// Options of `rt-runner run`.
@@ -271,41 +272,7 @@ where
     C: ControllerLink,
     F: FnOnce(Option<LogSink>) -> Result<Bench<A, C>, String> + Send,
 {
-    // The log path is claimed (locked, checked against the inputs and existing files,
-    // directories created) before anything starts, so a path that cannot be used is
-    // refused with nothing run. The file itself is created only once the run is accepted
-    // (the bench is built and the scheduling obtained): a refused run touches no log.
-    let target = if cfg.log.enabled {
-        let path = PathBuf::from(&cfg.log.path);
-        let inputs = input_files(cfg);
-        Some(
-            crate::log::mcap::file::LogTarget::claim(&path, cfg.log.overwrite, &inputs)
-                .map_err(|e| CmdError::refused(format!("config error: `log.path`: {e}")))?,
-        )
-    } else {
-        None
-    };
-    let pending = match &target {
-        Some(t) => {
-            let opts = LoggerOptions {
-                channel_capacity: cfg.log.channel_capacity,
-                config_toml: cfg.source_text.clone(),
-                flush_interval: Duration::from_millis(cfg.log.flush_interval_ms),
-                compression: match cfg.log.compression {
-                    crate::config::CompressionName::Zstd => crate::log::mcap::LogCompression::Zstd,
-                    crate::config::CompressionName::Lz4 => crate::log::mcap::LogCompression::Lz4,
-                    crate::config::CompressionName::None => crate::log::mcap::LogCompression::None,
-                },
-                write_partial: true,
-                ..LoggerOptions::new(t.path())
-            };
-            Some(
-                McapLogger::prepare(opts)
-                    .map_err(|e| CmdError::refused(format!("config error: `log.path`: {e}")))?,
-            )
-        }
-        None => None,
-    };
+    let (target, pending) = claim_log(cfg)?;
     let mut logger: Option<McapLogger> = None;
     let sink = pending.as_ref().map(PendingLog::sink);
     let live = Arc::new(LiveStats::default());
@@ -377,25 +344,7 @@ where
             }
             Err(_) => {}
         }
-        let tty = progress && std::io::stderr().is_terminal();
-        while !handle.is_finished() {
-            std::thread::sleep(Duration::from_millis(if tty { 200 } else { 20 }));
-            if tty {
-                let mut err = std::io::stderr().lock();
-                let _ = write!(
-                    err,
-                    "\r{:7.2} s  cycles {:8}  overruns {:5}  worst latency {:7.1} µs   ",
-                    started.elapsed().as_secs_f64(),
-                    live.cycles.load(Ordering::Relaxed),
-                    live.overruns.load(Ordering::Relaxed),
-                    live.worst_latency_ns.load(Ordering::Relaxed) as f64 / 1e3
-                );
-                let _ = err.flush();
-            }
-        }
-        if tty {
-            process::stderr_line(format_args!(""));
-        }
+        show_progress(&handle, &live, started, progress);
         handle
             .join()
             .map_err(|_| CmdError::fault("the real-time thread panicked"))
@@ -403,8 +352,90 @@ where
     let Some(o) = result else {
         return Err(CmdError::fault("the real-time thread did not start"));
     };
-    // The passive baseline over the same simulated horizon as this run (a run cut short
-    // by a signal or a fault compares with the same stretch of road).
+    let report = finish_report(cfg, o, logger, period_ns);
+    drop(target);
+    Ok(report)
+}
+
+/// Claims the log path (locked, checked against the inputs and existing files,
+/// directories created) and prepares the logger, before anything starts, so a path that
+/// cannot be used is refused with nothing run. The file itself is created only once the
+/// run is accepted (the bench is built and the scheduling obtained): a refused run
+/// touches no log.
+fn claim_log(cfg: &BenchConfig) -> Result<(Option<LogTarget>, Option<PendingLog>), CmdError> {
+    let target = if cfg.log.enabled {
+        let path = PathBuf::from(&cfg.log.path);
+        let inputs = input_files(cfg);
+        Some(
+            crate::log::mcap::file::LogTarget::claim(&path, cfg.log.overwrite, &inputs)
+                .map_err(|e| CmdError::refused(format!("config error: `log.path`: {e}")))?,
+        )
+    } else {
+        None
+    };
+    let pending = match &target {
+        Some(t) => {
+            let opts = LoggerOptions {
+                channel_capacity: cfg.log.channel_capacity,
+                config_toml: cfg.source_text.clone(),
+                flush_interval: Duration::from_millis(cfg.log.flush_interval_ms),
+                compression: match cfg.log.compression {
+                    crate::config::CompressionName::Zstd => crate::log::mcap::LogCompression::Zstd,
+                    crate::config::CompressionName::Lz4 => crate::log::mcap::LogCompression::Lz4,
+                    crate::config::CompressionName::None => crate::log::mcap::LogCompression::None,
+                },
+                write_partial: true,
+                ..LoggerOptions::new(t.path())
+            };
+            Some(
+                McapLogger::prepare(opts)
+                    .map_err(|e| CmdError::refused(format!("config error: `log.path`: {e}")))?,
+            )
+        }
+        None => None,
+    };
+    Ok((target, pending))
+}
+
+/// Until the loop thread ends: the live line on a terminal's stderr every 200 ms (with
+/// `progress`), else a quiet 20 ms poll.
+fn show_progress<T>(
+    handle: &std::thread::ScopedJoinHandle<'_, T>,
+    live: &LiveStats,
+    started: Instant,
+    progress: bool,
+) {
+    let tty = progress && std::io::stderr().is_terminal();
+    while !handle.is_finished() {
+        std::thread::sleep(Duration::from_millis(if tty { 200 } else { 20 }));
+        if tty {
+            let mut err = std::io::stderr().lock();
+            let _ = write!(
+                err,
+                "\r{:7.2} s  cycles {:8}  overruns {:5}  worst latency {:7.1} µs   ",
+                started.elapsed().as_secs_f64(),
+                live.cycles.load(Ordering::Relaxed),
+                live.overruns.load(Ordering::Relaxed),
+                live.worst_latency_ns.load(Ordering::Relaxed) as f64 / 1e3
+            );
+            let _ = err.flush();
+        }
+    }
+    if tty {
+        process::stderr_line(format_args!(""));
+    }
+}
+
+/// The run's report: the passive baseline over the same simulated horizon, and the log
+/// finalised with the summary in it (a failed finalisation is in the report, not an
+/// error: the report is still printed).
+fn finish_report(
+    cfg: &BenchConfig,
+    o: LoopOutcome,
+    logger: Option<McapLogger>,
+    period_ns: u64,
+) -> RunReport {
+    // A run cut short by a signal or a fault compares with the same stretch of road.
     let horizon_s = o.metrics.samples as f64 * cfg.dt_s();
     let control = cfg
         .model_setup()
@@ -449,8 +480,7 @@ where
             }
         }
     }
-    drop(target);
-    Ok(report)
+    report
 }
 
 /// The files of the run a log must not overwrite, described for the error message.

@@ -4,7 +4,7 @@
 //! | file | what |
 //! | --- | --- |
 //! | `mod.rs` | [`BenchConfig`], [`ConfigError`], loading |
-//! | `sections.rs` | the serde types of every `[section]` |
+//! | `sections.rs` (+ `sections/{runtime,offline,links}.rs`) | the serde types of every `[section]` |
 //! | `resolve.rs` | the file I/O: the vehicle file, CSV roads, the resolved [`ModelSetup`] |
 //! | `validate.rs` | every range check, without file I/O |
 

@@ -143,6 +143,22 @@ impl BenchConfig {
     /// weights (for [`Self::model_setup_designed`], so that a study case designs its LQR
     /// once, not twice).
     pub(crate) fn validate_designing(&self) -> Result<Designs, ConfigError> {
+        // In this order: the first problem is the one reported.
+        self.validate_run()?;
+        self.validate_road()?;
+        let vehicle = self.validate_model()?;
+        let designs = self.designs(&vehicle)?;
+        self.validate_scheduling()?;
+        self.validate_log()?;
+        self.validate_timeouts()?;
+        self.validate_safety()?;
+        self.validate_offline()?;
+        self.validate_topology()?;
+        Ok(designs)
+    }
+
+    /// `[run]`: duration, period and bench id.
+    fn validate_run(&self) -> Result<(), ConfigError> {
         let r = &self.run;
         finite_in(
             "run.duration_s",
@@ -178,6 +194,11 @@ impl BenchConfig {
                 format!("= {shown}: expected 1 to {MAX_BENCH_ID_LEN} letters, digits, '-' and '_'"),
             ));
         }
+        Ok(())
+    }
+
+    /// The integrator against the tyre model, and `[road]`.
+    fn validate_road(&self) -> Result<(), ConfigError> {
         if self.plant.integrator == Some(IntegratorKind::Affine)
             && self.tyre_model() == plant::TyreModel::Unilateral
         {
@@ -197,7 +218,13 @@ impl BenchConfig {
             "a speed in km/h, > 0 and at most 400",
         )?;
         self.validate_profile()?;
+        Ok(())
+    }
 
+    /// The vehicle, the plant at this period, the controller and the actuator; returns
+    /// the vehicle for the offline designs.
+    fn validate_model(&self) -> Result<VehicleParams, ConfigError> {
+        let r = &self.run;
         let (vehicle, _) = self.vehicle()?;
         validate_wheelbase(&vehicle)?;
         // The plant must be able to take the period: RK4 diverges beyond its stability
@@ -242,8 +269,12 @@ impl BenchConfig {
                 "= \"lqr\": full-state feedback needs the whole plant state, which an ECU's CAN sensor frames do not carry; run the controller \"in-process\" or over \"shm\" (`run.controller`), or use `law = \"skyhook_pid\"`",
             ));
         }
-        let designs = self.designs(&vehicle)?;
+        Ok(vehicle)
+    }
 
+    /// `[scheduling]`.
+    fn validate_scheduling(&self) -> Result<(), ConfigError> {
+        let r = &self.run;
         let s = &self.scheduling;
         if !(1..=99).contains(&s.priority) {
             return Err(ConfigError::new(
@@ -296,6 +327,11 @@ impl BenchConfig {
                 "= 0: expected at least 1 consecutive overrun",
             ));
         }
+        Ok(())
+    }
+
+    /// `[log]`, when the log is on.
+    fn validate_log(&self) -> Result<(), ConfigError> {
         if self.log.enabled {
             if self.log.path.is_empty() {
                 return Err(ConfigError::new(
@@ -319,6 +355,11 @@ impl BenchConfig {
                 ));
             }
         }
+        Ok(())
+    }
+
+    /// The safety timeouts in cycles.
+    fn validate_timeouts(&self) -> Result<(), ConfigError> {
         if self.safety.feedback_timeout_cycles == 0 {
             return Err(ConfigError::new(
                 "safety.feedback_timeout_cycles",
@@ -331,7 +372,11 @@ impl BenchConfig {
                 "= 0: expected at least 1 cycle",
             ));
         }
-        self.validate_safety()?;
+        Ok(())
+    }
+
+    /// `[matrix]` and `[sweep]`.
+    fn validate_offline(&self) -> Result<(), ConfigError> {
         let m = &self.matrix;
         if m.speeds_kmh.is_empty() {
             return Err(ConfigError::new(
@@ -384,6 +429,12 @@ impl BenchConfig {
             1.0,
             "a fraction from -1 to 1",
         )?;
+        Ok(())
+    }
+
+    /// The transport sections the topology uses.
+    fn validate_topology(&self) -> Result<(), ConfigError> {
+        let r = &self.run;
         // Only the transport sections the topology uses: an in-process run is never
         // refused over unused [can] or [shm] defaults. The commands that use them
         // regardless of the topology (rig-sim, latency, slew-verify, the shm peers,
@@ -394,7 +445,7 @@ impl BenchConfig {
         if r.controller == Placement::Shm || r.actuators == Placement::Shm {
             self.validate_shm()?;
         }
-        Ok(designs)
+        Ok(())
     }
 
     /// Checks `[can]`: the interface names and the base ids, and that the rig's and

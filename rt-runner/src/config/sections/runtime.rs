@@ -1,0 +1,294 @@
+//! The sections of a run's real-time side: `[scheduling]`, `[log]` and `[safety]`.
+
+use controller::TripAction;
+use serde::Deserialize;
+
+/// Scheduling policy name in config and on the CLI.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum PolicyName {
+    /// SCHED_DEADLINE: the default where the kernel grants it (falls back to FIFO, then
+    /// OTHER, saying why).
+    #[default]
+    Deadline,
+    /// SCHED_FIFO.
+    Fifo,
+    /// SCHED_OTHER.
+    Other,
+}
+
+/// How the loop waits for the next cycle.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WakeName {
+    /// clock_nanosleep(TIMER_ABSTIME) on an absolute grid.
+    #[default]
+    AbsoluteSleep,
+    /// sched_yield at the end of each SCHED_DEADLINE job.
+    DeadlineYield,
+}
+
+/// What to do on overruns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OverrunName {
+    /// Stay on the grid and count missed cycles.
+    #[default]
+    Skip,
+    /// Stop (safe state) after `abort_after` consecutive overruns.
+    Abort,
+}
+
+/// `[scheduling]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SchedulingSection {
+    /// Policy to request.
+    pub policy: PolicyName,
+    /// SCHED_FIFO priority 1–99.
+    pub priority: i32,
+    /// SCHED_DEADLINE runtime, µs (default: see [`SchedulingSection::runtime_us_for`]).
+    pub runtime_us: Option<u64>,
+    /// SCHED_DEADLINE relative deadline, µs (default: the period).
+    pub deadline_us: Option<u64>,
+    /// CPU to pin the loop thread to.
+    pub cpu: Option<usize>,
+    /// mlockall and pre-fault.
+    pub lock_memory: bool,
+    /// Fail instead of running without a real-time policy.
+    pub require_rt: bool,
+    /// Wake-up method.
+    pub wake: WakeName,
+    /// Overrun policy.
+    pub overrun: OverrunName,
+    /// Consecutive overruns before `abort` stops the run.
+    pub abort_after: u32,
+    /// Largest fraction of overrun cycles in a block of 1000 before the timing counts as
+    /// collapsed (`rt::guard`).
+    pub max_overrun_ratio: f64,
+    /// How far plant time may fall behind the wall clock before the timing counts as
+    /// collapsed, ms (under `overrun = "skip"` every skipped cycle adds a period).
+    pub max_time_slip_ms: f64,
+    /// What a collapsed timing does.
+    pub on_timing_fault: TimingFaultAction,
+}
+
+/// `scheduling.on_timing_fault`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TimingFaultAction {
+    /// Go to the safe state (reason `timing_collapse`, exit 1).
+    #[default]
+    Stop,
+    /// Only record it in the summary (`timing_guard.fault`).
+    Report,
+}
+
+impl SchedulingSection {
+    /// Default SCHED_DEADLINE runtime without `runtime_us`: 20% of the period, at most
+    /// 200 µs (the measured cycle is a few µs; 200 µs is what the 1 kHz loop has always
+    /// asked for), at least 10 µs (the kernel's minimum is about 1 µs).
+    pub const DEFAULT_RUNTIME_CAP_US: u64 = 200;
+
+    /// The SCHED_DEADLINE runtime for a loop of `period_us`: `runtime_us`, or the default
+    /// of [`DEFAULT_RUNTIME_CAP_US`](Self::DEFAULT_RUNTIME_CAP_US).
+    pub fn runtime_us_for(&self, period_us: u64) -> u64 {
+        self.runtime_us.unwrap_or_else(|| {
+            (period_us / 5)
+                .clamp(10, Self::DEFAULT_RUNTIME_CAP_US)
+                .min(period_us)
+        })
+    }
+}
+
+impl Default for SchedulingSection {
+    fn default() -> Self {
+        Self {
+            policy: PolicyName::Deadline,
+            priority: 80,
+            runtime_us: None,
+            deadline_us: None,
+            cpu: None,
+            lock_memory: true,
+            require_rt: false,
+            wake: WakeName::AbsoluteSleep,
+            overrun: OverrunName::Skip,
+            abort_after: 10,
+            max_overrun_ratio: 0.5,
+            max_time_slip_ms: 1000.0,
+            on_timing_fault: TimingFaultAction::Stop,
+        }
+    }
+}
+
+/// `[log]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LogSection {
+    /// Write an MCAP file.
+    pub enabled: bool,
+    /// MCAP path, relative to the working directory.
+    pub path: String,
+    /// Logger channel capacity, records.
+    pub channel_capacity: usize,
+    /// Chunk flush interval, ms, 1 to 1000 (default 100): a SIGKILL loses at most this
+    /// much of the log, plus a few ms (see `log::mcap`).
+    pub flush_interval_ms: u64,
+    /// Chunk compression: `zstd` (default, smallest files), `lz4`, or `none` (least logger
+    /// CPU: the only one that keeps 100× the 1 kHz rate on a loaded 2-core machine).
+    pub compression: CompressionName,
+    /// What a failed log write (a full disk) does to the run.
+    pub on_error: LogErrorAction,
+    /// Replace an existing log file (`run --overwrite` sets it). Default false: an existing
+    /// file is refused.
+    pub overwrite: bool,
+}
+
+/// `log.on_error`: what a failed MCAP write does to a running run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogErrorAction {
+    /// Go to the safe state (reason `log_failed`, exit 1): no run without its record.
+    #[default]
+    Stop,
+    /// Run on without a log; the report and the exit code (1) still say it failed.
+    Continue,
+}
+
+/// MCAP chunk compression in config.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CompressionName {
+    /// zstd level 1.
+    #[default]
+    Zstd,
+    /// LZ4.
+    Lz4,
+    /// Uncompressed chunks.
+    None,
+}
+
+impl Default for LogSection {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            path: "out/run.mcap".into(),
+            channel_capacity: 16384,
+            flush_interval_ms: 100,
+            compression: CompressionName::Zstd,
+            on_error: LogErrorAction::Stop,
+            overwrite: false,
+        }
+    }
+}
+
+/// Who arms the rig.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ArmName {
+    /// Virtual rigs (vcan, in process, shm) arm themselves; a real interface needs `--arm`.
+    #[default]
+    Auto,
+    /// Every run needs `--arm`, virtual or not.
+    Operator,
+}
+
+/// `[safety]`: the supervisor, the rig lifecycle and the interlocks. Every detector is a
+/// limit, a persistence and an action (`indicate`, `hold`, `ramp`, `disable`), as on an
+/// MTS FlexTest; see docs/safety.md.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetySection {
+    /// Cycles of lost or invalid feedback tolerated before the safe state.
+    pub feedback_timeout_cycles: u32,
+    /// Cycles a remote controller may miss (last command held) before the safe state.
+    pub controller_timeout_cycles: u32,
+    /// Who arms the rig.
+    pub arm: ArmName,
+    /// How long the bench waits for a ready rig (heartbeat Running, pressure High, valid
+    /// feedback), ms.
+    pub connect_timeout_ms: u64,
+    /// Consecutive ready cycles before the rig counts as ready.
+    pub ready_cycles: u32,
+    /// Largest measured force at enable, N: the first Force command equals it.
+    pub enable_force_tolerance_n: f64,
+    /// Slew of the enable ramp from the measured force to the controller's request, N/s
+    /// (default: a tenth of `actuator.max_slew_n_per_s`).
+    pub enable_slew_n_per_s: Option<f64>,
+    /// Rig heartbeat age that trips the run, ms.
+    pub rig_heartbeat_timeout_ms: u64,
+    /// Watchdog (heartbeat lost or stuck) action.
+    pub rig_heartbeat_action: TripAction,
+    /// Piston stroke limit |x|, m (the rig's `overtravel` bit trips too).
+    pub stroke_limit_m: f64,
+    /// Stroke persistence, ms.
+    pub stroke_ms: f64,
+    /// Stroke action.
+    pub stroke_action: TripAction,
+    /// Simulated suspension travel to the bump stop |deflection|, m.
+    pub suspension_travel_m: f64,
+    /// Suspension travel persistence, ms.
+    pub suspension_travel_ms: f64,
+    /// Suspension travel action (default `indicate`: the model is out of its range,
+    /// the rig is not unsafe).
+    pub suspension_travel_action: TripAction,
+    /// Following-error band |measured − expected|, N ("expected" is the command through
+    /// the nominal actuator model).
+    pub following_error_n: f64,
+    /// Following-error persistence, ms.
+    pub following_error_ms: f64,
+    /// Following-error action.
+    pub following_error_action: TripAction,
+    /// Measured-force limit above `actuator.max_force_n`, N.
+    pub force_margin_n: f64,
+    /// Measured-force persistence, ms.
+    pub force_limit_ms: f64,
+    /// Measured-force action.
+    pub force_limit_action: TripAction,
+    /// Persistence of hydraulic pressure below High while force is commanded, ms.
+    pub pressure_ms: f64,
+    /// Pressure action.
+    pub pressure_action: TripAction,
+    /// Persistence of a rig that is not in force control while we command it, ms.
+    /// Default 0: a rig that left force control (its own e-stop, a drop-out) has already
+    /// stopped following us, so there is nothing to wait for.
+    pub rig_state_ms: f64,
+    /// Rig-state action. Default `disable`: a ramp in Force to a rig that dropped out
+    /// would re-enable it if it came back mid-ramp.
+    pub rig_state_action: TripAction,
+    /// E-stop action (latched for the rest of the run whatever it is).
+    pub estop_action: TripAction,
+}
+
+impl Default for SafetySection {
+    fn default() -> Self {
+        Self {
+            feedback_timeout_cycles: 10,
+            controller_timeout_cycles: 5,
+            arm: ArmName::Auto,
+            connect_timeout_ms: 2000,
+            ready_cycles: 20,
+            enable_force_tolerance_n: 1500.0,
+            enable_slew_n_per_s: None,
+            rig_heartbeat_timeout_ms: 500,
+            rig_heartbeat_action: TripAction::Ramp,
+            stroke_limit_m: 0.08,
+            stroke_ms: 2.0,
+            stroke_action: TripAction::Ramp,
+            suspension_travel_m: 0.12,
+            suspension_travel_ms: 0.0,
+            suspension_travel_action: TripAction::Indicate,
+            following_error_n: 1000.0,
+            following_error_ms: 20.0,
+            following_error_action: TripAction::Ramp,
+            force_margin_n: 500.0,
+            force_limit_ms: 5.0,
+            force_limit_action: TripAction::Ramp,
+            pressure_ms: 10.0,
+            pressure_action: TripAction::Ramp,
+            rig_state_ms: 0.0,
+            rig_state_action: TripAction::Disable,
+            estop_action: TripAction::Disable,
+        }
+    }
+}
