@@ -4,7 +4,7 @@ use std::io::Read as _;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use crate::cmd::child::RigProcess;
+use crate::cmd::child::{ChildError, RigProcess};
 use crate::config::{BenchConfig, ModelSetup, PolicyName, MAX_TOML_BYTES, RUN_SECTIONS};
 use crate::process::{self, CmdError};
 use crate::rt::{apply_rt, RtObtained, RtRequest, SchedulingOverrides};
@@ -174,8 +174,10 @@ impl CanTargetArgs {
 pub fn spawn_self_rig(args: &[String]) -> Result<RigProcess, CmdError> {
     let exe = std::env::current_exe()
         .map_err(|e| CmdError::fault(format!("cannot find my own executable: {e}")))?;
-    RigProcess::spawn(&exe, args, Duration::from_secs(20))
-        .map_err(|e| CmdError::or_interrupted(e, CmdError::fault))
+    RigProcess::spawn(&exe, args, Duration::from_secs(20)).map_err(|e| match e {
+        ChildError::Interrupted(_) => CmdError::interrupted(e.to_string()),
+        _ => CmdError::fault(e.to_string()),
+    })
 }
 
 /// The options of a process that answers a runner over iceoryx2 (`controller`,
@@ -204,8 +206,7 @@ impl PeerArgs {
     /// the working directory) with `--bench-id` applied, and its resolved model. Any
     /// error is a refusal to start.
     pub fn load(&self) -> Result<(BenchConfig, ModelSetup), CmdError> {
-        let cfg = load_config_arg(&self.config, self.bench_id.as_deref())
-            .map_err(|e| CmdError::or_interrupted(e, CmdError::refused))?;
+        let cfg = load_config_arg(&self.config, self.bench_id.as_deref())?;
         // A peer always uses shared memory, whatever the config's topology says.
         cfg.validate_shm()
             .map_err(|e| CmdError::refused(e.to_string()))?;
@@ -279,22 +280,44 @@ impl PeerArgs {
     }
 }
 
+/// Why a config given on the command line could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigArgError {
+    /// A stop signal arrived while waiting for the config on stdin: a stop (exit 130),
+    /// not a refusal.
+    #[error("stopped by a signal while reading the config from stdin")]
+    Interrupted,
+    /// The config could not be read or is not valid; the message names the key or file.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+impl From<ConfigArgError> for CmdError {
+    fn from(e: ConfigArgError) -> Self {
+        match e {
+            ConfigArgError::Interrupted => CmdError::interrupted(e.to_string()),
+            ConfigArgError::Invalid(m) => CmdError::refused(m),
+        }
+    }
+}
+
 /// Loads a config given on the command line: a file, or `-` for TOML on stdin (relative
 /// paths then resolve against the working directory); `bench_id` overrides
 /// `run.bench_id`. A FIFO, a device or an oversized file is refused (see
 /// [`crate::config::read_input_file`]); stdin is read only when asked for with `-`, at most
 /// [`MAX_TOML_BYTES`], and a stop signal while waiting for it ends the wait.
-pub fn load_config_arg(path: &Path, bench_id: Option<&str>) -> Result<BenchConfig, String> {
+pub fn load_config_arg(path: &Path, bench_id: Option<&str>) -> Result<BenchConfig, ConfigArgError> {
+    let invalid = |e: String| ConfigArgError::Invalid(e);
     let mut cfg = if path == Path::new("-") {
         let text = read_stdin_text(MAX_TOML_BYTES)?;
         BenchConfig::from_toml(&text, Path::new("."))
-            .map_err(|e| format!("{e} (config read from stdin)"))?
+            .map_err(|e| invalid(format!("{e} (config read from stdin)")))?
     } else {
-        BenchConfig::load(path).map_err(|e| e.to_string())?
+        BenchConfig::load(path).map_err(|e| invalid(e.to_string()))?
     };
     if let Some(id) = bench_id {
         cfg.run.bench_id = id.to_string();
-        cfg.validate().map_err(|e| e.to_string())?;
+        cfg.validate().map_err(|e| invalid(e.to_string()))?;
     }
     Ok(cfg)
 }
@@ -303,8 +326,7 @@ pub fn load_config_arg(path: &Path, bench_id: Option<&str>) -> Result<BenchConfi
 /// refused unless it has every section in [`RUN_SECTIONS`]. A stop signal while reading
 /// it is exit 130, any other problem a refusal.
 pub fn load_run_config(path: &Path) -> Result<BenchConfig, CmdError> {
-    let cfg =
-        load_config_arg(path, None).map_err(|e| CmdError::or_interrupted(e, CmdError::refused))?;
+    let cfg = load_config_arg(path, None)?;
     cfg.require_sections("run", RUN_SECTIONS)
         .map_err(|e| CmdError::refused(e.to_string()))?;
     let (min_us, cycle_ns) =
@@ -332,12 +354,12 @@ pub fn load_run_config(path: &Path) -> Result<BenchConfig, CmdError> {
 /// Reads stdin to its end as UTF-8, at most `limit` bytes, polling the stop flag every
 /// 50 ms while nothing arrives (a plain read would block a signalled process forever,
 /// since the stop handlers restart interrupted reads).
-fn read_stdin_text(limit: u64) -> Result<String, String> {
+fn read_stdin_text(limit: u64) -> Result<String, ConfigArgError> {
     let mut bytes = Vec::new();
     let mut chunk = [0u8; 64 * 1024];
     loop {
         if process::stop_requested() {
-            return Err("stopped by a signal while reading the config from stdin".into());
+            return Err(ConfigArgError::Interrupted);
         }
         let mut pfd = libc::pollfd {
             fd: libc::STDIN_FILENO,
@@ -351,7 +373,9 @@ fn read_stdin_text(limit: u64) -> Result<String, String> {
             if e.kind() == std::io::ErrorKind::Interrupted {
                 continue;
             }
-            return Err(format!("cannot read the config from stdin: {e}"));
+            return Err(ConfigArgError::Invalid(format!(
+                "cannot read the config from stdin: {e}"
+            )));
         }
         if r == 0 {
             continue;
@@ -360,24 +384,28 @@ fn read_stdin_text(limit: u64) -> Result<String, String> {
         let n = match std::io::stdin().lock().read(&mut chunk) {
             Ok(n) => n,
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-            Err(e) => return Err(format!("cannot read the config from stdin: {e}")),
+            Err(e) => {
+                return Err(ConfigArgError::Invalid(format!(
+                    "cannot read the config from stdin: {e}"
+                )))
+            }
         };
         if n == 0 {
             break;
         }
         bytes.extend_from_slice(&chunk[..n]);
         if bytes.len() as u64 > limit {
-            return Err(format!(
+            return Err(ConfigArgError::Invalid(format!(
                 "the config on stdin is larger than {limit} bytes ({} MiB): expected a TOML bench config",
                 limit >> 20
-            ));
+            )));
         }
     }
     String::from_utf8(bytes).map_err(|e| {
-        format!(
+        ConfigArgError::Invalid(format!(
             "the config on stdin is not UTF-8 text (invalid byte at offset {})",
             e.utf8_error().valid_up_to()
-        )
+        ))
     })
 }
 

@@ -12,6 +12,39 @@ use std::time::{Duration, Instant};
 
 use super::rig_sim::READY_PREFIX;
 
+/// Why a child emulator did not get ready.
+#[derive(Debug, thiserror::Error)]
+pub enum ChildError {
+    /// It could not be started at all.
+    #[error("cannot start `{command}`: {source}")]
+    Start {
+        /// The command line.
+        command: String,
+        /// What `exec` said.
+        source: std::io::Error,
+    },
+    /// A stop signal ended the wait (the child was stopped): the caller's stop, not a
+    /// fault.
+    #[error("stopped by a signal while waiting for `{0}` to be ready")]
+    Interrupted(String),
+    /// It exited before its ready line.
+    #[error("`{command}` exited ({status}) before it was ready")]
+    Exited {
+        /// The command line.
+        command: String,
+        /// Its exit status.
+        status: String,
+    },
+    /// No ready line within the timeout (the child was killed).
+    #[error("`{command}` not ready after {timeout_s:.1} s")]
+    NotReady {
+        /// The command line.
+        command: String,
+        /// The timeout, s.
+        timeout_s: f64,
+    },
+}
+
 /// A running rig-sim child. Dropping it stops it (SIGTERM, then SIGKILL).
 pub struct RigProcess {
     child: Child,
@@ -25,7 +58,7 @@ impl RigProcess {
     /// gets SIGTERM if this process dies, so a crashed test never leaves a rig running.
     /// A stop signal ([`crate::process::stop_flag`]) ends the wait: see
     /// [`spawn_until`](Self::spawn_until).
-    pub fn spawn<I, A>(exe: &Path, args: I, timeout: Duration) -> Result<Self, String>
+    pub fn spawn<I, A>(exe: &Path, args: I, timeout: Duration) -> Result<Self, ChildError>
     where
         I: IntoIterator<Item = A>,
         A: Into<OsString>,
@@ -40,7 +73,7 @@ impl RigProcess {
         args: I,
         timeout: Duration,
         stop: &AtomicBool,
-    ) -> Result<Self, String>
+    ) -> Result<Self, ChildError>
     where
         I: IntoIterator<Item = A>,
         A: Into<OsString>,
@@ -57,7 +90,7 @@ impl RigProcess {
         args: I,
         timeout: Duration,
         stop: &AtomicBool,
-    ) -> Result<Self, String>
+    ) -> Result<Self, ChildError>
     where
         I: IntoIterator<Item = A>,
         A: Into<OsString>,
@@ -86,9 +119,10 @@ impl RigProcess {
                     .join(" ")
             )
         };
-        let mut child = cmd
-            .spawn()
-            .map_err(|e| format!("cannot start `{}`: {e}", shown()))?;
+        let mut child = cmd.spawn().map_err(|source| ChildError::Start {
+            command: shown(),
+            source,
+        })?;
         let stdout = child.stdout.take().expect("stdout is piped");
         let output = Arc::new(Mutex::new(String::new()));
         let (tx, rx) = mpsc::channel::<String>();
@@ -121,33 +155,29 @@ impl RigProcess {
                         // SAFETY: signalling our own child by its pid.
                         unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
                         let _ = child.wait();
-                        return Err(format!(
-                            "stopped by a signal while waiting for `{}` to be ready",
-                            shown()
-                        ));
+                        return Err(ChildError::Interrupted(shown()));
                     }
                     if let Ok(Some(status)) = child.try_wait() {
-                        return Err(format!(
-                            "`{}` exited ({status}) before it was ready",
-                            shown()
-                        ));
+                        return Err(ChildError::Exited {
+                            command: shown(),
+                            status: status.to_string(),
+                        });
                     }
                     if t0.elapsed() > timeout {
                         let _ = child.kill();
                         let _ = child.wait();
-                        return Err(format!(
-                            "`{}` not ready after {:.1} s",
-                            shown(),
-                            timeout.as_secs_f64()
-                        ));
+                        return Err(ChildError::NotReady {
+                            command: shown(),
+                            timeout_s: timeout.as_secs_f64(),
+                        });
                     }
                 }
                 Err(mpsc::RecvTimeoutError::Disconnected) => {
                     let status = child.wait().map(|s| s.to_string()).unwrap_or_default();
-                    return Err(format!(
-                        "`{}` exited ({status}) before it was ready",
-                        shown()
-                    ));
+                    return Err(ChildError::Exited {
+                        command: shown(),
+                        status,
+                    });
                 }
             }
         }
@@ -228,7 +258,9 @@ mod tests {
         // fail with ETXTBSY for a moment.
         for _ in 0..20 {
             match &r {
-                Err(e) if e.contains("busy") => {
+                Err(ChildError::Start { source, .. })
+                    if source.raw_os_error() == Some(libc::ETXTBSY) =>
+                {
                     std::thread::sleep(Duration::from_millis(20));
                     r = RigProcess::spawn_until(&exe, ["x"], Duration::from_secs(20), &stop);
                 }
@@ -236,7 +268,8 @@ mod tests {
             }
         }
         let e = r.err().expect("must give up");
-        assert!(e.contains("stopped by a signal"), "{e}");
+        assert!(matches!(e, ChildError::Interrupted(_)), "{e}");
+        assert!(e.to_string().contains("stopped by a signal"), "{e}");
         assert!(t0.elapsed() < Duration::from_secs(2), "{:?}", t0.elapsed());
         std::fs::remove_dir_all(&dir).ok();
     }
