@@ -15,6 +15,9 @@
 //! compression's line is the 1 ms period over the logger thread's CPU time per cycle record
 //! (encoding, compression and the write).
 
+// Allowed: a standalone bench binary prints its own figures and exit status (rt-runner/clippy.toml).
+#![allow(clippy::disallowed_macros, clippy::disallowed_methods)]
+
 use std::collections::BTreeMap;
 use std::hint::black_box;
 use std::path::PathBuf;

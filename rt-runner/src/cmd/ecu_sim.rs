@@ -120,7 +120,6 @@ pub fn setup(args: &EcuSimArgs) -> Result<EcuSetup, String> {
 /// `rt-runner ecu-sim`.
 pub fn main(args: &EcuSimArgs) -> CmdResult {
     let setup = setup(args).map_err(CmdError::refused)?;
-    process::install_stop_handlers();
     if args.rt_priority.is_some() || args.cpu.is_some() {
         let req = crate::rt::RtRequest {
             policy: match args.rt_priority {
@@ -135,10 +134,10 @@ pub fn main(args: &EcuSimArgs) -> CmdResult {
     }
     let stats = run(args, setup).map_err(CmdError::fault)?;
     if !args.quiet {
-        eprintln!(
+        crate::process::stderr_line(format_args!(
             "ecu-sim: done {}",
             serde_json::to_string(&stats).unwrap_or_default()
-        );
+        ));
     }
     Ok(Exit::Completed)
 }

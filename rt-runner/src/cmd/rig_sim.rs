@@ -365,7 +365,6 @@ pub fn setup(args: &RigSimArgs) -> Result<RigSetup, String> {
 /// `rt-runner rig-sim`.
 pub fn main(args: &RigSimArgs) -> CmdResult {
     let setup = setup(args).map_err(CmdError::refused)?;
-    process::install_stop_handlers();
     if args.rt_priority.is_some() || args.cpu.is_some() {
         let req = crate::rt::RtRequest {
             policy: match args.rt_priority {
@@ -380,10 +379,10 @@ pub fn main(args: &RigSimArgs) -> CmdResult {
     }
     let stats = run(args, &setup).map_err(CmdError::fault)?;
     if !args.quiet {
-        eprintln!(
+        crate::process::stderr_line(format_args!(
             "rig-sim: done {}",
             serde_json::to_string(&stats).unwrap_or_default()
-        );
+        ));
     }
     Ok(Exit::Completed)
 }
