@@ -150,99 +150,7 @@ fn default_seed() -> u64 {
     1
 }
 
-/// A metric a study can keep, each for the passive and the active run. Parsed from
-/// its name ([`Metric::name`]); an unknown name is an error listing the valid ones.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Metric {
-    /// `rms_acc_mps2`: RMS body acceleration, m/s².
-    RmsAcc,
-    /// `rms_pitch_rad`: RMS pitch, rad.
-    RmsPitch,
-    /// `peak_acc_mps2`: peak |body acceleration|, m/s².
-    PeakAcc,
-    /// `peak_force_n`: peak |actuator force|, N, the larger axle.
-    PeakForce,
-    /// `wk_rms_mps2`: ISO 2631-1 Wk-weighted RMS body acceleration, m/s².
-    WkRms,
-    /// `rms_tyre_force_n`: RMS dynamic tyre force, N, the larger axle.
-    RmsTyreForce,
-    /// `peak_wheel_hop_m`: peak wheel hop, m, the larger axle.
-    PeakWheelHop,
-}
-
-impl Metric {
-    /// Every metric, in the default column order.
-    pub const ALL: [Metric; 7] = [
-        Metric::RmsAcc,
-        Metric::RmsPitch,
-        Metric::PeakAcc,
-        Metric::PeakForce,
-        Metric::WkRms,
-        Metric::RmsTyreForce,
-        Metric::PeakWheelHop,
-    ];
-
-    /// The name in study files and CSV headers.
-    pub const fn name(self) -> &'static str {
-        match self {
-            Metric::RmsAcc => "rms_acc_mps2",
-            Metric::RmsPitch => "rms_pitch_rad",
-            Metric::PeakAcc => "peak_acc_mps2",
-            Metric::PeakForce => "peak_force_n",
-            Metric::WkRms => "wk_rms_mps2",
-            Metric::RmsTyreForce => "rms_tyre_force_n",
-            Metric::PeakWheelHop => "peak_wheel_hop_m",
-        }
-    }
-
-    /// Its value in `m`.
-    pub fn of(self, m: &plant::RideMetrics) -> f64 {
-        let max2 = |a: [f64; 2]| a[0].abs().max(a[1].abs());
-        match self {
-            Metric::RmsAcc => m.rms_acc_mps2,
-            Metric::RmsPitch => m.rms_pitch_rad,
-            Metric::PeakAcc => m.peak_acc_mps2,
-            Metric::PeakForce => max2(m.peak_force_n),
-            Metric::WkRms => m.wk_body_acc.rms,
-            Metric::RmsTyreForce => max2(m.rms_dynamic_tyre_force_n),
-            Metric::PeakWheelHop => max2(m.peak_wheel_hop_m),
-        }
-    }
-}
-
-impl std::fmt::Display for Metric {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// A metric name that is none of [`METRICS`].
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown metric `{0}`; expected any of {METRICS:?}")]
-pub struct UnknownMetric(pub String);
-
-impl std::str::FromStr for Metric {
-    type Err = UnknownMetric;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Metric::ALL
-            .into_iter()
-            .find(|m| m.name() == s)
-            .ok_or_else(|| UnknownMetric(s.to_string()))
-    }
-}
-
-/// The names of [`Metric::ALL`], in order. (`offline::lean::KeptMetrics::value` still
-/// takes a name; it is to take a [`Metric`] next.)
-pub const METRICS: [&str; 7] = [
-    Metric::ALL[0].name(),
-    Metric::ALL[1].name(),
-    Metric::ALL[2].name(),
-    Metric::ALL[3].name(),
-    Metric::ALL[4].name(),
-    Metric::ALL[5].name(),
-    Metric::ALL[6].name(),
-];
+pub use crate::offline::lean::{Metric, UnknownMetric, METRICS};
 
 /// The value of the kept metric `metric` in `m` ([`Metric::of`]).
 pub fn metric_of(m: &plant::RideMetrics, metric: Metric) -> f64 {
@@ -648,7 +556,7 @@ impl Study {
                 let pick = |m: &offline::lean::KeptMetrics| {
                     self.metrics
                         .iter()
-                        .map(|metric| m.value(metric.name()))
+                        .map(|metric| m.value(*metric))
                         .collect::<Vec<_>>()
                 };
                 Row {

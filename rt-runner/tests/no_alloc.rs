@@ -224,7 +224,7 @@ fn lean_study_cycle_does_not_allocate() {
         assert_eq!(allocations, 0, "{law}: sizes {:?}", counted_sizes());
         assert_eq!(kept.plant_cycles(), 3_500, "{law}");
         assert!(
-            kept.sink().value("peak_force_n") > 1000.0,
+            kept.sink().value(rt_runner::study::Metric::PeakForce) > 1000.0,
             "the {law} law commanded force"
         );
     }
@@ -271,11 +271,11 @@ fn batched_study_cycle_does_not_allocate() {
     assert_eq!(batch.live_lanes(), LANES, "no lane diverged");
     let outcomes = batch.run(3.5);
     assert!(
-        outcomes[0].0.value("peak_force_n") > 1000.0,
+        outcomes[0].0.value(rt_runner::study::Metric::PeakForce) > 1000.0,
         "the active lanes commanded force"
     );
     assert_eq!(
-        outcomes[1].0.value("peak_force_n"),
+        outcomes[1].0.value(rt_runner::study::Metric::PeakForce),
         0.0,
         "passive lanes none"
     );

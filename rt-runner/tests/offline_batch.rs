@@ -12,7 +12,7 @@ use controller::ControllerMode;
 use rt_runner::config::{BenchConfig, IntegratorKind, ModelSetup};
 use rt_runner::offline::batch::{batchable, run_kept_cases, BatchClass, KeptOutcome, LANES};
 use rt_runner::offline::lean::run_kept_case;
-use rt_runner::study::{Study, METRICS};
+use rt_runner::study::{Metric, Study};
 
 fn repo(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
@@ -62,7 +62,7 @@ fn assert_lanes_are_scalar(what: &str, setups: &[ModelSetup], outcomes: &[KeptOu
     assert_eq!(outcomes.len(), setups.len(), "{what}: one outcome per case");
     for (l, (s, (kept, div))) in setups.iter().zip(outcomes).enumerate() {
         let (want, want_div) = run_kept_case(s, 10.0);
-        for m in METRICS {
+        for m in Metric::ALL {
             let (b, w) = (kept.value(m), want.value(m));
             assert_eq!(
                 b.to_bits(),
@@ -211,7 +211,10 @@ fn each_lane_of_a_batch_is_its_scalar_case_bit_for_bit() {
     // The comfort lanes (13, 15, 18) and the skyhook-PID ones (11, 16, 19).
     for l in [13, 15, 18, 11, 16, 19] {
         assert!(outcomes[l].1.is_none(), "lane {l} runs the 10 s");
-        assert!(outcomes[l].0.value("peak_force_n") > 100.0, "lane {l} acts");
+        assert!(
+            outcomes[l].0.value(Metric::PeakForce) > 100.0,
+            "lane {l} acts"
+        );
     }
     assert!(
         outcomes.iter().filter(|(_, d)| d.is_none()).count() >= 8,
@@ -253,7 +256,7 @@ fn a_shared_road_and_an_all_passive_batch_keep_the_scalar_bits() {
             .filter_map(|(l, (_, d))| d.as_ref().map(|_| l))
             .collect();
         assert_eq!(diverged, [5], "{mode:?}: only the 15 kg body diverges");
-        let peak_force = outcomes[0].0.value("peak_force_n");
+        let peak_force = outcomes[0].0.value(Metric::PeakForce);
         match mode {
             ControllerMode::Passive => assert_eq!(peak_force.to_bits(), 0.0f64.to_bits()),
             _ => assert!(peak_force > 100.0, "{peak_force}"),

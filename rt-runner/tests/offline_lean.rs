@@ -45,7 +45,7 @@ fn assert_same(what: &str, setup: &ModelSetup, horizon_s: f64) -> CaseResult {
     // What `study` runs: only the kept metrics' accumulators.
     let (kept, kept_divergence) = run_kept_case(setup, horizon_s);
     for m in Metric::ALL {
-        let (b, k) = (metric_of(&bench.metrics, m), kept.value(m.name()));
+        let (b, k) = (metric_of(&bench.metrics, m), kept.value(m));
         assert_eq!(
             b.to_bits(),
             k.to_bits(),

@@ -557,7 +557,7 @@ mod tests {
             let got = batch.run(3.0);
             for (l, ((k, d), (w, wd))) in got.iter().zip(&want).enumerate() {
                 assert_eq!(d.is_none(), wd.is_none(), "{isa:?} lane {l}");
-                for m in crate::study::METRICS {
+                for m in crate::offline::lean::Metric::ALL {
                     assert_eq!(
                         k.value(m).to_bits(),
                         w.value(m).to_bits(),
