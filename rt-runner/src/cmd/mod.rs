@@ -21,24 +21,24 @@
 //! | `args.rs` | argument groups shared by several commands |
 //! | `child.rs` | starting `rig-sim` as a child process |
 
-pub mod args;
-pub mod arming;
+pub(crate) mod args;
+pub(crate) mod arming;
 pub mod child;
-pub mod controller;
+pub(crate) mod controller;
 pub mod ecu_sim;
-pub mod example;
+pub(crate) mod example;
 pub mod jitter;
-pub mod latency;
-pub mod matrix;
-pub mod modes;
-pub mod report;
-pub mod rig_sim;
-pub mod run;
-pub mod shm_bench;
-pub mod shm_rig;
-pub mod slew_verify;
-pub mod study;
-pub mod sweep;
-pub mod tune;
-pub mod verdict;
+pub(crate) mod latency;
+pub(crate) mod matrix;
+pub(crate) mod modes;
+pub(crate) mod report;
+pub(crate) mod rig_sim;
+pub(crate) mod run;
+pub(crate) mod shm_bench;
+pub(crate) mod shm_rig;
+pub(crate) mod slew_verify;
+pub(crate) mod study;
+pub(crate) mod sweep;
+pub(crate) mod tune;
+pub(crate) mod verdict;
 pub mod watchdog_verify;

@@ -19,8 +19,8 @@ use crate::progress::Progress;
 
 use self::figures::{time_figures, timing_figures};
 use self::tables::{delta_table, header, link_table, metrics_table, passive_baseline};
-pub use read::{read_log, ReadError, RunLog};
-pub use tables::{recovery_line, BaselineError};
+pub use read::{read_log, RunLog};
+pub use tables::recovery_line;
 
 /// `rt-runner report` arguments.
 #[derive(Debug, Args)]
@@ -176,6 +176,7 @@ pre{background:#f6f6f6;padding:.6em;font-size:12px;overflow:auto;max-height:24em
 
 /// The report of `main` (and of the `--against` pair), written into `out`. Returns the
 /// path of `report.html` and the number of figures.
+#[cfg(test)]
 pub fn write_report(
     main_path: &Path,
     main: &RunLog,

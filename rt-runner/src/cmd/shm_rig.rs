@@ -134,6 +134,7 @@ impl ShmRigCore {
     }
 
     /// True while the safe state is latched.
+    #[cfg(test)]
     pub fn is_latched(&self) -> bool {
         self.latched
     }

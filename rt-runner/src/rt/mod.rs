@@ -9,13 +9,13 @@
 //! | `timing.rs` | HDR histograms and the cyclictest-style summary |
 //! | `guard.rs` | [`TimingGuard`]: overrun-ratio and time-base-slip limits (a collapse is a fault) |
 
-pub mod clock;
+pub(crate) mod clock;
 mod explain;
-pub mod guard;
+pub(crate) mod guard;
 mod memory;
 mod obtained;
-pub mod pacer;
-pub mod sched;
+pub(crate) mod pacer;
+pub(crate) mod sched;
 pub mod timing;
 
 pub use clock::{monotonic_now_ns, sleep_until_ns};

@@ -1,6 +1,6 @@
 //! The emulated controller ECU: a control law that sees only the CAN sensor frames and
 //! answers each cycle's set with one `ControllerRequest` per axle, with fault injection.
-//! `rt-runner ecu-sim` puts it on a socket; [`super::loopback::LoopbackEcu`] in memory.
+//! `rt-runner ecu-sim` puts it on a socket; `loopback::LoopbackEcu` (host tests) in memory.
 //!
 //! A cycle's sensor set is `SensorFeedbackFront`, `SensorFeedbackRear`, then
 //! `SensorFeedbackBody` (the runner sends them in that order). The body frame completes

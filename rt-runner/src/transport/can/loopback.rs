@@ -240,16 +240,6 @@ impl LoopbackEcuHandle {
     pub fn stats(&self) -> EcuStats {
         *lock_ecu(&self.shared).core.stats()
     }
-
-    /// Every frame the runner sent to the ECU.
-    pub fn sent(&self) -> Vec<CanFrame> {
-        lock_ecu(&self.shared).sent.clone()
-    }
-
-    /// Every request frame the ECU produced.
-    pub fn answered(&self) -> Vec<CanFrame> {
-        lock_ecu(&self.shared).answered.clone()
-    }
 }
 
 impl FrameIo for LoopbackEcu {

@@ -13,12 +13,13 @@
 //! | `ecu_core.rs` | the emulated controller ECU (`ecu-sim`): the control law on the sensor frames alone, fault injection |
 //! | `loopback.rs` | [`rig_core::RigCore`] and [`ecu_core::EcuCore`] behind the [`FrameIo`] trait, in memory, for host tests |
 
-pub mod controller_link;
-pub mod ecu_core;
-pub mod link;
-pub mod loopback;
-pub mod rig_core;
-pub mod socket;
+pub(crate) mod controller_link;
+pub(crate) mod ecu_core;
+pub(crate) mod link;
+#[cfg(test)]
+pub(crate) mod loopback;
+pub(crate) mod rig_core;
+pub(crate) mod socket;
 
 use can_protocol::{CanIdMap, Node};
 

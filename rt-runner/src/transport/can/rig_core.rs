@@ -2,7 +2,7 @@
 //! specimen they push against, the rig's own watchdog and safe-state latch, and fault
 //! injection. One command frame in, one feedback frame out. The caller passes the time,
 //! so host tests drive the watchdog on a synthetic clock. `rt-runner rig-sim` puts it on
-//! a socket; [`super::loopback::LoopbackRig`] puts it behind the link in host tests.
+//! a socket; `loopback::LoopbackRig` puts it behind the link in host tests.
 //!
 //! # Watchdog and latch
 //!
@@ -515,28 +515,21 @@ impl RigCore {
     }
 
     /// Force each actuator produces now, N.
+    #[cfg(test)] // what the in-memory loopback's tests read
     pub fn force_n(&self) -> [f64; 2] {
         [self.models[0].force_n(), self.models[1].force_n()]
     }
 
     /// Piston displacement of each actuator now, m.
+    #[cfg(test)] // what the in-memory loopback's tests read
     pub fn displacement_m(&self) -> [f64; 2] {
         self.specimens.map(|s| s.displacement_m())
     }
 
-    /// True once `--fault-after` has fired.
-    pub fn is_faulted(&self) -> bool {
-        self.faulted
-    }
-
     /// Why the safe state is latched, if it is.
+    #[cfg(test)] // what the in-memory loopback's tests read
     pub fn safe_state(&self) -> Option<SafeCause> {
         self.latched
-    }
-
-    /// True while the e-stop chain is open.
-    pub fn estop(&self) -> bool {
-        self.estop
     }
 
     /// The force a disabled actuator relaxes to: the preload, N.

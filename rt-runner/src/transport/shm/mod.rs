@@ -13,13 +13,13 @@
 //! | `actuator_link.rs` | [`ShmActuators`] |
 //! | `peer.rs` | the serving loop of the peer processes |
 
-pub mod actuator_link;
-pub mod controller_link;
+pub(crate) mod actuator_link;
+pub(crate) mod controller_link;
 pub mod exchange;
-pub mod peer;
+pub(crate) mod peer;
 pub mod service;
-pub mod session;
-pub mod watch;
+pub(crate) mod session;
+pub(crate) mod watch;
 pub mod wire;
 
 pub use actuator_link::{ShmActuatorCounters, ShmActuatorStats, ShmActuators};
