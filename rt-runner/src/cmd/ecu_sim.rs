@@ -21,7 +21,7 @@ use std::io::Write as _;
 use can_protocol::{CanIdMap, Node};
 
 use crate::cmd::args::{load_config, parse_id};
-use crate::cmd::rig_sim::DelayQueue;
+use crate::cmd::rig_sim::{DelayQueue, SimError};
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::rt::monotonic_now_ns;
 use crate::transport::can::ecu_core::{EcuCore, EcuFaults, EcuStats};
@@ -88,9 +88,10 @@ pub struct EcuSetup {
     pub core: EcuCore,
 }
 
-/// Resolves config + CLI.
-pub fn setup(args: &EcuSimArgs) -> Result<EcuSetup, String> {
-    let mut cfg = load_config(args.config.as_deref()).map_err(|e| e.msg)?;
+/// Resolves config + CLI. Every error is a refusal (exit 2), except a stop signal while
+/// the config is read (exit 130), which keeps its own exit code.
+pub fn setup(args: &EcuSimArgs) -> Result<EcuSetup, CmdError> {
+    let mut cfg = load_config(args.config.as_deref())?;
     if let Some(i) = &args.iface {
         cfg.can.controller_iface = Some(i.clone());
     }
@@ -98,9 +99,13 @@ pub fn setup(args: &EcuSimArgs) -> Result<EcuSetup, String> {
         cfg.can.controller_base_id = Some(b);
     }
     cfg.validate_can()
-        .map_err(|e| format!("{e} (with --iface/--base-id applied)"))?;
-    let ids = CanIdMap::new(cfg.can.controller_base_id()).map_err(|e| format!("--base-id: {e}"))?;
-    let law = cfg.model_setup().map_err(|e| e.to_string())?.skyhook();
+        .map_err(|e| CmdError::refused(format!("{e} (with --iface/--base-id applied)")))?;
+    let ids = CanIdMap::new(cfg.can.controller_base_id())
+        .map_err(|e| CmdError::refused(format!("--base-id: {e}")))?;
+    let law = cfg
+        .model_setup()
+        .map_err(|e| CmdError::refused(e.to_string()))?
+        .skyhook();
     let faults = EcuFaults {
         silent_after: args.silent_after,
         bad_crc_after: args.bad_crc_after,
@@ -109,7 +114,7 @@ pub fn setup(args: &EcuSimArgs) -> Result<EcuSetup, String> {
         late_ns: args.late_us.saturating_mul(1000),
         inject_from: args.inject_from,
     };
-    faults.validate()?;
+    faults.validate().map_err(|e| CmdError::refused(e.msg))?;
     Ok(EcuSetup {
         iface: cfg.can.controller_iface().to_string(),
         ids,
@@ -119,7 +124,7 @@ pub fn setup(args: &EcuSimArgs) -> Result<EcuSetup, String> {
 
 /// `rt-runner ecu-sim`.
 pub fn main(args: &EcuSimArgs) -> CmdResult {
-    let setup = setup(args).map_err(CmdError::refused)?;
+    let setup = setup(args)?;
     if args.rt_priority.is_some() || args.cpu.is_some() {
         let req = crate::rt::RtRequest {
             policy: match args.rt_priority {
@@ -132,7 +137,7 @@ pub fn main(args: &EcuSimArgs) -> CmdResult {
         };
         crate::rt::apply_rt(&req).map_err(|e| CmdError::refused(format!("scheduling: {e}")))?;
     }
-    let stats = run(args, setup).map_err(CmdError::fault)?;
+    let stats = run(args, setup).map_err(|e| CmdError::fault(e.to_string()))?;
     if !args.quiet {
         crate::process::stderr_line(format_args!(
             "ecu-sim: done {}",
@@ -154,7 +159,7 @@ fn send(sock: &mut RawCanSocket, f: &can_protocol::CanFrame) -> bool {
     }
 }
 
-fn run(args: &EcuSimArgs, s: EcuSetup) -> Result<EcuStats, String> {
+fn run(args: &EcuSimArgs, s: EcuSetup) -> Result<EcuStats, SimError> {
     let rx = s.ids.rx_ids_from(Node::Ecu, Node::Runner);
     let mut sock = RawCanSocket::open(&s.iface, rx.as_slice(), ALL_ERRORS_MASK)?;
     let mut core = s.core;
@@ -196,11 +201,10 @@ fn run(args: &EcuSimArgs, s: EcuSetup) -> Result<EcuStats, String> {
             }
             RecvEvent::Error(_) | RecvEvent::Unexpected | RecvEvent::Timeout => {}
             RecvEvent::Down(e) => {
-                return Err(format!(
-                    "CAN interface `{}` failed: {}",
-                    s.iface,
-                    std::io::Error::from_raw_os_error(e)
-                ))
+                return Err(SimError::Down {
+                    iface: s.iface,
+                    source: std::io::Error::from_raw_os_error(e),
+                })
             }
         }
         let now = monotonic_now_ns();

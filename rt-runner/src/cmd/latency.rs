@@ -22,7 +22,9 @@ use crate::cmd::args::{parse_id, spawn_self_rig, CanTargetArgs};
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::rt::monotonic_now_ns;
 use crate::rt::sleep_until_ns;
-use crate::transport::can::{CanActuators, CanCounters, FrameIo, RawCanSocket, RecvEvent};
+use crate::transport::can::{
+    CanActuators, CanCounters, FrameIo, RawCanSocket, RecvEvent, SocketError,
+};
 use crate::transport::{ActuatorLink, LinkFault};
 
 /// The probe force of the protocol path, as a fraction of `actuator.max_force_n`.
@@ -181,7 +183,7 @@ pub fn spawn_echo_thread(
     iface: &str,
     ids: CanIdMap,
     stop: Arc<AtomicBool>,
-) -> Result<std::thread::JoinHandle<()>, String> {
+) -> Result<std::thread::JoinHandle<()>, SocketError> {
     let cmd = Axle::ALL.map(|a| ids.id(FrameKind::ActuatorCommand(a)));
     let fb = Axle::ALL.map(|a| ids.id(FrameKind::ActuatorFeedback(a)));
     let mut sock = RawCanSocket::open(iface, &cmd, 0)?;
@@ -239,6 +241,28 @@ pub struct Measured {
     pub protocol_faults: [u64; 4],
 }
 
+/// Why [`measure`] could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum MeasureError {
+    /// The `[actuator]` limits do not make a command envelope.
+    #[error("actuator.{}: {}", .0.field, .0.expected)]
+    Envelope(controller::LimitError),
+    /// A stop signal ended the measurement.
+    #[error("stopped by a signal")]
+    Interrupted,
+}
+
+impl From<MeasureError> for CmdError {
+    /// A stop signal is a stop (exit 130), like every command's; a bad envelope is a
+    /// fault (exit 1), as the peers had been started.
+    fn from(e: MeasureError) -> Self {
+        match e {
+            MeasureError::Interrupted => CmdError::interrupted(e.to_string()),
+            MeasureError::Envelope(_) => CmdError::fault(e.to_string()),
+        }
+    }
+}
+
 /// Runs the measurement on an open link and raw socket.
 pub fn measure(
     link: &mut CanActuators,
@@ -246,15 +270,15 @@ pub fn measure(
     echo_ids: CanIdMap,
     limits: (f64, f64, f64),
     args: &LatencyArgs,
-) -> Result<Measured, String> {
+) -> Result<Measured, MeasureError> {
     let (max_force_n, slew_n_per_s, dt_s) = limits;
     let new_hist =
         || Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).expect("valid histogram bounds");
     let (mut hp, mut hr) = (new_hist(), new_hist());
     let (mut lost_p, mut lost_r) = (0u64, 0u64);
     let mut faults = [0u64; 4];
-    let mut env = CommandEnvelope::new(max_force_n, slew_n_per_s, dt_s)
-        .map_err(|e| format!("actuator.{}: {}", e.field, e.expected))?;
+    let mut env =
+        CommandEnvelope::new(max_force_n, slew_n_per_s, dt_s).map_err(MeasureError::Envelope)?;
     let echo_cmd = Axle::ALL.map(|a| echo_ids.id(FrameKind::ActuatorCommand(a)));
     let echo_fb = Axle::ALL.map(|a| echo_ids.id(FrameKind::ActuatorFeedback(a)));
     let timeout_ns = args.target.timeout_ms * 1_000_000;
@@ -263,7 +287,7 @@ pub fn measure(
     let t_start = monotonic_now_ns();
     for k in 0..warmup + args.frames {
         if process::stop_requested() {
-            return Err("stopped by a signal".into());
+            return Err(MeasureError::Interrupted);
         }
         let measuring = k >= warmup;
         // PROBE_FRACTION of the force limit at PROBE_HZ: well inside the envelope, never zero.
@@ -361,7 +385,7 @@ fn run(args: &LatencyArgs) -> Result<LatencyReport, CmdError> {
             "--frames 0: expected at least 1 round trip",
         ));
     }
-    let ids = crate::transport::can::id_map(&cfg).map_err(CmdError::refused)?;
+    let ids = crate::transport::can::id_map(&cfg)?;
     let echo_ids = CanIdMap::new(args.echo_base_id)
         .map_err(|e| CmdError::refused(format!("--echo-base-id: {e}")))?;
     let overlap = ids
@@ -407,7 +431,10 @@ fn run(args: &LatencyArgs) -> Result<LatencyReport, CmdError> {
             "--quiet".into(),
         ])?);
     } else {
-        echo_thread = Some(spawn_echo_thread(&iface, echo_ids, stop_echo.clone()).map_err(fault)?);
+        echo_thread = Some(
+            spawn_echo_thread(&iface, echo_ids, stop_echo.clone())
+                .map_err(|e| fault(e.to_string()))?,
+        );
     }
     let mut link = crate::transport::can::open(&cfg).map_err(|e| fault(e.to_string()))?;
     link.set_frame_capture(false);
@@ -434,7 +461,7 @@ fn run(args: &LatencyArgs) -> Result<LatencyReport, CmdError> {
         raw: hr,
         raw_lost: lost_r,
         protocol_faults,
-    } = result.map_err(fault)?;
+    } = result?;
     let protocol = LatencyStats::from_hist(&hp, lost_p);
     let raw_stats = LatencyStats::from_hist(&hr, lost_r);
     if protocol.count == 0 || raw_stats.count == 0 {

@@ -51,7 +51,9 @@ use crate::transport::can::rig_core::{
     FaultPlan, RigBehaviour, RigCore, RigStats, SpecimenParams, WatchdogConfig,
     DEFAULT_REARM_FRAMES,
 };
-use crate::transport::can::{FrameIo, RawCanSocket, RecvEvent, SendError, ALL_ERRORS_MASK};
+use crate::transport::can::{
+    FrameIo, RawCanSocket, RecvEvent, SendError, SocketError, ALL_ERRORS_MASK,
+};
 
 /// First line rig-sim prints on stdout once its socket listens.
 pub const READY_PREFIX: &str = "rig-sim: ready";
@@ -278,10 +280,12 @@ pub struct RigSetup {
     pub behaviour: RigBehaviour,
 }
 
-/// Resolves config + CLI.
-pub fn setup(args: &RigSimArgs) -> Result<RigSetup, String> {
-    let cfg = args.bus.resolve().map_err(|e| e.msg)?;
-    let ids = CanIdMap::new(cfg.can.base_id).map_err(|e| format!("--base-id: {e}"))?;
+/// Resolves config + CLI. Every error is a refusal (exit 2), except a stop signal while
+/// the config is read (exit 130), which keeps its own exit code.
+pub fn setup(args: &RigSimArgs) -> Result<RigSetup, CmdError> {
+    let cfg = args.bus.resolve()?;
+    let ids =
+        CanIdMap::new(cfg.can.base_id).map_err(|e| CmdError::refused(format!("--base-id: {e}")))?;
     let mut limits = cfg.actuator.limits();
     if let Some(v) = args.max_force_n {
         limits.max_force_n = v;
@@ -292,27 +296,32 @@ pub fn setup(args: &RigSimArgs) -> Result<RigSetup, String> {
     if let Some(v) = args.bandwidth_hz {
         limits.bandwidth_hz = v;
     }
-    limits
-        .validate()
-        .map_err(|e| format!("rig {}: = {}: expected {}", e.field, e.value, e.expected))?;
+    limits.validate().map_err(|e| {
+        CmdError::refused(format!(
+            "rig {}: = {}: expected {}",
+            e.field, e.value, e.expected
+        ))
+    })?;
     let non_negative = |v: f64| v.is_finite() && v >= 0.0;
     if !non_negative(args.noise_n) || !non_negative(args.deadband_n) {
-        return Err("--noise-n and --deadband-n: expected finite values ≥ 0".into());
+        return Err(CmdError::refused(
+            "--noise-n and --deadband-n: expected finite values ≥ 0",
+        ));
     }
     if !(args.force_scale.is_finite() && args.force_scale.abs() <= 10.0) {
-        return Err(format!(
+        return Err(CmdError::refused(format!(
             "--force-scale {}: expected a finite gain within ±10",
             args.force_scale
-        ));
+        )));
     }
     if !(args.preload_n.is_finite() && args.preload_n.abs() <= limits.max_force_n) {
-        return Err(format!(
+        return Err(CmdError::refused(format!(
             "--preload-n {}: expected |F| ≤ the rig's force limit {} N",
             args.preload_n, limits.max_force_n
-        ));
+        )));
     }
     if args.rearm_frames == 0 {
-        return Err("--rearm-frames 0: expected N ≥ 1".into());
+        return Err(CmdError::refused("--rearm-frames 0: expected N ≥ 1"));
     }
     let faults = FaultPlan {
         drop_every: args.drop_every,
@@ -332,14 +341,14 @@ pub fn setup(args: &RigSimArgs) -> Result<RigSetup, String> {
         no_heartbeat: args.no_heartbeat,
         mode_lie: args.mode_lie,
     };
-    faults.validate()?;
+    faults.validate().map_err(|e| CmdError::refused(e.msg))?;
     let specimen = SpecimenParams {
         stiffness_n_per_m: args.specimen_stiffness_n_per_m,
         mass_kg: args.specimen_mass_kg,
         stroke_m: args.stroke_m,
         ..SpecimenParams::default()
     };
-    specimen.validate()?;
+    specimen.validate().map_err(|e| CmdError::refused(e.msg))?;
     Ok(RigSetup {
         iface: cfg.can.rig_iface().to_string(),
         ids,
@@ -364,7 +373,7 @@ pub fn setup(args: &RigSimArgs) -> Result<RigSetup, String> {
 
 /// `rt-runner rig-sim`.
 pub fn main(args: &RigSimArgs) -> CmdResult {
-    let setup = setup(args).map_err(CmdError::refused)?;
+    let setup = setup(args)?;
     if args.rt_priority.is_some() || args.cpu.is_some() {
         let req = crate::rt::RtRequest {
             policy: match args.rt_priority {
@@ -377,7 +386,7 @@ pub fn main(args: &RigSimArgs) -> CmdResult {
         };
         crate::rt::apply_rt(&req).map_err(|e| CmdError::refused(format!("scheduling: {e}")))?;
     }
-    let stats = run(args, &setup).map_err(CmdError::fault)?;
+    let stats = run(args, &setup).map_err(|e| CmdError::fault(e.to_string()))?;
     if !args.quiet {
         crate::process::stderr_line(format_args!(
             "rig-sim: done {}",
@@ -387,7 +396,24 @@ pub fn main(args: &RigSimArgs) -> CmdResult {
     Ok(Exit::Completed)
 }
 
-fn run(args: &RigSimArgs, s: &RigSetup) -> Result<RigStats, String> {
+/// Why a simulator loop (`rig-sim`, `ecu-sim`) ended early. Both end the command with a
+/// fault (exit 1), as before: the simulator had started and the bench may have seen it.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The socket could not be opened.
+    #[error(transparent)]
+    Socket(#[from] SocketError),
+    /// The interface failed while the simulator was running.
+    #[error("CAN interface `{iface}` failed: {source}")]
+    Down {
+        /// The interface.
+        iface: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+}
+
+fn run(args: &RigSimArgs, s: &RigSetup) -> Result<RigStats, SimError> {
     let ids = s.ids;
     let cmd_ids = Axle::ALL.map(|a| ids.id(FrameKind::ActuatorCommand(a)));
     let fb_ids = Axle::ALL.map(|a| ids.id(FrameKind::ActuatorFeedback(a)));
@@ -460,11 +486,10 @@ fn run(args: &RigSimArgs, s: &RigSetup) -> Result<RigStats, String> {
             RecvEvent::Error(_) => io.error_frames += 1,
             RecvEvent::Unexpected | RecvEvent::Timeout => {}
             RecvEvent::Down(e) => {
-                return Err(format!(
-                    "CAN interface `{}` failed: {}",
-                    s.iface,
-                    std::io::Error::from_raw_os_error(e)
-                ))
+                return Err(SimError::Down {
+                    iface: s.iface.clone(),
+                    source: std::io::Error::from_raw_os_error(e),
+                })
             }
         }
         let now = monotonic_now_ns();

@@ -17,8 +17,10 @@ use crate::cmd::args::PeerArgs;
 use crate::cmd::controller::report;
 use crate::config::{BenchConfig, ModelSetup, PolicyName};
 use crate::process::{self, CmdError, CmdResult, Exit};
-use crate::rt::{apply_rt, monotonic_now_ns, CyclePacer, RtObtained, RtRequest, WakeMode};
-use crate::transport::shm::exchange::{Exchange, ExchangeSpec};
+use crate::rt::{
+    apply_rt, monotonic_now_ns, CyclePacer, RtObtained, RtRequest, SchedError, WakeMode,
+};
+use crate::transport::shm::exchange::{ConnectError, Exchange, ExchangeSpec};
 use crate::transport::shm::service::{Role, ServiceNames};
 use crate::transport::shm::session::RunnerSession;
 use crate::transport::shm::watch::{PeerHandle, PeerSlot};
@@ -159,8 +161,9 @@ impl Peers {
         config_arg: &Path,
         stdin_text: Option<&str>,
         extra: &[String],
-    ) -> Result<(&'static str, Child), String> {
-        let exe = std::env::current_exe().map_err(|e| format!("own executable: {e}"))?;
+    ) -> Result<(&'static str, Child), CmdError> {
+        let exe =
+            std::env::current_exe().map_err(|e| CmdError::fault(format!("own executable: {e}")))?;
         let mut c = Command::new(exe);
         c.arg(sub).arg(config_arg).args(extra);
         Self::spawn_command(what, c, stdin_text)
@@ -170,7 +173,7 @@ impl Peers {
         what: &'static str,
         mut c: Command,
         stdin_text: Option<&str>,
-    ) -> Result<(&'static str, Child), String> {
+    ) -> Result<(&'static str, Child), CmdError> {
         c.stdin(if stdin_text.is_some() {
             Stdio::piped()
         } else {
@@ -179,7 +182,7 @@ impl Peers {
         c.stdout(Stdio::null()).stderr(Stdio::piped());
         let mut child = c
             .spawn()
-            .map_err(|e| format!("cannot start the {what} ({c:?}): {e}"))?;
+            .map_err(|e| CmdError::fault(format!("cannot start the {what} ({c:?}): {e}")))?;
         if let (Some(text), Some(mut stdin)) = (stdin_text, child.stdin.take()) {
             let _ = stdin.write_all(text.as_bytes());
         }
@@ -308,7 +311,7 @@ impl BenchSetup {
         script: &Path,
         py_id: &str,
         args: &ShmBenchArgs,
-    ) -> Result<(&'static str, Child), String> {
+    ) -> Result<(&'static str, Child), CmdError> {
         let python = std::env::var("HALFCAR_PYTHON").unwrap_or_else(|_| "python3".into());
         let mut c = Command::new(python);
         c.arg(script)
@@ -383,16 +386,41 @@ fn ping_round_trip(
     }
 }
 
+/// Why the benchmark thread could not measure.
+#[derive(Debug, thiserror::Error)]
+enum MeasureError {
+    /// The measuring thread's scheduling could not be applied.
+    #[error("scheduling: {0}")]
+    Scheduling(#[from] SchedError),
+    /// A peer could not be connected (or a stop signal ended the wait).
+    #[error(transparent)]
+    Connect(#[from] ConnectError),
+    /// The thread panicked.
+    #[error("the benchmark thread panicked")]
+    Panicked,
+}
+
+impl From<MeasureError> for CmdError {
+    /// A stop signal while connecting is a stop (exit 130); everything else is a fault
+    /// (exit 1): the peers had been started.
+    fn from(e: MeasureError) -> Self {
+        match e {
+            MeasureError::Connect(c) if c.exit() == Exit::Interrupted => c.into(),
+            other => CmdError::fault(other.to_string()),
+        }
+    }
+}
+
 /// The benchmark thread: connects to the peers, then alternates the transports block by
 /// block until each has `plan.n` measured exchanges.
-fn measure(plan: Plan<'_>) -> Result<Measured, String> {
+fn measure(plan: Plan<'_>) -> Result<Measured, MeasureError> {
     let cfg = plan.cfg;
     let setup = plan.setup;
     let req = RtRequest::from_scheduling(&cfg.scheduling, cfg.run.period_us, &Default::default());
     let period_ns = cfg.run.period_us * 1000;
     let budget_ns = cfg.shm.answer_budget_us * 1000;
     let (n, block) = (plan.n, plan.block);
-    let rt = apply_rt(&req).map_err(|e| format!("scheduling: {e}"))?;
+    let rt = apply_rt(&req)?;
     let mut ctrl = ShmController::connect(
         &ShmLinkConfig::controller(cfg, setup),
         setup,
@@ -578,10 +606,8 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
     let text = b.stdin_text.as_deref();
     let mut peers = Peers {
         children: vec![
-            Peers::spawn("controller", "controller", &b.config_arg, text, &extra)
-                .map_err(CmdError::fault)?,
-            Peers::spawn("echo", "shm-echo", &b.config_arg, text, &extra)
-                .map_err(CmdError::fault)?,
+            Peers::spawn("controller", "controller", &b.config_arg, text, &extra)?,
+            Peers::spawn("echo", "shm-echo", &b.config_arg, text, &extra)?,
         ],
     };
     // The foreign controller gets a bench id (and so a runner lock) of its own.
@@ -590,10 +616,7 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
         Some(script) => {
             let session =
                 RunnerSession::open_for(&py_id, rt_wanted).map_err(|e| refused(e.to_string()))?;
-            peers.children.push(
-                b.spawn_python(script, &py_id, args)
-                    .map_err(CmdError::fault)?,
-            );
+            peers.children.push(b.spawn_python(script, &py_id, args)?);
             Some(session)
         }
         None => None,
@@ -627,12 +650,12 @@ pub fn main(args: &ShmBenchArgs) -> CmdResult {
     let outcome = std::thread::scope(|s| {
         s.spawn(|| measure(plan))
             .join()
-            .map_err(|_| "the benchmark thread panicked".to_string())?
+            .map_err(|_| MeasureError::Panicked)?
     });
     let problems = peers.finish();
     drop(session);
     drop(py_session);
-    let m = outcome.map_err(CmdError::fault)?;
+    let m = outcome?;
     process::emit(
         &report_text(cfg, (n, block), &m, &problems, args.json),
         Exit::Completed,

@@ -96,21 +96,6 @@ impl FlagError {
     }
 }
 
-/// For the `rig-sim`/`ecu-sim` set-up, which still gathers its errors as text.
-impl From<FlagError> for String {
-    fn from(e: FlagError) -> Self {
-        e.msg
-    }
-}
-
-/// For the callers that still gather their set-up errors as text (`run`'s topology,
-/// `latency`, `slew-verify`, `watchdog-verify`); [`CmdError::from`] is the typed way.
-impl From<CanError> for String {
-    fn from(e: CanError) -> Self {
-        e.to_string()
-    }
-}
-
 /// The CAN ID map of a config, with an error naming `can.base_id`.
 pub fn id_map(cfg: &BenchConfig) -> Result<CanIdMap, CanError> {
     CanIdMap::new(cfg.can.base_id).map_err(|source| CanError::IdMap {

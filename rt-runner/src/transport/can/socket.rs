@@ -150,14 +150,6 @@ pub enum SocketError {
     Down(String),
 }
 
-/// For the callers that still gather their set-up errors as text (`rig-sim`, `ecu-sim`,
-/// `latency`).
-impl From<SocketError> for String {
-    fn from(e: SocketError) -> Self {
-        e.to_string()
-    }
-}
-
 fn open_error(iface: &str, e: std::io::Error) -> SocketError {
     let msg = open_message(iface, &e);
     SocketError::Open {

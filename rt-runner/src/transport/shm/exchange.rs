@@ -82,13 +82,6 @@ impl From<ConnectError> for CmdError {
     }
 }
 
-/// For the callers that still gather their set-up errors as text (`shm-bench`).
-impl From<ConnectError> for String {
-    fn from(e: ConnectError) -> Self {
-        e.to_string()
-    }
-}
-
 /// Access to the header fields every payload has.
 pub trait Wire: Copy + Debug + Default + ZeroCopySend + 'static {
     /// The sender's wire ABI version (`wire::ABI_VERSION` from our own processes).

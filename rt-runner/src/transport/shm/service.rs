@@ -114,13 +114,6 @@ impl ServiceError {
     }
 }
 
-/// For the callers that still gather their set-up errors as text (`shm-bench`).
-impl From<ServiceError> for String {
-    fn from(e: ServiceError) -> Self {
-        e.to_string()
-    }
-}
-
 fn service_name(name: &str) -> Result<ServiceName, ServiceError> {
     ServiceName::new(name)
         .map_err(|e| ServiceError::Failed(format!("iceoryx2 service name {name:?}: {e:?}")))
