@@ -291,8 +291,38 @@ impl CaseTrace {
     }
 }
 
+/// Why the test matrix could not be run to its end.
+#[derive(Debug, thiserror::Error)]
+pub enum MatrixError {
+    /// A case's model could not be set up from the config.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The CSV directory could not be created.
+    #[error("cannot create CSV directory {}: {source}", .dir.display())]
+    CreateDir {
+        /// The directory.
+        dir: std::path::PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A case's CSV could not be written.
+    #[error("cannot write {}: {source}", .path.display())]
+    Write {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A stop signal ended the matrix between two cases.
+    #[error("stopped by a signal")]
+    Interrupted,
+}
+
 /// Runs the matrix; with `csv_dir`, writes every time history there.
-pub fn run_matrix(cfg: &BenchConfig, csv_dir: Option<&Path>) -> Result<Vec<CaseResult>, String> {
+pub fn run_matrix(
+    cfg: &BenchConfig,
+    csv_dir: Option<&Path>,
+) -> Result<Vec<CaseResult>, MatrixError> {
     run_matrix_traced(cfg, csv_dir, false, &crate::progress::Progress::hidden())
         .map(|(results, _)| results)
 }
@@ -305,18 +335,20 @@ pub fn run_matrix_traced(
     csv_dir: Option<&Path>,
     traces: bool,
     progress: &crate::progress::Progress,
-) -> Result<(Vec<CaseResult>, Vec<CaseTrace>), String> {
-    let setups = matrix_setups(cfg).map_err(|e| e.to_string())?;
+) -> Result<(Vec<CaseResult>, Vec<CaseTrace>), MatrixError> {
+    let setups = matrix_setups(cfg)?;
     progress.add_total(setups.len() as u64);
     let mut traced = Vec::new();
     if let Some(dir) = csv_dir {
-        std::fs::create_dir_all(dir)
-            .map_err(|e| format!("cannot create CSV directory {}: {e}", dir.display()))?;
+        std::fs::create_dir_all(dir).map_err(|source| MatrixError::CreateDir {
+            dir: dir.to_path_buf(),
+            source,
+        })?;
     }
     let mut results = Vec::with_capacity(setups.len());
     for (v, setup) in &setups {
         if crate::process::stop_requested() {
-            return Err("stopped by a signal".into());
+            return Err(MatrixError::Interrupted);
         }
         let mut csv = csv_dir.map(|_| String::with_capacity(1 << 20));
         if let Some(buf) = csv.as_mut() {
@@ -342,8 +374,7 @@ pub fn run_matrix_traced(
         if let (Some(dir), Some(buf)) = (csv_dir, csv) {
             let name = format!("{:.0}kmh_{}_{}.csv", v, r.controller, r.error_signal);
             let path = dir.join(name);
-            std::fs::write(&path, buf)
-                .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+            std::fs::write(&path, buf).map_err(|source| MatrixError::Write { path, source })?;
         }
         results.push(r);
         traced.extend(trace);

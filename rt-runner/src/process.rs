@@ -81,16 +81,6 @@ impl CmdError {
             msg: msg.into(),
         }
     }
-
-    /// `msg` as a stop (exit 130) if a stop signal has arrived, else as `otherwise`: a
-    /// wait that gave up because of the signal is not a refusal or a fault.
-    pub fn or_interrupted(msg: impl Into<String>, otherwise: fn(String) -> Self) -> Self {
-        if stop_requested() {
-            Self::interrupted(msg)
-        } else {
-            otherwise(msg.into())
-        }
-    }
 }
 
 impl fmt::Display for CmdError {

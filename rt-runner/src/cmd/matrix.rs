@@ -10,27 +10,32 @@ use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::progress::Progress;
 
 /// Writes each figure as `DIR/<id>.svg` and `DIR/summary.html`; returns the summary's path
-/// and the figure file names.
+/// and the figure file names. Its errors are faults (exit 1): the matrix has run.
 fn write_plots(
     cfg: &BenchConfig,
     results: &[CaseResult],
     traces: &[CaseTrace],
     dir: &Path,
-) -> Result<(PathBuf, Vec<String>), String> {
-    let figs = paper_figures::figures(cfg, results, traces).map_err(|e| e.to_string())?;
-    std::fs::create_dir_all(dir)
-        .map_err(|e| format!("cannot create plot directory {}: {e}", dir.display()))?;
+) -> Result<(PathBuf, Vec<String>), CmdError> {
+    let fault = CmdError::fault;
+    let figs = paper_figures::figures(cfg, results, traces).map_err(|e| fault(e.to_string()))?;
+    std::fs::create_dir_all(dir).map_err(|e| {
+        fault(format!(
+            "cannot create plot directory {}: {e}",
+            dir.display()
+        ))
+    })?;
     let mut names = Vec::with_capacity(figs.len());
     for f in &figs {
         let name = format!("{}.svg", f.chart.id);
         let path = dir.join(&name);
         std::fs::write(&path, f.chart.to_svg())
-            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+            .map_err(|e| fault(format!("cannot write {}: {e}", path.display())))?;
         names.push(name);
     }
     let html = dir.join("summary.html");
     std::fs::write(&html, paper_figures::summary_html(cfg, results, &figs))
-        .map_err(|e| format!("cannot write {}: {e}", html.display()))?;
+        .map_err(|e| fault(format!("cannot write {}: {e}", html.display())))?;
     Ok((html, names))
 }
 
@@ -60,13 +65,16 @@ pub fn main(args: &MatrixArgs) -> CmdResult {
     let progress = Progress::new(0, "matrix", args.json);
     let (results, traces) =
         offline::run_matrix_traced(&cfg, args.csv.as_deref(), args.plots.is_some(), &progress)
-            .map_err(|e| CmdError::or_interrupted(e, CmdError::fault))?;
+            .map_err(|e| match e {
+                offline::MatrixError::Interrupted => CmdError::interrupted(e.to_string()),
+                _ => CmdError::fault(e.to_string()),
+            })?;
     progress.finish();
     if process::stop_requested() {
         return Err(CmdError::interrupted("matrix: stopped by a signal"));
     }
     let plots = match &args.plots {
-        Some(dir) => Some(write_plots(&cfg, &results, &traces, dir).map_err(CmdError::fault)?),
+        Some(dir) => Some(write_plots(&cfg, &results, &traces, dir)?),
         None => None,
     };
     let wall = t0.elapsed();

@@ -249,6 +249,11 @@ pub struct Recording {
     pub lost: u64,
 }
 
+/// A stop signal ended [`run_program`] (after the ramp to zero): the command exits 130.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("stopped by a signal")]
+pub struct Stopped;
+
 /// Drives `link` through `program` (enabled, same force on both axles), waiting up to
 /// `timeout_ns` for each answer, then ramps to zero at `ramp_step_n` per command and
 /// disables.
@@ -257,7 +262,7 @@ pub fn run_program<A: ActuatorLink>(
     program: &Program,
     timeout_ns: u64,
     ramp_step_n: f64,
-) -> Result<Recording, String> {
+) -> Result<Recording, Stopped> {
     let mut rec = Recording::default();
     let mut last = [0.0f64; 2];
     let mut k = 0u64;
@@ -302,7 +307,7 @@ pub fn run_program<A: ActuatorLink>(
         let _ = link.read_feedback(k, monotonic_now_ns().saturating_add(timeout_ns));
     }
     if process::stop_requested() {
-        return Err("stopped by a signal".into());
+        return Err(Stopped);
     }
     Ok(rec)
 }
@@ -565,7 +570,7 @@ fn run(args: &SlewVerifyArgs) -> Result<(Vec<Criterion>, String, String), CmdErr
         args.target.timeout_ms * 1_000_000,
         plan.max_slew_n_per_s * plan.dt_s,
     )
-    .map_err(fault)?;
+    .map_err(|e| CmdError::interrupted(e.to_string()))?;
     let elapsed = t0.elapsed().as_secs_f64();
     let criteria = analyse(&plan, &program, &rec);
     let text = report_text(&iface, &plan, &criteria);

@@ -182,19 +182,23 @@ impl<S: FrameIo> RigDriver<S> {
         }
     }
 
-    fn send_frame(&mut self, f: &CanFrame) -> Result<(), String> {
+    fn send_frame(&mut self, f: &CanFrame) -> Result<(), DriverError> {
         // A full queue drains as the rig reads; give it a millisecond.
         let until = monotonic_now_ns() + 1_000_000;
         loop {
             match self.io.send(f) {
                 Ok(()) => return Ok(()),
                 Err(SendError::QueueFull) if monotonic_now_ns() < until => std::hint::spin_loop(),
-                Err(e) => return Err(format!("cannot send frame {:#05x}: {e:?}", f.id)),
+                Err(reason) => return Err(DriverError::Send { id: f.id, reason }),
             }
         }
     }
 
-    fn frames(&mut self, mode: ActuatorMode, force_n: [f64; 2]) -> Result<[CanFrame; 2], String> {
+    fn frames(
+        &mut self,
+        mode: ActuatorMode,
+        force_n: [f64; 2],
+    ) -> Result<[CanFrame; 2], DriverError> {
         let mut out = [CanFrame::default(); 2];
         for (i, o) in out.iter_mut().enumerate() {
             *o = CommandMsg {
@@ -202,14 +206,13 @@ impl<S: FrameIo> RigDriver<S> {
                 mode,
                 force_setpoint_n: force_n[i],
             }
-            .encode(&self.ids, self.counters[i].post_inc())
-            .map_err(|e| e.to_string())?;
+            .encode(&self.ids, self.counters[i].post_inc())?;
         }
         Ok(out)
     }
 
     /// Sends one valid command per axle.
-    pub fn send(&mut self, mode: ActuatorMode, force_n: [f64; 2]) -> Result<(), String> {
+    pub fn send(&mut self, mode: ActuatorMode, force_n: [f64; 2]) -> Result<(), DriverError> {
         for f in self.frames(mode, force_n)? {
             self.send_frame(&f)?;
         }
@@ -219,7 +222,7 @@ impl<S: FrameIo> RigDriver<S> {
 
     /// Sends one `Force` command per axle with its CRC corrupted (the alive counter
     /// advances, as a real sender's would).
-    pub fn send_bad_crc(&mut self, force_n: [f64; 2]) -> Result<(), String> {
+    pub fn send_bad_crc(&mut self, force_n: [f64; 2]) -> Result<(), DriverError> {
         for mut f in self.frames(ActuatorMode::Force, force_n)? {
             f.data[0] ^= 0xA5;
             self.send_frame(&f)?;
@@ -253,7 +256,7 @@ impl<S: FrameIo> RigDriver<S> {
         &mut self,
         deadline_ns: u64,
         mut done: impl FnMut(&Self, &[Option<FeedbackMsg>; 2]) -> bool,
-    ) -> Result<[Option<FeedbackMsg>; 2], String> {
+    ) -> Result<[Option<FeedbackMsg>; 2], DriverError> {
         let mut got = [None; 2];
         loop {
             match self.io.recv_until(deadline_ns) {
@@ -267,10 +270,7 @@ impl<S: FrameIo> RigDriver<S> {
                 }
                 RecvEvent::Timeout => return Ok(got),
                 RecvEvent::Down(e) => {
-                    return Err(format!(
-                        "CAN interface failed: {}",
-                        std::io::Error::from_raw_os_error(e)
-                    ))
+                    return Err(DriverError::Down(std::io::Error::from_raw_os_error(e)))
                 }
                 RecvEvent::Error(_) | RecvEvent::Unexpected => {}
             }
@@ -282,7 +282,7 @@ impl<S: FrameIo> RigDriver<S> {
         &mut self,
         mode: ActuatorMode,
         force_n: [f64; 2],
-    ) -> Result<[Option<FeedbackMsg>; 2], String> {
+    ) -> Result<[Option<FeedbackMsg>; 2], DriverError> {
         self.send(mode, force_n)?;
         let deadline = monotonic_now_ns() + self.timeout_ns;
         self.receive(deadline, |_, g| g.iter().all(Option::is_some))
@@ -295,7 +295,7 @@ impl<S: FrameIo> RigDriver<S> {
         &mut self,
         deadline_ns: u64,
         want: impl Fn(&NodeStatus) -> bool,
-    ) -> Result<Option<(NodeStatus, u64)>, String> {
+    ) -> Result<Option<(NodeStatus, u64)>, DriverError> {
         let before = self.statuses_rx;
         let mut hit = None;
         let got = self.receive(deadline_ns, |d, _| {
@@ -377,12 +377,35 @@ fn pace(next_ns: &mut u64, period_ns: u64) {
     }
 }
 
+/// Why a [`RigDriver`] exchange or a case could not go on. All end `watchdog-verify`
+/// with a fault (exit 1).
+#[derive(Debug, thiserror::Error)]
+pub enum DriverError {
+    /// A command frame could not be sent (other than a full queue that did not drain).
+    #[error("cannot send frame {id:#05x}: {reason:?}")]
+    Send {
+        /// The frame's CAN ID.
+        id: u16,
+        /// Why the socket refused it.
+        reason: SendError,
+    },
+    /// A command could not be encoded.
+    #[error("{0}")]
+    Encode(#[from] can_protocol::EncodeError),
+    /// The CAN interface failed.
+    #[error("CAN interface failed: {0}")]
+    Down(std::io::Error),
+    /// The `[actuator]` limits do not make a command envelope.
+    #[error("`actuator.{}` = {}: {}", .0.field, .0.value, .0.expected)]
+    Envelope(controller::LimitError),
+}
+
 /// Runs one case against the rig behind `d` and reports what it measured.
 pub fn run_case<S: FrameIo>(
     d: &mut RigDriver<S>,
     plan: &Plan,
     case: Case,
-) -> Result<CaseReport, String> {
+) -> Result<CaseReport, DriverError> {
     let mut rep = CaseReport {
         case: case.name(),
         ..CaseReport::default()
@@ -390,7 +413,7 @@ pub fn run_case<S: FrameIo>(
     let p = plan.period_ns;
     let dt_s = p as f64 * 1e-9;
     let mut env = CommandEnvelope::new(plan.max_force_n, plan.max_slew_n_per_s, dt_s)
-        .map_err(|e| format!("`actuator.{}` = {}: {}", e.field, e.value, e.expected))?;
+        .map_err(DriverError::Envelope)?;
     let mut next = monotonic_now_ns();
     // Arm: the re-arm sequence, with a little to spare.
     for _ in 0..plan.rig.rearm_frames + 2 {
@@ -679,7 +702,7 @@ fn run(
                 msg: "stopped by a signal".into(),
             });
         }
-        let r = run_case(&mut driver, &plan, case).map_err(fault)?;
+        let r = run_case(&mut driver, &plan, case).map_err(|e| fault(e.to_string()))?;
         all.extend(criteria(&plan, &r));
         reports.push(r);
     }
