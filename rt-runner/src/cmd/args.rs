@@ -7,7 +7,7 @@ use std::time::Duration;
 use crate::cmd::child::{ChildError, RigProcess};
 use crate::config::{BenchConfig, ModelSetup, PolicyName, MAX_TOML_BYTES, RUN_SECTIONS};
 use crate::process::{self, CmdError};
-use crate::rt::{apply_rt, RtObtained, RtRequest, SchedulingOverrides};
+use crate::rt::{apply_rt, RtObtained, RtRequest, SchedError, SchedulingOverrides};
 use crate::transport::shm::exchange::Wire;
 use crate::transport::shm::peer::{serve, PeerSpec, ServeEnd, ServeStats};
 use crate::transport::shm::service::{PeerWait, Role};
@@ -16,14 +16,39 @@ use crate::transport::shm::service::{PeerWait, Role};
 /// `run.duration_s`. Longer is a typo (and `1e12` s of cycles would never end).
 pub const MAX_DURATION_S: f64 = 1e7;
 
+/// A duration flag's value that is not a duration; the message quotes it. (The flag's
+/// name is added by clap, which calls the parsers below.)
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum DurationError {
+    /// Not a number with a known unit.
+    #[error("`{0}`: expected a duration like 60s, 500ms or 2m")]
+    Syntax(String),
+    /// Zero, negative or not finite.
+    #[error("`{0}`: expected a positive duration")]
+    NotPositive(String),
+    /// Longer than [`MAX_DURATION_S`].
+    #[error("`{0}`: expected at most {MAX_DURATION_S:e} s (116 days)")]
+    TooLong(String),
+}
+
+/// A CAN ID flag's value that is not an 11-bit-sized number; the message quotes it.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("`{text}`: expected a CAN id like 0x100: {source}")]
+pub struct IdError {
+    /// The value as given.
+    pub text: String,
+    /// Why it did not parse.
+    pub source: std::num::ParseIntError,
+}
+
 /// [`parse_duration`] in seconds, for options kept as `f64` (`run --duration`).
-pub fn parse_duration_s(s: &str) -> Result<f64, String> {
+pub fn parse_duration_s(s: &str) -> Result<f64, DurationError> {
     parse_duration(s).map(|d| d.as_secs_f64())
 }
 
 /// Parses `60s`, `500ms`, `2m`, `1h`, `250us`, `1.5` (seconds): positive and at most
 /// [`MAX_DURATION_S`].
-pub fn parse_duration(s: &str) -> Result<Duration, String> {
+pub fn parse_duration(s: &str) -> Result<Duration, DurationError> {
     let s = s.trim();
     let (num, scale) = if let Some(n) = s.strip_suffix("ms") {
         (n, 1e-3)
@@ -41,27 +66,28 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
     let v: f64 = num
         .trim()
         .parse()
-        .map_err(|_| format!("`{s}`: expected a duration like 60s, 500ms or 2m"))?;
+        .map_err(|_| DurationError::Syntax(s.to_string()))?;
     if !(v.is_finite() && v > 0.0) {
-        return Err(format!("`{s}`: expected a positive duration"));
+        return Err(DurationError::NotPositive(s.to_string()));
     }
     let secs = v * scale;
     if secs > MAX_DURATION_S {
-        return Err(format!(
-            "`{s}`: expected at most {MAX_DURATION_S:e} s (116 days)"
-        ));
+        return Err(DurationError::TooLong(s.to_string()));
     }
     Ok(Duration::from_secs_f64(secs))
 }
 
 /// Parses a CAN ID or base ID given as `0x100` or `256`.
-pub fn parse_id(s: &str) -> Result<u16, String> {
+pub fn parse_id(s: &str) -> Result<u16, IdError> {
     let t = s.trim();
     let r = match t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
         Some(h) => u16::from_str_radix(h, 16),
         None => t.parse(),
     };
-    r.map_err(|e| format!("`{s}`: expected a CAN id like 0x100: {e}"))
+    r.map_err(|source| IdError {
+        text: s.to_string(),
+        source,
+    })
 }
 
 /// Loads `path` or, without one, the built-in paper configuration.
@@ -266,7 +292,7 @@ impl PeerArgs {
         let rt_req = self.rt_request(cfg);
         serve(
             spec,
-            || -> Result<(), String> {
+            || -> Result<(), PeerRtError> {
                 let rt = apply_peer_rt(&rt_req)?;
                 crate::process::stderr_line(format_args!(
                     "{tag}: bench '{}', waiting for the runner; {rt}",
@@ -438,10 +464,15 @@ pub fn peer_rt_request(
     )
 }
 
+/// A peer's scheduling could not be applied.
+#[derive(Debug, thiserror::Error)]
+#[error("scheduling: {0}")]
+pub struct PeerRtError(#[from] pub SchedError);
+
 /// Applies `req` to the calling thread and sets a 1 ns timer slack, so the spin window
 /// opens when planned even under SCHED_OTHER (default slack 50 µs).
-pub fn apply_peer_rt(req: &RtRequest) -> Result<RtObtained, String> {
+pub fn apply_peer_rt(req: &RtRequest) -> Result<RtObtained, PeerRtError> {
     // SAFETY: prctl with an integer argument; no memory involved.
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
-    apply_rt(req).map_err(|e| format!("scheduling: {e}"))
+    Ok(apply_rt(req)?)
 }
