@@ -135,7 +135,7 @@ pub fn main(a: &JitterArgs) -> CmdResult {
         e => CmdError::fault(format!("jitter: {e}")),
     })?;
     let overlay = match &against {
-        Some(ct) => Some(write_overlay(&report, ct, &a.svg).map_err(CmdError::fault)?),
+        Some(ct) => Some(write_overlay(&report, ct, &a.svg)?),
         None => None,
     };
     let text = match (a.json, overlay) {
@@ -397,16 +397,18 @@ pub fn run_jitter(opts: &JitterOptions, stop: &AtomicBool) -> Result<JitterRepor
 }
 
 /// Draws our histogram over cyclictest's into `svg`; returns both summaries (whole µs,
-/// truncated as cyclictest reports them).
+/// truncated as cyclictest reports them). A failed write is a fault (exit 1): the
+/// measurement has run.
 fn write_overlay(
     report: &JitterReport,
     ct: &cyclictest::CyclictestHistogram,
     svg: &std::path::Path,
-) -> Result<serde_json::Value, String> {
+) -> Result<serde_json::Value, CmdError> {
     let (ours, over) = cyclictest::bucket_ours(&report.latency_us, ct.counts.len());
     let max_us = report.timing.latency.max_ns / 1000;
     let chart = cyclictest::overlay_chart(&ours, over, max_us, ct);
-    std::fs::write(svg, chart.to_svg()).map_err(|e| format!("jitter: {}: {e}", svg.display()))?;
+    std::fs::write(svg, chart.to_svg())
+        .map_err(|e| CmdError::fault(format!("jitter: {}: {e}", svg.display())))?;
     let ours_ct = cyclictest::CyclictestHistogram {
         threads: 1,
         counts: ours,

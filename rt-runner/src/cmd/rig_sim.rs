@@ -186,22 +186,50 @@ pub struct RigSimArgs {
     pub quiet: bool,
 }
 
-fn parse_burst(s: &str) -> Result<(u64, u64), String> {
+/// A `--drop-burst` value that is not `START:LEN`; the message quotes it.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum BurstError {
+    /// No `:`.
+    #[error("`{0}`: expected START:LEN, e.g. 100:20")]
+    Syntax(String),
+    /// START is not a whole number.
+    #[error("`{text}`: START: {source}")]
+    Start {
+        /// The value as given.
+        text: String,
+        /// Why it did not parse.
+        source: std::num::ParseIntError,
+    },
+    /// LEN is not a whole number.
+    #[error("`{text}`: LEN: {source}")]
+    Len {
+        /// The value as given.
+        text: String,
+        /// Why it did not parse.
+        source: std::num::ParseIntError,
+    },
+    /// START or LEN is 0.
+    #[error("`{0}`: START and LEN must be at least 1 (answers count from 1)")]
+    Zero(String),
+}
+
+fn parse_burst(s: &str) -> Result<(u64, u64), BurstError> {
     let (a, b) = s
         .split_once(':')
-        .ok_or_else(|| format!("`{s}`: expected START:LEN, e.g. 100:20"))?;
+        .ok_or_else(|| BurstError::Syntax(s.to_string()))?;
     let start = a
         .trim()
         .parse::<u64>()
-        .map_err(|e| format!("`{s}`: START: {e}"))?;
-    let len = b
-        .trim()
-        .parse::<u64>()
-        .map_err(|e| format!("`{s}`: LEN: {e}"))?;
+        .map_err(|source| BurstError::Start {
+            text: s.to_string(),
+            source,
+        })?;
+    let len = b.trim().parse::<u64>().map_err(|source| BurstError::Len {
+        text: s.to_string(),
+        source,
+    })?;
     if start == 0 || len == 0 {
-        return Err(format!(
-            "`{s}`: START and LEN must be at least 1 (answers count from 1)"
-        ));
+        return Err(BurstError::Zero(s.to_string()));
     }
     Ok((start, len))
 }

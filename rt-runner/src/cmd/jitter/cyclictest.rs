@@ -49,12 +49,81 @@ fn percentile(counts: &[u64], cycles: u64, max_us: u64, q: f64) -> u64 {
     max_us
 }
 
-fn columns(line: &str, key: &str, lineno: usize) -> Result<Vec<u64>, String> {
+/// Why a cyclictest `-h` output could not be read; the message names the line (from 1)
+/// and what was expected there.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum CyclictestError {
+    /// A summary line (`# Max Latencies:` …) with a cell that is not a whole number.
+    #[error("line {line}: `{key}` expected one whole number per thread, got `{got}`")]
+    Column {
+        /// Line number.
+        line: usize,
+        /// The summary key, e.g. `# Max Latencies:`.
+        key: &'static str,
+        /// The cell.
+        got: String,
+    },
+    /// A histogram row that is not `<µs> <count>…`.
+    #[error(
+        "line {line}: expected a histogram row `<latency µs> <count per thread>…`, got `{got}`"
+    )]
+    Row {
+        /// Line number.
+        line: usize,
+        /// The row.
+        got: String,
+    },
+    /// A histogram row with another number of count columns than the rows before.
+    #[error("line {line}: expected {expected} count column(s) like the rows before, got {got}")]
+    RowColumns {
+        /// Line number.
+        line: usize,
+        /// Columns expected.
+        expected: usize,
+        /// Columns found.
+        got: usize,
+    },
+    /// A bucket out of sequence.
+    #[error(
+        "line {line}: expected bucket {expected} (buckets are consecutive from 0 µs), got {got}"
+    )]
+    Bucket {
+        /// Line number.
+        line: usize,
+        /// The next bucket.
+        expected: usize,
+        /// The bucket found.
+        got: usize,
+    },
+    /// No histogram at all.
+    #[error(
+        "no histogram: expected cyclictest's `-h N` output (a `# Histogram` line and \
+         `<µs> <count>` rows); was it run with -h?"
+    )]
+    NoHistogram,
+    /// A summary line is missing, e.g. `Max Latencies`.
+    #[error("no `# {0}:` line (the file is cut short?)")]
+    Missing(&'static str),
+    /// A summary line with another number of columns than the histogram has threads.
+    #[error("`# {what}:` has {got} column(s) for {threads} thread(s) in the histogram")]
+    SummaryColumns {
+        /// The summary, e.g. `Max Latencies`.
+        what: &'static str,
+        /// Columns found.
+        got: usize,
+        /// Threads in the histogram.
+        threads: usize,
+    },
+}
+
+fn columns(line: &str, key: &'static str, lineno: usize) -> Result<Vec<u64>, CyclictestError> {
     line[key.len()..]
         .split_whitespace()
         .map(|t| {
-            t.parse::<u64>().map_err(|_| {
-                format!("line {lineno}: `{key}` expected one whole number per thread, got `{t}`")
+            t.parse::<u64>().map_err(|_| CyclictestError::Column {
+                line: lineno,
+                key,
+                got: t.to_string(),
             })
         })
         .collect()
@@ -62,7 +131,7 @@ fn columns(line: &str, key: &str, lineno: usize) -> Result<Vec<u64>, String> {
 
 /// Parses cyclictest's `-h` output (its stdout, as printed; the `T:` lines of a run
 /// without `-q` are ignored). Errors name the line and what was expected.
-pub fn parse(text: &str) -> Result<CyclictestHistogram, String> {
+pub fn parse(text: &str) -> Result<CyclictestHistogram, CyclictestError> {
     let mut counts: Vec<u64> = Vec::new();
     let mut threads = 0usize;
     let (mut overflows, mut min, mut max, mut saw_hist) = (None, None, None, false);
@@ -90,42 +159,41 @@ pub fn parse(text: &str) -> Result<CyclictestHistogram, String> {
         let bucket = it.next().and_then(|t| t.parse::<usize>().ok());
         let cells: Result<Vec<u64>, _> = it.map(str::parse::<u64>).collect();
         let (Some(bucket), Ok(cells)) = (bucket, cells) else {
-            return Err(format!(
-                "line {lineno}: expected a histogram row `<latency µs> <count per thread>…`, got `{line}`"
-            ));
+            return Err(CyclictestError::Row {
+                line: lineno,
+                got: line.to_string(),
+            });
         };
         if cells.is_empty() || (threads != 0 && cells.len() != threads) {
-            return Err(format!(
-                "line {lineno}: expected {} count column(s) like the rows before, got {}",
-                threads.max(1),
-                cells.len()
-            ));
+            return Err(CyclictestError::RowColumns {
+                line: lineno,
+                expected: threads.max(1),
+                got: cells.len(),
+            });
         }
         threads = cells.len();
         if bucket != counts.len() {
-            return Err(format!(
-                "line {lineno}: expected bucket {} (buckets are consecutive from 0 µs), got {bucket}",
-                counts.len()
-            ));
+            return Err(CyclictestError::Bucket {
+                line: lineno,
+                expected: counts.len(),
+                got: bucket,
+            });
         }
         counts.push(cells.iter().sum());
     }
     if !saw_hist || counts.is_empty() {
-        return Err(
-            "no histogram: expected cyclictest's `-h N` output (a `# Histogram` line and \
-             `<µs> <count>` rows); was it run with -h?"
-                .into(),
-        );
+        return Err(CyclictestError::NoHistogram);
     }
-    let max = max.ok_or("no `# Max Latencies:` line (the file is cut short?)")?;
-    let min = min.ok_or("no `# Min Latencies:` line (the file is cut short?)")?;
-    let overflows = overflows.ok_or("no `# Histogram Overflows:` line (the file is cut short?)")?;
+    let max = max.ok_or(CyclictestError::Missing("Max Latencies"))?;
+    let min = min.ok_or(CyclictestError::Missing("Min Latencies"))?;
+    let overflows = overflows.ok_or(CyclictestError::Missing("Histogram Overflows"))?;
     for (what, v) in [("Max Latencies", &max), ("Histogram Overflows", &overflows)] {
         if v.len() != threads {
-            return Err(format!(
-                "`# {what}:` has {} column(s) for {threads} thread(s) in the histogram",
-                v.len()
-            ));
+            return Err(CyclictestError::SummaryColumns {
+                what,
+                got: v.len(),
+                threads,
+            });
         }
     }
     Ok(CyclictestHistogram {
@@ -271,14 +339,21 @@ mod tests {
 
     #[test]
     fn bad_input_names_the_line_and_what_was_expected() {
-        let e = parse("# Histogram\n000000 000001\n000002 000001\n").unwrap_err();
+        let e = parse("# Histogram\n000000 000001\n000002 000001\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("line 3") && e.contains("bucket 1"), "{e}");
-        let e = parse("# Histogram\n000000 abc\n").unwrap_err();
+        let e = parse("# Histogram\n000000 abc\n").unwrap_err().to_string();
         assert!(e.contains("line 2") && e.contains("histogram row"), "{e}");
-        let e = parse("T: 0 ( 1) P:80 I:1000 C: 10 Min: 1 Act: 2 Avg: 2 Max: 3\n").unwrap_err();
+        let e = parse("T: 0 ( 1) P:80 I:1000 C: 10 Min: 1 Act: 2 Avg: 2 Max: 3\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("-h"), "{e}");
         let cut = &ONE[..ONE.find("# Max").unwrap()];
-        assert!(parse(cut).unwrap_err().contains("Max Latencies"));
+        assert!(parse(cut)
+            .unwrap_err()
+            .to_string()
+            .contains("no `# Max Latencies:` line"));
     }
 
     #[test]
