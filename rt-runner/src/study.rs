@@ -384,7 +384,8 @@ impl Study {
     /// every factor key exists in the config (the base config is parsed with each
     /// factor set, so an unknown key is refused by name).
     pub fn load(path: &Path) -> Result<Self, StudyError> {
-        let text = read_input_file(path, MAX_TOML_BYTES, "study file").map_err(StudyError::Read)?;
+        let text = read_input_file(path, MAX_TOML_BYTES, "study file")
+            .map_err(|e| StudyError::Read(e.to_string()))?;
         let file: StudyFile = toml::from_str(&text).map_err(|e| StudyError::Parse {
             path: path.display().to_string(),
             msg: e.message().to_string(),

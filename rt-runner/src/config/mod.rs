@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 pub(crate) use resolve::Designs;
-pub use resolve::{read_input_file, ModelSetup};
+pub use resolve::{read_input_file, InputFileError, ModelSetup};
 pub use sections::*;
 
 /// Largest TOML input accepted (a config or a vehicle file), bytes: 4 MiB. The commented
@@ -168,7 +168,7 @@ impl BenchConfig {
     /// directory is refused; commands read stdin only when given `-`).
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = read_input_file(path, MAX_TOML_BYTES, "config file")
-            .map_err(|e| ConfigError::new("", e).in_file(path))?;
+            .map_err(|e| ConfigError::new("", e.to_string()).in_file(path))?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let mut cfg = Self::from_toml(&text, &base).map_err(|e| e.in_file(path))?;
         cfg.source_path = Some(path.to_path_buf());

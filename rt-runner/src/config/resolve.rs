@@ -17,6 +17,56 @@ use super::{
     VehicleSpec, MAX_CSV_BYTES, MAX_TOML_BYTES,
 };
 
+/// Why [`read_input_file`] refused a file; the message names the file (`what` and path)
+/// and what was expected.
+#[derive(Debug, thiserror::Error)]
+pub enum InputFileError {
+    /// The file cannot be stat'ed, opened or read.
+    #[error("cannot read {what} {}: {source}", .path.display())]
+    Read {
+        /// E.g. "config file".
+        what: String,
+        /// The file.
+        path: std::path::PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// Not a regular file (a directory, a FIFO, a device …).
+    #[error("{what} {} is {kind}: expected a regular file{hint}", .path.display())]
+    NotRegular {
+        /// E.g. "config file".
+        what: String,
+        /// The file.
+        path: std::path::PathBuf,
+        /// What it is instead, e.g. "a FIFO (named pipe)".
+        kind: &'static str,
+        /// How to do it instead (empty if nothing to add).
+        hint: &'static str,
+    },
+    /// Larger than the limit.
+    #[error("{what} {} is {bytes} bytes: expected at most {limit} ({} MiB)", .path.display(), .limit >> 20)]
+    TooBig {
+        /// E.g. "config file".
+        what: String,
+        /// The file.
+        path: std::path::PathBuf,
+        /// Its size (or the bytes read so far), bytes.
+        bytes: u64,
+        /// The limit, bytes.
+        limit: u64,
+    },
+    /// Not UTF-8.
+    #[error("{what} {} is not UTF-8 text (invalid byte at offset {offset})", .path.display())]
+    NotUtf8 {
+        /// E.g. "config file".
+        what: String,
+        /// The file.
+        path: std::path::PathBuf,
+        /// The first invalid byte.
+        offset: usize,
+    },
+}
+
 /// Reads an input file (`what`: "config file", "vehicle file", "CSV road") as UTF-8 text.
 ///
 /// Only a regular file (or a symlink to one) of at most `limit` bytes is read: a FIFO
@@ -24,9 +74,13 @@ use super::{
 /// `/dev/null` is an empty config, and a huge file would be read whole into memory. The
 /// size is checked before reading and the read stops at `limit + 1` bytes, so a file
 /// that grows meanwhile is refused too. The error names the file and what was expected.
-pub fn read_input_file(path: &Path, limit: u64, what: &str) -> Result<String, String> {
-    let shown = path.display();
-    let meta = std::fs::metadata(path).map_err(|e| format!("cannot read {what} {shown}: {e}"))?;
+pub fn read_input_file(path: &Path, limit: u64, what: &str) -> Result<String, InputFileError> {
+    let read = |source| InputFileError::Read {
+        what: what.to_string(),
+        path: path.to_path_buf(),
+        source,
+    };
+    let meta = std::fs::metadata(path).map_err(read)?;
     let ft = meta.file_type();
     if !ft.is_file() {
         let kind = if ft.is_dir() {
@@ -47,33 +101,32 @@ pub fn read_input_file(path: &Path, limit: u64, what: &str) -> Result<String, St
         } else {
             ""
         };
-        return Err(format!(
-            "{what} {shown} is {kind}: expected a regular file{hint}"
-        ));
+        return Err(InputFileError::NotRegular {
+            what: what.to_string(),
+            path: path.to_path_buf(),
+            kind,
+            hint,
+        });
     }
-    let too_big = |n: u64| {
-        format!(
-            "{what} {shown} is {n} bytes: expected at most {} ({} MiB)",
-            limit,
-            limit >> 20
-        )
+    let too_big = |bytes: u64| InputFileError::TooBig {
+        what: what.to_string(),
+        path: path.to_path_buf(),
+        bytes,
+        limit,
     };
     if meta.len() > limit {
         return Err(too_big(meta.len()));
     }
-    let file = std::fs::File::open(path).map_err(|e| format!("cannot read {what} {shown}: {e}"))?;
+    let file = std::fs::File::open(path).map_err(read)?;
     let mut bytes = Vec::with_capacity(meta.len() as usize);
-    file.take(limit + 1)
-        .read_to_end(&mut bytes)
-        .map_err(|e| format!("cannot read {what} {shown}: {e}"))?;
+    file.take(limit + 1).read_to_end(&mut bytes).map_err(read)?;
     if bytes.len() as u64 > limit {
         return Err(too_big(bytes.len() as u64));
     }
-    String::from_utf8(bytes).map_err(|e| {
-        format!(
-            "{what} {shown} is not UTF-8 text (invalid byte at offset {})",
-            e.utf8_error().valid_up_to()
-        )
+    String::from_utf8(bytes).map_err(|e| InputFileError::NotUtf8 {
+        what: what.to_string(),
+        path: path.to_path_buf(),
+        offset: e.utf8_error().valid_up_to(),
     })
 }
 
@@ -187,7 +240,7 @@ impl BenchConfig {
         };
         let path = self.base_dir.join(f);
         let text = read_input_file(&path, MAX_TOML_BYTES, "vehicle file")
-            .map_err(|e| ConfigError::new("vehicle.file", e))?;
+            .map_err(|e| ConfigError::new("vehicle.file", e.to_string()))?;
         let file: VehicleSpec = toml::from_str(&text).map_err(|e| toml_error(&e).in_file(&path))?;
         if file.file.is_some() {
             return Err(ConfigError::new(
@@ -288,7 +341,7 @@ impl BenchConfig {
             ProfileSpec::Csv { file } => {
                 let path = self.base_dir.join(file);
                 let text = read_input_file(&path, MAX_CSV_BYTES, "CSV road")
-                    .map_err(|e| ConfigError::new("road.profile.file", e))?;
+                    .map_err(|e| ConfigError::new("road.profile.file", e.to_string()))?;
                 RoadProfile::Tabulated(TabulatedRoad::from_csv(&text).map_err(|e| {
                     ConfigError::new("road.profile.file", format!("{}: {e}", path.display()))
                 })?)
