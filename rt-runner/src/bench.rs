@@ -58,13 +58,14 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
     /// Builds a bench with the given links. The setup must be validated.
     pub fn new(setup: &ModelSetup, actuators: A, controller: C, safety: SafetyLimits) -> Self {
         let a = &setup.actuator;
+        let envelope = CommandEnvelope::new(a.max_force_n, a.max_slew_n_per_s, setup.dt_s)
+            .expect("actuator limits validated with the config");
         Self {
             actuators,
             controller,
-            supervisor: Supervisor::new(safety, a, setup.dt_s),
+            supervisor: Supervisor::new(safety, a, setup.dt_s, &envelope),
             car: VirtualCar::new(setup),
-            envelope: CommandEnvelope::new(a.max_force_n, a.max_slew_n_per_s, setup.dt_s)
-                .expect("actuator limits validated with the config"),
+            envelope,
             last_output: ControllerOutput::default(),
             cycle: 0,
         }

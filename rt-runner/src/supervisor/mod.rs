@@ -24,8 +24,8 @@ mod limits;
 mod types;
 
 use controller::{
-    check_enable_force, ActuatorCommand, ActuatorLimits, BumplessEnable, EnvelopeFlags,
-    FollowingErrorMonitor, HydraulicPressure, LimitDetector, TripAction,
+    check_enable_force, ActuatorCommand, ActuatorLimits, BumplessEnable, CommandEnvelope,
+    EnvelopeFlags, FollowingErrorMonitor, HydraulicPressure, LimitDetector, TripAction,
 };
 use plant::PlantOutputs;
 
@@ -133,11 +133,17 @@ pub struct Supervisor {
 
 impl Supervisor {
     /// A supervisor in [`BenchPhase::Connecting`] for actuators with `actuator`'s limits,
-    /// cycling every `dt_s`.
+    /// cycling every `dt_s`, whose commands pass `envelope` (the enable waits for the
+    /// tracked setpoint to be within one of its steps of the measured force).
     ///
     /// # Panics
     /// If the limits or the period are not valid (configs are validated before this).
-    pub fn new(limits: SafetyLimits, actuator: &ActuatorLimits, dt_s: f64) -> Self {
+    pub fn new(
+        limits: SafetyLimits,
+        actuator: &ActuatorLimits,
+        dt_s: f64,
+        envelope: &CommandEnvelope,
+    ) -> Self {
         let bumpless = BumplessEnable::new(
             limits.enable_ramp_slew_n_per_s(actuator.max_slew_n_per_s),
             dt_s,
@@ -150,10 +156,6 @@ impl Supervisor {
             limits.following_error.detector(),
         )
         .expect("actuator limits validated with the config");
-        let max_step_n =
-            controller::CommandEnvelope::new(actuator.max_force_n, actuator.max_slew_n_per_s, dt_s)
-                .expect("actuator limits validated with the config")
-                .max_step_n();
         Self {
             detectors: Detectors {
                 stroke: limits.stroke.detector(),
@@ -165,7 +167,7 @@ impl Supervisor {
             limits,
             following,
             bumpless,
-            max_step_n,
+            max_step_n: envelope.max_step_n(),
             phase: BenchPhase::Connecting,
             safe_reason: None,
             tripped: None,
@@ -256,8 +258,8 @@ impl Supervisor {
 
     /// Step 1: cycle `cycle`'s feedback. Missing feedback holds the last measured force
     /// (the plant stays continuous meanwhile); too much of it under force control, or a
-    /// lost peer at any time, requests the safe state. Returns whether it was fresh.
-    pub fn read(&mut self, cycle: u64, feedback: FeedbackRead) -> bool {
+    /// lost peer at any time, requests the safe state.
+    pub fn read(&mut self, cycle: u64, feedback: FeedbackRead) {
         self.cycle = cycle;
         self.fresh = match feedback {
             FeedbackRead::Fresh(fb) => {
@@ -285,7 +287,6 @@ impl Supervisor {
                 false
             }
         };
-        self.fresh
     }
 
     /// Step 2: the lifecycle and the interlocks, on the rig's report of step 1 at
@@ -639,12 +640,11 @@ mod tests {
     //! The supervisor alone: no links, no plant. A rig is a [`RigReport`] and a measured
     //! force that each test writes; the car's outputs are a [`PlantOutputs`] at rest.
     use super::*;
-    use controller::CommandEnvelope;
 
     const DT_S: f64 = 1e-3;
 
     fn supervisor(limits: SafetyLimits) -> Supervisor {
-        Supervisor::new(limits, &ActuatorLimits::PAPER, DT_S)
+        Supervisor::new(limits, &ActuatorLimits::PAPER, DT_S, &envelope())
     }
 
     fn at_rest() -> PlantOutputs {

@@ -117,7 +117,6 @@ fn is_down_errno(e: i32) -> bool {
     matches!(e, libc::ENETDOWN | libc::ENODEV | libc::ENXIO | libc::EBADF)
 }
 
-/// Explains an open failure, naming the interface and the likely fix.
 /// Why a CAN socket could not be opened. All are refusals: nothing was sent.
 #[derive(Debug, thiserror::Error)]
 pub enum SocketError {
@@ -159,6 +158,7 @@ fn open_error(iface: &str, e: std::io::Error) -> SocketError {
     }
 }
 
+/// Explains an open failure, naming the interface and the likely fix.
 fn open_message(iface: &str, e: &std::io::Error) -> String {
     let hint = match e.raw_os_error() {
         Some(libc::ENODEV) => format!(
