@@ -35,11 +35,32 @@ pub const WHEELBASE_TOLERANCE: f64 = 0.05;
 /// longer wait is a bench nobody is watching.
 pub const MAX_CONNECT_TIMEOUT_MS: u64 = 120_000;
 
-fn finite_in(key: &str, v: f64, lo: f64, hi: f64, what: &str) -> Result<(), ConfigError> {
+/// `v` for a message, in at most about two dozen characters: Rust's shortest
+/// round-trip form (`{}`) as the user typed it, unless that is long (`1e300` would be
+/// 301 digits, `1e-300` as many zeros), then scientific (`1e300`).
+pub fn shown(v: f64) -> String {
+    let plain = format!("{v}");
+    if plain.len() > 24 {
+        format!("{v:e}")
+    } else {
+        plain
+    }
+}
+
+pub(crate) fn finite_in(
+    key: &str,
+    v: f64,
+    lo: f64,
+    hi: f64,
+    what: &str,
+) -> Result<(), ConfigError> {
     if v.is_finite() && v >= lo && v <= hi {
         Ok(())
     } else {
-        Err(ConfigError::new(key, format!("= {v}: expected {what}")))
+        Err(ConfigError::new(
+            key,
+            format!("= {}: expected {what}", shown(v)),
+        ))
     }
 }
 
@@ -49,7 +70,7 @@ fn positive(key: &str, v: f64) -> Result<(), ConfigError> {
     } else {
         Err(ConfigError::new(
             key,
-            format!("= {v}: expected a finite number > 0"),
+            format!("= {}: expected a finite number > 0", shown(v)),
         ))
     }
 }
@@ -375,7 +396,7 @@ impl BenchConfig {
         Ok(())
     }
 
-    /// `[matrix]` and `[sweep]`.
+    /// `[matrix]`, `[sweep]` and `[tune]`.
     fn validate_offline(&self) -> Result<(), ConfigError> {
         let m = &self.matrix;
         if m.speeds_kmh.is_empty() {
@@ -429,7 +450,57 @@ impl BenchConfig {
             1.0,
             "a fraction from -1 to 1",
         )?;
-        Ok(())
+        self.validate_tune()
+    }
+
+    /// `[tune]`: the search's sizes and the score's weights and floors. `tune` with a
+    /// NaN step or weight would search nothing and print the start as its best, so every
+    /// key is checked, for every command (as `[matrix]` and `[sweep]` are).
+    fn validate_tune(&self) -> Result<(), ConfigError> {
+        let t = &self.tune;
+        for (key, v, hi) in [
+            ("tune.starts", t.starts, 1000),
+            ("tune.iterations", t.iterations, 100_000),
+        ] {
+            if !(1..=hi).contains(&v) {
+                return Err(ConfigError::new(key, format!("= {v}: expected 1 to {hi}")));
+            }
+        }
+        // The search is in log10 of the parameters, over at most 17 decades.
+        finite_in(
+            "tune.step",
+            t.step,
+            1e-3,
+            10.0,
+            "an initial simplex step in decades (log10), 0.001 to 10",
+        )?;
+        finite_in(
+            "tune.restart_spread",
+            t.restart_spread,
+            0.0,
+            10.0,
+            "a restart perturbation in decades (log10), 0 to 10",
+        )?;
+        finite_in(
+            "tune.worst_weight",
+            t.worst_weight,
+            0.0,
+            100.0,
+            "a weight from 0 to 100 (the average reduction has weight 1)",
+        )?;
+        for (key, v) in [
+            ("tune.min_rms_reduction", t.min_rms_reduction),
+            ("tune.min_pitch_reduction", t.min_pitch_reduction),
+        ] {
+            finite_in(key, v, -1.0, 1.0, "a fraction from -1 to 1 (1 is 100%)")?;
+        }
+        finite_in(
+            "tune.max_tyre_force_increase",
+            t.max_tyre_force_increase,
+            -1.0,
+            10.0,
+            "a fraction from -1 to 10 (1 is +100%)",
+        )
     }
 
     /// The transport sections the topology uses.
