@@ -458,11 +458,13 @@ impl ControlSummary {
                     "N",
                 ),
             ] {
-                let _ = writeln!(
-                    s,
-                    "  {name:<24} {a:>10.4} {b:>10.4} {:>+7.1}%  {unit}",
-                    pct(b, a)
-                );
+                // A zero baseline (a flat road) has no relative change, not "NaN%".
+                let change = if a == 0.0 {
+                    "n/a (passive baseline is zero)".to_string()
+                } else {
+                    format!("{:>+7.1}%", pct(b, a))
+                };
+                let _ = writeln!(s, "  {name:<24} {a:>10.4} {b:>10.4} {change}  {unit}");
             }
         }
         s

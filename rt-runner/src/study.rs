@@ -25,7 +25,12 @@ use std::path::{Path, PathBuf};
 use crate::config::{read_input_file, BenchConfig, ConfigError, IntegratorKind, MAX_TOML_BYTES};
 use crate::offline;
 
+mod check;
 mod rows;
+pub use check::{
+    Budget, CaseSet, CPU_CAP_S, MAX_FACTOR_STEPS, MAX_HORIZON_S, MAX_SHARD_ROW_BYTES,
+    MAX_STUDY_CASES, MEMORY_CAP_BYTES, NS_PER_CASE_CYCLE,
+};
 pub use rows::{read_csv, write_csv, CsvError, Row};
 
 /// Why a study could not be loaded or run, or a case could not be set up.
@@ -53,6 +58,14 @@ pub enum StudyError {
     /// A case's config is refused (its row's `invalid: …` status).
     #[error(transparent)]
     Case(#[from] ConfigError),
+    /// The study is larger than one invocation may take without `--force`
+    /// ([`Study::check_budget`]).
+    #[error("{0}")]
+    Budget(String),
+    /// `study merge`: a shard's rows do not prove the study (a case id out of place,
+    /// twice or missing, or a factor value the study does not give that case).
+    #[error("{0}")]
+    Merge(String),
     /// The worker threads could not be started.
     #[error("cannot start {threads} study threads: {source}")]
     Threads {
@@ -72,6 +85,31 @@ pub enum FactorError {
     /// A factorial range without enough steps.
     #[error("a range in a full factorial needs `steps` ≥ 2")]
     RangeSteps,
+    /// More levels than [`MAX_FACTOR_STEPS`].
+    #[error("`steps` = {0}: expected 2 to {MAX_FACTOR_STEPS} levels")]
+    TooManySteps(usize),
+    /// `values = []`.
+    #[error("`values` is empty: expected at least one level")]
+    EmptyValues,
+    /// A level that is NaN or infinite (shown bounded).
+    #[error("`values[{index}]` = {value}: expected a finite number")]
+    ValueNotFinite {
+        /// Its index in `values`.
+        index: usize,
+        /// The value, as shown.
+        value: String,
+    },
+    /// A `range` that is not finite or not increasing (values shown bounded).
+    #[error("`range` = [{lo}, {hi}]: expected finite numbers with min < max")]
+    BadRange {
+        /// The first bound, as shown.
+        lo: String,
+        /// The second bound, as shown.
+        hi: String,
+    },
+    /// `range` with `mean` or `sd`: a range is uniform.
+    #[error("`range` takes no `mean` or `sd` (a range is uniform; a normal distribution is `distribution = \"normal\"` with `mean` and `sd`)")]
+    RangeWithNormal,
     /// `steps` outside a factorial.
     #[error(
         "`steps` is for full factorial designs; Monte Carlo and LHS draw uniformly from `range`"
@@ -174,7 +212,9 @@ pub struct Study {
     metrics: Vec<Metric>,
     /// Levels per factor (factorial) or the LHS permutations (one per factor).
     levels: Vec<Vec<f64>>,
-    lhs_perm: Vec<Vec<usize>>,
+    /// Built on first use, not at load: a study too large to run is refused by
+    /// [`Self::check_budget`] before its permutations take any memory.
+    lhs_perm: std::sync::OnceLock<Vec<Vec<usize>>>,
     cases: usize,
     /// FNV-1a of the study file and the base config: shards of different studies never
     /// merge.
@@ -184,7 +224,7 @@ pub struct Study {
     batched: bool,
 }
 
-fn err(key: &str, msg: impl std::fmt::Display) -> StudyError {
+pub(crate) fn err(key: &str, msg: impl std::fmt::Display) -> StudyError {
     StudyError::Key {
         key: key.to_string(),
         msg: msg.to_string(),
@@ -298,6 +338,7 @@ impl Study {
             path: path.display().to_string(),
             msg: e.message().to_string(),
         })?;
+        check::check_file(&file)?;
         let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let base_path = dir.join(&file.base);
         let base_text = read_input_file(&base_path, MAX_TOML_BYTES, "study base config")
@@ -319,21 +360,7 @@ impl Study {
                 .collect::<Result<_, UnknownMetric>>()
                 .map_err(|e| err("metrics", e))?,
         };
-        let samples =
-            match (file.design, file.samples) {
-                (Design::FullFactorial, Some(_)) => return Err(err(
-                    "samples",
-                    "a full factorial has as many cases as level combinations; remove `samples`",
-                )),
-                (Design::FullFactorial, None) => 0,
-                (_, Some(n)) if n >= 1 => n,
-                _ => {
-                    return Err(err(
-                        "samples",
-                        "latin_hypercube and monte_carlo need `samples` ≥ 1",
-                    ))
-                }
-            };
+        let samples = check::samples(&file)?;
         let base_table: toml::Table = base_text
             .parse()
             .map_err(|e: toml::de::Error| err("base", e.message()))?;
@@ -349,16 +376,10 @@ impl Study {
                 .map_err(|e| err(&key, format!("not a settable numeric config key: {e}")))?;
         }
         let cases = match file.design {
-            Design::FullFactorial => levels.iter().map(Vec::len).product(),
+            Design::FullFactorial => check::factorial_cases(&levels)?,
             _ => samples,
         };
-        let lhs_perm = if file.design == Design::LatinHypercube {
-            (0..file.factors.len())
-                .map(|j| permutation(samples, file.seed, j as u64))
-                .collect()
-        } else {
-            Vec::new()
-        };
+        let horizon_s = check::horizon(&file, &base)?;
         let fingerprint = fnv1a(
             base_text.as_bytes(),
             fnv1a(text.as_bytes(), 0xcbf2_9ce4_8422_2325),
@@ -368,7 +389,7 @@ impl Study {
             plant::TyreModel::Unilateral => IntegratorKind::Rk4,
         });
         Ok(Self {
-            horizon_s: file.horizon_s.unwrap_or(base.run.duration_s),
+            horizon_s,
             file,
             base_table,
             base,
@@ -376,7 +397,7 @@ impl Study {
             base_dir,
             metrics,
             levels,
-            lhs_perm,
+            lhs_perm: std::sync::OnceLock::new(),
             cases,
             fingerprint,
             batched: true,
@@ -417,12 +438,21 @@ impl Study {
                         v
                     }
                     d => {
-                        let p = u((d == Design::LatinHypercube).then(|| self.lhs_perm[j][i]));
+                        let p = u((d == Design::LatinHypercube).then(|| self.lhs_perm()[j][i]));
                         draw(f, &self.levels[j], p)
                     }
                 }
             })
             .collect()
+    }
+
+    /// The Latin hypercube's permutations, one per factor (built on first use).
+    fn lhs_perm(&self) -> &[Vec<usize>] {
+        self.lhs_perm.get_or_init(|| {
+            (0..self.file.factors.len())
+                .map(|j| permutation(self.cases, self.file.seed, j as u64))
+                .collect()
+        })
     }
 
     /// The base config with case `i`'s values, and the study's integrator written out
@@ -605,6 +635,30 @@ impl Study {
         (k..self.cases).step_by(n.max(1))
     }
 
+    /// How many cases shard `k` of `n` has ([`Self::shard_cases`], counted without
+    /// walking them).
+    pub fn shard_len(&self, k: usize, n: usize) -> usize {
+        let n = n.max(1);
+        if k >= self.cases {
+            0
+        } else {
+            (self.cases - k).div_ceil(n)
+        }
+    }
+
+    /// [`Self::run_all`] of shard `k` of `n`, its case ids generated as they run, never
+    /// gathered into a list: the rows (a few hundred bytes a case) are what is kept.
+    pub fn run_shard(
+        &self,
+        k: usize,
+        n: usize,
+        threads: Option<usize>,
+        progress: impl Fn() + Sync,
+    ) -> Result<Vec<Row>, StudyError> {
+        let n = n.max(1);
+        self.run_indexed(self.shard_len(k, n), |j| k + j * n, threads, progress)
+    }
+
     /// Runs `cases` on a rayon pool of `threads` threads (default every core); rows in
     /// case order whatever the scheduling (each row depends only on its case index).
     /// Consecutive cases go [`offline::batch::LANES`] to a task through
@@ -618,6 +672,19 @@ impl Study {
         threads: Option<usize>,
         progress: impl Fn() + Sync,
     ) -> Result<Vec<Row>, StudyError> {
+        self.run_indexed(cases.len(), |j| cases[j], threads, progress)
+    }
+
+    /// [`Self::run_all`] of the `count` cases `case_of(0)`, `case_of(1)`, …: batched
+    /// [`offline::batch::LANES`] consecutive positions to a task, as `run_all` chunks
+    /// its list, so both give the same rows.
+    fn run_indexed(
+        &self,
+        count: usize,
+        case_of: impl Fn(usize) -> usize + Sync,
+        threads: Option<usize>,
+        progress: impl Fn() + Sync,
+    ) -> Result<Vec<Row>, StudyError> {
         let threads = threads
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
             .max(1);
@@ -628,18 +695,21 @@ impl Study {
             .map_err(|source| StudyError::Threads { threads, source })?;
         // One task per batch of consecutive cases: a row depends only on its case, so
         // neither the grouping nor the scheduling changes a byte.
+        let lanes = if self.batched {
+            offline::batch::LANES
+        } else {
+            1
+        };
         let rows: Vec<Vec<Row>> = pool.install(|| {
-            cases
-                .par_chunks(if self.batched {
-                    offline::batch::LANES
-                } else {
-                    1
-                })
-                .map(|chunk| {
+            (0..count.div_ceil(lanes))
+                .into_par_iter()
+                .map(|c| {
                     if crate::process::stop_requested() {
                         return Vec::new();
                     }
-                    let rows = self.run_cases(chunk, self.batched);
+                    let chunk: Vec<usize> =
+                        (c * lanes..((c + 1) * lanes).min(count)).map(&case_of).collect();
+                    let rows = self.run_cases(&chunk, self.batched);
                     for _ in &rows {
                         progress();
                     }
@@ -689,15 +759,37 @@ impl Study {
 /// a continuous distribution).
 fn factor_levels(f: &FactorSpec, design: Design) -> Result<Vec<f64>, FactorError> {
     let finite = |v: f64| v.is_finite();
+    let shown = crate::config::shown;
     match (&f.values, f.range, &f.distribution) {
-        (Some(v), None, None) if !v.is_empty() && v.iter().all(|&x| finite(x)) => {
+        (Some(v), None, None) => {
             if f.steps.is_some() || f.mean.is_some() || f.sd.is_some() {
                 return Err(FactorError::ValuesWithOthers);
             }
+            if v.is_empty() {
+                return Err(FactorError::EmptyValues);
+            }
+            if let Some(index) = v.iter().position(|x| !x.is_finite()) {
+                return Err(FactorError::ValueNotFinite {
+                    index,
+                    value: shown(v[index]),
+                });
+            }
             Ok(v.clone())
         }
-        (None, Some([lo, hi]), None) if finite(lo) && finite(hi) && lo < hi => {
+        (None, Some([lo, hi]), None) => {
+            if !(finite(lo) && finite(hi) && lo < hi) {
+                return Err(FactorError::BadRange {
+                    lo: shown(lo),
+                    hi: shown(hi),
+                });
+            }
+            if f.mean.is_some() || f.sd.is_some() {
+                return Err(FactorError::RangeWithNormal);
+            }
             match (design, f.steps) {
+                (Design::FullFactorial, Some(n)) if n > MAX_FACTOR_STEPS => {
+                    Err(FactorError::TooManySteps(n))
+                }
                 (Design::FullFactorial, Some(n)) if n >= 2 => Ok((0..n)
                     .map(|k| lo + (hi - lo) * k as f64 / (n - 1) as f64)
                     .collect()),

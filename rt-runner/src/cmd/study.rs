@@ -6,7 +6,10 @@ use std::path::{Path, PathBuf};
 
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::progress::Progress;
-use crate::study::{read_csv, summary, write_csv, CsvError, Row, Study};
+use crate::config::read_input_file;
+use crate::study::{
+    read_csv, summary, write_csv, CaseSet, CsvError, Row, Study, MAX_SHARD_ROW_BYTES,
+};
 
 /// Options of `rt-runner study`.
 #[derive(Debug, clap::Args)]
@@ -23,9 +26,13 @@ pub struct StudyArgs {
     /// Output directory (created if missing).
     #[arg(long, default_value = "study-out")]
     pub out: PathBuf,
-    /// Worker threads (default: every core).
-    #[arg(long)]
+    /// Worker threads, 1 to 1024 (default: every core).
+    #[arg(long, value_parser = parse_threads)]
     pub threads: Option<usize>,
+    /// Run a study whose estimate exceeds the caps (4 GiB of memory, 24 core-hours for
+    /// this invocation; estimated from cases × 2 runs × horizon/period × 125 ns).
+    #[arg(long)]
+    pub force: bool,
     /// Run every case in the scalar lean cycle instead of eight to a batch: the
     /// reference the batched rows are checked against, byte for byte.
     #[arg(long)]
@@ -65,6 +72,18 @@ pub enum ShardError {
     /// K ≥ N, or N = 0.
     #[error("`{0}`: expected 0 ≤ K < N")]
     Range(String),
+}
+
+/// Most `--threads`: 1024, far beyond any node's cores (rayon starts every one).
+pub const MAX_THREADS: usize = 1024;
+
+fn parse_threads(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(n) if (1..=MAX_THREADS).contains(&n) => Ok(n),
+        _ => Err(format!(
+            "`{s}`: expected a whole number of worker threads, 1 to {MAX_THREADS}"
+        )),
+    }
 }
 
 fn parse_shard(s: &str) -> Result<(usize, usize), ShardError> {
@@ -166,13 +185,15 @@ pub fn main(args: &StudyArgs) -> CmdResult {
     let mut study =
         Study::load(path).map_err(|e| CmdError::refused(format!("{}: {e}", path.display())))?;
     study.set_batched(!args.scalar);
-    std::fs::create_dir_all(&args.out).map_err(|e| io(&args.out, e))?;
     let (k, n) = args.shard.unwrap_or((0, 1));
-    let cases: Vec<usize> = study.shard_cases(k, n).collect();
+    study
+        .check_budget(study.shard_len(k, n), args.force)
+        .map_err(|e| CmdError::refused(format!("{}: {e}", path.display())))?;
+    std::fs::create_dir_all(&args.out).map_err(|e| io(&args.out, e))?;
     let t0 = std::time::Instant::now();
-    let bar = Progress::new(cases.len() as u64, "study", false);
+    let bar = Progress::new(study.shard_len(k, n) as u64, "study", false);
     let rows = study
-        .run_all(&cases, args.threads, || bar.inc(1))
+        .run_shard(k, n, args.threads, || bar.inc(1))
         .map_err(|e| CmdError::refused(e.to_string()))?;
     bar.finish();
     if process::stop_requested() {
@@ -274,8 +295,14 @@ fn merge(dir: &Path, study_path: &Path) -> CmdResult {
     let columns = study.columns();
     let (f, m) = (study.factor_keys().len(), study.metrics().len());
     let mut rows = Vec::with_capacity(study.cases());
+    let mut seen = CaseSet::new(study.cases());
     for (k, _, p) in &shards {
-        let text = std::fs::read_to_string(p).map_err(|e| io(p, e))?;
+        // A regular file only (not a FIFO, nor a link to /dev/zero), and no larger than
+        // its rows can be: the `# …` line, the column header and MAX_SHARD_ROW_BYTES a
+        // case.
+        let limit = (study.shard_len(*k, n) as u64 + 2).saturating_mul(MAX_SHARD_ROW_BYTES);
+        let text = read_input_file(p, limit, "study shard")
+            .map_err(|e| CmdError::refused(e.to_string()))?;
         let (first, body) = text.split_once('\n').unwrap_or((&text, ""));
         let expect = format!(
             "# halfcar-hil study {:016x} shard {k}/{n} ",
@@ -296,14 +323,10 @@ fn merge(dir: &Path, study_path: &Path) -> CmdResult {
                 e => format!("{}: {e}", p.display()),
             })
         })?);
-        let expected = study.shard_cases(*k, n).count();
-        if rows.len() - before != expected {
-            return Err(CmdError::refused(format!(
-                "{}: {} rows, shard {k}/{n} has {expected} cases (an interrupted task? re-run it)",
-                p.display(),
-                rows.len() - before
-            )));
-        }
+        // Every case id once, in its shard, with the values the study gives it.
+        study
+            .check_shard_rows(&p.display().to_string(), *k, n, &rows[before..], &mut seen)
+            .map_err(|e| CmdError::refused(e.to_string()))?;
     }
     rows.sort_by_key(|r| r.case);
     let text = write_results(&study, &rows, dir)?;

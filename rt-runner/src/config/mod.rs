@@ -20,6 +20,7 @@ use serde::Deserialize;
 pub(crate) use resolve::Designs;
 pub use resolve::{read_input_file, InputFileError, ModelSetup};
 pub use sections::*;
+pub use validate::shown;
 
 /// Largest TOML input accepted (a config or a vehicle file), bytes: 4 MiB. The commented
 /// reference config is 4 KiB; anything near the limit is not a hand-written config (a log,
