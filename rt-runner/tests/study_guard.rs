@@ -133,9 +133,14 @@ fn a_study_it_cannot_compute_is_refused_by_key() {
         let out = dir.join(format!("out{i}"));
         let (code, shown) = rt(&["study", s.to_str().unwrap(), "--out", out.to_str().unwrap()]);
         if code != Some(2) || !shown.contains(expect) {
-            failures.push(format!("{what}: exit {code:?}, expected 2 with {expect:?}:\n  {shown}"));
+            failures.push(format!(
+                "{what}: exit {code:?}, expected 2 with {expect:?}:\n  {shown}"
+            ));
         } else if out.exists() {
-            failures.push(format!("{what}: refused, but {} was created", out.display()));
+            failures.push(format!(
+                "{what}: refused, but {} was created",
+                out.display()
+            ));
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
@@ -254,7 +259,9 @@ fn merge_proves_every_case_once_with_its_own_values() {
         let d = edited(&shards, &dir.join(format!("e{i}")), name, edit);
         let (code, shown) = rt(&["study", "merge", d.to_str().unwrap(), "--study", s]);
         if code != Some(2) || !shown.contains(expect) {
-            failures.push(format!("{what}: exit {code:?}, expected 2 with {expect:?}:\n  {shown}"));
+            failures.push(format!(
+                "{what}: exit {code:?}, expected 2 with {expect:?}:\n  {shown}"
+            ));
         } else if d.join("cases.csv").exists() {
             failures.push(format!("{what}: refused, but cases.csv was written"));
         }
@@ -272,7 +279,9 @@ fn merge_proves_every_case_once_with_its_own_values() {
     let (code, shown) = rt(&["study", "merge", d.to_str().unwrap(), "--study", s]);
     let expect = "shard-1-of-2.csv: case 0: belongs to shard 0/2, not to this shard 1/2";
     if code != Some(2) || !shown.contains(expect) {
-        failures.push(format!("a copied shard: exit {code:?}, expected 2 with {expect:?}:\n  {shown}"));
+        failures.push(format!(
+            "a copied shard: exit {code:?}, expected 2 with {expect:?}:\n  {shown}"
+        ));
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
@@ -287,12 +296,18 @@ fn merge_refuses_a_shard_that_is_not_a_regular_file() {
     std::os::unix::fs::symlink("/dev/zero", &one).unwrap();
     let (code, shown) = rt(&["study", "merge", shards.to_str().unwrap(), "--study", s]);
     assert_eq!(code, Some(2), "{shown}");
-    assert!(shown.contains("shard-1-of-2.csv") && shown.contains("character device"), "{shown}");
+    assert!(
+        shown.contains("shard-1-of-2.csv") && shown.contains("character device"),
+        "{shown}"
+    );
     std::fs::remove_file(&one).unwrap();
     let made = Command::new("mkfifo").arg(&one).status().unwrap();
     assert!(made.success());
     let (code, shown) = rt(&["study", "merge", shards.to_str().unwrap(), "--study", s]);
     assert_eq!(code, Some(2), "{shown}");
-    assert!(shown.contains("shard-1-of-2.csv") && shown.contains("FIFO"), "{shown}");
+    assert!(
+        shown.contains("shard-1-of-2.csv") && shown.contains("FIFO"),
+        "{shown}"
+    );
     assert!(!shards.join("cases.csv").exists());
 }

@@ -4,9 +4,9 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::config::read_input_file;
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::progress::Progress;
-use crate::config::read_input_file;
 use crate::study::{
     read_csv, summary, write_csv, CaseSet, CsvError, Row, Study, MAX_SHARD_ROW_BYTES,
 };
@@ -18,7 +18,7 @@ pub struct StudyArgs {
     /// `merge DIR`: put the shards of DIR together.
     #[command(subcommand)]
     pub merge: Option<StudyCommand>,
-    /// Study file, e.g. bench-configs/study-mass-speed.toml.
+    /// Study file, e.g. bench-configs/studies/mass-speed.toml.
     pub study: Option<PathBuf>,
     /// Run only shard K of N (K from 0), e.g. `--shard 2/4`; writes DIR/shard-K-of-N.csv.
     #[arg(long, value_parser = parse_shard)]

@@ -869,6 +869,27 @@ mod tests {
         cfg.validate().expect_err("must be refused").key
     }
 
+    /// Values in messages stay short: as typed when short, scientific when not.
+    #[test]
+    fn values_are_shown_bounded() {
+        for (v, want) in [
+            (1e300, "1e300"),
+            (-1e-300, "-1e-300"),
+            (5_000_000.0, "5000000"),
+            (0.1, "0.1"),
+            (-1.0, "-1"),
+            (f64::NAN, "NaN"),
+            (f64::INFINITY, "inf"),
+        ] {
+            assert_eq!(shown(v), want);
+        }
+        let mut c = BenchConfig::paper_default();
+        c.safety.stroke_ms = 1e300;
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.key, "safety.stroke_ms");
+        assert!(e.message.starts_with("= 1e300: expected"), "{e}");
+    }
+
     #[test]
     fn the_paper_default_is_valid() {
         BenchConfig::paper_default().validate().unwrap();

@@ -75,9 +75,7 @@ pub(super) fn check_file(file: &StudyFile) -> Result<(), StudyError> {
         if let Some(i) = file.factors[..j].iter().position(|g| g.key == f.key) {
             return Err(err(
                 &format!("factor[{j}] ({})", f.key),
-                format!(
-                    "the same key as factor[{i}]: each key may be varied by one factor only"
-                ),
+                format!("the same key as factor[{i}]: each key may be varied by one factor only"),
             ));
         }
     }
@@ -244,8 +242,7 @@ impl Study {
                 )));
             }
             let want = self.case_values(r.case);
-            if let Some(j) = (0..want.len()).find(|&j| r.values[j].to_bits() != want[j].to_bits())
-            {
+            if let Some(j) = (0..want.len()).find(|&j| r.values[j].to_bits() != want[j].to_bits()) {
                 return Err(bad(format!(
                     "column `{}` = {}, but the study gives this case {} (an edited row or case id?)",
                     keys[j],
@@ -295,5 +292,38 @@ impl CaseSet {
         self.words
             .get(id / 64)
             .is_some_and(|w| w & (1u64 << (id % 64)) != 0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A product that wraps (65536^4 = 2^64 is 0 in u64) or exceeds the cap is refused;
+    /// one at the cap is not.
+    #[test]
+    fn the_factorial_case_count_never_wraps() {
+        let levels = |n: usize, k: usize| vec![vec![0.0; n]; k];
+        let e = factorial_cases(&levels(65_536, 4)).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("65536 × 65536 × 65536 × 65536 levels has more than"),
+            "{e}"
+        );
+        assert!(factorial_cases(&levels(1000, 4)).is_err());
+        assert_eq!(factorial_cases(&levels(1000, 3)).unwrap(), MAX_STUDY_CASES);
+        assert_eq!(factorial_cases(&levels(3, 2)).unwrap(), 9);
+    }
+
+    #[test]
+    fn a_case_set_holds_each_id_once() {
+        let mut s = CaseSet::new(130);
+        for id in [0, 63, 64, 129] {
+            assert!(!s.contains(id));
+            assert!(s.insert(id), "{id}");
+            assert!(!s.insert(id), "{id} twice");
+            assert!(s.contains(id));
+        }
+        assert!(!s.contains(1) && !s.contains(128) && !s.contains(1 << 20));
     }
 }
