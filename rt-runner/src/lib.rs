@@ -8,6 +8,7 @@ pub mod cmd;
 pub mod config;
 pub mod log;
 pub mod offline;
+pub mod output;
 pub(crate) mod paper;
 pub mod paper_figures;
 pub(crate) mod plot;

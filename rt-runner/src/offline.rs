@@ -374,7 +374,9 @@ pub fn run_matrix_traced(
         if let (Some(dir), Some(buf)) = (csv_dir, csv) {
             let name = format!("{:.0}kmh_{}_{}.csv", v, r.controller, r.error_signal);
             let path = dir.join(name);
-            std::fs::write(&path, buf).map_err(|source| MatrixError::Write { path, source })?;
+            // Atomically: a full disk never leaves a truncated CSV under its name.
+            crate::output::write_atomic(&path, |w| w.write_all(buf.as_bytes()))
+                .map_err(|source| MatrixError::Write { path, source })?;
         }
         results.push(r);
         traced.extend(trace);

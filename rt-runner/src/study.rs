@@ -294,11 +294,18 @@ impl Study {
     pub fn load(path: &Path) -> Result<Self, StudyError> {
         let text = read_input_file(path, MAX_TOML_BYTES, "study file")
             .map_err(|e| StudyError::Read(e.to_string()))?;
-        let file: StudyFile = toml::from_str(&text).map_err(|e| StudyError::Parse {
-            path: path.display().to_string(),
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        Self::from_toml(&text, &path.display().to_string(), &dir)
+    }
+
+    /// [`Study::load`] of a study file's `text` (named `name` in messages), its `base`
+    /// resolved against `dir`: `rt-runner study -` reads it from stdin with `dir` the
+    /// working directory.
+    pub fn from_toml(text: &str, name: &str, dir: &Path) -> Result<Self, StudyError> {
+        let file: StudyFile = toml::from_str(text).map_err(|e| StudyError::Parse {
+            path: name.to_string(),
             msg: e.message().to_string(),
         })?;
-        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let base_path = dir.join(&file.base);
         let base_text = read_input_file(&base_path, MAX_TOML_BYTES, "study base config")
             .map_err(|e| err("base", e))?;
@@ -423,6 +430,23 @@ impl Study {
                 }
             })
             .collect()
+    }
+
+    /// The files the study reads besides the study file itself: its base config and the
+    /// base's vehicle file and CSV road. No output may replace one ([`crate::output`]).
+    pub fn input_files(&self) -> Vec<(String, PathBuf)> {
+        let name = Path::new(&self.file.base).file_name().unwrap_or_default();
+        let mut files = vec![(
+            "the study's base config".to_string(),
+            self.base_dir.join(name),
+        )];
+        files.extend(
+            self.base
+                .input_files()
+                .into_iter()
+                .map(|p| ("an input file of the study's base config".to_string(), p)),
+        );
+        files
     }
 
     /// The base config with case `i`'s values, and the study's integrator written out

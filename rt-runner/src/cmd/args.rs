@@ -90,10 +90,11 @@ pub fn parse_id(s: &str) -> Result<u16, IdError> {
     })
 }
 
-/// Loads `path` or, without one, the built-in paper configuration.
+/// Loads `path` (a file, or `-` for TOML on stdin, as [`load_config_arg`]) or, without
+/// one, the built-in paper configuration.
 pub fn load_config(path: Option<&Path>) -> Result<BenchConfig, CmdError> {
     match path {
-        Some(p) => BenchConfig::load(p).map_err(|e| CmdError::refused(e.to_string())),
+        Some(p) => Ok(load_config_arg(p, None)?),
         None => Ok(BenchConfig::paper_default()),
     }
 }
@@ -102,7 +103,7 @@ pub fn load_config(path: Option<&Path>) -> Result<BenchConfig, CmdError> {
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct CanBusArgs {
     /// Bench config: `[can]`, the `[actuator]` limits and `run.period_us` (default: the
-    /// built-in paper config).
+    /// built-in paper config; `-` reads it from stdin).
     pub config: Option<PathBuf>,
     /// CAN interface (overrides `can.iface`).
     #[arg(long)]
@@ -179,6 +180,13 @@ impl CanTargetArgs {
     pub fn spawn_rig(&self, cfg: &BenchConfig) -> Result<Option<RigProcess>, CmdError> {
         if !self.spawn_rig {
             return Ok(None);
+        }
+        if self.bus.config.as_deref() == Some(Path::new("-")) {
+            // The child's stdin is not ours: it would read an empty config and emulate a
+            // rig with other limits than the ones checked here.
+            return Err(CmdError::refused(
+                "--spawn-rig with the config on stdin (`-`): the rig-sim child cannot read it; give the config as a file",
+            ));
         }
         let mut rig_args: Vec<String> = Vec::new();
         if let Some(c) = &self.bus.config {
@@ -335,7 +343,7 @@ impl From<ConfigArgError> for CmdError {
 pub fn load_config_arg(path: &Path, bench_id: Option<&str>) -> Result<BenchConfig, ConfigArgError> {
     let invalid = |e: String| ConfigArgError::Invalid(e);
     let mut cfg = if path == Path::new("-") {
-        let text = read_stdin_text(MAX_TOML_BYTES)?;
+        let text = read_stdin_text(MAX_TOML_BYTES, "config")?;
         BenchConfig::from_toml(&text, Path::new("."))
             .map_err(|e| invalid(format!("{e} (config read from stdin)")))?
     } else {
@@ -379,8 +387,9 @@ pub fn load_run_config(path: &Path) -> Result<BenchConfig, CmdError> {
 
 /// Reads stdin to its end as UTF-8, at most `limit` bytes, polling the stop flag every
 /// 50 ms while nothing arrives (a plain read would block a signalled process forever,
-/// since the stop handlers restart interrupted reads).
-fn read_stdin_text(limit: u64) -> Result<String, ConfigArgError> {
+/// since the stop handlers restart interrupted reads). `what` (`config`, `study file`)
+/// names the expected TOML in the messages.
+pub(crate) fn read_stdin_text(limit: u64, what: &str) -> Result<String, ConfigArgError> {
     let mut bytes = Vec::new();
     let mut chunk = [0u8; 64 * 1024];
     loop {
@@ -400,7 +409,7 @@ fn read_stdin_text(limit: u64) -> Result<String, ConfigArgError> {
                 continue;
             }
             return Err(ConfigArgError::Invalid(format!(
-                "cannot read the config from stdin: {e}"
+                "cannot read the {what} from stdin: {e}"
             )));
         }
         if r == 0 {
@@ -412,7 +421,7 @@ fn read_stdin_text(limit: u64) -> Result<String, ConfigArgError> {
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
             Err(e) => {
                 return Err(ConfigArgError::Invalid(format!(
-                    "cannot read the config from stdin: {e}"
+                    "cannot read the {what} from stdin: {e}"
                 )))
             }
         };
@@ -422,14 +431,14 @@ fn read_stdin_text(limit: u64) -> Result<String, ConfigArgError> {
         bytes.extend_from_slice(&chunk[..n]);
         if bytes.len() as u64 > limit {
             return Err(ConfigArgError::Invalid(format!(
-                "the config on stdin is larger than {limit} bytes ({} MiB): expected a TOML bench config",
+                "the {what} on stdin is larger than {limit} bytes ({} MiB): expected a TOML {what}",
                 limit >> 20
             )));
         }
     }
     String::from_utf8(bytes).map_err(|e| {
         ConfigArgError::Invalid(format!(
-            "the config on stdin is not UTF-8 text (invalid byte at offset {})",
+            "the {what} on stdin is not UTF-8 text (invalid byte at offset {})",
             e.utf8_error().valid_up_to()
         ))
     })

@@ -17,6 +17,7 @@ mod cyclictest;
 
 use crate::cmd::args::parse_duration;
 use crate::config::{PolicyName, SchedulingSection};
+use crate::output::{self, Inputs};
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::rt::timing::{TimingStats, TimingSummary};
 use crate::rt::{
@@ -86,6 +87,12 @@ pub fn main(a: &JitterArgs) -> CmdResult {
             "jitter: `--duration` = {:?}: expected at least one period (--interval-us {})",
             a.duration, a.interval_us
         )));
+    }
+    // The picture may not replace cyclictest's file; checked before anything is read.
+    if let Some(p) = &a.against_cyclictest {
+        let mut inputs = Inputs::new();
+        inputs.add("the `--against-cyclictest` file", p);
+        inputs.check_file("`--svg`", &a.svg)?;
     }
     // Read and check cyclictest's file before measuring, so a bad file costs no run.
     let against = match &a.against_cyclictest {
@@ -407,8 +414,7 @@ fn write_overlay(
     let (ours, over) = cyclictest::bucket_ours(&report.latency_us, ct.counts.len());
     let max_us = report.timing.latency.max_ns / 1000;
     let chart = cyclictest::overlay_chart(&ours, over, max_us, ct);
-    std::fs::write(svg, chart.to_svg())
-        .map_err(|e| CmdError::fault(format!("jitter: {}: {e}", svg.display())))?;
+    output::write_file(svg, chart.to_svg()).map_err(|e| CmdError::fault(format!("jitter: {e}")))?;
     let ours_ct = cyclictest::CyclictestHistogram {
         threads: 1,
         counts: ours,

@@ -5,44 +5,57 @@ use std::path::{Path, PathBuf};
 
 use crate::config::{BenchConfig, MATRIX_SECTIONS};
 use crate::offline::{self, CaseResult, CaseTrace};
+use crate::output::{self, Inputs};
 use crate::paper_figures;
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::progress::Progress;
 
-/// Writes each figure as `DIR/<id>.svg` and `DIR/summary.html`; returns the summary's path
-/// and the figure file names. Its errors are faults (exit 1): the matrix has run.
+/// Writes each figure as `DIR/<id>.svg` and `DIR/summary.html`, each atomically and only
+/// once none of them is one of `inputs`; returns the summary's path and the figure file
+/// names. A write error is a fault (exit 1): the matrix has run.
 fn write_plots(
     cfg: &BenchConfig,
     results: &[CaseResult],
     traces: &[CaseTrace],
     dir: &Path,
+    inputs: &Inputs,
 ) -> Result<(PathBuf, Vec<String>), CmdError> {
     let fault = CmdError::fault;
     let figs = paper_figures::figures(cfg, results, traces).map_err(|e| fault(e.to_string()))?;
-    std::fs::create_dir_all(dir).map_err(|e| {
-        fault(format!(
-            "cannot create plot directory {}: {e}",
-            dir.display()
-        ))
-    })?;
-    let mut names = Vec::with_capacity(figs.len());
-    for f in &figs {
-        let name = format!("{}.svg", f.chart.id);
-        let path = dir.join(&name);
-        std::fs::write(&path, f.chart.to_svg())
-            .map_err(|e| fault(format!("cannot write {}: {e}", path.display())))?;
-        names.push(name);
-    }
+    let names: Vec<String> = figs.iter().map(|f| format!("{}.svg", f.chart.id)).collect();
     let html = dir.join("summary.html");
-    std::fs::write(&html, paper_figures::summary_html(cfg, results, &figs))
-        .map_err(|e| fault(format!("cannot write {}: {e}", html.display())))?;
+    let mut paths: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
+    paths.push(html.clone());
+    inputs.check_all(PLOTS, dir, &paths)?;
+    for (f, path) in figs.iter().zip(&paths) {
+        output::write_file(path, f.chart.to_svg())?;
+    }
+    output::write_file(&html, paper_figures::summary_html(cfg, results, &figs))?;
     Ok((html, names))
+}
+
+const PLOTS: &str = "`--plots`";
+const CSV: &str = "`--csv`";
+
+/// Refuses (exit 2) before the matrix runs an output directory that holds an input of
+/// the kind written there, or that is not a usable directory; creates them.
+fn check_outputs(args: &MatrixArgs, inputs: &Inputs) -> Result<(), CmdError> {
+    if let Some(d) = &args.csv {
+        inputs.check_dir(CSV, d, "csv")?;
+        output::prepare_dir(CSV, d)?;
+    }
+    if let Some(d) = &args.plots {
+        inputs.check_dir(PLOTS, d, "svg")?;
+        inputs.check(PLOTS, d, &d.join("summary.html"))?;
+        output::prepare_dir(PLOTS, d)?;
+    }
+    Ok(())
 }
 
 /// Options of `rt-runner matrix`.
 #[derive(Debug, clap::Args)]
 pub struct MatrixArgs {
-    /// Matrix config, e.g. bench-configs/paper-matrix.toml.
+    /// Matrix config, e.g. bench-configs/paper-matrix.toml (`-` reads it from stdin).
     pub config: PathBuf,
     /// Print one JSON object to stdout instead of the table.
     #[arg(long)]
@@ -58,9 +71,12 @@ pub struct MatrixArgs {
 
 /// `rt-runner matrix`.
 pub fn main(args: &MatrixArgs) -> CmdResult {
-    let cfg = BenchConfig::load(&args.config).map_err(|e| CmdError::refused(e.to_string()))?;
+    let cfg = crate::cmd::args::load_config_arg(&args.config, None)?;
     cfg.require_sections("matrix", MATRIX_SECTIONS)
         .map_err(|e| CmdError::refused(e.to_string()))?;
+    let mut inputs = Inputs::new();
+    inputs.extend(output::config_files(&cfg));
+    check_outputs(args, &inputs)?;
     let t0 = std::time::Instant::now();
     let progress = Progress::new(0, "matrix", args.json);
     let (results, traces) =
@@ -74,7 +90,7 @@ pub fn main(args: &MatrixArgs) -> CmdResult {
         return Err(CmdError::interrupted("matrix: stopped by a signal"));
     }
     let plots = match &args.plots {
-        Some(dir) => Some(write_plots(&cfg, &results, &traces, dir)?),
+        Some(dir) => Some(write_plots(&cfg, &results, &traces, dir, &inputs)?),
         None => None,
     };
     let wall = t0.elapsed();

@@ -2,21 +2,20 @@
 
 use std::path::PathBuf;
 
-use crate::config::BenchConfig;
 use crate::offline;
 use crate::process::{self, CmdError, CmdResult, Exit};
 
 /// Options of `rt-runner modes`.
 #[derive(Debug, clap::Args)]
 pub struct ModesArgs {
-    /// Bench config (its vehicle is analysed).
+    /// Bench config (its vehicle is analysed; `-` reads it from stdin).
     pub config: PathBuf,
 }
 
 /// `rt-runner modes`.
 pub fn main(args: &ModesArgs) -> CmdResult {
     let refused = |e: crate::config::ConfigError| CmdError::refused(e.to_string());
-    let cfg = BenchConfig::load(&args.config).map_err(refused)?;
+    let cfg = crate::cmd::args::load_config_arg(&args.config, None)?;
     cfg.require_sections("modes", &["vehicle"])
         .map_err(refused)?;
     let (vehicle, name) = cfg.vehicle().map_err(refused)?;

@@ -13,6 +13,7 @@ use std::time::Instant;
 use clap::Args;
 
 use crate::config::BenchConfig;
+use crate::output::{self, Inputs, OutputError};
 use crate::plot::{esc, Chart};
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::progress::Progress;
@@ -37,16 +38,6 @@ pub struct ReportArgs {
     /// path (the command still succeeds).
     #[arg(long)]
     pub open: bool,
-}
-
-/// Why `report.html` or a figure could not be written.
-#[derive(Debug, thiserror::Error)]
-#[error("{}: {source}", path.display())]
-pub struct WriteError {
-    /// The directory or file that could not be created or written.
-    pub path: PathBuf,
-    /// What the OS said.
-    pub source: std::io::Error,
 }
 
 /// What the report needs from the vehicle and the actuator limits.
@@ -182,18 +173,23 @@ pub fn write_report(
     main: &RunLog,
     against: Option<(&Path, &RunLog)>,
     out: &Path,
-) -> Result<(PathBuf, usize), WriteError> {
-    write_report_with(main_path, main, against, out, &Progress::hidden())
+) -> Result<(PathBuf, usize), OutputError> {
+    let mut inputs = Inputs::new();
+    inputs.add("the log", main_path);
+    write_report_with(main_path, main, against, out, &inputs, &Progress::hidden())
 }
 
-/// [`write_report`], advancing `progress` by one per figure written.
+/// [`write_report`], advancing `progress` by one per figure written. Every output file is
+/// checked against `inputs` and `out` made ready before the first is written; each is
+/// written atomically ([`crate::output`]).
 pub fn write_report_with(
     main_path: &Path,
     main: &RunLog,
     against: Option<(&Path, &RunLog)>,
     out: &Path,
+    inputs: &Inputs,
     progress: &Progress,
-) -> Result<(PathBuf, usize), WriteError> {
+) -> Result<(PathBuf, usize), OutputError> {
     let lim = limits(main, main_path);
     let stem = |p: &Path| {
         p.file_name()
@@ -219,11 +215,6 @@ pub fn write_report_with(
     }
     let time = time_figures(&runs, &lim);
     let (timing, timing_table) = timing_figures(main, &runs[0].sig.t);
-    let write_err = |path: &Path| {
-        let path = path.to_path_buf();
-        move |source| WriteError { path, source }
-    };
-    std::fs::create_dir_all(out).map_err(write_err(out))?;
     let mut html = String::with_capacity(4 << 20);
     let _ = write!(
         html,
@@ -248,24 +239,23 @@ pub fn write_report_with(
         );
         html.push_str(&delta_table(&runs[0], &runs[1]));
     }
-    progress.add_total((time.len() + timing.len()) as u64);
-    // Each figure goes inline into the page and out as its own SVG file.
-    let emit = |html: &mut String, c: &Chart| -> Result<(), WriteError> {
+    progress.add_total((time.len() + timing.len() + 1) as u64);
+    // Each figure goes inline into the page and out as its own SVG file, written only
+    // once every output path has been checked.
+    let mut files: Vec<(PathBuf, String)> = Vec::with_capacity(time.len() + timing.len() + 1);
+    let mut emit = |html: &mut String, c: &Chart| {
         let svg = c.to_svg();
         html.push_str(&svg);
-        // The error names the directory, as it always has.
-        std::fs::write(out.join(format!("{}.svg", c.id)), &svg).map_err(write_err(out))?;
-        progress.inc(1);
-        Ok(())
+        files.push((out.join(format!("{}.svg", c.id)), svg));
     };
     html.push_str("<h2>Time histories</h2>");
     for c in &time {
-        emit(&mut html, c)?;
+        emit(&mut html, c);
     }
     html.push_str("<h2>Timing</h2>");
     html.push_str(&timing_table);
     for c in &timing {
-        emit(&mut html, c)?;
+        emit(&mut html, c);
     }
     let count = time.len() + timing.len();
     if let Some(cfg) = &main.config {
@@ -277,7 +267,13 @@ pub fn write_report_with(
     }
     html.push_str("<p>Figures are also in this directory as standalone SVG files (no PNG: SVG only).</p></body></html>\n");
     let path = out.join("report.html");
-    std::fs::write(&path, html).map_err(write_err(&path))?;
+    files.push((path.clone(), html));
+    inputs.check_all("`--out`", out, files.iter().map(|(p, _)| p))?;
+    output::prepare_dir("`--out`", out)?;
+    for (p, text) in &files {
+        output::write_file(p, text)?;
+        progress.inc(1);
+    }
     Ok((path, count))
 }
 
@@ -356,14 +352,19 @@ pub fn main(args: &ReportArgs) -> CmdResult {
     };
     progress.inc(logs - 1);
     let out = args.out.clone().unwrap_or_else(|| default_out(&args.log));
+    let mut inputs = Inputs::new();
+    inputs.add("the log", &args.log);
+    if let Some(p) = &args.against {
+        inputs.add("the `--against` log", p);
+    }
     let (path, figures) = write_report_with(
         &args.log,
         &main_log,
         other.as_ref().map(|(p, l)| (*p, l)),
         &out,
+        &inputs,
         &progress,
-    )
-    .map_err(|e| CmdError::fault(e.to_string()))?;
+    )?;
     progress.finish();
     let mut text = format!(
         "{}\nreport: {} ({figures} figures, also as SVG in {}) in {:.2} s\n",

@@ -365,7 +365,13 @@ where
 fn claim_log(cfg: &BenchConfig) -> Result<(Option<LogTarget>, Option<PendingLog>), CmdError> {
     let target = if cfg.log.enabled {
         let path = PathBuf::from(&cfg.log.path);
-        let inputs = input_files(cfg);
+        let inputs = crate::output::config_files(cfg);
+        // A hard link to an input is refused too (LogTarget compares resolved paths).
+        let mut by_inode = crate::output::Inputs::new();
+        by_inode.extend(inputs.iter().cloned());
+        by_inode
+            .check_not_input("`log.path` (`--log`)", &path, &path)
+            .map_err(|e| CmdError::refused(format!("config error: {e}")))?;
         Some(
             crate::log::mcap::file::LogTarget::claim(&path, cfg.log.overwrite, &inputs)
                 .map_err(|e| CmdError::refused(format!("config error: `log.path`: {e}")))?,
@@ -481,22 +487,6 @@ fn finish_report(
         }
     }
     report
-}
-
-/// The files of the run a log must not overwrite, described for the error message.
-fn input_files(cfg: &BenchConfig) -> Vec<(String, PathBuf)> {
-    cfg.input_files()
-        .into_iter()
-        .enumerate()
-        .map(|(i, p)| {
-            let what = match (i, cfg.source_path.is_some()) {
-                (0, true) => "the config file",
-                _ if p.extension().is_some_and(|e| e == "csv") => "the CSV road",
-                _ => "an input file",
-            };
-            (what.to_string(), p)
-        })
-        .collect()
 }
 
 fn hostname() -> String {

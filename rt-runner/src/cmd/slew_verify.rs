@@ -505,6 +505,7 @@ fn run(args: &SlewVerifyArgs) -> Result<(Vec<Criterion>, String, String), CmdErr
     let cfg_err = CmdError::refused;
     let fault = CmdError::fault;
     let cfg = args.target.resolve()?;
+    args.report.check_outputs(&cfg)?;
     if !(0.1..=1.0).contains(&args.step_fraction) {
         return Err(cfg_err(format!(
             "--step-fraction {}: expected 0.1 to 1",

@@ -4,6 +4,9 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::cmd::args::read_stdin_text;
+use crate::config::MAX_TOML_BYTES;
+use crate::output::{self, Inputs};
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::progress::Progress;
 use crate::study::{read_csv, summary, write_csv, CsvError, Row, Study};
@@ -15,7 +18,8 @@ pub struct StudyArgs {
     /// `merge DIR`: put the shards of DIR together.
     #[command(subcommand)]
     pub merge: Option<StudyCommand>,
-    /// Study file, e.g. bench-configs/study-mass-speed.toml.
+    /// Study file, e.g. bench-configs/studies/mass-speed.toml (`-` reads it from stdin;
+    /// its `base` then resolves against the working directory).
     pub study: Option<PathBuf>,
     /// Run only shard K of N (K from 0), e.g. `--shard 2/4`; writes DIR/shard-K-of-N.csv.
     #[arg(long, value_parser = parse_shard)]
@@ -97,26 +101,53 @@ fn shard_header(study: &Study, k: usize, n: usize, rows: usize) -> String {
     )
 }
 
-/// Writes `path` through a hidden temporary file beside it, renamed into place once
-/// whole: a full disk, a crash or a signal never leaves a truncated result, and the
-/// file of an earlier run stays as it was until the new one is complete. The rows are
-/// streamed out, not first gathered into one string (31 MB for 10^5 cases).
+/// Writes `path` atomically ([`output::write_with`]): a full disk, a crash or a signal
+/// never leaves a truncated result, and the file of an earlier run stays as it was until
+/// the new one is complete. The rows are streamed out, not first gathered into one string
+/// (31 MB for 10^5 cases).
 fn write_whole(
     path: &Path,
     fill: impl FnOnce(&mut dyn std::io::Write) -> std::io::Result<()>,
 ) -> Result<(), CmdError> {
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
-    let tmp = path.with_file_name(format!(".{name}.partial"));
-    let written = std::fs::File::create(&tmp).and_then(|f| {
-        let mut w = std::io::BufWriter::with_capacity(1 << 16, f);
-        fill(&mut w)?;
-        w.into_inner().map_err(|e| e.into_error())?.sync_all()
-    });
-    if let Err(e) = written.and_then(|()| std::fs::rename(&tmp, path)) {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(io(path, e));
+    Ok(output::write_with(path, fill)?)
+}
+
+/// The result files [`write_results`] writes into `dir`.
+const RESULT_FILES: [&str; 4] = [
+    "cases.csv",
+    "summary.txt",
+    "summary.json",
+    "worst-case.toml",
+];
+
+/// Refuses (exit 2) before anything runs or is written: an output of `outputs` (from
+/// `flag`, given as `dir`) that is the study file, a file the study reads or one of
+/// `more` inputs (a merge's shards), or a `dir` that is not a usable directory.
+fn check_outputs(
+    study_path: &Path,
+    study: &Study,
+    more: &[(String, PathBuf)],
+    flag: &str,
+    dir: &Path,
+    outputs: &[PathBuf],
+) -> Result<(), CmdError> {
+    let mut inputs = Inputs::new();
+    inputs.add("the study file", study_path);
+    inputs.extend(study.input_files());
+    inputs.extend(more.iter().cloned());
+    inputs.check_all(flag, dir, outputs)?;
+    Ok(output::prepare_dir(flag, dir)?)
+}
+
+/// Loads the study file, or with `-` a study read from stdin (its `base` then resolves
+/// against the working directory, as `run -` resolves a config's files).
+fn load_study(path: &Path) -> Result<Study, CmdError> {
+    if path == Path::new("-") {
+        let text = read_stdin_text(MAX_TOML_BYTES, "study file")?;
+        return Study::from_toml(&text, "the study on stdin", Path::new("."))
+            .map_err(|e| CmdError::refused(format!("study read from stdin: {e}")));
     }
-    Ok(())
+    Study::load(path).map_err(|e| CmdError::refused(format!("{}: {e}", path.display())))
 }
 
 /// `header`, if any (a shard's `# …` line), then the CSV: its header line and one
@@ -163,11 +194,15 @@ pub fn main(args: &StudyArgs) -> CmdResult {
             "study: give a study file (rt-runner study STUDY.toml) or `merge DIR --study STUDY.toml`",
         ));
     };
-    let mut study =
-        Study::load(path).map_err(|e| CmdError::refused(format!("{}: {e}", path.display())))?;
+    let mut study = load_study(path)?;
     study.set_batched(!args.scalar);
-    std::fs::create_dir_all(&args.out).map_err(|e| io(&args.out, e))?;
     let (k, n) = args.shard.unwrap_or((0, 1));
+    let outputs: Vec<PathBuf> = if args.shard.is_some() {
+        vec![args.out.join(format!("shard-{k}-of-{n}.csv"))]
+    } else {
+        RESULT_FILES.iter().map(|f| args.out.join(f)).collect()
+    };
+    check_outputs(path, &study, &[], "`--out`", &args.out, &outputs)?;
     let cases: Vec<usize> = study.shard_cases(k, n).collect();
     let t0 = std::time::Instant::now();
     let bar = Progress::new(cases.len() as u64, "study", false);
@@ -221,8 +256,7 @@ pub fn main(args: &StudyArgs) -> CmdResult {
 
 /// `rt-runner study merge DIR --study STUDY.toml`.
 fn merge(dir: &Path, study_path: &Path) -> CmdResult {
-    let study = Study::load(study_path)
-        .map_err(|e| CmdError::refused(format!("{}: {e}", study_path.display())))?;
+    let study = load_study(study_path)?;
     let mut shards: Vec<(usize, usize, PathBuf)> = Vec::new();
     for e in std::fs::read_dir(dir).map_err(|e| io(dir, e))? {
         let p = e.map_err(|e| io(dir, e))?.path();
@@ -271,6 +305,19 @@ fn merge(dir: &Path, study_path: &Path) -> CmdResult {
             missing.join(", ")
         )));
     }
+    let shard_inputs: Vec<(String, PathBuf)> = shards
+        .iter()
+        .map(|(k, n, p)| (format!("shard {k}/{n}"), p.clone()))
+        .collect();
+    let outputs: Vec<PathBuf> = RESULT_FILES.iter().map(|f| dir.join(f)).collect();
+    check_outputs(
+        study_path,
+        &study,
+        &shard_inputs,
+        "`merge DIR`",
+        dir,
+        &outputs,
+    )?;
     let columns = study.columns();
     let (f, m) = (study.factor_keys().len(), study.metrics().len());
     let mut rows = Vec::with_capacity(study.cases());
@@ -334,7 +381,10 @@ mod tests {
             Err(std::io::Error::other("disk full"))
         })
         .unwrap_err();
-        assert!(e.to_string().contains("cases.csv: disk full"), "{e}");
+        assert!(
+            e.to_string().contains("cases.csv") && e.to_string().contains("disk full"),
+            "{e}"
+        );
         assert_eq!(std::fs::read_to_string(&p).unwrap(), "earlier run\n");
         let left: Vec<_> = std::fs::read_dir(&dir)
             .unwrap()

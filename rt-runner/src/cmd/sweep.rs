@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use crate::config::{BenchConfig, SWEEP_SECTIONS};
+use crate::config::SWEEP_SECTIONS;
 use crate::offline;
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::progress::Progress;
@@ -10,7 +10,7 @@ use crate::progress::Progress;
 /// Options of `rt-runner sweep`.
 #[derive(Debug, clap::Args)]
 pub struct SweepArgs {
-    /// Sweep config, e.g. bench-configs/sensitivity.toml.
+    /// Sweep config, e.g. bench-configs/sensitivity.toml (`-` reads it from stdin).
     pub config: PathBuf,
     /// Print JSON instead of the table.
     #[arg(long)]
@@ -19,7 +19,7 @@ pub struct SweepArgs {
 
 /// `rt-runner sweep`: exit 1 when any case fails the robustness criterion or diverged.
 pub fn main(args: &SweepArgs) -> CmdResult {
-    let cfg = BenchConfig::load(&args.config).map_err(|e| CmdError::refused(e.to_string()))?;
+    let cfg = crate::cmd::args::load_config_arg(&args.config, None)?;
     cfg.require_sections("sweep", SWEEP_SECTIONS)
         .map_err(|e| CmdError::refused(e.to_string()))?;
     let progress = Progress::new(0, "sweep", args.json);

@@ -4,7 +4,7 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use crate::config::{BenchConfig, TUNE_SECTIONS};
+use crate::config::TUNE_SECTIONS;
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::tune;
 
@@ -13,7 +13,7 @@ use crate::tune;
 pub struct TuneArgs {
     /// Tune config, e.g. bench-configs/tune-lqr.toml: the vehicle, the road, the
     /// `[controller]` starting point (its `law` says what is tuned), `[matrix]` speeds and
-    /// `[tune]`.
+    /// `[tune]` (`-` reads it from stdin).
     pub config: PathBuf,
     /// Do not search: measure the config's law against passive at every speed and on the
     /// Table 9 vehicle variants.
@@ -23,7 +23,7 @@ pub struct TuneArgs {
 
 /// `rt-runner tune`.
 pub fn main(args: &TuneArgs) -> CmdResult {
-    let cfg = BenchConfig::load(&args.config).map_err(|e| CmdError::refused(e.to_string()))?;
+    let cfg = crate::cmd::args::load_config_arg(&args.config, None)?;
     let needed: &[&str] = if args.evaluate {
         &TUNE_SECTIONS[..2]
     } else {

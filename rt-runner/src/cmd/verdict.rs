@@ -5,6 +5,8 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use crate::config::BenchConfig;
+use crate::output::{self, Inputs};
 use crate::process::{self, CmdError, CmdResult, Exit};
 
 /// The options every rig verification shares: its reports (the opt-in for hardware,
@@ -20,6 +22,18 @@ pub struct VerifyArgs {
 }
 
 impl VerifyArgs {
+    /// Refuses (exit 2) before the rig is touched a `--junit` file that is one of the
+    /// files of `cfg` (after symlinks, or a hard link), a directory, or in a directory that
+    /// cannot be created or written; creates its directory.
+    pub fn check_outputs(&self, cfg: &BenchConfig) -> Result<(), CmdError> {
+        if let Some(path) = &self.junit {
+            let mut inputs = Inputs::new();
+            inputs.extend(output::config_files(cfg));
+            inputs.check_file("`--junit`", path)?;
+        }
+        Ok(())
+    }
+
     /// Writes `junit` to the `--junit` file, prints `text` (or, with `--json`, the
     /// object `json(pass)`), and returns exit 0 if every criterion passed, 1 if not.
     pub fn finish(
@@ -189,13 +203,10 @@ pub fn write_table(s: &mut String, criteria: &[Criterion]) {
     );
 }
 
-/// Writes `xml` to `path`, creating its directory.
+/// Writes `xml` to `path` atomically ([`output::write_file`]); its directory was made
+/// ready by [`VerifyArgs::check_outputs`].
 fn write_junit(path: &Path, xml: &str) -> Result<(), CmdError> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        let _ = std::fs::create_dir_all(dir);
-    }
-    std::fs::write(path, xml)
-        .map_err(|e| CmdError::fault(format!("cannot write {}: {e}", path.display())))
+    Ok(output::write_file(path, xml)?)
 }
 
 #[cfg(test)]

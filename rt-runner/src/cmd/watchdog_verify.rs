@@ -622,6 +622,7 @@ fn run(
     let refused = CmdError::refused;
     let fault = CmdError::fault;
     let cfg = args.target.resolve()?;
+    args.report.check_outputs(&cfg)?;
     if !(args.hold_fraction > 0.0 && args.hold_fraction <= 0.5) {
         return Err(refused(format!(
             "--hold-fraction {}: expected 0 < f ≤ 0.5",
