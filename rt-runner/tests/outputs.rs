@@ -153,7 +153,11 @@ fn report_never_writes_over_its_log_or_the_against_log() {
         ]);
         refused(&o, &["`--out`", "would replace the log", &name]);
         assert_eq!(std::fs::read(&input).unwrap(), bytes, "{name} is untouched");
-        assert_eq!(names(&d), std::slice::from_ref(&name), "nothing else was written");
+        assert_eq!(
+            names(&d),
+            std::slice::from_ref(&name),
+            "nothing else was written"
+        );
         std::fs::remove_dir_all(&d).unwrap();
     }
     // An --against log where a figure goes.
@@ -471,11 +475,25 @@ fn a_config_on_stdin_is_read_by_every_command_that_reads_a_config() {
         &["tune", "-"],
         &["sweep", "-"],
         &["rig-sim", "-"],
+        &["ecu-sim", "-"],
+        &["latency", "-"],
+        &["slew-verify", "-"],
+        &["watchdog-verify", "-"],
+        &["shm-bench", "-"],
     ] {
         let o = rt_in(args, BAD_CONFIG, None);
         let err = refused(&o, &["actuator.max_force_n", "(config read from stdin)"]);
         assert!(!err.contains("cannot read config file"), "{args:?}: {err}");
     }
+    // A rig-sim child cannot read our stdin: refused rather than emulating another rig
+    // (with `--arm`, past the guard of the unclassifiable vcan0, and before any socket).
+    let can = std::fs::read(repo("bench-configs/can-closed-loop.toml")).unwrap();
+    let o = rt_in(
+        &["slew-verify", "-", "--spawn-rig", "--arm"],
+        &can,
+        Some(&repo("bench-configs")),
+    );
+    refused(&o, &["--spawn-rig with the config on stdin"]);
     // A good one, its vehicle file relative to the working directory.
     let cfg = std::fs::read(repo("bench-configs/paper-40kmh.toml")).unwrap();
     let o = rt_in(&["modes", "-"], &cfg, Some(&repo("bench-configs")));

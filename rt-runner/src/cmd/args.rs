@@ -343,9 +343,7 @@ impl From<ConfigArgError> for CmdError {
 pub fn load_config_arg(path: &Path, bench_id: Option<&str>) -> Result<BenchConfig, ConfigArgError> {
     let invalid = |e: String| ConfigArgError::Invalid(e);
     let mut cfg = if path == Path::new("-") {
-        let text = read_stdin_text(MAX_TOML_BYTES, "config")?;
-        BenchConfig::from_toml(&text, Path::new("."))
-            .map_err(|e| invalid(format!("{e} (config read from stdin)")))?
+        load_config_text(&read_stdin_text(MAX_TOML_BYTES, "config")?)?
     } else {
         BenchConfig::load(path).map_err(|e| invalid(e.to_string()))?
     };
@@ -354,6 +352,13 @@ pub fn load_config_arg(path: &Path, bench_id: Option<&str>) -> Result<BenchConfi
         cfg.validate().map_err(|e| invalid(e.to_string()))?;
     }
     Ok(cfg)
+}
+
+/// A config read from stdin: its relative paths resolve against the working directory,
+/// and an error says where the config came from.
+pub(crate) fn load_config_text(text: &str) -> Result<BenchConfig, ConfigArgError> {
+    BenchConfig::from_toml(text, Path::new("."))
+        .map_err(|e| ConfigArgError::Invalid(format!("{e} (config read from stdin)")))
 }
 
 /// The config of `rt-runner run` (a file or `-`): loaded as [`load_config_arg`] does, and

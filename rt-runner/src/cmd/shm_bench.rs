@@ -38,7 +38,7 @@ pub const TARGET_RATIO: f64 = 1.5;
 /// Options of `rt-runner shm-bench`.
 #[derive(Debug, clap::Args)]
 pub struct ShmBenchArgs {
-    /// Bench config (default: the built-in paper configuration).
+    /// Bench config (default: the built-in paper configuration; `-` reads it from stdin).
     pub config: Option<PathBuf>,
     /// Measured exchanges per transport.
     #[arg(long, default_value_t = 20_000)]
@@ -245,6 +245,16 @@ impl BenchSetup {
     fn load(args: &ShmBenchArgs) -> Result<Self, CmdError> {
         let refused = CmdError::refused;
         let (mut cfg, config_arg, stdin_text) = match &args.config {
+            // From stdin: the peers get the same text on theirs, as for the built-in one.
+            Some(p) if p.as_path() == Path::new("-") => {
+                let text =
+                    crate::cmd::args::read_stdin_text(crate::config::MAX_TOML_BYTES, "config")?;
+                (
+                    crate::cmd::args::load_config_text(&text)?,
+                    p.clone(),
+                    Some(text),
+                )
+            }
             Some(p) => (
                 BenchConfig::load(p).map_err(|e| refused(e.to_string()))?,
                 p.clone(),
