@@ -366,16 +366,16 @@ fn claim_log(cfg: &BenchConfig) -> Result<(Option<LogTarget>, Option<PendingLog>
     let target = if cfg.log.enabled {
         let path = PathBuf::from(&cfg.log.path);
         let inputs = crate::output::config_files(cfg);
-        // A hard link to an input is refused too (LogTarget compares resolved paths).
+        let target = crate::log::mcap::file::LogTarget::claim(&path, cfg.log.overwrite, &inputs)
+            .map_err(|e| CmdError::refused(format!("config error: `log.path`: {e}")))?;
+        // A hard link to an input is refused too (LogTarget compares resolved paths);
+        // the lock goes with `target`, and nothing else was created.
         let mut by_inode = crate::output::Inputs::new();
-        by_inode.extend(inputs.iter().cloned());
+        by_inode.extend(inputs);
         by_inode
             .check_not_input("`log.path` (`--log`)", &path, &path)
             .map_err(|e| CmdError::refused(format!("config error: {e}")))?;
-        Some(
-            crate::log::mcap::file::LogTarget::claim(&path, cfg.log.overwrite, &inputs)
-                .map_err(|e| CmdError::refused(format!("config error: `log.path`: {e}")))?,
-        )
+        Some(target)
     } else {
         None
     };
