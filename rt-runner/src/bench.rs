@@ -758,9 +758,29 @@ mod tests {
         bench_with(0.0, safety, script)
     }
 
+    /// A bench whose following-error detector has `action`, with the rear measuring
+    /// 1.5 kN off its command from cycle 400.
+    fn following_error_bench(
+        action: TripAction,
+    ) -> Bench<ScriptedRig<ScriptFn>, InProcessController> {
+        let safety = SafetyLimits {
+            following_error: DetectorLimit::from_ms(1000.0, 0.0, action, 1e-3),
+            ..SafetyLimits::default()
+        };
+        let script: ScriptFn = |c, _, f| {
+            if c >= 400 {
+                // Towards zero when large, so the force limit (5.5 kN) never trips first.
+                f[1] += if f[1] > 0.0 { -1500.0 } else { 1500.0 };
+            }
+            true
+        };
+        bench_with(0.0, safety, script)
+    }
+
     #[test]
     fn a_hold_trip_freezes_the_command_then_ramps_at_the_end() {
-        let mut b = stroke_bench(TripAction::Hold);
+        // Following error: stroke may not hold (TripReason::allowed_actions).
+        let mut b = following_error_bench(TripAction::Hold);
         let safety = *b.supervisor().limits();
         for _ in 0..600 {
             b.cycle(0, u64::MAX);
@@ -777,7 +797,7 @@ mod tests {
         // The trip, not the end of the run, is why it ended.
         assert_eq!(
             b.safe_reason(),
-            Some(SafeReason::Tripped(TripReason::Stroke))
+            Some(SafeReason::Tripped(TripReason::FollowingError))
         );
         check_envelope(&b.actuator_link().sent, safety.ready_cycles);
     }

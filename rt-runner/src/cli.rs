@@ -26,9 +26,10 @@ pub enum Command {
     /// commands ramp to zero at the slew limit and the actuators are disabled before the log is finalised.
     ///
     /// Exit codes: 0 completed, 1 fault (lost feedback/controller, overruns with `overrun = "abort"`,
-    /// a failed log with `log.on_error = "stop"`), 2 refused (bad config, log path in use or existing,
-    /// nothing ran), 130 stopped by a signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT or SIGUSR1: all of them
-    /// ramp to the safe state first), 74 the report could not be written to stdout (closed pipe, full disk).
+    /// a failed log with `log.on_error = "stop"`, a trip in any phase), 2 refused (bad config, log path
+    /// in use or existing, nothing ran), 128 + N stopped by signal N (130 SIGINT, 143 SIGTERM; SIGHUP,
+    /// SIGQUIT, SIGUSR1/2, SIGALRM, SIGXCPU… all ramp to the safe state first), 74 the report could not
+    /// be written to stdout (closed pipe, full disk).
     Run(cmd::run::RunArgs),
     /// Write an HTML report (inline SVG, no network) and standalone SVG figures from a
     /// run's MCAP log, complete or truncated; `--against` overlays a second run.
@@ -70,7 +71,7 @@ pub enum Command {
     ///
     /// Start it with the runner's config, before or after `rt-runner run`. Exit codes: 0 the
     /// runner finished, 1 the runner died or never came, 2 refused (bench id in use, config
-    /// mismatch), 130 stopped by SIGINT/SIGTERM.
+    /// mismatch), 128 + N stopped by signal N (130 SIGINT, 143 SIGTERM).
     Controller(cmd::controller::ControllerArgs),
     /// Emulate the hydraulic rig over iceoryx2 for a runner with `run.actuators = "shm"`.
     ShmRig(cmd::shm_rig::ShmRigArgs),
@@ -136,7 +137,7 @@ impl Command {
 ///
 /// The handlers come first, before the arguments are parsed or any config is read: from
 /// here on a signal (see [`crate::process::STOP_SIGNALS`]) is a safe stop with exit code
-/// 130, never the default action that kills the process with the actuators enabled.
+/// 128 + its number, never the default action that kills the process with the actuators enabled.
 pub fn main() -> ExitCode {
     crate::process::install_stop_handlers();
     main_with(Cli::parse())

@@ -18,8 +18,9 @@ pub enum Exit {
     Fault,
     /// 2: refused before anything ran: bad configuration or arguments, a resource in use.
     Refused,
-    /// 130: stopped by a signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT or SIGUSR1), after the
-    /// safe state.
+    /// 128 + the signal's number: stopped by a signal of [`STOP_SIGNALS`], after the safe
+    /// state (the shell and systemd convention: 130 for SIGINT, 143 for SIGTERM, 129
+    /// SIGHUP). 130 when no signal was recorded (a stop requested in process).
     Interrupted,
     /// 74 (`EX_IOERR`): the command did its job but its output could not be written to
     /// stdout (a closed pipe, a full disk). See [`emit`].
@@ -33,9 +34,17 @@ impl Exit {
             Exit::Completed => 0,
             Exit::Fault => 1,
             Exit::Refused => 2,
-            Exit::Interrupted => 130,
+            Exit::Interrupted => interrupted_code(stop_signal()),
             Exit::OutputFailed => 74,
         }
+    }
+}
+
+/// The exit code of a stop by signal `sig`: 128 + `sig`, or 130 (SIGINT's) for none.
+pub fn interrupted_code(sig: i32) -> u8 {
+    match u8::try_from(sig) {
+        Ok(s @ 1..=127) => 128 + s,
+        _ => 130,
     }
 }
 
@@ -74,7 +83,7 @@ impl CmdError {
         }
     }
 
-    /// Stopped by a signal before the command got going (exit 130).
+    /// Stopped by a signal before the command got going (exit 128 + the signal).
     pub fn interrupted(msg: impl Into<String>) -> Self {
         Self {
             exit: Exit::Interrupted,
@@ -96,31 +105,50 @@ pub type CmdResult = Result<Outcome, CmdError>;
 
 /// Set by a stop signal; every loop and every wait polls it.
 static STOP_REQUESTED: AtomicBool = AtomicBool::new(false);
-/// The signal that set [`STOP_REQUESTED`] (0 = none).
+/// The first signal that set [`STOP_REQUESTED`] (0 = none): the exit code's.
 static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
 /// How many stop signals arrived (a second one abandons a slow log finalisation).
 static STOP_COUNT: AtomicU32 = AtomicU32::new(0);
 
-/// The signals that request a safe stop. All of them end a command with exit code 130
-/// after the safe state: SIGINT (Ctrl-C), SIGTERM (kill, systemd), SIGHUP (the terminal
-/// or ssh session went away), SIGQUIT (Ctrl-\, which would otherwise dump core with the
-/// actuators still enabled) and SIGUSR1 (an operator's or a supervisor's explicit stop).
-pub const STOP_SIGNALS: [libc::c_int; 5] = [
+/// The signals that request a safe stop: every catchable signal whose default action
+/// would end the process with the actuators enabled. Each ends a command after the safe
+/// state with exit code 128 + its number ([`Exit::Interrupted`]): SIGINT (Ctrl-C),
+/// SIGTERM (kill, systemd), SIGHUP (the terminal or ssh session went away), SIGQUIT
+/// (Ctrl-\, which would otherwise dump core), SIGUSR1 and SIGUSR2 (an operator's or a
+/// supervisor's explicit stop), SIGALRM, SIGVTALRM and SIGPROF (a stray timer),
+/// SIGXCPU (the CPU-time limit, `ulimit -t`: the kernel's SIGKILL follows at the hard
+/// limit), SIGPWR (a UPS's power failure) and SIGSTKFLT.
+///
+/// Not here: SIGKILL and SIGSTOP cannot be caught (the rig's own watchdog covers them);
+/// SIGSEGV, SIGBUS, SIGFPE, SIGILL and SIGABRT report a broken process that must not run
+/// on; SIGPIPE is ignored by the Rust runtime, so a closed output is an EPIPE error
+/// ([`write_stdout`]); SIGXFSZ is ignored by [`install_stop_handlers`], so a write past
+/// `ulimit -f` fails with EFBIG and takes the log-failure path of a full disk.
+pub const STOP_SIGNALS: [libc::c_int; 12] = [
     libc::SIGINT,
     libc::SIGTERM,
     libc::SIGHUP,
     libc::SIGQUIT,
     libc::SIGUSR1,
+    libc::SIGUSR2,
+    libc::SIGALRM,
+    libc::SIGVTALRM,
+    libc::SIGPROF,
+    libc::SIGXCPU,
+    libc::SIGPWR,
+    libc::SIGSTKFLT,
 ];
 
 extern "C" fn on_stop_signal(sig: libc::c_int) {
-    // Only async-signal-safe work: atomic stores.
-    STOP_SIGNAL.store(sig, Ordering::Relaxed);
+    // Only async-signal-safe work: lock-free atomics. The first signal is the exit code's.
+    let _ = STOP_SIGNAL.compare_exchange(0, sig, Ordering::Relaxed, Ordering::Relaxed);
     STOP_COUNT.fetch_add(1, Ordering::Relaxed);
     STOP_REQUESTED.store(true, Ordering::Relaxed);
 }
 
-/// Installs the handlers of [`STOP_SIGNALS`], which request a safe stop. `cli::main`
+/// Installs the handlers of [`STOP_SIGNALS`], which request a safe stop, and ignores
+/// SIGXFSZ (a write past the file-size limit then fails with EFBIG, which the log writer
+/// reports like a full disk, instead of the signal killing the loop). `cli::main`
 /// calls it first thing, before parsing the arguments, so a signal at any point after
 /// start ends in the safe state and a clean exit; nothing else installs them (an
 /// embedder of `cli::main_with` calls it itself). Calling it again is harmless.
@@ -139,6 +167,10 @@ pub fn install_stop_handlers() {
             libc::sigemptyset(&mut sa.sa_mask);
             libc::sigaction(sig, &sa, std::ptr::null_mut());
         }
+    }
+    // SAFETY: setting a disposition to SIG_IGN has no handler to be unsafe in.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
     }
 }
 
@@ -183,7 +215,7 @@ pub fn write_stdout(text: &str) -> Result<(), CmdError> {
 
 /// Prints `text` with [`write_stdout`] and returns `outcome`. If the output cannot be
 /// written, a command that completed exits 74 ([`Exit::OutputFailed`]); a fault (1) or a
-/// stop by a signal (130) keeps its own code, which matters more, and the write error is
+/// stop by a signal (128 + N) keeps its own code, which matters more, and the write error is
 /// reported on stderr (unless the pipe was closed).
 pub fn emit(text: &str, outcome: Outcome) -> CmdResult {
     match write_stdout(text) {
@@ -228,6 +260,21 @@ mod tests {
         .iter()
         .map(|e| e.code())
         .collect();
-        assert_eq!(codes, [0, 1, 2, 130, 74]);
+        assert_eq!(codes, [0, 1, 2, interrupted_code(stop_signal()), 74]);
+    }
+
+    #[test]
+    fn a_stop_by_signal_exits_128_plus_its_number() {
+        assert_eq!(interrupted_code(libc::SIGINT), 130);
+        assert_eq!(interrupted_code(libc::SIGTERM), 143);
+        assert_eq!(interrupted_code(libc::SIGHUP), 129);
+        assert_eq!(interrupted_code(libc::SIGUSR2), 140);
+        assert_eq!(interrupted_code(0), 130, "no signal recorded");
+        // Every stop signal has a code of its own, none of them a plain fault or refusal.
+        let mut codes: Vec<u8> = STOP_SIGNALS.iter().map(|&s| interrupted_code(s)).collect();
+        codes.sort_unstable();
+        codes.dedup();
+        assert_eq!(codes.len(), STOP_SIGNALS.len());
+        assert!(codes.iter().all(|&c| c > 128));
     }
 }

@@ -150,7 +150,7 @@ fn check_mcap(file: &Path, extra: &[&str]) -> (bool, String) {
 // ---------------------------------------------------------------- 2. safe stops
 
 #[test]
-fn sighup_sigquit_and_sigusr1_are_safe_stops_with_exit_130() {
+fn sighup_sigquit_and_sigusr1_are_safe_stops_with_exit_128_plus_the_signal() {
     let dir = workdir("signals");
     let cfg = config(&dir, "pothole-40kmh.toml", &[]);
     for (name, sig) in [
@@ -182,7 +182,7 @@ fn sighup_sigquit_and_sigusr1_are_safe_stops_with_exit_130() {
             .unwrap()
             .read_to_string(&mut text)
             .unwrap();
-        assert_eq!(st.code(), Some(130), "{name}: {st}");
+        assert_eq!(st.code(), Some(128 + sig), "{name}: {st}");
         let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
         assert_eq!(v["end_reason"], "stopped", "{name}");
         let (ok, report) = check_mcap(&log, &[]);
@@ -279,7 +279,7 @@ fn a_signal_during_the_shm_hello_wait_stops_at_once() {
         .unwrap()
         .read_to_string(&mut err)
         .unwrap();
-    assert_eq!(st.code(), Some(130), "{st}: {err}");
+    assert_eq!(st.code(), Some(143), "{st}: {err}");
     assert!(t0.elapsed() < Duration::from_secs(3), "{:?}", t0.elapsed());
     assert!(
         err.contains("stopped by a signal while waiting for the controller"),

@@ -79,8 +79,9 @@ pub fn check_arming(cfg: &BenchConfig, guard: &RigGuard) -> Result<(), CmdError>
     Ok(())
 }
 
-/// `rt-runner run`. Exit codes: 0 completed, 1 fault (after the safe state), 2 refused
-/// (nothing ran), 130 stopped by a signal (after the safe state).
+/// `rt-runner run`. Exit codes: 0 completed, 1 fault (after the safe state; a latched
+/// trip in any phase, the final ramp and a signal's ramp included), 2 refused (nothing
+/// ran), 128 + N stopped by signal N (after the safe state; 130 SIGINT, 143 SIGTERM).
 pub fn main(args: &RunArgs) -> CmdResult {
     let mut cfg = crate::cmd::args::load_run_config(&args.config)?;
     let overrides = RunOverrides {
@@ -113,8 +114,13 @@ pub fn main(args: &RunArgs) -> CmdResult {
         process::note(&format!("the MCAP log failed: {e}"));
     }
     let outcome = if reason.is_fault() {
+        // A trip in the ramp after a signal ends the run as a fault; say which signal.
+        let during = match process::stop_signal() {
+            0 => String::new(),
+            sig => format!(" (during the safe stop after signal {sig})"),
+        };
         process::note(&format!(
-            "run ended in the safe state after a fault: {}",
+            "run ended in the safe state after a fault: {}{during}",
             reason.as_str()
         ));
         Exit::Fault

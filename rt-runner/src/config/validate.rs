@@ -131,6 +131,11 @@ impl BenchConfig {
         ] {
             finite_in(key, ms, 0.0, 1000.0, "a persistence in ms, 0 to 1000")?;
         }
+        // A documented latch cannot be configured away (docs/safety.md, "Allowed actions
+        // per detector").
+        for (reason, action) in s.actions() {
+            reason.check_action(action)?;
+        }
         Ok(())
     }
 

@@ -4,7 +4,7 @@
 use controller::{ActuatorLimits, LimitDetector, TripAction};
 use plant::PhysicalEnvelope;
 
-use crate::config::SafetySection;
+use crate::config::{SafetySection, TripReason};
 
 /// One detector's configuration: a limit, its persistence and its action. The live
 /// state (how long the limit has been exceeded, whether it tripped) is the supervisor's.
@@ -109,6 +109,21 @@ impl SafetyLimits {
             estop_action: s.estop_action,
             plant_envelope: PhysicalEnvelope::DEFAULT,
         }
+    }
+
+    /// Each detector with a configurable action, and its action here (what
+    /// [`crate::config::SafetySection::actions`] is for the section).
+    pub fn actions(&self) -> [(TripReason, TripAction); 8] {
+        [
+            (TripReason::Stroke, self.stroke.action),
+            (TripReason::SuspensionTravel, self.suspension_travel.action),
+            (TripReason::FollowingError, self.following_error.action),
+            (TripReason::ForceLimit, self.force_limit.action),
+            (TripReason::Pressure, self.pressure.action),
+            (TripReason::RigState, self.rig_state.action),
+            (TripReason::Estop, self.estop_action),
+            (TripReason::RigWatchdog, self.rig_heartbeat_action),
+        ]
     }
 
     /// The slew of the enable ramp for actuators that slew at most `max_slew_n_per_s`.

@@ -137,13 +137,21 @@ impl Supervisor {
     /// tracked setpoint to be within one of its steps of the measured force).
     ///
     /// # Panics
-    /// If the limits or the period are not valid (configs are validated before this).
+    /// If the limits or the period are not valid (configs are validated before this),
+    /// and if a detector has an action it may not take
+    /// ([`TripReason::allowed_actions`]): a latch such as the e-stop's cannot be turned
+    /// into `indicate` by building the limits directly either.
     pub fn new(
         limits: SafetyLimits,
         actuator: &ActuatorLimits,
         dt_s: f64,
         envelope: &CommandEnvelope,
     ) -> Self {
+        for (reason, action) in limits.actions() {
+            if let Err(e) = reason.check_action(action) {
+                panic!("the supervisor refuses its limits: {e}");
+            }
+        }
         let bumpless = BumplessEnable::new(
             limits.enable_ramp_slew_n_per_s(actuator.max_slew_n_per_s),
             dt_s,
@@ -541,12 +549,15 @@ impl Supervisor {
         if self.tripped.is_none() {
             self.tripped = Some(reason);
         }
+        // The run ends with its first fault. A stop that was none (the end of the run, a
+        // signal) gives way to a trip during its ramp: a latched trip in any phase is a
+        // fault, exit 1 (issue 23, item 3: a divergence in the final ramp was lost).
+        if !self.safe_reason.is_some_and(SafeReason::is_fault) {
+            self.safe_reason = Some(SafeReason::Tripped(reason));
+        }
         match action {
             TripAction::Indicate => {}
             TripAction::Hold => {
-                if self.safe_reason.is_none() {
-                    self.safe_reason = Some(SafeReason::Tripped(reason));
-                }
                 if self.phase == BenchPhase::Active {
                     self.phase = BenchPhase::Holding;
                     self.hold_n = self.last_command.force_n;
@@ -556,9 +567,6 @@ impl Supervisor {
             }
             TripAction::Ramp => self.request_safe_state(SafeReason::Tripped(reason)),
             TripAction::Disable => {
-                if self.safe_reason.is_none() {
-                    self.safe_reason = Some(SafeReason::Tripped(reason));
-                }
                 self.phase = BenchPhase::Safe;
             }
         }
@@ -797,8 +805,10 @@ mod tests {
             TripAction::Ramp,
             TripAction::Disable,
         ] {
+            // The following-error detector: the one rig detector that may take all four
+            // (TripReason::allowed_actions).
             let limits = SafetyLimits {
-                stroke: DetectorLimit::from_ms(0.08, 0.0, action, DT_S),
+                following_error: DetectorLimit::from_ms(1000.0, 0.0, action, DT_S),
                 ..SafetyLimits::default()
             };
             let (mut s, mut env) = (supervisor(limits), envelope());
@@ -812,14 +822,16 @@ mod tests {
                     [1500.0; 2],
                 );
             }
-            let mut fb = ready(&last, 300, last.force_n);
-            if let FeedbackRead::Fresh(f) = &mut fb {
-                f.rig.displacement_m = [0.0, 0.09];
-            }
+            // The rear measures 1.5 kN more than it was commanded: outside the 1 kN band.
+            let measured = [last.force_n[0], last.force_n[1] + 1500.0];
+            let fb = ready(&last, 300, measured);
             let held = last.force_n;
             let c = cycle(&mut s, &mut env, 300, fb, [-4000.0; 2]);
-            let t = *s.trips().next().expect("the stroke tripped");
-            assert_eq!((t.reason, t.axle, t.cycle), (TripReason::Stroke, 1, 300));
+            let t = *s.trips().next().expect("the following error tripped");
+            assert_eq!(
+                (t.reason, t.axle, t.cycle),
+                (TripReason::FollowingError, 1, 300)
+            );
             match action {
                 TripAction::Indicate => {
                     assert_eq!(s.phase(), BenchPhase::Active);
@@ -841,9 +853,112 @@ mod tests {
                 }
             }
             if action != TripAction::Indicate {
-                assert_eq!(s.tripped(), Some(TripReason::Stroke));
+                assert_eq!(s.tripped(), Some(TripReason::FollowingError));
             }
         }
+    }
+
+    /// Brings a supervisor with `limits` into force control at `request_n`; returns the
+    /// last command and the next cycle.
+    fn into_force_control(
+        s: &mut Supervisor,
+        env: &mut CommandEnvelope,
+        request_n: [f64; 2],
+    ) -> (ActuatorCommand, u64) {
+        let mut last = ActuatorCommand::default();
+        for k in 0..300 {
+            last = cycle(s, env, k, ready(&last, k, last.force_n), request_n);
+        }
+        assert_eq!(s.phase(), BenchPhase::Active);
+        (last, 300)
+    }
+
+    #[test]
+    fn a_trip_during_the_final_ramp_is_the_end_reason() {
+        // Issue 23 item 3: the end of the run (or a signal) starts the ramp, a latched trip
+        // during it must still end the run as a fault; an `indicate` one does not.
+        for stop in [SafeReason::Completed, SafeReason::Stopped] {
+            for action in [TripAction::Ramp, TripAction::Disable, TripAction::Indicate] {
+                let limits = SafetyLimits {
+                    stroke: DetectorLimit::from_ms(0.08, 0.0, action, DT_S),
+                    ..SafetyLimits::default()
+                };
+                let (mut s, mut env) = (supervisor(limits), envelope());
+                let (mut last, k0) = into_force_control(&mut s, &mut env, [3000.0; 2]);
+                s.request_safe_state(stop);
+                last = cycle(
+                    &mut s,
+                    &mut env,
+                    k0,
+                    ready(&last, k0, last.force_n),
+                    [0.0; 2],
+                );
+                assert_eq!(s.phase(), BenchPhase::RampingDown, "{stop:?} {action:?}");
+                assert_eq!(s.safe_reason(), Some(stop));
+                // The piston overtravels in the ramp's second cycle.
+                let mut k = k0 + 1;
+                while s.phase() != BenchPhase::Safe && k < k0 + 100 {
+                    let mut fb = ready(&last, k, last.force_n);
+                    if let FeedbackRead::Fresh(f) = &mut fb {
+                        f.rig.displacement_m = [0.09, 0.0];
+                    }
+                    last = cycle(&mut s, &mut env, k, fb, [0.0; 2]);
+                    k += 1;
+                }
+                assert_eq!(s.phase(), BenchPhase::Safe);
+                let t = *s.trips().next().expect("the stroke tripped");
+                assert_eq!((t.reason, t.cycle), (TripReason::Stroke, k0 + 1));
+                if action == TripAction::Indicate {
+                    assert_eq!(
+                        s.safe_reason(),
+                        Some(stop),
+                        "{stop:?}: indicate only counts"
+                    );
+                } else {
+                    let ended = s.safe_reason().unwrap();
+                    assert_eq!(ended, SafeReason::Tripped(TripReason::Stroke), "{stop:?}");
+                    assert!(ended.is_fault());
+                    assert!(s.take_fault_report(), "the rig is told of the fault");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_first_fault_stays_the_end_reason_when_a_trip_follows_in_its_ramp() {
+        let (mut s, mut env) = (supervisor(SafetyLimits::default()), envelope());
+        let (mut last, k0) = into_force_control(&mut s, &mut env, [3000.0; 2]);
+        s.request_safe_state(SafeReason::TxFailed);
+        for k in k0..k0 + 100 {
+            let mut fb = ready(&last, k, last.force_n);
+            if let FeedbackRead::Fresh(f) = &mut fb {
+                f.rig.displacement_m = [0.09, 0.0];
+            }
+            last = cycle(&mut s, &mut env, k, fb, [0.0; 2]);
+        }
+        assert_eq!(s.phase(), BenchPhase::Safe);
+        assert_eq!(s.trips().next().unwrap().reason, TripReason::Stroke);
+        assert_eq!(s.safe_reason(), Some(SafeReason::TxFailed));
+    }
+
+    #[test]
+    #[should_panic(expected = "safety.estop_action")]
+    fn a_supervisor_built_with_an_indicating_estop_refuses() {
+        // The e-stop latches whatever the limits say: built directly, not through the
+        // config's validation, it is still refused.
+        supervisor(SafetyLimits {
+            estop_action: TripAction::Indicate,
+            ..SafetyLimits::default()
+        });
+    }
+
+    #[test]
+    #[should_panic(expected = "safety.rig_state_action")]
+    fn a_supervisor_built_with_a_holding_rig_state_detector_refuses() {
+        supervisor(SafetyLimits {
+            rig_state: DetectorLimit::from_ms(0.0, 0.0, TripAction::Hold, DT_S),
+            ..SafetyLimits::default()
+        });
     }
 
     #[test]

@@ -57,56 +57,9 @@ impl BenchPhase {
     }
 }
 
-/// Why an interlock tripped.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum TripReason {
-    /// The rig never became ready within `safety.connect_timeout_ms`.
-    RigNotReady,
-    /// The measured force at enable was above `safety.enable_force_tolerance_n`, or not
-    /// a number.
-    EnableForce,
-    /// We command Force and the rig reports Disabled, SafeRamp, not enabled, or a
-    /// SafeState/Fault heartbeat.
-    RigState,
-    /// We command Disabled and the rig reports Force.
-    ModeLie,
-    /// Piston stroke beyond `safety.stroke_limit_m`, or the rig's overtravel bit.
-    Stroke,
-    /// The simulated suspension deflection beyond the bump-stop travel.
-    SuspensionTravel,
-    /// Measured force outside the following-error band around the expected force.
-    FollowingError,
-    /// Measured force beyond the force limit plus margin.
-    ForceLimit,
-    /// Hydraulic pressure not High while force is commanded.
-    Pressure,
-    /// The rig's e-stop chain opened.
-    Estop,
-    /// The rig's heartbeat is older than `safety.rig_heartbeat_timeout_ms`, or stuck.
-    RigWatchdog,
-    /// The plant state is non-finite or outside its physical envelope.
-    PlantDiverged,
-}
-
-impl TripReason {
-    /// Machine name, for `/fault`, the summary and the exit reason.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            TripReason::RigNotReady => "rig_not_ready",
-            TripReason::EnableForce => "enable_force",
-            TripReason::RigState => "rig_state",
-            TripReason::ModeLie => "rig_mode_lie",
-            TripReason::Stroke => "stroke",
-            TripReason::SuspensionTravel => "suspension_travel",
-            TripReason::FollowingError => "following_error",
-            TripReason::ForceLimit => "force_limit",
-            TripReason::Pressure => "pressure",
-            TripReason::Estop => "estop",
-            TripReason::RigWatchdog => "rig_watchdog",
-            TripReason::PlantDiverged => "plant_diverged",
-        }
-    }
-}
+/// Why an interlock tripped (defined with the `[safety]` section, whose validation uses
+/// its table of allowed actions).
+pub use crate::config::TripReason;
 
 /// One interlock trip, as recorded.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]

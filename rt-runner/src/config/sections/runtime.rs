@@ -292,3 +292,282 @@ impl Default for SafetySection {
         }
     }
 }
+
+/// Why an interlock tripped: one detector of the supervisor. Defined with the `[safety]`
+/// section that configures it, so that validation and the supervisor share one table of
+/// what each detector may do ([`TripReason::allowed_actions`]); the supervisor re-exports
+/// it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TripReason {
+    /// The rig never became ready within `safety.connect_timeout_ms`.
+    RigNotReady,
+    /// The measured force at enable was above `safety.enable_force_tolerance_n`, or not
+    /// a number.
+    EnableForce,
+    /// We command Force and the rig reports Disabled, SafeRamp, not enabled, or a
+    /// SafeState/Fault heartbeat.
+    RigState,
+    /// We command Disabled and the rig reports Force.
+    ModeLie,
+    /// Piston stroke beyond `safety.stroke_limit_m`, or the rig's overtravel bit.
+    Stroke,
+    /// The simulated suspension deflection beyond the bump-stop travel.
+    SuspensionTravel,
+    /// Measured force outside the following-error band around the expected force.
+    FollowingError,
+    /// Measured force beyond the force limit plus margin.
+    ForceLimit,
+    /// Hydraulic pressure not High while force is commanded.
+    Pressure,
+    /// The rig's e-stop chain opened.
+    Estop,
+    /// The rig's heartbeat is older than `safety.rig_heartbeat_timeout_ms`, or stuck.
+    RigWatchdog,
+    /// The plant state is non-finite or outside its physical envelope.
+    PlantDiverged,
+}
+
+impl TripReason {
+    /// Every detector, in the order of docs/safety.md's table of allowed actions.
+    pub const ALL: [TripReason; 12] = [
+        TripReason::Stroke,
+        TripReason::SuspensionTravel,
+        TripReason::FollowingError,
+        TripReason::ForceLimit,
+        TripReason::Pressure,
+        TripReason::RigState,
+        TripReason::ModeLie,
+        TripReason::Estop,
+        TripReason::RigWatchdog,
+        TripReason::PlantDiverged,
+        TripReason::RigNotReady,
+        TripReason::EnableForce,
+    ];
+
+    /// Machine name, for `/fault`, the summary and the exit reason.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TripReason::RigNotReady => "rig_not_ready",
+            TripReason::EnableForce => "enable_force",
+            TripReason::RigState => "rig_state",
+            TripReason::ModeLie => "rig_mode_lie",
+            TripReason::Stroke => "stroke",
+            TripReason::SuspensionTravel => "suspension_travel",
+            TripReason::FollowingError => "following_error",
+            TripReason::ForceLimit => "force_limit",
+            TripReason::Pressure => "pressure",
+            TripReason::Estop => "estop",
+            TripReason::RigWatchdog => "rig_watchdog",
+            TripReason::PlantDiverged => "plant_diverged",
+        }
+    }
+
+    /// The `[safety]` key that sets this detector's action; `None` for the detectors
+    /// whose action is fixed.
+    pub fn action_key(self) -> Option<&'static str> {
+        Some(match self {
+            TripReason::Stroke => "safety.stroke_action",
+            TripReason::SuspensionTravel => "safety.suspension_travel_action",
+            TripReason::FollowingError => "safety.following_error_action",
+            TripReason::ForceLimit => "safety.force_limit_action",
+            TripReason::Pressure => "safety.pressure_action",
+            TripReason::RigState => "safety.rig_state_action",
+            TripReason::Estop => "safety.estop_action",
+            TripReason::RigWatchdog => "safety.rig_heartbeat_action",
+            TripReason::ModeLie
+            | TripReason::PlantDiverged
+            | TripReason::RigNotReady
+            | TripReason::EnableForce => return None,
+        })
+    }
+
+    /// The actions this detector may take, mildest first; for a fixed detector its one
+    /// action. The one table: config validation refuses anything else, naming the key,
+    /// the supervisor refuses to be built with anything else, and docs/safety.md
+    /// ("Allowed actions per detector", with the reasons) is checked against it.
+    ///
+    /// `indicate` is refused wherever the docs promise a latch (the rig left force
+    /// control, its e-stop opened, we cannot hear it, it lies about its mode, it has no
+    /// pressure); `hold` wherever a frozen force keeps the hazard (the piston past its
+    /// stroke, a force beyond the rating, no pressure to hold with, a rig we cannot hear
+    /// or that no longer follows us).
+    pub fn allowed_actions(self) -> &'static [TripAction] {
+        use TripAction::{Disable, Hold, Indicate, Ramp};
+        match self {
+            TripReason::SuspensionTravel | TripReason::FollowingError => {
+                &[Indicate, Hold, Ramp, Disable]
+            }
+            TripReason::Stroke | TripReason::ForceLimit => &[Indicate, Ramp, Disable],
+            TripReason::Pressure | TripReason::RigWatchdog => &[Ramp, Disable],
+            TripReason::RigState
+            | TripReason::ModeLie
+            | TripReason::Estop
+            | TripReason::RigNotReady
+            | TripReason::EnableForce => &[Disable],
+            TripReason::PlantDiverged => &[Ramp],
+        }
+    }
+
+    /// `Err` with the key and the allowed set when `action` is not allowed for this
+    /// detector.
+    pub fn check_action(self, action: TripAction) -> Result<(), super::ConfigError> {
+        let allowed = self.allowed_actions();
+        if allowed.contains(&action) {
+            return Ok(());
+        }
+        let names: Vec<String> = allowed.iter().map(|a| format!("\"{a}\"")).collect();
+        Err(super::ConfigError::new(
+            self.action_key().unwrap_or(self.as_str()),
+            format!(
+                "= \"{action}\": not allowed for the {} detector; expected {} \
+                 (docs/safety.md, \"Allowed actions per detector\")",
+                self.as_str(),
+                names.join(" or ")
+            ),
+        ))
+    }
+}
+
+impl SafetySection {
+    /// Each detector with a configurable action, and the action configured.
+    pub fn actions(&self) -> [(TripReason, TripAction); 8] {
+        [
+            (TripReason::Stroke, self.stroke_action),
+            (TripReason::SuspensionTravel, self.suspension_travel_action),
+            (TripReason::FollowingError, self.following_error_action),
+            (TripReason::ForceLimit, self.force_limit_action),
+            (TripReason::Pressure, self.pressure_action),
+            (TripReason::RigState, self.rig_state_action),
+            (TripReason::Estop, self.estop_action),
+            (TripReason::RigWatchdog, self.rig_heartbeat_action),
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::BenchConfig;
+
+    const ACTIONS: [TripAction; 4] = [
+        TripAction::Indicate,
+        TripAction::Hold,
+        TripAction::Ramp,
+        TripAction::Disable,
+    ];
+
+    /// The section with `reason`'s action set to `action`.
+    fn with_action(reason: TripReason, action: TripAction) -> SafetySection {
+        let mut s = SafetySection::default();
+        let field = match reason {
+            TripReason::Stroke => &mut s.stroke_action,
+            TripReason::SuspensionTravel => &mut s.suspension_travel_action,
+            TripReason::FollowingError => &mut s.following_error_action,
+            TripReason::ForceLimit => &mut s.force_limit_action,
+            TripReason::Pressure => &mut s.pressure_action,
+            TripReason::RigState => &mut s.rig_state_action,
+            TripReason::Estop => &mut s.estop_action,
+            TripReason::RigWatchdog => &mut s.rig_heartbeat_action,
+            _ => unreachable!("{reason:?} has no key"),
+        };
+        *field = action;
+        s
+    }
+
+    #[test]
+    fn the_documented_latches_refuse_indicate_naming_the_key() {
+        // Independent of the table: what the issue and docs/safety.md promise.
+        for (reason, key) in [
+            (TripReason::Estop, "safety.estop_action"),
+            (TripReason::RigState, "safety.rig_state_action"),
+            (TripReason::RigWatchdog, "safety.rig_heartbeat_action"),
+            (TripReason::Pressure, "safety.pressure_action"),
+        ] {
+            let cfg = BenchConfig {
+                safety: with_action(reason, TripAction::Indicate),
+                ..BenchConfig::paper_default()
+            };
+            let e = cfg.validate().expect_err(key);
+            assert_eq!(e.key, key);
+            assert!(e.message.contains("= \"indicate\""), "{e}");
+            assert!(e.message.contains("expected"), "{e}");
+        }
+        assert_eq!(TripReason::ModeLie.allowed_actions(), [TripAction::Disable]);
+    }
+
+    #[test]
+    fn every_action_of_every_key_is_accepted_exactly_when_allowed() {
+        let mut refused = 0;
+        for reason in TripReason::ALL {
+            let Some(key) = reason.action_key() else {
+                assert_eq!(reason.allowed_actions().len(), 1, "{reason:?} is fixed");
+                continue;
+            };
+            for action in ACTIONS {
+                let cfg = BenchConfig {
+                    safety: with_action(reason, action),
+                    ..BenchConfig::paper_default()
+                };
+                match cfg.validate() {
+                    Ok(()) => assert!(reason.allowed_actions().contains(&action)),
+                    Err(e) => {
+                        assert!(!reason.allowed_actions().contains(&action), "{e}");
+                        assert_eq!(e.key, key);
+                        for a in reason.allowed_actions() {
+                            assert!(e.message.contains(&format!("\"{a}\"")), "{e}");
+                        }
+                        refused += 1;
+                    }
+                }
+            }
+        }
+        // stroke, force_limit: hold; pressure, watchdog: indicate, hold; rig_state,
+        // estop: all but disable.
+        assert_eq!(refused, 12);
+        // The defaults are allowed.
+        assert!(BenchConfig::paper_default().validate().is_ok());
+    }
+
+    #[test]
+    fn the_docs_table_of_allowed_actions_is_the_code() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/safety.md");
+        let text = std::fs::read_to_string(path).unwrap();
+        let begin = text
+            .find("<!-- allowed-actions:begin -->")
+            .expect("begin marker");
+        let end = text
+            .find("<!-- allowed-actions:end -->")
+            .expect("end marker");
+        let rows: Vec<Vec<String>> = text[begin..end]
+            .lines()
+            .filter(|l| l.starts_with("| `"))
+            .map(|l| {
+                l.trim_matches('|')
+                    .split(" | ")
+                    .map(|c| c.trim().to_string())
+                    .collect()
+            })
+            .collect();
+        let tick = |s: &str| format!("`{s}`");
+        let expected: Vec<[String; 3]> = TripReason::ALL
+            .iter()
+            .map(|r| {
+                let key = r.action_key().map_or("none (fixed)".to_string(), tick);
+                let allowed: Vec<String> = r
+                    .allowed_actions()
+                    .iter()
+                    .map(|a| tick(a.as_str()))
+                    .collect();
+                [tick(r.as_str()), key, allowed.join(", ")]
+            })
+            .collect();
+        let got: Vec<[String; 3]> = rows
+            .iter()
+            .map(|r| [r[0].clone(), r[1].clone(), r[2].clone()])
+            .collect();
+        assert_eq!(
+            got, expected,
+            "docs/safety.md's table differs from the code"
+        );
+    }
+}
