@@ -54,9 +54,17 @@ fn ids(cfg: &BenchConfig) -> CanIdMap {
 enum Onset {
     /// At this cycle (rig answers count from the first command).
     Cycle(u64),
-    /// This many cycles after the first enabled command (rig-sim's `--stop-after-force`
-    /// counts from force control, so a slow connect in a loaded guest does not eat it).
-    AfterForce(u64),
+    /// The cycle after the rig's last answer, from what the link received: the rig
+    /// answers every command, one ActuatorFeedback frame per axle, until it goes silent,
+    /// so `feedback_rx / 2` commands (cycles 0, 1, …) were answered and the first read
+    /// that finds nothing is the next-but-one cycle. Counts from what rig-sim did, not
+    /// from the start of the run or a prediction of it: a connect or an enable that took
+    /// longer in a loaded guest cannot move it. It must lie in force control, at least
+    /// `min_after_force` cycles after the first enabled command.
+    RigSilent {
+        /// Force-control cycles the rig must have answered before it went silent.
+        min_after_force: u64,
+    },
 }
 
 /// Runs a bench against a rig with `rig_args`, expects the safe state within
@@ -74,10 +82,17 @@ fn expect_safe_state_at(base_id: u16, rig_args: &[&str], onset: Onset, slack: u6
     let entered = out.entered.expect("never left Running");
     let onset = match onset {
         Onset::Cycle(k) => k,
-        Onset::AfterForce(n) => {
-            out.first_enabled
-                .unwrap_or_else(|| panic!("force control never began: {out:#?}"))
-                + n
+        Onset::RigSilent { min_after_force } => {
+            let armed = out
+                .first_enabled
+                .unwrap_or_else(|| panic!("force control never began: {out:#?}"));
+            let onset = out.can.feedback_rx / 2 + 1;
+            assert!(
+                onset > armed + min_after_force,
+                "rig {rig_args:?} went silent at cycle {onset}, before {min_after_force} \
+                 cycles of force control (from cycle {armed}); {out:#?}"
+            );
+            onset
         }
     };
     let last_ok = onset + u64::from(TIMEOUT_CYCLES) + slack;
@@ -281,14 +296,17 @@ fn short_drop_burst_is_tolerated() {
 
 #[test]
 fn rig_that_stops_answering_reaches_the_safe_state() {
-    // Counted from force control: under a loaded emulator the connect alone can take
-    // more cycles than a count from the first command leaves (the bench then never
-    // armed and failed `rig_not_ready` instead).
+    // rig-sim counts the Force commands it followed (`--stop-after-force`), so its
+    // silence starts in force control however long connecting took; the onset is the
+    // cycle after its last answer as the link received it (issue 23: a count from the
+    // start of the run failed in a slow guest).
     let stop = ONSET.to_string();
     let out = expect_safe_state_at(
         base::STOP,
         &["--stop-after-force", &stop],
-        Onset::AfterForce(ONSET + 1),
+        Onset::RigSilent {
+            min_after_force: ONSET / 2,
+        },
         0,
     );
     assert_eq!(
