@@ -108,8 +108,8 @@ fn assert_ramped_to_zero_then_disabled(name: &str, rows: &[[(f64, bool); 2]]) {
         "{name}: no Force command in the log"
     );
     for (k, w) in rows.windows(2).enumerate() {
-        for c in 0..2 {
-            let step = (w[1][c].0 - w[0][c].0).abs();
+        for (c, (now, before)) in w[1].iter().zip(&w[0]).enumerate() {
+            let step = (now.0 - before.0).abs();
             assert!(
                 step <= 200.0 + 1e-6,
                 "{name}: row {k} corner {c} steps {step} N"

@@ -114,10 +114,11 @@ pub fn main(args: &RunArgs) -> CmdResult {
         process::note(&format!("the MCAP log failed: {e}"));
     }
     let outcome = if reason.is_fault() {
-        // A trip in the ramp after a signal ends the run as a fault; say which signal.
+        // A fault beats a stop by signal (a trip in the signal's ramp included); say that
+        // a signal came too, so the operator knows why its exit code is not 128 + N.
         let during = match process::stop_signal() {
             0 => String::new(),
-            sig => format!(" (during the safe stop after signal {sig})"),
+            sig => format!(" (signal {sig} also asked for a stop)"),
         };
         process::note(&format!(
             "run ended in the safe state after a fault: {}{during}",
