@@ -16,6 +16,7 @@ use crate::{ActuatorLimits, ActuatorModel, LimitError};
 /// the one to carry out is simply the `max` of their actions.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 #[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
 pub enum TripAction {
     /// Count and log only. For limits that are worth knowing about during tuning but

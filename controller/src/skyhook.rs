@@ -5,6 +5,7 @@ use crate::pid::{Pid, PidGains, PidTerms};
 /// Which velocity the PID regulates to zero.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 #[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
 pub enum ErrorSignal {
     /// Eqs. (15)–(16) as printed: e = −δ̇, the negative relative suspension velocity
@@ -19,6 +20,7 @@ pub enum ErrorSignal {
 /// Active or passive operation.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 #[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
 pub enum ControllerMode {
     /// u1 = u2 = 0: the passive baseline.

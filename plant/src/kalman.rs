@@ -49,6 +49,7 @@ pub const MEASUREMENT_NAMES: [&str; MEASUREMENTS] = [
 /// observer's process-noise model.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 #[cfg_attr(feature = "serde", serde(deny_unknown_fields, default))]
 pub struct ObserverSpec {
     /// `none`: the full plant state (the ideal); `kalman`: estimated from the sensors.
@@ -71,6 +72,7 @@ pub struct ObserverSpec {
 /// `controller.observer.kind`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 #[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
 pub enum ObserverKind {
     /// State feedback on the true plant state.

@@ -50,6 +50,7 @@ const FORCE_SCALE_N: f64 = 1000.0;
 /// units, except `force`, which multiplies the square of each actuator force in kN.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 #[cfg_attr(feature = "serde", serde(deny_unknown_fields, default))]
 pub struct LqrWeights {
     /// Body (CG) vertical acceleration, 1/(m/s²)².

@@ -72,6 +72,7 @@ pub struct HalfCarModel {
 /// How a tyre carries load.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 #[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
 pub enum TyreModel {
     /// kt·(y − x) at any deflection, tension included (the paper's eqs. (7)–(8)).

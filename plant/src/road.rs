@@ -348,6 +348,7 @@ fn short(x: f64) -> String {
 /// ISO 8608 road roughness class.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "schemars", derive(schemars::JsonSchema))]
 pub enum Iso8608Class {
     /// Gd(n0) = 16e-6 m³.
     A,

@@ -4,7 +4,7 @@
 use std::io::Write as _;
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory as _, Parser, Subcommand};
 
 use crate::cmd;
 use crate::process::CmdResult;
@@ -76,6 +76,14 @@ pub enum Command {
     ShmRig(cmd::shm_rig::ShmRigArgs),
     /// Measure the runner ↔ controller round trip over iceoryx2 against a bare ping-pong.
     ShmBench(cmd::shm_bench::ShmBenchArgs),
+    /// Print a shell completion script (bash, zsh, fish, elvish, powershell) to stdout.
+    Completions(cmd::docs_gen::CompletionsArgs),
+    /// Print the manual page (roff) to stdout, or write one page per subcommand with `--out DIR`.
+    Manpage(cmd::docs_gen::ManpageArgs),
+    /// Print the JSON Schema of a bench config (or of a vehicle file) to stdout: the one shipped
+    /// as `bench-configs/bench-config.schema.json`, which editors with taplo use to complete and
+    /// check keys.
+    Schema(cmd::docs_gen::SchemaArgs),
     /// The echo peer of `shm-bench` (started by it).
     #[command(hide = true)]
     ShmEcho(cmd::shm_bench::ShmEchoArgs),
@@ -93,7 +101,10 @@ impl Command {
             | Command::Matrix(_)
             | Command::Sweep(_)
             | Command::Study(_)
-            | Command::Tune(_) => "rt-runner",
+            | Command::Tune(_)
+            | Command::Completions(_)
+            | Command::Manpage(_)
+            | Command::Schema(_) => "rt-runner",
             Command::RigSim(_) => "rt-runner rig-sim",
             Command::EcuSim(_) => "rt-runner ecu-sim",
             Command::Latency(_) => "rt-runner latency",
@@ -126,6 +137,9 @@ impl Command {
             Command::ShmRig(a) => cmd::shm_rig::main(a),
             Command::ShmBench(a) => cmd::shm_bench::main(a),
             Command::ShmEcho(a) => cmd::shm_bench::echo_main(a),
+            Command::Completions(a) => cmd::docs_gen::completions(a, Cli::command()),
+            Command::Manpage(a) => cmd::docs_gen::manpage(a, Cli::command()),
+            Command::Schema(a) => cmd::docs_gen::schema(a),
         }
     }
 }

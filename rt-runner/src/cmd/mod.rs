@@ -6,6 +6,7 @@
 //! | `run.rs` | `run`: the closed loop in real time, and the topology dispatch |
 //! | `report.rs` (+ `report/read.rs`) | `report`: HTML + SVG figures from an MCAP log |
 //! | `example.rs` | `example`: a complete commented config on stdout |
+//! | `docs_gen.rs` | `completions`, `manpage`, `schema`: shell completions, manual pages, the config's JSON Schema |
 //! | `jitter.rs` | `jitter`: the paced loop alone, against cyclictest |
 //! | `matrix.rs`, `sweep.rs`, `modes.rs` | the offline studies (`crate::offline` computes them) |
 //! | `tune.rs` | `tune`: the parameter search and `--evaluate` (`crate::tune` computes them) |
@@ -25,6 +26,7 @@ pub(crate) mod args;
 pub(crate) mod arming;
 pub mod child;
 pub(crate) mod controller;
+pub mod docs_gen;
 pub mod ecu_sim;
 pub(crate) mod example;
 pub mod jitter;

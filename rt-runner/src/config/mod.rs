@@ -94,7 +94,7 @@ impl std::error::Error for ConfigError {}
 
 /// The whole bench configuration file. Every section is optional and defaults to the
 /// paper's 40 km/h pothole case, in process, real time at 1 kHz.
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct BenchConfig {
     /// Free-form description shown in reports.

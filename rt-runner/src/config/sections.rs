@@ -7,7 +7,9 @@ use serde::Deserialize;
 use super::ConfigError;
 
 /// Where the controller and the actuators run.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Placement {
     /// Inside the runner process.
@@ -20,7 +22,9 @@ pub enum Placement {
 }
 
 /// How the plant is integrated (`plant.integrator`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum IntegratorKind {
     /// Fixed-step RK4 on the equations of motion (`plant::HalfCarPlant::step`): works
@@ -43,7 +47,7 @@ impl IntegratorKind {
 }
 
 /// `[plant]`: how the plant is simulated.
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlantSection {
     /// `"rk4"` or `"affine"`; unset: `rk4`, except in `rt-runner study`, which uses
@@ -53,7 +57,7 @@ pub struct PlantSection {
 }
 
 /// `[run]`.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunSection {
     /// Run length, s.
@@ -81,7 +85,7 @@ impl Default for RunSection {
 }
 
 /// `[vehicle]`: a file reference and/or inline values (inline values override the file).
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 #[allow(missing_docs)]
 pub struct VehicleSpec {
@@ -173,7 +177,7 @@ impl VehicleSpec {
 }
 
 /// `[road]`.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct RoadSection {
     /// Forward speed, km/h.
@@ -192,7 +196,7 @@ impl Default for RoadSection {
 }
 
 /// `[road.profile]`, selected by `kind`.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ProfileSpec {
     /// Flat road.
@@ -310,7 +314,7 @@ impl ProfileSpec {
 pub const PAPER_POTHOLE_START_S: f64 = 2.1;
 
 /// `[controller]`.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControllerSection {
     /// `active` or `passive`.
@@ -341,7 +345,9 @@ pub struct ControllerSection {
 pub type ObserverSection = plant::ObserverSpec;
 
 /// `controller.law`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum ControlLawKind {
     /// Two skyhook-PID loops on `error_signal` with the PID gains (the paper's law).
@@ -398,7 +404,7 @@ impl ControllerSection {
 }
 
 /// `[actuator]`.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActuatorSection {
     /// Force limit, N (saturation and command envelope).

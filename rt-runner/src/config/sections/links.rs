@@ -3,7 +3,7 @@
 use serde::Deserialize;
 
 /// `[can]`.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct CanSection {
     /// Interface (vcan0 in tests, can0 on a rig): the default of both buses.
@@ -48,7 +48,7 @@ impl CanSection {
 }
 
 /// `[shm]`.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ShmSection {
     /// Budget for the controller's answer within a cycle, µs.

@@ -4,7 +4,7 @@ use controller::ErrorSignal;
 use serde::Deserialize;
 
 /// `[matrix]`: the paper's Table 6 test matrix.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct MatrixSection {
     /// Speeds, km/h.
@@ -26,7 +26,7 @@ impl Default for MatrixSection {
 }
 
 /// `[tune]`: the parameter search of `rt-runner tune` (over the `[matrix]` speeds).
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct TuneSection {
     /// Nelder–Mead starts: the first from the config's parameters, the others seeded
@@ -55,7 +55,7 @@ pub struct TuneSection {
 
 /// `tune.objective`: the ride quantity whose reduction against passive the search
 /// maximises.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum TuneObjective {
     /// RMS body (CG) acceleration.
@@ -96,7 +96,7 @@ impl Default for TuneSection {
 }
 
 /// `[sweep]`: the paper's Table 9 sensitivity study.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SweepSection {
     /// Speed, km/h.

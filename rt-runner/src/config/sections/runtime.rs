@@ -4,7 +4,9 @@ use controller::TripAction;
 use serde::Deserialize;
 
 /// Scheduling policy name in config and on the CLI.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, clap::ValueEnum)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, clap::ValueEnum, schemars::JsonSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum PolicyName {
     /// SCHED_DEADLINE: the default where the kernel grants it (falls back to FIFO, then
@@ -18,7 +20,7 @@ pub enum PolicyName {
 }
 
 /// How the loop waits for the next cycle.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum WakeName {
     /// clock_nanosleep(TIMER_ABSTIME) on an absolute grid.
@@ -29,7 +31,7 @@ pub enum WakeName {
 }
 
 /// What to do on overruns.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum OverrunName {
     /// Stay on the grid and count missed cycles.
@@ -40,7 +42,7 @@ pub enum OverrunName {
 }
 
 /// `[scheduling]`.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SchedulingSection {
     /// Policy to request.
@@ -74,7 +76,7 @@ pub struct SchedulingSection {
 }
 
 /// `scheduling.on_timing_fault`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum TimingFaultAction {
     /// Go to the safe state (reason `timing_collapse`, exit 1).
@@ -122,7 +124,7 @@ impl Default for SchedulingSection {
 }
 
 /// `[log]`.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct LogSection {
     /// Write an MCAP file.
@@ -145,7 +147,7 @@ pub struct LogSection {
 }
 
 /// `log.on_error`: what a failed MCAP write does to a running run.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum LogErrorAction {
     /// Go to the safe state (reason `log_failed`, exit 1): no run without its record.
@@ -156,7 +158,7 @@ pub enum LogErrorAction {
 }
 
 /// MCAP chunk compression in config.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum CompressionName {
     /// zstd level 1.
@@ -183,7 +185,7 @@ impl Default for LogSection {
 }
 
 /// Who arms the rig.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum ArmName {
     /// Virtual rigs (vcan, in process, shm) arm themselves; a real interface needs `--arm`.
@@ -196,7 +198,7 @@ pub enum ArmName {
 /// `[safety]`: the supervisor, the rig lifecycle and the interlocks. Every detector is a
 /// limit, a persistence and an action (`indicate`, `hold`, `ramp`, `disable`), as on an
 /// MTS FlexTest; see docs/safety.md.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SafetySection {
     /// Cycles of lost or invalid feedback tolerated before the safe state.
