@@ -10,9 +10,26 @@ pub const EXAMPLE_CONFIG: &str = include_str!("../../../bench-configs/example.to
 #[derive(Debug, clap::Args)]
 pub struct ExampleArgs {}
 
-/// `rt-runner example`: writes [`EXAMPLE_CONFIG`] to stdout.
+/// What replaces the shipped file's `#:schema ./bench-config.schema.json` line in the
+/// printed copy: that relative path is right in `bench-configs/`, and wrong wherever the
+/// copy is saved (taplo would then report a schema it cannot load).
+const SCHEMA_HINT: &str =
+    "# Editor completion (taplo): save `rt-runner schema > bench-config.schema.json` \
+next to this file\n# and put `#:schema ./bench-config.schema.json` on line 1.\n";
+
+/// The text `rt-runner example` prints: [`EXAMPLE_CONFIG`] with its schema line replaced by
+/// [`SCHEMA_HINT`].
+fn printed_example() -> String {
+    let body = match EXAMPLE_CONFIG.split_once('\n') {
+        Some((first, rest)) if first.starts_with("#:schema") => rest,
+        _ => EXAMPLE_CONFIG,
+    };
+    format!("{SCHEMA_HINT}{body}")
+}
+
+/// `rt-runner example`: writes the example config to stdout.
 pub fn main(_: &ExampleArgs) -> CmdResult {
-    process::emit(EXAMPLE_CONFIG, Exit::Completed)
+    process::emit(&printed_example(), Exit::Completed)
 }
 
 #[cfg(test)]
@@ -29,5 +46,19 @@ mod tests {
         // Self-contained: no file reference, so it works wherever it is saved.
         assert!(cfg.vehicle.file.is_none());
         assert!(EXAMPLE_CONFIG.contains("[safety]") && EXAMPLE_CONFIG.contains("[log]"));
+    }
+
+    #[test]
+    fn the_printed_example_has_no_relative_schema_path_and_still_parses() {
+        assert!(
+            EXAMPLE_CONFIG.starts_with("#:schema "),
+            "the shipped file names its schema"
+        );
+        let printed = printed_example();
+        assert!(!printed.contains("#:schema ./"), "{printed}");
+        assert!(printed.contains("rt-runner schema"));
+        let shipped = BenchConfig::from_toml(EXAMPLE_CONFIG, std::path::Path::new("/x")).unwrap();
+        let copy = BenchConfig::from_toml(&printed, std::path::Path::new("/x")).unwrap();
+        assert_eq!(format!("{shipped:?}"), format!("{copy:?}"));
     }
 }
