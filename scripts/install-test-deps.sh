@@ -33,7 +33,8 @@ assert m.version('iceoryx2') == '0.10.0'" 2>/dev/null; then
     python3 -m pip install --quiet --disable-pip-version-check -r scripts/requirements-test.txt
 fi
 
-if [ ! -d tests/ts/node_modules/@mcap/core ] || [ ! -d tests/ts/node_modules/@mcap/support ]; then
-    echo "installing npm packages in tests/ts: @mcap/core @mcap/support (package-lock.json)"
+if [ ! -d tests/ts/node_modules/@mcap/core ] || [ ! -d tests/ts/node_modules/@mcap/support ] \
+    || [ ! -d tests/ts/node_modules/@foxglove/ws-protocol ] || [ ! -d tests/ts/node_modules/ws ]; then
+    echo "installing npm packages in tests/ts: @mcap/core @mcap/support @foxglove/ws-protocol ws (package-lock.json)"
     (cd tests/ts && npm ci --no-audit --no-fund --loglevel=error)
 fi

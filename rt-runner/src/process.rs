@@ -18,8 +18,8 @@ pub enum Exit {
     Fault,
     /// 2: refused before anything ran: bad configuration or arguments, a resource in use.
     Refused,
-    /// 130: stopped by a signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT or SIGUSR1), after the
-    /// safe state.
+    /// 130: stopped by a signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT or SIGUSR1), or by an
+    /// operator stop from the live view (`run --live`, `/bench/stop`), after the safe state.
     Interrupted,
     /// 74 (`EX_IOERR`): the command did its job but its output could not be written to
     /// stdout (a closed pipe, a full disk). See [`emit`].
@@ -150,6 +150,23 @@ pub fn stop_flag() -> &'static AtomicBool {
 /// True once a stop signal arrived (after [`install_stop_handlers`]).
 pub fn stop_requested() -> bool {
     STOP_REQUESTED.load(Ordering::Relaxed)
+}
+
+/// Set by [`request_operator_stop`].
+static OPERATOR_STOP: AtomicBool = AtomicBool::new(false);
+
+/// Requests the same safe stop as SIGINT, from the live view's `/bench/stop` service
+/// (`run --live`): the loop ramps to zero and disables, and the run ends with 130 like a
+/// signal. Not counted as a signal ([`stop_count`]), so it never makes a log finalisation
+/// abandon its backlog.
+pub fn request_operator_stop() {
+    OPERATOR_STOP.store(true, Ordering::Relaxed);
+    STOP_REQUESTED.store(true, Ordering::Relaxed);
+}
+
+/// True once [`request_operator_stop`] was called.
+pub fn operator_stop_requested() -> bool {
+    OPERATOR_STOP.load(Ordering::Relaxed)
 }
 
 /// The signal that requested the stop, 0 if none.

@@ -476,3 +476,67 @@ pub fn apply_peer_rt(req: &RtRequest) -> Result<RtObtained, PeerRtError> {
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
     Ok(apply_rt(req)?)
 }
+
+/// `run --live`: the Foxglove live view (see `crate::live` and docs/safety.md).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct LiveArgs {
+    /// Serve the live view (Foxglove WebSocket) at ADDR while the run goes: loopback
+    /// only unless --live-public.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1,
+          default_missing_value = crate::live::DEFAULT_ADDR)]
+    pub live: Option<std::net::SocketAddr>,
+    /// Samples per second on each per-cycle live channel (each window's min and max go
+    /// on TOPIC/envelope).
+    #[arg(long, value_name = "HZ", default_value_t = crate::live::DEFAULT_RATE_HZ,
+          requires = "live")]
+    pub live_rate_hz: f64,
+    /// Allow a non-loopback --live address (needs --live-token-file).
+    #[arg(long, requires = "live")]
+    pub live_public: bool,
+    /// A file holding the token every live client must present (`?token=` in the URL
+    /// or `Authorization: Bearer`); clients without it are refused before anything is
+    /// advertised.
+    #[arg(long, value_name = "FILE", requires = "live")]
+    pub live_token_file: Option<PathBuf>,
+}
+
+impl LiveArgs {
+    /// The live view's options, or `None` without `--live`.
+    ///
+    /// # Errors
+    /// A token file that cannot be read or is empty, naming the flag and the file.
+    pub fn options(&self) -> Result<Option<crate::live::LiveOptions>, CmdError> {
+        let Some(addr) = self.live else {
+            return Ok(None);
+        };
+        let token = match &self.live_token_file {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|e| {
+                    CmdError::refused(format!("--live-token-file {}: {e}", p.display()))
+                })?;
+                let t = text.trim().to_owned();
+                if t.len() < 16 || t.chars().any(|c| c.is_whitespace() || c == '&' || c == '#') {
+                    return Err(CmdError::refused(format!(
+                        "--live-token-file {}: expected one token of at least 16 characters, without spaces, `&` or `#`",
+                        p.display()
+                    )));
+                }
+                Some(t)
+            }
+            None => None,
+        };
+        let gate = crate::live::GateOptions {
+            public: self.live_public,
+            token,
+            ..Default::default()
+        };
+        // Before anything else is read or claimed: a public address is refused first.
+        gate.check(addr)
+            .map_err(|e| CmdError::refused(e.to_string()))?;
+        Ok(Some(crate::live::LiveOptions {
+            addr,
+            rate_hz: self.live_rate_hz,
+            gate,
+        }))
+    }
+}

@@ -12,9 +12,10 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crate::bench::{Bench, SafeReason, SafetyLimits};
+use crate::bench::{Bench, SafeReason, SafetyLimits, Trip, TripReason};
 use crate::cmd::arming::{ArmArgs, RigGuard};
 use crate::config::{ArmName, BenchConfig, ModelSetup, Placement, PolicyName, WakeName};
+use crate::live::{LiveOptions, LiveTap, LiveView, OperatorStop};
 use crate::log::mcap::file::LogTarget;
 use crate::log::mcap::{LogSink, LoggerOptions, McapLogger, PendingLog};
 use crate::process::{self, CmdError, CmdResult, Exit};
@@ -59,6 +60,9 @@ pub struct RunArgs {
     /// with `safety.arm = "operator"`.
     #[command(flatten)]
     pub arm: ArmArgs,
+    /// `--live [ADDR]` and its options: the Foxglove live view.
+    #[command(flatten)]
+    pub live: crate::cmd::args::LiveArgs,
 }
 
 /// Refuses a run that would drive real hardware without the operator's `--arm` (see
@@ -80,8 +84,10 @@ pub fn check_arming(cfg: &BenchConfig, guard: &RigGuard) -> Result<(), CmdError>
 }
 
 /// `rt-runner run`. Exit codes: 0 completed, 1 fault (after the safe state), 2 refused
-/// (nothing ran), 130 stopped by a signal (after the safe state).
+/// (nothing ran), 130 stopped by a signal or by an operator stop from the live view
+/// (after the safe state; the latter is the trip `operator_stop` in the summary).
 pub fn main(args: &RunArgs) -> CmdResult {
+    let live = args.live.options()?;
     let mut cfg = crate::cmd::args::load_run_config(&args.config)?;
     let overrides = RunOverrides {
         policy: args.policy,
@@ -95,7 +101,12 @@ pub fn main(args: &RunArgs) -> CmdResult {
     apply_overrides(&mut cfg, &overrides)?;
     check_arming(&cfg, &RigGuard::new("run", &args.arm))?;
     cfg.log.overwrite |= args.overwrite;
-    let report = run(&cfg, !args.json)?;
+    if live.is_some() && !cfg.log.enabled {
+        return Err(CmdError::refused(
+            "--live: the live view is fed by the MCAP logger; drop --no-log (or set log.enabled = true)",
+        ));
+    }
+    let report = run(&cfg, !args.json, live.as_ref())?;
     let text = if args.json {
         format!("{}\n", report.to_json())
     } else {
@@ -181,7 +192,15 @@ fn wake_mode(cfg: &BenchConfig) -> WakeMode {
 }
 
 /// Runs the configured bench in real time, with the transports the config names.
-pub fn run(cfg: &BenchConfig, progress: bool) -> Result<RunReport, CmdError> {
+///
+/// With `live`, the live view runs beside it (the log must be enabled); a live view that
+/// cannot start is a refusal naming `--live`.
+pub fn run(
+    cfg: &BenchConfig,
+    progress: bool,
+    live: Option<&LiveOptions>,
+) -> Result<RunReport, CmdError> {
+    let ui = Ui { progress, live };
     let setup = cfg
         .model_setup()
         .map_err(|e| CmdError::refused(e.to_string()))?;
@@ -193,10 +212,10 @@ pub fn run(cfg: &BenchConfig, progress: bool) -> Result<RunReport, CmdError> {
     let peer = |slot| shm.as_ref().map(|s| s.peer(slot));
     let controller_peer = peer(crate::transport::shm::PeerSlot::Controller);
     match cfg.run.actuators {
-        Placement::InProcess => with_controller(cfg, &setup, controller_peer, progress, |_| {
+        Placement::InProcess => with_controller(cfg, &setup, controller_peer, ui, |_| {
             Ok(InProcessActuators::new(setup.actuator, setup.dt_s))
         }),
-        Placement::Can => with_controller(cfg, &setup, controller_peer, progress, |sink| {
+        Placement::Can => with_controller(cfg, &setup, controller_peer, ui, |sink| {
             let mut link = crate::transport::can::open(cfg)?;
             // Raw frames go to the MCAP `/can/frames` channel.
             link.set_frame_sink(sink);
@@ -205,7 +224,7 @@ pub fn run(cfg: &BenchConfig, progress: bool) -> Result<RunReport, CmdError> {
         Placement::Shm => {
             let rig_peer =
                 peer(crate::transport::shm::PeerSlot::Rig).expect("shm session for shm actuators");
-            with_controller(cfg, &setup, controller_peer, progress, |_sink| {
+            with_controller(cfg, &setup, controller_peer, ui, |_sink| {
                 Ok(crate::transport::shm::ShmActuators::connect(
                     &crate::transport::shm::ShmLinkConfig::rig(cfg, &setup),
                     &setup,
@@ -221,7 +240,7 @@ fn with_controller<A, FA>(
     cfg: &BenchConfig,
     setup: &ModelSetup,
     shm_peer: Option<crate::transport::shm::PeerHandle>,
-    progress: bool,
+    ui: Ui<'_>,
     make_actuators: FA,
 ) -> Result<RunReport, CmdError>
 where
@@ -230,18 +249,18 @@ where
 {
     let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
     match cfg.run.controller {
-        Placement::InProcess => run_bench(cfg, progress, move |sink| {
+        Placement::InProcess => run_bench(cfg, ui, move |sink| {
             let controller = InProcessController(setup.control_law());
             Ok(Bench::new(setup, make_actuators(sink)?, controller, safety))
         }),
-        Placement::Can => run_bench(cfg, progress, move |sink| {
+        Placement::Can => run_bench(cfg, ui, move |sink| {
             let actuators = make_actuators(sink)?;
             let controller = crate::transport::can::open_controller(cfg)?;
             Ok(Bench::new(setup, actuators, controller, safety))
         }),
         Placement::Shm => {
             let peer = shm_peer.expect("shm session for an shm controller");
-            run_bench(cfg, progress, move |sink| {
+            run_bench(cfg, ui, move |sink| {
                 // Rig first: its hello proves the actuators answer before any controller
                 // output could be commanded.
                 let actuators = make_actuators(sink)?;
@@ -256,6 +275,15 @@ where
     }
 }
 
+/// How a run shows itself: the progress line, and the live view.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Ui<'a> {
+    /// The progress line on a terminal's stderr.
+    pub progress: bool,
+    /// `--live`: the Foxglove live view.
+    pub live: Option<&'a LiveOptions>,
+}
+
 /// Runs a bench in real time: logger, loop thread, progress, report.
 ///
 /// `make_bench` runs on the loop thread after its scheduling policy and memory lock are
@@ -264,7 +292,7 @@ where
 /// as a refusal to start: nothing has been commanded.
 pub fn run_bench<A, C, F>(
     cfg: &BenchConfig,
-    progress: bool,
+    ui: Ui<'_>,
     make_bench: F,
 ) -> Result<RunReport, CmdError>
 where
@@ -275,6 +303,8 @@ where
     let (target, pending) = claim_log(cfg)?;
     let mut logger: Option<McapLogger> = None;
     let sink = pending.as_ref().map(PendingLog::sink);
+    let (view, tap) = start_live(cfg, ui.live, sink.as_ref())?;
+    let mut tap = tap;
     let live = Arc::new(LiveStats::default());
     let req = RtRequest::from_scheduling(&cfg.scheduling, cfg.run.period_us, &Default::default());
     let wake = wake_mode(cfg);
@@ -324,7 +354,11 @@ where
                 // Accepted: now, and only now, the log file is created (on this thread,
                 // so the logger does not inherit the loop's real-time policy).
                 if let Some(p) = pending {
-                    match p.start() {
+                    let started = match tap.take() {
+                        Some(t) => p.start_with_tap(Box::new(t)),
+                        None => p.start(),
+                    };
+                    match started {
                         Ok(l) => logger = Some(l),
                         Err(e) => {
                             let _ = tx_go.send(false);
@@ -337,6 +371,12 @@ where
                 }
                 let _ = tx_go.send(true);
                 process::note(&rt.to_string());
+                if let Some(v) = &view {
+                    process::note(&format!(
+                        "live view: ws://{} (Foxglove: Open connection, Foxglove WebSocket)",
+                        v.addr()
+                    ));
+                }
             }
             Ok(Err(e)) => {
                 let _ = handle.join();
@@ -344,7 +384,7 @@ where
             }
             Err(_) => {}
         }
-        show_progress(&handle, &live, started, progress);
+        show_progress(&handle, &live, started, ui.progress);
         handle
             .join()
             .map_err(|_| CmdError::fault("the real-time thread panicked"))
@@ -352,7 +392,7 @@ where
     let Some(o) = result else {
         return Err(CmdError::fault("the real-time thread did not start"));
     };
-    let report = finish_report(cfg, o, logger, period_ns);
+    let report = finish_report(cfg, o, logger, period_ns, view);
     drop(target);
     Ok(report)
 }
@@ -434,6 +474,7 @@ fn finish_report(
     o: LoopOutcome,
     logger: Option<McapLogger>,
     period_ns: u64,
+    view: Option<LiveView>,
 ) -> RunReport {
     // A run cut short by a signal or a fault compares with the same stretch of road.
     let horizon_s = o.metrics.samples as f64 * cfg.dt_s();
@@ -450,6 +491,10 @@ fn finish_report(
         period_ns,
     };
     let end_reason = report.run.end_reason;
+    let stop = view.as_ref().and_then(LiveView::operator_stop);
+    if let Some(stop) = &stop {
+        report.run.trips.push(operator_stop_trip(stop));
+    }
     if let Some(logger) = logger {
         let dropped = logger.sink().dropped();
         report.log_dropped = dropped;
@@ -466,7 +511,11 @@ fn finish_report(
         md.insert("end_reason".into(), end_reason.as_str().into());
         let partial = logger.file_path().to_path_buf();
         let sink = logger.sink();
-        match logger.finish(report.to_json(), md) {
+        let mut summary = report.to_json();
+        if let Some(v) = &view {
+            summary["live"] = v.summary();
+        }
+        match logger.finish(summary, md) {
             Ok(stats) => {
                 report.log_dropped = stats.dropped;
                 report.log_path = Some(stats.path);
@@ -481,6 +530,38 @@ fn finish_report(
         }
     }
     report
+}
+
+/// Starts the live view before anything runs (an address in use is a refusal naming
+/// `--live`), and returns the tap the logger will carry.
+fn start_live(
+    cfg: &BenchConfig,
+    live: Option<&LiveOptions>,
+    sink: Option<&LogSink>,
+) -> Result<(Option<LiveView>, Option<LiveTap>), CmdError> {
+    let Some(opts) = live else {
+        return Ok((None, None));
+    };
+    let Some(sink) = sink else {
+        return Err(CmdError::refused(
+            "--live: the live view is fed by the MCAP logger; enable the log",
+        ));
+    };
+    let (view, tap) =
+        LiveView::start(opts, cfg, sink.clone()).map_err(|e| CmdError::refused(e.to_string()))?;
+    Ok((Some(view), Some(tap)))
+}
+
+/// The operator stop as a trip of the summary: the safe ramp, both axles.
+fn operator_stop_trip(stop: &OperatorStop) -> Trip {
+    Trip {
+        reason: TripReason::OperatorStop,
+        action: controller::TripAction::Ramp,
+        cycle: stop.cycle,
+        axle: -1,
+        value: f64::NAN,
+        limit: f64::NAN,
+    }
 }
 
 /// The files of the run a log must not overwrite, described for the error message.

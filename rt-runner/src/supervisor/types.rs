@@ -86,6 +86,9 @@ pub enum TripReason {
     RigWatchdog,
     /// The plant state is non-finite or outside its physical envelope.
     PlantDiverged,
+    /// An operator asked for a stop from the live view (`run --live`, the `/bench/stop`
+    /// service): the same safe ramp as SIGINT, recorded with the client's address.
+    OperatorStop,
 }
 
 impl TripReason {
@@ -104,8 +107,26 @@ impl TripReason {
             TripReason::Estop => "estop",
             TripReason::RigWatchdog => "rig_watchdog",
             TripReason::PlantDiverged => "plant_diverged",
+            TripReason::OperatorStop => "operator_stop",
         }
     }
+
+    /// Every reason, for readers that classify `/fault` kinds (the live view's status).
+    pub const ALL: [TripReason; 13] = [
+        TripReason::RigNotReady,
+        TripReason::EnableForce,
+        TripReason::RigState,
+        TripReason::ModeLie,
+        TripReason::Stroke,
+        TripReason::SuspensionTravel,
+        TripReason::FollowingError,
+        TripReason::ForceLimit,
+        TripReason::Pressure,
+        TripReason::Estop,
+        TripReason::RigWatchdog,
+        TripReason::PlantDiverged,
+        TripReason::OperatorStop,
+    ];
 }
 
 /// One interlock trip, as recorded.

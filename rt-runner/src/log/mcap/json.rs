@@ -16,12 +16,12 @@ use crate::log::record::{
 };
 
 /// The reused output buffer of the logger thread.
-pub(super) struct JsonBuf {
+pub(crate) struct JsonBuf {
     buf: Vec<u8>,
 }
 
 impl JsonBuf {
-    pub(super) fn new() -> Self {
+    pub(crate) fn new() -> Self {
         JsonBuf {
             buf: Vec::with_capacity(1024),
         }
@@ -29,7 +29,7 @@ impl JsonBuf {
 
     /// The last message written.
     #[inline(always)]
-    pub(super) fn bytes(&self) -> &[u8] {
+    pub(crate) fn bytes(&self) -> &[u8] {
         &self.buf
     }
 
@@ -106,7 +106,7 @@ pub(super) struct Counters<'a> {
     pub(super) run: Option<&'a Value>,
 }
 
-pub(super) fn encode_plant_state(j: &mut JsonBuf, c: &CycleRecord) {
+pub(crate) fn encode_plant_state(j: &mut JsonBuf, c: &CycleRecord) {
     j.write(&PlantStateMsg {
         cycle: c.cycle,
         sim_time_s: c.sim_time_s,
@@ -114,14 +114,14 @@ pub(super) fn encode_plant_state(j: &mut JsonBuf, c: &CycleRecord) {
     });
 }
 
-pub(super) fn encode_road(j: &mut JsonBuf, c: &CycleRecord) {
+pub(crate) fn encode_road(j: &mut JsonBuf, c: &CycleRecord) {
     j.write(&RoadMsg {
         cycle: c.cycle,
         road: &c.road,
     });
 }
 
-pub(super) fn encode_controller(j: &mut JsonBuf, c: &CycleRecord) {
+pub(crate) fn encode_controller(j: &mut JsonBuf, c: &CycleRecord) {
     j.write(&ControllerMsg {
         cycle: c.cycle,
         front: &c.controller[0],
@@ -129,7 +129,7 @@ pub(super) fn encode_controller(j: &mut JsonBuf, c: &CycleRecord) {
     });
 }
 
-pub(super) fn encode_actuator(j: &mut JsonBuf, c: &CycleRecord) {
+pub(crate) fn encode_actuator(j: &mut JsonBuf, c: &CycleRecord) {
     j.write(&ActuatorMsg {
         cycle: c.cycle,
         front: &c.actuator[0],
@@ -138,14 +138,14 @@ pub(super) fn encode_actuator(j: &mut JsonBuf, c: &CycleRecord) {
     });
 }
 
-pub(super) fn encode_timing(j: &mut JsonBuf, c: &CycleRecord) {
+pub(crate) fn encode_timing(j: &mut JsonBuf, c: &CycleRecord) {
     j.write(&TimingMsg {
         cycle: c.cycle,
         timing: &c.timing,
     });
 }
 
-pub(super) fn encode_fault(j: &mut JsonBuf, f: &FaultRecord) {
+pub(crate) fn encode_fault(j: &mut JsonBuf, f: &FaultRecord) {
     j.write(f);
 }
 

@@ -81,7 +81,7 @@ use crossbeam_channel::{Receiver, Sender, TryRecvError, TrySendError};
 use serde_json::Value;
 
 pub mod file;
-mod json;
+pub(crate) mod json;
 mod schema;
 mod writer;
 
@@ -154,6 +154,26 @@ pub const PER_CYCLE_TOPICS: [&str; 5] = [
 pub const METADATA_NAME: &str = "halfcar-hil";
 /// Name of the attachment holding [`LoggerOptions::config_toml`].
 pub const CONFIG_ATTACHMENT_NAME: &str = "config.toml";
+
+/// What the logger thread hands on beside the file: the live view
+/// (`crate::live`). It runs on the logger thread, after each record was written, so it
+/// never touches the real-time thread; it may allocate, but must not block.
+pub trait RecordTap: Send {
+    /// One record, just written to the file.
+    fn record(&mut self, msg: &LogMessage);
+    /// Once per pass of the logger's loop (at least every [`POLL_INTERVAL`] while idle),
+    /// with the hand-off's drop count so far.
+    fn poll(&mut self, dropped: u64);
+}
+
+/// The JSON Schema of a channel of the log, by topic (`None` for an unknown topic): the
+/// live view advertises the very same schemas.
+pub fn schema_of(topic: &str) -> Option<Value> {
+    writer::TOPICS
+        .iter()
+        .find(|(_, name)| *name == topic)
+        .map(|(t, _)| schema::schema_for(*t))
+}
 
 /// Default [`LoggerOptions::channel_capacity`]: about 5 MB of records, several seconds of
 /// 1 kHz cycles plus CAN traffic, so a slow disk write does not drop records.
@@ -436,7 +456,15 @@ impl PendingLog {
     /// # Errors
     /// As [`McapLogger::start`].
     pub fn start(self) -> Result<McapLogger, LogError> {
-        McapLogger::spawn(self, None)
+        McapLogger::spawn(self, None, None)
+    }
+
+    /// [`start`](Self::start), with `tap` shown every record after it is written.
+    ///
+    /// # Errors
+    /// As [`McapLogger::start`].
+    pub fn start_with_tap(self, tap: Box<dyn RecordTap>) -> Result<McapLogger, LogError> {
+        McapLogger::spawn(self, None, Some(tap))
     }
 }
 
@@ -502,10 +530,14 @@ impl McapLogger {
         opts: LoggerOptions,
         gate: Option<Receiver<()>>,
     ) -> Result<McapLogger, LogError> {
-        Self::spawn(Self::prepare(opts)?, gate)
+        Self::spawn(Self::prepare(opts)?, gate, None)
     }
 
-    fn spawn(pending: PendingLog, gate: Option<Receiver<()>>) -> Result<McapLogger, LogError> {
+    fn spawn(
+        pending: PendingLog,
+        gate: Option<Receiver<()>>,
+        mut tap: Option<Box<dyn RecordTap>>,
+    ) -> Result<McapLogger, LogError> {
         let PendingLog { opts, sink, rx } = pending;
         let state = WriterState::create(&opts)?;
         let thread_dropped = Arc::clone(&sink.dropped);
@@ -519,7 +551,14 @@ impl McapLogger {
                 if let Some(gate) = gate {
                     let _ = gate.recv();
                 }
-                let r = run_writer(state, &rx, &thread_dropped, interval, &thread_abandon);
+                let r = run_writer(
+                    state,
+                    &rx,
+                    &thread_dropped,
+                    interval,
+                    &thread_abandon,
+                    tap.as_mut(),
+                );
                 if r.is_err() {
                     thread_failed.store(true, Ordering::Relaxed);
                 }
@@ -638,8 +677,9 @@ fn run_writer(
     dropped: &AtomicU64,
     interval: Duration,
     abandon: &AtomicBool,
+    tap: Option<&mut Box<dyn RecordTap>>,
 ) -> Result<WriterState, LogError> {
-    let result = drain_until_finish(&mut state, rx, dropped, interval, abandon);
+    let result = drain_until_finish(&mut state, rx, dropped, interval, abandon, tap);
     // Whatever is still queued will never be written: count it, so that every push is either
     // in the file or in the drop count. Bounded, because producers may still be pushing.
     let mut late = 0;
@@ -661,6 +701,7 @@ fn drain_until_finish(
     dropped: &AtomicU64,
     interval: Duration,
     abandon: &AtomicBool,
+    mut tap: Option<&mut Box<dyn RecordTap>>,
 ) -> Result<(), LogError> {
     let mut next_flush = Instant::now() + interval;
     loop {
@@ -672,11 +713,17 @@ fn drain_until_finish(
             match rx.try_recv() {
                 Ok(Item::Log(msg)) => {
                     state.write_record(&msg)?;
+                    if let Some(tap) = tap.as_deref_mut() {
+                        tap.record(&msg);
+                    }
                     drained += 1;
                 }
                 Ok(Item::Finish) | Err(TryRecvError::Disconnected) => return Ok(()),
                 Err(TryRecvError::Empty) => break,
             }
+        }
+        if let Some(tap) = tap.as_deref_mut() {
+            tap.poll(dropped.load(Ordering::Relaxed));
         }
         let now = Instant::now();
         if now >= next_flush {
