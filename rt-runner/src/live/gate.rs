@@ -405,19 +405,14 @@ impl Conn {
             scope.spawn(move || {
                 let mut from = client_r;
                 let mut to = inner;
-                loop {
-                    match read_frame(&mut from) {
-                        Ok(f) => {
-                            if f.opcode == OP_BINARY && f.first == Some(FG_SERVICE_CALL) {
-                                if let Ok(mut a) = shared.last_stop_caller.lock() {
-                                    *a = Some(peer);
-                                }
-                            }
-                            if to.write_all(&f.raw).is_err() {
-                                break;
-                            }
+                while let Ok(f) = read_frame(&mut from) {
+                    if f.opcode == OP_BINARY && f.first == Some(FG_SERVICE_CALL) {
+                        if let Ok(mut a) = shared.last_stop_caller.lock() {
+                            *a = Some(peer);
                         }
-                        Err(_) => break,
+                    }
+                    if to.write_all(&f.raw).is_err() {
+                        break;
                     }
                 }
                 set_why(&up_why, "the client closed");
