@@ -327,11 +327,14 @@ pub enum TripReason {
     RigWatchdog,
     /// The plant state is non-finite or outside its physical envelope.
     PlantDiverged,
+    /// An operator asked for a stop from the live view (`run --live`, the `/bench/stop`
+    /// service): the same safe ramp as SIGINT, recorded with the client's address.
+    OperatorStop,
 }
 
 impl TripReason {
     /// Every detector, in the order of docs/safety.md's table of allowed actions.
-    pub const ALL: [TripReason; 12] = [
+    pub const ALL: [TripReason; 13] = [
         TripReason::Stroke,
         TripReason::SuspensionTravel,
         TripReason::FollowingError,
@@ -344,6 +347,7 @@ impl TripReason {
         TripReason::PlantDiverged,
         TripReason::RigNotReady,
         TripReason::EnableForce,
+        TripReason::OperatorStop,
     ];
 
     /// Machine name, for `/fault`, the summary and the exit reason.
@@ -361,6 +365,7 @@ impl TripReason {
             TripReason::Estop => "estop",
             TripReason::RigWatchdog => "rig_watchdog",
             TripReason::PlantDiverged => "plant_diverged",
+            TripReason::OperatorStop => "operator_stop",
         }
     }
 
@@ -379,7 +384,8 @@ impl TripReason {
             TripReason::ModeLie
             | TripReason::PlantDiverged
             | TripReason::RigNotReady
-            | TripReason::EnableForce => return None,
+            | TripReason::EnableForce
+            | TripReason::OperatorStop => return None,
         })
     }
 
@@ -406,7 +412,7 @@ impl TripReason {
             | TripReason::Estop
             | TripReason::RigNotReady
             | TripReason::EnableForce => &[Disable],
-            TripReason::PlantDiverged => &[Ramp],
+            TripReason::PlantDiverged | TripReason::OperatorStop => &[Ramp],
         }
     }
 
