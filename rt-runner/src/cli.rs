@@ -11,7 +11,7 @@ use crate::process::CmdResult;
 
 /// halfcar-hil: real-time HIL bench runner for active half-car suspension.
 #[derive(Debug, Parser)]
-#[command(name = "rt-runner", version, about, long_about = None)]
+#[command(name = "rt-runner", version = crate::log::metadata::VERSION_LINE, about, long_about = None)]
 pub struct Cli {
     /// What to do.
     #[command(subcommand)]

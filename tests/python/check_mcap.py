@@ -14,6 +14,10 @@ Checks:
     same strictly increasing `cycle` sequence;
   * log_time strictly increases per per-cycle channel and on /logger/status, and never
     decreases on /fault and /can/frames; publish_time == log_time;
+  * time base: a log whose metadata says time_base=unix_epoch_ns has log_times after 2001
+    (ns since the Unix epoch, not since boot), and every message carrying the record's
+    CLOCK_MONOTONIC time (t_mono_ns on /timing, /fault, /can/frames) sits at one fixed
+    offset from it, so a wall-clock step during the run moved nothing;
   * one /summary message, and a "halfcar-hil" metadata record whose drop and cycle counts
     match it (both skipped with --truncated, since they are written at the end);
   * a "config.toml" attachment;
@@ -74,6 +78,12 @@ STATUS_TOPIC = "/logger/status"
 SUMMARY_TOPIC = "/summary"
 EXPECTED_TOPICS = PER_CYCLE_TOPICS + EVENT_TOPICS + [STATUS_TOPIC, SUMMARY_TOPIC]
 METADATA_NAME = "halfcar-hil"
+# time_base value of a log whose log_times are wall-clock ns since the Unix epoch.
+EPOCH_TIME_BASE = "unix_epoch_ns"
+# 2001-09-09: no epoch-based log_time is earlier; a boot-relative one is far below it.
+EPOCH_FLOOR_NS = 10**18
+# Topics whose messages carry the record's monotonic time as t_mono_ns.
+MONO_TOPICS = ["/timing", "/fault", "/can/frames"]
 CONFIG_ATTACHMENT = "config.toml"
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -428,6 +438,7 @@ class Checker:
                           f"file has {recovered}")
 
         meta = self.metadata.get(METADATA_NAME)
+        time_base = self.check_time_base(meta)
         if meta is None:
             if not self.truncated:
                 self.fail(f"metadata record {METADATA_NAME!r} missing")
@@ -455,9 +466,38 @@ class Checker:
             "dropped": dropped,
             "messages": {t: self.count(t) for t in sorted({*self.messages, *self.compact})},
             "metadata": meta,
+            "time_base": time_base,
             "problems": self.problems,
             "notes": self.notes,
         }
+
+    def check_time_base(self, meta):
+        """The log's time base (from the metadata, else "unknown"), after checking that the
+        log_times fit it and sit at one offset from the messages' t_mono_ns."""
+        time_base = (meta or {}).get("time_base", "monotonic" if meta else "unknown")
+        offset = None
+        for topic in MONO_TOPICS:
+            for log_time, value in self.messages.get(topic, []):
+                mono = value.get("t_mono_ns") if isinstance(value, dict) else None
+                if not isinstance(mono, int):
+                    continue
+                if offset is None:
+                    offset = log_time - mono
+                elif log_time - mono != offset:
+                    self.fail(f"{topic}: log_time {log_time} - t_mono_ns {mono} = "
+                              f"{log_time - mono}, not the log's offset {offset}: the time base "
+                              "moved during the run")
+                    break
+        if time_base == EPOCH_TIME_BASE:
+            for topic, msgs in self.messages.items():
+                if msgs and msgs[0][0] < EPOCH_FLOOR_NS:
+                    self.fail(f"{topic}: log_time {msgs[0][0]} is not ns since the Unix epoch "
+                              f"(time_base={EPOCH_TIME_BASE})")
+            for topic, (times, _) in self.compact.items():
+                if times and times[0] < EPOCH_FLOOR_NS:
+                    self.fail(f"{topic}: log_time {times[0]} is not ns since the Unix epoch "
+                              f"(time_base={EPOCH_TIME_BASE})")
+        return time_base
 
     def check_times(self, topic, msgs, strict):
         self.check_time_values(topic, [t for t, _ in msgs], strict)
@@ -508,6 +548,7 @@ def main(argv=None):
             print(f"  {topic:<16} {count:>9} messages")
         print(f"  cycles {result['cycles']}, dropped {result['dropped']}, "
               f"attachments {sorted(checker.attachments)}, metadata {sorted(checker.metadata)}")
+        print(f"  time base {result['time_base']}")
         for note in result["notes"]:
             print(f"  note: {note}")
         for problem in result["problems"]:

@@ -55,6 +55,11 @@ pub struct RunArgs {
     /// Print the end-of-run summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+    /// A `KEY=VALUE` for the log's metadata (as `tag.KEY`), e.g. `--tag operator=jdoe
+    /// --tag specimen=S-04 --tag test-id=T-17`; repeatable, each key once. A key is a letter
+    /// then letters, digits, `_`, `-` or `.` (at most 32); a value 1–256 printable bytes.
+    #[arg(long = "tag", value_name = "KEY=VALUE")]
+    pub tags: Vec<crate::log::metadata::Tag>,
     /// `--arm`: needed to drive a real (non-virtual) CAN interface, and for every run
     /// with `safety.arm = "operator"`.
     #[command(flatten)]
@@ -82,6 +87,8 @@ pub fn check_arming(cfg: &BenchConfig, guard: &RigGuard) -> Result<(), CmdError>
 /// `rt-runner run`. Exit codes: 0 completed, 1 fault (after the safe state), 2 refused
 /// (nothing ran), 130 stopped by a signal (after the safe state).
 pub fn main(args: &RunArgs) -> CmdResult {
+    let tags = crate::log::metadata::check_tags(&args.tags)
+        .map_err(|e| CmdError::refused(e.to_string()))?;
     let mut cfg = crate::cmd::args::load_run_config(&args.config)?;
     let overrides = RunOverrides {
         policy: args.policy,
@@ -95,7 +102,11 @@ pub fn main(args: &RunArgs) -> CmdResult {
     apply_overrides(&mut cfg, &overrides)?;
     check_arming(&cfg, &RigGuard::new("run", &args.arm))?;
     cfg.log.overwrite |= args.overwrite;
-    let report = run(&cfg, !args.json)?;
+    let ctx = RunContext {
+        progress: !args.json,
+        tags,
+    };
+    let report = run(&cfg, &ctx)?;
     let text = if args.json {
         format!("{}\n", report.to_json())
     } else {
@@ -180,8 +191,17 @@ fn wake_mode(cfg: &BenchConfig) -> WakeMode {
     }
 }
 
+/// What a run takes besides its config.
+#[derive(Clone, Debug, Default)]
+pub struct RunContext {
+    /// Show the live progress line on a terminal's stderr.
+    pub progress: bool,
+    /// The operator's `--tag`s, by key (checked by [`crate::log::metadata::check_tags`]).
+    pub tags: BTreeMap<String, String>,
+}
+
 /// Runs the configured bench in real time, with the transports the config names.
-pub fn run(cfg: &BenchConfig, progress: bool) -> Result<RunReport, CmdError> {
+pub fn run(cfg: &BenchConfig, ctx: &RunContext) -> Result<RunReport, CmdError> {
     let setup = cfg
         .model_setup()
         .map_err(|e| CmdError::refused(e.to_string()))?;
@@ -193,10 +213,10 @@ pub fn run(cfg: &BenchConfig, progress: bool) -> Result<RunReport, CmdError> {
     let peer = |slot| shm.as_ref().map(|s| s.peer(slot));
     let controller_peer = peer(crate::transport::shm::PeerSlot::Controller);
     match cfg.run.actuators {
-        Placement::InProcess => with_controller(cfg, &setup, controller_peer, progress, |_| {
+        Placement::InProcess => with_controller(cfg, &setup, controller_peer, ctx, |_| {
             Ok(InProcessActuators::new(setup.actuator, setup.dt_s))
         }),
-        Placement::Can => with_controller(cfg, &setup, controller_peer, progress, |sink| {
+        Placement::Can => with_controller(cfg, &setup, controller_peer, ctx, |sink| {
             let mut link = crate::transport::can::open(cfg)?;
             // Raw frames go to the MCAP `/can/frames` channel.
             link.set_frame_sink(sink);
@@ -205,7 +225,7 @@ pub fn run(cfg: &BenchConfig, progress: bool) -> Result<RunReport, CmdError> {
         Placement::Shm => {
             let rig_peer =
                 peer(crate::transport::shm::PeerSlot::Rig).expect("shm session for shm actuators");
-            with_controller(cfg, &setup, controller_peer, progress, |_sink| {
+            with_controller(cfg, &setup, controller_peer, ctx, |_sink| {
                 Ok(crate::transport::shm::ShmActuators::connect(
                     &crate::transport::shm::ShmLinkConfig::rig(cfg, &setup),
                     &setup,
@@ -221,7 +241,7 @@ fn with_controller<A, FA>(
     cfg: &BenchConfig,
     setup: &ModelSetup,
     shm_peer: Option<crate::transport::shm::PeerHandle>,
-    progress: bool,
+    ctx: &RunContext,
     make_actuators: FA,
 ) -> Result<RunReport, CmdError>
 where
@@ -230,18 +250,18 @@ where
 {
     let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
     match cfg.run.controller {
-        Placement::InProcess => run_bench(cfg, progress, move |sink| {
+        Placement::InProcess => run_bench(cfg, ctx, move |sink| {
             let controller = InProcessController(setup.control_law());
             Ok(Bench::new(setup, make_actuators(sink)?, controller, safety))
         }),
-        Placement::Can => run_bench(cfg, progress, move |sink| {
+        Placement::Can => run_bench(cfg, ctx, move |sink| {
             let actuators = make_actuators(sink)?;
             let controller = crate::transport::can::open_controller(cfg)?;
             Ok(Bench::new(setup, actuators, controller, safety))
         }),
         Placement::Shm => {
             let peer = shm_peer.expect("shm session for an shm controller");
-            run_bench(cfg, progress, move |sink| {
+            run_bench(cfg, ctx, move |sink| {
                 // Rig first: its hello proves the actuators answer before any controller
                 // output could be commanded.
                 let actuators = make_actuators(sink)?;
@@ -264,7 +284,7 @@ where
 /// as a refusal to start: nothing has been commanded.
 pub fn run_bench<A, C, F>(
     cfg: &BenchConfig,
-    progress: bool,
+    ctx: &RunContext,
     make_bench: F,
 ) -> Result<RunReport, CmdError>
 where
@@ -344,7 +364,7 @@ where
             }
             Err(_) => {}
         }
-        show_progress(&handle, &live, started, progress);
+        show_progress(&handle, &live, started, ctx.progress);
         handle
             .join()
             .map_err(|_| CmdError::fault("the real-time thread panicked"))
@@ -352,7 +372,7 @@ where
     let Some(o) = result else {
         return Err(CmdError::fault("the real-time thread did not start"));
     };
-    let report = finish_report(cfg, o, logger, period_ns);
+    let report = finish_report(cfg, o, logger, period_ns, &ctx.tags);
     drop(target);
     Ok(report)
 }
@@ -434,6 +454,7 @@ fn finish_report(
     o: LoopOutcome,
     logger: Option<McapLogger>,
     period_ns: u64,
+    tags: &BTreeMap<String, String>,
 ) -> RunReport {
     // A run cut short by a signal or a fault compares with the same stretch of road.
     let horizon_s = o.metrics.samples as f64 * cfg.dt_s();
@@ -453,10 +474,7 @@ fn finish_report(
     if let Some(logger) = logger {
         let dropped = logger.sink().dropped();
         report.log_dropped = dropped;
-        let mut md = BTreeMap::new();
-        md.insert("version".into(), env!("CARGO_PKG_VERSION").into());
-        md.insert("host".into(), hostname());
-        md.insert("kernel".into(), kernel_release());
+        let mut md = crate::log::metadata::run_metadata(&cfg.source_text, &report.run.rt, tags);
         md.insert(
             "policy_requested".into(),
             report.run.rt.requested.to_string(),
@@ -497,16 +515,4 @@ fn input_files(cfg: &BenchConfig) -> Vec<(String, PathBuf)> {
             (what.to_string(), p)
         })
         .collect()
-}
-
-fn hostname() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .map(|s| s.trim().to_string())
-        .unwrap_or_default()
-}
-
-fn kernel_release() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/osrelease")
-        .map(|s| s.trim().to_string())
-        .unwrap_or_default()
 }

@@ -80,7 +80,8 @@ pub struct TimingRecord {
 pub struct CycleRecord {
     /// Cycle index from 0.
     pub cycle: u64,
-    /// CLOCK_MONOTONIC time of the cycle's scheduled wake-up, ns. Used as MCAP log_time.
+    /// CLOCK_MONOTONIC time of the cycle's scheduled wake-up, ns. The logger writes it on
+    /// `/timing` and derives the MCAP log_time (wall time) from it.
     pub t_mono_ns: u64,
     /// Simulated time at the start of the cycle, s.
     pub sim_time_s: f64,

@@ -5,7 +5,7 @@
 //! | --- | --- |
 //! | `sched.rs` | [`RtRequest`], [`apply_rt`]: deadline → FIFO → OTHER, mlockall, affinity, explained fallbacks |
 //! | `pacer.rs` | [`CyclePacer`]: the absolute `clock_nanosleep` grid, or `sched_yield` under deadline |
-//! | `clock.rs` | [`monotonic_now_ns`], [`sleep_until_ns`] |
+//! | `clock.rs` | [`monotonic_now_ns`], [`sleep_until_ns`]; [`ClockAnchor`], the wall time of a log |
 //! | `timing.rs` | HDR histograms and the cyclictest-style summary |
 //! | `guard.rs` | [`TimingGuard`]: overrun-ratio and time-base-slip limits (a collapse is a fault) |
 
@@ -18,7 +18,7 @@ pub(crate) mod pacer;
 pub(crate) mod sched;
 pub mod timing;
 
-pub use clock::{monotonic_now_ns, sleep_until_ns};
+pub use clock::{monotonic_now_ns, sleep_until_ns, ClockAnchor, ClockSync, SystemClock, WallClock};
 pub use guard::{TimingGuard, TimingGuardSummary, TimingLimits};
 pub use pacer::{CyclePacer, Wake, WakeMode};
 pub use sched::{

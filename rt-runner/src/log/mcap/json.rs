@@ -77,10 +77,11 @@ struct ActuatorMsg<'a> {
     phase: &'static str,
 }
 
-/// `/timing`.
+/// `/timing`: also the cycle's monotonic time, which `log_time` (wall time) does not give.
 #[derive(Serialize)]
 struct TimingMsg<'a> {
     cycle: u64,
+    t_mono_ns: u64,
     #[serde(flatten)]
     timing: &'a TimingRecord,
 }
@@ -141,6 +142,7 @@ pub(super) fn encode_actuator(j: &mut JsonBuf, c: &CycleRecord) {
 pub(super) fn encode_timing(j: &mut JsonBuf, c: &CycleRecord) {
     j.write(&TimingMsg {
         cycle: c.cycle,
+        t_mono_ns: c.t_mono_ns,
         timing: &c.timing,
     });
 }

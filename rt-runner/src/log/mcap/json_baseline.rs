@@ -201,6 +201,7 @@ pub(super) fn encode_timing(j: &mut JsonBuf, c: &CycleRecord) {
     let t = &c.timing;
     j.begin();
     j.u64("cycle", c.cycle);
+    j.u64("t_mono_ns", c.t_mono_ns);
     j.i64("wake_latency_ns", t.wake_latency_ns);
     j.u64("exec_ns", t.exec_ns);
     j.u64("period_ns", t.period_ns);

@@ -17,7 +17,9 @@
 //!
 //! Every channel has a JSON Schema (schema encoding `jsonschema`, message encoding `json`).
 //! The five per-cycle channels ([`PER_CYCLE_TOPICS`]) get exactly one message per
-//! [`CycleRecord`], each with a `cycle` field and `log_time = publish_time = t_mono_ns`.
+//! [`CycleRecord`], each with a `cycle` field and `log_time = publish_time` = the record's
+//! wall time (see *Time* below); `/timing`, `/fault` and `/can/frames` also carry the
+//! record's `t_mono_ns`.
 //!
 //! | topic | content |
 //! |---|---|
@@ -30,6 +32,16 @@
 //! | `/can/frames` | [`RawCanRecord`], `data` holds only the first `dlc` bytes |
 //! | `/logger/status` | drop and write counters, written just before each periodic flush |
 //! | `/summary` | one message at [`McapLogger::finish`] |
+//!
+//! # Time
+//!
+//! `log_time` is in ns since the Unix epoch, so Foxglove shows the real date and a log lines
+//! up with the rig's own data. Records carry `CLOCK_MONOTONIC` times; the logger reads the
+//! wall clock once, at start, between two monotonic reads ([`ClockAnchor::measure`], through
+//! [`LoggerOptions::wall_clock`]), and every `log_time` is that anchor's wall time plus the
+//! monotonic time elapsed since it. A wall-clock step during the run (NTP, `date -s`) therefore
+//! moves nothing and never reorders the log. The metadata record says how good the anchor is:
+//! `time_base`, `clock.*` (source, the bracket, `adjtimex`'s synchronisation and error).
 //!
 //! Floats are written in shortest round-trip form; NaN and ±∞ have no JSON representation and
 //! are written as `null`, which is why every float property has type `["number", "null"]`.
@@ -75,7 +87,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::{self, JoinHandle};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, Sender, TryRecvError, TrySendError};
 use serde_json::Value;
@@ -91,7 +103,7 @@ use self::json::{
 };
 use self::writer::WriterState;
 use crate::log::record::LogMessage;
-use crate::rt::clock::{clock_ns, monotonic_now_ns as mono_now_ns};
+use crate::rt::clock::{clock_ns, ClockAnchor, SystemClock, WallClock};
 
 /// The logger's encoder of the five per-cycle messages, outside the logger thread: test
 /// support for `benches/mcap_logger.rs`, which times it against the former encoder.
@@ -204,6 +216,9 @@ pub struct LoggerOptions {
     /// Test hook: fail every write after this many bytes reached the file, with ENOSPC,
     /// as a full disk does. `None` (the default) in real use.
     pub fail_after_bytes: Option<u64>,
+    /// The clocks the logger anchors its `log_time` to, once, when it starts
+    /// ([`SystemClock`] by default; a test passes a fake one).
+    pub wall_clock: Arc<dyn WallClock>,
 }
 
 impl LoggerOptions {
@@ -219,6 +234,7 @@ impl LoggerOptions {
             chunk_size: DEFAULT_CHUNK_SIZE,
             write_partial: false,
             fail_after_bytes: None,
+            wall_clock: Arc::new(SystemClock),
         }
     }
 
@@ -707,9 +723,30 @@ mod tests {
         ))
     }
 
+    /// Clocks at 0 whose anchor maps a monotonic time to itself: the synthetic records'
+    /// times are then their log_times.
+    #[derive(Debug)]
+    struct IdentityClock;
+
+    impl WallClock for IdentityClock {
+        fn monotonic_ns(&self) -> u64 {
+            0
+        }
+        fn realtime_ns(&self) -> u64 {
+            0
+        }
+        fn sync(&self) -> Option<crate::rt::ClockSync> {
+            None
+        }
+        fn source(&self) -> &'static str {
+            "identity"
+        }
+    }
+
     fn options(path: &Path) -> LoggerOptions {
         LoggerOptions {
             config_toml: "[run]\ncycles = 10\n".into(),
+            wall_clock: Arc::new(IdentityClock),
             ..LoggerOptions::new(path)
         }
     }

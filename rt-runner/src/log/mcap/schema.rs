@@ -173,6 +173,10 @@ fn timing() -> Value {
             &[
                 cycle(),
                 (
+                    "t_mono_ns",
+                    unsigned("CLOCK_MONOTONIC time of the scheduled wake-up, ns (log_time is this as wall time)"),
+                ),
+                (
                     "wake_latency_ns",
                     json!({ "type": "integer", "description": "actual minus scheduled wake-up, ns" }),
                 ),

@@ -83,6 +83,8 @@ pub(super) struct WriterState {
     chunk_size: u64,
     /// The logger thread's CPU time, set when it stops.
     pub(super) cpu_time: Duration,
+    /// The one wall-clock reading every `log_time` is derived from.
+    anchor: ClockAnchor,
 }
 
 /// An unlinked side file next to the log for the writer's chunk indexes (the patched mcap
@@ -144,6 +146,7 @@ impl WriterState {
             .create(BufWriter::with_capacity(64 * 1024, file))
             .map_err(write_err)?;
         writer.spill_chunk_indexes(chunk_index_spill(&path)?);
+        let anchor = ClockAnchor::measure(&*opts.wall_clock);
 
         let mut channel_ids = [0; TOPICS.len()];
         let no_metadata = BTreeMap::new();
@@ -160,10 +163,8 @@ impl WriterState {
         }
         writer
             .attach(&mcap::Attachment {
-                log_time: mono_now_ns(),
-                create_time: SystemTime::now()
-                    .duration_since(UNIX_EPOCH)
-                    .map_or(0, |d| d.as_nanos() as u64),
+                log_time: anchor.wall_ns,
+                create_time: anchor.wall_ns,
                 name: CONFIG_ATTACHMENT_NAME.into(),
                 media_type: "application/toml".into(),
                 data: opts.config_toml.as_bytes().into(),
@@ -182,12 +183,14 @@ impl WriterState {
             cycles: 0,
             faults: 0,
             can_frames: 0,
-            max_log_time: 0,
+            // An empty log's status and summary still sit at the real time of the run.
+            max_log_time: anchor.wall_ns,
             last_status_time: None,
             dropped_in_last_status: 0,
             chunk_bytes: 0,
             chunk_size: opts.chunk_size,
             cpu_time: Duration::ZERO,
+            anchor,
         })
     }
 
@@ -221,7 +224,7 @@ impl WriterState {
     pub(super) fn write_record(&mut self, msg: &LogMessage) -> Result<(), LogError> {
         match msg {
             LogMessage::Cycle(c) => {
-                let t = c.t_mono_ns;
+                let t = self.anchor.wall_of(c.t_mono_ns);
                 encode_plant_state(&mut self.json, c);
                 self.emit(Topic::PlantState, t)?;
                 encode_road(&mut self.json, c);
@@ -236,12 +239,12 @@ impl WriterState {
             }
             LogMessage::Fault(f) => {
                 encode_fault(&mut self.json, f);
-                self.emit(Topic::Fault, f.t_mono_ns)?;
+                self.emit(Topic::Fault, self.anchor.wall_of(f.t_mono_ns))?;
                 self.faults += 1;
             }
             LogMessage::CanFrame(frame) => {
                 encode_can(&mut self.json, frame);
-                self.emit(Topic::CanFrames, frame.t_mono_ns)?;
+                self.emit(Topic::CanFrames, self.anchor.wall_of(frame.t_mono_ns))?;
                 self.can_frames += 1;
             }
         }
@@ -305,6 +308,7 @@ impl WriterState {
             metadata.insert(key.into(), value.to_string());
         }
         metadata.insert("compression".into(), format!("{:?}", self.compression));
+        metadata.extend(clock_metadata(&self.anchor));
         let metadata = mcap::records::Metadata {
             name: METADATA_NAME.into(),
             metadata,
@@ -341,4 +345,29 @@ impl WriterState {
             writer_cpu_time: self.cpu_time,
         })
     }
+}
+
+/// The metadata keys that say what `log_time` is and how far to trust it.
+fn clock_metadata(a: &ClockAnchor) -> Vec<(String, String)> {
+    let sync =
+        |f: fn(&crate::rt::ClockSync) -> String| a.sync.as_ref().map_or("unknown".to_owned(), f);
+    let error = match a.estimated_error_ns() {
+        Some(ns) => ns.to_string(),
+        None => "unbounded (the wall clock is not synchronised)".to_owned(),
+    };
+    [
+        ("time_base", "unix_epoch_ns".to_owned()),
+        ("clock.source", a.source.to_owned()),
+        ("clock.record_clock", "CLOCK_MONOTONIC".to_owned()),
+        ("clock.anchor_monotonic_ns", a.mono_ns.to_string()),
+        ("clock.anchor_wall_ns", a.wall_ns.to_string()),
+        ("clock.anchor_bracket_ns", a.bracket_ns.to_string()),
+        ("clock.synchronised", sync(|s| s.synchronised.to_string())),
+        ("clock.max_error_us", sync(|s| s.max_error_us.to_string())),
+        ("clock.est_error_us", sync(|s| s.est_error_us.to_string())),
+        ("clock.estimated_error_ns", error),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect()
 }
