@@ -58,7 +58,14 @@ fn main() {
     });
     let dirty = match (&from_env, &commit) {
         (Some(_), _) => std::env::var("HALFCAR_GIT_DIRTY").unwrap_or_else(|_| "unknown".into()),
-        (None, Some(_)) => match git(&["status", "--porcelain", "--untracked-files=no"]) {
+        // --no-optional-locks: a status that refreshed (rewrote) the watched index would
+        // make cargo rerun this script on the next build for nothing.
+        (None, Some(_)) => match git(&[
+            "--no-optional-locks",
+            "status",
+            "--porcelain",
+            "--untracked-files=no",
+        ]) {
             Some(s) if s.is_empty() => "false".into(),
             Some(_) => "true".into(),
             None => "unknown".into(),
