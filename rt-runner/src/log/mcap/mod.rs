@@ -575,9 +575,10 @@ impl McapLogger {
     ///
     /// `summary` goes into the `/summary` message under `"run"`, next to the logger's counters.
     /// `metadata` goes into the metadata record, plus the keys `dropped`, `cycles_written`,
-    /// `faults_written`, `can_frames_written` and `compression`, which override caller keys of
-    /// the same name. Stop the producers first: records pushed after this is called count as
-    /// dropped.
+    /// `faults_written`, `can_frames_written`, `compression`, `time_base` and the `clock.*`
+    /// keys of the logger's time anchor (see *Time* in the [module docs](self)), which
+    /// override caller keys of the same name. Stop the producers first: records pushed after
+    /// this is called count as dropped.
     ///
     /// # Errors
     ///
