@@ -19,7 +19,8 @@ Checks:
     CLOCK_MONOTONIC time (t_mono_ns on /timing, /fault, /can/frames) sits at one fixed
     offset from it, so a wall-clock step during the run moved nothing;
   * one /summary message, and a "halfcar-hil" metadata record whose drop and cycle counts
-    match it (both skipped with --truncated, since they are written at the end);
+    match it (both skipped with --truncated, since they are written at the end; a split
+    set's members before the last have no /summary and are counted by their metadata);
   * a "config.toml" attachment;
   * for a complete file, the summary section's statistics match what was read.
 
@@ -381,12 +382,19 @@ class Checker:
         summary_value = summary[0][1] if summary else None
         if len(summary) > 1:
             self.fail(f"{SUMMARY_TOPIC}: {len(summary)} messages, want 1")
-        if not summary and not self.truncated:
+        # A member of a split set (`run --split-duration/--split-size`) other than the last
+        # has no /summary (the last one has it); its metadata counts its cycles.
+        split_member = self.metadata.get(METADATA_NAME, {})
+        split_member = split_member if ("split.index" in split_member
+                                        and "split.count" not in split_member) else None
+        if not summary and not self.truncated and split_member is None:
             self.fail(f"{SUMMARY_TOPIC}: no message")
 
         counts = {t: self.count(t) for t in PER_CYCLE_TOPICS}
         if expect_cycles is not None:
             n, source = expect_cycles, "--expect-cycles"
+        elif split_member is not None:
+            n, source = int(split_member.get("cycles_written", -1)), "metadata cycles_written"
         elif summary_value is not None:
             n, source = summary_value.get("cycles_written"), f"{SUMMARY_TOPIC}.cycles_written"
         else:

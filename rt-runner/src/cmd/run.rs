@@ -17,6 +17,7 @@ use crate::cmd::arming::{ArmArgs, RigGuard};
 use crate::config::{ArmName, BenchConfig, ModelSetup, Placement, PolicyName, WakeName};
 use crate::log::mcap::file::LogTarget;
 use crate::log::mcap::{LogSink, LoggerOptions, McapLogger, PendingLog};
+use crate::log::split::SplitOptions;
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::report::RunReport;
 use crate::rt::{apply_rt, CyclePacer, RtObtained, RtRequest, WakeMode};
@@ -60,6 +61,16 @@ pub struct RunArgs {
     /// then letters, digits, `_`, `-` or `.` (at most 32); a value 1–256 printable bytes.
     #[arg(long = "tag", value_name = "KEY=VALUE")]
     pub tags: Vec<crate::log::metadata::Tag>,
+    /// Split the log into files of at most this much record time (10s, 5m, 1h; at least
+    /// 1s), like rosbag2: `--log run.mcap` writes `run_000.mcap`, `run_001.mcap`, …, each
+    /// finalised when it is closed; the last one lists the set and holds `/summary`.
+    #[arg(long, value_name = "DURATION", value_parser = parse_split_duration)]
+    pub split_duration: Option<Duration>,
+    /// Split the log into files of about this size (500MB, 1GiB, 64KiB; at least 64KiB):
+    /// a file is closed at the first cycle after it reached the size, so it may exceed it
+    /// by about one chunk. Combines with `--split-duration` (whichever comes first).
+    #[arg(long, value_name = "SIZE", value_parser = crate::log::split::parse_size)]
+    pub split_size: Option<u64>,
     /// `--arm`: needed to drive a real (non-virtual) CAN interface, and for every run
     /// with `safety.arm = "operator"`.
     #[command(flatten)]
@@ -105,6 +116,10 @@ pub fn main(args: &RunArgs) -> CmdResult {
     let ctx = RunContext {
         progress: !args.json,
         tags,
+        split: SplitOptions {
+            every: args.split_duration,
+            max_bytes: args.split_size,
+        },
     };
     let report = run(&cfg, &ctx)?;
     let text = if args.json {
@@ -198,6 +213,18 @@ pub struct RunContext {
     pub progress: bool,
     /// The operator's `--tag`s, by key (checked by [`crate::log::metadata::check_tags`]).
     pub tags: BTreeMap<String, String>,
+    /// `--split-duration`, `--split-size`: split the log into a set of files.
+    pub split: SplitOptions,
+}
+
+/// Parses a `--split-duration` with the CLI's duration parser: at least
+/// [`MIN_SPLIT_DURATION`](crate::log::split::MIN_SPLIT_DURATION).
+fn parse_split_duration(s: &str) -> Result<Duration, String> {
+    let d = crate::cmd::args::parse_duration(s).map_err(|e| e.to_string())?;
+    if d < crate::log::split::MIN_SPLIT_DURATION {
+        return Err(format!("`{s}`: expected at least 1s"));
+    }
+    Ok(d)
 }
 
 /// Runs the configured bench in real time, with the transports the config names.
@@ -292,7 +319,7 @@ where
     C: ControllerLink,
     F: FnOnce(Option<LogSink>) -> Result<Bench<A, C>, CmdError> + Send,
 {
-    let (target, pending) = claim_log(cfg)?;
+    let (target, pending) = claim_log(cfg, ctx.split)?;
     let mut logger: Option<McapLogger> = None;
     let sink = pending.as_ref().map(PendingLog::sink);
     let live = Arc::new(LiveStats::default());
@@ -345,7 +372,14 @@ where
                 // so the logger does not inherit the loop's real-time policy).
                 if let Some(p) = pending {
                     match p.start() {
-                        Ok(l) => logger = Some(l),
+                        Ok(l) => {
+                            l.set_file_metadata(crate::log::metadata::run_metadata(
+                                &cfg.source_text,
+                                &rt,
+                                &ctx.tags,
+                            ));
+                            logger = Some(l);
+                        }
                         Err(e) => {
                             let _ = tx_go.send(false);
                             let _ = handle.join();
@@ -382,10 +416,24 @@ where
 /// cannot be used is refused with nothing run. The file itself is created only once the
 /// run is accepted (the bench is built and the scheduling obtained): a refused run
 /// touches no log.
-fn claim_log(cfg: &BenchConfig) -> Result<(Option<LogTarget>, Option<PendingLog>), CmdError> {
+fn claim_log(
+    cfg: &BenchConfig,
+    split: SplitOptions,
+) -> Result<(Option<LogTarget>, Option<PendingLog>), CmdError> {
     let target = if cfg.log.enabled {
         let path = PathBuf::from(&cfg.log.path);
         let inputs = input_files(cfg);
+        if split.enabled() && !cfg.log.overwrite {
+            // The whole set is refused, not just its first name: a shorter run must not
+            // leave an earlier run's later members looking like its own.
+            if let Some(old) = crate::log::split::existing_members(&path).first() {
+                return Err(CmdError::refused(format!(
+                    "config error: `log.path`: {} already exists (a file of an earlier split log on {}): pass `--overwrite` (or set `log.overwrite = true`) to replace it, or choose another path",
+                    old.display(),
+                    path.display()
+                )));
+            }
+        }
         Some(
             crate::log::mcap::file::LogTarget::claim(&path, cfg.log.overwrite, &inputs)
                 .map_err(|e| CmdError::refused(format!("config error: `log.path`: {e}")))?,
@@ -405,6 +453,7 @@ fn claim_log(cfg: &BenchConfig) -> Result<(Option<LogTarget>, Option<PendingLog>
                     crate::config::CompressionName::None => crate::log::mcap::LogCompression::None,
                 },
                 write_partial: true,
+                split,
                 ..LoggerOptions::new(t.path())
             };
             Some(

@@ -103,6 +103,7 @@ use self::json::{
 };
 use self::writer::WriterState;
 use crate::log::record::LogMessage;
+use crate::log::split::SplitOptions;
 use crate::rt::clock::{clock_ns, ClockAnchor, SystemClock, WallClock};
 
 /// The logger's encoder of the five per-cycle messages, outside the logger thread: test
@@ -219,6 +220,9 @@ pub struct LoggerOptions {
     /// The clocks the logger anchors its `log_time` to, once, when it starts
     /// ([`SystemClock`] by default; a test passes a fake one).
     pub wall_clock: Arc<dyn WallClock>,
+    /// Split the run into a set of files `STEM_NNN.EXT` ([`crate::log::split`]); off by
+    /// default.
+    pub split: SplitOptions,
 }
 
 impl LoggerOptions {
@@ -235,6 +239,7 @@ impl LoggerOptions {
             write_partial: false,
             fail_after_bytes: None,
             wall_clock: Arc::new(SystemClock),
+            split: SplitOptions::default(),
         }
     }
 
@@ -467,6 +472,8 @@ pub struct McapLogger {
     sink: LogSink,
     /// Set by `finish` when a further stop signal asks it not to drain the backlog.
     abandon: Arc<AtomicBool>,
+    /// A split run's metadata for the members closed mid-run.
+    file_metadata: Option<self::writer::SharedMetadata>,
     thread: Option<JoinHandle<Result<WriterState, LogError>>>,
 }
 
@@ -524,6 +531,8 @@ impl McapLogger {
     fn spawn(pending: PendingLog, gate: Option<Receiver<()>>) -> Result<McapLogger, LogError> {
         let PendingLog { opts, sink, rx } = pending;
         let state = WriterState::create(&opts)?;
+        let file_metadata = state.split.as_ref().map(|s| Arc::clone(&s.file_metadata));
+        let file_path = state.path().to_path_buf();
         let thread_dropped = Arc::clone(&sink.dropped);
         let thread_failed = Arc::clone(&sink.failed);
         let abandon = Arc::new(AtomicBool::new(false));
@@ -546,12 +555,24 @@ impl McapLogger {
                 source,
             })?;
         Ok(McapLogger {
-            file_path: opts.file_path(),
+            file_path,
             path: opts.path,
+            file_metadata,
             sink,
             abandon,
             thread: Some(thread),
         })
+    }
+
+    /// The metadata record of every member of a split run closed before the end (the run's
+    /// provenance: build, config hash, host, scheduling, tags), once it is known; the last
+    /// member gets what [`finish`](Self::finish) is given. No effect without splitting.
+    pub fn set_file_metadata(&self, metadata: BTreeMap<String, String>) {
+        if let Some(m) = &self.file_metadata {
+            if let Ok(mut m) = m.lock() {
+                *m = metadata;
+            }
+        }
     }
 
     /// A sink for the real-time thread (or any other producer).
@@ -623,20 +644,7 @@ impl McapLogger {
                 })
             }
         };
-        let mut stats = state.finish(summary, metadata, self.sink.dropped())?;
-        if self.file_path != self.path {
-            let io_err = |source: io::Error| LogError::Write {
-                path: self.file_path.clone(),
-                source: source.into(),
-            };
-            std::fs::rename(&self.file_path, &self.path).map_err(io_err)?;
-            // The rename itself must survive a power loss too.
-            if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
-                File::open(dir).and_then(|d| d.sync_all()).map_err(io_err)?;
-            }
-            stats.path = self.path.clone();
-        }
-        Ok(stats)
+        state.finish(Some(summary), metadata, self.sink.dropped())
     }
 }
 
@@ -688,6 +696,11 @@ fn drain_until_finish(
         while drained < DRAIN_BATCH {
             match rx.try_recv() {
                 Ok(Item::Log(msg)) => {
+                    if let LogMessage::Cycle(c) = &msg {
+                        if state.should_rotate(c.t_mono_ns) {
+                            state.rotate(dropped.load(Ordering::Relaxed), c.t_mono_ns)?;
+                        }
+                    }
                     state.write_record(&msg)?;
                     drained += 1;
                 }

@@ -1,8 +1,11 @@
 //! [`WriterState`]: everything the logger thread owns, the MCAP writer and its
 //! channels, and how a record becomes messages, chunks and the summary.
 
+use std::sync::Mutex;
+
 use super::schema::schema_for;
 use super::*;
+use crate::log::split::{member_path, SplitOptions};
 
 /// Indexes into [`WriterState::channel_ids`] and `sequence`.
 #[derive(Clone, Copy)]
@@ -62,10 +65,34 @@ impl io::Seek for LogFile {
     }
 }
 
+/// The metadata every member of a split set gets when it is closed mid-run (the run's
+/// provenance, set by [`McapLogger::set_file_metadata`]); the last member gets the caller's.
+pub(super) type SharedMetadata = Arc<Mutex<BTreeMap<String, String>>>;
+
+/// A split run's progress (see [`crate::log::split`]): which member is open, and when it
+/// started.
+pub(super) struct SplitState {
+    /// What every member is opened with; `path` is the set's base path.
+    opts: LoggerOptions,
+    split: SplitOptions,
+    index: usize,
+    /// File names of the members so far, the open one included.
+    files: Vec<String>,
+    /// `t_mono_ns` of the open member's first cycle.
+    first_cycle_mono_ns: Option<u64>,
+    /// Bytes of the open member on disk, as of its last closed chunk.
+    file_bytes: u64,
+    pub(super) file_metadata: SharedMetadata,
+}
+
 /// Everything the logger thread owns.
 pub(super) struct WriterState {
     writer: mcap::Writer<BufWriter<LogFile>>,
+    /// The file being written (`final_path` or its `.partial`).
     path: PathBuf,
+    /// Its name once finalised.
+    final_path: PathBuf,
+    pub(super) split: Option<SplitState>,
     compression: LogCompression,
     channel_ids: [u16; TOPICS.len()],
     sequence: [u32; TOPICS.len()],
@@ -113,7 +140,34 @@ fn chunk_index_spill(log_path: &std::path::Path) -> Result<File, LogError> {
 
 impl WriterState {
     pub(super) fn create(opts: &LoggerOptions) -> Result<WriterState, LogError> {
-        let path = opts.file_path();
+        if !opts.split.enabled() {
+            return Self::open(opts, opts.path.clone(), None);
+        }
+        let mut state = Self::open(opts, member_path(&opts.path, 0), None)?;
+        state.split = Some(SplitState {
+            opts: opts.clone(),
+            split: opts.split,
+            index: 0,
+            files: vec![file_name(&state.final_path)],
+            first_cycle_mono_ns: None,
+            file_bytes: 0,
+            file_metadata: SharedMetadata::default(),
+        });
+        Ok(state)
+    }
+
+    /// Opens `final_path` (or its `.partial`) and writes the header, schemas, channels and
+    /// config; `anchor`: the set's clock anchor, `None` to take one now.
+    fn open(
+        opts: &LoggerOptions,
+        final_path: PathBuf,
+        anchor: Option<ClockAnchor>,
+    ) -> Result<WriterState, LogError> {
+        let path = if opts.write_partial {
+            partial_path(&final_path)
+        } else {
+            final_path.clone()
+        };
         let file = File::create(&path).map_err(|source| LogError::Create {
             path: path.clone(),
             source,
@@ -146,7 +200,7 @@ impl WriterState {
             .create(BufWriter::with_capacity(64 * 1024, file))
             .map_err(write_err)?;
         writer.spill_chunk_indexes(chunk_index_spill(&path)?);
-        let anchor = ClockAnchor::measure(&*opts.wall_clock);
+        let anchor = anchor.unwrap_or_else(|| ClockAnchor::measure(&*opts.wall_clock));
 
         let mut channel_ids = [0; TOPICS.len()];
         let no_metadata = BTreeMap::new();
@@ -176,6 +230,8 @@ impl WriterState {
         Ok(WriterState {
             writer,
             path,
+            final_path,
+            split: None,
             compression: opts.compression,
             channel_ids,
             sequence: [0; TOPICS.len()],
@@ -192,6 +248,11 @@ impl WriterState {
             cpu_time: Duration::ZERO,
             anchor,
         })
+    }
+
+    /// The file being written.
+    pub(super) fn path(&self) -> &std::path::Path {
+        &self.path
     }
 
     pub(super) fn write_err(&self, source: mcap::McapError) -> LogError {
@@ -259,7 +320,66 @@ impl WriterState {
             return Err(self.write_err(e));
         }
         self.chunk_bytes = 0;
+        if let Some(split) = self.split.as_mut().filter(|s| s.split.max_bytes.is_some()) {
+            // One stat per closed chunk (at most one per flush interval or chunk size).
+            split.file_bytes = std::fs::metadata(&self.path).map_or(0, |m| m.len());
+        }
         Ok(())
+    }
+
+    /// Whether the open member of a split run is to be closed before the cycle at
+    /// `t_mono_ns` (always false without splitting, and for a member's first cycle).
+    pub(super) fn should_rotate(&mut self, t_mono_ns: u64) -> bool {
+        let Some(split) = self.split.as_mut() else {
+            return false;
+        };
+        let Some(first) = split.first_cycle_mono_ns else {
+            split.first_cycle_mono_ns = Some(t_mono_ns);
+            return false;
+        };
+        let by_time = split
+            .split
+            .every
+            .is_some_and(|d| t_mono_ns.saturating_sub(first) >= d.as_nanos() as u64);
+        let by_size = split.split.max_bytes.is_some_and(|b| split.file_bytes >= b);
+        by_time || by_size
+    }
+
+    /// Closes the open member (finalised, without `/summary`) and continues in the next one,
+    /// with the same clock anchor. The next one is opened first: if it cannot be, the error
+    /// takes the log-failure path and the open member stays readable up to its last chunk.
+    /// `t_mono_ns`: the time of the cycle that starts the next member.
+    pub(super) fn rotate(&mut self, dropped: u64, t_mono_ns: u64) -> Result<(), LogError> {
+        let Some(split) = self.split.as_ref() else {
+            return Ok(());
+        };
+        let index = split.index + 1;
+        let mut next = Self::open(
+            &split.opts,
+            member_path(&split.opts.path, index),
+            Some(self.anchor),
+        )?;
+        let mut split = self.split.take().expect("checked above");
+        split.index = index;
+        split.files.push(file_name(&next.final_path));
+        split.first_cycle_mono_ns = Some(t_mono_ns);
+        split.file_bytes = 0;
+        let metadata = split
+            .file_metadata
+            .lock()
+            .map(|m| m.clone())
+            .unwrap_or_default();
+        // The closed member says which it was; the set's listing goes in the last one.
+        self.split = Some(SplitState {
+            index: index - 1,
+            files: Vec::new(),
+            opts: split.opts.clone(),
+            file_metadata: Arc::clone(&split.file_metadata),
+            ..split
+        });
+        next.split = Some(split);
+        let closed = std::mem::replace(self, next);
+        closed.finish(None, metadata, dropped).map(|_| ())
     }
 
     /// Writes a `/logger/status` message and closes the chunk, unless nothing happened since
@@ -291,14 +411,28 @@ impl WriterState {
         encode_counters(&mut self.json, &counters);
     }
 
+    /// Completes the file: `/summary` (if given: the run's last file), the metadata record,
+    /// the summary section, fsync, and the rename from `.partial`.
     pub(super) fn finish(
         mut self,
-        summary: Value,
+        summary: Option<Value>,
         mut metadata: BTreeMap<String, String>,
         dropped: u64,
     ) -> Result<LogStats, LogError> {
-        self.encode_counters(dropped, Some(&summary));
-        self.emit(Topic::Summary, self.max_log_time)?;
+        if let Some(summary) = &summary {
+            self.encode_counters(dropped, Some(summary));
+            self.emit(Topic::Summary, self.max_log_time)?;
+        }
+        if let Some(split) = &self.split {
+            metadata.insert("split.index".into(), split.index.to_string());
+            if summary.is_some() {
+                metadata.insert("split.count".into(), split.files.len().to_string());
+                metadata.insert(
+                    "split.files".into(),
+                    serde_json::to_string(&split.files).expect("strings are JSON"),
+                );
+            }
+        }
         for (key, value) in [
             ("dropped", dropped),
             ("cycles_written", self.cycles),
@@ -332,9 +466,21 @@ impl WriterState {
             .file;
         file.sync_all().map_err(io_err)?;
         let bytes = file.metadata().map_err(io_err)?.len();
+        drop(file);
+        if self.path != self.final_path {
+            std::fs::rename(&self.path, &self.final_path).map_err(io_err)?;
+            // The rename itself must survive a power loss too.
+            if let Some(dir) = self
+                .final_path
+                .parent()
+                .filter(|d| !d.as_os_str().is_empty())
+            {
+                File::open(dir).and_then(|d| d.sync_all()).map_err(io_err)?;
+            }
+        }
         let stats = mcap_summary.stats.unwrap_or_default();
         Ok(LogStats {
-            path: self.path,
+            path: self.final_path,
             written_cycles: self.cycles,
             written_faults: self.faults,
             written_can_frames: self.can_frames,
@@ -345,6 +491,14 @@ impl WriterState {
             writer_cpu_time: self.cpu_time,
         })
     }
+}
+
+/// The file name of `path`, for `split.files`.
+fn file_name(path: &std::path::Path) -> String {
+    path.file_name()
+        .unwrap_or_default()
+        .to_string_lossy()
+        .into_owned()
 }
 
 /// The metadata keys that say what `log_time` is and how far to trust it.
