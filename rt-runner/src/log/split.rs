@@ -84,7 +84,11 @@ pub fn existing_members(base: &Path) -> Vec<PathBuf> {
         })
         .map(|e| base.with_file_name(e.file_name()))
         .collect();
-    found.sort();
+    // By index, not by name: `run_1000` sorts before `run_999` as text.
+    found.sort_by_key(|p| {
+        let name = p.file_name().unwrap_or_default().to_string_lossy();
+        (member_index(base, &name), name.ends_with(".partial"))
+    });
     found
 }
 
@@ -170,8 +174,8 @@ pub fn set_of(path: &Path) -> Result<Vec<PathBuf>, SplitError> {
     // The last member is the highest index on disk; its listing is the reference.
     let last = existing_members(&base)
         .into_iter()
-        .filter(|p| !p.to_string_lossy().ends_with(".partial"))
-        .last()
+        .rev()
+        .find(|p| !p.to_string_lossy().ends_with(".partial"))
         .unwrap_or_else(|| path.to_path_buf());
     let last_md = if last == path {
         md
