@@ -14,8 +14,13 @@ Checks:
     same strictly increasing `cycle` sequence;
   * log_time strictly increases per per-cycle channel and on /logger/status, and never
     decreases on /fault and /can/frames; publish_time == log_time;
+  * time base: a log whose metadata says time_base=unix_epoch_ns has log_times after 2001
+    (ns since the Unix epoch, not since boot), and every message carrying the record's
+    CLOCK_MONOTONIC time (t_mono_ns on /timing, /fault, /can/frames) sits at one fixed
+    offset from it, so a wall-clock step during the run moved nothing;
   * one /summary message, and a "halfcar-hil" metadata record whose drop and cycle counts
-    match it (both skipped with --truncated, since they are written at the end);
+    match it (both skipped with --truncated, since they are written at the end; a split
+    set's members before the last have no /summary and are counted by their metadata);
   * a "config.toml" attachment;
   * for a complete file, the summary section's statistics match what was read.
 
@@ -74,6 +79,12 @@ STATUS_TOPIC = "/logger/status"
 SUMMARY_TOPIC = "/summary"
 EXPECTED_TOPICS = PER_CYCLE_TOPICS + EVENT_TOPICS + [STATUS_TOPIC, SUMMARY_TOPIC]
 METADATA_NAME = "halfcar-hil"
+# time_base value of a log whose log_times are wall-clock ns since the Unix epoch.
+EPOCH_TIME_BASE = "unix_epoch_ns"
+# 2001-09-09: no epoch-based log_time is earlier; a boot-relative one is far below it.
+EPOCH_FLOOR_NS = 10**18
+# Topics whose messages carry the record's monotonic time as t_mono_ns.
+MONO_TOPICS = ["/timing", "/fault", "/can/frames"]
 CONFIG_ATTACHMENT = "config.toml"
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -371,12 +382,19 @@ class Checker:
         summary_value = summary[0][1] if summary else None
         if len(summary) > 1:
             self.fail(f"{SUMMARY_TOPIC}: {len(summary)} messages, want 1")
-        if not summary and not self.truncated:
+        # A member of a split set (`run --split-duration/--split-size`) other than the last
+        # has no /summary (the last one has it); its metadata counts its cycles.
+        split_member = self.metadata.get(METADATA_NAME, {})
+        split_member = split_member if ("split.index" in split_member
+                                        and "split.count" not in split_member) else None
+        if not summary and not self.truncated and split_member is None:
             self.fail(f"{SUMMARY_TOPIC}: no message")
 
         counts = {t: self.count(t) for t in PER_CYCLE_TOPICS}
         if expect_cycles is not None:
             n, source = expect_cycles, "--expect-cycles"
+        elif split_member is not None:
+            n, source = int(split_member.get("cycles_written", -1)), "metadata cycles_written"
         elif summary_value is not None:
             n, source = summary_value.get("cycles_written"), f"{SUMMARY_TOPIC}.cycles_written"
         else:
@@ -428,6 +446,7 @@ class Checker:
                           f"file has {recovered}")
 
         meta = self.metadata.get(METADATA_NAME)
+        time_base = self.check_time_base(meta)
         if meta is None:
             if not self.truncated:
                 self.fail(f"metadata record {METADATA_NAME!r} missing")
@@ -455,9 +474,38 @@ class Checker:
             "dropped": dropped,
             "messages": {t: self.count(t) for t in sorted({*self.messages, *self.compact})},
             "metadata": meta,
+            "time_base": time_base,
             "problems": self.problems,
             "notes": self.notes,
         }
+
+    def check_time_base(self, meta):
+        """The log's time base (from the metadata, else "unknown"), after checking that the
+        log_times fit it and sit at one offset from the messages' t_mono_ns."""
+        time_base = (meta or {}).get("time_base", "monotonic" if meta else "unknown")
+        offset = None
+        for topic in MONO_TOPICS:
+            for log_time, value in self.messages.get(topic, []):
+                mono = value.get("t_mono_ns") if isinstance(value, dict) else None
+                if not isinstance(mono, int):
+                    continue
+                if offset is None:
+                    offset = log_time - mono
+                elif log_time - mono != offset:
+                    self.fail(f"{topic}: log_time {log_time} - t_mono_ns {mono} = "
+                              f"{log_time - mono}, not the log's offset {offset}: the time base "
+                              "moved during the run")
+                    break
+        if time_base == EPOCH_TIME_BASE:
+            for topic, msgs in self.messages.items():
+                if msgs and msgs[0][0] < EPOCH_FLOOR_NS:
+                    self.fail(f"{topic}: log_time {msgs[0][0]} is not ns since the Unix epoch "
+                              f"(time_base={EPOCH_TIME_BASE})")
+            for topic, (times, _) in self.compact.items():
+                if times and times[0] < EPOCH_FLOOR_NS:
+                    self.fail(f"{topic}: log_time {times[0]} is not ns since the Unix epoch "
+                              f"(time_base={EPOCH_TIME_BASE})")
+        return time_base
 
     def check_times(self, topic, msgs, strict):
         self.check_time_values(topic, [t for t, _ in msgs], strict)
@@ -508,6 +556,7 @@ def main(argv=None):
             print(f"  {topic:<16} {count:>9} messages")
         print(f"  cycles {result['cycles']}, dropped {result['dropped']}, "
               f"attachments {sorted(checker.attachments)}, metadata {sorted(checker.metadata)}")
+        print(f"  time base {result['time_base']}")
         for note in result["notes"]:
             print(f"  note: {note}")
         for problem in result["problems"]:

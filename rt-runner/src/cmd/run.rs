@@ -18,6 +18,7 @@ use crate::config::{ArmName, BenchConfig, ModelSetup, Placement, PolicyName, Wak
 use crate::live::{LiveOptions, LiveTap, LiveView, OperatorStop};
 use crate::log::mcap::file::LogTarget;
 use crate::log::mcap::{LogSink, LoggerOptions, McapLogger, PendingLog};
+use crate::log::split::SplitOptions;
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::report::RunReport;
 use crate::rt::{apply_rt, CyclePacer, RtObtained, RtRequest, WakeMode};
@@ -56,6 +57,21 @@ pub struct RunArgs {
     /// Print the end-of-run summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+    /// A `KEY=VALUE` for the log's metadata (as `tag.KEY`), e.g. `--tag operator=jdoe
+    /// --tag specimen=S-04 --tag test-id=T-17`; repeatable, each key once. A key is a letter
+    /// then letters, digits, `_`, `-` or `.` (at most 32); a value 1–256 printable bytes.
+    #[arg(long = "tag", value_name = "KEY=VALUE")]
+    pub tags: Vec<crate::log::metadata::Tag>,
+    /// Split the log into files of at most this much record time (10s, 5m, 1h; at least
+    /// 1s), like rosbag2: `--log run.mcap` writes `run_000.mcap`, `run_001.mcap`, …, each
+    /// finalised when it is closed; the last one lists the set and holds `/summary`.
+    #[arg(long, value_name = "DURATION", value_parser = parse_split_duration)]
+    pub split_duration: Option<Duration>,
+    /// Split the log into files of about this size (500MB, 1GiB, 64KiB; at least 64KiB):
+    /// a file is closed at the first cycle after it reached the size, so it may exceed it
+    /// by about one chunk. Combines with `--split-duration` (whichever comes first).
+    #[arg(long, value_name = "SIZE", value_parser = crate::log::split::parse_size)]
+    pub split_size: Option<u64>,
     /// `--arm`: needed to drive a real (non-virtual) CAN interface, and for every run
     /// with `safety.arm = "operator"`.
     #[command(flatten)]
@@ -89,6 +105,8 @@ pub fn check_arming(cfg: &BenchConfig, guard: &RigGuard) -> Result<(), CmdError>
 /// for an operator stop from the live view (the trip `operator_stop` in the summary).
 pub fn main(args: &RunArgs) -> CmdResult {
     let live = args.live.options()?;
+    let tags = crate::log::metadata::check_tags(&args.tags)
+        .map_err(|e| CmdError::refused(e.to_string()))?;
     let mut cfg = crate::cmd::args::load_run_config(&args.config)?;
     let overrides = RunOverrides {
         policy: args.policy,
@@ -107,7 +125,16 @@ pub fn main(args: &RunArgs) -> CmdResult {
             "--live: the live view is fed by the MCAP logger; drop --no-log (or set log.enabled = true)",
         ));
     }
-    let report = run(&cfg, !args.json, live.as_ref())?;
+    let ctx = RunContext {
+        progress: !args.json,
+        tags,
+        live,
+        split: SplitOptions {
+            every: args.split_duration,
+            max_bytes: args.split_size,
+        },
+    };
+    let report = run(&cfg, &ctx)?;
     let text = if args.json {
         format!("{}\n", report.to_json())
     } else {
@@ -198,16 +225,34 @@ fn wake_mode(cfg: &BenchConfig) -> WakeMode {
     }
 }
 
+/// What a run takes besides its config.
+#[derive(Clone, Debug, Default)]
+pub struct RunContext {
+    /// Show the live progress line on a terminal's stderr.
+    pub progress: bool,
+    /// The operator's `--tag`s, by key (checked by [`crate::log::metadata::check_tags`]).
+    pub tags: BTreeMap<String, String>,
+    /// `--split-duration`, `--split-size`: split the log into a set of files.
+    pub split: SplitOptions,
+    /// `--live`: the Foxglove live view.
+    pub live: Option<LiveOptions>,
+}
+
+/// Parses a `--split-duration` with the CLI's duration parser: at least
+/// [`MIN_SPLIT_DURATION`](crate::log::split::MIN_SPLIT_DURATION).
+fn parse_split_duration(s: &str) -> Result<Duration, String> {
+    let d = crate::cmd::args::parse_duration(s).map_err(|e| e.to_string())?;
+    if d < crate::log::split::MIN_SPLIT_DURATION {
+        return Err(format!("`{s}`: expected at least 1s"));
+    }
+    Ok(d)
+}
+
 /// Runs the configured bench in real time, with the transports the config names.
 ///
-/// With `live`, the live view runs beside it (the log must be enabled); a live view that
-/// cannot start is a refusal naming `--live`.
-pub fn run(
-    cfg: &BenchConfig,
-    progress: bool,
-    live: Option<&LiveOptions>,
-) -> Result<RunReport, CmdError> {
-    let ui = Ui { progress, live };
+/// With `ctx.live`, the live view runs beside it (the log must be enabled); a live view
+/// that cannot start is a refusal naming `--live`.
+pub fn run(cfg: &BenchConfig, ctx: &RunContext) -> Result<RunReport, CmdError> {
     let setup = cfg
         .model_setup()
         .map_err(|e| CmdError::refused(e.to_string()))?;
@@ -219,10 +264,10 @@ pub fn run(
     let peer = |slot| shm.as_ref().map(|s| s.peer(slot));
     let controller_peer = peer(crate::transport::shm::PeerSlot::Controller);
     match cfg.run.actuators {
-        Placement::InProcess => with_controller(cfg, &setup, controller_peer, ui, |_| {
+        Placement::InProcess => with_controller(cfg, &setup, controller_peer, ctx, |_| {
             Ok(InProcessActuators::new(setup.actuator, setup.dt_s))
         }),
-        Placement::Can => with_controller(cfg, &setup, controller_peer, ui, |sink| {
+        Placement::Can => with_controller(cfg, &setup, controller_peer, ctx, |sink| {
             let mut link = crate::transport::can::open(cfg)?;
             // Raw frames go to the MCAP `/can/frames` channel.
             link.set_frame_sink(sink);
@@ -231,7 +276,7 @@ pub fn run(
         Placement::Shm => {
             let rig_peer =
                 peer(crate::transport::shm::PeerSlot::Rig).expect("shm session for shm actuators");
-            with_controller(cfg, &setup, controller_peer, ui, |_sink| {
+            with_controller(cfg, &setup, controller_peer, ctx, |_sink| {
                 Ok(crate::transport::shm::ShmActuators::connect(
                     &crate::transport::shm::ShmLinkConfig::rig(cfg, &setup),
                     &setup,
@@ -247,7 +292,7 @@ fn with_controller<A, FA>(
     cfg: &BenchConfig,
     setup: &ModelSetup,
     shm_peer: Option<crate::transport::shm::PeerHandle>,
-    ui: Ui<'_>,
+    ctx: &RunContext,
     make_actuators: FA,
 ) -> Result<RunReport, CmdError>
 where
@@ -256,18 +301,18 @@ where
 {
     let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
     match cfg.run.controller {
-        Placement::InProcess => run_bench(cfg, ui, move |sink| {
+        Placement::InProcess => run_bench(cfg, ctx, move |sink| {
             let controller = InProcessController(setup.control_law());
             Ok(Bench::new(setup, make_actuators(sink)?, controller, safety))
         }),
-        Placement::Can => run_bench(cfg, ui, move |sink| {
+        Placement::Can => run_bench(cfg, ctx, move |sink| {
             let actuators = make_actuators(sink)?;
             let controller = crate::transport::can::open_controller(cfg)?;
             Ok(Bench::new(setup, actuators, controller, safety))
         }),
         Placement::Shm => {
             let peer = shm_peer.expect("shm session for an shm controller");
-            run_bench(cfg, ui, move |sink| {
+            run_bench(cfg, ctx, move |sink| {
                 // Rig first: its hello proves the actuators answer before any controller
                 // output could be commanded.
                 let actuators = make_actuators(sink)?;
@@ -282,15 +327,6 @@ where
     }
 }
 
-/// How a run shows itself: the progress line, and the live view.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct Ui<'a> {
-    /// The progress line on a terminal's stderr.
-    pub progress: bool,
-    /// `--live`: the Foxglove live view.
-    pub live: Option<&'a LiveOptions>,
-}
-
 /// Runs a bench in real time: logger, loop thread, progress, report.
 ///
 /// `make_bench` runs on the loop thread after its scheduling policy and memory lock are
@@ -299,7 +335,7 @@ pub struct Ui<'a> {
 /// as a refusal to start: nothing has been commanded.
 pub fn run_bench<A, C, F>(
     cfg: &BenchConfig,
-    ui: Ui<'_>,
+    ctx: &RunContext,
     make_bench: F,
 ) -> Result<RunReport, CmdError>
 where
@@ -307,10 +343,10 @@ where
     C: ControllerLink,
     F: FnOnce(Option<LogSink>) -> Result<Bench<A, C>, CmdError> + Send,
 {
-    let (target, pending) = claim_log(cfg)?;
+    let (target, pending) = claim_log(cfg, ctx.split)?;
     let mut logger: Option<McapLogger> = None;
     let sink = pending.as_ref().map(PendingLog::sink);
-    let (view, tap) = start_live(cfg, ui.live, sink.as_ref())?;
+    let (view, tap) = start_live(cfg, ctx.live.as_ref(), sink.as_ref())?;
     let mut tap = tap;
     let live = Arc::new(LiveStats::default());
     let req = RtRequest::from_scheduling(&cfg.scheduling, cfg.run.period_us, &Default::default());
@@ -366,7 +402,14 @@ where
                         None => p.start(),
                     };
                     match started {
-                        Ok(l) => logger = Some(l),
+                        Ok(l) => {
+                            l.set_file_metadata(crate::log::metadata::run_metadata(
+                                &cfg.source_text,
+                                &rt,
+                                &ctx.tags,
+                            ));
+                            logger = Some(l);
+                        }
                         Err(e) => {
                             let _ = tx_go.send(false);
                             let _ = handle.join();
@@ -391,7 +434,7 @@ where
             }
             Err(_) => {}
         }
-        show_progress(&handle, &live, started, ui.progress);
+        show_progress(&handle, &live, started, ctx.progress);
         handle
             .join()
             .map_err(|_| CmdError::fault("the real-time thread panicked"))
@@ -399,7 +442,7 @@ where
     let Some(o) = result else {
         return Err(CmdError::fault("the real-time thread did not start"));
     };
-    let report = finish_report(cfg, o, logger, period_ns, view);
+    let report = finish_report(cfg, o, logger, period_ns, view, &ctx.tags);
     drop(target);
     Ok(report)
 }
@@ -409,10 +452,24 @@ where
 /// cannot be used is refused with nothing run. The file itself is created only once the
 /// run is accepted (the bench is built and the scheduling obtained): a refused run
 /// touches no log.
-fn claim_log(cfg: &BenchConfig) -> Result<(Option<LogTarget>, Option<PendingLog>), CmdError> {
+fn claim_log(
+    cfg: &BenchConfig,
+    split: SplitOptions,
+) -> Result<(Option<LogTarget>, Option<PendingLog>), CmdError> {
     let target = if cfg.log.enabled {
         let path = PathBuf::from(&cfg.log.path);
         let inputs = crate::output::config_files(cfg);
+        if split.enabled() && !cfg.log.overwrite {
+            // The whole set is refused, not just its first name: a shorter run must not
+            // leave an earlier run's later members looking like its own.
+            if let Some(old) = crate::log::split::existing_members(&path).first() {
+                return Err(CmdError::refused(format!(
+                    "config error: `log.path`: {} already exists (a file of an earlier split log on {}): pass `--overwrite` (or set `log.overwrite = true`) to replace it, or choose another path",
+                    old.display(),
+                    path.display()
+                )));
+            }
+        }
         let target = crate::log::mcap::file::LogTarget::claim(&path, cfg.log.overwrite, &inputs)
             .map_err(|e| CmdError::refused(format!("config error: `log.path`: {e}")))?;
         // A hard link to an input is refused too (LogTarget compares resolved paths);
@@ -438,6 +495,7 @@ fn claim_log(cfg: &BenchConfig) -> Result<(Option<LogTarget>, Option<PendingLog>
                     crate::config::CompressionName::None => crate::log::mcap::LogCompression::None,
                 },
                 write_partial: true,
+                split,
                 ..LoggerOptions::new(t.path())
             };
             Some(
@@ -488,6 +546,7 @@ fn finish_report(
     logger: Option<McapLogger>,
     period_ns: u64,
     view: Option<LiveView>,
+    tags: &BTreeMap<String, String>,
 ) -> RunReport {
     // A run cut short by a signal or a fault compares with the same stretch of road.
     let horizon_s = o.metrics.samples as f64 * cfg.dt_s();
@@ -511,10 +570,7 @@ fn finish_report(
     if let Some(logger) = logger {
         let dropped = logger.sink().dropped();
         report.log_dropped = dropped;
-        let mut md = BTreeMap::new();
-        md.insert("version".into(), env!("CARGO_PKG_VERSION").into());
-        md.insert("host".into(), hostname());
-        md.insert("kernel".into(), kernel_release());
+        let mut md = crate::log::metadata::run_metadata(&cfg.source_text, &report.run.rt, tags);
         md.insert(
             "policy_requested".into(),
             report.run.rt.requested.to_string(),
@@ -575,16 +631,4 @@ fn operator_stop_trip(stop: &OperatorStop) -> Trip {
         value: f64::NAN,
         limit: f64::NAN,
     }
-}
-
-fn hostname() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .map(|s| s.trim().to_string())
-        .unwrap_or_default()
-}
-
-fn kernel_release() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/osrelease")
-        .map(|s| s.trim().to_string())
-        .unwrap_or_default()
 }

@@ -17,7 +17,9 @@
 //!
 //! Every channel has a JSON Schema (schema encoding `jsonschema`, message encoding `json`).
 //! The five per-cycle channels ([`PER_CYCLE_TOPICS`]) get exactly one message per
-//! [`CycleRecord`], each with a `cycle` field and `log_time = publish_time = t_mono_ns`.
+//! [`CycleRecord`], each with a `cycle` field and `log_time = publish_time` = the record's
+//! wall time (see *Time* below); `/timing`, `/fault` and `/can/frames` also carry the
+//! record's `t_mono_ns`.
 //!
 //! | topic | content |
 //! |---|---|
@@ -30,6 +32,16 @@
 //! | `/can/frames` | [`RawCanRecord`], `data` holds only the first `dlc` bytes |
 //! | `/logger/status` | drop and write counters, written just before each periodic flush |
 //! | `/summary` | one message at [`McapLogger::finish`] |
+//!
+//! # Time
+//!
+//! `log_time` is in ns since the Unix epoch, so Foxglove shows the real date and a log lines
+//! up with the rig's own data. Records carry `CLOCK_MONOTONIC` times; the logger reads the
+//! wall clock once, at start, between two monotonic reads ([`ClockAnchor::measure`], through
+//! [`LoggerOptions::wall_clock`]), and every `log_time` is that anchor's wall time plus the
+//! monotonic time elapsed since it. A wall-clock step during the run (NTP, `date -s`) therefore
+//! moves nothing and never reorders the log. The metadata record says how good the anchor is:
+//! `time_base`, `clock.*` (source, the bracket, `adjtimex`'s synchronisation and error).
 //!
 //! Floats are written in shortest round-trip form; NaN and ±∞ have no JSON representation and
 //! are written as `null`, which is why every float property has type `["number", "null"]`.
@@ -75,7 +87,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::{self, JoinHandle};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, Sender, TryRecvError, TrySendError};
 use serde_json::Value;
@@ -91,7 +103,8 @@ use self::json::{
 };
 use self::writer::WriterState;
 use crate::log::record::LogMessage;
-use crate::rt::clock::{clock_ns, monotonic_now_ns as mono_now_ns};
+use crate::log::split::SplitOptions;
+use crate::rt::clock::{clock_ns, ClockAnchor, SystemClock, WallClock};
 
 /// The logger's encoder of the five per-cycle messages, outside the logger thread: test
 /// support for `benches/mcap_logger.rs`, which times it against the former encoder.
@@ -224,6 +237,12 @@ pub struct LoggerOptions {
     /// Test hook: fail every write after this many bytes reached the file, with ENOSPC,
     /// as a full disk does. `None` (the default) in real use.
     pub fail_after_bytes: Option<u64>,
+    /// The clocks the logger anchors its `log_time` to, once, when it starts
+    /// ([`SystemClock`] by default; a test passes a fake one).
+    pub wall_clock: Arc<dyn WallClock>,
+    /// Split the run into a set of files `STEM_NNN.EXT` ([`crate::log::split`]); off by
+    /// default.
+    pub split: SplitOptions,
 }
 
 impl LoggerOptions {
@@ -239,6 +258,8 @@ impl LoggerOptions {
             chunk_size: DEFAULT_CHUNK_SIZE,
             write_partial: false,
             fail_after_bytes: None,
+            wall_clock: Arc::new(SystemClock),
+            split: SplitOptions::default(),
         }
     }
 
@@ -479,6 +500,8 @@ pub struct McapLogger {
     sink: LogSink,
     /// Set by `finish` when a further stop signal asks it not to drain the backlog.
     abandon: Arc<AtomicBool>,
+    /// A split run's metadata for the members closed mid-run.
+    file_metadata: Option<self::writer::SharedMetadata>,
     thread: Option<JoinHandle<Result<WriterState, LogError>>>,
 }
 
@@ -540,6 +563,8 @@ impl McapLogger {
     ) -> Result<McapLogger, LogError> {
         let PendingLog { opts, sink, rx } = pending;
         let state = WriterState::create(&opts)?;
+        let file_metadata = state.split.as_ref().map(|s| Arc::clone(&s.file_metadata));
+        let file_path = state.path().to_path_buf();
         let thread_dropped = Arc::clone(&sink.dropped);
         let thread_failed = Arc::clone(&sink.failed);
         let abandon = Arc::new(AtomicBool::new(false));
@@ -569,12 +594,24 @@ impl McapLogger {
                 source,
             })?;
         Ok(McapLogger {
-            file_path: opts.file_path(),
+            file_path,
             path: opts.path,
+            file_metadata,
             sink,
             abandon,
             thread: Some(thread),
         })
+    }
+
+    /// The metadata record of every member of a split run closed before the end (the run's
+    /// provenance: build, config hash, host, scheduling, tags), once it is known; the last
+    /// member gets what [`finish`](Self::finish) is given. No effect without splitting.
+    pub fn set_file_metadata(&self, metadata: BTreeMap<String, String>) {
+        if let Some(m) = &self.file_metadata {
+            if let Ok(mut m) = m.lock() {
+                *m = metadata;
+            }
+        }
     }
 
     /// A sink for the real-time thread (or any other producer).
@@ -598,9 +635,10 @@ impl McapLogger {
     ///
     /// `summary` goes into the `/summary` message under `"run"`, next to the logger's counters.
     /// `metadata` goes into the metadata record, plus the keys `dropped`, `cycles_written`,
-    /// `faults_written`, `can_frames_written` and `compression`, which override caller keys of
-    /// the same name. Stop the producers first: records pushed after this is called count as
-    /// dropped.
+    /// `faults_written`, `can_frames_written`, `compression`, `time_base` and the `clock.*`
+    /// keys of the logger's time anchor (see *Time* in the [module docs](self)), which
+    /// override caller keys of the same name. Stop the producers first: records pushed after
+    /// this is called count as dropped.
     ///
     /// # Errors
     ///
@@ -645,20 +683,7 @@ impl McapLogger {
                 })
             }
         };
-        let mut stats = state.finish(summary, metadata, self.sink.dropped())?;
-        if self.file_path != self.path {
-            let io_err = |source: io::Error| LogError::Write {
-                path: self.file_path.clone(),
-                source: source.into(),
-            };
-            std::fs::rename(&self.file_path, &self.path).map_err(io_err)?;
-            // The rename itself must survive a power loss too.
-            if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
-                File::open(dir).and_then(|d| d.sync_all()).map_err(io_err)?;
-            }
-            stats.path = self.path.clone();
-        }
-        Ok(stats)
+        state.finish(Some(summary), metadata, self.sink.dropped())
     }
 }
 
@@ -712,6 +737,11 @@ fn drain_until_finish(
         while drained < DRAIN_BATCH {
             match rx.try_recv() {
                 Ok(Item::Log(msg)) => {
+                    if let LogMessage::Cycle(c) = &msg {
+                        if state.should_rotate(c.t_mono_ns) {
+                            state.rotate(dropped.load(Ordering::Relaxed), c.t_mono_ns)?;
+                        }
+                    }
                     state.write_record(&msg)?;
                     if let Some(tap) = tap.as_deref_mut() {
                         tap.record(&msg);
@@ -754,9 +784,30 @@ mod tests {
         ))
     }
 
+    /// Clocks at 0 whose anchor maps a monotonic time to itself: the synthetic records'
+    /// times are then their log_times.
+    #[derive(Debug)]
+    struct IdentityClock;
+
+    impl WallClock for IdentityClock {
+        fn monotonic_ns(&self) -> u64 {
+            0
+        }
+        fn realtime_ns(&self) -> u64 {
+            0
+        }
+        fn sync(&self) -> Option<crate::rt::ClockSync> {
+            None
+        }
+        fn source(&self) -> &'static str {
+            "identity"
+        }
+    }
+
     fn options(path: &Path) -> LoggerOptions {
         LoggerOptions {
             config_toml: "[run]\ncycles = 10\n".into(),
+            wall_clock: Arc::new(IdentityClock),
             ..LoggerOptions::new(path)
         }
     }
