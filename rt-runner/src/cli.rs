@@ -33,6 +33,10 @@ pub enum Command {
     /// Write an HTML report (inline SVG, no network) and standalone SVG figures from a
     /// run's MCAP log, complete or truncated; `--against` overlays a second run.
     Report(cmd::report::ReportArgs),
+    /// Show what a run's MCAP log holds, like `mcap info`: duration and times, channels with
+    /// message counts, metadata and tags, attachments, end reason, trips, dropped records.
+    /// Exit codes: 0 shown, 2 refused (not a regular file, not a halfcar-hil log, no cycle).
+    Info(cmd::info::InfoArgs),
     /// Print a complete, commented bench config (every section `run` needs) to stdout.
     Example(cmd::example::ExampleArgs),
     /// Measure timer wake-up jitter with the loop alone (no plant), comparable with
@@ -88,6 +92,7 @@ impl Command {
             Command::Run(_)
             | Command::Example(_)
             | Command::Report(_)
+            | Command::Info(_)
             | Command::Jitter(_)
             | Command::Modes(_)
             | Command::Matrix(_)
@@ -111,6 +116,7 @@ impl Command {
             Command::Run(a) => cmd::run::main(a),
             Command::Example(a) => cmd::example::main(a),
             Command::Report(a) => cmd::report::main(a),
+            Command::Info(a) => cmd::info::main(a),
             Command::Jitter(a) => cmd::jitter::main(a),
             Command::Modes(a) => cmd::modes::main(a),
             Command::Matrix(a) => cmd::matrix::main(a),

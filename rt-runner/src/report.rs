@@ -2,6 +2,8 @@
 //! cyclictest-style timing, as text for a person and as JSON for `--json` and the MCAP
 //! `/summary`.
 
+pub mod embed;
+
 use std::path::PathBuf;
 
 use serde_json::json;

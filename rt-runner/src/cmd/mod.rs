@@ -5,6 +5,7 @@
 //! | --- | --- |
 //! | `run.rs` | `run`: the closed loop in real time, and the topology dispatch |
 //! | `report.rs` (+ `report/read.rs`) | `report`: HTML + SVG figures from an MCAP log |
+//! | `info.rs` | `info`: what a run log holds (channels, counts, metadata, trips) |
 //! | `example.rs` | `example`: a complete commented config on stdout |
 //! | `jitter.rs` | `jitter`: the paced loop alone, against cyclictest |
 //! | `matrix.rs`, `sweep.rs`, `modes.rs` | the offline studies (`crate::offline` computes them) |
@@ -27,11 +28,12 @@ pub mod child;
 pub(crate) mod controller;
 pub mod ecu_sim;
 pub(crate) mod example;
+pub mod info;
 pub mod jitter;
 pub(crate) mod latency;
 pub(crate) mod matrix;
 pub(crate) mod modes;
-pub(crate) mod report;
+pub mod report;
 pub(crate) mod rig_sim;
 pub(crate) mod run;
 pub(crate) mod shm_bench;

@@ -1,8 +1,13 @@
 //! `rt-runner report RUN.mcap [--out DIR] [--against OTHER.mcap]`: one self-contained
 //! `report.html` (inline SVG, no script, no network) plus each figure as a standalone
-//! `.svg`, from a run's MCAP log, complete or truncated.
+//! `.svg` and `report.json` (the recovery line, and with `--against` the keys in which
+//! the runs differ), from a run's MCAP log, complete or truncated. A file that is not a
+//! run log of ours, or holds no cycle, is refused (`load.rs`).
 
+mod compare;
 mod figures;
+pub mod fuzz;
+mod load;
 mod read;
 mod tables;
 
@@ -16,10 +21,14 @@ use crate::config::BenchConfig;
 use crate::plot::{esc, Chart};
 use crate::process::{self, CmdError, CmdResult, Exit};
 use crate::progress::Progress;
+use crate::report::embed::{resolved_config, RESOLVED_ATTACHMENT_NAME, ROAD_CSV_ATTACHMENT_NAME};
 
 use self::figures::{time_figures, timing_figures};
 use self::tables::{delta_table, header, link_table, metrics_table, passive_baseline};
-pub use read::{read_log, RunLog};
+pub use load::{
+    classify, expected_cycles, load, load_run_log, truncation_warning, LoadError, MAX_LOG_BYTES,
+};
+pub use read::{read_log, RunLog, MAX_CHUNK_BYTES, OUR_LIBRARY};
 pub use tables::recovery_line;
 
 /// `rt-runner report` arguments.
@@ -68,9 +77,14 @@ pub struct Limits {
     pub events: Vec<(String, f64)>,
     /// The config attachment, parsed, when it resolved.
     pub config: Option<BenchConfig>,
+    /// The model set-up of the embedded resolved config (its CSV road read from the log).
+    pub setup: Option<crate::config::ModelSetup>,
 }
 
-/// Parses the config attachment, resolving its vehicle file against the likely places.
+/// The vehicle, road and limits the run used: from the log's `resolved.toml` (and
+/// `road.csv`) attachments when it has them, never from files on disk; a log written
+/// before runs embedded them falls back to resolving its `config.toml` attachment's
+/// vehicle file against the likely places as they are now, and says so.
 fn limits(log: &RunLog, mcap: &Path) -> Limits {
     let fallback = |why: String| {
         let cfg = BenchConfig::paper_default();
@@ -78,6 +92,28 @@ fn limits(log: &RunLog, mcap: &Path) -> Limits {
         l.source = format!("built-in paper car and limits ({why})");
         l
     };
+    if let Some(resolved) = log.attachments.get(RESOLVED_ATTACHMENT_NAME) {
+        let csv = log
+            .attachments
+            .get(ROAD_CSV_ATTACHMENT_NAME)
+            .map(Vec::as_slice);
+        return match resolved_config(resolved, csv).and_then(|(c, setup)| {
+            let mut l = limits_of(&c)?;
+            l.config = Some(c);
+            l.setup = Some(setup);
+            Ok(l)
+        }) {
+            Ok(mut l) => {
+                l.source = format!(
+                    "the vehicle and road the run resolved, embedded in the log ({RESOLVED_ATTACHMENT_NAME})"
+                );
+                l
+            }
+            Err(e) => fallback(format!(
+                "the embedded {RESOLVED_ATTACHMENT_NAME} did not resolve: {e}"
+            )),
+        };
+    }
     let Some(text) = &log.config else {
         return fallback("the log has no config attachment".into());
     };
@@ -96,7 +132,7 @@ fn limits(log: &RunLog, mcap: &Path) -> Limits {
         }) {
             Ok(mut l) => {
                 l.source = format!(
-                    "the config attachment (vehicle files from {})",
+                    "the config attachment, with the vehicle and road files as they are now in {} (the log predates embedded vehicle and road data)",
                     base.display()
                 );
                 return l;
@@ -125,6 +161,7 @@ fn limits_of(cfg: &BenchConfig) -> Result<Limits, crate::config::ConfigError> {
         source: String::new(),
         events: cfg.road.profile.events(tau_s),
         config: None,
+        setup: None,
     })
 }
 
@@ -230,6 +267,11 @@ pub fn write_report_with(
         "<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>rt-runner report: {t}</title><style>{STYLE}</style></head><body><h1>rt-runner report: {t}</h1>",
         t = esc(&runs[0].name)
     );
+    let mismatch = match against {
+        Some((_, b)) => compare::mismatches(main, b),
+        None => Vec::new(),
+    };
+    html.push_str(&compare::mismatch_html(&mismatch));
     html.push_str("<h2>Run</h2>");
     html.push_str(&header(main, main_path, &lim));
     html.push_str("<h2>Ride metrics (from /summary)</h2>");
@@ -278,13 +320,15 @@ pub fn write_report_with(
     html.push_str("<p>Figures are also in this directory as standalone SVG files (no PNG: SVG only).</p></body></html>\n");
     let path = out.join("report.html");
     std::fs::write(&path, html).map_err(write_err(&path))?;
+    let facts = serde_json::json!({
+        "log": main_path.display().to_string(),
+        "recovered": recovery_line(main),
+        "against": against.map(|(p, _)| p.display().to_string()),
+        "mismatch": compare::mismatch_json(&mismatch),
+    });
+    let json_path = out.join("report.json");
+    std::fs::write(&json_path, format!("{facts:#}\n")).map_err(write_err(&json_path))?;
     Ok((path, count))
-}
-
-fn load(path: &Path) -> Result<RunLog, CmdError> {
-    let bytes =
-        std::fs::read(path).map_err(|e| CmdError::refused(format!("{}: {e}", path.display())))?;
-    read_log(&bytes).map_err(|e| CmdError::refused(format!("{}: {e}", path.display())))
 }
 
 /// The default output directory: `<log name>.report/` next to the log.
@@ -342,18 +386,26 @@ fn open_report(path: &Path) -> String {
     format!("opening {} (xdg-open still running)", path.display())
 }
 
-/// `rt-runner report`. Exit codes: 0 written, 2 an unreadable log, 1 the report could not
-/// be written.
+/// `rt-runner report`. Exit codes: 0 written (runs that do not compare are listed, not
+/// refused), 2 a log that is not a regular file, not a halfcar-hil run log or holds no
+/// cycle, 1 the report could not be written.
 pub fn main(args: &ReportArgs) -> CmdResult {
     let start = Instant::now();
     let logs = 1 + u64::from(args.against.is_some());
     let progress = Progress::new(logs, "report", false);
-    let main_log = load(&args.log)?;
+    let main_log = load(&args.log, "run log")?;
     progress.inc(1);
     let other = match &args.against {
-        Some(p) => Some((p.as_path(), load(p)?)),
+        Some(p) => Some((p.as_path(), load(p, "--against log")?)),
         None => None,
     };
+    for (p, log) in
+        std::iter::once((args.log.as_path(), &main_log)).chain(other.as_ref().map(|(p, l)| (*p, l)))
+    {
+        if let Some(w) = truncation_warning(log) {
+            process::note(&format!("warning: {}: {w}", p.display()));
+        }
+    }
     progress.inc(logs - 1);
     let out = args.out.clone().unwrap_or_else(|| default_out(&args.log));
     let (path, figures) = write_report_with(
@@ -365,8 +417,13 @@ pub fn main(args: &ReportArgs) -> CmdResult {
     )
     .map_err(|e| CmdError::fault(e.to_string()))?;
     progress.finish();
+    let mismatch = match &other {
+        Some((_, b)) => compare::mismatches(&main_log, b),
+        None => Vec::new(),
+    };
     let mut text = format!(
-        "{}\nreport: {} ({figures} figures, also as SVG in {}) in {:.2} s\n",
+        "{}{}\nreport: {} ({figures} figures, also as SVG in {}) in {:.2} s\n",
+        compare::mismatch_text(&mismatch),
         recovery_line(&main_log),
         path.display(),
         out.display(),
@@ -469,7 +526,7 @@ mod tests {
             "{}",
             cut.cycles()
         );
-        assert!(recovery_line(&cut).starts_with("truncated file: recovered"));
+        assert!(recovery_line(&cut).starts_with("truncated: recovered"));
 
         let out = dir.join("out");
         let (html, figures) = write_report(&path, &log, Some((&path, &cut)), &out).unwrap();

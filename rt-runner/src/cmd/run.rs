@@ -378,6 +378,10 @@ fn claim_log(cfg: &BenchConfig) -> Result<(Option<LogTarget>, Option<PendingLog>
             let opts = LoggerOptions {
                 channel_capacity: cfg.log.channel_capacity,
                 config_toml: cfg.source_text.clone(),
+                // The vehicle and road as resolved now, so a report never re-reads files
+                // that may have changed since.
+                extra_attachments: crate::report::embed::resolved_attachments(cfg)
+                    .map_err(|e| CmdError::refused(format!("config error: {e}")))?,
                 flush_interval: Duration::from_millis(cfg.log.flush_interval_ms),
                 compression: match cfg.log.compression {
                     crate::config::CompressionName::Zstd => crate::log::mcap::LogCompression::Zstd,

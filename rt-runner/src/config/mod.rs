@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 pub(crate) use resolve::Designs;
-pub use resolve::{read_input_file, InputFileError, ModelSetup};
+pub use resolve::{read_input_bytes, read_input_file, InputFileError, ModelSetup};
 pub use sections::*;
 
 /// Largest TOML input accepted (a config or a vehicle file), bytes: 4 MiB. The commented

@@ -9,7 +9,7 @@ use plant::{
 };
 
 use std::io::Read as _;
-use std::os::unix::fs::FileTypeExt as _;
+use std::os::unix::fs::{FileTypeExt as _, OpenOptionsExt as _};
 use std::path::Path;
 
 use super::{
@@ -75,12 +75,31 @@ pub enum InputFileError {
 /// size is checked before reading and the read stops at `limit + 1` bytes, so a file
 /// that grows meanwhile is refused too. The error names the file and what was expected.
 pub fn read_input_file(path: &Path, limit: u64, what: &str) -> Result<String, InputFileError> {
+    let bytes = read_input_bytes(path, limit, what)?;
+    String::from_utf8(bytes).map_err(|e| InputFileError::NotUtf8 {
+        what: what.to_string(),
+        path: path.to_path_buf(),
+        offset: e.utf8_error().valid_up_to(),
+    })
+}
+
+/// [`read_input_file`] for binary inputs (an MCAP log, a study shard): the same refusals
+/// (not a regular file, larger than `limit`, checked before and while reading), the bytes
+/// as they are.
+pub fn read_input_bytes(path: &Path, limit: u64, what: &str) -> Result<Vec<u8>, InputFileError> {
     let read = |source| InputFileError::Read {
         what: what.to_string(),
         path: path.to_path_buf(),
         source,
     };
-    let meta = std::fs::metadata(path).map_err(read)?;
+    // Opened non-blocking and checked on the open file: a FIFO neither blocks the open
+    // nor slips in between a check of the path and the open.
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK)
+        .open(path)
+        .map_err(read)?;
+    let meta = file.metadata().map_err(read)?;
     let ft = meta.file_type();
     if !ft.is_file() {
         let kind = if ft.is_dir() {
@@ -117,17 +136,12 @@ pub fn read_input_file(path: &Path, limit: u64, what: &str) -> Result<String, In
     if meta.len() > limit {
         return Err(too_big(meta.len()));
     }
-    let file = std::fs::File::open(path).map_err(read)?;
     let mut bytes = Vec::with_capacity(meta.len() as usize);
     file.take(limit + 1).read_to_end(&mut bytes).map_err(read)?;
     if bytes.len() as u64 > limit {
         return Err(too_big(bytes.len() as u64));
     }
-    String::from_utf8(bytes).map_err(|e| InputFileError::NotUtf8 {
-        what: what.to_string(),
-        path: path.to_path_buf(),
-        offset: e.utf8_error().valid_up_to(),
-    })
+    Ok(bytes)
 }
 
 impl ModelSetup {

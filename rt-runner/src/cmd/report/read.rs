@@ -3,8 +3,9 @@
 
 use std::collections::BTreeMap;
 
-use mcap::read::{ChunkReader, LinearReader, Options};
+use mcap::read::parse_record;
 use mcap::records::Record;
+use mcap::sans_io::LinearReadEvent;
 use serde::Deserialize;
 use serde_json::Value;
 
@@ -146,12 +147,38 @@ pub struct RunLog {
     pub stopped_at: Option<String>,
     /// The file ended with its footer and magic.
     pub complete: bool,
+    /// The MCAP header's `library` (ours: `halfcar-hil rt-runner VERSION`), if the header
+    /// was read.
+    pub library: Option<String>,
+    /// The MCAP header's `profile`.
+    pub profile: Option<String>,
+    /// Every channel read: topic → schema name (empty when the channel has none).
+    pub channels: BTreeMap<String, String>,
+    /// Every attachment read: name → its bytes.
+    pub attachments: BTreeMap<String, Vec<u8>>,
+    /// The `halfcar-hil` metadata record was read (a finished log of ours has it).
+    pub has_metadata: bool,
+    /// Other metadata records, by name (e.g. tags written by a later version).
+    pub other_metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// The first and last message `log_time` read, ns.
+    pub log_time_ns: Option<(u64, u64)>,
+    /// File size, bytes (set by the caller that read the file).
+    pub bytes: u64,
 }
 
 impl RunLog {
     /// Cycles with every per-cycle channel read.
     pub fn cycles(&self) -> usize {
         self.t.len()
+    }
+
+    /// True when the header says we wrote it, or the `halfcar-hil` metadata is there.
+    pub fn is_ours(&self) -> bool {
+        self.has_metadata
+            || self
+                .library
+                .as_deref()
+                .is_some_and(|l| l.starts_with(OUR_LIBRARY))
     }
 
     fn message(&mut self, topic: &str, data: &[u8]) -> Result<(), ReadError> {
@@ -228,35 +255,94 @@ impl RunLog {
     }
 }
 
+/// The start of the MCAP header's `library` in every log `rt-runner run` writes.
+pub const OUR_LIBRARY: &str = "halfcar-hil rt-runner";
+
+/// The largest uncompressed chunk (and record) accepted beyond the file's own size,
+/// bytes: 16 times what the logger writes (it closes a chunk at `chunk_size`, 1 MiB for
+/// `run`, plus one record). A header claiming more is damaged, and believing it would
+/// make the decompressor allocate and zero that much before the CRC check could fail.
+pub const MAX_CHUNK_BYTES: u64 = 16 << 20;
+
 /// Reads `bytes` (a whole MCAP file, possibly cut short). Fails only when not even the
 /// header is readable; a damaged tail ends the read and is reported in `stopped_at`.
 pub fn read_log(bytes: &[u8]) -> Result<RunLog, ReadError> {
     let mut log = RunLog::default();
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
-    let reader = LinearReader::new_with_options(bytes, Options::IgnoreEndMagic.into())
-        .map_err(ReadError::NotMcap)?;
     let mut first = true;
+    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
     let mut handle = |log: &mut RunLog, rec: Record<'_>| -> Result<(), ReadError> {
         match rec {
+            Record::Header(h) => {
+                log.library = Some(h.library);
+                log.profile = Some(h.profile);
+            }
+            Record::Schema { header, .. } => {
+                schemas.insert(header.id, header.name);
+            }
             Record::Channel(c) => {
+                let schema = schemas.get(&c.schema_id).cloned().unwrap_or_default();
+                log.channels.insert(c.topic.clone(), schema);
                 topics.insert(c.id, c.topic);
             }
             Record::Message { header, data } => {
                 if let Some(topic) = topics.get(&header.channel_id) {
                     let topic = topic.clone();
                     log.message(&topic, &data)?;
+                    let t = header.log_time;
+                    log.log_time_ns = Some(match log.log_time_ns {
+                        Some((a, b)) => (a.min(t), b.max(t)),
+                        None => (t, t),
+                    });
                 }
             }
-            Record::Attachment { header, data, .. } if header.name == CONFIG_ATTACHMENT_NAME => {
-                log.config = Some(String::from_utf8_lossy(&data).into_owned());
+            Record::Attachment { header, data, .. } => {
+                if header.name == CONFIG_ATTACHMENT_NAME {
+                    log.config = Some(String::from_utf8_lossy(&data).into_owned());
+                }
+                log.attachments.insert(header.name, data.into_owned());
             }
-            Record::Metadata(m) if m.name == METADATA_NAME => log.metadata = m.metadata,
+            Record::Metadata(m) if m.name == METADATA_NAME => {
+                log.metadata = m.metadata;
+                log.has_metadata = true;
+            }
+            Record::Metadata(m) => {
+                log.other_metadata.insert(m.name, m.metadata);
+            }
             Record::Footer(_) => log.complete = true,
             _ => {}
         }
         Ok(())
     };
-    for rec in reader {
+    // The sans-io reader, so the chunks are decompressed by it under one length limit: a
+    // record (inside a chunk too) or a chunk is at most the file's size or
+    // MAX_CHUNK_BYTES, whatever its header claims, and a chunk's CRC is checked before
+    // any of its records is used (a record length inside a damaged chunk is never
+    // believed).
+    let limit = usize::try_from(MAX_CHUNK_BYTES)
+        .unwrap_or(usize::MAX)
+        .max(bytes.len());
+    let mut reader = mcap::sans_io::LinearReader::new_with_options(
+        mcap::sans_io::LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_emit_chunks(false)
+            .with_validate_chunk_crcs(true)
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(limit),
+    );
+    let mut rest = bytes;
+    while let Some(event) = reader.next_event() {
+        let rec = match event {
+            Ok(LinearReadEvent::ReadRequest(need)) => {
+                let n = need.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+                continue;
+            }
+            Ok(LinearReadEvent::Record { data, opcode }) => parse_record(opcode, data),
+            Err(e) => Err(e),
+        };
         let rec = match rec {
             Ok(r) => r,
             Err(e) if first => return Err(ReadError::NotMcap(e)),
@@ -266,27 +352,7 @@ pub fn read_log(bytes: &[u8]) -> Result<RunLog, ReadError> {
             }
         };
         first = false;
-        let result = match rec {
-            Record::Chunk { header, data } => {
-                let mut r = Ok(());
-                match ChunkReader::new(header, &data) {
-                    Ok(chunk) => {
-                        for inner in chunk {
-                            r = inner
-                                .map_err(ReadError::Damaged)
-                                .and_then(|inner| handle(&mut log, inner));
-                            if r.is_err() {
-                                break;
-                            }
-                        }
-                    }
-                    Err(e) => r = Err(ReadError::Damaged(e)),
-                }
-                r
-            }
-            other => handle(&mut log, other),
-        };
-        if let Err(e) = result {
+        if let Err(e) = handle(&mut log, rec) {
             log.stopped_at = Some(e.to_string());
             break;
         }

@@ -35,7 +35,10 @@ pub enum BaselineError {
 /// from `/summary` (or, in a truncated log, the recovered cycles) times the period.
 pub(super) fn passive_baseline(log: &RunLog, lim: &Limits) -> Result<Value, BaselineError> {
     let cfg = lim.config.as_ref().ok_or(BaselineError::NoConfig)?;
-    let setup = cfg.model_setup().map_err(BaselineError::Model)?;
+    let setup = match &lim.setup {
+        Some(s) => s.clone(),
+        None => cfg.model_setup().map_err(BaselineError::Model)?,
+    };
     if setup.law_name() == "passive" {
         return Err(BaselineError::PassiveRun);
     }
@@ -66,7 +69,7 @@ pub(super) fn metrics_table(
     };
     let mut s = String::new();
     match baseline {
-        Ok(_) => s.push_str("<p>Passive baseline: the same road, vehicle and horizon with the actuators off, computed offline from the config attachment (as <code>run</code> prints it).</p>"),
+        Ok(_) => s.push_str("<p>Passive baseline: the same road, vehicle and horizon with the actuators off, computed offline from the vehicle and road named in the header's limits row (as <code>run</code> prints it).</p>"),
         Err(why) => {
             let _ = write!(s, "<p>No passive baseline: {}.</p>", esc(&why.to_string()));
         }
@@ -277,10 +280,7 @@ pub fn recovery_line(log: &RunLog) -> String {
     match (&log.stopped_at, written) {
         (None, Some(w)) => format!("complete file: {} cycles of {w} written", log.cycles()),
         (None, None) => format!("complete file without /summary: {} cycles", log.cycles()),
-        (Some(why), _) => format!(
-            "truncated file: recovered {} cycles (read up to the first unreadable record: {why})",
-            log.cycles()
-        ),
+        (Some(_), _) => super::load::truncation_warning(log).unwrap_or_default(),
     }
 }
 

@@ -204,11 +204,25 @@ pub struct LoggerOptions {
     /// Test hook: fail every write after this many bytes reached the file, with ENOSPC,
     /// as a full disk does. `None` (the default) in real use.
     pub fail_after_bytes: Option<u64>,
+    /// Further attachments written after `config.toml` (e.g. the resolved vehicle and
+    /// road, so a report never re-reads files that may have changed).
+    pub extra_attachments: Vec<LogAttachment>,
+}
+
+/// An attachment written at the start of the log.
+#[derive(Clone, Debug, Default)]
+pub struct LogAttachment {
+    /// Attachment name, e.g. `resolved.toml`.
+    pub name: String,
+    /// MIME type.
+    pub media_type: String,
+    /// Contents.
+    pub data: Vec<u8>,
 }
 
 impl LoggerOptions {
     /// Options with the defaults: [`DEFAULT_CHANNEL_CAPACITY`], a 1 s flush interval, zstd,
-    /// [`DEFAULT_CHUNK_SIZE`], and an empty `config.toml`.
+    /// [`DEFAULT_CHUNK_SIZE`], an empty `config.toml` and no further attachments.
     pub fn new(path: impl Into<PathBuf>) -> Self {
         LoggerOptions {
             path: path.into(),
@@ -219,6 +233,7 @@ impl LoggerOptions {
             chunk_size: DEFAULT_CHUNK_SIZE,
             write_partial: false,
             fail_after_bytes: None,
+            extra_attachments: Vec::new(),
         }
     }
 

@@ -169,6 +169,19 @@ impl WriterState {
                 data: opts.config_toml.as_bytes().into(),
             })
             .map_err(write_err)?;
+        for a in &opts.extra_attachments {
+            writer
+                .attach(&mcap::Attachment {
+                    log_time: mono_now_ns(),
+                    create_time: SystemTime::now()
+                        .duration_since(UNIX_EPOCH)
+                        .map_or(0, |d| d.as_nanos() as u64),
+                    name: a.name.clone(),
+                    media_type: a.media_type.clone(),
+                    data: a.data.as_slice().into(),
+                })
+                .map_err(write_err)?;
+        }
         // Make the file readable (header, schemas, channels, config) before any data arrives.
         writer.flush().map_err(write_err)?;
 
