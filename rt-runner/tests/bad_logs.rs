@@ -300,6 +300,22 @@ fn against_lists_the_keys_in_which_the_runs_differ_and_refuses_what_is_not_a_run
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// `report LOG --out OUT`, which must succeed; the HTML it wrote.
+fn report_html(log: &Path, out_dir: &Path) -> String {
+    let out = rt(&[
+        "report".as_ref(),
+        log.as_os_str(),
+        "--out".as_ref(),
+        out_dir.as_os_str(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::fs::read_to_string(out_dir.join("report.html")).unwrap()
+}
+
 /// The `data-baseline-key` cells and the limits row of a report.
 fn derived(html: &str) -> (Vec<String>, String) {
     let cells = html
@@ -321,22 +337,7 @@ fn the_report_derives_the_baseline_and_static_loads_from_the_log_not_from_edited
     let dir = workdir("embedded");
     let cfg = config_copy(&dir, "paper-40kmh.toml");
     let log = run_log(&dir, &cfg, "2.4", "run.mcap");
-    let report = |name: &str| {
-        let out_dir = dir.join(name);
-        let out = rt(&[
-            "report".as_ref(),
-            log.as_os_str(),
-            "--out".as_ref(),
-            out_dir.as_os_str(),
-        ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        std::fs::read_to_string(out_dir.join("report.html")).unwrap()
-    };
-    let before = derived(&report("before"));
+    let before = derived(&report_html(&log, &dir.join("before")));
     assert!(before.1.contains("embedded in the log"), "{}", before.1);
     assert!(before.0.len() > 5, "the baseline is shown: {:?}", before.0);
     // The same car, heavier and stiffer, in the file the run read.
@@ -367,7 +368,7 @@ fn the_report_derives_the_baseline_and_static_loads_from_the_log_not_from_edited
         .join("\n");
     assert_ne!(edited, text, "the edit changed the vehicle file");
     std::fs::write(&vehicle, edited).unwrap();
-    let after = derived(&report("after"));
+    let after = derived(&report_html(&log, &dir.join("after")));
     assert_eq!(
         before, after,
         "the passive baseline and static loads are the run's"
@@ -378,19 +379,7 @@ fn the_report_derives_the_baseline_and_static_loads_from_the_log_not_from_edited
     let bytes = std::fs::read(&log).unwrap();
     let old = dir.join("old.mcap");
     std::fs::write(&old, strip_attachment(&bytes, "resolved.toml")).unwrap();
-    let out_dir = dir.join("old");
-    let out = rt(&[
-        "report".as_ref(),
-        old.as_os_str(),
-        "--out".as_ref(),
-        out_dir.as_os_str(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let old = derived(&std::fs::read_to_string(out_dir.join("report.html")).unwrap());
+    let old = derived(&report_html(&old, &dir.join("old")));
     assert!(old.1.contains("as they are now"), "{}", old.1);
     assert_ne!(old.1, before.1, "the fallback sees the edited vehicle");
     std::fs::remove_dir_all(&dir).ok();

@@ -46,12 +46,7 @@ fn keys(log: &RunLog) -> BTreeMap<String, String> {
         .and_then(toml::Value::as_integer)
         .unwrap_or(1000);
     out.insert("run.period_us".into(), period_us.to_string());
-    let samples = log
-        .summary
-        .as_ref()
-        .and_then(|s| s.pointer("/run/metrics/samples"))
-        .and_then(Value::as_u64)
-        .unwrap_or(log.cycles() as u64);
+    let samples = super::tables::metric_samples(log);
     out.insert(
         "horizon_s".into(),
         format!("{:.3}", samples as f64 * period_us as f64 * 1e-6),

@@ -42,16 +42,20 @@ pub(super) fn passive_baseline(log: &RunLog, lim: &Limits) -> Result<Value, Base
     if setup.law_name() == "passive" {
         return Err(BaselineError::PassiveRun);
     }
-    let samples = log
-        .summary
-        .as_ref()
-        .and_then(|s| s.pointer("/run/metrics/samples"))
-        .and_then(Value::as_u64)
-        .unwrap_or(log.cycles() as u64);
-    let horizon_s = samples as f64 * cfg.dt_s();
+    let horizon_s = metric_samples(log) as f64 * cfg.dt_s();
     let control = crate::report::ControlSummary::of(&setup, horizon_s, cfg.road.speed_kmh);
     let m = control.passive.ok_or(BaselineError::NoBaseline)?;
     serde_json::to_value(m).map_err(BaselineError::Json)
+}
+
+/// The samples the run's metrics cover: `/summary`'s count, or in a truncated log the
+/// recovered cycles.
+pub(super) fn metric_samples(log: &RunLog) -> u64 {
+    log.summary
+        .as_ref()
+        .and_then(|s| s.pointer("/run/metrics/samples"))
+        .and_then(Value::as_u64)
+        .unwrap_or(log.cycles() as u64)
 }
 
 /// The `/summary` metrics as a table, each cell carrying its key and full value, with the

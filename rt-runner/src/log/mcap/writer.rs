@@ -158,27 +158,25 @@ impl WriterState {
                 .add_channel(schema_id, name, "json", &no_metadata)
                 .map_err(write_err)?;
         }
-        writer
-            .attach(&mcap::Attachment {
-                log_time: mono_now_ns(),
-                create_time: SystemTime::now()
-                    .duration_since(UNIX_EPOCH)
-                    .map_or(0, |d| d.as_nanos() as u64),
-                name: CONFIG_ATTACHMENT_NAME.into(),
-                media_type: "application/toml".into(),
-                data: opts.config_toml.as_bytes().into(),
-            })
-            .map_err(write_err)?;
-        for a in &opts.extra_attachments {
+        let config = (
+            CONFIG_ATTACHMENT_NAME,
+            "application/toml",
+            opts.config_toml.as_bytes(),
+        );
+        let extra = opts
+            .extra_attachments
+            .iter()
+            .map(|a| (a.name.as_str(), a.media_type.as_str(), a.data.as_slice()));
+        for (name, media_type, data) in std::iter::once(config).chain(extra) {
             writer
                 .attach(&mcap::Attachment {
                     log_time: mono_now_ns(),
                     create_time: SystemTime::now()
                         .duration_since(UNIX_EPOCH)
                         .map_or(0, |d| d.as_nanos() as u64),
-                    name: a.name.clone(),
-                    media_type: a.media_type.clone(),
-                    data: a.data.as_slice().into(),
+                    name: name.into(),
+                    media_type: media_type.into(),
+                    data: data.into(),
                 })
                 .map_err(write_err)?;
         }
