@@ -5,6 +5,7 @@
 //! | --- | --- |
 //! | `run.rs` | `run`: the closed loop in real time, and the topology dispatch |
 //! | `report.rs` (+ `report/read.rs`) | `report`: HTML + SVG figures from an MCAP log |
+//! | `info.rs` | `info`: what a run log holds (channels, counts, metadata, trips) |
 //! | `example.rs` | `example`: a complete commented config on stdout |
 //! | `docs_gen.rs` | `completions`, `manpage`, `schema`: shell completions, manual pages, the config's JSON Schema |
 //! | `jitter.rs` | `jitter`: the paced loop alone, against cyclictest |
@@ -29,11 +30,12 @@ pub(crate) mod controller;
 pub mod docs_gen;
 pub mod ecu_sim;
 pub(crate) mod example;
+pub mod info;
 pub mod jitter;
 pub(crate) mod latency;
 pub(crate) mod matrix;
 pub(crate) mod modes;
-pub(crate) mod report;
+pub mod report;
 pub(crate) mod rig_sim;
 pub(crate) mod run;
 pub(crate) mod shm_bench;

@@ -243,11 +243,25 @@ pub struct LoggerOptions {
     /// Split the run into a set of files `STEM_NNN.EXT` ([`crate::log::split`]); off by
     /// default.
     pub split: SplitOptions,
+    /// Further attachments written after `config.toml` (e.g. the resolved vehicle and
+    /// road, so a report never re-reads files that may have changed).
+    pub extra_attachments: Vec<LogAttachment>,
+}
+
+/// An attachment written at the start of the log.
+#[derive(Clone, Debug, Default)]
+pub struct LogAttachment {
+    /// Attachment name, e.g. `resolved.toml`.
+    pub name: String,
+    /// MIME type.
+    pub media_type: String,
+    /// Contents.
+    pub data: Vec<u8>,
 }
 
 impl LoggerOptions {
     /// Options with the defaults: [`DEFAULT_CHANNEL_CAPACITY`], a 1 s flush interval, zstd,
-    /// [`DEFAULT_CHUNK_SIZE`], and an empty `config.toml`.
+    /// [`DEFAULT_CHUNK_SIZE`], an empty `config.toml` and no further attachments.
     pub fn new(path: impl Into<PathBuf>) -> Self {
         LoggerOptions {
             path: path.into(),
@@ -260,6 +274,7 @@ impl LoggerOptions {
             fail_after_bytes: None,
             wall_clock: Arc::new(SystemClock),
             split: SplitOptions::default(),
+            extra_attachments: Vec::new(),
         }
     }
 

@@ -215,15 +215,26 @@ impl WriterState {
                 .add_channel(schema_id, name, "json", &no_metadata)
                 .map_err(write_err)?;
         }
-        writer
-            .attach(&mcap::Attachment {
-                log_time: anchor.wall_ns,
-                create_time: anchor.wall_ns,
-                name: CONFIG_ATTACHMENT_NAME.into(),
-                media_type: "application/toml".into(),
-                data: opts.config_toml.as_bytes().into(),
-            })
-            .map_err(write_err)?;
+        let config = (
+            CONFIG_ATTACHMENT_NAME,
+            "application/toml",
+            opts.config_toml.as_bytes(),
+        );
+        let extra = opts
+            .extra_attachments
+            .iter()
+            .map(|a| (a.name.as_str(), a.media_type.as_str(), a.data.as_slice()));
+        for (name, media_type, data) in std::iter::once(config).chain(extra) {
+            writer
+                .attach(&mcap::Attachment {
+                    log_time: anchor.wall_ns,
+                    create_time: anchor.wall_ns,
+                    name: name.into(),
+                    media_type: media_type.into(),
+                    data: data.into(),
+                })
+                .map_err(write_err)?;
+        }
         // Make the file readable (header, schemas, channels, config) before any data arrives.
         writer.flush().map_err(write_err)?;
 
