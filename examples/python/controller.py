@@ -9,7 +9,7 @@ the same config file as the runner, computes the configuration fingerprint from 
 the runner's hello with its ABI version and fingerprint, then answers every sensor sample
 with the force request of the same control law as controller/src/{pid,skyhook}.rs.
 Exit codes as `rt-runner controller`: 0 the runner finished, 1 the runner died or vanished, 2
-refused (ABI or configuration mismatch), 130 a signal.
+refused (ABI or configuration mismatch), 130 SIGINT (Ctrl-C).
 """
 import argparse, ctypes, os, struct, sys, time, tomllib
 import iceoryx2 as iox2

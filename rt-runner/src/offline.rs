@@ -136,7 +136,7 @@ pub fn run_case(
     let mut k: u64 = 0;
     while bench.plant_cycles() < cycles && bench.phase() != BenchPhase::Safe && divergence.is_none()
     {
-        // A stop signal cuts a long case short; the command then exits 130.
+        // A stop signal cuts a long case short; the command then exits 128 + N (130 for SIGINT).
         if k.is_multiple_of(4096) && crate::process::stop_requested() {
             break;
         }

@@ -317,7 +317,7 @@ impl PeerArgs {
 /// Why a config given on the command line could not be loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigArgError {
-    /// A stop signal arrived while waiting for the config on stdin: a stop (exit 130),
+    /// A stop signal arrived while waiting for the config on stdin: a stop (exit 128 + N, 130 for SIGINT),
     /// not a refusal.
     #[error("stopped by a signal while reading the config from stdin")]
     Interrupted,
@@ -363,7 +363,7 @@ pub(crate) fn load_config_text(text: &str) -> Result<BenchConfig, ConfigArgError
 
 /// The config of `rt-runner run` (a file or `-`): loaded as [`load_config_arg`] does, and
 /// refused unless it has every section in [`RUN_SECTIONS`]. A stop signal while reading
-/// it is exit 130, any other problem a refusal.
+/// it is exit 128 + N (130 for SIGINT), any other problem a refusal.
 pub fn load_run_config(path: &Path) -> Result<BenchConfig, CmdError> {
     let cfg = load_config_arg(path, None)?;
     cfg.require_sections("run", RUN_SECTIONS)

@@ -31,8 +31,8 @@ pub struct ControllerArgs {
 }
 
 /// Runs `rt-runner controller`. Exit codes: 0 the runner finished, 1 the runner died or
-/// never came, 2 refused (bench id in use, configuration mismatch, bad config), 130
-/// stopped by a signal.
+/// never came, 2 refused (bench id in use, configuration mismatch, bad config), 128 + N
+/// stopped by signal N (130 SIGINT, 143 SIGTERM).
 pub fn main(args: &ControllerArgs) -> CmdResult {
     let tag = "rt-runner controller";
     let (cfg, setup) = args.peer.load()?;

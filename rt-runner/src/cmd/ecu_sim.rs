@@ -89,7 +89,7 @@ pub struct EcuSetup {
 }
 
 /// Resolves config + CLI. Every error is a refusal (exit 2), except a stop signal while
-/// the config is read (exit 130), which keeps its own exit code.
+/// the config is read (exit 128 + N, 130 for SIGINT), which keeps its own exit code.
 pub fn setup(args: &EcuSimArgs) -> Result<EcuSetup, CmdError> {
     let mut cfg = load_config(args.config.as_deref())?;
     if let Some(i) = &args.iface {

@@ -253,7 +253,7 @@ pub enum MeasureError {
 }
 
 impl From<MeasureError> for CmdError {
-    /// A stop signal is a stop (exit 130), like every command's; a bad envelope is a
+    /// A stop signal is a stop (exit 128 + N, 130 for SIGINT), like every command's; a bad envelope is a
     /// fault (exit 1), as the peers had been started.
     fn from(e: MeasureError) -> Self {
         match e {

@@ -309,7 +309,7 @@ pub struct RigSetup {
 }
 
 /// Resolves config + CLI. Every error is a refusal (exit 2), except a stop signal while
-/// the config is read (exit 130), which keeps its own exit code.
+/// the config is read (exit 128 + N, 130 for SIGINT), which keeps its own exit code.
 pub fn setup(args: &RigSimArgs) -> Result<RigSetup, CmdError> {
     let cfg = args.bus.resolve()?;
     let ids =

@@ -411,7 +411,7 @@ enum MeasureError {
 }
 
 impl From<MeasureError> for CmdError {
-    /// A stop signal while connecting is a stop (exit 130); everything else is a fault
+    /// A stop signal while connecting is a stop (exit 128 + N, 130 for SIGINT); everything else is a fault
     /// (exit 1): the peers had been started.
     fn from(e: MeasureError) -> Self {
         match e {

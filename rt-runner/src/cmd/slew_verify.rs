@@ -249,7 +249,7 @@ pub struct Recording {
     pub lost: u64,
 }
 
-/// A stop signal ended [`run_program`] (after the ramp to zero): the command exits 130.
+/// A stop signal ended [`run_program`] (after the ramp to zero): the command exits 128 + N (130 for SIGINT).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 #[error("stopped by a signal")]
 pub struct Stopped;

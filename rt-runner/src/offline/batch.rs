@@ -457,7 +457,7 @@ impl<const L: usize> KeptBatch<L> {
     pub fn run(mut self, horizon_s: f64) -> [KeptOutcome; L] {
         let cycles = (horizon_s / self.plant.dt_s()).round() as u64;
         while self.plant_cycles < cycles && self.live_lanes() > 0 {
-            // A stop signal cuts a long case short; the command then exits 130.
+            // A stop signal cuts a long case short; the command then exits 128 + N (130 for SIGINT).
             if self.plant_cycles.is_multiple_of(4096) && crate::process::stop_requested() {
                 break;
             }

@@ -385,7 +385,7 @@ fn run_to_end<M: MetricSink>(
 ) -> Option<Divergence> {
     let cycles = (horizon_s / setup.dt_s).round() as u64;
     while case.plant_cycles() < cycles {
-        // A stop signal cuts a long case short; the command then exits 130.
+        // A stop signal cuts a long case short; the command then exits 128 + N (130 for SIGINT).
         if case.plant_cycles().is_multiple_of(4096) && crate::process::stop_requested() {
             break;
         }

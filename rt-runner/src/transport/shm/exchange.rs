@@ -62,7 +62,7 @@ pub enum ConnectError {
 
 impl ConnectError {
     /// The exit code of a command that could not connect: a stop signal during the wait
-    /// (the hello, or a service's retries) is a stop (130); everything else is a
+    /// (the hello, or a service's retries) is a stop (128 + N); everything else is a
     /// refusal to start (2).
     pub fn exit(&self) -> Exit {
         match self {
@@ -543,7 +543,7 @@ impl<Req: Wire, Ans: Wire> Exchange<Req, Ans> {
 mod tests {
     use super::*;
 
-    /// A stop during a wait is a stop (130), whether it ended the hello or a service's
+    /// A stop during a wait is a stop (128 + N), whether it ended the hello or a service's
     /// retries; the other failures to connect are refusals (2), with their message.
     #[test]
     fn connect_errors_carry_their_exit_code() {
