@@ -16,6 +16,8 @@ use std::path::{Path, PathBuf};
 use crate::config::{
     read_input_bytes, BenchConfig, ConfigError, ModelSetup, ProfileSpec, MAX_CSV_BYTES,
 };
+use std::fmt::Write as _;
+
 use crate::log::mcap::LogAttachment;
 use crate::log::metadata::sha256_hex;
 
