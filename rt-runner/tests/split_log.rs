@@ -98,7 +98,7 @@ fn typescript_reads(path: &Path, cycles: usize) {
 /// Checks a finished set: every member finalised (no `.partial`), readable by both
 /// readers, the cycles contiguous across members with none twice, `log_time` increasing
 /// across the set, `/summary` only in the last member. Returns the members' sizes.
-fn check_set(base: &Path, expect_files: Option<usize>, every_ns: Option<u64>) -> Vec<u64> {
+fn check_set(base: &Path, expect_files: Option<usize>, every_cycles: Option<usize>) -> Vec<u64> {
     let set = set_of(&member_path(base, 0)).unwrap();
     if let Some(n) = expect_files {
         assert_eq!(set.len(), n, "{set:?}");
@@ -121,15 +121,20 @@ fn check_set(base: &Path, expect_files: Option<usize>, every_ns: Option<u64>) ->
         );
         let (cycles, times) = cycles_of(member);
         assert!(!cycles.is_empty(), "member {i} is empty");
-        if let Some(every) = every_ns {
-            // log_time is the anchor plus monotonic time: spans are record-time spans.
-            let span = times.last().unwrap() - times[0];
-            assert!(span < every, "member {i} spans {span} ns");
-            if i > 0 {
+        if let Some(every) = every_cycles {
+            // Cut by plant time: every member but the last holds exactly the duration's
+            // cycles; the last one the rest of the run and its final ramp.
+            if i + 1 < set.len() {
+                assert_eq!(cycles.len(), every, "member {i}");
+            } else {
                 assert!(
-                    times[0] - first_times[i - 1] >= every,
-                    "member {i} opened early"
+                    cycles.len() >= every,
+                    "the last member {i} holds the last {every} cycles and the ramp: {}",
+                    cycles.len()
                 );
+            }
+            if i > 0 {
+                assert!(times[0] > first_times[i - 1], "member {i} opened early");
             }
         }
         first_times.push(times[0]);
@@ -154,18 +159,18 @@ fn check_set(base: &Path, expect_files: Option<usize>, every_ns: Option<u64>) ->
 }
 
 #[test]
-fn a_29_s_run_split_every_10_s_gives_3_finalised_files_holding_every_cycle_once() {
+fn a_30_s_run_split_every_10_s_gives_3_finalised_files_holding_every_cycle_once() {
     let dir = workdir("duration");
     let base = dir.join("run.mcap");
-    // 29 s, not 30: the final ramp to zero and any slipped cycles add record time past the
-    // run's duration, which would open a fourth file of a few hundred cycles.
-    let out = run(&base, &["--duration", "29s", "--split-duration", "10s"]);
+    // Members are cut by plant time, and the final ramp stays in the last one: exactly
+    // 3 files, the first two of exactly 10 000 cycles (1 ms period).
+    let out = run(&base, &["--duration", "30s", "--split-duration", "10s"]);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    check_set(&base, Some(3), Some(10_000_000_000));
+    check_set(&base, Some(3), Some(10_000));
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let cycles = report["cycles"]
         .as_u64()

@@ -62,9 +62,10 @@ pub struct RunArgs {
     /// then letters, digits, `_`, `-` or `.` (at most 32); a value 1–256 printable bytes.
     #[arg(long = "tag", value_name = "KEY=VALUE")]
     pub tags: Vec<crate::log::metadata::Tag>,
-    /// Split the log into files of at most this much record time (10s, 5m, 1h; at least
-    /// 1s), like rosbag2: `--log run.mcap` writes `run_000.mcap`, `run_001.mcap`, …, each
-    /// finalised when it is closed; the last one lists the set and holds `/summary`.
+    /// Split the log into files of this much plant time each (10s, 5m, 1h; at least 1s),
+    /// like rosbag2: `--log run.mcap` writes `run_000.mcap`, `run_001.mcap`, …, each
+    /// finalised when it is closed; the last one also holds the final ramp, lists the set
+    /// and holds `/summary`.
     #[arg(long, value_name = "DURATION", value_parser = parse_split_duration)]
     pub split_duration: Option<Duration>,
     /// Split the log into files of about this size (500MB, 1GiB, 64KiB; at least 64KiB):

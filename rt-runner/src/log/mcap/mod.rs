@@ -753,8 +753,8 @@ fn drain_until_finish(
             match rx.try_recv() {
                 Ok(Item::Log(msg)) => {
                     if let LogMessage::Cycle(c) = &msg {
-                        if state.should_rotate(c.t_mono_ns) {
-                            state.rotate(dropped.load(Ordering::Relaxed), c.t_mono_ns)?;
+                        if state.should_rotate(c) {
+                            state.rotate(dropped.load(Ordering::Relaxed))?;
                         }
                     }
                     state.write_record(&msg)?;

@@ -78,8 +78,9 @@ pub(super) struct SplitState {
     index: usize,
     /// File names of the members so far, the open one included.
     files: Vec<String>,
-    /// `t_mono_ns` of the open member's first cycle.
-    first_cycle_mono_ns: Option<u64>,
+    /// `sim_time_s` of the run's first cycle: members are cut at whole multiples of
+    /// `--split-duration` of plant time after it.
+    first_sim_time_s: Option<f64>,
     /// Bytes of the open member on disk, as of its last closed chunk.
     file_bytes: u64,
     pub(super) file_metadata: SharedMetadata,
@@ -149,7 +150,7 @@ impl WriterState {
             split: opts.split,
             index: 0,
             files: vec![file_name(&state.final_path)],
-            first_cycle_mono_ns: None,
+            first_sim_time_s: None,
             file_bytes: 0,
             file_metadata: SharedMetadata::default(),
         });
@@ -338,20 +339,31 @@ impl WriterState {
         Ok(())
     }
 
-    /// Whether the open member of a split run is to be closed before the cycle at
-    /// `t_mono_ns` (always false without splitting, and for a member's first cycle).
-    pub(super) fn should_rotate(&mut self, t_mono_ns: u64) -> bool {
+    /// True when `cycle` starts the next member: its plant time is a whole multiple of
+    /// `--split-duration` after the run's first cycle, or the open member reached
+    /// `--split-size`. Plant time (`sim_time_s`), not record time, so slipped cycles under
+    /// load do not cut a member short: every member but the last holds exactly the
+    /// duration's cycles. Never once the bench ramps down or is safe: the end of a run
+    /// stays in the member where it began, beside the `/summary`, so a 30 s run split
+    /// every 10 s is 3 files, not 3 and the final ramp.
+    pub(super) fn should_rotate(&mut self, cycle: &CycleRecord) -> bool {
         let Some(split) = self.split.as_mut() else {
             return false;
         };
-        let Some(first) = split.first_cycle_mono_ns else {
-            split.first_cycle_mono_ns = Some(t_mono_ns);
+        let Some(first) = split.first_sim_time_s else {
+            split.first_sim_time_s = Some(cycle.sim_time_s);
             return false;
         };
-        let by_time = split
-            .split
-            .every
-            .is_some_and(|d| t_mono_ns.saturating_sub(first) >= d.as_nanos() as u64);
+        if matches!(cycle.phase, "ramping_down" | "safe") {
+            return false;
+        }
+        let by_time = split.split.every.is_some_and(|d| {
+            // Whole nanoseconds of plant time; 1 µs of slack for the rounding of
+            // cycle × period in f64 (a period is at least 20 µs).
+            let elapsed_ns = ((cycle.sim_time_s - first) * 1e9).round();
+            let due_ns = (split.index as f64 + 1.0) * d.as_nanos() as f64;
+            elapsed_ns >= due_ns - 1e3
+        });
         let by_size = split.split.max_bytes.is_some_and(|b| split.file_bytes >= b);
         by_time || by_size
     }
@@ -359,8 +371,7 @@ impl WriterState {
     /// Closes the open member (finalised, without `/summary`) and continues in the next one,
     /// with the same clock anchor. The next one is opened first: if it cannot be, the error
     /// takes the log-failure path and the open member stays readable up to its last chunk.
-    /// `t_mono_ns`: the time of the cycle that starts the next member.
-    pub(super) fn rotate(&mut self, dropped: u64, t_mono_ns: u64) -> Result<(), LogError> {
+    pub(super) fn rotate(&mut self, dropped: u64) -> Result<(), LogError> {
         let Some(split) = self.split.as_ref() else {
             return Ok(());
         };
@@ -373,7 +384,6 @@ impl WriterState {
         let mut split = self.split.take().expect("checked above");
         split.index = index;
         split.files.push(file_name(&next.final_path));
-        split.first_cycle_mono_ns = Some(t_mono_ns);
         split.file_bytes = 0;
         let metadata = split
             .file_metadata
