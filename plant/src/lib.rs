@@ -20,6 +20,7 @@ pub mod integrator;
 pub mod kalman;
 pub mod lanes;
 pub mod lqr;
+pub mod margins;
 pub mod metrics;
 pub mod modal;
 pub mod model;
