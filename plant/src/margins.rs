@@ -28,7 +28,11 @@
 //!   window of instability narrower than a grid step could be missed; the margins of a
 //!   designed loop are far wider than that.
 //!
-//! ρ ≥ 1 counts as unstable (the boundary itself does not decay). The eigenvalues are
+//! ρ ≥ 1 + [`SPECTRAL_MARGIN`] counts as unstable. The margin is for neutral modes: the
+//! skyhook-PID on the relative velocity integrates the suspension velocity, whose integral
+//! is the suspension deflection, so I + ki·deflection is (to rounding, 1e-12 here) constant
+//! whatever the force: an eigenvalue at 1 that no delay or gain moves and that does not
+//! grow. The eigenvalues are
 //! nalgebra's (real Schur form); [`BrokenLoop::closed_loop`] is the matrix they come from,
 //! so a test can confirm a margin by iterating it, independently of the eigen-solver.
 //! Linear models only: saturation, the slew limit, anti-windup and noise are left out.
@@ -40,6 +44,16 @@ use nalgebra::DMatrix;
 use crate::kalman::{lqg_closed_loop, ObserverDesign, STATES as OBSERVER_STATES};
 use crate::lqr::{discretise_zoh, spectral_radius, LqrDesign, WK_STATES};
 use crate::model::{idx, HalfCarModel};
+
+/// How far above 1 the spectral radius may be before a loop counts as unstable: a
+/// growth of e over 1e9 cycles (11.6 days at 1 kHz), far below anything a run shows, and
+/// far above the 1e-12 of a neutral mode's computed eigenvalue (module doc).
+pub const SPECTRAL_MARGIN: f64 = 1e-9;
+
+/// Whether ρ says unstable (NaN included).
+fn is_unstable(rho: f64) -> bool {
+    rho.is_nan() || rho >= 1.0 + SPECTRAL_MARGIN
+}
 
 /// Default upper end of the delay scan, cycles (200 ms at 1 kHz).
 pub const DEFAULT_MAX_DELAY_CYCLES: u32 = 200;
@@ -74,7 +88,7 @@ impl fmt::Display for MarginError {
             Self::Shape(s) => write!(f, "loop matrices: {s}"),
             Self::UnstableNominal { spectral_radius } => write!(
                 f,
-                "the nominal closed loop is unstable (spectral radius {spectral_radius:.6} ≥ 1): the design has no margin"
+                "the nominal closed loop is unstable (spectral radius {spectral_radius:.9} > 1): the design has no margin"
             ),
             Self::BadOption(s) => write!(f, "{s}"),
         }
@@ -334,7 +348,7 @@ impl Default for MarginOptions {
 pub struct Margins {
     /// Loop period, s.
     pub dt_s: f64,
-    /// ρ of the nominal loop (no extra delay, unit gain); < 1.
+    /// ρ of the nominal loop (no extra delay, unit gain); < 1 + [`SPECTRAL_MARGIN`].
     pub nominal_spectral_radius: f64,
     /// The smallest extra delay, cycles, at which ρ ≥ 1 (the margin lies in (d − 1, d]);
     /// `None`: stable through `max_delay_cycles`.
@@ -353,15 +367,16 @@ pub struct Margins {
     pub gain_cap: f64,
 }
 
-/// The smallest d in 0..=`max` with ρ(d, 1) ≥ 1.
+/// The smallest d in 0..=`max` with ρ(d, 1) ≥ 1 + [`SPECTRAL_MARGIN`].
 pub fn delay_margin_cycles(l: &BrokenLoop, max: u32) -> Option<u32> {
-    (0..=max).find(|&d| l.spectral_radius(d, 1.0) >= 1.0)
+    (0..=max).find(|&d| is_unstable(l.spectral_radius(d, 1.0)))
 }
 
 /// The first gain from 1 towards `limit` (either side of 1) at which ρ(0, g) ≥ 1,
-/// bisected to [`GAIN_TOLERANCE`]; `None` if stable all the way to `limit`.
+/// (+ [`SPECTRAL_MARGIN`]), bisected to [`GAIN_TOLERANCE`]; `None` if stable all the way
+/// to `limit`.
 pub fn gain_margin(l: &BrokenLoop, limit: f64) -> Option<f64> {
-    let unstable = |g: f64| l.spectral_radius(0, g) >= 1.0;
+    let unstable = |g: f64| is_unstable(l.spectral_radius(0, g));
     let ratio = limit.ln() / f64::from(GAIN_GRID_STEPS);
     let mut stable_g = 1.0;
     let mut unstable_g = None;
@@ -395,7 +410,7 @@ pub fn margins(l: &BrokenLoop, options: &MarginOptions) -> Result<Margins, Margi
         )));
     }
     let nominal = l.spectral_radius(0, 1.0);
-    if nominal.is_nan() || nominal >= 1.0 {
+    if is_unstable(nominal) {
         return Err(MarginError::UnstableNominal {
             spectral_radius: nominal,
         });

@@ -40,6 +40,11 @@ pub enum Command {
     Jitter(cmd::jitter::JitterArgs),
     /// Print the modal analysis (natural frequencies, mode shapes, damping) next to the paper's Table 5.
     Modes(cmd::modes::ModesArgs),
+    /// Print the delay margin (extra loop delay, cycles and ms) and the gain margins on the
+    /// actuator channel of the config's designed loop (`--all-laws`: LQR, LQG and
+    /// skyhook-PID on the same car and actuator). Exit codes: 0 done, 2 refused (a bad
+    /// config, or a nominal loop that is already unstable).
+    Margins(cmd::margins::MarginsArgs),
     /// Run the paper's test matrix offline (as fast as the CPU allows) and compare with Table 10.
     Matrix(cmd::matrix::MatrixArgs),
     /// Run the Table 9 sensitivity study (mass, stiffness, damping) on all cores; PASS/FAIL per case.
@@ -90,6 +95,7 @@ impl Command {
             | Command::Report(_)
             | Command::Jitter(_)
             | Command::Modes(_)
+            | Command::Margins(_)
             | Command::Matrix(_)
             | Command::Sweep(_)
             | Command::Study(_)
@@ -113,6 +119,7 @@ impl Command {
             Command::Report(a) => cmd::report::main(a),
             Command::Jitter(a) => cmd::jitter::main(a),
             Command::Modes(a) => cmd::modes::main(a),
+            Command::Margins(a) => cmd::margins::main(a),
             Command::Matrix(a) => cmd::matrix::main(a),
             Command::Sweep(a) => cmd::sweep::main(a),
             Command::Study(a) => cmd::study::main(a),

@@ -7,6 +7,7 @@
 //! | `report.rs` (+ `report/read.rs`) | `report`: HTML + SVG figures from an MCAP log |
 //! | `example.rs` | `example`: a complete commented config on stdout |
 //! | `jitter.rs` | `jitter`: the paced loop alone, against cyclictest |
+//! | `margins.rs` | `margins`: delay and gain margins of the designed loop (`plant::margins`) |
 //! | `matrix.rs`, `sweep.rs`, `modes.rs` | the offline studies (`crate::offline` computes them) |
 //! | `tune.rs` | `tune`: the parameter search and `--evaluate` (`crate::tune` computes them) |
 //! | `rig_sim.rs` | `rig-sim`: the emulated rig on a CAN interface |
@@ -29,6 +30,7 @@ pub mod ecu_sim;
 pub(crate) mod example;
 pub mod jitter;
 pub(crate) mod latency;
+pub(crate) mod margins;
 pub(crate) mod matrix;
 pub(crate) mod modes;
 pub(crate) mod report;

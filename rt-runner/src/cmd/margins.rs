@@ -1,0 +1,189 @@
+//! `rt-runner margins`: the delay and gain margins of a config's designed loop
+//! ([`plant::margins`] computes them), for its law or, with `--all-laws`, for the LQR,
+//! the LQG and the skyhook-PID on the same car and actuator.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use controller::{ControllerMode, ErrorSignal};
+use plant::margins::{self as pm, BrokenLoop, MarginOptions, Margins, PidLoop};
+use plant::{HalfCarModel, ObserverKind};
+
+use crate::config::{BenchConfig, ControlLawKind};
+use crate::process::{self, CmdError, CmdResult, Exit};
+
+/// Options of `rt-runner margins`.
+#[derive(Debug, clap::Args)]
+pub struct MarginsArgs {
+    /// Bench config (its vehicle, `[controller]`, `[actuator]` and `run.period_us`).
+    pub config: PathBuf,
+    /// Also the other laws on the same car and actuator: the LQR of `[controller.lqr]`,
+    /// that LQR on the Kalman estimate of `[controller.observer]` (LQG), and the
+    /// skyhook-PID of the config's gains.
+    #[arg(long)]
+    pub all_laws: bool,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Largest extra delay scanned, cycles.
+    #[arg(long, default_value_t = pm::DEFAULT_MAX_DELAY_CYCLES, value_parser = clap::value_parser!(u32).range(1..=2000))]
+    pub max_delay_cycles: u32,
+}
+
+/// One law's margins.
+#[derive(Debug, serde::Serialize)]
+struct LawMargins {
+    /// `lqr`, `lqg` or `skyhook_pid`.
+    law: &'static str,
+    /// The config's own law (the one `run` runs).
+    configured: bool,
+    margins: Margins,
+}
+
+/// The configured law's name, or `None` in passive mode (no loop).
+fn configured_law(cfg: &BenchConfig) -> Option<&'static str> {
+    match (cfg.controller.mode, cfg.controller.law) {
+        (ControllerMode::Passive, _) => None,
+        (_, ControlLawKind::SkyhookPid) => Some("skyhook_pid"),
+        (_, ControlLawKind::Lqr) if cfg.controller.observer.kind == ObserverKind::Kalman => {
+            Some("lqg")
+        }
+        (_, ControlLawKind::Lqr) => Some("lqr"),
+    }
+}
+
+/// The loop of `law` on the config's car and actuator; errors name the key.
+fn broken_loop(cfg: &BenchConfig, law: &str) -> Result<BrokenLoop, CmdError> {
+    let refused = |e: crate::config::ConfigError| CmdError::refused(e.to_string());
+    let (vehicle, _) = cfg.vehicle().map_err(refused)?;
+    let model = HalfCarModel::new(&vehicle);
+    let bandwidth_hz = cfg.actuator.bandwidth_hz;
+    Ok(match law {
+        "skyhook_pid" => {
+            let g = cfg.controller.gains();
+            let pid = PidLoop {
+                kp: g.kp,
+                ki: g.ki,
+                kd: g.kd,
+                derivative_filter_n: g.derivative_filter_n,
+                absolute: cfg.controller.error_signal == ErrorSignal::Absolute,
+            };
+            BrokenLoop::skyhook_pid(&model, &pid, cfg.dt_s(), bandwidth_hz)
+        }
+        "lqr" => BrokenLoop::lqr(
+            &model,
+            &cfg.lqr_design(&vehicle).map_err(refused)?,
+            bandwidth_hz,
+        ),
+        _ => {
+            let lqr = cfg.lqr_design(&vehicle).map_err(refused)?;
+            let spec = plant::ObserverSpec {
+                kind: ObserverKind::Kalman,
+                ..cfg.controller.observer
+            };
+            let obs = plant::kalman::design_observer(&model, &spec, cfg.dt_s())
+                .map_err(|e| CmdError::refused(format!("controller.observer: {e}")))?;
+            BrokenLoop::lqg(&lqr, &obs, bandwidth_hz)
+        }
+    })
+}
+
+fn fmt_delay(m: &Margins) -> String {
+    match (m.delay_margin_cycles, m.delay_margin_ms) {
+        (Some(d), Some(ms)) => format!("{d} cycles = {ms:.1} ms"),
+        _ => format!("none up to {} cycles", m.max_delay_cycles),
+    }
+}
+
+fn fmt_gain(g: Option<f64>, bound: f64) -> String {
+    match g {
+        Some(g) => format!("{g:.3}"),
+        None => format!("none to {bound}"),
+    }
+}
+
+fn table(cfg_name: &str, cfg: &BenchConfig, laws: &[LawMargins]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "margins of {cfg_name}: period {:.0} µs, actuator a {} Hz first-order lag, unit gain, one cycle of transport delay (linear, no saturation)",
+        cfg.dt_s() * 1e6,
+        cfg.actuator.bandwidth_hz
+    );
+    let _ = writeln!(
+        s,
+        "{:<14} {:>10}  {:<26} {:<16} {:<16}",
+        "law", "ρ nominal", "delay margin (first unstable)", "gain low", "gain high"
+    );
+    for l in laws {
+        let m = &l.margins;
+        let name = if l.configured {
+            format!("{} (config)", l.law)
+        } else {
+            l.law.to_string()
+        };
+        let _ = writeln!(
+            s,
+            "{name:<14} {:>10.6}  {:<29} {:<16} {:<16}",
+            m.nominal_spectral_radius,
+            fmt_delay(m),
+            fmt_gain(m.gain_margin_low, 1.0 / m.gain_cap),
+            fmt_gain(m.gain_margin_high, m.gain_cap),
+        );
+    }
+    let _ = writeln!(
+        s,
+        "delay margin: the smallest extra loop delay d at which the loop is unstable (the continuous margin lies in (d − 1, d] cycles); gain margins: the factor on both corners' force at which it first is"
+    );
+    s
+}
+
+/// `rt-runner margins`.
+pub fn main(args: &MarginsArgs) -> CmdResult {
+    let refused = |e: crate::config::ConfigError| CmdError::refused(e.to_string());
+    let cfg = BenchConfig::load(&args.config).map_err(refused)?;
+    cfg.require_sections("margins", &["vehicle", "actuator"])
+        .map_err(refused)?;
+    let own = configured_law(&cfg);
+    let laws: Vec<&'static str> = if args.all_laws {
+        vec!["lqr", "lqg", "skyhook_pid"]
+    } else {
+        match own {
+            Some(l) => vec![l],
+            None => {
+                return Err(CmdError::refused(format!(
+                    "{}: controller.mode = \"passive\" has no feedback loop to analyse; use --all-laws for the laws this car and actuator could run",
+                    args.config.display()
+                )))
+            }
+        }
+    };
+    let options = MarginOptions {
+        max_delay_cycles: args.max_delay_cycles,
+        ..MarginOptions::default()
+    };
+    let mut out = Vec::new();
+    for law in laws {
+        let l = broken_loop(&cfg, law)?;
+        let margins = pm::margins(&l, &options)
+            .map_err(|e| CmdError::refused(format!("{}: law {law}: {e}", args.config.display())))?;
+        out.push(LawMargins {
+            law,
+            configured: own == Some(law),
+            margins,
+        });
+    }
+    let name = args.config.display().to_string();
+    let text = if args.json {
+        let v = serde_json::json!({
+            "config": name,
+            "dt_s": cfg.dt_s(),
+            "actuator_bandwidth_hz": cfg.actuator.bandwidth_hz,
+            "laws": out,
+        });
+        format!("{v:#}\n")
+    } else {
+        table(&name, &cfg, &out)
+    };
+    process::emit(&text, Exit::Completed)
+}
