@@ -82,7 +82,12 @@ fn all_laws_covers_lqr_lqg_and_skyhook_pid() {
     assert_eq!(laws, ["lqr", "lqg", "skyhook_pid"]);
     for l in v["laws"].as_array().unwrap() {
         let rho = l["margins"]["nominal_spectral_radius"].as_f64().unwrap();
-        assert!(rho < 1.0, "{}: {rho}", l["law"]);
+        // The relative skyhook-PID has a neutral mode at 1 to rounding (plant::margins).
+        assert!(
+            rho < 1.0 + plant::margins::SPECTRAL_MARGIN,
+            "{}: {rho}",
+            l["law"]
+        );
         assert_eq!(l["configured"], l["law"] == "lqr");
     }
 }
