@@ -9,6 +9,7 @@
 //! | `example.rs` | `example`: a complete commented config on stdout |
 //! | `docs_gen.rs` | `completions`, `manpage`, `schema`: shell completions, manual pages, the config's JSON Schema |
 //! | `jitter.rs` | `jitter`: the paced loop alone, against cyclictest |
+//! | `margins.rs` | `margins`: delay and gain margins of the designed loop (`plant::margins`) |
 //! | `matrix.rs`, `sweep.rs`, `modes.rs` | the offline studies (`crate::offline` computes them) |
 //! | `tune.rs` | `tune`: the parameter search and `--evaluate` (`crate::tune` computes them) |
 //! | `rig_sim.rs` | `rig-sim`: the emulated rig on a CAN interface |
@@ -33,6 +34,7 @@ pub(crate) mod example;
 pub mod info;
 pub mod jitter;
 pub(crate) mod latency;
+pub(crate) mod margins;
 pub(crate) mod matrix;
 pub(crate) mod modes;
 pub mod report;
