@@ -6,6 +6,7 @@ use std::sync::Mutex;
 use super::schema::schema_for;
 use super::*;
 use crate::log::split::{member_path, SplitOptions};
+use crate::log::CycleRecord;
 
 /// Indexes into [`WriterState::channel_ids`] and `sequence`.
 #[derive(Clone, Copy)]
