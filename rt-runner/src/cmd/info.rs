@@ -2,7 +2,8 @@
 //! `ros2 bag info`: size, duration and times, channels with their message counts, every
 //! metadata record (tags included, whatever their keys), attachments, the end reason, the
 //! trips and the dropped records. The same reader and refusals as `report` (exit 2 for a
-//! file that is not a regular file, not ours, or holds no cycle).
+//! file that is not a regular file, not ours, or holds no cycle). A split set (given any
+//! member or its base path) is shown as one run, with its members and their cycle ranges.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -10,7 +11,9 @@ use std::path::PathBuf;
 use clap::Args;
 use serde_json::{json, Value};
 
-use super::report::{expected_cycles, load, recovery_line, truncation_warning, RunLog};
+use super::report::{
+    expected_cycles, load_set, recovery_line, truncation_warning, LoadedRun, RunLog,
+};
 use crate::process::{self, CmdResult, Exit};
 
 /// `rt-runner info` arguments.
@@ -23,8 +26,11 @@ pub struct InfoArgs {
     pub json: bool,
 }
 
-/// The log's facts as JSON: what `--json` prints and what the text is made from.
-pub fn info_json(path: &std::path::Path, log: &RunLog) -> Value {
+/// The run's facts as JSON: what `--json` prints and what the text is made from. For a
+/// split set, `split` lists its members with their cycle ranges (else it is null) and the
+/// figures are the whole run's.
+pub fn info_json(path: &std::path::Path, loaded: &LoadedRun) -> Value {
+    let log = &loaded.log;
     let run = log.summary.as_ref().map(|s| &s["run"]);
     let (start, end) = log.log_time_ns.unwrap_or((0, 0));
     // Like `mcap info`: first to last message log time (the run's clock, the final ramp
@@ -84,7 +90,30 @@ pub fn info_json(path: &std::path::Path, log: &RunLog) -> Value {
         "trips": run.and_then(|r| r.get("trips")).cloned().unwrap_or(json!([])),
         "faults": log.faults.len(),
         "dropped": dropped,
+        "split": split_json(loaded),
     })
+}
+
+/// `{"count": N, "members": [{path, bytes, cycles, first_cycle, last_cycle}]}` for a split
+/// set, null for a single log. Cycle indices count from 0 over the whole run.
+fn split_json(run: &LoadedRun) -> Value {
+    if !run.is_split() {
+        return Value::Null;
+    }
+    let members: Vec<Value> = run
+        .members
+        .iter()
+        .map(|m| {
+            json!({
+                "path": m.path.display().to_string(),
+                "bytes": m.bytes,
+                "cycles": m.cycles,
+                "first_cycle": m.first_cycle,
+                "last_cycle": (m.first_cycle + m.cycles).checked_sub(1),
+            })
+        })
+        .collect();
+    json!({"count": members.len(), "members": members})
 }
 
 /// The period from the summary, else the first two cycles' sim times.
@@ -137,6 +166,20 @@ pub fn info_text(v: &Value) -> String {
     let _ = writeln!(s, "log:        {} ({} bytes)", show(&v["path"]), v["bytes"]);
     let _ = writeln!(s, "writer:     {}", show(&v["library"]));
     let _ = writeln!(s, "file:       {}", show(&v["recovered"]));
+    if let Some(members) = v["split"]["members"].as_array() {
+        let _ = writeln!(s, "split set:  {} files, read as one run", members.len());
+        for m in members {
+            let _ = writeln!(
+                s,
+                "  {}  cycles {}–{} ({} cycles, {} bytes)",
+                show(&m["path"]),
+                m["first_cycle"],
+                show(&m["last_cycle"]),
+                m["cycles"],
+                m["bytes"]
+            );
+        }
+    }
     let _ = writeln!(
         s,
         "cycles:     {} (configured: {})",
@@ -187,8 +230,8 @@ pub fn info_text(v: &Value) -> String {
 /// `rt-runner info`. Exit codes: 0 printed, 2 refused (not a regular file, larger than
 /// the cap, not a halfcar-hil log, no cycle recoverable), 74 stdout unwritable.
 pub fn main(args: &InfoArgs) -> CmdResult {
-    let log = load(&args.log, "run log")?;
-    let v = info_json(&args.log, &log);
+    let run = load_set(&args.log, "run log")?;
+    let v = info_json(&args.log, &run);
     let text = if args.json {
         let mut t = serde_json::to_string_pretty(&v).unwrap_or_default();
         t.push('\n');

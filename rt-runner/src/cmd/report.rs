@@ -9,6 +9,7 @@ mod figures;
 pub mod fuzz;
 mod load;
 mod read;
+mod set;
 mod tables;
 
 use std::fmt::Write as _;
@@ -30,6 +31,7 @@ pub use load::{
     classify, expected_cycles, load, load_run_log, truncation_warning, LoadError, MAX_LOG_BYTES,
 };
 pub use read::{read_log, RunLog, MAX_CHUNK_BYTES, OUR_LIBRARY};
+pub use set::{load_set, LoadedRun, SetMember};
 pub use tables::recovery_line;
 
 /// `rt-runner report` arguments.
@@ -381,6 +383,33 @@ fn open_report(path: &Path) -> String {
     format!("opening {} (xdg-open still running)", path.display())
 }
 
+/// The members of a split set as report inputs (none for a single log).
+fn member_inputs(what: &str, run: &LoadedRun) -> Vec<(String, PathBuf)> {
+    if !run.is_split() {
+        return Vec::new();
+    }
+    run.members
+        .iter()
+        .map(|m| (format!("{what} (split member)"), m.path.clone()))
+        .collect()
+}
+
+/// "split set of N files (a … b), read as one run\n" for a split run, else "".
+fn set_line(run: &LoadedRun) -> String {
+    let (Some(a), Some(b)) = (run.members.first(), run.members.last()) else {
+        return String::new();
+    };
+    if !run.is_split() {
+        return String::new();
+    }
+    format!(
+        "split set of {} files ({} … {}), read as one run\n",
+        run.members.len(),
+        a.path.display(),
+        b.path.display()
+    )
+}
+
 /// `rt-runner report`. Exit codes: 0 written (runs that do not compare are listed, not
 /// refused), 2 a log that is not a regular file, not a halfcar-hil run log or holds no
 /// cycle, 1 the report could not be written.
@@ -388,43 +417,40 @@ pub fn main(args: &ReportArgs) -> CmdResult {
     let start = Instant::now();
     let logs = 1 + u64::from(args.against.is_some());
     let progress = Progress::new(logs, "report", false);
-    let main_log = load(&args.log, "run log")?;
+    let main_run = load_set(&args.log, "run log")?;
     progress.inc(1);
-    let other = match &args.against {
-        Some(p) => Some((p.as_path(), load(p, "--against log")?)),
+    let other_run = match &args.against {
+        Some(p) => Some((p.as_path(), load_set(p, "--against log")?)),
         None => None,
     };
-    for (p, log) in
-        std::iter::once((args.log.as_path(), &main_log)).chain(other.as_ref().map(|(p, l)| (*p, l)))
-    {
+    let main_log = &main_run.log;
+    let other = other_run.as_ref().map(|(p, r)| (*p, &r.log));
+    for (p, log) in std::iter::once((args.log.as_path(), main_log)).chain(other) {
         if let Some(w) = truncation_warning(log) {
             process::note(&format!("warning: {}: {w}", p.display()));
         }
     }
     progress.inc(logs - 1);
     let out = args.out.clone().unwrap_or_else(|| default_out(&args.log));
+    // Every member of a split set is an input the report must not overwrite.
     let mut inputs = Inputs::new();
     inputs.add("the log", &args.log);
-    if let Some(p) = &args.against {
+    inputs.extend(member_inputs("the log", &main_run));
+    if let Some((p, r)) = &other_run {
         inputs.add("the `--against` log", p);
+        inputs.extend(member_inputs("the `--against` log", r));
     }
-    let (path, figures) = write_report_with(
-        &args.log,
-        &main_log,
-        other.as_ref().map(|(p, l)| (*p, l)),
-        &out,
-        &inputs,
-        &progress,
-    )?;
+    let (path, figures) = write_report_with(&args.log, main_log, other, &out, &inputs, &progress)?;
     progress.finish();
-    let mismatch = match &other {
-        Some((_, b)) => compare::mismatches(&main_log, b),
+    let mismatch = match other {
+        Some((_, b)) => compare::mismatches(main_log, b),
         None => Vec::new(),
     };
     let mut text = format!(
-        "{}{}\nreport: {} ({figures} figures, also as SVG in {}) in {:.2} s\n",
+        "{}{}{}\nreport: {} ({figures} figures, also as SVG in {}) in {:.2} s\n",
         compare::mismatch_text(&mismatch),
-        recovery_line(&main_log),
+        set_line(&main_run),
+        recovery_line(main_log),
         path.display(),
         out.display(),
         start.elapsed().as_secs_f64()

@@ -157,7 +157,19 @@ pub fn read_metadata(
 /// [`SplitError`]: an unreadable or unfinished file, a missing member, a listing that does
 /// not match.
 pub fn set_of(path: &Path) -> Result<Vec<PathBuf>, SplitError> {
-    let md = read_metadata(path)?;
+    set_of_with(path, &read_metadata)
+}
+
+/// [`set_of`] with the metadata read by `read_md` (e.g. a bounded, regular-file read for
+/// `report` and `info`); `read_md` is called for `path` and for the set's last member.
+///
+/// # Errors
+/// As [`set_of`], and whatever `read_md` returns.
+pub fn set_of_with(
+    path: &Path,
+    read_md: &dyn Fn(&Path) -> Result<std::collections::BTreeMap<String, String>, SplitError>,
+) -> Result<Vec<PathBuf>, SplitError> {
+    let md = read_md(path)?;
     let Some(own) = md.get("split.index") else {
         return Ok(vec![path.to_path_buf()]);
     };
@@ -177,11 +189,7 @@ pub fn set_of(path: &Path) -> Result<Vec<PathBuf>, SplitError> {
         .rev()
         .find(|p| !p.to_string_lossy().ends_with(".partial"))
         .unwrap_or_else(|| path.to_path_buf());
-    let last_md = if last == path {
-        md
-    } else {
-        read_metadata(&last)?
-    };
+    let last_md = if last == path { md } else { read_md(&last)? };
     let files: Vec<String> = match last_md.get("split.files") {
         Some(f) => serde_json::from_str(f)
             .map_err(|e| inconsistent(&last, format!("`split.files` is not a JSON list: {e}")))?,

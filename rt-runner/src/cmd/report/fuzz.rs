@@ -153,11 +153,14 @@ pub struct FuzzStats {
 pub fn read_one(bytes: &[u8]) -> Option<Result<(), LoadError>> {
     catch_unwind(AssertUnwindSafe(|| {
         let path = Path::new("fuzz.mcap");
-        let log = classify(path, bytes)?;
-        let facts = crate::cmd::info::info_json(path, &log);
+        let run = super::LoadedRun {
+            log: classify(path, bytes)?,
+            members: Vec::new(),
+        };
+        let facts = crate::cmd::info::info_json(path, &run);
         let _ = crate::cmd::info::info_text(&facts);
-        let _ = recovery_line(&log);
-        let _ = compare::mismatches(&log, &log);
+        let _ = recovery_line(&run.log);
+        let _ = compare::mismatches(&run.log, &run.log);
         Ok(())
     }))
     .ok()
