@@ -161,6 +161,8 @@ pub struct StateFeedbackLanes<const L: usize> {
     /// `k_force[axle][force][lane]`.
     k_force: [[[f64; L]; 2]; 2],
     force_limit_n: [f64; L],
+    /// Each lane's [`StateFeedback::output_scale`] (1 unless a live tune lowered it).
+    output_scale: [f64; L],
     /// Lanes without a law request exactly zero, as the passive skyhook does.
     passive: [bool; L],
     /// `Some` when a lane runs the comfort law; the plain lanes' filter is all zeros and
@@ -180,6 +182,7 @@ impl<const L: usize> StateFeedbackLanes<L> {
             k: [[[0.0; L]; 8]; 2],
             k_force: [[[0.0; L]; 2]; 2],
             force_limit_n: [0.0; L],
+            output_scale: [1.0; L],
             passive: [true; L],
             wk: None,
         };
@@ -225,6 +228,7 @@ impl<const L: usize> StateFeedbackLanes<L> {
                 }
             }
             s.force_limit_n[l] = f.force_limit_n;
+            s.output_scale[l] = f.output_scale;
             s.passive[l] = false;
         }
         s
@@ -256,6 +260,10 @@ impl<const L: usize> StateFeedbackLanes<L> {
                 for l in 0..L {
                     u[l] -= extra_n[i][l];
                 }
+            }
+            for l in 0..L {
+                // As the scalar law: u·1.0 is u, so the unscaled lanes keep their bits.
+                u[l] *= self.output_scale[l];
             }
             for l in 0..L {
                 let sat = clamp(u[l], -self.force_limit_n[l], self.force_limit_n[l]);

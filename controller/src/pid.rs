@@ -117,6 +117,28 @@ impl Pid {
         self.integral
     }
 
+    /// Changes the gains between two samples, bumplessly where the state allows it:
+    ///
+    /// - `ki`: the integrator state is kept as ∫Ki·e (not ∫e), so the integral term is
+    ///   continuous across a Ki change with no rescaling; the new Ki weights only the
+    ///   errors from here on.
+    /// - `kd`: the derivative filter's state tracks Kd·e, so it is rescaled by
+    ///   Kd_new/Kd_old; the derivative term then scales smoothly instead of stepping by
+    ///   N·ΔKd·e. From Kd = 0 there is nothing to rescale, and the state restarts at 0.
+    /// - `kp`: the proportional term is memoryless; it takes the new gain at once. That
+    ///   step (ΔKp·e) is the change asked for, and the envelope still clamps it.
+    ///
+    /// The caller validates `gains` first ([`PidGains::validate`]).
+    pub fn set_gains(&mut self, gains: PidGains) {
+        let old_kd = self.gains.kd;
+        self.filter_state = if old_kd != 0.0 {
+            self.filter_state * (gains.kd / old_kd)
+        } else {
+            0.0
+        };
+        self.gains = gains;
+    }
+
     /// Resets the integrator and derivative filter to zero.
     pub fn reset(&mut self) {
         self.integral = 0.0;
@@ -148,6 +170,59 @@ impl Pid {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A PID that has run `n` samples of a varying error.
+    fn warmed(gains: PidGains, n: usize) -> Pid {
+        let mut pid = Pid::new(gains, 1e-3);
+        for k in 0..n {
+            pid.update(0.1 * (k as f64 * 0.05).sin(), 5_000.0);
+        }
+        pid
+    }
+
+    #[test]
+    fn a_ki_change_keeps_the_integral_term_continuous() {
+        let mut pid = warmed(PidGains::PAPER, 500);
+        let before = pid;
+        pid.set_gains(PidGains {
+            ki: 4.0 * PidGains::PAPER.ki,
+            ..PidGains::PAPER
+        });
+        let (mut a, mut b) = (before, pid);
+        let (ta, tb) = (a.update(0.05, 5_000.0), b.update(0.05, 5_000.0));
+        assert!(ta.i != 0.0);
+        assert_eq!(ta.i, tb.i, "the integral term does not step at the change");
+        assert_eq!(ta.output, tb.output);
+        // From then on the new Ki weights the error four times as much.
+        let (ta, tb) = (a.update(0.05, 5_000.0), b.update(0.05, 5_000.0));
+        let step = |t: PidTerms, u: PidTerms| t.i - u.i;
+        assert!((step(tb, ta) - 3.0 * 1e-3 * PidGains::PAPER.ki * 0.05).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_kd_change_scales_the_derivative_term_instead_of_stepping_it() {
+        let mut pid = warmed(PidGains::PAPER, 500);
+        let error = pid.filter_state / PidGains::PAPER.kd;
+        let mut unchanged = pid;
+        let d_before = unchanged.update(error, 5_000.0).d;
+        pid.set_gains(PidGains {
+            kd: 2.0 * PidGains::PAPER.kd,
+            ..PidGains::PAPER
+        });
+        let d_after = pid.update(error, 5_000.0).d;
+        // At the filter's own steady error both are ~0; without the rescale the new
+        // Kd would step d by N·ΔKd·e.
+        let n = PidGains::PAPER.derivative_filter_n;
+        let unrescaled = n * PidGains::PAPER.kd * error;
+        assert!(
+            unrescaled.abs() > 1.0,
+            "the test needs a visible step: {unrescaled}"
+        );
+        assert!(
+            (d_after - 2.0 * d_before).abs() < 1e-6,
+            "{d_after} vs {d_before}"
+        );
+    }
 
     #[test]
     fn proportional_only_is_kp_times_error() {

@@ -120,6 +120,24 @@ impl SkyhookPid {
         }
     }
 
+    /// The gains in use (both corners share them).
+    pub fn gains(&self) -> &PidGains {
+        self.corners[0].gains()
+    }
+
+    /// Changes both corners' gains at a cycle boundary, bumplessly as
+    /// [`Pid::set_gains`] says.
+    ///
+    /// # Errors
+    /// [`crate::LimitError`] from [`PidGains::validate`]: nothing changes.
+    pub fn set_gains(&mut self, gains: PidGains) -> Result<(), crate::LimitError> {
+        gains.validate(self.corners[0].dt_s)?;
+        for c in &mut self.corners {
+            c.set_gains(gains);
+        }
+        Ok(())
+    }
+
     /// Clears both PIDs' states (e.g. when leaving a safe state).
     pub fn reset(&mut self) {
         for c in &mut self.corners {
@@ -131,6 +149,33 @@ impl SkyhookPid {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn invalid_gains_are_refused_and_change_nothing() {
+        let mut law = SkyhookPid::new(
+            ControllerMode::Active,
+            ErrorSignal::Relative,
+            PidGains::PAPER,
+            1e-3,
+            5_000.0,
+        );
+        let before = law;
+        let err = law
+            .set_gains(PidGains {
+                kp: -1.0,
+                ..PidGains::PAPER
+            })
+            .unwrap_err();
+        assert_eq!(err.field, "kp");
+        assert_eq!(law, before);
+        law.set_gains(PidGains {
+            kp: 2.0,
+            ..PidGains::PAPER
+        })
+        .unwrap();
+        assert_eq!(law.gains().kp, 2.0);
+        assert_eq!(law.corners[1].gains().kp, 2.0);
+    }
 
     fn sensors() -> SuspensionSensors {
         SuspensionSensors {

@@ -12,6 +12,8 @@ pub struct StateFeedback {
     pub(crate) k: [[f64; 8]; 2],
     pub(crate) k_force: [[f64; 2]; 2],
     pub(crate) force_limit_n: f64,
+    /// 0–1 multiplier on u before the saturation (`live.output_scale`); 1 at start.
+    pub(crate) output_scale: f64,
 }
 
 impl StateFeedback {
@@ -23,7 +25,32 @@ impl StateFeedback {
             k,
             k_force,
             force_limit_n,
+            output_scale: 1.0,
         }
+    }
+
+    /// Scales the law's output by `scale` (0 to 1) from the next sample on. The law has
+    /// no state, so there is nothing to make bumpless: the request moves by (Δscale)·u at
+    /// once, which the command envelope's slew limit then spreads out. At 1 the output is
+    /// bit for bit the unscaled law's (u·1.0 is u).
+    ///
+    /// # Errors
+    /// [`crate::LimitError`] for a scale outside 0–1 (or NaN): nothing changes.
+    pub fn set_output_scale(&mut self, scale: f64) -> Result<(), crate::LimitError> {
+        if !(0.0..=1.0).contains(&scale) {
+            return Err(crate::LimitError {
+                field: "output_scale",
+                value: scale,
+                expected: "0 to 1",
+            });
+        }
+        self.output_scale = scale;
+        Ok(())
+    }
+
+    /// The output scale in use.
+    pub fn output_scale(&self) -> f64 {
+        self.output_scale
     }
 
     /// The gain.
@@ -62,6 +89,7 @@ impl StateFeedback {
                 u -= kij * fj;
             }
             u -= extra_n[i];
+            u *= self.output_scale;
             let sat = u.clamp(-self.force_limit_n, self.force_limit_n);
             out.force_request_n[i] = if sat.is_finite() { sat } else { 0.0 };
             out.terms[i] = PidTerms {
@@ -276,6 +304,23 @@ impl From<StateFeedback> for ControlLaw {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_output_scale_multiplies_the_request_and_refuses_outside_0_to_1() {
+        let mut law = StateFeedback::new([[100.0; 8]; 2], [[0.0; 2]; 2], 5_000.0);
+        let x = [0.01, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0];
+        let full = law.update_state(&x, &[0.0; 2]).force_request_n;
+        assert!(full[0] != 0.0);
+        law.set_output_scale(0.25).unwrap();
+        let quarter = law.update_state(&x, &[0.0; 2]).force_request_n;
+        assert_eq!(quarter[0], full[0] * 0.25);
+        for bad in [-0.1, 1.01, f64::NAN] {
+            assert!(law.set_output_scale(bad).is_err(), "{bad}");
+        }
+        assert_eq!(law.output_scale(), 0.25, "a refusal changes nothing");
+        law.set_output_scale(1.0).unwrap();
+        assert_eq!(law.update_state(&x, &[0.0; 2]).force_request_n, full);
+    }
 
     #[test]
     fn is_minus_k_x_and_saturates() {
