@@ -114,6 +114,8 @@ struct Seen {
     services: HashMap<String, u64>,
     /// subscription id → messages (JSON).
     messages: HashMap<u32, Vec<Value>>,
+    /// subscription id → each message's `log_time` (ns).
+    stamps: HashMap<u32, Vec<u64>>,
     /// Text messages by `op`.
     ops: Vec<Value>,
     /// Service call responses (call id → payload).
@@ -152,8 +154,10 @@ impl Seen {
                 // messageData: sub id u32, timestamp u64, payload.
                 0x01 => {
                     let sub = u32::from_le_bytes(b[1..5].try_into().unwrap());
+                    let t = u64::from_le_bytes(b[5..13].try_into().unwrap());
                     let v: Value = serde_json::from_slice(&b[13..]).unwrap();
                     self.messages.entry(sub).or_default().push(v);
+                    self.stamps.entry(sub).or_default().push(t);
                 }
                 // serviceCallResponse: service id, call id, encoding length, encoding, payload.
                 0x03 => {
@@ -293,6 +297,20 @@ fn channels_parameters_and_the_stop_service_over_the_live_view() {
                 .is_some_and(|v| v["phase"] == "active" && v["cycles_seen"].as_u64() > Some(300))
         })
     });
+
+    // The live log_time is the file's: ns since the Unix epoch, so it is near the wall
+    // clock now (a monotonic stamp would be some minutes after boot, i.e. 1970).
+    let now_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64;
+    for sub in [1, 2] {
+        let t = *seen.stamps[&sub].last().unwrap();
+        assert!(
+            t.abs_diff(now_ns) < 5_000_000_000,
+            "subscription {sub}: live log_time {t} ns is not the wall clock ({now_ns} ns)"
+        );
+    }
 
     // Parameters: the config is readable, and a write is refused with a message.
     ws.send(Message::text(
@@ -475,8 +493,21 @@ fn a_client_that_never_reads_costs_the_loop_nothing() {
         .map(|(i, (id, _))| (i as u32 + 1, *id))
         .collect();
     subscribe(&mut ws, &subs);
-    // From here on the client reads nothing until the run has ended.
+    // From here on the client reads nothing until the run has ended. Meanwhile the
+    // runner's resident memory is sampled every 200 ms after its first second.
+    let rss = rss_sampler(child.id());
     let (code, report, stderr) = wait_for(child, Duration::from_secs(20));
+    let rss_kib = rss.join().unwrap();
+    assert!(rss_kib.len() >= 5, "too few RSS samples: {rss_kib:?}");
+    let spread_kib = rss_kib.iter().max().unwrap() - rss_kib.iter().min().unwrap();
+    process_note(&format!(
+        "stalled client: runner RSS spread {spread_kib} KiB over {} samples",
+        rss_kib.len()
+    ));
+    assert!(
+        spread_kib <= 2 * 1024,
+        "a stalled client grew the runner's memory by {spread_kib} KiB (bound 2 MiB): {rss_kib:?}"
+    );
     assert_eq!(code, 0, "{stderr}");
     assert_eq!(report["end_reason"], "completed");
     assert_eq!(report["log"]["dropped"], 0, "the log lost nothing");
@@ -492,6 +523,37 @@ fn a_client_that_never_reads_costs_the_loop_nothing() {
     assert_eq!(live["clients"].as_array().unwrap().len(), 1, "{live}");
     drop(ws);
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The test's own progress line (stderr, kept by the harness with `--nocapture`).
+fn process_note(line: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "{line}");
+}
+
+/// Samples `pid`'s VmRSS (KiB) every 200 ms, from 1 s after the call until the process
+/// is gone.
+fn rss_sampler(pid: u32) -> std::thread::JoinHandle<Vec<u64>> {
+    std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_secs(1));
+        let mut out = Vec::new();
+        loop {
+            let Ok(status) = std::fs::read_to_string(format!("/proc/{pid}/status")) else {
+                break;
+            };
+            let Some(kib) = status
+                .lines()
+                .find_map(|l| l.strip_prefix("VmRSS:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+            else {
+                // A zombie has no VmRSS: the run is over.
+                break;
+            };
+            out.push(kib);
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        out
+    })
 }
 
 /// Equal JSON, numbers compared as f64: JavaScript writes 0.0 back as `0` and cannot

@@ -27,7 +27,7 @@ use crate::log::mcap::json::{
 };
 use crate::log::mcap::{RecordTap, PER_CYCLE_TOPICS};
 use crate::log::record::{CycleRecord, LogMessage};
-use crate::rt::clock::monotonic_now_ns;
+use crate::rt::clock::{monotonic_now_ns, ClockAnchor};
 use crate::supervisor::TripReason;
 
 use super::{LiveShared, STATUS_PERIOD_NS};
@@ -189,6 +189,9 @@ pub struct LiveTap {
     json: JsonBuf,
     status: Status,
     next_status_ns: u64,
+    /// The log's clock anchor ([`RecordTap::start`]): live `log_time`s are the file's
+    /// epoch times. `None` (no logger started the tap) publishes monotonic times.
+    anchor: Option<ClockAnchor>,
 }
 
 impl LiveTap {
@@ -209,7 +212,13 @@ impl LiveTap {
             json: JsonBuf::new(),
             status: Status::default(),
             next_status_ns: 0,
+            anchor: None,
         }
+    }
+
+    /// The `log_time` of the monotonic time `t_mono_ns`: what the MCAP file writes for it.
+    fn log_time(&self, t_mono_ns: u64) -> Option<u64> {
+        Some(self.anchor.map_or(t_mono_ns, |a| a.wall_of(t_mono_ns)))
     }
 
     fn cycle(&mut self, c: &CycleRecord) {
@@ -244,7 +253,7 @@ impl LiveTap {
     fn publish_window(&mut self) {
         let w = std::mem::take(&mut self.window);
         let meta = PartialMetadata {
-            log_time: Some(w.last.t_mono_ns),
+            log_time: self.log_time(w.last.t_mono_ns),
         };
         let mut published = 0;
         for (k, encode) in ENCODERS.iter().enumerate() {
@@ -309,6 +318,10 @@ fn finite(v: f64) -> Value {
 }
 
 impl RecordTap for LiveTap {
+    fn start(&mut self, anchor: &ClockAnchor) {
+        self.anchor = Some(*anchor);
+    }
+
     fn record(&mut self, msg: &LogMessage) {
         match msg {
             LogMessage::Cycle(c) => self.cycle(c),
@@ -321,7 +334,7 @@ impl RecordTap for LiveTap {
                 self.channels.fault.log_with_meta(
                     self.json.bytes(),
                     PartialMetadata {
-                        log_time: Some(f.t_mono_ns),
+                        log_time: self.log_time(f.t_mono_ns),
                     },
                 );
                 self.shared.published.fetch_add(1, Ordering::Relaxed);
@@ -360,7 +373,7 @@ impl LiveTap {
         self.channels.status.log_with_meta(
             &bytes,
             PartialMetadata {
-                log_time: Some(self.status.last_t_mono_ns),
+                log_time: self.log_time(self.status.last_t_mono_ns),
             },
         );
         self.status.window_force_n = 0.0;

@@ -172,6 +172,9 @@ pub const CONFIG_ATTACHMENT_NAME: &str = "config.toml";
 /// (`crate::live`). It runs on the logger thread, after each record was written, so it
 /// never touches the real-time thread; it may allocate, but must not block.
 pub trait RecordTap: Send {
+    /// Once, before the first record: the clock anchor the file's `log_time`s derive from,
+    /// so the tap can stamp what it publishes on the same (epoch) time base.
+    fn start(&mut self, _anchor: &crate::rt::clock::ClockAnchor) {}
     /// One record, just written to the file.
     fn record(&mut self, msg: &LogMessage);
     /// Once per pass of the logger's loop (at least every [`POLL_INTERVAL`] while idle),
@@ -580,6 +583,9 @@ impl McapLogger {
         let state = WriterState::create(&opts)?;
         let file_metadata = state.split.as_ref().map(|s| Arc::clone(&s.file_metadata));
         let file_path = state.path().to_path_buf();
+        if let Some(tap) = tap.as_mut() {
+            tap.start(&state.anchor());
+        }
         let thread_dropped = Arc::clone(&sink.dropped);
         let thread_failed = Arc::clone(&sink.failed);
         let abandon = Arc::new(AtomicBool::new(false));

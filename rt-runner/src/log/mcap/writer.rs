@@ -276,6 +276,11 @@ impl WriterState {
     }
 
     /// Writes the JSON in `self.json` as the next message on `topic`.
+    /// The clock anchor every `log_time` of this log (and of its split set) derives from.
+    pub(super) fn anchor(&self) -> ClockAnchor {
+        self.anchor
+    }
+
     pub(super) fn emit(&mut self, topic: Topic, log_time: u64) -> Result<(), LogError> {
         let i = topic as usize;
         let header = mcap::records::MessageHeader {
