@@ -537,10 +537,7 @@ fn rss_sampler(pid: u32) -> std::thread::JoinHandle<Vec<u64>> {
     std::thread::spawn(move || {
         std::thread::sleep(Duration::from_secs(1));
         let mut out = Vec::new();
-        loop {
-            let Ok(status) = std::fs::read_to_string(format!("/proc/{pid}/status")) else {
-                break;
-            };
+        while let Ok(status) = std::fs::read_to_string(format!("/proc/{pid}/status")) {
             let Some(kib) = status
                 .lines()
                 .find_map(|l| l.strip_prefix("VmRSS:"))

@@ -122,9 +122,17 @@ fn check_set(base: &Path, expect_files: Option<usize>, every_cycles: Option<usiz
         let (cycles, times) = cycles_of(member);
         assert!(!cycles.is_empty(), "member {i} is empty");
         if let Some(every) = every_cycles {
-            // Cut by plant time: every member but the last holds exactly the duration's
-            // cycles; the last one the rest of the run and its final ramp.
-            if i + 1 < set.len() {
+            // Cut by plant time: every member but the first and the last holds exactly the
+            // duration's cycles; the first also the start-up cycles before plant time
+            // runs (connecting, armed: well under a second), the last the rest of the run
+            // and its final ramp.
+            if i == 0 && set.len() > 1 {
+                assert!(
+                    (every..every + 1000).contains(&cycles.len()),
+                    "member 0: {} cycles",
+                    cycles.len()
+                );
+            } else if i + 1 < set.len() {
                 assert_eq!(cycles.len(), every, "member {i}");
             } else {
                 assert!(

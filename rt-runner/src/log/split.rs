@@ -160,15 +160,16 @@ pub fn set_of(path: &Path) -> Result<Vec<PathBuf>, SplitError> {
     set_of_with(path, &read_metadata)
 }
 
+/// How [`set_of_with`] reads a member's `halfcar-hil` metadata.
+pub type MetadataReader<'a> =
+    &'a dyn Fn(&Path) -> Result<std::collections::BTreeMap<String, String>, SplitError>;
+
 /// [`set_of`] with the metadata read by `read_md` (e.g. a bounded, regular-file read for
 /// `report` and `info`); `read_md` is called for `path` and for the set's last member.
 ///
 /// # Errors
 /// As [`set_of`], and whatever `read_md` returns.
-pub fn set_of_with(
-    path: &Path,
-    read_md: &dyn Fn(&Path) -> Result<std::collections::BTreeMap<String, String>, SplitError>,
-) -> Result<Vec<PathBuf>, SplitError> {
+pub fn set_of_with(path: &Path, read_md: MetadataReader<'_>) -> Result<Vec<PathBuf>, SplitError> {
     let md = read_md(path)?;
     let Some(own) = md.get("split.index") else {
         return Ok(vec![path.to_path_buf()]);

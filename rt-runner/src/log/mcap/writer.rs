@@ -348,8 +348,9 @@ impl WriterState {
     /// True when `cycle` starts the next member: its plant time is a whole multiple of
     /// `--split-duration` after the run's first cycle, or the open member reached
     /// `--split-size`. Plant time (`sim_time_s`), not record time, so slipped cycles under
-    /// load do not cut a member short: every member but the last holds exactly the
-    /// duration's cycles. Never once the bench ramps down or is safe: the end of a run
+    /// load do not cut a member short: every member but the first (which also holds the
+    /// start-up cycles before plant time runs) and the last holds exactly the duration's
+    /// cycles. Never once the bench ramps down or is safe: the end of a run
     /// stays in the member where it began, beside the `/summary`, so a 30 s run split
     /// every 10 s is 3 files, not 3 and the final ramp.
     pub(super) fn should_rotate(&mut self, cycle: &CycleRecord) -> bool {
