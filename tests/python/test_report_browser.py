@@ -222,9 +222,10 @@ class ReportInBrowserTest(unittest.TestCase):
         rep = subprocess.run([self.exe, "report", cut], capture_output=True, text=True,
                              timeout=120)
         self.assertEqual(rep.returncode, 0, rep.stderr)
-        m = re.search(r"truncated file: recovered (\d+) cycles", rep.stdout)
+        m = re.search(r"truncated: recovered (\d+) of ~(\d+) cycles", rep.stdout)
         self.assertTrue(m, rep.stdout)
         self.assertGreater(int(m.group(1)), 0)
+        self.assertLess(int(m.group(1)), int(m.group(2)), rep.stdout)
         self.assertTrue(os.path.exists(os.path.join(self.dir, "cut.report", "report.html")))
 
     def test_every_time_history_marks_the_pothole_at_both_tyres(self):

@@ -15,7 +15,7 @@ pub struct ExampleArgs {}
 /// copy is saved (taplo would then report a schema it cannot load).
 const SCHEMA_HINT: &str =
     "# Editor completion (taplo): save `rt-runner schema > bench-config.schema.json` \
-next to this file\n# and put `#:schema ./bench-config.schema.json` on line 1.\n";
+next to this file\n# and make line 1 a taplo `#:schema` directive naming that file's path.\n";
 
 /// The text `rt-runner example` prints: [`EXAMPLE_CONFIG`] with its schema line replaced by
 /// [`SCHEMA_HINT`].
@@ -57,8 +57,12 @@ mod tests {
         let printed = printed_example();
         assert!(!printed.contains("#:schema ./"), "{printed}");
         assert!(printed.contains("rt-runner schema"));
-        let shipped = BenchConfig::from_toml(EXAMPLE_CONFIG, std::path::Path::new("/x")).unwrap();
-        let copy = BenchConfig::from_toml(&printed, std::path::Path::new("/x")).unwrap();
+        let mut shipped =
+            BenchConfig::from_toml(EXAMPLE_CONFIG, std::path::Path::new("/x")).unwrap();
+        let mut copy = BenchConfig::from_toml(&printed, std::path::Path::new("/x")).unwrap();
+        // The same config; only the text it came from differs (its first lines).
+        shipped.source_text.clear();
+        copy.source_text.clear();
         assert_eq!(format!("{shipped:?}"), format!("{copy:?}"));
     }
 }
