@@ -63,8 +63,20 @@ fn spawn_client(config: &Path, args: &[&str]) -> Proc {
 }
 
 /// Attempts of the closed loop: a run spoiled by a vCPU stall longer than the miss limit
-/// is repeated; a wrong controller fails every attempt.
-const ATTEMPTS: usize = 2;
+/// is repeated; a wrong controller fails every attempt. (CI once lost two attempts in a
+/// row to a 20 s window in which the Python process missed 8 % of its answers; each
+/// attempt now prints the hypervisor's steal time so such a window shows for what it is.)
+const ATTEMPTS: usize = 4;
+
+/// The machine's steal time so far, in clock ticks, per CPU (`/proc/stat`): time the
+/// hypervisor ran something else while this guest's vCPU wanted to run.
+fn steal_ticks() -> Vec<u64> {
+    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    stat.lines()
+        .filter(|l| l.starts_with("cpu") && l.as_bytes().get(3).is_some_and(u8::is_ascii_digit))
+        .map(|l| l.split_whitespace().nth(8).and_then(|v| v.parse().ok()).unwrap_or(0))
+        .collect()
+}
 
 #[test]
 fn python_controller_closes_a_10_s_loop_at_1_khz_like_in_process() {
@@ -79,20 +91,27 @@ fn python_controller_closes_a_10_s_loop_at_1_khz_like_in_process() {
 
     let mut failures = Vec::new();
     for attempt in 1..=ATTEMPTS {
+        let steal_before = steal_ticks();
         let mut py = spawn_client(&shm, &peer_cpu_args());
         let mut args = vec!["--duration", "10", "--no-log"];
         args.extend(runner_cpu_args());
         let (st, v, err) = run_json(&shm, &args);
+        let steal: Vec<u64> = steal_ticks()
+            .iter()
+            .zip(&steal_before)
+            .map(|(a, b)| a.saturating_sub(*b))
+            .collect();
         let c = &v["links"]["controller"];
         eprintln!(
-            "attempt {attempt}: end {}, answers {}, missed {}, late {}, rtt {}",
+            "attempt {attempt}: end {}, answers {}, missed {}, late {}, rtt {}, steal ticks per cpu {steal:?}",
             v["end_reason"], c["answers"], c["missed"], c["late"], c["rtt_us"]
         );
         if v["end_reason"] == "controller_lost" && c["peer_state"] == "alive" {
             failures.push(format!(
-                "safe state after {} misses (a stall)",
+                "safe state after {} misses (a stall; steal ticks per cpu {steal:?})",
                 v["counters"]["controller_missed"]
             ));
+            std::thread::sleep(Duration::from_secs(2));
             continue;
         }
         assert!(st.success(), "shm run failed ({st}):\n{err}\n{v}");
