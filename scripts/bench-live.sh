@@ -2,7 +2,7 @@
 # The live view's cost on the loop (issue 24): the same run with no live view (A) and with
 # `--live` and a subscribing Foxglove client (B, tests/ts/live-client.mjs, which subscribes
 # to every channel), interleaved A/B/A/B… so drift on a noisy machine cancels. Prints the
-# per-pair and median B/A ratios of `timing.exec.p99_us` and `timing.latency.p99_us` from
+# per-pair and median B/A ratios of `timing.exec.p99_ns` and `timing.latency.p99_ns` from
 # `run --json`. Bounds from the issue: exec ≤ 1.05, latency ≤ 1.1. No tuning, no asserts:
 # the numbers go in BENCHMARKS.md.
 #
@@ -42,7 +42,7 @@ import json, statistics, sys
 tmp, pairs = sys.argv[1], int(sys.argv[2])
 def t(p):
     v = json.load(open(p))
-    return v["timing"]["exec"]["p99_us"], v["timing"]["latency"]["p99_us"]
+    return v["timing"]["exec"]["p99_ns"] / 1e3, v["timing"]["latency"]["p99_ns"] / 1e3
 rows = []
 print(f"{'pair':>4} {'exec p99 A':>11} {'exec p99 B':>11} {'ratio':>6} {'lat p99 A':>10} {'lat p99 B':>10} {'ratio':>6} {'client msgs':>11}")
 for i in range(1, pairs + 1):
