@@ -16,6 +16,7 @@
 
 pub mod comfort;
 pub mod envelope;
+pub mod ident;
 pub mod integrator;
 pub mod kalman;
 pub mod lanes;
