@@ -25,7 +25,9 @@ use nalgebra::{Complex, Matrix3, Vector3};
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum IdentError {
     /// The stimulus and response records differ in length.
-    #[error("the stimulus has {input} samples and the response {output}: they must be the same record")]
+    #[error(
+        "the stimulus has {input} samples and the response {output}: they must be the same record"
+    )]
     LengthMismatch {
         /// Stimulus samples.
         input: usize,
@@ -155,7 +157,10 @@ pub fn welch_h1(
     let bins = n / 2 + 1;
     let (mut puu, mut pyy) = (vec![0.0; bins], vec![0.0; bins]);
     let mut puy = vec![Complex::new(0.0, 0.0); bins];
-    let (mut bu, mut by) = (vec![Complex::new(0.0, 0.0); n], vec![Complex::new(0.0, 0.0); n]);
+    let (mut bu, mut by) = (
+        vec![Complex::new(0.0, 0.0); n],
+        vec![Complex::new(0.0, 0.0); n],
+    );
     let mut segments = 0;
     let mut start = 0;
     while start + n <= input.len() {
@@ -466,7 +471,11 @@ mod tests {
         let a = (-2.0 * core::f64::consts::PI * bw_hz * DT_S).exp();
         let mut y = vec![0.0; u.len()];
         for k in 1..u.len() {
-            let uk = if k - 1 >= delay { u[k - 1 - delay] } else { 0.0 };
+            let uk = if k - 1 >= delay {
+                u[k - 1 - delay]
+            } else {
+                0.0
+            };
             y[k] = a * y[k - 1] + (1.0 - a) * gain * uk;
         }
         y
@@ -481,7 +490,11 @@ mod tests {
         let h = DT_S / sub as f64;
         let mut y = vec![0.0; u.len()];
         for k in 1..u.len() {
-            let uk = if k - 1 >= delay { u[k - 1 - delay] } else { 0.0 };
+            let uk = if k - 1 >= delay {
+                u[k - 1 - delay]
+            } else {
+                0.0
+            };
             for _ in 0..sub {
                 v += h * (wn * wn * (gain * uk - x) - 2.0 * zeta * wn * v);
                 x += h * v;
@@ -569,10 +582,7 @@ mod tests {
         let y = stimulus(30_000, 6);
         let frf = welch_h1(&u, &y, DT_S, WelchOptions::default()).unwrap();
         let e = fit_actuator(&frf, opts(OrderChoice::Auto)).unwrap_err();
-        assert!(
-            matches!(e, IdentError::TooFewCoherentBins { .. }),
-            "{e}"
-        );
+        assert!(matches!(e, IdentError::TooFewCoherentBins { .. }), "{e}");
         assert!(e.to_string().contains("coherence ≥ 0.9"), "{e}");
     }
 
@@ -582,7 +592,10 @@ mod tests {
         let o = WelchOptions::default();
         assert!(matches!(
             welch_h1(&u, &u[..4000], DT_S, o),
-            Err(IdentError::LengthMismatch { input: 4096, output: 4000 })
+            Err(IdentError::LengthMismatch {
+                input: 4096,
+                output: 4000
+            })
         ));
         let seg = WelchOptions {
             segment_len: 1000,

@@ -23,6 +23,9 @@ pub struct ControlSummary {
     pub observer: Option<plant::ObserverDesign>,
     /// The passive baseline of the same road, vehicle and horizon, computed offline.
     pub passive: Option<plant::RideMetrics>,
+    /// The designed loop's delay and gain margins (linear, no saturation), or why they
+    /// could not be computed; `None` in passive mode or when not asked for.
+    pub margins: Option<Result<plant::margins::Margins, String>>,
 }
 
 impl ControlSummary {
@@ -49,6 +52,7 @@ impl ControlSummary {
             lqr: setup.lqr.clone(),
             observer: setup.observer.clone(),
             passive,
+            margins: None,
         }
     }
 
@@ -68,7 +72,68 @@ impl ControlSummary {
                 "error_std": o.error_std,
             })),
             "passive_baseline": self.passive,
+            "margins": match &self.margins {
+                Some(Ok(m)) => json!(m),
+                Some(Err(why)) => json!({ "error": why }),
+                None => serde_json::Value::Null,
+            },
         })
+    }
+}
+
+/// The designed loop's margins in one line (`rt-runner margins` has the table).
+pub fn margins_text(m: &plant::margins::Margins) -> String {
+    let delay = match (m.delay_margin_cycles, m.delay_margin_ms) {
+        (Some(d), Some(ms)) => format!("{d} cycles = {ms:.1} ms of extra loop delay"),
+        _ => format!("none up to {} cycles", m.max_delay_cycles),
+    };
+    let low = m.gain_margin_low.map_or_else(
+        || format!("none down to ×{}", 1.0 / m.gain_cap),
+        |g| format!("×{g:.3}"),
+    );
+    let high = m.gain_margin_high.map_or_else(
+        || format!("none up to ×{}", m.gain_cap),
+        |g| format!("×{g:.3}"),
+    );
+    format!(
+        "margins of the designed loop (linear, no saturation): delay {delay}; gain {low} (low), {high} (high)"
+    )
+}
+
+/// The margins as log metadata keys (`margins.*`); empty without margins.
+pub fn margins_metadata(
+    margins: Option<&Result<plant::margins::Margins, String>>,
+) -> Vec<(String, String)> {
+    let opt = |v: Option<String>| v.unwrap_or_else(|| "none".to_owned());
+    match margins {
+        Some(Ok(m)) => vec![
+            (
+                "margins.delay_cycles".into(),
+                opt(m.delay_margin_cycles.map(|d| d.to_string())),
+            ),
+            (
+                "margins.delay_ms".into(),
+                opt(m.delay_margin_ms.map(|d| format!("{d}"))),
+            ),
+            (
+                "margins.max_delay_cycles".into(),
+                m.max_delay_cycles.to_string(),
+            ),
+            (
+                "margins.gain_low".into(),
+                opt(m.gain_margin_low.map(|g| format!("{g}"))),
+            ),
+            (
+                "margins.gain_high".into(),
+                opt(m.gain_margin_high.map(|g| format!("{g}"))),
+            ),
+            (
+                "margins.nominal_spectral_radius".into(),
+                format!("{}", m.nominal_spectral_radius),
+            ),
+        ],
+        Some(Err(why)) => vec![("margins.error".into(), why.clone())],
+        None => Vec::new(),
     }
 }
 
@@ -421,6 +486,15 @@ impl ControlSummary {
             for line in observer_design_text(o).lines() {
                 let _ = writeln!(s, "  {line}");
             }
+        }
+        match &self.margins {
+            Some(Ok(m)) => {
+                let _ = writeln!(s, "  {}", margins_text(m));
+            }
+            Some(Err(why)) => {
+                let _ = writeln!(s, "  margins: not computed: {why}");
+            }
+            None => {}
         }
         if let Some(p) = &self.passive {
             let pct = |a: f64, b: f64| (a / b - 1.0) * 100.0;

@@ -110,3 +110,58 @@ fn a_bad_config_is_refused_naming_the_file() {
     assert!(stderr.contains("no-such-config.toml"), "{stderr}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `run` prints the designed loop's margins with the design, puts them in `--json` and
+/// writes them to the log metadata: the same figures `rt-runner margins` computes, for the
+/// shipped LQR and for the paper's skyhook-PID (whose margin is far smaller).
+#[test]
+fn run_reports_the_margins_in_its_output_and_log_metadata() {
+    let dir = std::env::temp_dir().join(format!("halfcar-margins-run-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let shipped = shipped();
+    let paper = Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs/paper-40kmh.toml");
+    let mut delays = Vec::new();
+    for cfg in [shipped, paper] {
+        let p = cfg.to_str().unwrap();
+        let expected = json(&rt_runner(&["margins", p, "--json"]));
+        let expected = &expected["laws"][0]["margins"];
+        let log = dir.join("run.mcap");
+        let out = rt_runner(&[
+            "run",
+            p,
+            "--duration",
+            "1s",
+            "--json",
+            "--log",
+            log.to_str().unwrap(),
+            "--overwrite",
+        ]);
+        let v = json(&out);
+        assert_eq!(&v["control"]["margins"], expected, "{}", cfg.display());
+        let text = String::from_utf8_lossy(&out.stderr);
+        let ms = expected["delay_margin_ms"].as_f64().unwrap();
+        let info = json(&rt_runner(&["info", log.to_str().unwrap(), "--json"]));
+        let md = info.to_string();
+        assert!(
+            md.contains(&format!("\"margins.delay_ms\":\"{ms}\"")),
+            "log metadata of {}: {md}",
+            cfg.display()
+        );
+        let plain = rt_runner(&["run", p, "--duration", "1s", "--no-log"]);
+        let plain = String::from_utf8_lossy(&plain.stdout).to_string() + &text;
+        assert!(
+            plain.contains(&format!(
+                "margins of the designed loop (linear, no saturation): delay {} cycles",
+                expected["delay_margin_cycles"]
+            )),
+            "{plain}"
+        );
+        delays.push(ms);
+    }
+    assert!(
+        delays[1] < delays[0] / 4.0,
+        "the paper's PID has the smaller margin: {delays:?}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

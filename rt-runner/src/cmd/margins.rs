@@ -138,6 +138,19 @@ fn table(cfg_name: &str, cfg: &BenchConfig, laws: &[LawMargins]) -> String {
     s
 }
 
+/// The margins of the config's own law with the default scan (what `run` and `tune`
+/// print with the design and `run` writes to the log metadata); `None` in passive mode.
+pub fn design_margins(cfg: &BenchConfig) -> Option<Result<Margins, String>> {
+    let law = configured_law(cfg)?;
+    Some(
+        broken_loop(cfg, law)
+            .map_err(|e| e.to_string())
+            .and_then(|l| {
+                pm::margins(&l, &MarginOptions::default()).map_err(|e| format!("law {law}: {e}"))
+            }),
+    )
+}
+
 /// `rt-runner margins`.
 pub fn main(args: &MarginsArgs) -> CmdResult {
     let refused = |e: crate::config::ConfigError| CmdError::refused(e.to_string());

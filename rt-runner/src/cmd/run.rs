@@ -558,7 +558,11 @@ fn finish_report(
     let control = cfg
         .model_setup()
         .ok()
-        .map(|setup| crate::report::ControlSummary::of(&setup, horizon_s, cfg.road.speed_kmh));
+        .map(|setup| crate::report::ControlSummary::of(&setup, horizon_s, cfg.road.speed_kmh))
+        .map(|mut c| {
+            c.margins = crate::cmd::margins::design_margins(cfg);
+            c
+        });
     let mut report = RunReport {
         control,
         run: o,
@@ -583,6 +587,9 @@ fn finish_report(
         md.insert("policy_obtained".into(), report.run.rt.policy.to_string());
         md.insert("scheduling".into(), report.run.rt.to_string());
         md.insert("end_reason".into(), end_reason.as_str().into());
+        md.extend(crate::report::margins_metadata(
+            report.control.as_ref().and_then(|c| c.margins.as_ref()),
+        ));
         let partial = logger.file_path().to_path_buf();
         let sink = logger.sink();
         let mut summary = report.to_json();

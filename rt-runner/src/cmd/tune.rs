@@ -84,6 +84,15 @@ pub fn main(args: &TuneArgs) -> CmdResult {
         text.push('\n');
         text.push_str(&crate::report::lqr_design_text(&d));
     }
+    match crate::cmd::margins::design_margins(&best) {
+        Some(Ok(m)) => {
+            let _ = writeln!(text, "{}", crate::report::margins_text(&m));
+        }
+        Some(Err(why)) => {
+            let _ = writeln!(text, "margins: not computed: {why}");
+        }
+        None => {}
+    }
     text.push('\n');
     text.push_str(&tune::robustness_report(&best).map_err(|e| CmdError::refused(e.to_string()))?);
     let _ = writeln!(text, "\n{:.1} s wall time", t0.elapsed().as_secs_f64());
