@@ -8,6 +8,7 @@ pub mod cmd;
 pub mod config;
 pub mod live;
 pub mod log;
+pub mod margins;
 pub mod offline;
 pub mod output;
 pub(crate) mod paper;

@@ -7,7 +7,9 @@
 //! plus the average reduction, minus penalties for a worst RMS
 //! reduction below `tune.min_rms_reduction`, a pitch reduction below
 //! `tune.min_pitch_reduction`, a tyre-force RMS increase above
-//! `tune.max_tyre_force_increase`, and a run that did not settle (divergence).
+//! `tune.max_tyre_force_increase`, and a run that did not settle (divergence). With
+//! `tune.min_delay_margin_ms`, a candidate whose designed loop has a smaller delay margin
+//! ([`crate::margins`]) is penalised too.
 
 use std::fmt::Write as _;
 
@@ -159,6 +161,22 @@ pub fn score(cfg: &BenchConfig, rs: &[SpeedResult]) -> f64 {
         s = -10.0;
     }
     s
+}
+
+/// The penalty of `candidate` under `base`'s `tune.min_delay_margin_ms`: 4 × the relative
+/// shortfall of its delay margin (0 when the constraint is off or met; a loop whose
+/// margins cannot be computed is penalised as if it had none).
+pub fn margin_penalty(base: &BenchConfig, candidate: &BenchConfig) -> f64 {
+    let min_ms = base.tune.min_delay_margin_ms;
+    if min_ms <= 0.0 {
+        return 0.0;
+    }
+    let margin_ms = match crate::margins::design_margins(candidate) {
+        Some(Ok(m)) => m.delay_margin_ms.unwrap_or(f64::INFINITY),
+        Some(Err(_)) => 0.0,
+        None => f64::INFINITY,
+    };
+    4.0 * ((min_ms - margin_ms) / min_ms).max(0.0)
 }
 
 /// A parameter of the search: its config name, log10 bounds.
@@ -313,7 +331,7 @@ pub fn tune(
             set(&mut c, p.name, from_log(p, xi));
         }
         match evaluate(&c) {
-            Ok(rs) => -score(cfg, &rs),
+            Ok(rs) => -score(cfg, &rs) + margin_penalty(cfg, &c),
             Err(_) => 10.0,
         }
     };
@@ -674,5 +692,29 @@ mod tests {
             "{}",
             snippet(&cfg)
         );
+    }
+
+    /// The delay-margin constraint penalises the paper's skyhook-PID (a 2 ms margin on the
+    /// paper's actuator) under a 5 ms floor, in proportion to the shortfall, and not the
+    /// shipped LQR (27 ms); it is off at 0.
+    #[test]
+    fn the_delay_margin_constraint_penalises_only_a_short_margin() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs");
+        let pid = BenchConfig::load(&root.join("paper-40kmh.toml")).unwrap();
+        let lqr = BenchConfig::load(&root.join("pothole-40kmh.toml")).unwrap();
+        let mut base = pid.clone();
+        assert_eq!(margin_penalty(&base, &pid), 0.0, "off by default");
+        base.tune.min_delay_margin_ms = 5.0;
+        let pid_ms = crate::margins::design_margins(&pid)
+            .unwrap()
+            .unwrap()
+            .delay_margin_ms
+            .unwrap();
+        let p = margin_penalty(&base, &pid);
+        assert!(
+            (p - 4.0 * (5.0 - pid_ms) / 5.0).abs() < 1e-12 && p > 0.0,
+            "{p} for a {pid_ms} ms margin"
+        );
+        assert_eq!(margin_penalty(&base, &lqr), 0.0);
     }
 }

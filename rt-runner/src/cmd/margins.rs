@@ -5,11 +5,10 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use controller::{ControllerMode, ErrorSignal};
-use plant::margins::{self as pm, BrokenLoop, MarginOptions, Margins, PidLoop};
-use plant::{HalfCarModel, ObserverKind};
+use plant::margins::{self as pm, MarginOptions, Margins};
 
-use crate::config::{BenchConfig, ControlLawKind};
+use crate::config::BenchConfig;
+use crate::margins::{broken_loop, configured_law};
 use crate::process::{self, CmdError, CmdResult, Exit};
 
 /// Options of `rt-runner margins`.
@@ -38,54 +37,6 @@ struct LawMargins {
     /// The config's own law (the one `run` runs).
     configured: bool,
     margins: Margins,
-}
-
-/// The configured law's name, or `None` in passive mode (no loop).
-fn configured_law(cfg: &BenchConfig) -> Option<&'static str> {
-    match (cfg.controller.mode, cfg.controller.law) {
-        (ControllerMode::Passive, _) => None,
-        (_, ControlLawKind::SkyhookPid) => Some("skyhook_pid"),
-        (_, ControlLawKind::Lqr) if cfg.controller.observer.kind == ObserverKind::Kalman => {
-            Some("lqg")
-        }
-        (_, ControlLawKind::Lqr) => Some("lqr"),
-    }
-}
-
-/// The loop of `law` on the config's car and actuator; errors name the key.
-fn broken_loop(cfg: &BenchConfig, law: &str) -> Result<BrokenLoop, CmdError> {
-    let refused = |e: crate::config::ConfigError| CmdError::refused(e.to_string());
-    let (vehicle, _) = cfg.vehicle().map_err(refused)?;
-    let model = HalfCarModel::new(&vehicle);
-    let bandwidth_hz = cfg.actuator.bandwidth_hz;
-    Ok(match law {
-        "skyhook_pid" => {
-            let g = cfg.controller.gains();
-            let pid = PidLoop {
-                kp: g.kp,
-                ki: g.ki,
-                kd: g.kd,
-                derivative_filter_n: g.derivative_filter_n,
-                absolute: cfg.controller.error_signal == ErrorSignal::Absolute,
-            };
-            BrokenLoop::skyhook_pid(&model, &pid, cfg.dt_s(), bandwidth_hz)
-        }
-        "lqr" => BrokenLoop::lqr(
-            &model,
-            &cfg.lqr_design(&vehicle).map_err(refused)?,
-            bandwidth_hz,
-        ),
-        _ => {
-            let lqr = cfg.lqr_design(&vehicle).map_err(refused)?;
-            let spec = plant::ObserverSpec {
-                kind: ObserverKind::Kalman,
-                ..cfg.controller.observer
-            };
-            let obs = plant::kalman::design_observer(&model, &spec, cfg.dt_s())
-                .map_err(|e| CmdError::refused(format!("controller.observer: {e}")))?;
-            BrokenLoop::lqg(&lqr, &obs, bandwidth_hz)
-        }
-    })
 }
 
 fn fmt_delay(m: &Margins) -> String {
@@ -138,19 +89,6 @@ fn table(cfg_name: &str, cfg: &BenchConfig, laws: &[LawMargins]) -> String {
     s
 }
 
-/// The margins of the config's own law with the default scan (what `run` and `tune`
-/// print with the design and `run` writes to the log metadata); `None` in passive mode.
-pub fn design_margins(cfg: &BenchConfig) -> Option<Result<Margins, String>> {
-    let law = configured_law(cfg)?;
-    Some(
-        broken_loop(cfg, law)
-            .map_err(|e| e.to_string())
-            .and_then(|l| {
-                pm::margins(&l, &MarginOptions::default()).map_err(|e| format!("law {law}: {e}"))
-            }),
-    )
-}
-
 /// `rt-runner margins`.
 pub fn main(args: &MarginsArgs) -> CmdResult {
     let refused = |e: crate::config::ConfigError| CmdError::refused(e.to_string());
@@ -177,7 +115,7 @@ pub fn main(args: &MarginsArgs) -> CmdResult {
     };
     let mut out = Vec::new();
     for law in laws {
-        let l = broken_loop(&cfg, law)?;
+        let l = broken_loop(&cfg, law).map_err(CmdError::refused)?;
         let margins = pm::margins(&l, &options)
             .map_err(|e| CmdError::refused(format!("{}: law {law}: {e}", args.config.display())))?;
         out.push(LawMargins {

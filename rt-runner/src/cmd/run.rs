@@ -560,7 +560,7 @@ fn finish_report(
         .ok()
         .map(|setup| crate::report::ControlSummary::of(&setup, horizon_s, cfg.road.speed_kmh))
         .map(|mut c| {
-            c.margins = crate::cmd::margins::design_margins(cfg);
+            c.margins = crate::margins::design_margins(cfg);
             c
         });
     let mut report = RunReport {

@@ -84,7 +84,7 @@ pub fn main(args: &TuneArgs) -> CmdResult {
         text.push('\n');
         text.push_str(&crate::report::lqr_design_text(&d));
     }
-    match crate::cmd::margins::design_margins(&best) {
+    match crate::margins::design_margins(&best) {
         Some(Ok(m)) => {
             let _ = writeln!(text, "{}", crate::report::margins_text(&m));
         }

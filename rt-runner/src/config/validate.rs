@@ -505,6 +505,13 @@ impl BenchConfig {
             -1.0,
             10.0,
             "a fraction from -1 to 10 (1 is +100%)",
+        )?;
+        finite_in(
+            "tune.min_delay_margin_ms",
+            t.min_delay_margin_ms,
+            0.0,
+            1000.0,
+            "a delay in ms from 0 (off) to 1000",
         )
     }
 

@@ -51,6 +51,9 @@ pub struct TuneSection {
     /// What the score's worst and average reductions are of (the `min_rms_reduction`
     /// floor stays on the plain RMS).
     pub objective: TuneObjective,
+    /// The smallest delay margin of the designed loop a candidate may have, ms
+    /// (penalised below; 0 turns the constraint off). See `rt-runner margins`.
+    pub min_delay_margin_ms: f64,
 }
 
 /// `tune.objective`: the ride quantity whose reduction against passive the search
@@ -91,6 +94,7 @@ impl Default for TuneSection {
             min_pitch_reduction: 0.5,
             max_tyre_force_increase: 0.5,
             objective: TuneObjective::Rms,
+            min_delay_margin_ms: 0.0,
         }
     }
 }
