@@ -7,6 +7,8 @@
 //!   are designed offline (`plant::lqr`, `plant::kalman`); here they only run.
 //! - The hydraulic actuator model (Section III-L; [`actuator`]), the command safety
 //!   envelope ([`envelope`]) and the pure logic of the rig interlocks ([`interlock`]).
+//! - [`rig_dynamics`]: a rig whose actuator is not the nominal model (gain error, another
+//!   order, deadband, extra delay), for commissioning tests without hardware.
 //! - [`lanes`]: actuators, envelopes and laws as structures of arrays over `L` cases, for
 //!   the batched study cycle.
 //!
@@ -21,6 +23,7 @@ pub mod interlock;
 pub mod lanes;
 pub mod observer;
 pub mod pid;
+pub mod rig_dynamics;
 pub mod skyhook;
 pub mod state_feedback;
 
@@ -32,6 +35,7 @@ pub use interlock::{
 };
 pub use observer::{KalmanObserver, ObservedStateFeedback};
 pub use pid::{Pid, PidGains, PidTerms};
+pub use rig_dynamics::{RigActuator, RigDynamics, ValveOrder, MAX_RIG_DELAY_CYCLES};
 pub use skyhook::{ControllerMode, ControllerOutput, ErrorSignal, SkyhookPid, SuspensionSensors};
 pub use state_feedback::{
     ControlLaw, StateFeedback, WeightedStateFeedback, WkFilter, WkState, WK_STATES,

@@ -471,11 +471,7 @@ mod tests {
         let a = (-2.0 * core::f64::consts::PI * bw_hz * DT_S).exp();
         let mut y = vec![0.0; u.len()];
         for k in 1..u.len() {
-            let uk = if k - 1 >= delay {
-                u[k - 1 - delay]
-            } else {
-                0.0
-            };
+            let uk = if k > delay { u[k - 1 - delay] } else { 0.0 };
             y[k] = a * y[k - 1] + (1.0 - a) * gain * uk;
         }
         y
@@ -490,11 +486,7 @@ mod tests {
         let h = DT_S / sub as f64;
         let mut y = vec![0.0; u.len()];
         for k in 1..u.len() {
-            let uk = if k - 1 >= delay {
-                u[k - 1 - delay]
-            } else {
-                0.0
-            };
+            let uk = if k > delay { u[k - 1 - delay] } else { 0.0 };
             for _ in 0..sub {
                 v += h * (wn * wn * (gain * uk - x) - 2.0 * zeta * wn * v);
                 x += h * v;

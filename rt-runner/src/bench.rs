@@ -47,7 +47,7 @@ impl InProcessBench {
     pub fn in_process(setup: &ModelSetup, safety: SafetyLimits) -> Self {
         Bench::new(
             setup,
-            InProcessActuators::new(setup.actuator, setup.dt_s),
+            InProcessActuators::with_rig(setup.actuator, setup.rig, setup.dt_s),
             InProcessController(setup.control_law()),
             safety,
         )

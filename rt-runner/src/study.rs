@@ -306,6 +306,16 @@ impl Study {
             .unwrap_or_default();
         let base = BenchConfig::from_toml(&base_text, &base_dir)
             .map_err(|e| err("base", format!("{}: {e}", base_path.display())))?;
+        if base.virtual_rig.is_some() {
+            // The study's lean and batched cycles model the nominal actuator only.
+            return Err(err(
+                "base",
+                format!(
+                    "{}: `[virtual_rig]` is not modelled by the study's offline cycle (the nominal actuator only); remove it from the base config",
+                    base_path.display()
+                ),
+            ));
+        }
         if file.factors.is_empty() {
             return Err(err("factor", "a study needs at least one [[factor]]"));
         }

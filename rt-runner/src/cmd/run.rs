@@ -266,7 +266,11 @@ pub fn run(cfg: &BenchConfig, ctx: &RunContext) -> Result<RunReport, CmdError> {
     let controller_peer = peer(crate::transport::shm::PeerSlot::Controller);
     match cfg.run.actuators {
         Placement::InProcess => with_controller(cfg, &setup, controller_peer, ctx, |_| {
-            Ok(InProcessActuators::new(setup.actuator, setup.dt_s))
+            Ok(InProcessActuators::with_rig(
+                setup.actuator,
+                setup.rig,
+                setup.dt_s,
+            ))
         }),
         Placement::Can => with_controller(cfg, &setup, controller_peer, ctx, |sink| {
             let mut link = crate::transport::can::open(cfg)?;

@@ -143,6 +143,9 @@ pub struct BenchConfig {
     /// iceoryx2 shared-memory transport.
     #[serde(default)]
     pub shm: ShmSection,
+    /// The in-process actuators' true dynamics, when they differ from `[actuator]`.
+    #[serde(default)]
+    pub virtual_rig: Option<VirtualRigSection>,
     /// Directory of the config file, for resolving relative paths (not a TOML key).
     #[serde(skip)]
     pub base_dir: PathBuf,

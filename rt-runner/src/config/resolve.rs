@@ -244,6 +244,8 @@ pub struct ModelSetup {
     pub lqr: Option<plant::LqrDesign>,
     /// The Kalman observer when `controller.observer.kind = "kalman"` (with `lqr`).
     pub observer: Option<plant::ObserverDesign>,
+    /// The in-process rig's true dynamics (`[virtual_rig]`); `None`: the nominal model.
+    pub rig: Option<controller::RigDynamics>,
 }
 
 impl BenchConfig {
@@ -471,6 +473,12 @@ impl BenchConfig {
             gains: self.controller.gains(),
             actuator: self.actuator.limits(),
             dt_s: self.dt_s(),
+            // Validated at load; a config built in code that skipped validation gets the
+            // nominal rig rather than a half-built one.
+            rig: self
+                .virtual_rig
+                .as_ref()
+                .and_then(|v| v.dynamics(&self.actuator.limits(), self.run.period_us).ok()),
         }
     }
 }

@@ -180,7 +180,27 @@ impl BenchConfig {
         self.validate_safety()?;
         self.validate_offline()?;
         self.validate_topology()?;
+        self.validate_virtual_rig()?;
         Ok(designs)
+    }
+
+    /// `[virtual_rig]`: only for in-process actuators (a CAN or shm rig is real, or
+    /// rig-sim with its own flags), and every key in range.
+    fn validate_virtual_rig(&self) -> Result<(), ConfigError> {
+        let Some(v) = &self.virtual_rig else {
+            return Ok(());
+        };
+        if self.run.actuators != crate::config::Placement::InProcess {
+            return Err(ConfigError::new(
+                "virtual_rig",
+                format!(
+                    "applies to run.actuators = \"in-process\" only (this config: {}); the dynamics of rig-sim are its --bandwidth-hz, --delay-us and mismatch flags",
+                    serde_json::to_string(&self.run.actuators).unwrap_or_default()
+                ),
+            ));
+        }
+        v.dynamics(&self.actuator.limits(), self.run.period_us)
+            .map(|_| ())
     }
 
     /// `[run]`: duration, period and bench id.

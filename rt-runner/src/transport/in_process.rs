@@ -1,7 +1,8 @@
 //! The default topology: the actuators and the controller inside the runner process.
 
 use controller::{
-    ActuatorCommand, ActuatorLimits, ActuatorModel, ControlLaw, ControllerOutput, SuspensionSensors,
+    ActuatorCommand, ActuatorLimits, ActuatorModel, ControlLaw, ControllerOutput, RigActuator,
+    RigDynamics, SuspensionSensors,
 };
 
 use super::{ActuatorFeedback, ActuatorLink, ControllerLink, LinkFault, RigReport};
@@ -13,18 +14,32 @@ use super::{ActuatorFeedback, ActuatorLink, ControllerLink, LinkFault, RigReport
 /// rig has, so in-process and CAN runs of one config are comparable.
 #[derive(Debug, Clone)]
 pub struct InProcessActuators {
-    models: [ActuatorModel; 2],
+    models: VirtualRig,
     pending: ActuatorCommand,
+}
+
+/// The simulated rig: the nominal model, or `[virtual_rig]`'s true dynamics.
+#[derive(Debug, Clone)]
+enum VirtualRig {
+    Nominal([ActuatorModel; 2]),
+    Mismatched(Box<[RigActuator; 2]>),
 }
 
 impl InProcessActuators {
     /// Two actuators with `limits`, stepped every `dt_s`.
     pub fn new(limits: ActuatorLimits, dt_s: f64) -> Self {
+        Self::with_rig(limits, None, dt_s)
+    }
+
+    /// Two actuators with `limits` whose true dynamics are `rig` (`None`: the nominal
+    /// model, exactly as [`Self::new`]).
+    pub fn with_rig(limits: ActuatorLimits, rig: Option<RigDynamics>, dt_s: f64) -> Self {
+        let models = match rig {
+            None => VirtualRig::Nominal([ActuatorModel::new(limits, dt_s); 2]),
+            Some(d) => VirtualRig::Mismatched(Box::new([RigActuator::new(limits, d, dt_s); 2])),
+        };
         Self {
-            models: [
-                ActuatorModel::new(limits, dt_s),
-                ActuatorModel::new(limits, dt_s),
-            ],
+            models,
             pending: ActuatorCommand::default(),
         }
     }
@@ -37,14 +52,20 @@ impl ActuatorLink for InProcessActuators {
         _deadline_ns: u64,
     ) -> Result<ActuatorFeedback, LinkFault> {
         let mut f = [0.0; 2];
-        for (i, m) in self.models.iter_mut().enumerate() {
-            // A disabled actuator produces no force command.
-            let cmd = if self.pending.enabled[i] {
-                self.pending.force_n[i]
-            } else {
-                0.0
-            };
-            f[i] = m.step(cmd);
+        // A disabled actuator produces no force command.
+        let p = &self.pending;
+        let cmd = |i: usize| if p.enabled[i] { p.force_n[i] } else { 0.0 };
+        match &mut self.models {
+            VirtualRig::Nominal(m) => {
+                for (i, m) in m.iter_mut().enumerate() {
+                    f[i] = m.step(cmd(i));
+                }
+            }
+            VirtualRig::Mismatched(m) => {
+                for (i, m) in m.iter_mut().enumerate() {
+                    f[i] = m.step(cmd(i));
+                }
+            }
         }
         Ok(ActuatorFeedback {
             measured_force_n: f,
