@@ -6,6 +6,7 @@
 //! | `mod.rs` | [`LiveOptions`], [`LiveView`]: the server, the stop service, the parameters |
 //! | `tap.rs` | [`LiveTap`]: decimation with min/max envelopes, `/bench/status` |
 //! | `gate.rs` | the front door: token check, client addresses, bounded per-client queues |
+//! | `tune.rs` | `--live-tune`'s whitelist, its check, the lock-free hand-off to the loop |
 //!
 //! # Threads
 //!
@@ -33,6 +34,7 @@
 mod gate;
 mod params;
 mod tap;
+pub mod tune;
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
