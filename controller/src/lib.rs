@@ -34,7 +34,7 @@ pub use observer::{KalmanObserver, ObservedStateFeedback};
 pub use pid::{Pid, PidGains, PidTerms};
 pub use skyhook::{ControllerMode, ControllerOutput, ErrorSignal, SkyhookPid, SuspensionSensors};
 pub use state_feedback::{
-    ControlLaw, StateFeedback, WeightedStateFeedback, WkFilter, WkState, WK_STATES,
+    ControlLaw, LawTuning, StateFeedback, WeightedStateFeedback, WkFilter, WkState, WK_STATES,
 };
 
 /// A controller or actuator parameter outside its allowed range.

@@ -237,6 +237,19 @@ impl WeightedStateFeedback {
     }
 }
 
+/// What `--live-tune` may change on a running law ([`ControlLaw::retune`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LawTuning {
+    /// Skyhook-PID Kp, N/(m/s).
+    pub kp: f64,
+    /// Skyhook-PID Ki, N/m.
+    pub ki: f64,
+    /// Skyhook-PID Kd, N·s²/m.
+    pub kd: f64,
+    /// 0–1 scale on a state-feedback law's output.
+    pub output_scale: f64,
+}
+
 /// The control law a bench runs: the paper's skyhook-PID or full-state feedback.
 // The LQG variant carries its observer's matrices (about 2 KB). Boxing it would need a heap,
 // which the ECU build does not have; the law is built once per run and never moved per cycle.
@@ -263,6 +276,33 @@ impl ControlLaw {
             ControlLaw::StateFeedback(c) => c.update(s),
             ControlLaw::WeightedStateFeedback(c) => c.update(s),
             ControlLaw::ObservedStateFeedback(c) => c.update(s),
+        }
+    }
+
+    /// Applies what `--live-tune` may change at a cycle boundary: the skyhook-PID's
+    /// Kp, Ki, Kd (bumpless, [`SkyhookPid::set_gains`]; N and Kb kept) or the state
+    /// feedback's output scale ([`StateFeedback::set_output_scale`]). The values that do
+    /// not belong to this law are ignored; unchanged gains are not touched.
+    ///
+    /// # Errors
+    /// [`crate::LimitError`] from the setter: nothing changes.
+    pub fn retune(&mut self, t: &LawTuning) -> Result<(), crate::LimitError> {
+        match self {
+            ControlLaw::SkyhookPid(c) => {
+                let g = *c.gains();
+                if (g.kp, g.ki, g.kd) == (t.kp, t.ki, t.kd) {
+                    return Ok(());
+                }
+                c.set_gains(crate::PidGains {
+                    kp: t.kp,
+                    ki: t.ki,
+                    kd: t.kd,
+                    ..g
+                })
+            }
+            ControlLaw::StateFeedback(c) => c.set_output_scale(t.output_scale),
+            ControlLaw::WeightedStateFeedback(c) => c.feedback.set_output_scale(t.output_scale),
+            ControlLaw::ObservedStateFeedback(c) => c.feedback.set_output_scale(t.output_scale),
         }
     }
 
@@ -304,6 +344,47 @@ impl From<StateFeedback> for ControlLaw {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn retune_changes_the_laws_own_values_only() {
+        let g = crate::PidGains::PAPER;
+        let sky = SkyhookPid::new(
+            crate::ControllerMode::Active,
+            crate::ErrorSignal::Relative,
+            g,
+            1e-3,
+            5_000.0,
+        );
+        let mut law = ControlLaw::from(sky);
+        let t = LawTuning {
+            kp: 900.0,
+            ki: g.ki,
+            kd: g.kd,
+            output_scale: 0.5,
+        };
+        law.retune(&t).unwrap();
+        let ControlLaw::SkyhookPid(c) = &law else {
+            unreachable!()
+        };
+        assert_eq!(
+            (c.gains().kp, c.gains().derivative_filter_n),
+            (900.0, g.derivative_filter_n)
+        );
+        let bad = LawTuning { kd: -1.0, ..t };
+        assert!(law.retune(&bad).is_err());
+        let mut sf = ControlLaw::from(StateFeedback::new([[1.0; 8]; 2], [[0.0; 2]; 2], 5_000.0));
+        sf.retune(&t).unwrap();
+        let ControlLaw::StateFeedback(c) = &sf else {
+            unreachable!()
+        };
+        assert_eq!(c.output_scale(), 0.5);
+        assert!(sf
+            .retune(&LawTuning {
+                output_scale: 2.0,
+                ..t
+            })
+            .is_err());
+    }
 
     #[test]
     fn the_output_scale_multiplies_the_request_and_refuses_outside_0_to_1() {

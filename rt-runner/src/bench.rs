@@ -148,6 +148,26 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
         self.controller.shutdown();
     }
 
+    /// `--live-tune`, at a cycle boundary: the law's tunable values; `false` when the law
+    /// runs elsewhere (or refused them) and kept its own. No allocation.
+    #[inline]
+    pub fn retune_law(&mut self, law: &controller::LawTuning) -> bool {
+        self.controller.retune(law)
+    }
+
+    /// `--live-tune`, at a cycle boundary: tightened command limits, coming down at the
+    /// slew limit ([`CommandEnvelope::tighten`]); `false`: refused as a loosening, nothing
+    /// changed. No allocation.
+    #[inline]
+    pub fn tighten_limits(&mut self, max_force_n: f64, max_slew_n_per_s: f64) -> bool {
+        self.envelope.tighten(max_force_n, max_slew_n_per_s).is_ok()
+    }
+
+    /// The command envelope (its limits in use).
+    pub fn envelope(&self) -> &CommandEnvelope {
+        &self.envelope
+    }
+
     /// Leaves force control: a ramp to zero at the slew limit, or, before force control
     /// was ever enabled, straight to Safe (nothing to ramp). Idempotent; the first
     /// reason is kept.

@@ -11,6 +11,7 @@ use plant::RideMetrics;
 
 use crate::bench::{Bench, BenchCounters, BenchPhase, SafeReason, Trip};
 use crate::config::{BenchConfig, LogErrorAction, OverrunName};
+use crate::live::tune::TuneReader;
 use crate::log::mcap::LogSink;
 use crate::log::record::{FaultRecord, LogMessage, TimingRecord};
 use crate::rt::timing::{TimingStats, TimingSummary};
@@ -55,6 +56,8 @@ pub struct RtLoop<A: ActuatorLink, C: ControllerLink> {
     stop_on_log_error: bool,
     /// Overrun-ratio and time-base-slip limits (`rt::guard`).
     guard: TimingGuard,
+    /// `--live-tune`: accepted parameter changes, taken at the start of a cycle.
+    tune: Option<TuneReader>,
 }
 
 impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
@@ -84,7 +87,13 @@ impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
             answer_budget_ns: (period_ns * 8) / 10,
             stop_on_log_error: cfg.log.on_error == LogErrorAction::Stop,
             guard: TimingGuard::new(TimingLimits::from_scheduling(&cfg.scheduling), period_ns),
+            tune: None,
         }
+    }
+
+    /// `--live-tune`: take the changes the live view publishes, at the start of a cycle.
+    pub fn set_tune(&mut self, reader: TuneReader) {
+        self.tune = Some(reader);
     }
 
     fn fault(&self, kind: &'static str, detail: i64) {
@@ -140,6 +149,16 @@ impl<A: ActuatorLink, C: ControllerLink> RtLoop<A, C> {
         }
         if self.bench.plant_cycles() >= self.run_cycles {
             self.bench.request_safe_state(SafeReason::Completed);
+        }
+        if let Some(tune) = self.tune.as_mut() {
+            // A cycle boundary: one atomic load unless a change is waiting.
+            let cycle = self.bench.cycles();
+            tune.poll(
+                cycle,
+                &mut self.bench,
+                |b, law| b.retune_law(law),
+                |b, force_n, slew_n_per_s| b.tighten_limits(force_n, slew_n_per_s),
+            );
         }
         let deadline_ns = wake.scheduled_ns + self.answer_budget_ns;
         let mut rec = self.bench.cycle(wake.scheduled_ns, deadline_ns);

@@ -512,6 +512,12 @@ pub struct LiveArgs {
     /// advertised.
     #[arg(long, value_name = "FILE", requires = "live")]
     pub live_token_file: Option<PathBuf>,
+    /// Make a short whitelist of parameters writable while running (controller.kp/ki/kd,
+    /// live.output_scale, and actuator.max_force_n / max_slew_n_per_s, which may only be
+    /// lowered); every change is checked by the config validator and written to
+    /// `/params`. Needs --live and --live-token-file.
+    #[arg(long)]
+    pub live_tune: bool,
 }
 
 impl LiveArgs {
@@ -520,6 +526,11 @@ impl LiveArgs {
     /// # Errors
     /// A token file that cannot be read or is empty, naming the flag and the file.
     pub fn options(&self) -> Result<Option<crate::live::LiveOptions>, CmdError> {
+        if self.live_tune && (self.live.is_none() || self.live_token_file.is_none()) {
+            return Err(CmdError::refused(
+                "--live-tune needs --live and --live-token-file: parameters are never writable without a token",
+            ));
+        }
         let Some(addr) = self.live else {
             return Ok(None);
         };
@@ -551,6 +562,7 @@ impl LiveArgs {
             addr,
             rate_hz: self.live_rate_hz,
             gate,
+            tune: self.live_tune,
         }))
     }
 }

@@ -360,6 +360,11 @@ where
     // The main thread's answer once the run is accepted: start (the log exists) or not.
     let (tx_go, rx_go) = std::sync::mpsc::channel::<bool>();
     let loop_live = live.clone();
+    // `--live-tune`: the loop takes accepted changes at its cycle boundaries.
+    let tune = view
+        .as_ref()
+        .and_then(LiveView::tune_slot)
+        .map(|slot| crate::live::tune::TuneReader::new(slot, cfg));
     let result = std::thread::scope(|scope| {
         let handle = std::thread::Builder::new()
             .name("halfcar-rt".into())
@@ -388,6 +393,9 @@ where
                     return None;
                 }
                 let mut lp = RtLoop::new(bench, cfg, sink, loop_live);
+                if let Some(t) = tune {
+                    lp.set_tune(t);
+                }
                 let mut pacer = CyclePacer::new(period_ns, wake);
                 Some(run_loop(&mut pacer, &mut lp, stop, rt))
             })

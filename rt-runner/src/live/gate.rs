@@ -269,6 +269,26 @@ struct Frame {
     opcode: u8,
     /// The first payload byte, unmasked (the foxglove binary opcode), if any.
     first: Option<u8>,
+    /// Where the payload starts in `raw`, and its mask (zeros: unmasked).
+    payload_at: usize,
+    mask: [u8; 4],
+}
+
+impl Frame {
+    /// A client's text frame carrying a `setParameters` request (read up to
+    /// [`MAX_SNIFF_BYTES`]; the relay forwards the frame unchanged either way).
+    fn is_set_parameters(&self) -> bool {
+        if self.opcode != OP_TEXT || self.raw.len() - self.payload_at > MAX_SNIFF_BYTES {
+            return false;
+        }
+        let text: Vec<u8> = self.raw[self.payload_at..]
+            .iter()
+            .enumerate()
+            .map(|(i, b)| b ^ self.mask[i % 4])
+            .collect();
+        serde_json::from_slice::<Value>(&text)
+            .is_ok_and(|v| v["op"].as_str() == Some("setParameters"))
+    }
 }
 
 /// Reads one frame; refuses one over [`MAX_FRAME_BYTES`].
@@ -307,11 +327,21 @@ fn read_frame(s: &mut impl Read) -> io::Result<Frame> {
     raw.resize(start + len as usize, 0);
     s.read_exact(&mut raw[start..])?;
     let first = raw.get(start).map(|b| b ^ mask[0]);
-    Ok(Frame { raw, opcode, first })
+    Ok(Frame {
+        raw,
+        opcode,
+        first,
+        payload_at: start,
+        mask,
+    })
 }
 
 /// WebSocket binary frame.
 const OP_BINARY: u8 = 0x2;
+/// WebSocket text frame (the foxglove JSON requests).
+const OP_TEXT: u8 = 0x1;
+/// Largest client text frame the gate reads to attribute a `setParameters` to its client.
+const MAX_SNIFF_BYTES: usize = 64 * 1024;
 /// foxglove server binary opcode: message data (droppable).
 const FG_MESSAGE_DATA: u8 = 0x01;
 /// foxglove client binary opcode: service call request.
@@ -411,6 +441,11 @@ impl Conn {
                             *a = Some(peer);
                         }
                     }
+                    if f.is_set_parameters() {
+                        if let Ok(mut a) = shared.last_set_caller.lock() {
+                            *a = Some(peer);
+                        }
+                    }
                     if to.write_all(&f.raw).is_err() {
                         break;
                     }
@@ -433,6 +468,8 @@ impl Conn {
                     raw: head,
                     opcode: 0,
                     first: None,
+                    payload_at: 0,
+                    mask: [0; 4],
                 });
                 while let Ok(f) = read_frame(&mut from) {
                     let data = f.opcode == OP_BINARY && f.first == Some(FG_MESSAGE_DATA);
@@ -531,6 +568,19 @@ mod tests {
         let f = read_frame(&mut &wire[..]).unwrap();
         assert_eq!(f.raw.len(), 4 + 256);
         assert_eq!(f.first, Some(FG_MESSAGE_DATA));
+        // A masked client text frame with a setParameters request is recognised.
+        let text = br#"{"op":"setParameters","parameters":[]}"#;
+        let mut wire = vec![0x81, 0x80 | text.len() as u8, 9, 8, 7, 6];
+        wire.extend(
+            text.iter()
+                .enumerate()
+                .map(|(i, b)| b ^ [9, 8, 7, 6][i % 4]),
+        );
+        assert!(read_frame(&mut &wire[..]).unwrap().is_set_parameters());
+        let other = br#"{"op":"subscribe","subscriptions":[]}"#;
+        let mut wire = vec![0x81, other.len() as u8];
+        wire.extend_from_slice(other);
+        assert!(!read_frame(&mut &wire[..]).unwrap().is_set_parameters());
         // Too large: refused before reading the payload.
         let huge = [0x82, 127, 0, 0, 0, 0, 0x10, 0, 0, 0];
         assert!(read_frame(&mut &huge[..]).is_err());

@@ -25,11 +25,14 @@
 //!
 //! # What a client can do
 //!
-//! Subscribe, read the parameters (the config, read-only: every set request is refused
-//! with a message), and call `/bench/stop`, which requests the same safe ramp as SIGINT
-//! and is recorded as the trip `operator_stop` with the client's address. Nothing
-//! received over the socket can arm, enable or raise a limit: there is no code path for
-//! it. See docs/safety.md, "The live view: threat model".
+//! Subscribe, read the parameters (the config; read-only unless `--live-tune`), and call
+//! `/bench/stop`, which requests the same safe ramp as SIGINT and is recorded as the trip
+//! `operator_stop` with the client's address. With `--live-tune` (which needs a token) the
+//! short whitelist of [`tune::WRITABLE`] can be set: gains, an output scale, and limits
+//! that may only be tightened; every set request, accepted or refused, is written to
+//! `/params` (log and live). Nothing received over the socket can arm, enable or raise a
+//! limit: there is no code path for it. See docs/safety.md, "The live view: threat
+//! model".
 
 mod gate;
 mod params;
@@ -39,16 +42,18 @@ pub mod tune;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
+use std::time::Instant;
 
 use foxglove::websocket::service::{Request, Service, ServiceSchema};
-use foxglove::websocket::{Capability, Client, Parameter, ServerListener, Status};
+use foxglove::websocket::{Capability, Client, Parameter, ParameterValue, ServerListener, Status};
 use foxglove::{ChannelBuilder, Context, RawChannel, Schema, WebSocketServer};
 use serde_json::{json, Value};
 
 use crate::log::mcap::{
-    schema_of, LogSink, PER_CYCLE_TOPICS, TOPIC_FAULT, TOPIC_PLANT_STATE, TOPIC_TIMING,
+    schema_of, LogSink, PER_CYCLE_TOPICS, TOPIC_FAULT, TOPIC_PARAMS, TOPIC_PLANT_STATE,
+    TOPIC_TIMING,
 };
-use crate::log::record::{FaultRecord, LogMessage};
+use crate::log::record::{FaultRecord, InlineText, LogMessage, ParamRecord};
 use crate::rt::clock::monotonic_now_ns;
 use crate::supervisor::TripReason;
 
@@ -78,7 +83,28 @@ pub struct LiveOptions {
     pub rate_hz: f64,
     /// The gate's options: token, client limit, queue bound.
     pub gate: GateOptions,
+    /// `--live-tune`: the whitelist is writable (needs a token, see [`LiveOptions::check`]).
+    pub tune: bool,
 }
+
+impl LiveOptions {
+    /// Refuses `--live-tune` without a token: writing to a running rig needs one, even on
+    /// loopback.
+    ///
+    /// # Errors
+    /// [`LiveError::Invalid`], naming both flags.
+    pub fn check(&self) -> Result<(), LiveError> {
+        if self.tune && self.gate.token.is_none() {
+            return Err(LiveError::Invalid(
+                "--live-tune needs --live-token-file: parameters are never writable without a token".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Parameters in one set request, at most: more are refused.
+const MAX_SET_PARAMETERS: usize = 16;
 
 /// Why the live view could not start; names the flag.
 #[derive(Debug, thiserror::Error)]
@@ -128,6 +154,8 @@ pub(crate) struct LiveShared {
     stop: Mutex<Option<OperatorStop>>,
     /// The address of the last client whose stop call the gate forwarded.
     pub(crate) last_stop_caller: Mutex<Option<SocketAddr>>,
+    /// The address of the last client whose setParameters the gate forwarded.
+    pub(crate) last_set_caller: Mutex<Option<SocketAddr>>,
     /// One entry per client the gate admitted.
     pub(crate) client_stats: Mutex<Vec<Arc<ClientStats>>>,
 }
@@ -154,6 +182,8 @@ pub struct LiveView {
     server: Option<foxglove::WebSocketServerHandle>,
     gate: Option<gate::Gate>,
     window_cycles: u64,
+    /// `--live-tune`: the hand-off the loop reads.
+    tune_slot: Option<Arc<tune::TuneSlot>>,
     /// The channels' context: the SDK holds it weakly, so it lives as long as the view.
     _ctx: Arc<Context>,
 }
@@ -166,10 +196,99 @@ impl std::fmt::Debug for LiveView {
     }
 }
 
-/// The server's listener: client count and the read-only parameters.
+/// The server's listener: the parameters, read-only or (`--live-tune`) the whitelist
+/// writable.
 struct Listener {
     shared: Arc<LiveShared>,
+    /// The config's parameters (never writable).
     params: Vec<Parameter>,
+    /// The writable values; set requests go through it only with `--live-tune`.
+    tuner: Mutex<tune::Tuner>,
+    tune: bool,
+    /// `/params` goes to the log (and from there to the live view).
+    sink: LogSink,
+}
+
+/// A float parameter.
+fn float_param(name: &str, v: f64) -> Parameter {
+    Parameter {
+        name: name.to_owned(),
+        r#type: None,
+        value: Some(ParameterValue::Float64(v)),
+    }
+}
+
+impl Listener {
+    /// Every parameter served: the config's, then the [`tune::WRITABLE`] values in use.
+    fn all(&self) -> Vec<Parameter> {
+        let current = self.tuner.lock().map(|t| t.current()).ok();
+        let mut out = self.params.clone();
+        if let Some(c) = current {
+            for key in tune::WRITABLE {
+                if let Some(v) = c.get(key) {
+                    out.push(float_param(key, v));
+                }
+            }
+        }
+        out
+    }
+
+    /// One set of `p` while `admitted` (the request's rate check): applied through the
+    /// tuner, or refused. Returns the `/params` record; the message is for the client.
+    fn set_one(
+        &self,
+        tuner: &mut tune::Tuner,
+        admitted: &Result<(), String>,
+        p: &Parameter,
+        client: Option<SocketAddr>,
+    ) -> (ParamRecord, String) {
+        let value = match &p.value {
+            Some(ParameterValue::Float64(f)) => Some(*f),
+            Some(ParameterValue::Integer(i)) => Some(*i as f64),
+            _ => None,
+        };
+        let old = tuner.current().get(&p.name);
+        let result = match (admitted, value) {
+            (Err(m), _) => Err((m.clone(), format!("{}: {m}", p.name))),
+            (Ok(()), None) => {
+                let m = "expected a number".to_owned();
+                Err((m.clone(), format!("{}: {m}", p.name)))
+            }
+            (Ok(()), Some(v)) => tuner
+                .set(&p.name, v)
+                .map_err(|e| (e.message.clone(), e.to_string())),
+        };
+        let mut rec = ParamRecord {
+            t_mono_ns: monotonic_now_ns(),
+            cycle: Some(self.shared.cycle.load(Ordering::Relaxed)),
+            key: InlineText::new(&p.name),
+            old,
+            new: value,
+            client,
+            accepted: false,
+            message: InlineText::default(),
+        };
+        let answer = match result {
+            Ok(applied) => {
+                rec.accepted = true;
+                rec.cycle = applied.cycle;
+                format!(
+                    "{} = {} (was {}), from cycle {}",
+                    p.name,
+                    value.unwrap_or(f64::NAN),
+                    applied.old,
+                    applied
+                        .cycle
+                        .map_or_else(|| "(not yet taken)".to_owned(), |c| c.to_string())
+                )
+            }
+            Err((message, answer)) => {
+                rec.message = InlineText::new(&message);
+                answer
+            }
+        };
+        (rec, answer)
+    }
 }
 
 #[allow(deprecated)] // The SDK's ParameterHandler is async-shaped; these two suffice here.
@@ -180,26 +299,49 @@ impl ServerListener for Listener {
         names: Vec<String>,
         _request_id: Option<&str>,
     ) -> Vec<Parameter> {
-        self.params
-            .iter()
+        self.all()
+            .into_iter()
             .filter(|p| names.is_empty() || names.contains(&p.name))
-            .cloned()
             .collect()
     }
 
+    /// Each parameter is checked and applied in turn; every one, accepted or refused, is
+    /// written to `/params`; a refusal is answered with an error status naming the key and
+    /// the validator's message. The answer holds the values in use afterwards.
     fn on_set_parameters(
         &self,
         client: Client,
         parameters: Vec<Parameter>,
         _request_id: Option<&str>,
     ) -> Vec<Parameter> {
-        self.shared.refused_sets.fetch_add(1, Ordering::Relaxed);
-        let names: Vec<String> = parameters.into_iter().map(|p| p.name).collect();
-        client.send_status(Status::error(format!(
-            "parameters are read-only in this run: refused setting {}",
-            names.join(", ")
-        )));
-        // The answer is the unchanged values.
+        let caller = self.shared.last_set_caller.lock().ok().and_then(|a| *a);
+        let names: Vec<String> = parameters.iter().map(|p| p.name.clone()).collect();
+        if let Ok(mut tuner) = self.tuner.lock() {
+            let admitted = if !self.tune {
+                Err(format!(
+                    "refused: parameters are read-only in this run (start it with --live-tune and --live-token-file to change {})",
+                    tune::WRITABLE.join(", ")
+                ))
+            } else if parameters.len() > MAX_SET_PARAMETERS {
+                Err(format!(
+                    "refused: at most {MAX_SET_PARAMETERS} parameters per request"
+                ))
+            } else {
+                tuner.admit(Instant::now())
+            };
+            for p in parameters.iter().take(MAX_SET_PARAMETERS) {
+                let (rec, answer) = self.set_one(&mut tuner, &admitted, p, caller);
+                if rec.accepted {
+                    client.send_status(Status::info(answer));
+                } else {
+                    self.shared.refused_sets.fetch_add(1, Ordering::Relaxed);
+                    client.send_status(Status::error(answer));
+                }
+                // Not the real-time thread: a full hand-off counts a drop like any other.
+                self.sink.push(LogMessage::Param(rec));
+            }
+        }
+        // The answer is the values in use now (unchanged where refused).
         self.on_get_parameters(client, names, None)
     }
 }
@@ -219,6 +361,7 @@ impl LiveView {
         sink: LogSink,
     ) -> Result<(LiveView, LiveTap), LiveError> {
         opts.gate.check(opts.addr)?;
+        opts.check()?;
         if !(opts.rate_hz.is_finite() && opts.rate_hz > 0.0) {
             return Err(LiveError::Invalid(format!(
                 "--live-rate-hz {}: expected a rate above 0 Hz",
@@ -241,10 +384,12 @@ impl LiveView {
         })?;
         let ctx = Context::new();
         let channels = make_channels(&ctx)?;
+        let tune_slot = Arc::new(tune::TuneSlot::default());
         let stop_shared = Arc::clone(&shared);
+        let stop_sink = sink.clone();
         let stop = Service::builder(STOP_SERVICE, ServiceSchema::new("halfcar_hil.Stop"))
             .handler_fn(move |req: Request| -> Result<&'static [u8], String> {
-                operator_stop(&stop_shared, &sink, u32::from(req.client_id()));
+                operator_stop(&stop_shared, &stop_sink, u32::from(req.client_id()));
                 Ok(br#"{"stopping":true,"action":"safe ramp to zero, then disable"}"#)
             });
         let server = WebSocketServer::new()
@@ -258,6 +403,9 @@ impl LiveView {
             .listener(Arc::new(Listener {
                 shared: Arc::clone(&shared),
                 params: params::config_parameters(cfg),
+                tuner: Mutex::new(tune::Tuner::new(cfg, Arc::clone(&tune_slot))),
+                tune: opts.tune,
+                sink,
             }))
             .start_blocking()
             .map_err(|e| LiveError::Sdk(e.to_string()))?;
@@ -279,6 +427,7 @@ impl LiveView {
                 server: Some(server),
                 gate: Some(gate),
                 window_cycles,
+                tune_slot: opts.tune.then_some(tune_slot),
                 _ctx: ctx,
             },
             tap,
@@ -288,6 +437,12 @@ impl LiveView {
     /// The address clients connect to (the bound one: port 0 is resolved).
     pub fn addr(&self) -> SocketAddr {
         self.addr
+    }
+
+    /// `--live-tune`: the hand-off the loop reads ([`tune::TuneReader`]); `None` when the
+    /// parameters are read-only.
+    pub fn tune_slot(&self) -> Option<Arc<tune::TuneSlot>> {
+        self.tune_slot.clone()
     }
 
     /// The operator stop, if a client asked for one.
@@ -309,6 +464,7 @@ impl LiveView {
             "window_cycles": self.window_cycles,
             "published": self.shared.published.load(Ordering::Relaxed),
             "refused_parameter_sets": self.shared.refused_sets.load(Ordering::Relaxed),
+            "tune": self.tune_slot.is_some(),
             "clients": clients,
             "dropped": self.shared.dropped_total(),
             "operator_stop": self.operator_stop(),
@@ -463,5 +619,6 @@ fn make_channels(ctx: &Arc<Context>) -> Result<tap::TapChannels, LiveError> {
         envelope: five(envelope),
         fault: json_channel(ctx, TOPIC_FAULT, &log_schema(TOPIC_FAULT))?,
         status: json_channel(ctx, TOPIC_BENCH_STATUS, &status_schema())?,
+        params: json_channel(ctx, TOPIC_PARAMS, &log_schema(TOPIC_PARAMS))?,
     })
 }

@@ -22,8 +22,8 @@ use foxglove::{PartialMetadata, RawChannel};
 use serde_json::{json, Value};
 
 use crate::log::mcap::json::{
-    encode_actuator, encode_controller, encode_fault, encode_plant_state, encode_road,
-    encode_timing, JsonBuf,
+    encode_actuator, encode_controller, encode_fault, encode_params, encode_plant_state,
+    encode_road, encode_timing, JsonBuf,
 };
 use crate::log::mcap::{RecordTap, PER_CYCLE_TOPICS};
 use crate::log::record::{CycleRecord, LogMessage};
@@ -52,6 +52,8 @@ pub(super) struct TapChannels {
     pub(super) envelope: [Arc<RawChannel>; 5],
     pub(super) fault: Arc<RawChannel>,
     pub(super) status: Arc<RawChannel>,
+    /// `/params`: every parameter set request, as the log holds it.
+    pub(super) params: Arc<RawChannel>,
 }
 
 /// Every float field of a cycle record, for the window's min and max.
@@ -335,6 +337,16 @@ impl RecordTap for LiveTap {
                     self.json.bytes(),
                     PartialMetadata {
                         log_time: self.log_time(f.t_mono_ns),
+                    },
+                );
+                self.shared.published.fetch_add(1, Ordering::Relaxed);
+            }
+            LogMessage::Param(p) => {
+                encode_params(&mut self.json, p);
+                self.channels.params.log_with_meta(
+                    self.json.bytes(),
+                    PartialMetadata {
+                        log_time: self.log_time(p.t_mono_ns),
                     },
                 );
                 self.shared.published.fetch_add(1, Ordering::Relaxed);

@@ -16,4 +16,4 @@ pub mod record;
 pub mod split;
 
 pub use self::mcap::{LogCompression, LogSink, LoggerOptions, McapLogger};
-pub use record::{CycleRecord, FaultRecord, LogMessage, RawCanRecord};
+pub use record::{CycleRecord, FaultRecord, LogMessage, ParamRecord, RawCanRecord};

@@ -146,6 +146,89 @@ pub struct RawCanRecord {
     pub tx: bool,
 }
 
+/// A short text held inline, so that a record carrying it stays `Copy` and costs no
+/// allocation to hand off: at most `N` bytes of UTF-8, cut at a character boundary (and
+/// ended with `…`) when longer. Serialised as a JSON string.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct InlineText<const N: usize> {
+    len: usize,
+    bytes: [u8; N],
+}
+
+impl<const N: usize> InlineText<N> {
+    /// `s`, cut to fit.
+    pub fn new(s: &str) -> Self {
+        const ELLIPSIS: &str = "…";
+        let mut t = InlineText {
+            len: 0,
+            bytes: [0; N],
+        };
+        let (body, tail) = if s.len() <= N {
+            (s, "")
+        } else {
+            let mut end = N.saturating_sub(ELLIPSIS.len());
+            while !s.is_char_boundary(end) {
+                end -= 1;
+            }
+            (&s[..end], if N >= ELLIPSIS.len() { ELLIPSIS } else { "" })
+        };
+        for part in [body, tail] {
+            t.bytes[t.len..t.len + part.len()].copy_from_slice(part.as_bytes());
+            t.len += part.len();
+        }
+        t
+    }
+
+    /// The text.
+    pub fn as_str(&self) -> &str {
+        // Only whole characters are ever copied in (see `new`).
+        std::str::from_utf8(&self.bytes[..self.len]).unwrap_or("")
+    }
+}
+
+impl<const N: usize> Default for InlineText<N> {
+    fn default() -> Self {
+        InlineText::new("")
+    }
+}
+
+impl<const N: usize> std::fmt::Debug for InlineText<N> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.as_str().fmt(f)
+    }
+}
+
+impl<const N: usize> serde::Serialize for InlineText<N> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+/// One parameter set request from the live view (`--live-tune`), accepted or refused: the
+/// `/params` channel. Built off the real-time thread (by the live view's handler); its
+/// texts are inline so the hand-off to the logger stays the same `Copy` message.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct ParamRecord {
+    /// CLOCK_MONOTONIC time of the answer, ns.
+    pub t_mono_ns: u64,
+    /// The cycle from which the change took effect (accepted), or the last cycle the live
+    /// view had seen (refused); `None` if accepted but not yet taken by the loop when the
+    /// answer went out (the run was ending).
+    pub cycle: Option<u64>,
+    /// The parameter's name as the client sent it.
+    pub key: InlineText<40>,
+    /// The value in use before (`None`: not a writable parameter).
+    pub old: Option<f64>,
+    /// The value asked for (`None`: not a number).
+    pub new: Option<f64>,
+    /// The client's address as the gate saw it.
+    pub client: Option<std::net::SocketAddr>,
+    /// Whether the change was applied.
+    pub accepted: bool,
+    /// Why it was refused (the validator's message), empty when accepted.
+    pub message: InlineText<136>,
+}
+
 /// What the real-time thread sends to the logger thread.
 ///
 /// Nearly every message is a `Cycle`, and boxing it would allocate on the real-time
@@ -159,4 +242,36 @@ pub enum LogMessage {
     Fault(FaultRecord),
     /// A raw CAN frame.
     CanFrame(RawCanRecord),
+    /// A live parameter set request (`/params`); never sent by the real-time thread.
+    Param(ParamRecord),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn inline_text_keeps_short_texts_and_cuts_long_ones_at_a_character() {
+        assert_eq!(InlineText::<8>::new("kp").as_str(), "kp");
+        assert_eq!(InlineText::<8>::new("12345678").as_str(), "12345678");
+        // 9 bytes into 8: five bytes and the three of "…".
+        assert_eq!(InlineText::<8>::new("123456789").as_str(), "12345…");
+        // "é" is two bytes: the cut falls before it, never inside.
+        assert_eq!(InlineText::<8>::new("1234éé789").as_str(), "1234…");
+        assert_eq!(
+            serde_json::to_string(&InlineText::<8>::new("a\"b")).unwrap(),
+            r#""a\"b""#
+        );
+    }
+
+    #[test]
+    fn a_param_record_does_not_grow_the_real_time_hand_off() {
+        // The channel's slots are LogMessage-sized; the cycle record sets that size.
+        assert!(
+            std::mem::size_of::<ParamRecord>() <= std::mem::size_of::<CycleRecord>(),
+            "{} > {}",
+            std::mem::size_of::<ParamRecord>(),
+            std::mem::size_of::<CycleRecord>()
+        );
+    }
 }

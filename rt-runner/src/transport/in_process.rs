@@ -83,4 +83,8 @@ impl ControllerLink for InProcessController {
     fn name(&self) -> &'static str {
         "in-process"
     }
+
+    fn retune(&mut self, law: &controller::LawTuning) -> bool {
+        self.0.retune(law).is_ok()
+    }
 }

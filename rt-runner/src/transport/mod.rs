@@ -199,6 +199,12 @@ pub trait ActuatorLink {
     /// Ends the link after the bench reached its safe state: tells a peer process that
     /// the run is over. Called once, after [`Self::stats`]; not called per cycle.
     fn shutdown(&mut self) {}
+    /// `--live-tune`: changes the law's tunable values at a cycle boundary; `false` when
+    /// the law runs elsewhere (a peer process or ECU), so nothing changed. Called only on
+    /// a cycle with a new accepted change; must not allocate, lock or block.
+    fn retune(&mut self, _law: &controller::LawTuning) -> bool {
+        false
+    }
 }
 
 /// What the plant shows besides [`SuspensionSensors`]: the rest of the sensor frames a
@@ -239,6 +245,12 @@ pub trait ControllerLink {
     /// Ends the link after the bench reached its safe state: tells a peer process that
     /// the run is over. Called once, after [`Self::stats`]; not called per cycle.
     fn shutdown(&mut self) {}
+    /// `--live-tune`: changes the law's tunable values at a cycle boundary; `false` when
+    /// the law runs elsewhere (a peer process or ECU), so nothing changed. Called only on
+    /// a cycle with a new accepted change; must not allocate, lock or block.
+    fn retune(&mut self, _law: &controller::LawTuning) -> bool {
+        false
+    }
 }
 
 /// Transport statistics of one link, for the end-of-run summary; the report layer

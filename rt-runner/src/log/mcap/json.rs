@@ -11,8 +11,8 @@ use serde::Serialize;
 use serde_json::Value;
 
 use crate::log::record::{
-    ActuatorRecord, CornerControlRecord, CycleRecord, FaultRecord, PlantStateRecord, RawCanRecord,
-    RoadRecord, TimingRecord,
+    ActuatorRecord, CornerControlRecord, CycleRecord, FaultRecord, ParamRecord, PlantStateRecord,
+    RawCanRecord, RoadRecord, TimingRecord,
 };
 
 /// The reused output buffer of the logger thread.
@@ -149,6 +149,11 @@ pub(crate) fn encode_timing(j: &mut JsonBuf, c: &CycleRecord) {
 
 pub(crate) fn encode_fault(j: &mut JsonBuf, f: &FaultRecord) {
     j.write(f);
+}
+
+/// `/params`: the record as it is (the live view publishes the same bytes).
+pub(crate) fn encode_params(j: &mut JsonBuf, p: &ParamRecord) {
+    j.write(p);
 }
 
 pub(super) fn encode_can(j: &mut JsonBuf, f: &RawCanRecord) {

@@ -98,7 +98,7 @@ mod schema;
 mod writer;
 
 use self::json::{
-    encode_actuator, encode_can, encode_controller, encode_counters, encode_fault,
+    encode_actuator, encode_can, encode_controller, encode_counters, encode_fault, encode_params,
     encode_plant_state, encode_road, encode_timing, Counters, JsonBuf,
 };
 use self::writer::WriterState;
@@ -155,6 +155,8 @@ pub const TOPIC_CAN_FRAMES: &str = "/can/frames";
 pub const TOPIC_LOGGER_STATUS: &str = "/logger/status";
 /// Topic of the single end-of-run summary message.
 pub const TOPIC_SUMMARY: &str = "/summary";
+/// Topic of the live view's parameter set requests (`--live-tune`), accepted or refused.
+pub const TOPIC_PARAMS: &str = "/params";
 /// Topics that carry exactly one message per logged cycle.
 pub const PER_CYCLE_TOPICS: [&str; 5] = [
     TOPIC_PLANT_STATE,

@@ -67,7 +67,50 @@ pub(super) fn schema_for(topic: Topic) -> Value {
         Topic::CanFrames => can_frame(),
         Topic::LoggerStatus => logger_status(),
         Topic::Summary => summary(),
+        Topic::Params => params(),
     }
+}
+
+/// `/params`.
+fn params() -> Value {
+    let nullable_number = |d: &str| json!({ "type": ["number", "null"], "description": d });
+    top_level(
+        "halfcar_hil.ParamChange",
+        object(
+            "a live parameter set request (--live-tune), accepted or refused",
+            &[
+                (
+                    "t_mono_ns",
+                    unsigned("CLOCK_MONOTONIC time of the answer, ns"),
+                ),
+                (
+                    "cycle",
+                    json!({ "type": ["integer", "null"], "minimum": 0, "description": "the cycle the change took effect at (accepted) or the last cycle seen (refused); null: accepted but not yet taken by the loop as the run ended" }),
+                ),
+                (
+                    "key",
+                    json!({ "type": "string", "description": "the parameter as the client named it" }),
+                ),
+                (
+                    "old",
+                    nullable_number("the value in use before (null: not writable)"),
+                ),
+                (
+                    "new",
+                    nullable_number("the value asked for (null: not a number)"),
+                ),
+                (
+                    "client",
+                    json!({ "type": ["string", "null"], "description": "the client's address as the gate saw it" }),
+                ),
+                ("accepted", boolean("the change was applied")),
+                (
+                    "message",
+                    json!({ "type": "string", "description": "why it was refused (the config validator's message); empty when accepted" }),
+                ),
+            ],
+        ),
+    )
 }
 
 /// The `cycle` property every per-cycle channel has.

@@ -20,9 +20,10 @@ pub(super) enum Topic {
     CanFrames,
     LoggerStatus,
     Summary,
+    Params,
 }
 
-pub(super) const TOPICS: [(Topic, &str); 9] = [
+pub(super) const TOPICS: [(Topic, &str); 10] = [
     (Topic::PlantState, TOPIC_PLANT_STATE),
     (Topic::RoadInput, TOPIC_ROAD_INPUT),
     (Topic::Controller, TOPIC_CONTROLLER),
@@ -32,6 +33,7 @@ pub(super) const TOPICS: [(Topic, &str); 9] = [
     (Topic::CanFrames, TOPIC_CAN_FRAMES),
     (Topic::LoggerStatus, TOPIC_LOGGER_STATUS),
     (Topic::Summary, TOPIC_SUMMARY),
+    (Topic::Params, TOPIC_PARAMS),
 ];
 
 /// The log file, with the optional simulated full disk of
@@ -325,6 +327,10 @@ impl WriterState {
                 encode_can(&mut self.json, frame);
                 self.emit(Topic::CanFrames, self.anchor.wall_of(frame.t_mono_ns))?;
                 self.can_frames += 1;
+            }
+            LogMessage::Param(p) => {
+                encode_params(&mut self.json, p);
+                self.emit(Topic::Params, self.anchor.wall_of(p.t_mono_ns))?;
             }
         }
         if self.chunk_bytes >= self.chunk_size {
