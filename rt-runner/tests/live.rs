@@ -9,34 +9,18 @@
 // Allowed: a test binary's diagnostics go to the test harness's captured output, not through `process` (rt-runner/clippy.toml).
 #![allow(clippy::disallowed_macros)]
 
-use std::collections::{BTreeMap, HashMap};
+mod live_common;
+
+use std::collections::HashMap;
 use std::net::TcpStream;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use live_common::{config, free_port, read_log, same_json, wait_for, workdir};
 use serde_json::{json, Value};
 use tungstenite::client::IntoClientRequest;
 use tungstenite::{Message, WebSocket};
-
-fn workdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("halfcar-live-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn config() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench-configs/paper-40kmh.toml")
-}
-
-/// A loopback port nobody listens on right now.
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn spawn_run(log: &Path, port: u16, duration_s: &str, extra: &[&str]) -> Child {
     Command::new(env!("CARGO_BIN_EXE_rt-runner"))
@@ -48,26 +32,6 @@ fn spawn_run(log: &Path, port: u16, duration_s: &str, extra: &[&str]) -> Child {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap()
-}
-
-/// Waits for `child` at most `limit`, then kills it (and fails).
-fn wait_for(mut child: Child, limit: Duration) -> (i32, Value, String) {
-    let t0 = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        if t0.elapsed() > limit {
-            child.kill().ok();
-            let out = child.wait_with_output().unwrap();
-            panic!(
-                "the run did not end within {limit:?}: {}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let out = child.wait_with_output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    let report = serde_json::from_slice(&out.stdout).unwrap_or(Value::Null);
-    (out.status.code().unwrap_or(-1), report, stderr)
 }
 
 type Ws = WebSocket<TcpStream>;
@@ -204,18 +168,6 @@ fn call_service(ws: &mut Ws, service: u64, call: u32) {
     b.extend(b"json");
     b.extend(b"{}");
     ws.send(Message::binary(b)).unwrap();
-}
-
-/// Every message of the MCAP file: topic → list of JSON.
-fn read_log(path: &Path) -> BTreeMap<String, Vec<Value>> {
-    let bytes = std::fs::read(path).unwrap();
-    let mut out: BTreeMap<String, Vec<Value>> = BTreeMap::new();
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let m = m.unwrap();
-        let v = serde_json::from_slice(&m.data).unwrap();
-        out.entry(m.channel.topic.clone()).or_default().push(v);
-    }
-    out
 }
 
 /// The MCAP channel schemas by topic.
@@ -551,23 +503,6 @@ fn rss_sampler(pid: u32) -> std::thread::JoinHandle<Vec<u64>> {
         }
         out
     })
-}
-
-/// Equal JSON, numbers compared as f64: JavaScript writes 0.0 back as `0` and cannot
-/// tell -0 from 0, so the node client's re-serialised numbers are compared by value.
-fn same_json(a: &Value, b: &Value) -> bool {
-    match (a, b) {
-        (Value::Number(x), Value::Number(y)) => x.as_f64() == y.as_f64(),
-        (Value::Object(x), Value::Object(y)) => {
-            x.len() == y.len()
-                && x.iter()
-                    .all(|(k, v)| y.get(k).is_some_and(|w| same_json(v, w)))
-        }
-        (Value::Array(x), Value::Array(y)) => {
-            x.len() == y.len() && x.iter().zip(y).all(|(v, w)| same_json(v, w))
-        }
-        _ => a == b,
-    }
 }
 
 /// The real client: `@foxglove/ws-protocol`'s FoxgloveClient in Node

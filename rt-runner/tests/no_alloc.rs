@@ -280,3 +280,63 @@ fn batched_study_cycle_does_not_allocate() {
         "passive lanes none"
     );
 }
+
+/// `--live-tune`: the loop takes a gain change and a tightened force limit at its cycle
+/// boundaries (the seqlock read, the bumpless gain change, the envelope's tightening)
+/// without allocating.
+#[test]
+fn a_live_tune_change_taken_by_the_loop_does_not_allocate() {
+    use rt_runner::live::tune::{TuneReader, TuneSlot, Tuning};
+    let mut cfg = BenchConfig::paper_default();
+    cfg.run.duration_s = 3.0;
+    let setup = cfg.model_setup().unwrap();
+    let slot = Arc::new(TuneSlot::default());
+    let start = Tuning::of(&cfg);
+    let gain = Tuning {
+        kp: 2000.0,
+        ..start
+    };
+    let tight = Tuning {
+        max_force_n: 2000.0,
+        ..gain
+    };
+    let stop = AtomicBool::new(false);
+    let (allocations, sizes, applied) = std::thread::scope(|s| {
+        s.spawn(|| {
+            let bench = Bench::in_process(&setup, SafetyLimits::default());
+            let mut lp = RtLoop::new(bench, &cfg, None, Arc::new(LiveStats::default()));
+            lp.set_tune(TuneReader::new(Arc::clone(&slot), &cfg));
+            let mut pacer = CyclePacer::new(200_000, WakeMode::AbsoluteSleep);
+            for _ in 0..200 {
+                assert!(lp.step(&pacer.wait_next(), &stop));
+            }
+            // Room for both reports before the count starts.
+            let mut applied = Vec::with_capacity(2);
+            start_counting();
+            for i in 0..2_500u32 {
+                // Published on this thread between two cycles: pending at the next one.
+                if i == 500 {
+                    slot.publish(&gain);
+                }
+                if i == 1_500 {
+                    slot.publish(&tight);
+                }
+                lp.step(&pacer.wait_next(), &stop);
+                if i == 501 || i == 1_501 {
+                    applied.push(slot.applied());
+                }
+            }
+            let allocations = stop_counting();
+            (allocations, counted_sizes(), applied)
+        })
+        .join()
+        .unwrap()
+    });
+    assert_eq!(allocations, 0, "sizes {sizes:?}");
+    assert_eq!(applied.len(), 2);
+    assert!(
+        applied.iter().all(|(seq, _, ok)| *seq > 0 && *ok),
+        "{applied:?}"
+    );
+    assert!(applied[1].0 > applied[0].0, "both taken: {applied:?}");
+}

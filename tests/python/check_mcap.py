@@ -78,13 +78,16 @@ EVENT_TOPICS = ["/fault", "/can/frames"]
 STATUS_TOPIC = "/logger/status"
 SUMMARY_TOPIC = "/summary"
 EXPECTED_TOPICS = PER_CYCLE_TOPICS + EVENT_TOPICS + [STATUS_TOPIC, SUMMARY_TOPIC]
+# The live view's parameter set requests (`run --live-tune`): checked like an event topic
+# when present (logs written before it have no such channel).
+PARAMS_TOPIC = "/params"
 METADATA_NAME = "halfcar-hil"
 # time_base value of a log whose log_times are wall-clock ns since the Unix epoch.
 EPOCH_TIME_BASE = "unix_epoch_ns"
 # 2001-09-09: no epoch-based log_time is earlier; a boot-relative one is far below it.
 EPOCH_FLOOR_NS = 10**18
 # Topics whose messages carry the record's monotonic time as t_mono_ns.
-MONO_TOPICS = ["/timing", "/fault", "/can/frames"]
+MONO_TOPICS = ["/timing", "/fault", "/can/frames", PARAMS_TOPIC]
 CONFIG_ATTACHMENT = "config.toml"
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -421,7 +424,7 @@ class Checker:
                 reference = (topic, cycles)
             elif cycles != reference[1]:
                 self.fail(f"{topic}: cycle sequence differs from {reference[0]}")
-        for topic in EVENT_TOPICS:
+        for topic in EVENT_TOPICS + [PARAMS_TOPIC]:
             self.check_times(topic, self.messages.get(topic, []), strict=False)
         status = self.messages.get(STATUS_TOPIC, [])
         self.check_times(STATUS_TOPIC, status, strict=True)

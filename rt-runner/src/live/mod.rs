@@ -254,9 +254,19 @@ impl Listener {
                 let m = "expected a number".to_owned();
                 Err((m.clone(), format!("{}: {m}", p.name)))
             }
-            (Ok(()), Some(v)) => tuner
-                .set(&p.name, v)
-                .map_err(|e| (e.message.clone(), e.to_string())),
+            (Ok(()), Some(v)) => tuner.set(&p.name, v).map_err(|e| {
+                let full = e.to_string();
+                // The record names the key asked for; a message about another key (a
+                // safety margin that no longer fits under a tightened limit) names it.
+                let logged = if e.key == p.name {
+                    e.message.clone()
+                } else {
+                    full.strip_prefix("config error: ")
+                        .unwrap_or(&full)
+                        .to_owned()
+                };
+                (logged, full)
+            }),
         };
         let mut rec = ParamRecord {
             t_mono_ns: monotonic_now_ns(),
@@ -318,10 +328,7 @@ impl ServerListener for Listener {
         let names: Vec<String> = parameters.iter().map(|p| p.name.clone()).collect();
         if let Ok(mut tuner) = self.tuner.lock() {
             let admitted = if !self.tune {
-                Err(format!(
-                    "refused: parameters are read-only in this run (start it with --live-tune and --live-token-file to change {})",
-                    tune::WRITABLE.join(", ")
-                ))
+                Err("refused: parameters are read-only in this run (writable only with --live-tune and --live-token-file)".to_owned())
             } else if parameters.len() > MAX_SET_PARAMETERS {
                 Err(format!(
                     "refused: at most {MAX_SET_PARAMETERS} parameters per request"

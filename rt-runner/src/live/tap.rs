@@ -223,6 +223,18 @@ impl LiveTap {
         Some(self.anchor.map_or(t_mono_ns, |a| a.wall_of(t_mono_ns)))
     }
 
+    /// Publishes the message just encoded (an event: every record, no decimation) on
+    /// `channel`, stamped like the log's.
+    fn publish_event(&self, channel: &RawChannel, t_mono_ns: u64) {
+        channel.log_with_meta(
+            self.json.bytes(),
+            PartialMetadata {
+                log_time: self.log_time(t_mono_ns),
+            },
+        );
+        self.shared.published.fetch_add(1, Ordering::Relaxed);
+    }
+
     fn cycle(&mut self, c: &CycleRecord) {
         let window_of = |cycle: u64| cycle / self.window_cycles;
         if self.window.samples > 0 && window_of(self.window.last.cycle) != window_of(c.cycle) {
@@ -333,23 +345,11 @@ impl RecordTap for LiveTap {
                     self.status.trips.push(f.kind);
                 }
                 encode_fault(&mut self.json, f);
-                self.channels.fault.log_with_meta(
-                    self.json.bytes(),
-                    PartialMetadata {
-                        log_time: self.log_time(f.t_mono_ns),
-                    },
-                );
-                self.shared.published.fetch_add(1, Ordering::Relaxed);
+                self.publish_event(&self.channels.fault, f.t_mono_ns);
             }
             LogMessage::Param(p) => {
                 encode_params(&mut self.json, p);
-                self.channels.params.log_with_meta(
-                    self.json.bytes(),
-                    PartialMetadata {
-                        log_time: self.log_time(p.t_mono_ns),
-                    },
-                );
-                self.shared.published.fetch_add(1, Ordering::Relaxed);
+                self.publish_event(&self.channels.params, p.t_mono_ns);
             }
             // Raw CAN frames are for the file: at several kHz they would crowd out the rest.
             LogMessage::CanFrame(_) => {}

@@ -200,8 +200,7 @@ pub fn check_change(
         return Err(ConfigError::new(
             key,
             format!(
-                "is not writable while running (--live-tune: {})",
-                WRITABLE.join(", ")
+                "is not writable while running (--live-tune: controller.kp/ki/kd, {OUTPUT_SCALE_KEY}, actuator.max_force_n/max_slew_n_per_s)"
             ),
         ));
     };
@@ -272,7 +271,7 @@ impl TuneSlot {
     #[inline]
     pub fn take(&self, seen: &mut u64) -> Option<Tuning> {
         let s1 = self.seq.load(Ordering::Acquire);
-        if s1 == *seen || s1 % 2 == 1 {
+        if s1 == *seen || !s1.is_multiple_of(2) {
             return None;
         }
         let mut w = [0.0; 6];
