@@ -199,12 +199,6 @@ pub trait ActuatorLink {
     /// Ends the link after the bench reached its safe state: tells a peer process that
     /// the run is over. Called once, after [`Self::stats`]; not called per cycle.
     fn shutdown(&mut self) {}
-    /// `--live-tune`: changes the law's tunable values at a cycle boundary; `false` when
-    /// the law runs elsewhere (a peer process or ECU), so nothing changed. Called only on
-    /// a cycle with a new accepted change; must not allocate, lock or block.
-    fn retune(&mut self, _law: &controller::LawTuning) -> bool {
-        false
-    }
 }
 
 /// What the plant shows besides [`SuspensionSensors`]: the rest of the sensor frames a
