@@ -38,7 +38,7 @@ pub use pid::{Pid, PidGains, PidTerms};
 pub use rig_dynamics::{RigActuator, RigDynamics, ValveOrder, MAX_RIG_DELAY_CYCLES};
 pub use skyhook::{ControllerMode, ControllerOutput, ErrorSignal, SkyhookPid, SuspensionSensors};
 pub use state_feedback::{
-    ControlLaw, StateFeedback, WeightedStateFeedback, WkFilter, WkState, WK_STATES,
+    ControlLaw, LawTuning, StateFeedback, WeightedStateFeedback, WkFilter, WkState, WK_STATES,
 };
 
 /// A controller or actuator parameter outside its allowed range.

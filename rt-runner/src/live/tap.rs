@@ -22,8 +22,8 @@ use foxglove::{PartialMetadata, RawChannel};
 use serde_json::{json, Value};
 
 use crate::log::mcap::json::{
-    encode_actuator, encode_controller, encode_fault, encode_plant_state, encode_road,
-    encode_timing, JsonBuf,
+    encode_actuator, encode_controller, encode_fault, encode_params, encode_plant_state,
+    encode_road, encode_timing, JsonBuf,
 };
 use crate::log::mcap::{RecordTap, PER_CYCLE_TOPICS};
 use crate::log::record::{CycleRecord, LogMessage};
@@ -52,6 +52,8 @@ pub(super) struct TapChannels {
     pub(super) envelope: [Arc<RawChannel>; 5],
     pub(super) fault: Arc<RawChannel>,
     pub(super) status: Arc<RawChannel>,
+    /// `/params`: every parameter set request, as the log holds it.
+    pub(super) params: Arc<RawChannel>,
 }
 
 /// Every float field of a cycle record, for the window's min and max.
@@ -221,6 +223,18 @@ impl LiveTap {
         Some(self.anchor.map_or(t_mono_ns, |a| a.wall_of(t_mono_ns)))
     }
 
+    /// Publishes the message just encoded (an event: every record, no decimation) on
+    /// `channel`, stamped like the log's.
+    fn publish_event(&self, channel: &RawChannel, t_mono_ns: u64) {
+        channel.log_with_meta(
+            self.json.bytes(),
+            PartialMetadata {
+                log_time: self.log_time(t_mono_ns),
+            },
+        );
+        self.shared.published.fetch_add(1, Ordering::Relaxed);
+    }
+
     fn cycle(&mut self, c: &CycleRecord) {
         let window_of = |cycle: u64| cycle / self.window_cycles;
         if self.window.samples > 0 && window_of(self.window.last.cycle) != window_of(c.cycle) {
@@ -331,13 +345,11 @@ impl RecordTap for LiveTap {
                     self.status.trips.push(f.kind);
                 }
                 encode_fault(&mut self.json, f);
-                self.channels.fault.log_with_meta(
-                    self.json.bytes(),
-                    PartialMetadata {
-                        log_time: self.log_time(f.t_mono_ns),
-                    },
-                );
-                self.shared.published.fetch_add(1, Ordering::Relaxed);
+                self.publish_event(&self.channels.fault, f.t_mono_ns);
+            }
+            LogMessage::Param(p) => {
+                encode_params(&mut self.json, p);
+                self.publish_event(&self.channels.params, p.t_mono_ns);
             }
             // Raw CAN frames are for the file: at several kHz they would crowd out the rest.
             LogMessage::CanFrame(_) => {}
