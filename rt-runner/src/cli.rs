@@ -86,6 +86,12 @@ pub enum Command {
     ShmRig(cmd::shm_rig::ShmRigArgs),
     /// Measure the runner ↔ controller round trip over iceoryx2 against a bare ping-pong.
     ShmBench(cmd::shm_bench::ShmBenchArgs),
+    /// Run a test plan unattended: its steps (runs, stimuli, rig verifications, operator
+    /// confirmations) in order, each judged by its acceptance criteria, with one MCAP per
+    /// step, `plan.json`, `junit.xml` and `index.html`. Exit codes: 0 every step passed, 1 a
+    /// criterion failed or a step faulted, 2 the plan was refused at load (nothing ran),
+    /// 128 + N stopped by signal N.
+    Test(cmd::test_plan::TestArgs),
     /// Print a shell completion script (bash, zsh, fish, elvish, powershell) to stdout.
     Completions(cmd::docs_gen::CompletionsArgs),
     /// Print the manual page (roff) to stdout, or write one page per subcommand with `--out DIR`.
@@ -126,6 +132,7 @@ impl Command {
             Command::ShmRig(_) => "rt-runner shm-rig",
             Command::ShmBench(_) => "rt-runner shm-bench",
             Command::ShmEcho(_) => "rt-runner shm-echo",
+            Command::Test(_) => "rt-runner test",
         }
     }
 
@@ -151,6 +158,7 @@ impl Command {
             Command::ShmRig(a) => cmd::shm_rig::main(a),
             Command::ShmBench(a) => cmd::shm_bench::main(a),
             Command::ShmEcho(a) => cmd::shm_bench::echo_main(a),
+            Command::Test(a) => cmd::test_plan::main(a),
             Command::Completions(a) => cmd::docs_gen::completions(a, Cli::command()),
             Command::Manpage(a) => cmd::docs_gen::manpage(a, Cli::command()),
             Command::Schema(a) => cmd::docs_gen::schema(a),

@@ -12,6 +12,7 @@ pub mod offline;
 pub mod output;
 pub(crate) mod paper;
 pub mod paper_figures;
+pub mod plan;
 pub(crate) mod plot;
 pub mod process;
 pub mod progress;

@@ -184,6 +184,20 @@ pub(crate) fn err(key: &str, msg: impl std::fmt::Display) -> StudyError {
 /// Sets the dotted `key` of `table` to `value`, creating tables on the way; refuses a
 /// path through a value that is not a table.
 fn set_key(table: &mut toml::Table, key: &str, value: f64) -> Result<(), StudyError> {
+    set_key_with(table, key, |old| match old {
+        // Integer keys (e.g. run.period_us) stay integers when the value is whole.
+        Some(toml::Value::Integer(_)) if value.fract() == 0.0 => toml::Value::Integer(value as i64),
+        _ => toml::Value::Float(value),
+    })
+}
+
+/// [`set_key`] with the new value made by `value` from the old one (if any): the one
+/// walk of a dotted config key, shared with the overrides of a test plan.
+pub(crate) fn set_key_with(
+    table: &mut toml::Table,
+    key: &str,
+    value: impl FnOnce(Option<&toml::Value>) -> toml::Value,
+) -> Result<(), StudyError> {
     let mut parts: Vec<&str> = key.split('.').collect();
     let last = parts.pop().filter(|s| !s.is_empty()).ok_or_else(|| {
         err(
@@ -200,11 +214,7 @@ fn set_key(table: &mut toml::Table, key: &str, value: f64) -> Result<(), StudyEr
             .as_table_mut()
             .ok_or_else(|| err(key, format!("`{p}` is a value, not a section")))?;
     }
-    // Integer keys (e.g. run.period_us) stay integers when the value is whole.
-    let v = match t.get(last) {
-        Some(toml::Value::Integer(_)) if value.fract() == 0.0 => toml::Value::Integer(value as i64),
-        _ => toml::Value::Float(value),
-    };
+    let v = value(t.get(last));
     t.insert(last.to_string(), v);
     Ok(())
 }

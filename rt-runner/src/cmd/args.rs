@@ -366,6 +366,14 @@ pub(crate) fn load_config_text(text: &str) -> Result<BenchConfig, ConfigArgError
 /// it is exit 128 + N (130 for SIGINT), any other problem a refusal.
 pub fn load_run_config(path: &Path) -> Result<BenchConfig, CmdError> {
     let cfg = load_config_arg(path, None)?;
+    check_run_config(&cfg)?;
+    Ok(cfg)
+}
+
+/// What `run` checks of a loaded config beyond its validation: every section in
+/// [`RUN_SECTIONS`], and a period no shorter than the measured minimum on this machine
+/// (also each step of `rt-runner test`).
+pub fn check_run_config(cfg: &BenchConfig) -> Result<(), CmdError> {
     cfg.require_sections("run", RUN_SECTIONS)
         .map_err(|e| CmdError::refused(e.to_string()))?;
     let (min_us, cycle_ns) =
@@ -387,7 +395,7 @@ pub fn load_run_config(path: &Path) -> Result<BenchConfig, CmdError> {
         };
         return Err(CmdError::refused(e.to_string()));
     }
-    Ok(cfg)
+    Ok(())
 }
 
 /// Reads stdin to its end as UTF-8, at most `limit` bytes, polling the stop flag every

@@ -378,7 +378,7 @@ pub fn measure(
     })
 }
 
-fn run(args: &LatencyArgs) -> Result<LatencyReport, CmdError> {
+pub(crate) fn run(args: &LatencyArgs) -> Result<LatencyReport, CmdError> {
     let cfg = args.target.resolve()?;
     if args.frames == 0 {
         return Err(CmdError::refused(

@@ -17,6 +17,7 @@
 //! | `latency.rs` | `latency`: command → feedback round trip against a raw baseline |
 //! | `slew_verify.rs` | `slew-verify`: step, ramp and chirp characterisation of a rig |
 //! | `watchdog_verify.rs` | `watchdog-verify`: the rig's watchdog reaches a latched safe state in time |
+//! | `test_plan.rs` | `test PLAN.toml`: a test plan's steps through the commands' internals (`crate::plan` loads, judges, writes) |
 //! | `verdict.rs` | PASS/FAIL criteria, their table and JUnit XML (the two verify commands) |
 //! | `controller.rs`, `shm_rig.rs` | the shm peer processes |
 //! | `shm_bench.rs` | `shm-bench` and its hidden echo peer |
@@ -45,6 +46,7 @@ pub(crate) mod shm_rig;
 pub(crate) mod slew_verify;
 pub(crate) mod study;
 pub(crate) mod sweep;
+pub(crate) mod test_plan;
 pub(crate) mod tune;
 pub(crate) mod verdict;
 pub mod watchdog_verify;

@@ -501,7 +501,7 @@ pub fn report_text(iface: &str, plan: &VerifyPlan, criteria: &[Criterion]) -> St
     s
 }
 
-fn run(args: &SlewVerifyArgs) -> Result<(Vec<Criterion>, String, String), CmdError> {
+pub(crate) fn run(args: &SlewVerifyArgs) -> Result<(Vec<Criterion>, String, String), CmdError> {
     let cfg_err = CmdError::refused;
     let fault = CmdError::fault;
     let cfg = args.target.resolve()?;

@@ -616,7 +616,7 @@ pub fn criteria(plan: &Plan, r: &CaseReport) -> Vec<Criterion> {
     ]
 }
 
-fn run(
+pub(crate) fn run(
     args: &WatchdogVerifyArgs,
 ) -> Result<(Vec<Criterion>, Vec<CaseReport>, String, String), CmdError> {
     let refused = CmdError::refused;
