@@ -27,9 +27,9 @@ if [ ${#need_apt[@]} -gt 0 ]; then
 fi
 
 # iceoryx2 must be the version of the Rust crate (its shared-memory layout is versioned).
-if ! python3 -c "import mcap, jsonschema, cantools, iceoryx2, importlib.metadata as m
+if ! python3 -c "import mcap, jsonschema, cantools, iceoryx2, junitparser, importlib.metadata as m
 assert m.version('iceoryx2') == '0.10.0'" 2>/dev/null; then
-    echo "installing Python packages: mcap jsonschema cantools iceoryx2"
+    echo "installing Python packages: mcap jsonschema cantools iceoryx2 junitparser"
     python3 -m pip install --quiet --disable-pip-version-check -r scripts/requirements-test.txt
 fi
 

@@ -93,7 +93,7 @@ fn operator_arming_needs_arm_even_in_process() {
 
 /// Every subcommand that sends frames that can move a rig: each must refuse a real or
 /// unclassifiable interface without `--arm`.
-const RIG_COMMANDING: [&str; 4] = ["run", "latency", "slew-verify", "watchdog-verify"];
+const RIG_COMMANDING: [&str; 5] = ["run", "latency", "slew-verify", "watchdog-verify", "test"];
 /// Subcommands that take a CAN target but never command a rig: `rig-sim` is the
 /// (emulated) rig itself, `ecu-sim` sends controller requests that the bench validates
 /// and clips before anything reaches a rig (see `cmd/arming.rs`).
@@ -128,7 +128,9 @@ fn every_subcommand_is_classified_and_each_rig_command_takes_arm() {
     for sub in cli.get_subcommands() {
         let name = sub.get_name().to_string();
         let longs: Vec<&str> = sub.get_arguments().filter_map(|a| a.get_long()).collect();
-        let takes_can = longs.contains(&"iface") || name == "run";
+        // `run` and `test` (a plan of runs and verifications) take their CAN target from
+        // configs, not from `--iface`.
+        let takes_can = longs.contains(&"iface") || name == "run" || name == "test";
         let rig = RIG_COMMANDING.contains(&name.as_str());
         let can = CAN_NOT_RIG_COMMANDING.contains(&name.as_str());
         assert!(
@@ -166,11 +168,29 @@ fn every_subcommand_is_classified_and_each_rig_command_takes_arm() {
 
 /// The arguments that point `cmd` at the interface `iface`, in a scratch `dir`.
 fn rig_command_args(cmd: &str, dir: &Path, iface: &str) -> Vec<String> {
-    if cmd == "run" {
+    if cmd == "run" || cmd == "test" {
         let cfg = write_config(
             dir,
             &format!("actuators = \"can\"\n[can]\niface = \"{iface}\"\n"),
         );
+        if cmd == "test" {
+            let plan = dir.join("plan.toml");
+            std::fs::write(
+                &plan,
+                format!(
+                    "[plan]\nname = \"arming\"\n[[step]]\nname = \"on-the-rig\"\nkind = \"run\"\nconfig = {:?}\n",
+                    cfg.display().to_string()
+                ),
+            )
+            .unwrap();
+            let out = dir.join("plan-out").display().to_string();
+            return vec![
+                "test".into(),
+                plan.display().to_string(),
+                "--out".into(),
+                out,
+            ];
+        }
         vec!["run".into(), cfg.display().to_string()]
     } else {
         vec![cmd.into(), "--iface".into(), iface.into()]
@@ -208,7 +228,7 @@ fn every_rig_command_refuses_a_real_or_unknown_interface_before_opening_it() {
                 "{cmd} on {iface}: {err}"
             );
             assert!(
-                !dir.join("run.mcap").exists(),
+                !dir.join("run.mcap").exists() && !dir.join("plan-out").exists(),
                 "{cmd} on {iface} wrote a log"
             );
         }

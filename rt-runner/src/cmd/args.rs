@@ -377,7 +377,7 @@ pub fn check_run_config(cfg: &BenchConfig) -> Result<(), CmdError> {
     cfg.require_sections("run", RUN_SECTIONS)
         .map_err(|e| CmdError::refused(e.to_string()))?;
     let (min_us, cycle_ns) =
-        crate::offline::measured_min_period(&cfg).map_err(|e| CmdError::refused(e.to_string()))?;
+        crate::offline::measured_min_period(cfg).map_err(|e| CmdError::refused(e.to_string()))?;
     if cfg.run.period_us < min_us {
         let e = crate::config::ConfigError::new(
             "run.period_us",

@@ -36,6 +36,10 @@ pub struct TestArgs {
     /// Replace the outputs of an earlier run of the plan in the output directory.
     #[arg(long)]
     pub overwrite: bool,
+    /// Only validate the plan (every step's config, criterion, flags, output path and the
+    /// rig guard) and list its steps: nothing runs, nothing is written.
+    #[arg(long)]
+    pub check: bool,
     /// `--arm`: needed for steps that drive a real (non-virtual) CAN interface, and for
     /// configs with `safety.arm = "operator"`.
     #[command(flatten)]
@@ -73,7 +77,11 @@ impl VerifyCommand {
         argv.extend(args.iter().cloned());
         Self::try_parse_from(&argv).map_err(|e| {
             let text = e.render().to_string();
-            let first = text.lines().next().unwrap_or("").trim_start_matches("error: ");
+            let first = text
+                .lines()
+                .next()
+                .unwrap_or("")
+                .trim_start_matches("error: ");
             format!("`args` {args:?}: {first}")
         })
     }
@@ -88,7 +96,10 @@ impl VerifyCommand {
 }
 
 /// The JSON report of a verification step: the command's criteria with the verdict.
-pub fn verify_json(criteria: &[crate::cmd::verdict::Criterion], extra: serde_json::Value) -> serde_json::Value {
+pub fn verify_json(
+    criteria: &[crate::cmd::verdict::Criterion],
+    extra: serde_json::Value,
+) -> serde_json::Value {
     let failed = criteria.iter().filter(|c| !c.pass).count();
     let pass = failed == 0;
     json!({
@@ -175,7 +186,10 @@ impl PlanHost for Host {
                 a.target.arm.arm |= arm;
                 let (criteria, cases, text, _) =
                     crate::cmd::watchdog_verify::run(a).map_err(|e| e.msg)?;
-                Ok(verify_json(&criteria, json!({ "cases": cases, "text": text })))
+                Ok(verify_json(
+                    &criteria,
+                    json!({ "cases": cases, "text": text }),
+                ))
             }
             VerifyCommand::Latency(a) => {
                 a.target.arm.arm |= arm;
@@ -291,6 +305,24 @@ pub fn main(args: &TestArgs) -> CmdResult {
             }
         }
     }
+    if args.check {
+        let mut text = format!(
+            "plan `{}` is valid: {} steps, outputs in {}\n",
+            plan.name,
+            plan.steps.len(),
+            plan.out_dir.display()
+        );
+        for s in &plan.steps {
+            text.push_str(&format!(
+                "  {:>2} {:<24} {:<16} {} criteria\n",
+                s.number,
+                s.name,
+                s.kind.as_str(),
+                s.criteria.len()
+            ));
+        }
+        return process::emit(&text, Exit::Completed);
+    }
     crate::output::prepare_dir("`--out`", &plan.out_dir)?;
     process::note(&format!(
         "plan `{}`: {} steps, outputs in {}",
@@ -368,7 +400,13 @@ mod tests {
     #[test]
     fn verify_names_match_its_report() {
         let c = vec![crate::cmd::verdict::Criterion::new(
-            "slew_rate", "front", 1.0, 0.0, 2.0, "kN/s", String::new(),
+            "slew_rate",
+            "front",
+            1.0,
+            0.0,
+            2.0,
+            "kN/s",
+            String::new(),
         )];
         let v = verify_json(&c, json!({}));
         for name in plan::names::report_names(StepKind::SlewVerify) {

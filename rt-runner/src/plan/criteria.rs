@@ -288,7 +288,8 @@ fn lex(text: &str) -> Result<Vec<Tok>, String> {
         let rest = &text[i..];
         if c.is_ascii_whitespace() {
             i += 1;
-        } else if c.is_ascii_digit() || (c == b'.' && b.get(i + 1).is_some_and(u8::is_ascii_digit)) {
+        } else if c.is_ascii_digit() || (c == b'.' && b.get(i + 1).is_some_and(u8::is_ascii_digit))
+        {
             let end = rest
                 .find(|ch: char| {
                     !(ch.is_ascii_digit() || ch == '.' || ch == 'e' || ch == 'E' || ch == '_')

@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use super::criteria::Criterion;
-use super::model::{Plan, PlanFile, Step, StepBody, StepCriterion, StepFile, StepKind};
+use super::model::{Plan, PlanFile, PlanHeader, Step, StepBody, StepCriterion, StepFile, StepKind};
 use super::names;
 use super::PlanHost;
 use crate::config::{read_input_file, BenchConfig, MAX_TOML_BYTES};
@@ -32,11 +32,12 @@ pub const PLAN_OUTPUTS: [&str; 3] = ["plan.json", "junit.xml", "index.html"];
 /// is wrong. Nothing is written and nothing is sent.
 pub fn load(path: &Path, opts: &LoadOptions, host: &dyn PlanHost) -> Result<Plan, String> {
     let text = read_input_file(path, MAX_TOML_BYTES, "test plan").map_err(|e| e.to_string())?;
-    let file: PlanFile =
-        toml::from_str(&text).map_err(|e| format!("{}: {}", path.display(), e.message()))?;
+    let file = parse(&text).map_err(|e| format!("{}: {e}", path.display()))?;
     let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
     let out_dir = opts.out_dir.clone().unwrap_or_else(|| {
-        let stem = path.file_stem().map_or("plan".into(), |s| s.to_string_lossy());
+        let stem = path
+            .file_stem()
+            .map_or("plan".into(), |s| s.to_string_lossy());
         PathBuf::from("out").join(stem.as_ref())
     });
     if file.plan.name.trim().is_empty() {
@@ -83,6 +84,41 @@ pub fn load(path: &Path, opts: &LoadOptions, host: &dyn PlanHost) -> Result<Plan
     Ok(plan)
 }
 
+/// The plan file, each `[[step]]` read on its own so that an error names its step.
+fn parse(text: &str) -> Result<PlanFile, String> {
+    let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| e.to_string())?;
+    let header = table
+        .remove("plan")
+        .ok_or("no `[plan]`: expected `[plan]` with `name` (and `description`)")?;
+    let plan: PlanHeader = header
+        .try_into()
+        .map_err(|e: toml::de::Error| format!("`[plan]`: {}", e.message()))?;
+    let steps = match table.remove("step") {
+        None => Vec::new(),
+        Some(toml::Value::Array(a)) => a,
+        Some(_) => return Err("`step`: expected `[[step]]` tables".into()),
+    };
+    if let Some(k) = table.keys().next() {
+        return Err(format!(
+            "unknown key `{k}`: a plan has `[plan]` and `[[step]]` only"
+        ));
+    }
+    let steps = steps
+        .into_iter()
+        .enumerate()
+        .map(|(i, v)| {
+            let name = v
+                .get("name")
+                .and_then(|n| n.as_str())
+                .unwrap_or("?")
+                .to_string();
+            v.try_into()
+                .map_err(|e: toml::de::Error| format!("step {} `{name}`: {}", i + 1, e.message()))
+        })
+        .collect::<Result<Vec<StepFile>, String>>()?;
+    Ok(PlanFile { plan, steps })
+}
+
 fn load_step(
     number: usize,
     s: &StepFile,
@@ -97,12 +133,17 @@ fn load_step(
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
     {
-        return Err("`name`: expected letters, digits, `-` and `_` (it names the step's files)".into());
+        return Err(
+            "`name`: expected letters, digits, `-` and `_` (it names the step's files)".into(),
+        );
     }
     let is_bench = s.kind == StepKind::Run || s.kind.is_stimulus();
     let refuse_key = |set: bool, key: &str, why: &str| -> Result<(), String> {
         if set {
-            Err(format!("`{key}` is not a key of a `{}` step: {why}", s.kind.as_str()))
+            Err(format!(
+                "`{key}` is not a key of a `{}` step: {why}",
+                s.kind.as_str()
+            ))
         } else {
             Ok(())
         }
@@ -206,7 +247,12 @@ fn step_criterion(kind: StepKind, passive_ok: bool, text: &str) -> Result<StepCr
 /// A run or stimulus step's config: `config`, or `base` with `overrides` (study's dotted
 /// keys), the stimulus as `[stimulus]`, logging to `mcap`; loaded and validated as
 /// `run` loads a config file.
-fn bench_config(s: &StepFile, dir: &Path, mcap: &Path, overwrite: bool) -> Result<BenchConfig, String> {
+fn bench_config(
+    s: &StepFile,
+    dir: &Path,
+    mcap: &Path,
+    overwrite: bool,
+) -> Result<BenchConfig, String> {
     let (key, file) = match (&s.config, &s.base) {
         (Some(c), None) if s.overrides.is_empty() => ("config", c),
         (Some(_), None) => {
@@ -236,12 +282,35 @@ fn bench_config(s: &StepFile, dir: &Path, mcap: &Path, overwrite: bool) -> Resul
     let text = toml::to_string(&table).map_err(|e| format!("`{key}`: {e}"))?;
     let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
     let mut cfg = BenchConfig::from_toml(&text, &base_dir).map_err(|e| {
-        let e = e.in_file(&path);
-        if s.overrides.is_empty() {
-            e.to_string()
-        } else {
-            format!("{e} (with the step's `overrides` applied)")
+        if s.overrides.is_empty() && s.stimulus.is_none() {
+            return e.in_file(&path).to_string();
         }
+        // The text was written here from the table: its line numbers and snippet would
+        // point into no file, so keep toml's last part (which names the key).
+        let what = if e.key.is_empty() {
+            e.message
+                .rsplit(" | ")
+                .next()
+                .unwrap_or(&e.message)
+                .to_string()
+        } else {
+            format!("`{}`: {}", e.key, e.message)
+        };
+        let keys: Vec<String> = {
+            let mut flat = Vec::new();
+            flatten("", &s.overrides, &mut flat);
+            flat.into_iter().map(|(k, _)| format!("`{k}`")).collect()
+        };
+        format!(
+            "config error in {} with the step's `overrides` ({}){}: {what}",
+            path.display(),
+            keys.join(", "),
+            if s.stimulus.is_some() {
+                " and `stimulus`"
+            } else {
+                ""
+            }
+        )
     })?;
     cfg.source_path = Some(path);
     // Every step logs, to its own file in the plan's directory.

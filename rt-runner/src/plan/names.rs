@@ -228,11 +228,14 @@ fn unknown(kind: StepKind, name: &str, all: &[String]) -> String {
         .iter()
         .map(|k| {
             let k_last = k.rsplit('.').next().unwrap_or(k);
-            let d = edit_distance(name, k).min(if k_last == last {
+            // The same figure in another section, a prefix of it, or a few typos.
+            let d = if k_last == last {
                 0
+            } else if last.len() >= 3 && k_last.starts_with(last) {
+                1
             } else {
-                edit_distance(last, k_last) + 2
-            });
+                edit_distance(name, k).min(edit_distance(last, k_last) + 2)
+            };
             (d, k)
         })
         .filter(|(d, _)| *d <= 3)
@@ -342,8 +345,14 @@ mod tests {
             "control.passive_baseline.rms_acc_mps2"
         );
         let us = r("timing.latency.p99_us").unwrap();
-        assert_eq!((us.path.as_str(), us.divisor), ("timing.latency.p99_ns", 1e3));
-        assert_eq!(r("metrics.peak_force_n.1").unwrap().path, "metrics.peak_force_n.1");
+        assert_eq!(
+            (us.path.as_str(), us.divisor),
+            ("timing.latency.p99_ns", 1e3)
+        );
+        assert_eq!(
+            r("metrics.peak_force_n.1").unwrap().path,
+            "metrics.peak_force_n.1"
+        );
         assert!(resolve(StepKind::Run, false, "passive.rms_acc_mps2")
             .unwrap_err()
             .contains("no passive baseline"));
@@ -368,7 +377,15 @@ mod tests {
             "metrics": {"peak_force_n": [10.0, 20.0]},
             "trips": [],
         });
-        let get = |p: &str, d| lookup(&report, &Resolved { path: p.into(), divisor: d });
+        let get = |p: &str, d| {
+            lookup(
+                &report,
+                &Resolved {
+                    path: p.into(),
+                    divisor: d,
+                },
+            )
+        };
         assert_eq!(get("timing.latency.p99_ns", 1e3), Ok(Value::Num(45.0)));
         assert_eq!(get("metrics.peak_force_n.1", 1.0), Ok(Value::Num(20.0)));
         assert_eq!(get("trips", 1.0), Ok(Value::List(0)));
