@@ -38,6 +38,18 @@ fn rt_runner(args: &[&str], sysfs: Option<&Path>) -> Output {
     c.output().expect("spawn rt-runner")
 }
 
+/// `rt-runner test PLAN --out OUT EXTRA…`.
+fn test_plan(plan: &Path, out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "test",
+        plan.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend(extra);
+    rt_runner(&args, None)
+}
+
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
@@ -59,33 +71,12 @@ fn read_json(p: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
 }
 
-/// Every leaf of a JSON value as a dotted path (lists of numbers also per element).
-fn leaves(v: &serde_json::Value, prefix: &str, out: &mut Vec<String>) {
-    match v {
-        serde_json::Value::Object(m) => {
-            for (k, x) in m {
-                let p = if prefix.is_empty() {
-                    k.clone()
-                } else {
-                    format!("{prefix}.{k}")
-                };
-                leaves(x, &p, out);
-            }
-        }
-        serde_json::Value::Array(a) if !a.is_empty() && a.iter().all(|x| x.is_number()) => {
-            out.push(prefix.to_string());
-            out.extend((0..a.len()).map(|i| format!("{prefix}.{i}")));
-        }
-        _ => out.push(prefix.to_string()),
-    }
-}
-
 /// The plan's names of a run step against a real step report: every name exists, and
 /// every leaf of the sections it lists whole (and of the top level it reads) is a name.
 fn check_names_against(report: &serde_json::Value) {
     let names = rt_runner::plan::names::run_report_names();
     let mut real = Vec::new();
-    leaves(report, "", &mut real);
+    rt_runner::plan::names::leaves(report, "", &mut real);
     for n in &names {
         assert!(
             real.contains(n),
@@ -111,15 +102,7 @@ fn the_shipped_paper_plan_passes_in_process() {
     let dir = scratch("paper");
     let out = dir.join("out");
     let plan = paper_plan_in(&dir, |t| t);
-    let o = rt_runner(
-        &[
-            "test",
-            plan.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        None,
-    );
+    let o = test_plan(&plan, &out, &[]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let j = read_json(&out.join("plan.json"));
     assert_eq!(j["status"], "pass", "{j:#}");
@@ -164,29 +147,10 @@ fn the_shipped_paper_plan_passes_in_process() {
         "{html}"
     );
     // Run again into the same directory: refused (exit 2) unless --overwrite.
-    let o = rt_runner(
-        &[
-            "test",
-            plan.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--check",
-        ],
-        None,
-    );
+    let o = test_plan(&plan, &out, &["--check"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("--overwrite"), "{}", stderr(&o));
-    let o = rt_runner(
-        &[
-            "test",
-            plan.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--check",
-            "--overwrite",
-        ],
-        None,
-    );
+    let o = test_plan(&plan, &out, &["--check", "--overwrite"]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -203,15 +167,7 @@ fn a_criterion_tightened_past_the_run_fails_with_exit_1_and_junit_names_it() {
             1,
         )
     });
-    let o = rt_runner(
-        &[
-            "test",
-            plan.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        None,
-    );
+    let o = test_plan(&plan, &out, &[]);
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     let j = read_json(&out.join("plan.json"));
     let steps = j["steps"].as_array().unwrap();
@@ -287,15 +243,7 @@ fn refused_at_load(step2: &str, want: &[&str]) {
     let dir = scratch("refused");
     let out = dir.join("out");
     let plan = two_step_plan(&dir, step2);
-    let o = rt_runner(
-        &[
-            "test",
-            plan.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        None,
-    );
+    let o = test_plan(&plan, &out, &[]);
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("step 2 `broken`"), "{err}");
@@ -360,28 +308,11 @@ fn a_confirm_step_needs_a_terminal_or_yes() {
     )
     .unwrap();
     let out = dir.join("out");
-    let o = rt_runner(
-        &[
-            "test",
-            plan.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        None,
-    );
+    let o = test_plan(&plan, &out, &[]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("stdin is not a terminal") && stderr(&o).contains("--yes"));
     assert!(!out.exists());
-    let o = rt_runner(
-        &[
-            "test",
-            plan.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--yes",
-        ],
-        None,
-    );
+    let o = test_plan(&plan, &out, &["--yes"]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let j = read_json(&out.join("plan.json"));
     assert_eq!(j["steps"][0]["status"], "pass");

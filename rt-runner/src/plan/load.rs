@@ -376,3 +376,37 @@ fn check_outputs(plan: &Plan, overwrite: bool) -> Result<(), String> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stimulus_becomes_the_configs_stimulus_section_with_its_kind() {
+        let mut table: toml::Table = "[run]\nduration_s = 1.0\n[stimulus]\nold = 1\n"
+            .parse()
+            .unwrap();
+        let stim: toml::Table = "amplitude_n = 500.0\nfrequency_hz = 2.0\ncycles = 4"
+            .parse()
+            .unwrap();
+        apply_stimulus(&mut table, StepKind::Sine, Some(&stim));
+        let s = table["stimulus"].as_table().unwrap();
+        assert_eq!(s["kind"].as_str(), Some("sine"));
+        assert_eq!(s["amplitude_n"].as_float(), Some(500.0));
+        assert_eq!(s["cycles"].as_integer(), Some(4));
+        // The step's table replaces a section the config had, key for key.
+        assert!(s.get("old").is_none());
+        assert_eq!(table["run"]["duration_s"].as_float(), Some(1.0));
+    }
+
+    #[test]
+    fn overrides_are_flattened_to_dotted_keys() {
+        let t: toml::Table = "\"road.speed_kmh\" = 60.0\ncontroller = { mode = \"passive\" }"
+            .parse()
+            .unwrap();
+        let mut flat = Vec::new();
+        flatten("", &t, &mut flat);
+        let keys: Vec<&str> = flat.iter().map(|(k, _)| k.as_str()).collect();
+        assert_eq!(keys, ["controller.mode", "road.speed_kmh"]);
+    }
+}

@@ -10,8 +10,8 @@
 //! computes offline over the same road and horizon); and a `_ns` figure may be read in
 //! µs or ms (`timing.latency.p99_us` is `timing.latency.p99_ns / 1000`).
 //!
-//! The lists are checked against a real run's JSON (`run_names_match_a_real_report` in
-//! `cmd/test_plan.rs`), so they cannot drift from what `run` reports.
+//! The lists are held to a real step's report both ways (`rt-runner/tests/test_plan.rs`,
+//! the shipped paper plan), so they cannot drift from what `run` reports.
 
 use super::criteria::Value;
 use super::model::StepKind;
