@@ -10,7 +10,8 @@
 //!   tables or any value replaced by one of the wrong type.
 //!
 //! Study files (`bench-configs/studies/`) have another shape (`base`, `design`,
-//! `[[factor]]`, read by `rt_runner::study`) and no schema yet; they are left out.
+//! `[[factor]]`, read by `rt_runner::study`) and no schema yet; they are left out, and so
+//! are test plans (`bench-configs/plans/`, `[plan]` and `[[step]]`, `rt_runner::plan`).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -79,7 +80,8 @@ fn shipped() -> Vec<(PathBuf, Option<PathBuf>)> {
         .map(|f| {
             let rel = f.strip_prefix(&root).unwrap();
             let schema = match rel.components().next().and_then(|c| c.as_os_str().to_str()) {
-                Some("studies") => None,
+                // Test plans (`rt-runner test`): `[plan]` and `[[step]]`, no schema yet.
+                Some("studies") | Some("plans") => None,
                 Some("vehicles") => Some(repo(SCHEMAS[1].0)),
                 _ => Some(repo(SCHEMAS[0].0)),
             };
@@ -126,8 +128,8 @@ fn every_shipped_config_names_its_schema_on_line_1_and_passes_it() {
                 file.display()
             );
             assert!(
-                text.contains("[[factor]]"),
-                "{} is not a study",
+                text.contains("[[factor]]") || text.contains("[[step]]"),
+                "{} is neither a study nor a test plan",
                 file.display()
             );
             continue;
