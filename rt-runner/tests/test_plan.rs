@@ -365,3 +365,50 @@ fn every_shipped_plan_loads() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_stop_signal_ends_the_plan_after_the_safe_state_with_its_outputs_written() {
+    let dir = scratch("signal");
+    let out = dir.join("out");
+    let plan = paper_plan_in(&dir, |t| t);
+    let child = Command::new(env!("CARGO_BIN_EXE_rt-runner"))
+        .args([
+            "test",
+            plan.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Into the first step's run (its log is being written), then SIGINT.
+    let partial = out.join("01-pothole-20kmh.mcap.partial");
+    let t0 = std::time::Instant::now();
+    while !partial.exists() && t0.elapsed().as_secs() < 20 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert!(partial.exists(), "the first step never started");
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    // SAFETY: a signal to our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
+    let j = read_json(&out.join("plan.json"));
+    let statuses: Vec<&str> = j["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["status"].as_str().unwrap())
+        .collect();
+    assert_eq!(statuses, ["error", "not-run", "not-run"], "{j:#}");
+    assert_eq!(j["status"], "interrupted");
+    assert!(j["steps"][0]["error"].as_str().unwrap().contains("signal"));
+    // The stopped step's log was finalised (the run ramped down and closed it).
+    assert!(out.join("01-pothole-20kmh.mcap").is_file());
+    assert!(!out.join("02-pothole-40kmh.mcap").exists());
+    let junit = std::fs::read_to_string(out.join("junit.xml")).unwrap();
+    assert_eq!(junit.matches("<skipped ").count(), 2 * 6, "{junit}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
