@@ -23,6 +23,7 @@ pub mod observer;
 pub mod pid;
 pub mod skyhook;
 pub mod state_feedback;
+pub mod stimulus;
 
 pub use actuator::{ActuatorLimits, ActuatorModel};
 pub use envelope::{ActuatorCommand, CommandEnvelope, EnvelopeFlags};
@@ -36,6 +37,7 @@ pub use skyhook::{ControllerMode, ControllerOutput, ErrorSignal, SkyhookPid, Sus
 pub use state_feedback::{
     ControlLaw, StateFeedback, WeightedStateFeedback, WkFilter, WkState, WK_STATES,
 };
+pub use stimulus::{Corners, ForceStimulus, SweepLaw, ToneMeter, Waveform};
 
 /// A controller or actuator parameter outside its allowed range.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -15,6 +15,7 @@ use crate::config::ModelSetup;
 use crate::log::record::{
     ActuatorRecord, CornerControlRecord, CycleRecord, PlantStateRecord, RoadRecord,
 };
+use crate::stimulus::StimulusPlayer;
 use crate::transport::{
     ActuatorLink, BodySensors, ControllerLink, InProcessActuators, InProcessController, RigReport,
 };
@@ -36,6 +37,8 @@ pub struct Bench<A: ActuatorLink, C: ControllerLink> {
     envelope: CommandEnvelope,
     /// The controller's last answer (held while it misses cycles).
     last_output: ControllerOutput,
+    /// `[stimulus]`: played instead of the controller's update when configured.
+    stimulus: Option<StimulusPlayer>,
     cycle: u64,
 }
 
@@ -67,6 +70,7 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
             car: VirtualCar::new(setup),
             envelope,
             last_output: ControllerOutput::default(),
+            stimulus: setup.stimulus.as_ref().map(StimulusPlayer::new),
             cycle: 0,
         }
     }
@@ -109,6 +113,11 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
     /// Ride metrics so far.
     pub fn metrics(&self) -> RideMetrics {
         self.car.metrics()
+    }
+
+    /// The stimulus played instead of the controller, if one is configured.
+    pub fn stimulus(&self) -> Option<&StimulusPlayer> {
+        self.stimulus.as_ref()
     }
 
     /// Cycles run, from the first connecting cycle.
@@ -178,9 +187,16 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
         self.supervisor.supervise(t_mono_ns, &out);
         let sensors = self.car.sensors(&out, applied_n);
 
-        // 3. Update: the controller runs only under active force control.
+        // 3. Update: the controller (or a stimulus instead) runs only under active
+        // force control.
         if self.supervisor.controller_runs() {
-            self.update_controller(cycle, &out, &sensors, deadline_ns);
+            match &mut self.stimulus {
+                Some(s) => {
+                    self.last_output = s.next(applied_n);
+                    self.supervisor.controller_answer(Ok(()));
+                }
+                None => self.update_controller(cycle, &out, &sensors, deadline_ns),
+            }
         }
         let request_n = self.supervisor.request(self.last_output.force_request_n);
 

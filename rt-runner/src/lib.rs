@@ -18,6 +18,7 @@ pub mod progress;
 pub(crate) mod report;
 pub mod rt;
 pub mod rt_loop;
+pub mod stimulus;
 pub mod study;
 pub(crate) mod supervisor;
 #[cfg(any(test, feature = "testing"))]

@@ -204,7 +204,7 @@ pub const MIN_PERIOD_CYCLE_FACTOR: f64 = 4.0;
 /// [`MIN_PERIOD_CYCLE_FACTOR`] × that cost, and at least [`MIN_PERIOD_FLOOR_US`].
 pub fn measured_min_period(cfg: &BenchConfig) -> Result<(u64, u64), ConfigError> {
     let mut flat = cfg.clone();
-    flat.road.profile = crate::config::ProfileSpec::Flat;
+    flat.road.profile = crate::config::ProfileSpec::Flat {};
     let setup = flat.model_setup_at(cfg.road.speed_kmh, 1.0)?;
     let mut bench = Bench::in_process(&setup, SafetyLimits::default());
     for _ in 0..200 {

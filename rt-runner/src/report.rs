@@ -199,6 +199,7 @@ impl RunReport {
             "links": { "controller": self.run.links[0], "actuators": self.run.links[1] },
             "trips": self.run.trips,
             "control": self.control.as_ref().map(ControlSummary::to_json),
+            "stimulus": self.run.stimulus,
         })
     }
 

@@ -273,6 +273,8 @@ pub struct LoopOutcome {
     pub links: [LinkStats; 2],
     /// Every interlock trip, in order.
     pub trips: Vec<Trip>,
+    /// `[stimulus]`: what was commanded and delivered.
+    pub stimulus: Option<crate::stimulus::StimulusSummary>,
 }
 
 /// Paces `lp` on `pacer` until the bench reaches its safe state (or `stop` ends the
@@ -302,6 +304,7 @@ pub fn run_loop<A: ActuatorLink, C: ControllerLink>(
         cycles: b.cycles(),
         links: [b.controller_link().stats(), b.actuator_link().stats()],
         trips: b.trips().copied().collect(),
+        stimulus: b.stimulus().map(|s| s.summary()),
         topology: (
             b.controller_link().name().to_string(),
             b.actuator_link().name().to_string(),

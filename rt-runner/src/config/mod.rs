@@ -143,6 +143,9 @@ pub struct BenchConfig {
     /// iceoryx2 shared-memory transport.
     #[serde(default)]
     pub shm: ShmSection,
+    /// A force stimulus `run` plays instead of the control law (docs/stimulus.md).
+    #[serde(default)]
+    pub stimulus: Option<StimulusSection>,
     /// Directory of the config file, for resolving relative paths (not a TOML key).
     #[serde(skip)]
     pub base_dir: PathBuf,
@@ -153,6 +156,10 @@ pub struct BenchConfig {
     /// (not a TOML key).
     #[serde(skip)]
     pub vehicle_file: Option<VehicleSpec>,
+    /// The drive file of `[stimulus] kind = "drive"`, read and resampled at load (not a
+    /// TOML key).
+    #[serde(skip)]
+    pub stimulus_drive: Option<DriveTable>,
     /// The config file this was loaded from (`None` for stdin or built-in configs; not a
     /// TOML key). One of [`BenchConfig::input_files`].
     #[serde(skip)]
@@ -187,6 +194,7 @@ impl BenchConfig {
         cfg.base_dir = base_dir.to_path_buf();
         cfg.source_text = text.to_string();
         cfg.vehicle_file = cfg.read_vehicle_file()?;
+        cfg.stimulus_drive = cfg.read_drive_file()?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -215,6 +223,7 @@ impl BenchConfig {
         } else {
             cfg.read_vehicle_file()?
         };
+        cfg.stimulus_drive = cfg.read_drive_file()?;
         let designs = cfg.validate_designing()?;
         Ok((cfg, designs))
     }
@@ -254,6 +263,9 @@ impl BenchConfig {
             out.push(self.base_dir.join(f));
         }
         if let ProfileSpec::Csv { file } = &self.road.profile {
+            out.push(self.base_dir.join(file));
+        }
+        if let Some(StimulusSection::Drive { file, .. }) = &self.stimulus {
             out.push(self.base_dir.join(file));
         }
         out

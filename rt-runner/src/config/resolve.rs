@@ -244,6 +244,8 @@ pub struct ModelSetup {
     pub lqr: Option<plant::LqrDesign>,
     /// The Kalman observer when `controller.observer.kind = "kalman"` (with `lqr`).
     pub observer: Option<plant::ObserverDesign>,
+    /// `[stimulus]`: played instead of the control law.
+    pub stimulus: Option<super::StimulusSetup>,
 }
 
 impl BenchConfig {
@@ -264,6 +266,18 @@ impl BenchConfig {
             .in_file(&path));
         }
         Ok(Some(file))
+    }
+
+    /// Reads and resamples the drive file of `[stimulus] kind = "drive"`, if any (called
+    /// at load; errors name `stimulus.file`, the file and the line).
+    pub(super) fn read_drive_file(&self) -> Result<Option<super::DriveTable>, ConfigError> {
+        match &self.stimulus {
+            Some(super::StimulusSection::Drive { file, .. }) => {
+                super::DriveTable::read(file, &self.base_dir, self.dt_s(), self.run.duration_s)
+                    .map(Some)
+            }
+            _ => Ok(None),
+        }
     }
 
     /// The vehicle: inline values over the vehicle file read at load, or the paper's
@@ -300,7 +314,7 @@ impl BenchConfig {
     ) -> Result<RoadInput, ConfigError> {
         let v = speed_kmh / 3.6;
         let profile = match &self.road.profile {
-            ProfileSpec::Flat => RoadProfile::Flat,
+            ProfileSpec::Flat {} => RoadProfile::Flat,
             ProfileSpec::Pothole {
                 start_s,
                 depth_m,
@@ -471,6 +485,14 @@ impl BenchConfig {
             gains: self.controller.gains(),
             actuator: self.actuator.limits(),
             dt_s: self.dt_s(),
+            stimulus: self.stimulus.as_ref().map(|s| super::StimulusSetup {
+                section: s.clone(),
+                samples_n: self
+                    .stimulus_drive
+                    .as_ref()
+                    .map_or_else(|| std::sync::Arc::from([]), |d| d.samples_n.clone()),
+                dt_s: self.dt_s(),
+            }),
         }
     }
 }

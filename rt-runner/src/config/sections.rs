@@ -199,8 +199,9 @@ impl Default for RoadSection {
 #[derive(Debug, Clone, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ProfileSpec {
-    /// Flat road.
-    Flat,
+    /// Flat road. (A struct variant, so that an unknown key beside `kind = "flat"` is
+    /// refused like everywhere else: serde ignores extra keys of a unit variant.)
+    Flat {},
     /// Haversine pothole (eq. 11).
     Pothole {
         /// Time at which the front tyre reaches the pothole, s.
@@ -442,10 +443,12 @@ impl ActuatorSection {
 mod links;
 mod offline;
 mod runtime;
+mod stimulus;
 
 pub use links::*;
 pub use offline::*;
 pub use runtime::*;
+pub use stimulus::*;
 
 /// The paper's Camry as an inline spec (used when no vehicle is configured at all).
 pub fn camry_spec() -> VehicleSpec {

@@ -180,7 +180,28 @@ impl BenchConfig {
         self.validate_safety()?;
         self.validate_offline()?;
         self.validate_topology()?;
+        self.validate_stimulus()?;
         Ok(designs)
+    }
+
+    /// `[stimulus]`: its limits ([`super::StimulusSection::validate`]), and the law it
+    /// replaces in process: a controller over CAN or shm would be left without inputs.
+    fn validate_stimulus(&self) -> Result<(), ConfigError> {
+        let Some(s) = &self.stimulus else {
+            return Ok(());
+        };
+        if self.run.controller != Placement::InProcess {
+            return Err(ConfigError::new(
+                "run.controller",
+                "with [stimulus]: expected \"in-process\" (the stimulus replaces the control law; the rig may be over CAN or shm)",
+            ));
+        }
+        s.validate(
+            &self.actuator.limits(),
+            self.dt_s(),
+            self.run.duration_s,
+            self.stimulus_drive.as_ref(),
+        )
     }
 
     /// `[run]`: duration, period and bench id.
@@ -679,7 +700,7 @@ impl BenchConfig {
     fn validate_profile(&self) -> Result<(), ConfigError> {
         let key = |k: &str| format!("road.profile.{k}");
         match &self.road.profile {
-            ProfileSpec::Flat | ProfileSpec::Csv { .. } => {}
+            ProfileSpec::Flat {} | ProfileSpec::Csv { .. } => {}
             ProfileSpec::Pothole {
                 start_s,
                 depth_m,
