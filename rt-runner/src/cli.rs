@@ -38,6 +38,11 @@ pub enum Command {
     /// message counts, metadata and tags, attachments, end reason, trips, dropped records.
     /// Exit codes: 0 shown, 2 refused (not a regular file, not a halfcar-hil log, no cycle).
     Info(cmd::info::InfoArgs),
+    /// A regression gate between two results (a run's --json or MCAP log, a plan.json, a
+    /// study's output directory): tolerances per metric path from --tol, a table of what
+    /// moved, --junit. Exit codes: 0 no regression, 1 a regression, 2 refused (bad input,
+    /// naming the file and key).
+    Compare(cmd::compare::CompareArgs),
     /// Print a complete, commented bench config (every section `run` needs) to stdout.
     Example(cmd::example::ExampleArgs),
     /// Measure timer wake-up jitter with the loop alone (no plant), comparable with
@@ -107,6 +112,7 @@ impl Command {
             | Command::Example(_)
             | Command::Report(_)
             | Command::Info(_)
+            | Command::Compare(_)
             | Command::Jitter(_)
             | Command::Modes(_)
             | Command::Margins(_)
@@ -135,6 +141,7 @@ impl Command {
             Command::Example(a) => cmd::example::main(a),
             Command::Report(a) => cmd::report::main(a),
             Command::Info(a) => cmd::info::main(a),
+            Command::Compare(a) => cmd::compare::main(a),
             Command::Jitter(a) => cmd::jitter::main(a),
             Command::Modes(a) => cmd::modes::main(a),
             Command::Margins(a) => cmd::margins::main(a),

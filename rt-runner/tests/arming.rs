@@ -99,9 +99,10 @@ const RIG_COMMANDING: [&str; 4] = ["run", "latency", "slew-verify", "watchdog-ve
 /// and clips before anything reaches a rig (see `cmd/arming.rs`).
 const CAN_NOT_RIG_COMMANDING: [&str; 2] = ["rig-sim", "ecu-sim"];
 /// Subcommands without any CAN target.
-const NO_CAN: [&str; 18] = [
+const NO_CAN: [&str; 19] = [
     "report",
     "info",
+    "compare",
     "margins",
     "completions",
     "manpage",

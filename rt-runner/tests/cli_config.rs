@@ -105,7 +105,8 @@ fn good_configs_in_bench_configs_all_load() {
     let mut n = 0;
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
-        if path.extension().is_some_and(|e| e == "toml") {
+        // compare-tol.toml is not a bench config: `rt-runner compare`'s tolerances.
+        if path.extension().is_some_and(|e| e == "toml") && !path.ends_with("compare-tol.toml") {
             rt_runner::config::BenchConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
             n += 1;
         }

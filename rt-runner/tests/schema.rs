@@ -68,6 +68,8 @@ fn shipped() -> Vec<(PathBuf, Option<PathBuf>)> {
     let root = repo("bench-configs");
     let mut files = Vec::new();
     toml_files(&root, &mut files);
+    // Not a bench config: the tolerances of `rt-runner compare`.
+    files.retain(|f| !f.ends_with("compare-tol.toml"));
     files.sort();
     assert!(
         files.len() >= 20,

@@ -5,6 +5,7 @@
 //! | --- | --- |
 //! | `run.rs` | `run`: the closed loop in real time, and the topology dispatch |
 //! | `report.rs` (+ `report/read.rs`) | `report`: HTML + SVG figures from an MCAP log |
+//! | `compare.rs` | `compare`: a regression gate between two results, tolerances per metric, JUnit |
 //! | `info.rs` | `info`: what a run log holds (channels, counts, metadata, trips) |
 //! | `example.rs` | `example`: a complete commented config on stdout |
 //! | `docs_gen.rs` | `completions`, `manpage`, `schema`: shell completions, manual pages, the config's JSON Schema |
@@ -27,6 +28,7 @@
 pub(crate) mod args;
 pub(crate) mod arming;
 pub mod child;
+pub(crate) mod compare;
 pub(crate) mod controller;
 pub mod docs_gen;
 pub mod ecu_sim;

@@ -455,6 +455,9 @@ pub fn main(args: &ReportArgs) -> CmdResult {
         out.display(),
         start.elapsed().as_secs_f64()
     );
+    if other.is_some() {
+        text.push_str(compare::GATE_HINT);
+    }
     if args.open {
         text.push_str(&open_report(&path));
         text.push('\n');

@@ -102,7 +102,7 @@ impl Criterion {
 }
 
 /// Escapes text for XML attributes and content.
-fn xml_escape(s: &str) -> String {
+pub(crate) fn xml_escape(s: &str) -> String {
     let mut o = String::with_capacity(s.len());
     for c in s.chars() {
         match c {

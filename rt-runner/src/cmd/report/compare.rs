@@ -95,6 +95,10 @@ pub fn mismatch_json(m: &[Mismatch]) -> Value {
     )
 }
 
+/// The closing line of `report --against`: the table is for the eye, the gate is
+/// `rt-runner compare`.
+pub const GATE_HINT: &str = "report: --against compares by eye; to gate on tolerances (exit 1 on a regression, JUnit) run `rt-runner compare BASE.mcap NEW.mcap --tol bench-configs/compare-tol.toml`\n";
+
 /// One line per mismatch for stdout, or nothing when the runs compare.
 pub fn mismatch_text(m: &[Mismatch]) -> String {
     let mut s = String::new();
