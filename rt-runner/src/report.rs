@@ -226,6 +226,9 @@ impl RunReport {
             self.run.rt, self.run.wake_mode
         );
         write_ride_metrics(&mut s, m);
+        if let Some(st) = &self.run.stimulus {
+            let _ = writeln!(s, "{}", st.to_text());
+        }
         if let Some(c) = &self.control {
             s.push_str(&c.to_text(m));
         }

@@ -555,9 +555,11 @@ fn finish_report(
 ) -> RunReport {
     // A run cut short by a signal or a fault compares with the same stretch of road.
     let horizon_s = o.metrics.samples as f64 * cfg.dt_s();
+    // With a stimulus no law ran: no law to report, nor a baseline to compare it with.
     let control = cfg
         .model_setup()
         .ok()
+        .filter(|_| cfg.stimulus.is_none())
         .map(|setup| crate::report::ControlSummary::of(&setup, horizon_s, cfg.road.speed_kmh));
     let mut report = RunReport {
         control,

@@ -125,6 +125,34 @@ pub struct StimulusSummary {
     pub delivered: Option<Delivered>,
 }
 
+impl StimulusSummary {
+    /// One line for the run's text report: what was commanded (played instead of the
+    /// law) and, for a sine, what each driven corner delivered.
+    pub fn to_text(&self) -> String {
+        let freq = match self.frequency_hz {
+            Some([a, b]) if a == b => format!(" at {a} Hz"),
+            Some([a, b]) => format!(" from {a} to {b} Hz"),
+            None => String::new(),
+        };
+        let mut s = format!(
+            "stimulus (instead of the law): {} {} N{freq} on {}, {} of {} cycles played",
+            self.kind, self.amplitude_n, self.corners, self.cycles_played, self.total_cycles
+        );
+        if let Some(d) = &self.delivered {
+            for (i, name) in ["front", "rear"].iter().enumerate() {
+                if let (Some(a), Some(g), Some(l)) =
+                    (d.amplitude_n[i], d.gain[i], d.phase_lag_deg[i])
+                {
+                    s.push_str(&format!(
+                        "; {name} delivered {a:.1} N (gain {g:.3}, lag {l:.1}°)"
+                    ));
+                }
+            }
+        }
+        s
+    }
+}
+
 /// What the actuators delivered at a sine's frequency, [front, rear] (`null` for a
 /// corner not driven).
 #[derive(Debug, Clone, PartialEq, Serialize)]
