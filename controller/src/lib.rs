@@ -26,6 +26,7 @@ pub mod pid;
 pub mod rig_dynamics;
 pub mod skyhook;
 pub mod state_feedback;
+pub mod stimulus;
 
 pub use actuator::{ActuatorLimits, ActuatorModel};
 pub use envelope::{ActuatorCommand, CommandEnvelope, EnvelopeFlags};
@@ -40,6 +41,7 @@ pub use skyhook::{ControllerMode, ControllerOutput, ErrorSignal, SkyhookPid, Sus
 pub use state_feedback::{
     ControlLaw, LawTuning, StateFeedback, WeightedStateFeedback, WkFilter, WkState, WK_STATES,
 };
+pub use stimulus::{Corners, ForceStimulus, SweepLaw, ToneMeter, Waveform};
 
 /// A controller or actuator parameter outside its allowed range.
 #[derive(Clone, Copy, Debug, PartialEq)]

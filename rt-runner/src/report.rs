@@ -264,6 +264,7 @@ impl RunReport {
             "links": { "controller": self.run.links[0], "actuators": self.run.links[1] },
             "trips": self.run.trips,
             "control": self.control.as_ref().map(ControlSummary::to_json),
+            "stimulus": self.run.stimulus,
         })
     }
 
@@ -290,6 +291,9 @@ impl RunReport {
             self.run.rt, self.run.wake_mode
         );
         write_ride_metrics(&mut s, m);
+        if let Some(st) = &self.run.stimulus {
+            let _ = writeln!(s, "{}", st.to_text());
+        }
         if let Some(c) = &self.control {
             s.push_str(&c.to_text(m));
         }

@@ -246,6 +246,8 @@ pub struct ModelSetup {
     pub observer: Option<plant::ObserverDesign>,
     /// The in-process rig's true dynamics (`[virtual_rig]`); `None`: the nominal model.
     pub rig: Option<controller::RigDynamics>,
+    /// `[stimulus]`: played instead of the control law.
+    pub stimulus: Option<super::StimulusSetup>,
 }
 
 impl BenchConfig {
@@ -266,6 +268,18 @@ impl BenchConfig {
             .in_file(&path));
         }
         Ok(Some(file))
+    }
+
+    /// Reads and resamples the drive file of `[stimulus] kind = "drive"`, if any (called
+    /// at load; errors name `stimulus.file`, the file and the line).
+    pub(super) fn read_drive_file(&self) -> Result<Option<super::DriveTable>, ConfigError> {
+        match &self.stimulus {
+            Some(super::StimulusSection::Drive { file, .. }) => {
+                super::DriveTable::read(file, &self.base_dir, self.dt_s(), self.run.duration_s)
+                    .map(Some)
+            }
+            _ => Ok(None),
+        }
     }
 
     /// The vehicle: inline values over the vehicle file read at load, or the paper's
@@ -302,7 +316,7 @@ impl BenchConfig {
     ) -> Result<RoadInput, ConfigError> {
         let v = speed_kmh / 3.6;
         let profile = match &self.road.profile {
-            ProfileSpec::Flat => RoadProfile::Flat,
+            ProfileSpec::Flat {} => RoadProfile::Flat,
             ProfileSpec::Pothole {
                 start_s,
                 depth_m,
@@ -479,6 +493,14 @@ impl BenchConfig {
                 .virtual_rig
                 .as_ref()
                 .and_then(|v| v.dynamics(&self.actuator.limits(), self.run.period_us).ok()),
+            stimulus: self.stimulus.as_ref().map(|s| super::StimulusSetup {
+                section: s.clone(),
+                samples_n: self
+                    .stimulus_drive
+                    .as_ref()
+                    .map_or_else(|| std::sync::Arc::from([]), |d| d.samples_n.clone()),
+                dt_s: self.dt_s(),
+            }),
         }
     }
 }
