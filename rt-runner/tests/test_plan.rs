@@ -412,3 +412,73 @@ fn a_stop_signal_ends_the_plan_after_the_safe_state_with_its_outputs_written() {
     assert_eq!(junit.matches("<skipped ").count(), 2 * 6, "{junit}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A stimulus step: the sine of `bench-configs/stimulus-sine.toml` (1 kN at 10 Hz through
+/// the nominal 50 Hz first-order actuator, whose gain there is 1/√(1 + (10/50)²) = 0.981)
+/// passes a delivered-gain criterion of 0.97 and fails one of 0.99 with exit 1; a drive
+/// step whose file breaks the slew limit is refused at load, naming the step and the
+/// file's line, before step 1 runs.
+#[test]
+fn stimulus_steps_are_judged_on_what_was_delivered_and_a_steep_drive_file_is_refused_at_load() {
+    let dir = scratch("stimulus");
+    let base = repo().join("bench-configs/stimulus-sine.toml");
+    let plan = |criterion: &str, extra: &str| {
+        let p = dir.join("plan.toml");
+        std::fs::write(
+            &p,
+            format!(
+                "[plan]\nname = \"stim\"\n\n[[step]]\nname = \"sine\"\nkind = \"sine\"\nbase = {:?}\nstimulus = {{ amplitude_n = 1000.0, frequency_hz = 10.0, cycles = 20 }}\ncriteria = [\"trips == []\", {criterion:?}]\n{extra}",
+                base.display().to_string()
+            ),
+        )
+        .unwrap();
+        p
+    };
+    let expected_gain = 1.0 / (1.0f64 + (10.0f64 / 50.0).powi(2)).sqrt();
+    let out = dir.join("pass");
+    let o = test_plan(&plan("stimulus.delivered.gain.0 >= 0.97", ""), &out, &[]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let report = read_json(&out.join("plan.json"));
+    let measured = report.to_string();
+    let gain = report["steps"][0]["report"]["stimulus"]["delivered"]["gain"][0]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no delivered gain in {measured}"));
+    assert!(
+        (gain - expected_gain).abs() < 0.005,
+        "{gain} vs {expected_gain}"
+    );
+
+    let out = dir.join("fail");
+    let o = test_plan(&plan("stimulus.delivered.gain.0 >= 0.99", ""), &out, &[]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let junit = std::fs::read_to_string(out.join("junit.xml")).unwrap();
+    assert!(
+        junit.contains("stimulus.delivered.gain.0 &gt;= 0.99"),
+        "{junit}"
+    );
+
+    std::fs::write(
+        dir.join("steep.csv"),
+        "time_s,force_n\n0,0\n0.5,0\n0.501,3000\n1.0,3000\n1.5,0\n",
+    )
+    .unwrap();
+    let out = dir.join("refused");
+    let steep = format!(
+        "\n[[step]]\nname = \"steep\"\nkind = \"drive\"\nbase = {:?}\nstimulus = {{ file = {:?} }}\n",
+        base.display().to_string(),
+        dir.join("steep.csv").display().to_string()
+    );
+    let o = test_plan(&plan("trips == []", &steep), &out, &[]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("step 2 `steep`") && err.contains("steep.csv line 4"),
+        "{err}"
+    );
+    assert!(err.contains("max_slew_n_per_s"), "{err}");
+    assert!(
+        !out.exists() && !err.contains("policy:"),
+        "a step ran: {err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

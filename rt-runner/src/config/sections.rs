@@ -443,14 +443,14 @@ impl ActuatorSection {
 mod links;
 mod offline;
 mod runtime;
-mod virtual_rig;
 mod stimulus;
+mod virtual_rig;
 
 pub use links::*;
 pub use offline::*;
 pub use runtime::*;
-pub use virtual_rig::*;
 pub use stimulus::*;
+pub use virtual_rig::*;
 
 /// The paper's Camry as an inline spec (used when no vehicle is configured at all).
 pub fn camry_spec() -> VehicleSpec {

@@ -102,6 +102,43 @@ const LATENCY_TOP: &[&str] = &[
     "pass",
     "verdict",
 ];
+/// The `stimulus` block of a stimulus step's report (`rt-runner/src/stimulus`): what was
+/// commanded, and for a sine what was delivered per corner (`.0` front, `.1` rear; null
+/// for a corner the stimulus does not drive).
+const STIMULUS_SCALARS: &[&str] = &[
+    "stimulus.kind",
+    "stimulus.corners",
+    "stimulus.amplitude_n",
+    "stimulus.fade_s",
+    "stimulus.total_cycles",
+    "stimulus.cycles_played",
+];
+const STIMULUS_PAIRS: &[&str] = &["stimulus.frequency_hz"];
+const SINE_DELIVERED_PAIRS: &[&str] = &[
+    "stimulus.delivered.amplitude_n",
+    "stimulus.delivered.phase_lag_deg",
+    "stimulus.delivered.gain",
+];
+const SINE_DELIVERED_SCALARS: &[&str] = &[
+    "stimulus.delivered.periods_measured",
+    "stimulus.delivered.complete",
+];
+
+/// The names of a stimulus step of `kind`: a run's, plus its `stimulus` block.
+fn stimulus_names(kind: StepKind) -> Vec<String> {
+    let mut out = run_report_names();
+    let pair = |p: &&str| [format!("{p}.0"), format!("{p}.1")];
+    out.extend(STIMULUS_SCALARS.iter().map(|s| s.to_string()));
+    if matches!(kind, StepKind::Sine | StepKind::Sweep) {
+        out.extend(STIMULUS_PAIRS.iter().flat_map(pair));
+    }
+    if kind == StepKind::Sine {
+        out.extend(SINE_DELIVERED_PAIRS.iter().flat_map(pair));
+        out.extend(SINE_DELIVERED_SCALARS.iter().map(|s| s.to_string()));
+    }
+    out
+}
+
 /// What every verification step reports besides its own figures.
 const VERIFY_TOP: &[&str] = &["pass", "verdict", "passed", "failed"];
 
@@ -135,8 +172,9 @@ pub fn run_report_names() -> Vec<String> {
 /// The dotted report names a step of `kind` has (before the conveniences).
 pub fn report_names(kind: StepKind) -> Vec<String> {
     match kind {
-        StepKind::Run | StepKind::Dwell | StepKind::Sine | StepKind::Sweep | StepKind::Drive => {
-            run_report_names()
+        StepKind::Run => run_report_names(),
+        StepKind::Dwell | StepKind::Sine | StepKind::Sweep | StepKind::Drive => {
+            stimulus_names(kind)
         }
         StepKind::SlewVerify | StepKind::WatchdogVerify => {
             VERIFY_TOP.iter().map(|s| s.to_string()).collect()
