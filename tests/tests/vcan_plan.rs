@@ -1,0 +1,121 @@
+//! vcan suite, test plans (issue 26): `rt-runner test` runs a three-step CAN plan against
+//! one `rig-sim` whose pressure drops low during step 2. The plan stops at step 2 (exit
+//! 1), the rig is left disabled, step 3 is reported not run, and every Force frame of
+//! every step, read from a third socket, stays inside the envelope. Built only with
+//! `--features vcan`, run in the qemu guest by `.ci/vcan-suite.sh`.
+#![cfg(feature = "vcan")]
+// Allowed: diagnostics go to the test harness's captured output (rt-runner/clippy.toml).
+#![allow(clippy::disallowed_macros)]
+
+mod vcan_common;
+
+use std::time::Duration;
+
+use can_protocol::{ActuatorCommand as CommandMsg, ActuatorMode, Axle, CanIdMap, FrameKind};
+use vcan_common::*;
+
+/// This suite's base ID, clear of the other vcan suites' ranges.
+const BASE_ID: u16 = 0x4c0;
+
+#[test]
+fn a_can_plan_stops_at_the_faulted_step_with_the_rig_disabled_and_the_rest_not_run() {
+    let iface = iface();
+    let dir = scratch("plan");
+    let cfg_path = dir.join("can.toml");
+    let base_line = format!("base_id = {BASE_ID:#x}");
+    let mut text = include_str!("../../bench-configs/can-closed-loop.toml")
+        .replace("iface = \"vcan0\"", &format!("iface = \"{iface}\""))
+        .replace("base_id = 0x100", &base_line);
+    let mut rig_args = vec![cfg_path.display().to_string()];
+    guest_closed_loop(&mut text, &mut rig_args, "");
+    assert!(text.contains(&base_line) && text.contains("actuators = \"can\""));
+    std::fs::write(&cfg_path, &text).unwrap();
+    let cfg = rt_runner::config::BenchConfig::load(&cfg_path).unwrap();
+    // rig-sim counts answers per axle over its whole life (every command, Disabled ones
+    // included). Step 1 is 0.5 s of the loop plus its connect and ramp, far fewer than
+    // `cycles_1` answers; step 2 runs 2 s, so the pressure drops low inside it.
+    let cycles_1 = (0.5e6 / cfg.run.period_us as f64) as u64;
+    let onset = 2 * cycles_1 + 100;
+    let onset_arg = onset.to_string();
+    rig_args.extend(["--pressure-low-after".to_string(), onset_arg]);
+    let plan = dir.join("plan.toml");
+    let step = |name: &str, duration_s: f64| {
+        format!(
+            "[[step]]\nname = \"{name}\"\nkind = \"run\"\nbase = {:?}\noverrides = {{ \"run.duration_s\" = {duration_s:?} }}\ncriteria = [\"trips == []\"]\n\n",
+            cfg_path.display().to_string()
+        )
+    };
+    std::fs::write(
+        &plan,
+        format!(
+            "[plan]\nname = \"can-fault\"\n\n{}{}{}",
+            step("warm-up", 0.5),
+            step("faulted", 2.0),
+            step("after", 0.5)
+        ),
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let _ = std::fs::remove_dir_all(&out);
+
+    let rig_args: Vec<&str> = rig_args.iter().map(String::as_str).collect();
+    let rig = rig(&cfg, &rig_args);
+    let cap = Capture::start(&iface);
+    let (p, o) = (plan.display().to_string(), out.display().to_string());
+    let run = cli(
+        &["test", &p, "--out", &o, "--arm"],
+        Duration::from_secs(300),
+    );
+    let frames = cap.finish();
+    drop(rig);
+    eprintln!("stdout:\n{}\nstderr:\n{}", run.stdout, run.stderr);
+    assert_eq!(run.code, Some(1), "the plan must fail at step 2");
+
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("plan.json")).unwrap()).unwrap();
+    let status: Vec<&str> = report["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["status"].as_str().unwrap())
+        .collect();
+    assert_eq!(status, ["pass", "fail", "not-run"], "{report:#}");
+    let step2 = &report["steps"][1];
+    let trips = step2["report"]["trips"].to_string();
+    assert!(trips.contains("pressure"), "step 2's trips: {trips}");
+    assert!(step2["mcap"].is_string(), "step 2 kept its log: {step2}");
+    assert!(report["steps"][2]["mcap"].is_null(), "step 3 never ran");
+
+    // Every Force frame of every step inside the envelope, and the rig left disabled.
+    let ids = CanIdMap::new(BASE_ID).unwrap();
+    let a = &cfg.actuator;
+    check_commands(
+        &frames,
+        &ids,
+        a.max_force_n,
+        a.max_slew_n_per_s * cfg.dt_s(),
+    );
+    for axle in [Axle::Front, Axle::Rear] {
+        let id = ids.id(FrameKind::ActuatorCommand(axle));
+        let last = frames
+            .iter()
+            .rev()
+            .find(|f| f.id == id)
+            .map(|f| CommandMsg::decode(&ids, f).unwrap().0)
+            .expect("command frames on the bus");
+        assert_eq!(last.mode, ActuatorMode::Disabled, "{axle:?}: {last:?}");
+    }
+    // Two steps armed: Force frames came in two separate stretches.
+    let front = ids.id(FrameKind::ActuatorCommand(Axle::Front));
+    let modes: Vec<ActuatorMode> = frames
+        .iter()
+        .filter(|f| f.id == front)
+        .map(|f| CommandMsg::decode(&ids, f).unwrap().0.mode)
+        .collect();
+    let stretches = modes
+        .windows(2)
+        .filter(|w| w[0] != ActuatorMode::Force && w[1] == ActuatorMode::Force)
+        .count()
+        + usize::from(modes.first() == Some(&ActuatorMode::Force));
+    assert_eq!(stretches, 2, "Force stretches: one per step that ran");
+}
