@@ -1,5 +1,5 @@
 //! vcan suite, test plans (issue 26): `rt-runner test` runs a three-step CAN plan against
-//! one `rig-sim` whose pressure drops low during step 2. The plan stops at step 2 (exit
+//! one `rig-sim` whose pressure drops low during step 2's force control. The plan stops at step 2 (exit
 //! 1), the rig is left disabled, step 3 is reported not run, and every Force frame of
 //! every step, read from a third socket, stays inside the envelope. Built only with
 //! `--features vcan`, run in the qemu guest by `.ci/vcan-suite.sh`.
@@ -31,13 +31,16 @@ fn a_can_plan_stops_at_the_faulted_step_with_the_rig_disabled_and_the_rest_not_r
     assert!(text.contains(&base_line) && text.contains("actuators = \"can\""));
     std::fs::write(&cfg_path, &text).unwrap();
     let cfg = rt_runner::config::BenchConfig::load(&cfg_path).unwrap();
-    // rig-sim counts answers per axle over its whole life (every command, Disabled ones
-    // included). Step 1 is 0.5 s of the loop plus its connect and ramp, far fewer than
-    // `cycles_1` answers; step 2 runs 2 s, so the pressure drops low inside it.
-    let cycles_1 = (0.5e6 / cfg.run.period_us as f64) as u64;
-    let onset = 2 * cycles_1 + 100;
-    let onset_arg = onset.to_string();
-    rig_args.extend(["--pressure-low-after".to_string(), onset_arg]);
+    // rig-sim counts answers per axle over its whole life, every command included (the
+    // Disabled ones of connecting and of the ramp). Measured in the guest: step 1 (0.5 s
+    // of force control) with its connect and ramp took about 280 answers, and an onset at
+    // 300 fell into step 2's connect, so that step ended `rig_not_ready`. Step 2's connect
+    // is quicker (the code is translated by then). The onset allows step 1's 0.5 s, 2 s of
+    // step 2 and 600 answers for the two connects and the ramp: inside step 2's 4 s of
+    // force control at the guest's 5 ms and at 1 kHz alike, so the trip is the pressure's.
+    let cycles_per_s = 1e6 / cfg.run.period_us as f64;
+    let onset = (2.5 * cycles_per_s) as u64 + 600;
+    rig_args.extend(["--pressure-low-after".to_string(), onset.to_string()]);
     let plan = dir.join("plan.toml");
     let step = |name: &str, duration_s: f64| {
         format!(
@@ -50,7 +53,7 @@ fn a_can_plan_stops_at_the_faulted_step_with_the_rig_disabled_and_the_rest_not_r
         format!(
             "[plan]\nname = \"can-fault\"\n\n{}{}{}",
             step("warm-up", 0.5),
-            step("faulted", 2.0),
+            step("faulted", 4.0),
             step("after", 0.5)
         ),
     )
@@ -82,7 +85,12 @@ fn a_can_plan_stops_at_the_faulted_step_with_the_rig_disabled_and_the_rest_not_r
     assert_eq!(status, ["pass", "fail", "not-run"], "{report:#}");
     let step2 = &report["steps"][1];
     let trips = step2["report"]["trips"].to_string();
-    assert!(trips.contains("pressure"), "step 2's trips: {trips}");
+    // The pressure's own trip, in force control: step 2 re-armed a rig step 1 had left
+    // disabled (a step that could not re-arm would end `rig_not_ready` instead).
+    assert!(
+        trips.contains("pressure") && !trips.contains("rig_not_ready"),
+        "step 2's trips: {trips}"
+    );
     assert!(step2["mcap"].is_string(), "step 2 kept its log: {step2}");
     assert!(report["steps"][2]["mcap"].is_null(), "step 3 never ran");
 
