@@ -127,3 +127,30 @@ fn a_can_plan_stops_at_the_faulted_step_with_the_rig_disabled_and_the_rest_not_r
         + usize::from(modes.first() == Some(&ActuatorMode::Force));
     assert_eq!(stretches, 2, "Force stretches: one per step that ran");
 }
+
+#[test]
+fn diag_two_runs_in_a_row_against_one_rig_sim() {
+    let iface = iface();
+    let dir = scratch("plan-diag");
+    let cfg_path = dir.join("can.toml");
+    let base_line = format!("base_id = {:#x}", BASE_ID + 0x40);
+    let mut text = include_str!("../../bench-configs/can-closed-loop.toml")
+        .replace("iface = \"vcan0\"", &format!("iface = \"{iface}\""))
+        .replace("base_id = 0x100", &base_line)
+        .replace("duration_s = 3.0", "duration_s = 0.5");
+    let mut rig_args = vec![cfg_path.display().to_string()];
+    guest_closed_loop(&mut text, &mut rig_args, "");
+    std::fs::write(&cfg_path, &text).unwrap();
+    let cfg = rt_runner::config::BenchConfig::load(&cfg_path).unwrap();
+    let rig_args: Vec<&str> = rig_args.iter().map(String::as_str).collect();
+    let rig = rig(&cfg, &rig_args);
+    let c = cfg_path.display().to_string();
+    for i in 0..2 {
+        let o = cli(&["run", &c, "--json", "--no-log", "--arm"], Duration::from_secs(60));
+        let v = last_json(&o);
+        eprintln!("DIAG run {i}: exit {:?} end {} trips {} connect {}", o.code, v["end_reason"], v["trips"], v["counters"]["connect_cycles"]);
+        eprintln!("DIAG stderr {i}: {}", o.stderr);
+    }
+    drop(rig);
+    panic!("diagnostic");
+}
