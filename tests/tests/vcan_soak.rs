@@ -107,7 +107,14 @@ fn closed_loop_over_can_soaks_without_leaks_or_drops() {
     let cycles = v["cycles"].as_u64().unwrap();
 
     // Memory and descriptors after the warm-up.
-    let after: Vec<_> = samples.iter().filter(|s| s.0 >= WARMUP_S).collect();
+    // A sample taken while the runner is already closing its files and freeing its
+    // buffers (it sees fewer descriptors than at warm-up) measures the exit, not the run:
+    // once, in the guest, the last sample fell there and read 1.3 MiB *less*.
+    let warm_fds = samples.iter().find(|s| s.0 >= WARMUP_S).map(|s| s.2);
+    let after: Vec<_> = samples
+        .iter()
+        .filter(|s| s.0 >= WARMUP_S && warm_fds.is_none_or(|w| s.2 >= w))
+        .collect();
     assert!(
         after.len() >= 5,
         "too few samples after warm-up: {samples:?}"
