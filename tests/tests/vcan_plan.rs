@@ -32,14 +32,11 @@ fn a_can_plan_stops_at_the_faulted_step_with_the_rig_disabled_and_the_rest_not_r
     std::fs::write(&cfg_path, &text).unwrap();
     let cfg = rt_runner::config::BenchConfig::load(&cfg_path).unwrap();
     // rig-sim counts answers per axle over its whole life, every command included (the
-    // Disabled ones of connecting and of the ramp). Measured in the guest: step 1 (0.5 s
-    // of force control) with its connect and ramp took about 280 answers, and an onset at
-    // 300 fell into step 2's connect, so that step ended `rig_not_ready`. Step 2's connect
-    // is quicker (the code is translated by then). The onset allows step 1's 0.5 s, 2 s of
-    // step 2 and 600 answers for the two connects and the ramp: inside step 2's 4 s of
-    // force control at the guest's 5 ms and at 1 kHz alike, so the trip is the pressure's.
+    // Disabled ones of connecting and of the ramp; each takes some 25 cycles). The onset
+    // allows step 1's 0.5 s, 2 s of step 2 and 120 answers of connects and ramp: the
+    // middle of step 2's 4 s of force control, at the guest's 5 ms and at 1 kHz alike.
     let cycles_per_s = 1e6 / cfg.run.period_us as f64;
-    let onset = (2.5 * cycles_per_s) as u64 + 600;
+    let onset = (2.5 * cycles_per_s) as u64 + 120;
     rig_args.extend(["--pressure-low-after".to_string(), onset.to_string()]);
     let plan = dir.join("plan.toml");
     let step = |name: &str, duration_s: f64| {
@@ -69,7 +66,7 @@ fn a_can_plan_stops_at_the_faulted_step_with_the_rig_disabled_and_the_rest_not_r
         &["test", &p, "--out", &o, "--arm"],
         Duration::from_secs(300),
     );
-    let frames = cap.finish();
+    let timed = cap.finish_timed();
     drop(rig);
     eprintln!("stdout:\n{}\nstderr:\n{}", run.stdout, run.stderr);
     assert_eq!(run.code, Some(1), "the plan must fail at step 2");
@@ -94,18 +91,35 @@ fn a_can_plan_stops_at_the_faulted_step_with_the_rig_disabled_and_the_rest_not_r
     assert!(step2["mcap"].is_string(), "step 2 kept its log: {step2}");
     assert!(report["steps"][2]["mcap"].is_null(), "step 3 never ran");
 
-    // Every Force frame of every step inside the envelope, and the rig left disabled.
+    // The steps' sessions, split where the bus went quiet (a step's commands come every
+    // cycle; between steps the runner writes its outputs). Each session on its own: every
+    // frame inside the envelope, alive counters consecutive (a session's counter starts
+    // afresh), Disabled first and last.
     let ids = CanIdMap::new(BASE_ID).unwrap();
+    let cmd_ids = [Axle::Front, Axle::Rear].map(|a| ids.id(FrameKind::ActuatorCommand(a)));
+    let gap_ns = 20 * cfg.run.period_us * 1000;
+    let mut sessions: Vec<Vec<can_protocol::CanFrame>> = Vec::new();
+    let mut last_ns: Option<u64> = None;
+    for (f, t) in timed.iter().filter(|(f, _)| cmd_ids.contains(&f.id)) {
+        if last_ns.is_none_or(|l| t.saturating_sub(l) > gap_ns) {
+            sessions.push(Vec::new());
+        }
+        sessions.last_mut().unwrap().push(*f);
+        last_ns = Some(*t);
+    }
+    assert_eq!(sessions.len(), 2, "one session per step that ran");
     let a = &cfg.actuator;
-    check_commands(
-        &frames,
-        &ids,
-        a.max_force_n,
-        a.max_slew_n_per_s * cfg.dt_s(),
-    );
+    for (k, frames) in sessions.iter().enumerate() {
+        let check = check_commands(frames, &ids, a.max_force_n, a.max_slew_n_per_s * cfg.dt_s());
+        eprintln!("session {}: {check:?}", k + 1);
+        let forced = frames
+            .iter()
+            .any(|f| CommandMsg::decode(&ids, f).unwrap().0.mode == ActuatorMode::Force);
+        assert!(forced, "step {} reached force control", k + 1);
+    }
     for axle in [Axle::Front, Axle::Rear] {
         let id = ids.id(FrameKind::ActuatorCommand(axle));
-        let last = frames
+        let last = sessions[1]
             .iter()
             .rev()
             .find(|f| f.id == id)
@@ -113,25 +127,16 @@ fn a_can_plan_stops_at_the_faulted_step_with_the_rig_disabled_and_the_rest_not_r
             .expect("command frames on the bus");
         assert_eq!(last.mode, ActuatorMode::Disabled, "{axle:?}: {last:?}");
     }
-    // Two steps armed: Force frames came in two separate stretches.
-    let front = ids.id(FrameKind::ActuatorCommand(Axle::Front));
-    let modes: Vec<ActuatorMode> = frames
-        .iter()
-        .filter(|f| f.id == front)
-        .map(|f| CommandMsg::decode(&ids, f).unwrap().0.mode)
-        .collect();
-    let stretches = modes
-        .windows(2)
-        .filter(|w| w[0] != ActuatorMode::Force && w[1] == ActuatorMode::Force)
-        .count()
-        + usize::from(modes.first() == Some(&ActuatorMode::Force));
-    assert_eq!(stretches, 2, "Force stretches: one per step that ran");
 }
 
+/// Two `rt-runner run` processes in a row against one rig-sim: the second reaches force
+/// control and completes like the first (before the fix it ended `rig_not_ready`: the
+/// rig drops the new session's first command as an E2E sequence error, and the runner,
+/// pairing answers by count, saw every later answer as one behind).
 #[test]
-fn diag_two_runs_in_a_row_against_one_rig_sim() {
+fn two_runs_in_a_row_against_one_rig_sim_both_complete() {
     let iface = iface();
-    let dir = scratch("plan-diag");
+    let dir = scratch("plan-two-runs");
     let cfg_path = dir.join("can.toml");
     let base_line = format!("base_id = {:#x}", BASE_ID + 0x40);
     let mut text = include_str!("../../bench-configs/can-closed-loop.toml")
@@ -140,17 +145,25 @@ fn diag_two_runs_in_a_row_against_one_rig_sim() {
         .replace("duration_s = 3.0", "duration_s = 0.5");
     let mut rig_args = vec![cfg_path.display().to_string()];
     guest_closed_loop(&mut text, &mut rig_args, "");
+    assert!(text.contains("duration_s = 0.5") && text.contains(&base_line));
     std::fs::write(&cfg_path, &text).unwrap();
     let cfg = rt_runner::config::BenchConfig::load(&cfg_path).unwrap();
     let rig_args: Vec<&str> = rig_args.iter().map(String::as_str).collect();
     let rig = rig(&cfg, &rig_args);
     let c = cfg_path.display().to_string();
-    for i in 0..2 {
-        let o = cli(&["run", &c, "--json", "--no-log", "--arm"], Duration::from_secs(60));
+    for i in 1..=2 {
+        let o = cli(
+            &["run", &c, "--json", "--no-log", "--arm"],
+            Duration::from_secs(60),
+        );
         let v = last_json(&o);
-        eprintln!("DIAG run {i}: exit {:?} end {} trips {} connect {}", o.code, v["end_reason"], v["trips"], v["counters"]["connect_cycles"]);
-        eprintln!("DIAG stderr {i}: {}", o.stderr);
+        assert_eq!(
+            (o.code, v["end_reason"].as_str()),
+            (Some(0), Some("completed")),
+            "run {i}: trips {}\nstderr:\n{}",
+            v["trips"],
+            o.stderr
+        );
     }
     drop(rig);
-    panic!("diagnostic");
 }

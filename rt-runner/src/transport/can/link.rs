@@ -334,6 +334,9 @@ pub struct CanActuators<S: FrameIo = super::socket::RawCanSocket> {
     guard: CommandEnvelope,
     commands_sent: u64,
     last_enabled: bool,
+    /// A Force command has gone out in this session: from then on an answer is paired
+    /// with its command strictly (see `on_feedback`).
+    force_sent: bool,
     peer_lost: Option<PeerLostCause>,
     /// The bench latched a fault ([`ActuatorLink::report_fault`]).
     runner_fault: bool,
@@ -386,6 +389,7 @@ impl<S: FrameIo> CanActuators<S> {
             guard,
             commands_sent: 0,
             last_enabled: false,
+            force_sent: false,
             peer_lost: None,
             runner_fault: false,
             status_due: false,
@@ -544,8 +548,21 @@ impl<S: FrameIo> CanActuators<S> {
             return;
         }
         if ax.owed > 0 {
-            self.counters.stale_feedback += 1;
-            return;
+            // Answers carry no echo of their command: they are paired by count. A rig
+            // that drops a command without answering leaves every later answer one
+            // behind, and nothing fresh ever arrives. That happens at the start of every
+            // session but the rig's first: the new session's alive counter starts again,
+            // and the rig's E2E check takes its first command as a sequence error (it
+            // resynchronises, and does not act on it). Before any Force command the
+            // pairing does not matter (every command is Disabled), so one answer owed
+            // is taken as the answer to the newest command. Under force control the
+            // pairing stays strict: a late answer is stale, never fresh.
+            if ax.owed == 1 && !self.force_sent {
+                ax.owed = 0;
+            } else {
+                self.counters.stale_feedback += 1;
+                return;
+            }
         }
         let usable =
             ax.sm.is_valid() || (ax.sm.state() == E2eSmState::Init && ax.sm.error_count() == 0);
@@ -777,6 +794,7 @@ impl<S: FrameIo> ActuatorLink for CanActuators<S> {
         }
         self.commands_sent += 1;
         self.last_enabled = command.enabled.iter().any(|&e| e);
+        self.force_sent |= self.last_enabled;
         if cycle.is_multiple_of(self.cfg.status_every_cycles) || self.status_due {
             self.status_due = false;
             let fault_code = match self.peer_lost {
@@ -979,6 +997,38 @@ mod tests {
             "never disabled after force control"
         );
         n
+    }
+
+    /// Two sessions in a row against one rig (a test plan's steps, or two `run`s against
+    /// one rig-sim): the second must reach force control like the first.
+    #[test]
+    fn a_second_session_against_the_same_rig_reaches_force_control() {
+        let (mut first, h) = bench(link(FaultPlan::default()));
+        for _ in 0..300 {
+            first.cycle(0, u64::MAX);
+        }
+        assert_eq!(first.phase(), BenchPhase::Active, "first session");
+        drop(first);
+        let ids = CanIdMap::DEFAULT;
+        let link2 = CanActuators::new(
+            h.second_session(),
+            CanLinkConfig::new(ids, 5000.0, 200_000.0, 1e-3),
+        )
+        .unwrap();
+        let (mut second, _) = bench((link2, h));
+        let mut phases = Vec::new();
+        for _ in 0..600 {
+            second.cycle(0, u64::MAX);
+            if phases.last() != Some(&second.phase()) {
+                phases.push(second.phase());
+            }
+        }
+        assert_eq!(
+            second.phase(),
+            BenchPhase::Active,
+            "second session: phases {phases:?}, safe reason {:?}",
+            second.safe_reason()
+        );
     }
 
     fn assert_trips(faults: FaultPlan, onset: u64, slack: u64) -> CanBench {

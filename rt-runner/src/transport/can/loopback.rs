@@ -71,6 +71,14 @@ impl LoopbackRig {
 }
 
 impl LoopbackHandle {
+    /// Another runner's socket on the same bus and rig: a second session against a rig
+    /// that served the first (the rig's state, counters and watchdog carry over).
+    pub fn second_session(&self) -> LoopbackRig {
+        LoopbackRig {
+            shared: self.shared.clone(),
+        }
+    }
+
     /// Answers become visible this many cycles after their command (0: at once).
     pub fn set_delay_cycles(&self, n: u64) {
         lock(&self.shared).delay_cycles = n;
