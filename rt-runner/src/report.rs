@@ -81,62 +81,6 @@ impl ControlSummary {
     }
 }
 
-/// The designed loop's margins in one line (`rt-runner margins` has the table).
-pub fn margins_text(m: &plant::margins::Margins) -> String {
-    let delay = match (m.delay_margin_cycles, m.delay_margin_ms) {
-        (Some(d), Some(ms)) => format!("{d} cycles = {ms:.1} ms of extra loop delay"),
-        _ => format!("none up to {} cycles", m.max_delay_cycles),
-    };
-    let low = m.gain_margin_low.map_or_else(
-        || format!("none down to ×{}", 1.0 / m.gain_cap),
-        |g| format!("×{g:.3}"),
-    );
-    let high = m.gain_margin_high.map_or_else(
-        || format!("none up to ×{}", m.gain_cap),
-        |g| format!("×{g:.3}"),
-    );
-    format!(
-        "margins of the designed loop (linear, no saturation): delay {delay}; gain {low} (low), {high} (high)"
-    )
-}
-
-/// The margins as log metadata keys (`margins.*`); empty without margins.
-pub fn margins_metadata(
-    margins: Option<&Result<plant::margins::Margins, String>>,
-) -> Vec<(String, String)> {
-    let opt = |v: Option<String>| v.unwrap_or_else(|| "none".to_owned());
-    match margins {
-        Some(Ok(m)) => vec![
-            (
-                "margins.delay_cycles".into(),
-                opt(m.delay_margin_cycles.map(|d| d.to_string())),
-            ),
-            (
-                "margins.delay_ms".into(),
-                opt(m.delay_margin_ms.map(|d| format!("{d}"))),
-            ),
-            (
-                "margins.max_delay_cycles".into(),
-                m.max_delay_cycles.to_string(),
-            ),
-            (
-                "margins.gain_low".into(),
-                opt(m.gain_margin_low.map(|g| format!("{g}"))),
-            ),
-            (
-                "margins.gain_high".into(),
-                opt(m.gain_margin_high.map(|g| format!("{g}"))),
-            ),
-            (
-                "margins.nominal_spectral_radius".into(),
-                format!("{}", m.nominal_spectral_radius),
-            ),
-        ],
-        Some(Err(why)) => vec![("margins.error".into(), why.clone())],
-        None => Vec::new(),
-    }
-}
-
 /// The LQR design as JSON: weights, K, DARE residual, closed-loop spectral radius.
 pub fn lqr_design_json(d: &plant::LqrDesign) -> serde_json::Value {
     json!({
@@ -493,7 +437,7 @@ impl ControlSummary {
         }
         match &self.margins {
             Some(Ok(m)) => {
-                let _ = writeln!(s, "  {}", margins_text(m));
+                let _ = writeln!(s, "  {}", crate::margins::summary_line(m));
             }
             Some(Err(why)) => {
                 let _ = writeln!(s, "  margins: not computed: {why}");

@@ -17,7 +17,9 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use live_common::{config, free_port, read_log, same_json, wait_for, workdir};
+use live_common::{
+    config, free_port, node_json, read_log, same_json, spawn_node, ts_dir, wait_for, workdir,
+};
 use serde_json::{json, Value};
 use tungstenite::client::IntoClientRequest;
 use tungstenite::{Message, WebSocket};
@@ -509,32 +511,18 @@ fn rss_sampler(pid: u32) -> std::thread::JoinHandle<Vec<u64>> {
 /// (tests/ts/live-client.mjs; `scripts/install-test-deps.sh` installs its modules).
 #[test]
 fn live_node_client_sees_the_logs_values_and_stops_the_run() {
-    let ts = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/ts");
-    assert!(
-        ts.join("node_modules/@foxglove/ws-protocol").is_dir()
-            && ts.join("node_modules/ws").is_dir(),
-        "tests/ts needs its npm modules: bash scripts/install-test-deps.sh (or npm ci in tests/ts)"
-    );
+    ts_dir(); // the npm modules, checked before the run starts
     let dir = workdir("node");
     let log = dir.join("run.mcap");
     let port = free_port();
     let child = spawn_run(&log, port, "10", &[]);
     // Stop after 6 s of the active phase: the run is 10 s of road.
-    let node = Command::new("node")
-        .arg(ts.join("live-client.mjs"))
-        .args([&format!("ws://127.0.0.1:{port}"), "6", "40"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("node is needed for the live client test (scripts/install-test-deps.sh)");
-    let (code, report, stderr) = wait_for(child, Duration::from_secs(40));
-    let out = node.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "node: {}",
-        String::from_utf8_lossy(&out.stderr)
+    let node = spawn_node(
+        "live-client.mjs",
+        &[&format!("ws://127.0.0.1:{port}"), "6", "40"],
     );
-    let seen: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let (code, report, stderr) = wait_for(child, Duration::from_secs(40));
+    let seen = node_json(node);
     assert_eq!(code, 130, "stopped by the operator: {stderr}");
     assert_eq!(
         seen["stop_response"]["stopping"], true,

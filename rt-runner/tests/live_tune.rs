@@ -23,7 +23,9 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Duration;
 
-use live_common::{config, free_port, read_log, same_json, wait_for, workdir};
+use live_common::{
+    config, free_port, node_json, read_log, same_json, spawn_node, ts_dir, wait_for, workdir,
+};
 use rt_runner::bench::{Bench, SafetyLimits};
 use rt_runner::config::BenchConfig;
 use rt_runner::live::tune::{check_change, TuneReader, TuneSlot, Tuning};
@@ -173,12 +175,7 @@ fn a_force_limit_tightened_at_the_force_peak_comes_down_within_the_slew_limit() 
 
 #[test]
 fn live_node_client_tunes_the_gain_and_a_loosening_changes_nothing() {
-    let ts = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/ts");
-    assert!(
-        ts.join("node_modules/@foxglove/ws-protocol").is_dir()
-            && ts.join("node_modules/ws").is_dir(),
-        "tests/ts needs its npm modules: bash scripts/install-test-deps.sh (or npm ci in tests/ts)"
-    );
+    let ts = ts_dir();
     let dir = workdir("node");
     let token = "tune-token-0123456789abcdef";
     let token_file = dir.join("token");
@@ -203,24 +200,17 @@ fn live_node_client_tunes_the_gain_and_a_loosening_changes_nothing() {
         // After the pothole (front 2.1 s, rear 2.35 s): the car moves, so a gain shows at once.
         { "after_s": 2.7, "parameters": [{ "name": "controller.kp", "value": 3000.5 }] },
     ]);
-    let node = Command::new("node")
-        .arg(ts.join("live-tune.mjs"))
-        .arg(format!("ws://127.0.0.1:{port}/?token={token}"))
-        .arg(plan.to_string())
-        .arg("40")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("node is needed for the live client test (scripts/install-test-deps.sh)");
-    let (code, _, stderr) = wait_for(child, Duration::from_secs(40));
-    let out = node.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "node: {}",
-        String::from_utf8_lossy(&out.stderr)
+    let node = spawn_node(
+        "live-tune.mjs",
+        &[
+            &format!("ws://127.0.0.1:{port}/?token={token}"),
+            &plan.to_string(),
+            "40",
+        ],
     );
+    let (code, _, stderr) = wait_for(child, Duration::from_secs(40));
+    let seen = node_json(node);
     assert_eq!(code, 0, "{stderr}");
-    let seen: Value = serde_json::from_slice(&out.stdout).unwrap();
 
     // The same run with nobody connected.
     let plain = rt_runner(&["run", cfg, "--duration", "5", "--json"])

@@ -39,13 +39,6 @@ struct LawMargins {
     margins: Margins,
 }
 
-fn fmt_delay(m: &Margins) -> String {
-    match (m.delay_margin_cycles, m.delay_margin_ms) {
-        (Some(d), Some(ms)) => format!("{d} cycles = {ms:.1} ms"),
-        _ => format!("none up to {} cycles", m.max_delay_cycles),
-    }
-}
-
 fn fmt_gain(g: Option<f64>, bound: f64) -> String {
     match g {
         Some(g) => format!("{g:.3}"),
@@ -77,7 +70,7 @@ fn table(cfg_name: &str, cfg: &BenchConfig, laws: &[LawMargins]) -> String {
             s,
             "{name:<14} {:>10.6}  {:<29} {:<16} {:<16}",
             m.nominal_spectral_radius,
-            fmt_delay(m),
+            crate::margins::delay_text(m),
             fmt_gain(m.gain_margin_low, 1.0 / m.gain_cap),
             fmt_gain(m.gain_margin_high, m.gain_cap),
         );

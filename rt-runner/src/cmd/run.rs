@@ -601,7 +601,7 @@ fn finish_report(
         md.insert("policy_obtained".into(), report.run.rt.policy.to_string());
         md.insert("scheduling".into(), report.run.rt.to_string());
         md.insert("end_reason".into(), end_reason.as_str().into());
-        md.extend(crate::report::margins_metadata(
+        md.extend(crate::margins::metadata(
             report.control.as_ref().and_then(|c| c.margins.as_ref()),
         ));
         let partial = logger.file_path().to_path_buf();

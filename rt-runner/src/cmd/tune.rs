@@ -86,7 +86,7 @@ pub fn main(args: &TuneArgs) -> CmdResult {
     }
     match crate::margins::design_margins(&best) {
         Some(Ok(m)) => {
-            let _ = writeln!(text, "{}", crate::report::margins_text(&m));
+            let _ = writeln!(text, "{}", crate::margins::summary_line(&m));
         }
         Some(Err(why)) => {
             let _ = writeln!(text, "margins: not computed: {why}");

@@ -5,7 +5,7 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::Child;
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
@@ -78,4 +78,38 @@ pub fn same_json(a: &Value, b: &Value) -> bool {
         }
         _ => a == b,
     }
+}
+
+/// `tests/ts`, after checking that its npm modules are installed (the Node clients need
+/// `@foxglove/ws-protocol` and `ws`).
+pub fn ts_dir() -> PathBuf {
+    let ts = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/ts");
+    assert!(
+        ts.join("node_modules/@foxglove/ws-protocol").is_dir()
+            && ts.join("node_modules/ws").is_dir(),
+        "tests/ts needs its npm modules: bash scripts/install-test-deps.sh (or npm ci in tests/ts)"
+    );
+    ts
+}
+
+/// Starts the Node client `tests/ts/SCRIPT` with `args`, its output piped.
+pub fn spawn_node(script: &str, args: &[&str]) -> Child {
+    Command::new("node")
+        .arg(ts_dir().join(script))
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("node is needed for the live client test (scripts/install-test-deps.sh)")
+}
+
+/// What a Node client printed as JSON, once it has exited 0.
+pub fn node_json(node: Child) -> Value {
+    let out = node.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "node: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
 }
