@@ -188,7 +188,7 @@ pub struct FollowingErrorTrip {
 /// [`FollowingErrorMonitor::reset_to`] at enable.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FollowingErrorMonitor {
-    models: [ActuatorModel; 2],
+    models: [crate::SimulatedActuator; 2],
     following_error_n: f64,
     detectors: [LimitDetector; 2],
     error_n: [f64; 2],
@@ -217,11 +217,31 @@ impl FollowingErrorMonitor {
         let mut d = detector;
         d.reset();
         Ok(Self {
-            models: [ActuatorModel::new(limits, dt_s); 2],
+            models: [crate::SimulatedActuator::Nominal(ActuatorModel::new(limits, dt_s)); 2],
             following_error_n,
             detectors: [d; 2],
             error_n: [0.0; 2],
         })
+    }
+
+    /// A monitor whose expected force is that of `dynamics` (an identified rig:
+    /// `[actuator.model]`) rather than the nominal lag, so that a rig that is slower or
+    /// delayed by design is not taken for a failing one.
+    ///
+    /// # Errors
+    /// As [`Self::new`], and the dynamics' own check.
+    pub fn with_dynamics(
+        limits: ActuatorLimits,
+        dynamics: crate::RigDynamics,
+        dt_s: f64,
+        following_error_n: f64,
+        detector: LimitDetector,
+    ) -> Result<Self, LimitError> {
+        dynamics.validate(dt_s)?;
+        let mut m = Self::new(limits, dt_s, following_error_n, detector)?;
+        m.models =
+            [crate::SimulatedActuator::Rig(crate::RigActuator::new(limits, dynamics, dt_s)); 2];
+        Ok(m)
     }
 
     /// One cycle.

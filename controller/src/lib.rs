@@ -18,6 +18,7 @@
 #![warn(missing_docs)]
 
 pub mod actuator;
+pub mod compensation;
 pub mod envelope;
 pub mod interlock;
 pub mod lanes;
@@ -29,6 +30,7 @@ pub mod state_feedback;
 pub mod stimulus;
 
 pub use actuator::{ActuatorLimits, ActuatorModel};
+pub use compensation::{ActuatorCompensator, CompensatedStateFeedback, MAX_COMPENSATED_DELAY};
 pub use envelope::{ActuatorCommand, CommandEnvelope, EnvelopeFlags};
 pub use interlock::{
     check_enable_force, finite_or_zero, persistence_cycles_from_ms, BumplessEnable,
@@ -36,7 +38,9 @@ pub use interlock::{
 };
 pub use observer::{KalmanObserver, ObservedStateFeedback};
 pub use pid::{Pid, PidGains, PidTerms};
-pub use rig_dynamics::{RigActuator, RigDynamics, ValveOrder, MAX_RIG_DELAY_CYCLES};
+pub use rig_dynamics::{
+    RigActuator, RigDynamics, SimulatedActuator, ValveOrder, MAX_RIG_DELAY_CYCLES,
+};
 pub use skyhook::{ControllerMode, ControllerOutput, ErrorSignal, SkyhookPid, SuspensionSensors};
 pub use state_feedback::{
     ControlLaw, LawTuning, StateFeedback, WeightedStateFeedback, WkFilter, WkState, WK_STATES,

@@ -11,6 +11,7 @@
 //!
 //! Heap-free: the delay line is a fixed array of [`MAX_RIG_DELAY_CYCLES`].
 
+use crate::ActuatorModel;
 use crate::{ActuatorLimits, LimitError};
 
 /// The longest extra transport delay a [`RigActuator`] models, cycles.
@@ -178,6 +179,22 @@ impl RigActuator {
         self.force_n
     }
 
+    /// Puts the rig at rest at `force_n` (clamped to the force limit; NaN is zero), as
+    /// if it had been holding that force: the valve at it with no rate, and the delay
+    /// line full of the command that holds it (deadband aside).
+    pub fn reset_to(&mut self, force_n: f64) {
+        let f = if force_n.is_finite() {
+            force_n.clamp(-self.limits.max_force_n, self.limits.max_force_n)
+        } else {
+            0.0
+        };
+        self.valve_n = f;
+        self.valve_rate = 0.0;
+        self.force_n = f;
+        self.delay_line = [f / self.dynamics.gain; MAX_RIG_DELAY_CYCLES];
+        self.head = 0;
+    }
+
     /// Advances one cycle with `command_n` held; returns the new output force.
     pub fn step(&mut self, command_n: f64) -> f64 {
         let c = if command_n.is_finite() {
@@ -226,6 +243,54 @@ impl RigActuator {
             .clamp(-self.limits.max_force_n, self.limits.max_force_n);
         self.force_n += (saturated - self.force_n).clamp(-self.max_step_n, self.max_step_n);
         self.force_n
+    }
+}
+
+/// An actuator as a simulation or a monitor steps it: the nominal `[actuator]` lag, or
+/// a rig with its own dynamics (`[virtual_rig]`, an identified `[actuator.model]`).
+// The rig variant carries its delay line (about 600 bytes); boxing it would need a heap,
+// which the ECU build does not have.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SimulatedActuator {
+    /// The nominal `[actuator]` lag (bit for bit the `ActuatorModel` it always was).
+    Nominal(ActuatorModel),
+    /// An identified rig (`[actuator.model]`).
+    Rig(RigActuator),
+}
+
+impl SimulatedActuator {
+    /// The nominal model of `limits`, or `rig` when given.
+    pub fn new(limits: ActuatorLimits, rig: Option<RigDynamics>, dt_s: f64) -> Self {
+        match rig {
+            None => SimulatedActuator::Nominal(ActuatorModel::new(limits, dt_s)),
+            Some(d) => SimulatedActuator::Rig(RigActuator::new(limits, d, dt_s)),
+        }
+    }
+
+    /// Advances one cycle with `command_n` held; returns the new output force.
+    #[inline]
+    pub fn step(&mut self, command_n: f64) -> f64 {
+        match self {
+            SimulatedActuator::Nominal(m) => m.step(command_n),
+            SimulatedActuator::Rig(m) => m.step(command_n),
+        }
+    }
+
+    /// At rest at `force_n`.
+    pub fn reset_to(&mut self, force_n: f64) {
+        match self {
+            SimulatedActuator::Nominal(m) => m.reset_to(force_n),
+            SimulatedActuator::Rig(m) => m.reset_to(force_n),
+        }
+    }
+
+    /// Force currently produced, N.
+    pub fn force_n(&self) -> f64 {
+        match self {
+            SimulatedActuator::Nominal(m) => m.force_n(),
+            SimulatedActuator::Rig(m) => m.force_n(),
+        }
     }
 }
 

@@ -1,6 +1,7 @@
 //! Full-state feedback u = −K x (the LQR law; the gain is designed offline) and
 //! [`ControlLaw`], the one controller type the bench runs.
 
+use crate::compensation::CompensatedStateFeedback;
 use crate::observer::ObservedStateFeedback;
 use crate::pid::PidTerms;
 use crate::skyhook::{ControllerOutput, SkyhookPid, SuspensionSensors};
@@ -265,6 +266,9 @@ pub enum ControlLaw {
     WeightedStateFeedback(WeightedStateFeedback),
     /// u = −K x̂, x̂ from a steady-state Kalman observer on the car's sensors (LQG).
     ObservedStateFeedback(ObservedStateFeedback),
+    /// The LQR or LQG law designed on an identified actuator with delay or a
+    /// second-order valve (its past commands and the valve rate in the law).
+    Compensated(CompensatedStateFeedback),
 }
 
 impl ControlLaw {
@@ -276,6 +280,7 @@ impl ControlLaw {
             ControlLaw::StateFeedback(c) => c.update(s),
             ControlLaw::WeightedStateFeedback(c) => c.update(s),
             ControlLaw::ObservedStateFeedback(c) => c.update(s),
+            ControlLaw::Compensated(c) => c.update(s),
         }
     }
 
@@ -303,6 +308,7 @@ impl ControlLaw {
             ControlLaw::StateFeedback(c) => c.set_output_scale(t.output_scale),
             ControlLaw::WeightedStateFeedback(c) => c.feedback.set_output_scale(t.output_scale),
             ControlLaw::ObservedStateFeedback(c) => c.feedback.set_output_scale(t.output_scale),
+            ControlLaw::Compensated(c) => c.feedback.set_output_scale(t.output_scale),
         }
     }
 
@@ -312,6 +318,7 @@ impl ControlLaw {
             ControlLaw::SkyhookPid(c) => c.reset(),
             ControlLaw::ObservedStateFeedback(c) => c.reset(),
             ControlLaw::WeightedStateFeedback(c) => c.reset(),
+            ControlLaw::Compensated(c) => c.reset(),
             ControlLaw::StateFeedback(_) => {}
         }
     }
@@ -320,6 +327,12 @@ impl ControlLaw {
 impl From<SkyhookPid> for ControlLaw {
     fn from(c: SkyhookPid) -> Self {
         ControlLaw::SkyhookPid(c)
+    }
+}
+
+impl From<CompensatedStateFeedback> for ControlLaw {
+    fn from(c: CompensatedStateFeedback) -> Self {
+        ControlLaw::Compensated(c)
     }
 }
 

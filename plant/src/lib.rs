@@ -14,6 +14,7 @@
 //! Pure, deterministic numerics: no I/O, and [`HalfCarPlant::step`] never allocates.
 #![warn(missing_docs)]
 
+pub mod actuator_design;
 pub mod comfort;
 pub mod envelope;
 pub mod ident;
@@ -29,6 +30,7 @@ pub mod params;
 pub mod road;
 pub mod stability;
 
+pub use actuator_design::{ActuatorCompensation, ActuatorDesignModel, DesignValve};
 pub use comfort::{IsoWeighting, WeightedAccumulator, WeightedMetrics, WeightingFilter};
 pub use envelope::{EnvelopeQuantity, EnvelopeViolation, PhysicalEnvelope};
 pub use integrator::{AffineBatch, AffineStep, HalfCarPlant, PlantOutputs};

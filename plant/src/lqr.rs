@@ -37,6 +37,7 @@
 
 use nalgebra::{DMatrix, SMatrix};
 
+use crate::actuator_design::{ActuatorCompensation, ActuatorDesignModel};
 use crate::model::{idx, HalfCarModel, InputMatrix, SystemMatrix};
 
 /// Number of weighted outputs in [`LqrWeights`].
@@ -100,6 +101,9 @@ pub struct LqrDesign {
     pub iterations: u32,
     /// The Wk filter and its gain when `weights.body_acc_wk` > 0.
     pub wk: Option<WkDesign>,
+    /// With `weights.actuator_model` and an actuator with delay or a second-order valve:
+    /// the gains on the law's own past commands and on the valve rate.
+    pub compensation: Option<ActuatorCompensation>,
 }
 
 /// Number of states of the Wk filter in the comfort design (four biquads).
@@ -220,6 +224,9 @@ pub enum LqrError {
     /// The doubling iteration did not converge or produced a non-stabilising gain.
     #[error("LQR design failed: {0}")]
     NoSolution(String),
+    /// The actuator model of the design is out of range (the message names the field).
+    #[error("the design's actuator model: {0}")]
+    BadActuator(String),
 }
 
 impl Default for LqrWeights {
@@ -420,59 +427,74 @@ fn discrete_weights(
     )
 }
 
-/// The plant augmented with the actuator: ξ = [z, f] (f the applied force, kN), input the
-/// command c: z⁺ = A_d z + B_d f, f⁺ = (1 − α) f + α c with α = 1 − e^(−dt/τ). The cost
-/// weights y = C z + D f and c, with no cross term.
-fn augmented(
+/// The plant augmented with the actuator: ξ = [z, f, (r), d] (f the applied force, kN;
+/// r and d the valve rate and delay states of [`ActuatorDesignModel::discrete`]), input
+/// the command c: z⁺ = A_d z + B_d f, [f, r, d]⁺ = A_a [f, r, d] + B_a c. For the nominal
+/// model that is f⁺ = (1 − α) f + α c with α = 1 − e^(−dt/τ). The cost weights
+/// y = C z + D f and c, with no cross term.
+pub(crate) fn augmented(
     model: &HalfCarModel,
     w: &LqrWeights,
     ad: &SystemMatrix,
     bd: &InputMatrix,
     dt_s: f64,
-    bandwidth_hz: f64,
+    actuator: &ActuatorDesignModel,
 ) -> [DMatrix<f64>; 5] {
-    let alpha = 1.0 - (-dt_s * 2.0 * std::f64::consts::PI * bandwidth_hz).exp();
-    let mut a = DMatrix::<f64>::zeros(10, 10);
+    let (aa, ba) = actuator.discrete(dt_s);
+    let n = 8 + aa.nrows();
+    let mut a = DMatrix::<f64>::zeros(n, n);
     a.view_mut((0, 0), (8, 8)).copy_from(ad);
     a.view_mut((0, 8), (8, 2)).copy_from(bd);
-    let mut b = DMatrix::<f64>::zeros(10, 2);
-    for i in 0..2 {
-        a[(8 + i, 8 + i)] = 1.0 - alpha;
-        b[(8 + i, i)] = alpha;
-    }
+    a.view_mut((8, 8), (n - 8, n - 8)).copy_from(&aa);
+    let mut b = DMatrix::<f64>::zeros(n, 2);
+    b.view_mut((8, 0), (n - 8, 2)).copy_from(&ba);
     let (c, d, wm) = outputs(model, w);
-    let mut cd = DMatrix::<f64>::zeros(OUTPUTS, 10);
+    let mut cd = DMatrix::<f64>::zeros(OUTPUTS, n);
     cd.view_mut((0, 0), (OUTPUTS, 8)).copy_from(&c);
     cd.view_mut((0, 8), (OUTPUTS, 2)).copy_from(&d);
     let wm = DMatrix::from_column_slice(OUTPUTS, OUTPUTS, wm.as_slice());
     let q = cd.transpose() * wm * &cd;
     let r = DMatrix::<f64>::identity(2, 2) * w.force;
-    [a, b, q, r, DMatrix::zeros(10, 2)]
+    [a, b, q, r, DMatrix::zeros(n, 2)]
 }
 
 /// Designs K for `model` at `dt_s` with `weights`; `actuator_bandwidth_hz` is used only
-/// with `weights.actuator_model`.
+/// with `weights.actuator_model` (the nominal actuator: [`design_with_actuator`] with
+/// [`ActuatorDesignModel::nominal`]).
 pub fn design(
     model: &HalfCarModel,
     weights: &LqrWeights,
     dt_s: f64,
     actuator_bandwidth_hz: f64,
 ) -> Result<LqrDesign, LqrError> {
+    design_with_actuator(
+        model,
+        weights,
+        dt_s,
+        &ActuatorDesignModel::nominal(actuator_bandwidth_hz),
+    )
+}
+
+/// Designs K for `model` at `dt_s` with `weights` and, with `weights.actuator_model`, the
+/// actuator `actuator` in the design model (an identified one: its gain, valve order and
+/// delay; the design then carries [`LqrDesign::compensation`] unless it is nominal in
+/// all but gain and bandwidth).
+pub fn design_with_actuator(
+    model: &HalfCarModel,
+    weights: &LqrWeights,
+    dt_s: f64,
+    actuator: &ActuatorDesignModel,
+) -> Result<LqrDesign, LqrError> {
     weights.validate()?;
+    if weights.actuator_model {
+        actuator.validate(dt_s).map_err(LqrError::BadActuator)?;
+    }
     let (ad, bd) = discretise_zoh(&model.a, &(model.b * FORCE_SCALE_N), dt_s);
     let wk_filter = (weights.body_acc_wk > 0.0).then(|| WkFilterModel::new(dt_s));
     let [a, b, q, r, n] = if let Some(filter) = &wk_filter {
-        with_wk_filter(
-            model,
-            weights,
-            filter,
-            &ad,
-            &bd,
-            dt_s,
-            actuator_bandwidth_hz,
-        )
+        with_wk_filter(model, weights, filter, &ad, &bd, dt_s, actuator)
     } else if weights.actuator_model {
-        augmented(model, weights, &ad, &bd, dt_s, actuator_bandwidth_hz)
+        augmented(model, weights, &ad, &bd, dt_s, actuator)
     } else {
         let (q, r, n) = discrete_weights(model, weights);
         [
@@ -500,7 +522,12 @@ pub fn design(
     }
     let mut k = [[0.0; 8]; 2];
     let mut k_force = [[0.0; 2]; 2];
-    let force_states = if weights.actuator_model { 2 } else { 0 };
+    let actuator_states = if weights.actuator_model {
+        actuator.states()
+    } else {
+        0
+    };
+    let force_states = actuator_states.min(2);
     for i in 0..2 {
         for j in 0..8 {
             k[i][j] = k_kn[(i, j)] * FORCE_SCALE_N;
@@ -517,7 +544,7 @@ pub fn design(
             c_acc: core::array::from_fn(|j| c[(0, j)]),
             d_acc_per_n: core::array::from_fn(|j| d[(0, j)] / FORCE_SCALE_N),
             k_wk: core::array::from_fn(|i| {
-                core::array::from_fn(|j| k_kn[(i, 8 + force_states + j)] * FORCE_SCALE_N)
+                core::array::from_fn(|j| k_kn[(i, 8 + actuator_states + j)] * FORCE_SCALE_N)
             }),
         }
     });
@@ -530,6 +557,8 @@ pub fn design(
         spectral_radius,
         iterations,
         wk,
+        compensation: (actuator_states > 2)
+            .then(|| ActuatorCompensation::from_gain(*actuator, &k_kn, dt_s)),
     })
 }
 
@@ -545,14 +574,14 @@ fn with_wk_filter(
     ad: &SystemMatrix,
     bd: &InputMatrix,
     dt_s: f64,
-    bandwidth_hz: f64,
+    actuator: &ActuatorDesignModel,
 ) -> [DMatrix<f64>; 5] {
     let (c, d, wm) = outputs(model, w);
     // The base model and its cost outputs y = C_y ξ + D_y u; the acceleration row
     // a = C_ab ξ + D_ab u.
     let (base_a, base_b, cy, dy, c_ab, d_ab) = if w.actuator_model {
-        let [a, b, ..] = augmented(model, w, ad, bd, dt_s, bandwidth_hz);
-        let mut cy = DMatrix::<f64>::zeros(OUTPUTS, 10);
+        let [a, b, ..] = augmented(model, w, ad, bd, dt_s, actuator);
+        let mut cy = DMatrix::<f64>::zeros(OUTPUTS, a.nrows());
         cy.view_mut((0, 0), (OUTPUTS, 8)).copy_from(&c);
         cy.view_mut((0, 8), (OUTPUTS, 2)).copy_from(&d);
         let c_ab = cy.rows(0, 1).into_owned();
@@ -749,7 +778,15 @@ mod tests {
     ) -> ([DMatrix<f64>; 5], DMatrix<f64>, DMatrix<f64>) {
         let filter = WkFilterModel::new(dt);
         let (ad, bd) = discretise_zoh(&model.a, &(model.b * FORCE_SCALE_N), dt);
-        let [a, b, q, r, n] = with_wk_filter(model, w, &filter, &ad, &bd, dt, 50.0);
+        let [a, b, q, r, n] = with_wk_filter(
+            model,
+            w,
+            &filter,
+            &ad,
+            &bd,
+            dt,
+            &ActuatorDesignModel::nominal(50.0),
+        );
         let (x, _) = solve_dare(&a, &b, &q, &r, &n).unwrap();
         let s = &r + b.transpose() * &x * &b;
         let k = s

@@ -41,6 +41,7 @@ use core::fmt;
 
 use nalgebra::DMatrix;
 
+use crate::actuator_design::ActuatorDesignModel;
 use crate::kalman::{lqg_closed_loop, ObserverDesign, STATES as OBSERVER_STATES};
 use crate::lqr::{discretise_zoh, spectral_radius, LqrDesign, WK_STATES};
 use crate::model::{idx, HalfCarModel};
@@ -134,23 +135,31 @@ fn lag_alpha(dt_s: f64, bandwidth_hz: f64) -> f64 {
     1.0 - (-dt_s * 2.0 * core::f64::consts::PI * bandwidth_hz).exp()
 }
 
-/// Car (8) and actuator force (2) in the first ten states: z⁺ = A_d z + B_d f,
-/// f⁺ = (1 − α) f + α v, in an n-state loop.
-fn car_and_actuator(
+/// Car (8) and the actuator `act` ([`ActuatorDesignModel::discrete`]) in an n-state
+/// loop: the car and the two forces in the first ten states, as for the nominal model,
+/// and the actuator's other states (valve rate, delay line) in the last ones, so that a
+/// law's own states keep their places. The command v drives the actuator block.
+fn car_and_model(
     model: &HalfCarModel,
     dt_s: f64,
-    bandwidth_hz: f64,
+    act: &ActuatorDesignModel,
     n: usize,
 ) -> (DMatrix<f64>, DMatrix<f64>) {
     let (ad, bd) = discretise_zoh(&model.a, &model.b, dt_s);
-    let alpha = lag_alpha(dt_s, bandwidth_hz);
+    let (aa, ba) = act.discrete(dt_s);
+    let extra = aa.nrows() - 2;
+    let at = |l: usize| if l < 2 { 8 + l } else { n - extra + (l - 2) };
     let mut a = DMatrix::<f64>::zeros(n, n);
     a.view_mut((0, 0), (8, 8)).copy_from(&ad);
     a.view_mut((0, 8), (8, 2)).copy_from(&bd);
     let mut b = DMatrix::<f64>::zeros(n, 2);
-    for i in 0..2 {
-        a[(8 + i, 8 + i)] = 1.0 - alpha;
-        b[(8 + i, i)] = alpha;
+    for r in 0..aa.nrows() {
+        for c in 0..aa.ncols() {
+            a[(at(r), at(c))] = aa[(r, c)];
+        }
+        for c in 0..2 {
+            b[(at(r), c)] = ba[(r, c)];
+        }
     }
     (a, b)
 }
@@ -187,9 +196,23 @@ impl BrokenLoop {
     /// The LQR law u = −K z − K_f f (− K_w w with the comfort design, w⁺ = A_w w +
     /// B_w (C_a z + D_a f)) on the true state, as `StateFeedback` and `WkState` run it.
     pub fn lqr(model: &HalfCarModel, design: &LqrDesign, bandwidth_hz: f64) -> Self {
+        Self::lqr_on(model, design, &ActuatorDesignModel::nominal(bandwidth_hz))
+    }
+
+    /// [`Self::lqr`] on the actuator `act` (an identified one), with the law's own
+    /// states when the design compensates it ([`LqrDesign::compensation`]): its past
+    /// commands (c₁⁺ = c, cⱼ⁺ = cⱼ₋₁) and the valve rate it predicts. States [z, f, w,
+    /// the law's past commands, its rate, the actuator's own states].
+    pub fn lqr_on(model: &HalfCarModel, design: &LqrDesign, act: &ActuatorDesignModel) -> Self {
         let nw = if design.wk.is_some() { WK_STATES } else { 0 };
-        let n = 10 + nw;
-        let (mut a, b) = car_and_actuator(model, design.dt_s, bandwidth_hz, n);
+        let comp = design.compensation.as_ref();
+        let d = comp.map_or(0, |c| c.past_commands.len());
+        let rate = comp.is_some_and(|c| c.rate_step != [0.0; 3]);
+        let nc = 2 * d + if rate { 2 } else { 0 };
+        let n = 10 + nw + nc + (act.states() - 2);
+        let (mut a, b) = car_and_model(model, design.dt_s, act, n);
+        let past = |j: usize, axle: usize| 10 + nw + 2 * (j - 1) + axle;
+        let rate_at = |axle: usize| 10 + nw + 2 * d + axle;
         let mut c = DMatrix::<f64>::zeros(2, n);
         for i in 0..2 {
             for j in 0..8 {
@@ -215,6 +238,42 @@ impl BrokenLoop {
                 }
                 for j in 0..WK_STATES {
                     a[(10 + r, 10 + j)] = wk.filter.a[r][j];
+                }
+            }
+        }
+        if let Some(comp) = comp {
+            for i in 0..2 {
+                for (j, k) in comp.past_commands.iter().enumerate() {
+                    for axle in 0..2 {
+                        c[(i, past(j + 1, axle))] = -k[i][axle];
+                    }
+                }
+                if rate {
+                    for axle in 0..2 {
+                        c[(i, rate_at(axle))] = -comp.k_rate[i][axle];
+                    }
+                }
+            }
+            for axle in 0..2 {
+                if d > 0 {
+                    for col in 0..n {
+                        a[(past(1, axle), col)] = c[(axle, col)];
+                    }
+                    for j in 2..=d {
+                        a[(past(j, axle), past(j - 1, axle))] = 1.0;
+                    }
+                }
+                if rate {
+                    let [cf, cr, cu] = comp.rate_step;
+                    a[(rate_at(axle), 8 + axle)] += cf;
+                    a[(rate_at(axle), rate_at(axle))] += cr;
+                    if d > 0 {
+                        a[(rate_at(axle), past(d, axle))] += cu;
+                    } else {
+                        for col in 0..n {
+                            a[(rate_at(axle), col)] += cu * c[(axle, col)];
+                        }
+                    }
                 }
             }
         }
@@ -256,8 +315,24 @@ impl BrokenLoop {
     /// The skyhook-PID law of `pid` on the true state (states [z, f, I_front, I_rear,
     /// F_front, F_rear]).
     pub fn skyhook_pid(model: &HalfCarModel, pid: &PidLoop, dt_s: f64, bandwidth_hz: f64) -> Self {
-        let n = 14;
-        let (mut a, b) = car_and_actuator(model, dt_s, bandwidth_hz, n);
+        Self::skyhook_pid_on(
+            model,
+            pid,
+            dt_s,
+            &ActuatorDesignModel::nominal(bandwidth_hz),
+        )
+    }
+
+    /// [`Self::skyhook_pid`] on the actuator `act` (an identified one; its own states
+    /// after the law's).
+    pub fn skyhook_pid_on(
+        model: &HalfCarModel,
+        pid: &PidLoop,
+        dt_s: f64,
+        act: &ActuatorDesignModel,
+    ) -> Self {
+        let n = 14 + act.states() - 2;
+        let (mut a, b) = car_and_model(model, dt_s, act, n);
         // The velocity each corner's error negates, as rows on z (model.rs's formulas).
         let (l1, l2) = (
             model.params.cg_to_front_axle_m,

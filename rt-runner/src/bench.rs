@@ -63,10 +63,14 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
         let a = &setup.actuator;
         let envelope = CommandEnvelope::new(a.max_force_n, a.max_slew_n_per_s, setup.dt_s)
             .expect("actuator limits validated with the config");
+        let mut supervisor = Supervisor::new(safety, a, setup.dt_s, &envelope);
+        if let Some(d) = setup.actuator_model {
+            supervisor.expect_actuator(d, a, setup.dt_s);
+        }
         Self {
             actuators,
             controller,
-            supervisor: Supervisor::new(safety, a, setup.dt_s, &envelope),
+            supervisor,
             car: VirtualCar::new(setup),
             envelope,
             last_output: ControllerOutput::default(),

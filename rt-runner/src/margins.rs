@@ -28,6 +28,8 @@ pub fn broken_loop(cfg: &BenchConfig, law: &str) -> Result<BrokenLoop, String> {
     let (vehicle, _) = cfg.vehicle().map_err(refused)?;
     let model = HalfCarModel::new(&vehicle);
     let bandwidth_hz = cfg.actuator.bandwidth_hz;
+    let actuator = cfg.design_actuator().map_err(refused)?;
+    let identified = cfg.actuator_model().map_err(refused)?.is_some();
     Ok(match law {
         "skyhook_pid" => {
             let g = cfg.controller.gains();
@@ -38,13 +40,15 @@ pub fn broken_loop(cfg: &BenchConfig, law: &str) -> Result<BrokenLoop, String> {
                 derivative_filter_n: g.derivative_filter_n,
                 absolute: cfg.controller.error_signal == ErrorSignal::Absolute,
             };
-            BrokenLoop::skyhook_pid(&model, &pid, cfg.dt_s(), bandwidth_hz)
+            BrokenLoop::skyhook_pid_on(&model, &pid, cfg.dt_s(), &actuator)
         }
-        "lqr" => BrokenLoop::lqr(
-            &model,
-            &cfg.lqr_design(&vehicle).map_err(refused)?,
-            bandwidth_hz,
-        ),
+        "lqr" => BrokenLoop::lqr_on(&model, &cfg.lqr_design(&vehicle).map_err(refused)?, &actuator),
+        _ if identified => {
+            return Err(
+                "the margins of the LQG law on an identified [actuator.model] are not computed (the LQR's and the skyhook-PID's are)"
+                    .into(),
+            )
+        }
         _ => {
             let lqr = cfg.lqr_design(&vehicle).map_err(refused)?;
             let spec = plant::ObserverSpec {

@@ -46,13 +46,36 @@ fn fmt_gain(g: Option<f64>, bound: f64) -> String {
     }
 }
 
+/// An identified model in words: `gain 0.9, a 30 Hz first-order lag, 4 cycles of extra delay`.
+fn describe(m: &plant::ActuatorDesignModel) -> String {
+    let valve = match m.valve {
+        plant::DesignValve::First { bandwidth_hz } => {
+            format!("a {bandwidth_hz} Hz first-order lag")
+        }
+        plant::DesignValve::Second {
+            natural_hz,
+            damping_ratio,
+        } => format!("a second-order valve at {natural_hz} Hz, damping {damping_ratio}"),
+    };
+    format!(
+        "gain {}, {valve}, {} cycles of extra delay",
+        m.gain, m.delay_cycles
+    )
+}
+
 fn table(cfg_name: &str, cfg: &BenchConfig, laws: &[LawMargins]) -> String {
     let mut s = String::new();
+    let actuator = match cfg.actuator_model() {
+        Ok(Some(m)) => format!("the identified [actuator.model]: {}", describe(&m.design)),
+        _ => format!(
+            "a {} Hz first-order lag, unit gain, one cycle of transport delay",
+            cfg.actuator.bandwidth_hz
+        ),
+    };
     let _ = writeln!(
         s,
-        "margins of {cfg_name}: period {:.0} µs, actuator a {} Hz first-order lag, unit gain, one cycle of transport delay (linear, no saturation)",
+        "margins of {cfg_name}: period {:.0} µs, actuator {actuator} (linear, no saturation)",
         cfg.dt_s() * 1e6,
-        cfg.actuator.bandwidth_hz
     );
     let _ = writeln!(
         s,
@@ -123,6 +146,7 @@ pub fn main(args: &MarginsArgs) -> CmdResult {
             "config": name,
             "dt_s": cfg.dt_s(),
             "actuator_bandwidth_hz": cfg.actuator.bandwidth_hz,
+            "actuator_model": cfg.actuator.model.or(cfg.actuator_model_file),
             "laws": out,
         });
         format!("{v:#}\n")

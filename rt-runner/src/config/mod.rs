@@ -163,6 +163,9 @@ pub struct BenchConfig {
     /// TOML key).
     #[serde(skip)]
     pub stimulus_drive: Option<DriveTable>,
+    /// The `[actuator.model]` of `actuator.model_file`, read at load (not a TOML key).
+    #[serde(skip)]
+    pub actuator_model_file: Option<ActuatorModelSpec>,
     /// The config file this was loaded from (`None` for stdin or built-in configs; not a
     /// TOML key). One of [`BenchConfig::input_files`].
     #[serde(skip)]
@@ -198,6 +201,7 @@ impl BenchConfig {
         cfg.source_text = text.to_string();
         cfg.vehicle_file = cfg.read_vehicle_file()?;
         cfg.stimulus_drive = cfg.read_drive_file()?;
+        cfg.actuator_model_file = cfg.read_actuator_model_file()?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -227,6 +231,11 @@ impl BenchConfig {
             cfg.read_vehicle_file()?
         };
         cfg.stimulus_drive = cfg.read_drive_file()?;
+        cfg.actuator_model_file = if cfg.actuator.model_file == base.actuator.model_file {
+            base.actuator_model_file
+        } else {
+            cfg.read_actuator_model_file()?
+        };
         let designs = cfg.validate_designing()?;
         Ok((cfg, designs))
     }
@@ -269,6 +278,9 @@ impl BenchConfig {
             out.push(self.base_dir.join(file));
         }
         if let Some(StimulusSection::Drive { file, .. }) = &self.stimulus {
+            out.push(self.base_dir.join(file));
+        }
+        if let Some(file) = &self.actuator.model_file {
             out.push(self.base_dir.join(file));
         }
         out

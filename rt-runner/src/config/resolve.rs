@@ -168,6 +168,26 @@ impl ModelSetup {
                     c_acc: wk.c_acc,
                     d_acc_per_n: wk.d_acc_per_n,
                 };
+                if let Some(c) = &d.compensation {
+                    return controller::CompensatedStateFeedback {
+                        feedback,
+                        wk: d
+                            .wk
+                            .as_ref()
+                            .map(|wk| controller::WkState::new(filter(wk), wk.k_wk)),
+                        observer: self
+                            .observer
+                            .as_ref()
+                            .map(|o| controller::KalmanObserver::new(o.a, o.b, o.c, o.d, o.l)),
+                        compensator: controller::ActuatorCompensator::new(
+                            &c.past_commands,
+                            c.k_rate,
+                            c.rate_step,
+                        )
+                        .expect("the design keeps within the compensator's table"),
+                    }
+                    .into();
+                }
                 match (&self.observer, &d.wk) {
                     (Some(o), wk) => controller::ObservedStateFeedback {
                         feedback,
@@ -244,8 +264,12 @@ pub struct ModelSetup {
     pub lqr: Option<plant::LqrDesign>,
     /// The Kalman observer when `controller.observer.kind = "kalman"` (with `lqr`).
     pub observer: Option<plant::ObserverDesign>,
-    /// The in-process rig's true dynamics (`[virtual_rig]`); `None`: the nominal model.
+    /// The in-process rig's true dynamics (`[virtual_rig]`, else the identified
+    /// `[actuator.model]`); `None`: the nominal model.
     pub rig: Option<controller::RigDynamics>,
+    /// The identified `[actuator.model]` as a rig: the following-error monitor's
+    /// expected force; `None`: the nominal model.
+    pub actuator_model: Option<controller::RigDynamics>,
     /// `[stimulus]`: played instead of the control law.
     pub stimulus: Option<super::StimulusSetup>,
 }
@@ -268,6 +292,46 @@ impl BenchConfig {
             .in_file(&path));
         }
         Ok(Some(file))
+    }
+
+    /// Reads `actuator.model_file`, if any (called at load; errors name the key).
+    pub(super) fn read_actuator_model_file(
+        &self,
+    ) -> Result<Option<super::ActuatorModelSpec>, ConfigError> {
+        match (&self.actuator.model_file, &self.actuator.model) {
+            (Some(_), Some(_)) => Err(ConfigError::new(
+                "actuator.model_file",
+                "and an inline [actuator.model] are both given: keep one",
+            )),
+            (Some(f), None) => super::ActuatorModelSpec::read(f, &self.base_dir).map(Some),
+            (None, _) => Ok(None),
+        }
+    }
+
+    /// The identified actuator model (`[actuator.model]` or `actuator.model_file`) at the
+    /// loop period, `None` for the nominal one; errors name the key.
+    pub fn actuator_model(&self) -> Result<Option<super::ResolvedActuatorModel>, ConfigError> {
+        match (
+            &self.actuator.model,
+            &self.actuator_model_file,
+            &self.actuator.model_file,
+        ) {
+            (Some(m), _, _) | (None, Some(m), _) => m.resolve(self.run.period_us).map(Some),
+            (None, None, Some(f)) => Err(ConfigError::new(
+                "actuator.model_file",
+                format!("`{f}` was not read: load the config with BenchConfig::load or from_toml"),
+            )),
+            (None, None, None) => Ok(None),
+        }
+    }
+
+    /// The actuator the LQR design and the margins assume: the identified one, or the
+    /// nominal lag at `actuator.bandwidth_hz`.
+    pub fn design_actuator(&self) -> Result<plant::ActuatorDesignModel, ConfigError> {
+        Ok(match self.actuator_model()? {
+            Some(m) => m.design,
+            None => plant::ActuatorDesignModel::nominal(self.actuator.bandwidth_hz),
+        })
     }
 
     /// Reads and resamples the drive file of `[stimulus] kind = "drive"`, if any (called
@@ -384,11 +448,11 @@ impl BenchConfig {
     /// The LQR gain for `vehicle` from `[controller.lqr]` at the loop period; errors name
     /// the weight.
     pub fn lqr_design(&self, vehicle: &VehicleParams) -> Result<plant::LqrDesign, ConfigError> {
-        plant::lqr::design(
+        plant::lqr::design_with_actuator(
             &plant::HalfCarModel::new(vehicle),
             &self.controller.lqr,
             self.dt_s(),
-            self.actuator.bandwidth_hz,
+            &self.design_actuator()?,
         )
         .map_err(|e| design_error("controller.lqr", e))
     }
@@ -474,6 +538,8 @@ impl BenchConfig {
         road: RoadInput,
         designs: Designs,
     ) -> ModelSetup {
+        // Validated at load, like the virtual rig below.
+        let actuator_model = self.actuator_model().ok().flatten().map(|m| m.rig);
         ModelSetup {
             lqr: designs.lqr,
             observer: designs.observer,
@@ -492,7 +558,9 @@ impl BenchConfig {
             rig: self
                 .virtual_rig
                 .as_ref()
-                .and_then(|v| v.dynamics(&self.actuator.limits(), self.run.period_us).ok()),
+                .and_then(|v| v.dynamics(&self.actuator.limits(), self.run.period_us).ok())
+                .or(actuator_model),
+            actuator_model,
             stimulus: self.stimulus.as_ref().map(|s| super::StimulusSetup {
                 section: s.clone(),
                 samples_n: self

@@ -412,8 +412,15 @@ pub struct ActuatorSection {
     pub max_force_n: f64,
     /// Slew limit, N/s (actuator and command envelope).
     pub max_slew_n_per_s: f64,
-    /// Bandwidth, Hz.
+    /// Bandwidth, Hz (the nominal model: a first-order lag, unit gain, no extra delay).
     pub bandwidth_hz: f64,
+    /// The actuator as identified (`rt-runner identify`) or typed in, in place of the
+    /// nominal model for the design, the following-error monitor, the margins and the
+    /// simulations (the limits above still apply).
+    pub model: Option<ActuatorModelSpec>,
+    /// A file holding `[actuator.model]` (what `rt-runner identify` writes), relative to
+    /// this config; instead of an inline `model`.
+    pub model_file: Option<String>,
 }
 
 impl Default for ActuatorSection {
@@ -423,6 +430,8 @@ impl Default for ActuatorSection {
             max_force_n: l.max_force_n,
             max_slew_n_per_s: l.max_slew_n_per_s,
             bandwidth_hz: l.bandwidth_hz,
+            model: None,
+            model_file: None,
         }
     }
 }
@@ -440,12 +449,14 @@ impl ActuatorSection {
 
 // The sections of the real-time side, the offline commands and the links, one file each
 // (split to keep each file short); re-exported so that `config::X` names every section.
+mod actuator_model;
 mod links;
 mod offline;
 mod runtime;
 mod stimulus;
 mod virtual_rig;
 
+pub use actuator_model::*;
 pub use links::*;
 pub use offline::*;
 pub use runtime::*;

@@ -173,6 +173,7 @@ impl BenchConfig {
         self.validate_run()?;
         self.validate_road()?;
         let vehicle = self.validate_model()?;
+        self.validate_actuator_model()?;
         let designs = self.designs(&vehicle)?;
         self.validate_scheduling()?;
         self.validate_log()?;
@@ -183,6 +184,24 @@ impl BenchConfig {
         self.validate_virtual_rig()?;
         self.validate_stimulus()?;
         Ok(designs)
+    }
+
+    /// `[actuator.model]`: every key in range, and an LQR that is designed with it. An
+    /// LQR designed on the plant alone (`actuator_model = false`) would ignore the model
+    /// the config gives, so the two together are refused rather than half applied.
+    fn validate_actuator_model(&self) -> Result<(), ConfigError> {
+        if self.actuator_model()?.is_none() {
+            return Ok(());
+        }
+        let lqr = self.controller.law == crate::config::ControlLawKind::Lqr
+            && self.controller.mode == controller::ControllerMode::Active;
+        if lqr && !self.controller.lqr.actuator_model {
+            return Err(ConfigError::new(
+                "controller.lqr.actuator_model",
+                "= false with an [actuator.model]: the LQR would be designed without the identified actuator; set it true (or remove the model)",
+            ));
+        }
+        Ok(())
     }
 
     /// `[virtual_rig]`: only for in-process actuators (a CAN or shm rig is real, or

@@ -58,8 +58,13 @@ impl BatchClass {
             | ControlLaw::WeightedStateFeedback(_)
             | ControlLaw::SkyhookPid(_) => false,
             ControlLaw::ObservedStateFeedback(_) => true,
+            ControlLaw::Compensated(_) => {
+                return Some("the law compensates the identified actuator's delay or valve")
+            }
         };
-        if observed {
+        if setup.rig.is_some() {
+            Some("the actuator is an identified or virtual rig, not the nominal lag")
+        } else if observed {
             Some("the LQG observer reads the noisy sensors")
         } else if setup.integrator != IntegratorKind::Affine {
             Some("plant.integrator is not \"affine\"")

@@ -20,9 +20,7 @@
 //! A study accumulates only the metrics it keeps ([`KeptMetrics`]). `offline_lean` tests
 //! check every metric bit for bit against `run_case`.
 
-use controller::{
-    finite_or_zero, ActuatorModel, BumplessEnable, CommandEnvelope, ControlLaw, EnvelopeFlags,
-};
+use controller::{finite_or_zero, BumplessEnable, CommandEnvelope, ControlLaw, EnvelopeFlags};
 use plant::{
     EnvelopeViolation, IsoWeighting, MetricSample, MetricsAccumulator, PhysicalEnvelope,
     RideMetrics, WeightingFilter,
@@ -33,6 +31,7 @@ use crate::bench::SafetyLimits;
 use crate::config::ModelSetup;
 pub use crate::virtual_car::MetricSink;
 use crate::virtual_car::VirtualCar;
+use controller::SimulatedActuator;
 
 /// Cycles the in-process `Bench` spends before its first plant cycle with `limits`: it
 /// needs `ready_cycles` consecutive ready reports (a virtual rig is ready from its first
@@ -229,7 +228,7 @@ pub struct LeanCase<M: MetricSink = MetricsAccumulator> {
     /// `bumpless.is_done()`, cached.
     bumpless_done: bool,
     envelope: CommandEnvelope,
-    actuators: [ActuatorModel; 2],
+    actuators: [SimulatedActuator; 2],
     /// The command written last cycle: what the actuators answer this cycle.
     command_n: [f64; 2],
     plant_envelope: PhysicalEnvelope,
@@ -317,7 +316,7 @@ impl<M: MetricSink> LeanCase<M> {
             envelope: CommandEnvelope::new(a.max_force_n, a.max_slew_n_per_s, setup.dt_s)
                 .expect("actuator limits validated with the config"),
             // Stepped on zero through the connect phase, the models stay at exactly 0.
-            actuators: [ActuatorModel::new(a, setup.dt_s); 2],
+            actuators: [SimulatedActuator::new(a, setup.rig, setup.dt_s); 2],
             command_n: [0.0; 2],
             plant_envelope: limits.plant_envelope,
             counters: LeanCounters::default(),

@@ -195,6 +195,25 @@ impl Supervisor {
         }
     }
 
+    /// Expects the rig to follow `dynamics` (an identified `[actuator.model]`) rather
+    /// than the nominal lag: the following-error monitor's model, with its band,
+    /// persistence and action unchanged. Called once at setup, before the first cycle.
+    pub fn expect_actuator(
+        &mut self,
+        dynamics: controller::RigDynamics,
+        actuator: &ActuatorLimits,
+        dt_s: f64,
+    ) {
+        self.following = FollowingErrorMonitor::with_dynamics(
+            *actuator,
+            dynamics,
+            dt_s,
+            self.limits.following_error.limit,
+            self.limits.following_error.detector(),
+        )
+        .expect("the actuator model is validated with the config");
+    }
+
     /// The configuration.
     pub fn limits(&self) -> &SafetyLimits {
         &self.limits
