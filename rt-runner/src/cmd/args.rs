@@ -520,6 +520,13 @@ pub struct LiveArgs {
     /// advertised.
     #[arg(long, value_name = "FILE", requires = "live")]
     pub live_token_file: Option<PathBuf>,
+    /// Serve the live view over TLS (`wss://`, same port) with this PEM certificate chain
+    /// (the server's certificate first). Needs --live-tls-key.
+    #[arg(long, value_name = "PEM", requires = "live")]
+    pub live_tls_cert: Option<PathBuf>,
+    /// The PEM private key of --live-tls-cert's certificate (PKCS#8, PKCS#1 or SEC1).
+    #[arg(long, value_name = "PEM", requires = "live")]
+    pub live_tls_key: Option<PathBuf>,
     /// Make a short whitelist of parameters writable while running (controller.kp/ki/kd,
     /// live.output_scale, and actuator.max_force_n / max_slew_n_per_s, which may only be
     /// lowered); every change is checked by the config validator and written to
@@ -532,7 +539,9 @@ impl LiveArgs {
     /// The live view's options, or `None` without `--live`.
     ///
     /// # Errors
-    /// A token file that cannot be read or is empty, naming the flag and the file.
+    /// A token file that cannot be read or is empty, naming the flag and the file; one
+    /// of `--live-tls-cert`/`--live-tls-key` without the other, or a PEM file that cannot
+    /// be read, holds no certificate or key, or a key that is not the certificate's.
     pub fn options(&self) -> Result<Option<crate::live::LiveOptions>, CmdError> {
         if self.live_tune && (self.live.is_none() || self.live_token_file.is_none()) {
             return Err(CmdError::refused(
@@ -558,7 +567,7 @@ impl LiveArgs {
             }
             None => None,
         };
-        let gate = crate::live::GateOptions {
+        let mut gate = crate::live::GateOptions {
             public: self.live_public,
             token,
             ..Default::default()
@@ -566,6 +575,24 @@ impl LiveArgs {
         // Before anything else is read or claimed: a public address is refused first.
         gate.check(addr)
             .map_err(|e| CmdError::refused(e.to_string()))?;
+        // Both TLS files or neither, read and checked now: nothing runs with a bad one.
+        gate.tls = match (&self.live_tls_cert, &self.live_tls_key) {
+            (Some(cert), Some(key)) => Some(
+                crate::live::load_server_config(cert, key)
+                    .map_err(|e| CmdError::refused(e.to_string()))?,
+            ),
+            (None, None) => None,
+            (Some(_), None) => {
+                return Err(CmdError::refused(
+                    "--live-tls-cert needs --live-tls-key: the certificate's private key",
+                ))
+            }
+            (None, Some(_)) => {
+                return Err(CmdError::refused(
+                    "--live-tls-key needs --live-tls-cert: the certificate it is the key of",
+                ))
+            }
+        };
         Ok(Some(crate::live::LiveOptions {
             addr,
             rate_hz: self.live_rate_hz,

@@ -435,10 +435,7 @@ where
                 let _ = tx_go.send(true);
                 process::note(&rt.to_string());
                 if let Some(v) = &view {
-                    process::note(&format!(
-                        "live view: ws://{} (Foxglove: Open connection, Foxglove WebSocket)",
-                        v.addr()
-                    ));
+                    process::note(&v.banner());
                 }
             }
             Ok(Err(e)) => {

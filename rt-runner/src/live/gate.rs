@@ -18,6 +18,9 @@
 //!   The SDK's own queue never fills, because the gate drains it at once.
 //!
 //! At most [`GateOptions::max_clients`] clients at a time; more are answered `503`.
+//!
+//! With [`GateOptions::tls`] (`--live-tls-cert`/`--live-tls-key`) the gate terminates TLS
+//! first (`tls.rs`) and all of the above runs on the decrypted stream, unchanged.
 
 use std::io::{self, Read, Write};
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
@@ -28,7 +31,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
 
-use super::{LiveError, LiveShared};
+use super::{tls, LiveError, LiveShared};
 
 /// Largest WebSocket frame the gate relays, either way, bytes.
 pub const MAX_FRAME_BYTES: u64 = 1 << 20;
@@ -53,6 +56,8 @@ pub struct GateOptions {
     pub max_clients: usize,
     /// Frames queued per client.
     pub queue_frames: usize,
+    /// `--live-tls-cert`/`--live-tls-key`: clients connect with TLS (`wss://`).
+    pub tls: Option<Arc<rustls::ServerConfig>>,
 }
 
 impl Default for GateOptions {
@@ -62,6 +67,7 @@ impl Default for GateOptions {
             token: None,
             max_clients: 4,
             queue_frames: 1024,
+            tls: None,
         }
     }
 }
@@ -215,7 +221,7 @@ struct Conn {
 /// Reads an HTTP head up to and including the blank line, one byte at a time so that
 /// nothing of the first WebSocket frame behind it is consumed (the frame relays parse
 /// from a frame boundary). Heads are a few hundred bytes and read once per connection.
-fn read_head(s: &mut TcpStream) -> io::Result<Vec<u8>> {
+fn read_head(s: &mut impl Read) -> io::Result<Vec<u8>> {
     let mut buf = Vec::with_capacity(512);
     let mut byte = [0u8; 1];
     while !buf.ends_with(b"\r\n\r\n") {
@@ -347,10 +353,38 @@ const FG_MESSAGE_DATA: u8 = 0x01;
 /// foxglove client binary opcode: service call request.
 const FG_SERVICE_CALL: u8 = 0x02;
 
+/// A client's byte stream, either way: the socket itself, or its TLS halves.
+type ClientRead = Box<dyn Read + Send>;
+/// See [`ClientRead`].
+type ClientWrite = Box<dyn Write + Send>;
+
 impl Conn {
-    fn serve(self, mut client: TcpStream, peer: SocketAddr) {
+    /// The client's two directions: clones of the socket in clear; with TLS, the halves of
+    /// the encrypted stream once the handshake is done (or `None`: it failed, and was
+    /// counted).
+    fn open(&self, client: &TcpStream, peer: SocketAddr) -> Option<(ClientRead, ClientWrite)> {
+        let Some(config) = &self.opts.tls else {
+            let (r, w) = (client.try_clone().ok()?, client.try_clone().ok()?);
+            return Some((Box::new(r), Box::new(w)));
+        };
+        match tls::handshake(config, client, Instant::now() + HANDSHAKE_TIMEOUT) {
+            Ok((r, w)) => Some((Box::new(r), Box::new(w))),
+            Err(why) => {
+                self.shared.tls_failures.record(peer, &why);
+                None
+            }
+        }
+    }
+
+    fn serve(self, client: TcpStream, peer: SocketAddr) {
+        // The write timeout from the start: a client that reads nothing cannot hold a
+        // refusal (or the TLS handshake) open either.
+        let _ = client.set_write_timeout(Some(WRITE_TIMEOUT));
+        let Some((mut client_r, mut client_w)) = self.open(&client, peer) else {
+            return;
+        };
         let _ = client.set_read_timeout(Some(HANDSHAKE_TIMEOUT));
-        let Ok(head) = read_head(&mut client) else {
+        let Ok(head) = read_head(&mut client_r) else {
             return;
         };
         let text = String::from_utf8_lossy(&head);
@@ -358,7 +392,7 @@ impl Conn {
             let ok =
                 presented_token(&text).is_some_and(|t| same_secret(t.as_bytes(), token.as_bytes()));
             if !ok {
-                let _ = client.write_all(
+                let _ = client_w.write_all(
                     b"HTTP/1.1 401 Unauthorized\r\nContent-Length: 0\r\nConnection: close\r\n\r\n",
                 );
                 return;
@@ -366,7 +400,7 @@ impl Conn {
         }
         if self.shared.clients.fetch_add(1, Ordering::Relaxed) >= self.opts.max_clients as u64 {
             self.shared.clients.fetch_sub(1, Ordering::Relaxed);
-            let _ = client.write_all(
+            let _ = client_w.write_all(
                 b"HTTP/1.1 503 Service Unavailable\r\nContent-Length: 0\r\nConnection: close\r\n\r\n",
             );
             return;
@@ -377,15 +411,17 @@ impl Conn {
                 v.push(Arc::clone(&stats));
             }
         }
-        let why = self.relay(client, &head, peer, &stats);
+        let why = self.relay(client, (client_r, client_w), &head, peer, &stats);
         stats.end(&why);
         self.shared.clients.fetch_sub(1, Ordering::Relaxed);
     }
 
-    /// Relays one admitted client until either side ends; returns why it ended.
+    /// Relays one admitted client until either side ends; returns why it ended. `client`
+    /// is the socket (timeouts, shutdown), `streams` what is read from and written to it.
     fn relay(
         &self,
         client: TcpStream,
+        streams: (ClientRead, ClientWrite),
         head: &[u8],
         peer: SocketAddr,
         stats: &Arc<ClientStats>,
@@ -396,11 +432,10 @@ impl Conn {
         if inner.write_all(head).is_err() {
             return "the server closed".into();
         }
-        let (Ok(inner_r), Ok(client_w), Ok(client_r)) =
-            (inner.try_clone(), client.try_clone(), client.try_clone())
-        else {
+        let Ok(inner_r) = inner.try_clone() else {
             return "cannot clone the sockets".into();
         };
+        let (client_r, client_w) = streams;
         if let Ok(mut v) = self.sockets.lock() {
             v.retain(|s| s.peer_addr().is_ok());
             if let (Ok(a), Ok(b)) = (client.try_clone(), inner.try_clone()) {

@@ -6,6 +6,7 @@
 //! | `mod.rs` | [`LiveOptions`], [`LiveView`]: the server, the stop service, the parameters |
 //! | `tap.rs` | [`LiveTap`]: decimation with min/max envelopes, `/bench/status` |
 //! | `gate.rs` | the front door: token check, client addresses, bounded per-client queues |
+//! | `tls.rs` | `--live-tls-cert`/`--live-tls-key`: TLS terminated at the gate (`wss://`) |
 //! | `tune.rs` | `--live-tune`'s whitelist, its check, the lock-free hand-off to the loop |
 //!
 //! # Threads
@@ -37,6 +38,7 @@
 mod gate;
 mod params;
 mod tap;
+mod tls;
 pub mod tune;
 
 use std::net::SocketAddr;
@@ -59,6 +61,7 @@ use crate::supervisor::TripReason;
 
 pub use self::gate::{ClientStats, GateOptions};
 pub use self::tap::LiveTap;
+pub use self::tls::load_server_config;
 
 /// Default `--live` address: loopback only.
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
@@ -158,6 +161,8 @@ pub(crate) struct LiveShared {
     pub(crate) last_set_caller: Mutex<Option<SocketAddr>>,
     /// One entry per client the gate admitted.
     pub(crate) client_stats: Mutex<Vec<Arc<ClientStats>>>,
+    /// Connections whose TLS handshake failed (with `--live-tls-cert`).
+    pub(crate) tls_failures: tls::TlsFailures,
 }
 
 impl LiveShared {
@@ -178,6 +183,10 @@ impl LiveShared {
 /// The running live view: the SDK's server behind the gate. Dropping it stops both.
 pub struct LiveView {
     addr: SocketAddr,
+    /// The gate speaks TLS (`wss://`).
+    tls: bool,
+    /// A non-loopback address (`--live-public`).
+    public: bool,
     shared: Arc<LiveShared>,
     server: Option<foxglove::WebSocketServerHandle>,
     gate: Option<gate::Gate>,
@@ -430,6 +439,8 @@ impl LiveView {
         Ok((
             LiveView {
                 addr,
+                tls: opts.gate.tls.is_some(),
+                public: !addr.ip().is_loopback(),
                 shared,
                 server: Some(server),
                 gate: Some(gate),
@@ -444,6 +455,26 @@ impl LiveView {
     /// The address clients connect to (the bound one: port 0 is resolved).
     pub fn addr(&self) -> SocketAddr {
         self.addr
+    }
+
+    /// The URL clients open: `wss://` with `--live-tls-cert`, `ws://` without.
+    pub fn url(&self) -> String {
+        let scheme = if self.tls { "wss" } else { "ws" };
+        format!("{scheme}://{}", self.addr)
+    }
+
+    /// What the run prints when the view is up: the URL, and on a public address without
+    /// TLS a warning (allowed, as before TLS existed, but the token is readable on the
+    /// wire).
+    pub fn banner(&self) -> String {
+        let mut out = format!(
+            "live view: {} (Foxglove: Open connection, Foxglove WebSocket)",
+            self.url()
+        );
+        if self.public && !self.tls {
+            out.push_str("\nrt-runner: warning: live view on a public address without TLS: the token travels in clear (--live-tls-cert/--live-tls-key)");
+        }
+        out
     }
 
     /// `--live-tune`: the hand-off the loop reads ([`tune::TuneReader`]); `None` when the
@@ -475,6 +506,9 @@ impl LiveView {
             "clients": clients,
             "dropped": self.shared.dropped_total(),
             "operator_stop": self.operator_stop(),
+            "tls": self.tls,
+            "tls_handshake_failures": self.shared.tls_failures.count.load(Ordering::Relaxed),
+            "tls_first_failure": self.shared.tls_failures.first.lock().ok().and_then(|f| f.clone()),
         })
     }
 
