@@ -185,8 +185,6 @@ pub struct LiveView {
     addr: SocketAddr,
     /// The gate speaks TLS (`wss://`).
     tls: bool,
-    /// A non-loopback address (`--live-public`).
-    public: bool,
     shared: Arc<LiveShared>,
     server: Option<foxglove::WebSocketServerHandle>,
     gate: Option<gate::Gate>,
@@ -440,7 +438,6 @@ impl LiveView {
             LiveView {
                 addr,
                 tls: opts.gate.tls.is_some(),
-                public: !addr.ip().is_loopback(),
                 shared,
                 server: Some(server),
                 gate: Some(gate),
@@ -459,22 +456,12 @@ impl LiveView {
 
     /// The URL clients open: `wss://` with `--live-tls-cert`, `ws://` without.
     pub fn url(&self) -> String {
-        let scheme = if self.tls { "wss" } else { "ws" };
-        format!("{scheme}://{}", self.addr)
+        url(self.addr, self.tls)
     }
 
-    /// What the run prints when the view is up: the URL, and on a public address without
-    /// TLS a warning (allowed, as before TLS existed, but the token is readable on the
-    /// wire).
+    /// What the run prints when the view is up (see [`banner`]).
     pub fn banner(&self) -> String {
-        let mut out = format!(
-            "live view: {} (Foxglove: Open connection, Foxglove WebSocket)",
-            self.url()
-        );
-        if self.public && !self.tls {
-            out.push_str("\nrt-runner: warning: live view on a public address without TLS: the token travels in clear (--live-tls-cert/--live-tls-key)");
-        }
-        out
+        banner(self.addr, self.tls)
     }
 
     /// `--live-tune`: the hand-off the loop reads ([`tune::TuneReader`]); `None` when the
@@ -535,6 +522,26 @@ impl Drop for LiveView {
     fn drop(&mut self) {
         self.shutdown();
     }
+}
+
+/// The URL of a view at `addr`: `wss://` with TLS.
+fn url(addr: SocketAddr, tls: bool) -> String {
+    let scheme = if tls { "wss" } else { "ws" };
+    format!("{scheme}://{addr}")
+}
+
+/// The lines the run prints when the view is up: the URL, and on a public address
+/// without TLS one warning (allowed, as it was before TLS existed, for the configs that
+/// do it; but the token is readable on the wire).
+fn banner(addr: SocketAddr, tls: bool) -> String {
+    let mut out = format!(
+        "live view: {} (Foxglove: Open connection, Foxglove WebSocket)",
+        url(addr, tls)
+    );
+    if !addr.ip().is_loopback() && !tls {
+        out.push_str("\nrt-runner: warning: live view on a public address without TLS: the token travels in clear (--live-tls-cert/--live-tls-key)");
+    }
+    out
 }
 
 /// The `/bench/stop` handler: the first call records who asked, logs `operator_stop` on
@@ -662,4 +669,32 @@ fn make_channels(ctx: &Arc<Context>) -> Result<tap::TapChannels, LiveError> {
         status: json_channel(ctx, TOPIC_BENCH_STATUS, &status_schema())?,
         params: json_channel(ctx, TOPIC_PARAMS, &log_schema(TOPIC_PARAMS))?,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_banner_names_the_scheme_and_warns_on_a_public_address_in_clear() {
+        let public: SocketAddr = "0.0.0.0:8765".parse().unwrap();
+        let local: SocketAddr = "127.0.0.1:8765".parse().unwrap();
+        let warning = "without TLS: the token travels in clear";
+        let b = banner(public, false);
+        assert!(
+            b.contains("ws://0.0.0.0:8765") && b.contains(warning),
+            "{b}"
+        );
+        assert_eq!(b.lines().count(), 2, "{b}");
+        let b = banner(public, true);
+        assert!(
+            b.contains("wss://0.0.0.0:8765") && !b.contains(warning),
+            "{b}"
+        );
+        let b = banner(local, false);
+        assert!(
+            b.contains("ws://127.0.0.1:8765") && !b.contains(warning),
+            "{b}"
+        );
+    }
 }
