@@ -152,6 +152,7 @@ fn a_wss_foxglove_client_sees_the_logs_values_and_bad_clients_get_nothing() {
         "a client that does not trust the CA: {}",
         seen["untrusted"]
     );
+    assert_eq!(seen["no_token"], 401, "over TLS, no token, no entry");
     assert!(
         seen["closed"].as_bool().unwrap(),
         "the server closed at the end"

@@ -5,9 +5,11 @@
 // Connects (retrying while the run starts) with the CA in CA_FILE, subscribes to every
 // advertised channel and records each message (topic, JSON). Once the first advertisement
 // has arrived, a second connection that does not trust the CA (Node's default roots) is
-// tried: its error code is recorded, or "opened" if it was let in. Prints one JSON object
-// when the server closes or LIMIT_S passes:
-//   {"channels": [topic], "messages": {topic: [json…]}, "untrusted": code, "closed": bool}
+// tried: its error code is recorded, or "opened" if it was let in; and one that trusts it
+// but presents no token (the URL without its query): the HTTP status it got, or
+// "opened". Prints one JSON object when the server closes or LIMIT_S passes:
+//   {"channels": [topic], "messages": {topic: [json…]}, "untrusted": code,
+//    "no_token": status, "closed": bool}
 //
 // usage: node live-tls.mjs WSS_URL CA_FILE LIMIT_S
 import { readFileSync } from "node:fs";
@@ -28,6 +30,7 @@ const protocols = ["foxglove.sdk.v1", FoxgloveClient.SUPPORTED_SUBPROTOCOL];
 const messages = {};
 const bySub = new Map();
 let untrusted = null;
+let noToken = null;
 let untrustedTried = false;
 let closed = false;
 const decoder = new TextDecoder();
@@ -37,7 +40,13 @@ function finish() {
   if (finished) return;
   finished = true;
   process.stdout.write(
-    JSON.stringify({ channels: Object.keys(messages), messages, untrusted, closed }) + "\n",
+    JSON.stringify({
+      channels: Object.keys(messages),
+      messages,
+      untrusted,
+      no_token: noToken,
+      closed,
+    }) + "\n",
     // Exit only once everything is written: a pipe takes 64 KiB at a time.
     () => process.exit(0),
   );
@@ -54,6 +63,17 @@ function tryUntrusted() {
   ws.on("error", (e) => {
     untrusted ??= e.code ?? String(e);
   });
+  // Trusted, but without the token: the gate's 401, over TLS as in clear.
+  const bare = new WebSocket(url.split("?")[0], protocols, { ca });
+  bare.on("unexpected-response", (_req, res) => {
+    noToken = res.statusCode;
+    bare.terminate();
+  });
+  bare.on("open", () => {
+    noToken = "opened";
+    bare.close();
+  });
+  bare.on("error", () => {});
 }
 
 function connect(attempt) {
