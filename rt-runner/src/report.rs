@@ -96,6 +96,14 @@ pub fn lqr_design_json(d: &plant::LqrDesign) -> serde_json::Value {
         // The comfort design's Wk filter (A_w, B_w, C_w, D_w), its drive a = C_a x + D_a f
         // and K_w: with K and K_f, everything the law runs.
         "wk": d.wk,
+        // With an identified actuator that has delay or a second-order valve: the gains
+        // on the law's own past commands (N/N, newest first) and on the valve rate.
+        "compensation": d.compensation.as_ref().map(|c| json!({
+            "delay_cycles": c.model.delay_cycles,
+            "gain": c.model.gain,
+            "k_past_commands": c.past_commands,
+            "k_rate": c.k_rate,
+        })),
     })
 }
 
@@ -144,6 +152,23 @@ pub fn lqr_design_text(d: &plant::LqrDesign) -> String {
             s,
             "  designed with the actuator lag and delay: u also has -K_f f on the measured forces, K_f front [{:+.4}, {:+.4}], rear [{:+.4}, {:+.4}]",
             d.k_force[0][0], d.k_force[0][1], d.k_force[1][0], d.k_force[1][1]
+        );
+    }
+    if let Some(c) = &d.compensation {
+        let (valve, rate) = match c.model.valve {
+            plant::DesignValve::First { bandwidth_hz } => (format!("a {bandwidth_hz} Hz lag"), ""),
+            plant::DesignValve::Second {
+                natural_hz,
+                damping_ratio,
+            } => (
+                format!("a second-order valve at {natural_hz} Hz, damping {damping_ratio}"),
+                ", and -K_r on the valve rate it predicts from the measured force",
+            ),
+        };
+        let _ = writeln!(
+            s,
+            "  designed with the identified [actuator.model]: gain {}, {valve}, {} cycles of extra delay; u also has -K_d d on the law's own last {} commands{rate}",
+            c.model.gain, c.model.delay_cycles, c.model.delay_cycles
         );
     }
     if let Some(wk) = &d.wk {
