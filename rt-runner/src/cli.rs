@@ -77,6 +77,11 @@ pub enum Command {
     Latency(cmd::latency::LatencyArgs),
     /// Characterise the rig with step, ramp and chirp commands; PASS/FAIL per limit.
     SlewVerify(cmd::slew_verify::SlewVerifyArgs),
+    /// Identify the rig's actuators: a chirp or multisine per axle through the bench (armed
+    /// like `run`), H1 and coherence, a gain/order/delay fit, `actuator-identified.toml`
+    /// and a Bode report. Exit codes: 0 every criterion passed (model written), 1 a
+    /// criterion failed or a fault, 2 refused, 128 + N stopped by signal N.
+    Identify(cmd::identify::IdentifyArgs),
     /// Check the rig's own watchdog: silent and corrupted-CRC runners must take it to a
     /// latched safe state within a limit; PASS/FAIL per case.
     WatchdogVerify(cmd::watchdog_verify::WatchdogVerifyArgs),
@@ -133,6 +138,7 @@ impl Command {
             Command::EcuSim(_) => "rt-runner ecu-sim",
             Command::Latency(_) => "rt-runner latency",
             Command::SlewVerify(_) => "rt-runner slew-verify",
+            Command::Identify(_) => "rt-runner identify",
             Command::WatchdogVerify(_) => "rt-runner watchdog-verify",
             Command::Controller(_) => "rt-runner controller",
             Command::ShmRig(_) => "rt-runner shm-rig",
@@ -160,6 +166,7 @@ impl Command {
             Command::EcuSim(a) => cmd::ecu_sim::main(a),
             Command::Latency(a) => cmd::latency::main(a),
             Command::SlewVerify(a) => cmd::slew_verify::main(a),
+            Command::Identify(a) => cmd::identify::main(a),
             Command::WatchdogVerify(a) => cmd::watchdog_verify::main(a),
             Command::Controller(a) => cmd::controller::main(a),
             Command::ShmRig(a) => cmd::shm_rig::main(a),

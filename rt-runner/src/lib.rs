@@ -6,6 +6,7 @@ pub mod bench;
 pub mod cli;
 pub mod cmd;
 pub mod config;
+pub mod identify;
 pub mod live;
 pub mod log;
 pub mod margins;

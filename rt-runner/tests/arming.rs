@@ -93,7 +93,14 @@ fn operator_arming_needs_arm_even_in_process() {
 
 /// Every subcommand that sends frames that can move a rig: each must refuse a real or
 /// unclassifiable interface without `--arm`.
-const RIG_COMMANDING: [&str; 5] = ["run", "latency", "slew-verify", "watchdog-verify", "test"];
+const RIG_COMMANDING: [&str; 6] = [
+    "run",
+    "latency",
+    "slew-verify",
+    "watchdog-verify",
+    "test",
+    "identify",
+];
 /// Subcommands that take a CAN target but never command a rig: `rig-sim` is the
 /// (emulated) rig itself, `ecu-sim` sends controller requests that the bench validates
 /// and clips before anything reaches a rig (see `cmd/arming.rs`).
@@ -193,6 +200,16 @@ fn rig_command_args(cmd: &str, dir: &Path, iface: &str) -> Vec<String> {
             ];
         }
         vec!["run".into(), cfg.display().to_string()]
+    } else if cmd == "identify" {
+        // Its outputs into the scratch directory, never the working directory.
+        let out = dir.join("identify-out").display().to_string();
+        vec![
+            cmd.into(),
+            "--iface".into(),
+            iface.into(),
+            "--out".into(),
+            out,
+        ]
     } else {
         vec![cmd.into(), "--iface".into(), iface.into()]
     }
@@ -229,7 +246,9 @@ fn every_rig_command_refuses_a_real_or_unknown_interface_before_opening_it() {
                 "{cmd} on {iface}: {err}"
             );
             assert!(
-                !dir.join("run.mcap").exists() && !dir.join("plan-out").exists(),
+                !dir.join("run.mcap").exists()
+                    && !dir.join("plan-out").exists()
+                    && !dir.join("identify-out").exists(),
                 "{cmd} on {iface} wrote a log"
             );
         }

@@ -16,6 +16,7 @@
 //! | `rig_sim.rs` | `rig-sim`: the emulated rig on a CAN interface |
 //! | `ecu_sim.rs` | `ecu-sim`: an emulated controller ECU on a CAN interface (`controller = "can"`) |
 //! | `latency.rs` | `latency`: command → feedback round trip against a raw baseline |
+//! | `identify.rs` | `identify`: the actuators' H1, a gain/order/delay fit, `actuator-identified.toml` (`crate::identify`) |
 //! | `slew_verify.rs` | `slew-verify`: step, ramp and chirp characterisation of a rig |
 //! | `watchdog_verify.rs` | `watchdog-verify`: the rig's watchdog reaches a latched safe state in time |
 //! | `test_plan.rs` | `test PLAN.toml`: a test plan's steps through the commands' internals (`crate::plan` loads, judges, writes) |
@@ -34,6 +35,7 @@ pub(crate) mod controller;
 pub mod docs_gen;
 pub mod ecu_sim;
 pub(crate) mod example;
+pub(crate) mod identify;
 pub mod info;
 pub mod jitter;
 pub(crate) mod latency;
