@@ -210,6 +210,8 @@ fn a_second_order_valve_is_identified_as_order_2_and_written_so() {
         "{text}"
     );
     assert!(first[1].contains("[actuator] model_file = \"actuator-identified.toml\""));
+    // Rounded to what the fit resolves, written as such (no 0.8973000000000001).
+    assert!(!text.contains("00000"), "{text}");
     let t: toml::Table = text.parse().unwrap_or_else(|e| panic!("{e}\n{text}"));
     let keys = |v: &toml::Value| -> Vec<String> {
         let mut k: Vec<String> = v.as_table().unwrap().keys().cloned().collect();

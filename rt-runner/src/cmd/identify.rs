@@ -16,19 +16,19 @@ use std::time::Instant;
 use plant::ident::{ActuatorFit, OrderChoice};
 use serde_json::json;
 
-use crate::bench::{Bench, SafeReason, SafetyLimits};
+use crate::bench::SafeReason;
 use crate::cmd::args::CanTargetArgs;
 use crate::cmd::arming::RigGuard;
 use crate::cmd::verdict::{self, Criterion, VerifyArgs};
-use crate::config::{BenchConfig, ModelSetup, Placement, ProfileSpec};
+use crate::config::{BenchConfig, Placement, ProfileSpec};
 use crate::identify::model_file::{self, IdentificationTable, ModelTable, Provenance};
 use crate::identify::{
-    analyse, build_excitation, drive, figure, AxleIdent, Excitation, IdentifyPlan, Pacing,
+    analyse, build_excitation, figure, record_on, AxleIdent, Excitation, IdentifyPlan, Pacing,
     Recording, Signal,
 };
 use crate::output::{self, Inputs};
 use crate::process::{self, CmdError, CmdResult};
-use crate::transport::{ActuatorLink, InProcessActuators, InProcessController};
+use crate::transport::InProcessActuators;
 
 /// The model order the fit may choose.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -189,28 +189,9 @@ fn check_outputs(args: &IdentifyArgs, cfg: &BenchConfig) -> Result<(), CmdError>
     Ok(())
 }
 
-/// Builds the bench on this thread and drives it.
-fn drive_with<A: ActuatorLink>(
-    setup: &ModelSetup,
-    cfg: &BenchConfig,
-    link: A,
-    total: u64,
-    pacing: Pacing,
-) -> Recording {
-    let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
-    let controller = InProcessController(setup.control_law());
-    let mut bench = Bench::new(setup, link, controller, safety);
-    drive(&mut bench, total, pacing)
-}
-
 /// Runs the excitation on the configured link, on a thread of its own (real-time
 /// scheduling unless `--offline`; a CAN link is opened on it).
 fn record(cfg: &BenchConfig, exc: &Excitation, offline: bool) -> Result<Recording, CmdError> {
-    let mut setup = cfg
-        .model_setup()
-        .map_err(|e| CmdError::refused(e.to_string()))?;
-    setup.stimulus = Some(exc.stimulus(setup.dt_s));
-    let total = exc.table.len() as u64;
     let period_ns = cfg.run.period_us * 1000;
     let req = crate::rt::RtRequest::from_scheduling(
         &cfg.scheduling,
@@ -230,18 +211,24 @@ fn record(cfg: &BenchConfig, exc: &Excitation, offline: bool) -> Result<Recordin
                     process::note(&rt.to_string());
                     Pacing::RealTime { period_ns }
                 };
-                match cfg.run.actuators {
+                let recorded = match cfg.run.actuators {
                     Placement::Can => {
                         let link = crate::transport::can::open(cfg)
                             .map_err(|e| CmdError::refused(e.to_string()))?;
-                        Ok(drive_with(&setup, cfg, link, total, pacing))
+                        record_on(cfg, exc, link, pacing, |l| {
+                            Some(l.counters().summary_line())
+                        })
                     }
                     _ => {
+                        let setup = cfg
+                            .model_setup()
+                            .map_err(|e| CmdError::refused(e.to_string()))?;
                         let link =
                             InProcessActuators::with_rig(setup.actuator, setup.rig, setup.dt_s);
-                        Ok(drive_with(&setup, cfg, link, total, pacing))
+                        record_on(cfg, exc, link, pacing, |_| None)
                     }
-                }
+                };
+                recorded.map_err(|e| CmdError::refused(e.to_string()))
             })
             .map_err(|e| CmdError::fault(format!("cannot spawn the identification thread: {e}")))?
             .join()
@@ -256,9 +243,22 @@ pub fn criteria(
     axles: &[AxleIdent; 2],
     rec: &Recording,
     max_residual: f64,
+    real_rig: bool,
 ) -> Vec<Criterion> {
     let mut out = Vec::new();
-    let missed_max = (0.001 * rec.cycles as f64).floor();
+    // A rig in continuous time holds a command longer when a grid point is missed; the
+    // in-process rig steps once per command, so its record does not depend on the pacing.
+    let (missed_max, what) = if real_rig {
+        (
+            (0.001 * rec.cycles as f64).floor(),
+            "a missed one holds a command longer",
+        )
+    } else {
+        (
+            f64::INFINITY,
+            "informational: the in-process rig steps per command",
+        )
+    };
     out.push(Criterion::new(
         "timing",
         "both",
@@ -267,7 +267,7 @@ pub fn criteria(
         missed_max,
         "cycles",
         format!(
-            "real-time grid points missed of {} cycles (a missed one holds a command longer)",
+            "real-time grid points missed of {} cycles ({what})",
             rec.cycles
         ),
     ));
@@ -379,16 +379,16 @@ fn model_tables(
     let (cf, cr) = (axles[0].coherent_band_hz?, axles[1].coherent_band_hz?);
     let axle = |fit: &ActuatorFit| model_file::AxleTable {
         model: model_file::model_of(fit),
-        residual: (fit.residual * 1e4).round() / 1e4,
+        residual: model_file::round(fit.residual, 4),
     };
     let ident = IdentificationTable {
         band_hz: [plan.f_lo_hz, plan.f_hi_hz],
         coherent_band_hz: [
-            (cf.0.max(cr.0) * 100.0).round() / 100.0,
-            (cf.1.min(cr.1) * 100.0).round() / 100.0,
+            model_file::round(cf.0.max(cr.0), 2),
+            model_file::round(cf.1.min(cr.1), 2),
         ],
-        residual: ((f.residual.max(r.residual)) * 1e4).round() / 1e4,
-        amplitude_n: (exc.amplitude_n * 10.0).round() / 10.0,
+        residual: model_file::round(f.residual.max(r.residual), 4),
+        amplitude_n: model_file::round(exc.amplitude_n, 1),
         averages: plan.averages,
         segment_s: plan.segment_used_s(),
         front: axle(&f),
@@ -482,7 +482,14 @@ fn finish(
     axles: &[AxleIdent; 2],
     elapsed_s: f64,
 ) -> CmdResult {
-    let crit = criteria(plan, exc, axles, rec, args.max_residual);
+    let crit = criteria(
+        plan,
+        exc,
+        axles,
+        rec,
+        args.max_residual,
+        cfg.run.actuators == Placement::Can,
+    );
     let pass = crit.iter().all(|c| c.pass);
     let link = link_name(cfg);
     let mut notes: Vec<String> = exc.lowered.iter().cloned().collect();
@@ -539,7 +546,7 @@ fn finish(
         }
         Err(_) => false,
     };
-    let text = report_text(
+    let mut text = report_text(
         &link,
         plan,
         exc,
@@ -548,6 +555,9 @@ fn finish(
         &verdicts,
         written.then_some(&model_path),
     );
+    if let Some(l) = &rec.link_summary {
+        let _ = writeln!(text, "{l}");
+    }
     let junit = verdict::junit_xml(
         "rt-runner identify",
         &format!("identify.{link}"),
@@ -578,6 +588,8 @@ fn finish(
             "warnings": warnings,
             "criteria": crit,
             "cycles": rec.cycles,
+            "missed_wakes": rec.missed_wakes,
+            "link_counters": rec.link_summary,
             "elapsed_s": elapsed_s,
         })
     })

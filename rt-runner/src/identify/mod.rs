@@ -38,9 +38,9 @@ use plant::ident::{
     WelchOptions,
 };
 
-use crate::bench::{Bench, BenchPhase, SafeReason, Trip};
-use crate::config::{StimulusSection, StimulusSetup};
-use crate::transport::{ActuatorLink, ControllerLink};
+use crate::bench::{Bench, BenchPhase, SafeReason, SafetyLimits, Trip};
+use crate::config::{BenchConfig, ConfigError, StimulusSection, StimulusSetup};
+use crate::transport::{ActuatorLink, ControllerLink, InProcessController};
 
 /// The share of `actuator.max_slew_n_per_s` the excitation may use at most: the rest is
 /// headroom for the fades and for the envelope, which must never clip the record.
@@ -400,6 +400,29 @@ pub struct Recording {
     pub cycles: u64,
     /// Grid points the real-time pacer missed (a held command lasted longer).
     pub missed_wakes: u64,
+    /// The link's counters after the drive (a CAN link's round trips), if it has any.
+    pub link_summary: Option<String>,
+}
+
+/// Builds the bench of `cfg` on `link` (the in-process law, never run: the excitation
+/// plays in its place), with the excitation as its `[stimulus]`, and [`drive`]s it;
+/// `summary` then reads the link (its counters). Call it on the thread the link belongs
+/// to.
+pub fn record_on<A: ActuatorLink>(
+    cfg: &BenchConfig,
+    exc: &Excitation,
+    link: A,
+    pacing: Pacing,
+    summary: impl FnOnce(&A) -> Option<String>,
+) -> Result<Recording, ConfigError> {
+    let mut setup = cfg.model_setup()?;
+    setup.stimulus = Some(exc.stimulus(setup.dt_s));
+    let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
+    let controller = InProcessController(setup.control_law());
+    let mut bench = Bench::new(&setup, link, controller, safety);
+    let mut rec = drive(&mut bench, exc.table.len() as u64, pacing);
+    rec.link_summary = summary(bench.actuator_link());
+    Ok(rec)
 }
 
 /// Plays `total` stimulus samples through `bench` (built with the excitation's

@@ -79,21 +79,23 @@ struct FileBody<'a> {
     identification: &'a IdentificationTable,
 }
 
-fn round(v: f64, step: f64) -> f64 {
-    (v / step).round() * step
+/// `v` rounded to `decimals` places, as the nearest double of that decimal (so the
+/// file shows `0.8973`, not `0.8973000000000001`).
+pub fn round(v: f64, decimals: usize) -> f64 {
+    format!("{v:.decimals$}").parse().unwrap_or(v)
 }
 
 /// A fit as a model table, rounded to what the fit resolves (gain 1e-4, Hz 0.01, ζ 1e-3,
 /// ms 1e-3).
 pub fn model_of(fit: &ActuatorFit) -> ModelTable {
-    let f = round(fit.bandwidth_hz, 0.01);
+    let f = round(fit.bandwidth_hz, 2);
     ModelTable {
         order: fit.order,
-        gain: round(fit.gain, 1e-4),
+        gain: round(fit.gain, 4),
         bandwidth_hz: (fit.order == 1).then_some(f),
         natural_frequency_hz: (fit.order == 2).then_some(f),
-        damping_ratio: fit.damping_ratio.map(|z| round(z, 1e-3)),
-        delay_ms: round(fit.delay_s * 1e3, 1e-3),
+        damping_ratio: fit.damping_ratio.map(|z| round(z, 3)),
+        delay_ms: round(fit.delay_s * 1e3, 3),
     }
 }
 
