@@ -45,8 +45,13 @@ fn identify_json(
     let dir = scratch(name);
     let cfg = config(&dir, virtual_rig);
     let out = dir.join("out");
+    let junit = dir.join("JUNIT").display().to_string();
     let mut args = vec!["--json"];
-    args.extend_from_slice(extra);
+    args.extend(
+        extra
+            .iter()
+            .map(|a| if *a == "JUNIT" { junit.as_str() } else { a }),
+    );
     let o = identify(&cfg, &out, &args);
     let stdout = String::from_utf8_lossy(&o.stdout);
     let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| {
@@ -305,12 +310,20 @@ fn a_failed_criterion_exits_1_and_writes_no_model() {
             "2",
             "--f-lo",
             "2",
+            "--junit",
+            "JUNIT",
         ],
     );
     assert_eq!(code, Some(1), "{v:#}");
     assert_eq!(v["pass"], false);
     assert_eq!(v["model_written"], false);
     assert!(!out.join("actuator-identified.toml").exists());
+    // One JUnit test case per criterion, the two residuals failed.
+    let xml = std::fs::read_to_string(out.parent().unwrap().join("JUNIT")).unwrap();
+    let cases = v["criteria"].as_array().unwrap().len();
+    assert_eq!(cases, 11, "{v:#}");
+    assert_eq!(xml.matches("<testcase ").count(), cases, "{xml}");
+    assert!(xml.contains(r#"failures="2""#), "{xml}");
     // The report is written: it shows why.
     assert!(out.join("identify.html").is_file());
 }

@@ -9,6 +9,7 @@
 //! | `latency` | yes: enabled Force frames (20 % of the limit at 5 Hz) | [`RigGuard::check_iface`] |
 //! | `slew-verify` | yes: steps, ramps and a chirp at the test slew | [`RigGuard::check_iface`] |
 //! | `watchdog-verify` | yes: holds force, then goes silent | [`RigGuard::check_iface`] |
+//! | `identify` | yes: a chirp or multisine per axle through the bench | as `run`: [`RigGuard::check_iface`] on `can.rig_iface`, plus `safety.arm = "operator"` |
 //! | `rig-sim` | no: it *is* the (emulated) rig; it sends feedback, never commands | none |
 //! | `ecu-sim` | no: it sends controller requests, which the bench validates and clips to its envelope before anything reaches a rig | none |
 //! | `jitter`, `controller`, `shm-rig`, `shm-bench`, offline commands | no CAN at all | none |

@@ -506,12 +506,12 @@ fn finish(
         .map_or("the built-in paper config".into(), |p| {
             p.display().to_string()
         });
-    let now_s = std::time::SystemTime::now()
+    let now_ns = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
+        .map_or(0, |d| d.as_nanos() as u64);
     let from = Provenance {
         version: crate::log::metadata::VERSION_LINE.into(),
-        utc: model_file::utc_text(now_s),
+        utc: crate::cmd::info::time_text(now_ns),
         config: config.clone(),
         link: link.clone(),
     };

@@ -129,7 +129,7 @@ fn log_period_s(log: &RunLog) -> f64 {
 
 /// `ns` since the epoch as UTC `YYYY-MM-DD hh:mm:ss.mmm`, or as seconds when it is too
 /// small to be a wall-clock time (a log written before log times were wall-clock).
-fn time_text(ns: u64) -> String {
+pub(crate) fn time_text(ns: u64) -> String {
     const YEAR_2000_NS: u64 = 946_684_800_000_000_000;
     if ns < YEAR_2000_NS {
         return format!("{:.3} s (monotonic clock)", ns as f64 * 1e-9);

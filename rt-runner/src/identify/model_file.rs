@@ -160,7 +160,7 @@ pub fn axle_differences(a: &ActuatorFit, b: &ActuatorFit) -> Vec<String> {
 pub struct Provenance {
     /// `rt-runner --version`'s text.
     pub version: String,
-    /// UTC date and time, `YYYY-MM-DD HH:MM:SSZ`.
+    /// UTC date and time.
     pub utc: String,
     /// The config as given.
     pub config: String,
@@ -186,28 +186,6 @@ pub fn to_toml(
     ))
 }
 
-/// `secs` since the Unix epoch as `YYYY-MM-DD HH:MM:SSZ` (civil-from-days, proleptic
-/// Gregorian).
-pub fn utc_text(secs: u64) -> String {
-    let days = (secs / 86_400) as i64;
-    let rem = secs % 86_400;
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}-{m:02}-{d:02} {:02}:{:02}:{:02}Z",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60
-    )
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -222,13 +200,6 @@ mod tests {
             residual: 0.01,
             points: 100,
         }
-    }
-
-    #[test]
-    fn utc_dates_are_civil() {
-        assert_eq!(utc_text(0), "1970-01-01 00:00:00Z");
-        assert_eq!(utc_text(951_782_400), "2000-02-29 00:00:00Z");
-        assert_eq!(utc_text(1_798_070_399), "2026-12-23 23:59:59Z");
     }
 
     #[test]
