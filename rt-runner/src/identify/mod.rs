@@ -425,15 +425,28 @@ pub fn record_on<A: ActuatorLink>(
     Ok(rec)
 }
 
+/// Cycles [`drive`] allows besides the stimulus's (the connect, the enable, the ramp):
+/// past them it asks for the safe state, and the record comes out short (the `unclipped`
+/// criterion then fails). 30 s at 1 kHz.
+pub const MAX_EXTRA_CYCLES: u64 = 30_000;
+
 /// Plays `total` stimulus samples through `bench` (built with the excitation's
 /// [`Excitation::stimulus`]), then asks for the safe state (the ramp at the slew limit,
-/// then disabled) and runs until it is reached. A stop signal asks for it at once.
+/// then disabled) and runs until it is reached. A stop signal asks for it at once. The
+/// record's storage is reserved before the first cycle: the paced loop does not allocate.
 pub fn drive<A: ActuatorLink, C: ControllerLink>(
     bench: &mut Bench<A, C>,
     total: u64,
     pacing: Pacing,
 ) -> Recording {
     let mut rec = Recording::default();
+    let max_cycles = total + MAX_EXTRA_CYCLES;
+    for i in 0..2 {
+        rec.command_n[i].reserve(total as usize);
+        rec.measured_n[i].reserve(total as usize);
+    }
+    // The ramp and the few Disabled cycles after the safe state come on top.
+    rec.all_commands_n.reserve(max_cycles as usize + 1000);
     let mut pacer = match pacing {
         Pacing::Offline => None,
         Pacing::RealTime { period_ns } | Pacing::Lockstep { period_ns, .. } => Some(
@@ -471,7 +484,7 @@ pub fn drive<A: ActuatorLink, C: ControllerLink>(
                 rec.measured_n[i].push(r.actuator[i].measured_n);
             }
         }
-        if played >= total && !asked {
+        if (played >= total || bench.cycles() >= max_cycles) && !asked {
             bench.request_safe_state(SafeReason::Completed);
             asked = true;
         }
