@@ -188,6 +188,24 @@ fn comfort_lqg_cycle_does_not_allocate() {
     assert_state_feedback_cycle_does_not_allocate("control/comfort-lqg.toml", "lqg");
 }
 
+/// The comfort law designed on an identified actuator with 4 cycles of delay
+/// (`identified-30hz-4ms.toml`: the law's past commands in a fixed 16-cycle table) on
+/// the mismatched in-process rig and the following-error monitor's rig model.
+#[test]
+fn compensated_cycle_does_not_allocate() {
+    let cfg = BenchConfig::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../bench-configs/identified-30hz-4ms.toml"),
+    )
+    .unwrap();
+    let law = cfg.model_setup_at(40.0, 3.5).unwrap().control_law();
+    assert!(
+        matches!(law, controller::ControlLaw::Compensated(_)),
+        "identified-30hz-4ms.toml must run the compensated law: {law:?}"
+    );
+    assert_state_feedback_cycle_does_not_allocate("identified-30hz-4ms.toml", "lqr");
+}
+
 /// The LQG law (the LQR gain on the Kalman estimate from the noisy sensors) on the same
 /// cycle: the observer's update and the seeded noise are fixed-size, heap-free.
 #[test]
