@@ -178,6 +178,22 @@ impl RigActuator {
         self.force_n
     }
 
+    /// Puts the actuator at rest at `force_n`, as [`crate::ActuatorModel::reset_to`]
+    /// does: the valve settled there, not moving, and the delay line full of the command
+    /// that holds it (`force_n / gain`; the deadband is ignored). Clamped to ±Fmax; a
+    /// non-finite force is taken as zero.
+    pub fn reset_to(&mut self, force_n: f64) {
+        let f = if force_n.is_finite() {
+            force_n.clamp(-self.limits.max_force_n, self.limits.max_force_n)
+        } else {
+            0.0
+        };
+        self.valve_n = f;
+        self.valve_rate = 0.0;
+        self.force_n = f;
+        self.delay_line = [f / self.dynamics.gain; MAX_RIG_DELAY_CYCLES];
+    }
+
     /// Advances one cycle with `command_n` held; returns the new output force.
     pub fn step(&mut self, command_n: f64) -> f64 {
         let c = if command_n.is_finite() {
@@ -327,6 +343,31 @@ mod tests {
             prev = f;
         }
         assert!(a.step(f64::NAN).is_finite());
+    }
+
+    #[test]
+    fn reset_puts_the_rig_at_rest_where_it_stays() {
+        let lim = ActuatorLimits::PAPER;
+        let second = RigDynamics {
+            gain: 0.8,
+            valve: ValveOrder::Second {
+                natural_hz: 40.0,
+                damping_ratio: 0.3,
+            },
+            deadband_n: 0.0,
+            delay_cycles: 3,
+        };
+        let mut a = RigActuator::new(lim, second, DT);
+        a.reset_to(800.0);
+        assert_eq!(a.force_n(), 800.0);
+        // Holding the command that produces 800 N (800 / 0.8) moves nothing.
+        for _ in 0..200 {
+            assert!((a.step(1000.0) - 800.0).abs() < 1e-9, "{}", a.force_n());
+        }
+        a.reset_to(1e9);
+        assert_eq!(a.force_n(), lim.max_force_n);
+        a.reset_to(f64::NAN);
+        assert_eq!(a.force_n(), 0.0);
     }
 
     #[test]

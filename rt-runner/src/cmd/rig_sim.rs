@@ -38,11 +38,20 @@
 //! | `--mode-lie` | feedback says `Disabled`, enabled = 0, while the rig follows `Force` |
 //! | `--preload-n F` | the load cell reads F at rest; `Force` starts from F |
 //! | `--watchdog-feeds-on-any-frame` | deliberately broken: any frame on a command ID feeds the watchdog, no latch |
+//!
+//! True dynamics that differ from the config (issue 25 item 5), so the nominal model is
+//! wrong in known ways: `--gain-error K` (the force produced per force commanded, e.g.
+//! 0.9), `--valve-order 2` with `--natural-frequency-hz` and `--damping-ratio` (a
+//! second-order servo-valve instead of the first-order lag), `--bandwidth-hz` (another
+//! first-order bandwidth), `--deadband-n` and `--delay-us` (transport delay). Any of the
+//! first three puts a [`controller::RigActuator`] in place of the nominal model; the
+//! rig's force and slew limits still come last. Without them the rig is the nominal
+//! model, bit for bit. The READY line states the dynamics in use.
 
 use std::io::Write as _;
 
 use can_protocol::{Axle, CanFrame, CanIdMap, FrameKind, Node};
-use controller::ActuatorLimits;
+use controller::{ActuatorLimits, RigDynamics, ValveOrder};
 
 use crate::cmd::args::CanBusArgs;
 use crate::process::{self, CmdError, CmdResult, Exit};
@@ -83,6 +92,20 @@ pub struct RigSimArgs {
     /// Valve deadband: commands with |F| ≤ this are 0, larger ones are reduced by it, N.
     #[arg(long, default_value_t = 0.0)]
     pub deadband_n: f64,
+    /// True static gain of the actuator: the force produced per force commanded (0.9
+    /// produces 90 % of every command; 1 is the nominal model), in (0, 2].
+    #[arg(long, value_name = "K")]
+    pub gain_error: Option<f64>,
+    /// Order of the servo-valve: 1 (a first-order lag at `--bandwidth-hz`, the default)
+    /// or 2 (needs `--natural-frequency-hz` and `--damping-ratio`).
+    #[arg(long, value_name = "1|2")]
+    pub valve_order: Option<u8>,
+    /// `--valve-order 2`: the valve's natural frequency, Hz (at most 0.3 × Nyquist).
+    #[arg(long, value_name = "HZ")]
+    pub natural_frequency_hz: Option<f64>,
+    /// `--valve-order 2`: the valve's damping ratio, in (0, 5].
+    #[arg(long, value_name = "ZETA")]
+    pub damping_ratio: Option<f64>,
     /// Send every answer this long after its command arrived, µs.
     #[arg(long, default_value_t = 0)]
     pub delay_us: u64,
@@ -304,8 +327,104 @@ pub struct RigSetup {
     pub limits: ActuatorLimits,
     /// Step per command, s.
     pub dt_s: f64,
-    /// Noise, deadband, faults.
+    /// Noise, deadband, faults, true dynamics.
     pub behaviour: RigBehaviour,
+}
+
+/// The true dynamics the flags ask for (`None`: none of `--gain-error`, `--valve-order`,
+/// `--natural-frequency-hz`, `--damping-ratio`, so the nominal model), validated by
+/// [`RigDynamics::validate`]; errors name the flag.
+pub fn true_dynamics(
+    args: &RigSimArgs,
+    limits: &ActuatorLimits,
+    dt_s: f64,
+) -> Result<Option<RigDynamics>, CmdError> {
+    let second_order = [
+        ("--natural-frequency-hz", args.natural_frequency_hz),
+        ("--damping-ratio", args.damping_ratio),
+    ];
+    if args.gain_error.is_none()
+        && args.valve_order.is_none()
+        && second_order.iter().all(|(_, v)| v.is_none())
+    {
+        return Ok(None);
+    }
+    let valve = match args.valve_order.unwrap_or(1) {
+        1 => {
+            if let Some((flag, _)) = second_order.iter().find(|(_, v)| v.is_some()) {
+                return Err(CmdError::refused(format!(
+                    "{flag}: a second-order valve's flag: add `--valve-order 2`, or remove it"
+                )));
+            }
+            ValveOrder::First {
+                bandwidth_hz: limits.bandwidth_hz,
+            }
+        }
+        2 => {
+            if args.bandwidth_hz.is_some() {
+                return Err(CmdError::refused(
+                    "--bandwidth-hz: the first-order bandwidth; `--valve-order 2` takes                      `--natural-frequency-hz` and `--damping-ratio`",
+                ));
+            }
+            let [natural_hz, damping_ratio] = second_order.map(|(flag, v)| {
+                v.ok_or_else(|| {
+                    CmdError::refused(format!(
+                        "{flag}: missing; `--valve-order 2` needs `--natural-frequency-hz`                          and `--damping-ratio`"
+                    ))
+                })
+            });
+            ValveOrder::Second {
+                natural_hz: natural_hz?,
+                damping_ratio: damping_ratio?,
+            }
+        }
+        other => {
+            return Err(CmdError::refused(format!(
+                "--valve-order {other}: expected 1 (a first-order lag) or 2 (a second-order valve)"
+            )))
+        }
+    };
+    let d = RigDynamics {
+        gain: args.gain_error.unwrap_or(1.0),
+        valve,
+        // The deadband stays the rig's own (`--deadband-n`, before the valve either way)
+        // and the delay is on the wire (`--delay-us`).
+        deadband_n: 0.0,
+        delay_cycles: 0,
+    };
+    d.validate(dt_s).map_err(|e| {
+        // `validate` spells the field as the `[virtual_rig]` key; here it is a flag.
+        let flag = match e.field {
+            "virtual_rig.gain" => "--gain-error".to_string(),
+            f => format!(
+                "--{}",
+                f.trim_start_matches("virtual_rig.").replace('_', "-")
+            ),
+        };
+        CmdError::refused(format!("{flag} {}: expected {}", e.value, e.expected))
+    })?;
+    Ok(Some(d))
+}
+
+/// The READY line's description of the true dynamics (additive keys).
+fn dynamics_keys(b: &RigBehaviour, limits: &ActuatorLimits, delay_us: u64) -> String {
+    let valve = match b.true_dynamics.map(|d| d.valve) {
+        Some(ValveOrder::Second {
+            natural_hz,
+            damping_ratio,
+        }) => {
+            format!("valve_order=2 natural_frequency_hz={natural_hz} damping_ratio={damping_ratio}")
+        }
+        Some(ValveOrder::First { bandwidth_hz }) => {
+            format!("valve_order=1 true_bandwidth_hz={bandwidth_hz}")
+        }
+        None => format!("valve_order=1 true_bandwidth_hz={}", limits.bandwidth_hz),
+    };
+    format!(
+        "gain={} {valve} deadband_n={} delay_us={delay_us}",
+        b.true_dynamics.map_or(1.0, |d| d.gain),
+        b.deadband_n
+    )
 }
 
 /// Resolves config + CLI. Every error is a refusal (exit 2), except a stop signal while
@@ -377,6 +496,7 @@ pub fn setup(args: &RigSimArgs) -> Result<RigSetup, CmdError> {
         ..SpecimenParams::default()
     };
     specimen.validate().map_err(|e| CmdError::refused(e.msg))?;
+    let true_dynamics = true_dynamics(args, &limits, cfg.dt_s())?;
     Ok(RigSetup {
         iface: cfg.can.rig_iface().to_string(),
         ids,
@@ -395,6 +515,7 @@ pub fn setup(args: &RigSimArgs) -> Result<RigSetup, CmdError> {
                 rearm_frames: args.rearm_frames,
                 feeds_on_any_frame: args.watchdog_feeds_on_any_frame,
             },
+            true_dynamics,
         },
     })
 }
@@ -465,7 +586,7 @@ fn run(args: &RigSimArgs, s: &RigSetup) -> Result<RigStats, SimError> {
         let _ = writeln!(
             out,
             "{READY_PREFIX} iface={} base_id={:#05x} mode={} max_force_n={} slew_n_per_s={} bandwidth_hz={} dt_s={} \
-             watchdog_ms={} status_period_ms={} rearm_frames={}",
+             watchdog_ms={} status_period_ms={} rearm_frames={} {}",
             s.iface,
             ids.base_id(),
             if args.echo { "echo" } else { "rig" },
@@ -476,6 +597,7 @@ fn run(args: &RigSimArgs, s: &RigSetup) -> Result<RigStats, SimError> {
             args.watchdog_ms,
             args.status_period_ms,
             args.rearm_frames,
+            dynamics_keys(&s.behaviour, &s.limits, args.delay_us),
         );
         let _ = out.flush();
     }
@@ -567,6 +689,131 @@ fn run(args: &RigSimArgs, s: &RigSetup) -> Result<RigStats, SimError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        rig: RigSimArgs,
+    }
+
+    fn setup_with(flags: &[&str]) -> Result<RigSetup, CmdError> {
+        use clap::Parser as _;
+        let argv = std::iter::once("rig-sim").chain(flags.iter().copied());
+        setup(&Cli::try_parse_from(argv).expect("flags parse").rig)
+    }
+
+    fn refusal(flags: &[&str]) -> String {
+        let e = setup_with(flags).expect_err("refused");
+        assert_eq!(e.exit, Exit::Refused, "{}", e.msg);
+        e.msg
+    }
+
+    #[test]
+    fn true_dynamics_flags_build_the_rig_they_name() {
+        // No flag: the nominal model, as before.
+        assert_eq!(setup_with(&[]).unwrap().behaviour.true_dynamics, None);
+        let s = setup_with(&["--gain-error", "0.9", "--deadband-n", "50"]).unwrap();
+        let d = s.behaviour.true_dynamics.expect("true dynamics");
+        assert_eq!(d.gain, 0.9);
+        assert_eq!(
+            d.valve,
+            ValveOrder::First {
+                bandwidth_hz: s.limits.bandwidth_hz
+            }
+        );
+        assert_eq!((d.deadband_n, d.delay_cycles), (0.0, 0));
+        assert_eq!(s.behaviour.deadband_n, 50.0);
+        let keys = dynamics_keys(&s.behaviour, &s.limits, 3000);
+        assert!(
+            keys.starts_with("gain=0.9 valve_order=1 ")
+                && keys.ends_with(" deadband_n=50 delay_us=3000"),
+            "{keys}"
+        );
+        let s = setup_with(&[
+            "--valve-order",
+            "2",
+            "--natural-frequency-hz",
+            "40",
+            "--damping-ratio",
+            "0.3",
+        ])
+        .unwrap();
+        let d = s.behaviour.true_dynamics.expect("true dynamics");
+        assert_eq!(d.gain, 1.0);
+        assert_eq!(
+            d.valve,
+            ValveOrder::Second {
+                natural_hz: 40.0,
+                damping_ratio: 0.3
+            }
+        );
+        let keys = dynamics_keys(&s.behaviour, &s.limits, 0);
+        assert!(
+            keys.contains("valve_order=2 natural_frequency_hz=40 damping_ratio=0.3"),
+            "{keys}"
+        );
+    }
+
+    #[test]
+    fn true_dynamics_refusals_name_the_flag() {
+        for (flags, names) in [
+            (&["--gain-error", "0"][..], "--gain-error 0"),
+            (&["--gain-error", "2.5"], "--gain-error 2.5"),
+            (&["--gain-error", "NaN"], "--gain-error"),
+            (&["--valve-order", "3"], "--valve-order 3"),
+            (&["--natural-frequency-hz", "40"], "--natural-frequency-hz"),
+            (
+                &["--valve-order", "1", "--damping-ratio", "0.5"],
+                "--damping-ratio",
+            ),
+            (
+                &["--valve-order", "2", "--natural-frequency-hz", "40"],
+                "--damping-ratio: missing",
+            ),
+            (
+                &[
+                    "--valve-order",
+                    "2",
+                    "--damping-ratio",
+                    "0.5",
+                    "--natural-frequency-hz",
+                    "400",
+                ],
+                "--natural-frequency-hz 400",
+            ),
+            (
+                &[
+                    "--valve-order",
+                    "2",
+                    "--natural-frequency-hz",
+                    "40",
+                    "--damping-ratio",
+                    "0",
+                ],
+                "--damping-ratio 0",
+            ),
+            (
+                &[
+                    "--valve-order",
+                    "2",
+                    "--natural-frequency-hz",
+                    "40",
+                    "--damping-ratio",
+                    "0.5",
+                    "--bandwidth-hz",
+                    "30",
+                ],
+                "--bandwidth-hz",
+            ),
+            (
+                &["--gain-error", "0.9", "--bandwidth-hz", "600"],
+                "--bandwidth-hz",
+            ),
+        ] {
+            let msg = refusal(flags);
+            assert!(msg.starts_with(names), "{flags:?}: {msg}");
+        }
+    }
 
     #[test]
     fn burst_arguments_parse_or_name_the_problem() {

@@ -10,6 +10,7 @@
 //! | `link.rs` | [`CanActuators`]: commands out, feedback in through E2E checker + state machine, counters, raw-frame ring |
 //! | `controller_link.rs` | [`CanController`]: sensor frames out, one E2E-checked ControllerRequest per axle in (`controller = "can"`) |
 //! | `rig_core.rs` | the emulated rig: actuator models, heartbeat, fault injection |
+//! | `rig_valve.rs` | one emulated actuator: the nominal model, or true dynamics (gain error, second-order valve) |
 //! | `ecu_core.rs` | the emulated controller ECU (`ecu-sim`): the control law on the sensor frames alone, fault injection |
 //! | `loopback.rs` | [`rig_core::RigCore`] and [`ecu_core::EcuCore`] behind the [`FrameIo`] trait, in memory, for host tests |
 
@@ -19,6 +20,7 @@ pub(crate) mod link;
 #[cfg(test)]
 pub(crate) mod loopback;
 pub(crate) mod rig_core;
+pub(crate) mod rig_valve;
 pub(crate) mod socket;
 
 use can_protocol::{CanIdMap, Node};

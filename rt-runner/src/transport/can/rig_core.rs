@@ -22,8 +22,9 @@ use can_protocol::{
     AliveCounter, Axle, CanFrame, CanIdMap, E2eChecker, FrameKind, HydraulicPressure, Node,
     NodeState, NodeStatus,
 };
-use controller::{ActuatorLimits, ActuatorModel};
+use controller::{ActuatorLimits, RigDynamics};
 
+use super::rig_valve::RigValve;
 use super::FlagError;
 
 /// Consecutive valid `Disabled` commands per axle that re-arm a latched rig (default of
@@ -377,6 +378,11 @@ pub struct RigBehaviour {
     pub specimen: SpecimenParams,
     /// The watchdog (off by default: the loopback has no clock).
     pub watchdog: WatchdogConfig,
+    /// True actuator dynamics that differ from the nominal `[actuator]` model (gain
+    /// error, another bandwidth, a second-order valve); `None`: the nominal model, bit
+    /// for bit. Its `deadband_n` and `delay_cycles` stay 0: the deadband is
+    /// [`Self::deadband_n`] and transport delay is `--delay-us`, on the wire.
+    pub true_dynamics: Option<RigDynamics>,
 }
 
 impl Default for RigBehaviour {
@@ -390,6 +396,7 @@ impl Default for RigBehaviour {
             preload_n: 0.0,
             specimen: SpecimenParams::default(),
             watchdog: WatchdogConfig::default(),
+            true_dynamics: None,
         }
     }
 }
@@ -451,7 +458,7 @@ pub struct RigCore {
     ids: CanIdMap,
     cmd_ids: [u16; 2],
     runner_status_id: u16,
-    models: [ActuatorModel; 2],
+    models: [RigValve; 2],
     specimens: [Specimen; 2],
     max_step_n: f64,
     dt_ns: u64,
@@ -478,7 +485,7 @@ impl RigCore {
     pub fn new(ids: CanIdMap, limits: ActuatorLimits, dt_s: f64, behaviour: RigBehaviour) -> Self {
         let checker =
             |k| E2eChecker::for_kind(k, MAX_COMMAND_COUNTER_JUMP).expect("3 is a valid max delta");
-        let mut model = ActuatorModel::new(limits, dt_s);
+        let mut model = RigValve::new(limits, behaviour.true_dynamics, dt_s);
         // A preloaded specimen: the actuator starts where the load cell reads.
         model.reset_to(behaviour.preload_n);
         let specimen = Specimen::new(behaviour.specimen, dt_s, model.force_n());
@@ -486,7 +493,7 @@ impl RigCore {
             ids,
             cmd_ids: Axle::ALL.map(|a| ids.id(FrameKind::ActuatorCommand(a))),
             runner_status_id: ids.id(FrameKind::Status(Node::Runner)),
-            models: [model; 2],
+            models: [model.clone(), model],
             specimens: [specimen; 2],
             max_step_n: limits.max_slew_n_per_s * dt_s,
             dt_ns: ((dt_s * 1e9) as u64).max(1),
@@ -587,7 +594,11 @@ impl RigCore {
     /// [`REST_SNAP_N`] of rest is put exactly at rest. Returns the force, N.
     fn step_axle(&mut self, i: usize, target_n: f64, disabled: bool, now_ns: u64) -> f64 {
         let rest = self.rest_n();
-        let f = self.models[i].step(target_n);
+        let f = if disabled {
+            self.models[i].step_to_rest(target_n)
+        } else {
+            self.models[i].step_command(target_n)
+        };
         if disabled && (f - rest).abs() < REST_SNAP_N {
             self.models[i].reset_to(rest);
         }
@@ -1462,6 +1473,73 @@ mod tests {
         assert_following(&fb);
         // Static deflection under the preload: F / k.
         assert!((d.rig.displacement_m()[0] - 800.0 / 1e6).abs() < 1e-6);
+    }
+
+    #[test]
+    fn true_dynamics_produce_what_they_say_and_rest_where_the_specimen_is() {
+        let steady = |true_dynamics: Option<RigDynamics>, preload_n: f64| {
+            let mut d = Drive::new(RigBehaviour {
+                true_dynamics,
+                preload_n,
+                ..Default::default()
+            });
+            let mut fb = d.cycle(ActuatorMode::Force, 2000.0);
+            for _ in 0..400 {
+                fb = d.cycle(ActuatorMode::Force, 2000.0);
+            }
+            assert_following(&fb);
+            (fb.map(|m| m.measured_force_n), d)
+        };
+        let nominal = RigDynamics::nominal(&ActuatorLimits::PAPER);
+        let (nom, _) = steady(None, 0.0);
+        let (low, _) = steady(
+            Some(RigDynamics {
+                gain: 0.9,
+                ..nominal
+            }),
+            0.0,
+        );
+        for i in 0..2 {
+            assert!((nom[i] - 2000.0).abs() < 0.02, "{nom:?}");
+            assert!((low[i] - 0.9 * nom[i]).abs() < 0.02, "{low:?} vs {nom:?}");
+        }
+        // A light-damped second-order valve rings past the command, then settles on it.
+        let mut d = Drive::new(RigBehaviour {
+            true_dynamics: Some(RigDynamics {
+                valve: controller::ValveOrder::Second {
+                    natural_hz: 40.0,
+                    damping_ratio: 0.3,
+                },
+                ..nominal
+            }),
+            ..Default::default()
+        });
+        let seen: Vec<f64> = (0..400)
+            .map(|_| d.cycle(ActuatorMode::Force, 1000.0)[0].measured_force_n)
+            .collect();
+        assert!(
+            seen.iter().cloned().fold(0.0, f64::max) > 1200.0,
+            "no overshoot"
+        );
+        assert!((seen[399] - 1000.0).abs() < 5.0, "{}", seen[399]);
+        // Disabled with a gain error and a preload: the rig relaxes to the preload itself
+        // (not 0.9 of it), reads it exactly and says Disabled.
+        let (_, mut d) = steady(
+            Some(RigDynamics {
+                gain: 0.9,
+                ..nominal
+            }),
+            800.0,
+        );
+        let mut fb = d.cycle(ActuatorMode::Disabled, 0.0);
+        for _ in 0..200 {
+            fb = d.cycle(ActuatorMode::Disabled, 0.0);
+        }
+        assert!(fb.iter().all(|m| m.measured_force_n == 800.0), "{fb:?}");
+        assert!(
+            fb.iter().all(|m| m.mode == ActuatorMode::Disabled),
+            "{fb:?}"
+        );
     }
 
     #[test]
