@@ -200,6 +200,7 @@ impl<A: ActuatorLink, C: ControllerLink> Bench<A, C> {
             },
         };
         self.supervisor.read(cycle, feedback);
+        self.supervisor.loop_delay(self.actuators.round_trip_ns());
         let applied_n = self.supervisor.measured_force_n();
 
         // 2. Supervise: the lifecycle and the interlocks, on the rig and on the car.

@@ -304,7 +304,13 @@ where
     A: ActuatorLink,
     FA: FnOnce(Option<LogSink>) -> Result<A, CmdError> + Send,
 {
-    let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s);
+    // The designed loop's delay margin, once, before the loop (never in the cycle): the
+    // `delay_margin` detector's limit is `safety.delay_margin.share` of it.
+    let delay_margin_ms = crate::margins::design_margins(cfg)
+        .and_then(Result::ok)
+        .and_then(|m| m.delay_margin_ms);
+    let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s)
+        .with_delay_margin_ms(delay_margin_ms);
     match cfg.run.controller {
         Placement::InProcess => run_bench(cfg, ctx, move |sink| {
             let controller = InProcessController(setup.control_law());

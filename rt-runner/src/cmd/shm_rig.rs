@@ -46,6 +46,11 @@ pub struct ShmRigArgs {
     /// Report low hydraulic pressure (`FLAG_PRESSURE_LOW`) after N valid commands.
     #[arg(long, value_name = "N")]
     pub pressure_low_after: Option<u64>,
+    /// Send the answer to every command with an actuator enabled (force control) this
+    /// long after the command arrived, µs: a link that turns slow once the rig moves,
+    /// for the `delay_margin` detector. The rig waits, so later commands queue behind.
+    #[arg(long, value_name = "US", default_value_t = 0)]
+    pub delay_us: u64,
 }
 
 /// The shm rig's watchdog and fault settings.
@@ -273,7 +278,16 @@ pub fn main(args: &ShmRigArgs) -> CmdResult {
     let (end, stats) = args
         .peer
         .serve(tag, &cfg, &spec, |c: &ActuatorCommandSample, rx_ns| {
-            core.answer(c, rx_ns)
+            let answer = core.answer(c, rx_ns);
+            let forcing = c.enabled.iter().any(|&e| e != 0);
+            let delay_ns = if forcing { args.delay_us * 1000 } else { 0 };
+            let due_ns = rx_ns.saturating_add(delay_ns);
+            // Sleeping, not spinning: a test rig must not eat a shared CPU.
+            let now = monotonic_now_ns();
+            if due_ns > now {
+                std::thread::sleep(std::time::Duration::from_nanos(due_ns - now));
+            }
+            answer
         });
     let st = core.stats();
     let [front, rear] = core.force_n();

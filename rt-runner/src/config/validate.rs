@@ -149,8 +149,19 @@ impl BenchConfig {
             ("safety.force_limit_ms", s.force_limit_ms),
             ("safety.pressure_ms", s.pressure_ms),
             ("safety.rig_state_ms", s.rig_state_ms),
+            (
+                "safety.delay_margin.persistence_ms",
+                s.delay_margin.persistence_ms,
+            ),
         ] {
             finite_in(key, ms, 0.0, 1000.0, "a persistence in ms, 0 to 1000")?;
+        }
+        let share = s.delay_margin.share;
+        if !(share.is_finite() && share > 0.0 && share <= 1.0) {
+            return Err(ConfigError::new(
+                "safety.delay_margin.share",
+                format!("= {share}: expected a share of the delay margin in (0, 1], e.g. 0.5"),
+            ));
         }
         // A documented latch cannot be configured away (docs/safety.md, "Allowed actions
         // per detector").

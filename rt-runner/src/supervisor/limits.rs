@@ -68,6 +68,12 @@ pub struct SafetyLimits {
     pub rig_state: DetectorLimit,
     /// E-stop action.
     pub estop_action: TripAction,
+    /// The measured extra loop delay, ms: the limit is `share` × the designed loop's
+    /// delay margin once [`Self::with_delay_margin_ms`] has set it; infinite (never
+    /// trips) without a margin.
+    pub delay_margin: DetectorLimit,
+    /// `safety.delay_margin.share`.
+    pub delay_margin_share: f64,
     /// The plant's physical envelope.
     pub plant_envelope: PhysicalEnvelope,
 }
@@ -107,13 +113,30 @@ impl SafetyLimits {
             pressure: limit(0.0, s.pressure_ms, s.pressure_action),
             rig_state: limit(0.0, s.rig_state_ms, s.rig_state_action),
             estop_action: s.estop_action,
+            delay_margin: limit(
+                f64::INFINITY,
+                s.delay_margin.persistence_ms,
+                s.delay_margin.action,
+            ),
+            delay_margin_share: s.delay_margin.share,
             plant_envelope: PhysicalEnvelope::DEFAULT,
         }
     }
 
+    /// The limits with the designed loop's delay margin, ms (`margins::design_margins`,
+    /// computed once at bench setup): the delay detector's limit becomes `share` × it.
+    /// `None` (no margin: passive, none within the scan, or no design) leaves it off.
+    pub fn with_delay_margin_ms(mut self, margin_ms: Option<f64>) -> Self {
+        self.delay_margin.limit = match margin_ms {
+            Some(m) if m.is_finite() && m > 0.0 => self.delay_margin_share * m,
+            _ => f64::INFINITY,
+        };
+        self
+    }
+
     /// Each detector with a configurable action, and its action here (what
     /// [`crate::config::SafetySection::actions`] is for the section).
-    pub fn actions(&self) -> [(TripReason, TripAction); 8] {
+    pub fn actions(&self) -> [(TripReason, TripAction); 9] {
         [
             (TripReason::Stroke, self.stroke.action),
             (TripReason::SuspensionTravel, self.suspension_travel.action),
@@ -123,6 +146,7 @@ impl SafetyLimits {
             (TripReason::RigState, self.rig_state.action),
             (TripReason::Estop, self.estop_action),
             (TripReason::RigWatchdog, self.rig_heartbeat_action),
+            (TripReason::DelayMargin, self.delay_margin.action),
         ]
     }
 

@@ -19,7 +19,12 @@
 //!    Disabled, the controller's request through the enable ramp, the held force, zero);
 //! 5. [`Supervisor::command`]: the envelope's output becomes the command to write;
 //! 6. [`Supervisor::written`]: how the write went.
+//!
+//! A link that measures its answers' round trip (CAN, shm) reports it with
+//! [`Supervisor::loop_delay`] between steps 1 and 2; `delay.rs` turns it into the extra
+//! loop delay the `delay_margin` detector watches.
 
+mod delay;
 mod limits;
 mod types;
 
@@ -31,6 +36,7 @@ use plant::PlantOutputs;
 
 use crate::transport::{ActuatorFeedback, LinkFault, RigHeartbeat, RigMode, RigReport, RigState};
 
+use delay::extra_loop_delay_ms;
 pub use limits::{DetectorLimit, SafetyLimits};
 pub use types::{BenchCounters, BenchPhase, SafeReason, Trip, TripReason, MAX_TRIPS};
 
@@ -67,6 +73,7 @@ struct Detectors {
     force_limit: LimitDetector,
     pressure: LimitDetector,
     rig_state: LimitDetector,
+    delay_margin: LimitDetector,
 }
 
 /// The detectors that share [`Supervisor::detect`].
@@ -77,6 +84,7 @@ enum DetectorKind {
     ForceLimit,
     Pressure,
     RigState,
+    DelayMargin,
 }
 
 /// What the feedback read of one cycle gave the supervisor.
@@ -129,6 +137,10 @@ pub struct Supervisor {
     hold_n: [f64; 2],
     /// The fault was handed to the rig link ([`Supervisor::take_fault_report`]).
     fault_reported: bool,
+    /// The loop period, ns (the unit of the extra loop delay).
+    period_ns: u64,
+    /// This cycle's measured extra loop delay, ms ([`Supervisor::loop_delay`]).
+    loop_delay_ms: Option<f64>,
 }
 
 impl Supervisor {
@@ -171,6 +183,7 @@ impl Supervisor {
                 force_limit: limits.force_limit.detector(),
                 pressure: limits.pressure.detector(),
                 rig_state: limits.rig_state.detector(),
+                delay_margin: limits.delay_margin.detector(),
             },
             limits,
             following,
@@ -192,6 +205,8 @@ impl Supervisor {
             force_answers: 0,
             hold_n: [0.0; 2],
             fault_reported: false,
+            period_ns: ((dt_s * 1e9).round() as u64).max(1),
+            loop_delay_ms: None,
         }
     }
 
@@ -295,6 +310,16 @@ impl Supervisor {
                 false
             }
         };
+    }
+
+    /// Step 1½: the round trip of this cycle's fresh answer, ns, as the link measured it
+    /// (`None`: not measured, e.g. in process, or no fresh answer). The `delay_margin`
+    /// detector sees it as the extra loop delay of `delay.rs` in step 2.
+    #[inline]
+    pub fn loop_delay(&mut self, round_trip_ns: Option<u64>) {
+        self.loop_delay_ms = round_trip_ns
+            .filter(|_| self.fresh)
+            .map(|rtt| extra_loop_delay_ms(rtt, self.period_ns));
     }
 
     /// Step 2: the lifecycle and the interlocks, on the rig's report of step 1 at
@@ -430,6 +455,11 @@ impl Supervisor {
         self.detect(DetectorKind::ForceLimit, f > force_limit, ax, f);
         let low = !rig.pressure.allows_force();
         self.detect(DetectorKind::Pressure, low, -1, pressure_code(rig.pressure));
+        // A cycle without a measurement (none this cycle, or a link that measures none)
+        // restarts the persistence: the detector needs a run of measured late answers.
+        let delay_ms = self.loop_delay_ms.take();
+        let late = delay_ms.is_some_and(|d| d > self.limits.delay_margin.limit);
+        self.detect(DetectorKind::DelayMargin, late, -1, delay_ms.unwrap_or(0.0));
         let last = self.last_command;
         if let Some(t) = self
             .following
@@ -614,6 +644,11 @@ impl Supervisor {
                 TripReason::RigState,
                 &mut self.detectors.rig_state,
                 self.limits.rig_state.limit,
+            ),
+            DetectorKind::DelayMargin => (
+                TripReason::DelayMargin,
+                &mut self.detectors.delay_margin,
+                self.limits.delay_margin.limit,
             ),
         };
         if d.update(exceeded) {
@@ -1056,5 +1091,82 @@ mod tests {
             }
         }
         assert!(reached_force > 0, "no case reached force control");
+    }
+
+    /// Force control at 300 N, then `rtts` (one round trip per cycle, `None`: none
+    /// measured) with a 2 ms delay margin at share 0.5 (a 1 ms limit) and a 10 ms
+    /// persistence. Returns the supervisor and the commands of those cycles.
+    fn with_round_trips(
+        rtts: impl IntoIterator<Item = Option<u64>>,
+    ) -> (Supervisor, Vec<ActuatorCommand>) {
+        let mut limits = SafetyLimits::default();
+        limits.delay_margin = DetectorLimit::from_ms(f64::INFINITY, 10.0, TripAction::Ramp, DT_S);
+        let limits = limits.with_delay_margin_ms(Some(2.0));
+        assert_eq!(limits.delay_margin.limit, 1.0);
+        let (mut s, mut env) = (supervisor(limits), envelope());
+        let (mut last, k0) = into_force_control(&mut s, &mut env, [300.0; 2]);
+        let mut out = Vec::new();
+        for (j, rtt) in rtts.into_iter().enumerate() {
+            let k = k0 + j as u64;
+            s.read(k, ready(&last, k, last.force_n));
+            s.loop_delay(rtt);
+            s.supervise(k * 1_000_000, &at_rest());
+            if s.controller_runs() {
+                s.controller_answer(Ok(()));
+            }
+            let (force_n, flags) = env.apply(s.request([300.0; 2]));
+            last = s.command(force_n, &flags);
+            out.push(last);
+        }
+        (s, out)
+    }
+
+    #[test]
+    fn a_loop_delay_beyond_the_share_of_the_margin_trips_after_its_persistence() {
+        const MS: u64 = 1_000_000;
+        // 2.5 ms round trips: 2 extra cycles = 2 ms > 1 ms, on the 10th cycle.
+        let (s, cmds) = with_round_trips([Some(2_500_000); 200]);
+        let trips: Vec<_> = s.trips().collect();
+        assert_eq!(trips.len(), 1, "{trips:?}");
+        let t = trips[0];
+        assert_eq!(
+            (t.reason, t.action),
+            (TripReason::DelayMargin, TripAction::Ramp)
+        );
+        assert_eq!((t.cycle, t.value, t.limit), (309, 2.0, 1.0));
+        assert_eq!(TripReason::DelayMargin.as_str(), "delay_margin");
+        assert_eq!(
+            s.safe_reason(),
+            Some(SafeReason::Tripped(TripReason::DelayMargin))
+        );
+        // The ramp follows: 300 N at 200 N per cycle, then disabled for good.
+        assert!(cmds[..9]
+            .iter()
+            .all(|c| c.force_n == [300.0; 2] && c.enabled[0]));
+        assert_eq!(cmds[9].force_n, [100.0; 2]);
+        assert_eq!(cmds[10].force_n, [0.0; 2]);
+        assert!(cmds[10..].iter().all(|c| c.enabled == [false; 2]));
+        assert_eq!(s.phase(), BenchPhase::Safe);
+
+        // Nine late cycles, one in time: the persistence starts over.
+        let mut rtts = Vec::new();
+        for _ in 0..20 {
+            rtts.extend([Some(3 * MS); 9]);
+            rtts.push(Some(MS / 2));
+        }
+        let (s, _) = with_round_trips(rtts);
+        assert_eq!(s.trip_count(), 0);
+        // One extra cycle (1.8 ms) is at the limit, not beyond it; a link that measures
+        // nothing (in process), or a cycle without a fresh answer, never trips.
+        for rtts in [vec![Some(1_800_000); 300], vec![None; 300]] {
+            let (s, _) = with_round_trips(rtts);
+            assert_eq!(s.trip_count(), 0);
+            assert_eq!(s.phase(), BenchPhase::Active);
+        }
+        // Without a margin (passive, none within the scan), the limit is infinite.
+        let off = SafetyLimits::default().with_delay_margin_ms(None);
+        assert!(off.delay_margin.limit.is_infinite());
+        assert_eq!(off.delay_margin.persistence_cycles, 0);
+        assert_eq!(off.delay_margin.action, TripAction::Ramp);
     }
 }

@@ -170,6 +170,25 @@ impl RigReport {
 }
 
 /// The rig side: where commands go and measured force comes from.
+/// An answer found already queued this long after its read began counts as in time, ns
+/// per ns of period (a tenth): draining what is queued takes microseconds.
+const QUEUED_SLACK_DIV: u64 = 10;
+
+/// The round trip of an answer to a command sent at `sent_ns`, read at `rx_ns` by a read
+/// that began at `read_start_ns`, on a loop of `period_ns` (all CLOCK_MONOTONIC). The
+/// links stamp an answer when they read it; one already waiting when the read began
+/// (read within a tenth of a period of its start) arrived before this cycle, so it was in
+/// time: at most one period, whatever its stamp says (it includes the cycle's sleep).
+/// One the read waited for is stamped as it arrived.
+pub fn measured_round_trip_ns(sent_ns: u64, rx_ns: u64, read_start_ns: u64, period_ns: u64) -> u64 {
+    let rtt = rx_ns.saturating_sub(sent_ns);
+    if rx_ns <= read_start_ns.saturating_add(period_ns / QUEUED_SLACK_DIV) {
+        rtt.min(period_ns)
+    } else {
+        rtt
+    }
+}
+
 pub trait ActuatorLink {
     /// Feedback for the previous cycle's command. Must return by `deadline_ns`
     /// (CLOCK_MONOTONIC); `Err(NoNewData)` if nothing arrived.
@@ -183,6 +202,13 @@ pub trait ActuatorLink {
     /// The rig's heartbeat as last seen, when it travels apart from the feedback (CAN):
     /// a cycle without feedback must not make a live heartbeat look stale.
     fn heartbeat(&self) -> Option<RigHeartbeat> {
+        None
+    }
+    /// The round trip of the answer the last [`Self::read_feedback`] returned as fresh:
+    /// its command sent → the answer received, ns, on CLOCK_MONOTONIC (both axles: the
+    /// later). `None` when that read had no fresh answer, or the link measures none (in
+    /// process: nothing travels). Fed to the `delay_margin` detector each cycle.
+    fn round_trip_ns(&self) -> Option<u64> {
         None
     }
     /// Human name for reports.

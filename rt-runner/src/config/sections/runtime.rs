@@ -260,6 +260,40 @@ pub struct SafetySection {
     pub rig_state_action: TripAction,
     /// E-stop action (latched for the rest of the run whatever it is).
     pub estop_action: TripAction,
+    /// `[safety.delay_margin]`: the live loop-delay check against the designed loop's
+    /// delay margin (issue 25 item 4).
+    pub delay_margin: DelayMarginSection,
+}
+
+/// `[safety.delay_margin]`: a measured extra loop delay (over CAN or shm: the answers'
+/// round trip beyond what the design assumed, docs/safety.md "Loop delay") beyond
+/// `share` × the designed loop's delay margin (`rt-runner margins`), for `persistence_ms`,
+/// trips `delay_margin`. Without a margin (passive, "none up to N cycles", or a design
+/// the margin scan refuses) and in process (no link, no delay measured) it never trips.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct DelayMarginSection {
+    /// Share of the delay margin the measured extra loop delay may reach, in (0, 1]
+    /// (default 0.5: half the margin).
+    pub share: f64,
+    /// Persistence, ms (as every `[safety]` detector's `*_ms`; default 0: the first
+    /// measured one trips). A loop delay beyond one cycle cannot last over a link that
+    /// pairs answers strictly: each late answer delays the next command, until the
+    /// answers miss their cycle and the feedback timeout takes over, so a long
+    /// persistence would never see it (docs/safety.md, "Loop delay").
+    pub persistence_ms: f64,
+    /// Action (default `ramp`).
+    pub action: TripAction,
+}
+
+impl Default for DelayMarginSection {
+    fn default() -> Self {
+        Self {
+            share: 0.5,
+            persistence_ms: 0.0,
+            action: TripAction::Ramp,
+        }
+    }
 }
 
 impl Default for SafetySection {
@@ -291,6 +325,7 @@ impl Default for SafetySection {
             rig_state_ms: 0.0,
             rig_state_action: TripAction::Disable,
             estop_action: TripAction::Disable,
+            delay_margin: DelayMarginSection::default(),
         }
     }
 }
@@ -330,11 +365,14 @@ pub enum TripReason {
     /// An operator asked for a stop from the live view (`run --live`, the `/bench/stop`
     /// service): the same safe ramp as SIGINT, recorded with the client's address.
     OperatorStop,
+    /// The measured extra loop delay beyond `safety.delay_margin.share` of the designed
+    /// loop's delay margin.
+    DelayMargin,
 }
 
 impl TripReason {
     /// Every detector, in the order of docs/safety.md's table of allowed actions.
-    pub const ALL: [TripReason; 13] = [
+    pub const ALL: [TripReason; 14] = [
         TripReason::Stroke,
         TripReason::SuspensionTravel,
         TripReason::FollowingError,
@@ -348,6 +386,7 @@ impl TripReason {
         TripReason::RigNotReady,
         TripReason::EnableForce,
         TripReason::OperatorStop,
+        TripReason::DelayMargin,
     ];
 
     /// Machine name, for `/fault`, the summary and the exit reason.
@@ -366,6 +405,7 @@ impl TripReason {
             TripReason::RigWatchdog => "rig_watchdog",
             TripReason::PlantDiverged => "plant_diverged",
             TripReason::OperatorStop => "operator_stop",
+            TripReason::DelayMargin => "delay_margin",
         }
     }
 
@@ -381,6 +421,7 @@ impl TripReason {
             TripReason::RigState => "safety.rig_state_action",
             TripReason::Estop => "safety.estop_action",
             TripReason::RigWatchdog => "safety.rig_heartbeat_action",
+            TripReason::DelayMargin => "safety.delay_margin.action",
             TripReason::ModeLie
             | TripReason::PlantDiverged
             | TripReason::RigNotReady
@@ -402,7 +443,9 @@ impl TripReason {
     pub fn allowed_actions(self) -> &'static [TripAction] {
         use TripAction::{Disable, Hold, Indicate, Ramp};
         match self {
-            TripReason::SuspensionTravel | TripReason::FollowingError => {
+            // A loop that may go unstable: `hold` freezes the command and so opens the
+            // loop, which is safe; `indicate` keeps a commissioning run going.
+            TripReason::SuspensionTravel | TripReason::FollowingError | TripReason::DelayMargin => {
                 &[Indicate, Hold, Ramp, Disable]
             }
             TripReason::Stroke | TripReason::ForceLimit => &[Indicate, Ramp, Disable],
@@ -438,7 +481,7 @@ impl TripReason {
 
 impl SafetySection {
     /// Each detector with a configurable action, and the action configured.
-    pub fn actions(&self) -> [(TripReason, TripAction); 8] {
+    pub fn actions(&self) -> [(TripReason, TripAction); 9] {
         [
             (TripReason::Stroke, self.stroke_action),
             (TripReason::SuspensionTravel, self.suspension_travel_action),
@@ -448,6 +491,7 @@ impl SafetySection {
             (TripReason::RigState, self.rig_state_action),
             (TripReason::Estop, self.estop_action),
             (TripReason::RigWatchdog, self.rig_heartbeat_action),
+            (TripReason::DelayMargin, self.delay_margin.action),
         ]
     }
 }
@@ -476,6 +520,7 @@ mod tests {
             TripReason::RigState => &mut s.rig_state_action,
             TripReason::Estop => &mut s.estop_action,
             TripReason::RigWatchdog => &mut s.rig_heartbeat_action,
+            TripReason::DelayMargin => &mut s.delay_margin.action,
             _ => unreachable!("{reason:?} has no key"),
         };
         *field = action;

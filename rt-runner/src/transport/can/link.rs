@@ -19,8 +19,8 @@ use crate::log::mcap::LogSink;
 use crate::log::record::{LogMessage, RawCanRecord};
 use crate::rt::monotonic_now_ns;
 use crate::transport::{
-    ActuatorFeedback, ActuatorLink, LinkFault, LinkStats, RigHeartbeat, RigMode, RigReport,
-    RigState,
+    measured_round_trip_ns as round_trip, ActuatorFeedback, ActuatorLink, LinkFault, LinkStats,
+    RigHeartbeat, RigMode, RigReport, RigState,
 };
 
 use super::socket::{FrameIo, RecvEvent, SendError};
@@ -302,6 +302,8 @@ struct AxleRx {
     sm: E2eStateMachine,
     /// Commands sent whose answers have not been accounted for.
     owed: u64,
+    /// When the newest command went out (CLOCK_MONOTONIC; its answer's round trip), ns.
+    sent_ns: u64,
 }
 
 /// What one axle produced in the current `read_feedback`.
@@ -310,6 +312,8 @@ struct AxleCycle {
     seen: bool,
     error: bool,
     fresh_force_n: Option<f64>,
+    /// When the fresh answer was read, ns.
+    received_ns: Option<u64>,
 }
 
 /// The hydraulic rig over SocketCAN.
@@ -348,6 +352,8 @@ pub struct CanActuators<S: FrameIo = super::socket::RawCanSocket> {
     capture: bool,
     start_ns: u64,
     last_command_frames: [CanFrame; 2],
+    /// The round trip of the fresh answers of the last `read_feedback`, ns.
+    round_trip_ns: Option<u64>,
 }
 
 impl CanActuators {
@@ -368,6 +374,7 @@ impl<S: FrameIo> CanActuators<S> {
                 checker: checker(FrameKind::ActuatorFeedback(a))?,
                 sm,
                 owed: 0,
+                sent_ns: 0,
             })
         };
         let guard = CommandEnvelope::new(cfg.max_force_n, cfg.max_slew_n_per_s, cfg.dt_s)
@@ -399,6 +406,7 @@ impl<S: FrameIo> CanActuators<S> {
             capture: true,
             start_ns: monotonic_now_ns(),
             last_command_frames: [CanFrame::default(); 2],
+            round_trip_ns: None,
             cfg,
         })
     }
@@ -514,7 +522,7 @@ impl<S: FrameIo> CanActuators<S> {
         result
     }
 
-    fn on_feedback(&mut self, i: usize, frame: &CanFrame, cyc: &mut [AxleCycle; 2]) {
+    fn on_feedback(&mut self, i: usize, frame: &CanFrame, t_ns: u64, cyc: &mut [AxleCycle; 2]) {
         self.counters.feedback_rx += 1;
         cyc[i].seen = true;
         let ax = &mut self.axles[i];
@@ -583,6 +591,8 @@ impl<S: FrameIo> CanActuators<S> {
             return;
         }
         cyc[i].fresh_force_n = Some(msg.measured_force_n);
+        // Strictly paired (above): this answers the newest command.
+        cyc[i].received_ns = Some(t_ns);
         let r = &mut self.rig_report;
         r.mode[i] = match msg.mode {
             ActuatorMode::Disabled => RigMode::Disabled,
@@ -640,9 +650,9 @@ impl<S: FrameIo> CanActuators<S> {
                 self.counters.frames_rx += 1;
                 self.record(&frame, t_ns, false);
                 if frame.id == self.fb_ids[0] {
-                    self.on_feedback(0, &frame, cyc);
+                    self.on_feedback(0, &frame, t_ns, cyc);
                 } else if frame.id == self.fb_ids[1] {
-                    self.on_feedback(1, &frame, cyc);
+                    self.on_feedback(1, &frame, t_ns, cyc);
                 } else if frame.id == self.rig_status_id {
                     self.on_rig_status(&frame, t_ns);
                 } else {
@@ -687,6 +697,8 @@ impl<S: FrameIo> ActuatorLink for CanActuators<S> {
         deadline_ns: u64,
     ) -> Result<ActuatorFeedback, LinkFault> {
         let mut cyc = [AxleCycle::default(); 2];
+        self.round_trip_ns = None;
+        let read_start_ns = monotonic_now_ns();
         // Before the first command nothing is owed: the actuators rest at zero force.
         // Still look at what is queued (rig status, error frames).
         let waiting = |c: &[AxleCycle; 2], a: &[AxleRx; 2]| {
@@ -739,6 +751,10 @@ impl<S: FrameIo> ActuatorLink for CanActuators<S> {
         if cyc.iter().any(|c| c.error) {
             return Err(LinkFault::Invalid);
         }
+        let (p, start) = ((self.cfg.dt_s * 1e9) as u64, read_start_ns);
+        let rtt =
+            |c: &AxleCycle, a: &AxleRx| c.received_ns.map(|rx| round_trip(a.sent_ns, rx, start, p));
+        self.round_trip_ns = rtt(&cyc[0], &self.axles[0]).max(rtt(&cyc[1], &self.axles[1]));
         match (cyc[0].fresh_force_n, cyc[1].fresh_force_n) {
             (Some(f), Some(r)) => Ok(ActuatorFeedback {
                 measured_force_n: [f, r],
@@ -788,6 +804,7 @@ impl<S: FrameIo> ActuatorLink for CanActuators<S> {
                 Ok(()) => {
                     self.counters.commands_tx += 1;
                     self.axles[i].owed += 1;
+                    self.axles[i].sent_ns = monotonic_now_ns();
                 }
                 Err(_) => result = Err(LinkFault::TxFailed),
             }
@@ -823,6 +840,10 @@ impl<S: FrameIo> ActuatorLink for CanActuators<S> {
             }
         }
         result
+    }
+
+    fn round_trip_ns(&self) -> Option<u64> {
+        self.round_trip_ns
     }
 
     fn name(&self) -> &'static str {

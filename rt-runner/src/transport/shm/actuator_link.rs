@@ -50,6 +50,12 @@ pub struct ShmActuators {
     max_force_n: f64,
     max_step_n: f64,
     last_command_seq: Option<u64>,
+    /// When the newest command was published (its `runner_mono_ns`), ns.
+    last_sent_ns: u64,
+    /// The round trip of the last fresh answer, ns.
+    round_trip_ns: Option<u64>,
+    /// The loop period, ns.
+    period_ns: u64,
     last_force_n: [f64; 2],
     last_enabled: [bool; 2],
     /// The bench latched a fault: every command carries `FLAG_RUNNER_FAULT`.
@@ -73,6 +79,9 @@ impl ShmActuators {
             max_force_n: a.max_force_n,
             max_step_n: a.max_slew_n_per_s * setup.dt_s,
             last_command_seq: None,
+            last_sent_ns: 0,
+            round_trip_ns: None,
+            period_ns: (setup.dt_s * 1e9) as u64,
             last_force_n: [0.0; 2],
             last_enabled: [false; 2],
             runner_fault: false,
@@ -114,12 +123,14 @@ impl ActuatorLink for ShmActuators {
         _cycle: u64,
         deadline_ns: u64,
     ) -> Result<ActuatorFeedback, LinkFault> {
+        self.round_trip_ns = None;
         let Some(want) = self.last_command_seq else {
             // Nothing commanded yet: an actuator at rest, exactly what the in-process
             // model returns for its first step.
             return Ok(ActuatorFeedback::default());
         };
-        let until = deadline_ns.min(monotonic_now_ns() + self.budget_ns);
+        let read_start_ns = monotonic_now_ns();
+        let until = deadline_ns.min(read_start_ns + self.budget_ns);
         loop {
             if let Ok(Some(f)) = self.x.subscriber.receive() {
                 let (seq, force, flags) = (f.seq, f.measured_force_n, f.flags);
@@ -134,6 +145,12 @@ impl ActuatorLink for ShmActuators {
                     }
                     self.counters.feedback += 1;
                     self.x.answer_pending = false;
+                    self.round_trip_ns = Some(crate::transport::measured_round_trip_ns(
+                        self.last_sent_ns,
+                        monotonic_now_ns(),
+                        read_start_ns,
+                        self.period_ns,
+                    ));
                     return Ok(ActuatorFeedback {
                         measured_force_n: force,
                         rig: self.rig_report(flags),
@@ -179,9 +196,10 @@ impl ActuatorLink for ShmActuators {
                 self.counters.guard_adjusted += 1;
             }
         }
+        let sent_ns = monotonic_now_ns();
         let sample = ActuatorCommandSample {
             seq: cycle,
-            runner_mono_ns: monotonic_now_ns(),
+            runner_mono_ns: sent_ns,
             config_fingerprint: self.x.spec.fingerprint,
             force_n,
             enabled: command.enabled.map(u8::from),
@@ -203,9 +221,14 @@ impl ActuatorLink for ShmActuators {
         let _ = self.x.notifier.notify();
         self.counters.commands += 1;
         self.last_command_seq = Some(cycle);
+        self.last_sent_ns = sent_ns;
         self.last_force_n = force_n;
         self.last_enabled = command.enabled;
         Ok(())
+    }
+
+    fn round_trip_ns(&self) -> Option<u64> {
+        self.round_trip_ns
     }
 
     fn name(&self) -> &'static str {
