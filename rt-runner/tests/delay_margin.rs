@@ -25,7 +25,8 @@ use std::process::Command;
 use std::time::Duration;
 
 use shm_common::{
-    bin, mcap_messages, peer_cpu_args, run_json, runner_cpu_args, Cfg, Proc, WorkDir,
+    assert_commands_ramp_to_disabled, bin, mcap_messages, peer_cpu_args, run_json, runner_cpu_args,
+    Cfg, Proc, WorkDir,
 };
 
 const PERIOD_MS: f64 = 5.0;
@@ -103,29 +104,6 @@ fn run(cfg: &Path, log: &Path, delay_us: u64) -> Option<(i32, serde_json::Value,
     Some((st.code().unwrap_or(-1), v, err))
 }
 
-/// Every command inside the envelope (5 kN, 200 kN/s × 5 ms), the last ones zero and
-/// disabled.
-fn assert_ramp_to_disabled(log: &Path) {
-    let acts = mcap_messages(log, "/actuator");
-    assert!(!acts.is_empty());
-    let mut prev = [0.0f64; 2];
-    for a in &acts {
-        for (i, k) in ["front", "rear"].iter().enumerate() {
-            let f = a[k]["commanded_n"].as_f64().unwrap();
-            assert!(
-                f.abs() <= 5000.0 && (f - prev[i]).abs() <= 1000.0 + 1e-6,
-                "{a}"
-            );
-            prev[i] = f;
-        }
-    }
-    let last = acts.last().unwrap();
-    for k in ["front", "rear"] {
-        assert_eq!(last[k]["commanded_n"].as_f64().unwrap(), 0.0, "{last}");
-        assert_eq!(last[k]["enabled"], false, "{last}");
-    }
-}
-
 #[test]
 fn a_late_rig_beyond_the_share_trips_delay_margin_and_one_in_time_does_not() {
     let dir = WorkDir::new("delay-margin");
@@ -173,7 +151,8 @@ fn a_late_rig_beyond_the_share_trips_delay_margin_and_one_in_time_does_not() {
                     faults.iter().any(|f| f["kind"] == "delay_margin"),
                     "{faults:?}"
                 );
-                assert_ramp_to_disabled(&log);
+                // 200 kN/s × 5 ms per cycle.
+                assert_commands_ramp_to_disabled(&log, 1000.0);
                 done[0] = true;
             }
         }

@@ -305,8 +305,11 @@ where
     FA: FnOnce(Option<LogSink>) -> Result<A, CmdError> + Send,
 {
     // The designed loop's delay margin, once, before the loop (never in the cycle): the
-    // `delay_margin` detector's limit is `safety.delay_margin.share` of it.
-    let delay_margin_ms = crate::margins::design_margins(cfg)
+    // `delay_margin` detector's limit is `safety.delay_margin.share` of it. A stimulus
+    // closes no loop, so it has none.
+    let delay_margin_ms = (cfg.stimulus.is_none())
+        .then(|| crate::margins::design_margins(cfg))
+        .flatten()
         .and_then(Result::ok)
         .and_then(|m| m.delay_margin_ms);
     let safety = SafetyLimits::from_section(&cfg.safety, &setup.actuator, setup.dt_s)

@@ -394,13 +394,20 @@ pub fn assert_controller_lost_log(log: &Path) {
             "no {kind} in /fault: {faults:?}"
         );
     }
+    assert_commands_ramp_to_disabled(log, 200.0);
+}
+
+/// Every `/actuator` command of the log at `log` inside the envelope (5 kN, `max_step_n`
+/// per cycle), the last one zero and disabled.
+pub fn assert_commands_ramp_to_disabled(log: &Path, max_step_n: f64) {
     let acts = mcap_messages(log, "/actuator");
+    assert!(!acts.is_empty(), "no /actuator records");
     let mut prev = [0.0f64; 2];
     for a in &acts {
         for (i, k) in ["front", "rear"].iter().enumerate() {
             let f = a[k]["commanded_n"].as_f64().unwrap();
             assert!(
-                f.abs() <= 5000.0 && (f - prev[i]).abs() <= 200.0 + 1e-6,
+                f.abs() <= 5000.0 && (f - prev[i]).abs() <= max_step_n + 1e-6,
                 "{a}"
             );
             prev[i] = f;
