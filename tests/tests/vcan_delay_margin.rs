@@ -27,9 +27,9 @@ use rt_runner::config::{BenchConfig, TripReason};
 use rt_runner::transport::InProcessController;
 use vcan_common::*;
 
-/// This suite's base IDs, clear of the other vcan suites' ranges.
+/// This suite's base IDs, clear of each other (a base spans 0x72 ids, at most 0x78e).
 const BASE_TRIPS: u16 = 0x780;
-const BASE_WITHIN: u16 = 0x7c0;
+const BASE_WITHIN: u16 = 0x700;
 /// The first delayed answer: well after force control began (connecting takes the
 /// ready cycles and the first heartbeat).
 const ONSET: u64 = 400;
@@ -165,9 +165,12 @@ fn a_rig_delay_beyond_the_share_of_the_margin_trips_delay_margin_and_ramps() {
 #[test]
 fn a_rig_delay_within_the_share_does_not_trip() {
     let (cfg, limit, period_ms) = setup(BASE_WITHIN);
-    // (⌊limit / P⌋ + 0.2) periods: ⌊limit / P⌋ extra cycles at most, so within the
-    // limit, with most of a period left for the guest's own round trip.
-    let cycles = (limit / period_ms).floor() + 0.2;
+    // A delay one cycle short of the limit ((⌊limit / P⌋ − 1 + 0.2) periods, at least
+    // 0.2): within the limit even when the guest's own round trip adds most of a period
+    // for the whole persistence. (A delay of exactly the limit, ⌊limit / P⌋ + 0.2
+    // periods, tripped once in the TCG guest, whose round trips then exceeded a period
+    // for 20 cycles in a row; the boundary itself is the supervisor's unit test.)
+    let cycles = ((limit / period_ms).floor() - 1.0).max(0.0) + 0.2;
     let out = run(&cfg, (cycles * period_ms * 1e3) as u64);
     assert_eq!(out.reason, Some(SafeReason::Completed), "{:?}", out.trips);
     assert!(
