@@ -197,24 +197,6 @@ impl BenchConfig {
         Ok(designs)
     }
 
-    /// `[actuator.model]`: every key in range, and an LQR that is designed with it. An
-    /// LQR designed on the plant alone (`actuator_model = false`) would ignore the model
-    /// the config gives, so the two together are refused rather than half applied.
-    fn validate_actuator_model(&self) -> Result<(), ConfigError> {
-        if self.actuator_model()?.is_none() {
-            return Ok(());
-        }
-        let lqr = self.controller.law == crate::config::ControlLawKind::Lqr
-            && self.controller.mode == controller::ControllerMode::Active;
-        if lqr && !self.controller.lqr.actuator_model {
-            return Err(ConfigError::new(
-                "controller.lqr.actuator_model",
-                "= false with an [actuator.model]: the LQR would be designed without the identified actuator; set it true (or remove the model)",
-            ));
-        }
-        Ok(())
-    }
-
     /// `[virtual_rig]`: only for in-process actuators (a CAN or shm rig is real, or
     /// rig-sim with its own flags), and every key in range.
     fn validate_virtual_rig(&self) -> Result<(), ConfigError> {

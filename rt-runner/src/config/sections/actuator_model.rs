@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use controller::{RigDynamics, ValveOrder};
 use plant::{ActuatorDesignModel, DesignValve};
 
-use crate::config::ConfigError;
+use crate::config::{BenchConfig, ConfigError};
 
 /// `[actuator.model]`.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize, schemars::JsonSchema)]
@@ -190,5 +190,25 @@ impl ActuatorModelSpec {
             .validate(dt_s)
             .map_err(|e| ConfigError::new("actuator.model", e))?;
         Ok(ResolvedActuatorModel { design, rig })
+    }
+}
+
+impl BenchConfig {
+    /// `[actuator.model]`: every key in range, and an LQR that is designed with it. An
+    /// LQR designed on the plant alone (`actuator_model = false`) would ignore the model
+    /// the config gives, so the two together are refused rather than half applied.
+    pub(crate) fn validate_actuator_model(&self) -> Result<(), ConfigError> {
+        if self.actuator_model()?.is_none() {
+            return Ok(());
+        }
+        let lqr = self.controller.law == crate::config::ControlLawKind::Lqr
+            && self.controller.mode == controller::ControllerMode::Active;
+        if lqr && !self.controller.lqr.actuator_model {
+            return Err(ConfigError::new(
+                "controller.lqr.actuator_model",
+                "= false with an [actuator.model]: the LQR would be designed without the identified actuator; set it true (or remove the model)",
+            ));
+        }
+        Ok(())
     }
 }
