@@ -177,6 +177,27 @@ fn an_included_model_file_is_the_inline_model_and_bad_ones_are_refused_naming_th
     let (a, b) = (margins(&inline), margins(&included));
     assert_eq!(a, b);
     assert_eq!(a.1["delay_ms"], 4.5);
+    // --all-laws on the identified rig: the paper's skyhook-PID (2 ms of margin) is
+    // unstable on 4 cycles of delay, and says so rather than refusing the table; the
+    // LQG's loop is not modelled on an identified actuator, and says that.
+    let shipped = configs_dir().join("identified-30hz-4ms.toml");
+    let out = rt_runner(&["margins", shipped.to_str().unwrap(), "--all-laws", "--json"]);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["laws"].as_array().unwrap().len(), 1, "{v}");
+    assert!(
+        v["unstable"][0]
+            .as_str()
+            .unwrap()
+            .starts_with("skyhook_pid"),
+        "{v}"
+    );
+    assert_eq!(v["not_computed"], serde_json::json!(["lqg"]));
     // The identified design is not the nominal one.
     let nominal = write(&dir, "nominal.toml", &shipped_with(&[], ""));
     assert_ne!(margins(&nominal).0, a.0);

@@ -129,11 +129,31 @@ pub fn main(args: &MarginsArgs) -> CmdResult {
         max_delay_cycles: args.max_delay_cycles,
         ..MarginOptions::default()
     };
+    // The LQG's loop on an identified actuator is not modelled (`margins::broken_loop`):
+    // --all-laws says so instead of refusing the laws it can compute.
+    let identified = cfg.actuator_model().map_err(refused)?.is_some();
+    let (laws, not_computed): (Vec<_>, Vec<_>) = laws
+        .into_iter()
+        .partition(|&l| !(args.all_laws && identified && l == "lqg" && own != Some("lqg")));
     let mut out = Vec::new();
+    // With --all-laws, a law other than the configured one whose loop is already
+    // unstable on this car and actuator is a finding of the table, not a refusal.
+    let mut unstable = Vec::new();
     for law in laws {
         let l = broken_loop(&cfg, law).map_err(CmdError::refused)?;
-        let margins = pm::margins(&l, &options)
-            .map_err(|e| CmdError::refused(format!("{}: law {law}: {e}", args.config.display())))?;
+        let margins = match pm::margins(&l, &options) {
+            Ok(m) => m,
+            Err(e) if args.all_laws && own != Some(law) => {
+                unstable.push(format!("{law}: {e}"));
+                continue;
+            }
+            Err(e) => {
+                return Err(CmdError::refused(format!(
+                    "{}: law {law}: {e}",
+                    args.config.display()
+                )))
+            }
+        };
         out.push(LawMargins {
             law,
             configured: own == Some(law),
@@ -148,10 +168,21 @@ pub fn main(args: &MarginsArgs) -> CmdResult {
             "actuator_bandwidth_hz": cfg.actuator.bandwidth_hz,
             "actuator_model": cfg.actuator.model.or(cfg.actuator_model_file),
             "laws": out,
+            "not_computed": not_computed,
+            "unstable": unstable,
         });
         format!("{v:#}\n")
     } else {
-        table(&name, &cfg, &out)
+        let mut t = table(&name, &cfg, &out);
+        for u in &unstable {
+            t.push_str(&format!("{u}\n"));
+        }
+        for law in &not_computed {
+            t.push_str(&format!(
+                "{law}: not computed on an identified [actuator.model] (its observer's loop on that actuator is not modelled)\n"
+            ));
+        }
+        t
     };
     process::emit(&text, Exit::Completed)
 }
