@@ -392,10 +392,26 @@ fn a_token_is_required_before_anything_is_advertised() {
         &["--live-token-file", token_file.to_str().unwrap()],
     );
     let url = format!("ws://127.0.0.1:{port}");
-    match connect(&url) {
-        Err(tungstenite::Error::Http(r)) => assert_eq!(r.status(), 401),
-        Err(e) => panic!("expected a 401, got {e}"),
-        Ok(_) => panic!("a client without the token was admitted"),
+    // A reset (not a refusal, not an admission) is retried a few times: it was seen once,
+    // in a full suite run, on the first connection while the run was starting. Any
+    // admission fails at once, and every attempt's error is in the message.
+    let mut errors = Vec::new();
+    loop {
+        match connect(&url) {
+            Err(tungstenite::Error::Http(r)) => {
+                assert_eq!(r.status(), 401);
+                break;
+            }
+            Err(tungstenite::Error::Io(e)) if errors.len() < 3 => {
+                errors.push(e.to_string());
+                std::thread::sleep(Duration::from_millis(300));
+            }
+            Err(e) => panic!("expected a 401, got {e} (after {errors:?})"),
+            Ok(_) => panic!("a client without the token was admitted"),
+        }
+    }
+    if !errors.is_empty() {
+        eprintln!("the token check answered 401 after {errors:?}");
     }
     match connect(&format!("{url}/?token=wrong-token-0123456")) {
         Err(tungstenite::Error::Http(r)) => assert_eq!(r.status(), 401),

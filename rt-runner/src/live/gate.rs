@@ -239,6 +239,25 @@ fn read_head(s: &mut impl Read) -> io::Result<Vec<u8>> {
     Ok(buf)
 }
 
+/// Answers a refused client with `response` and closes so that the answer arrives: the
+/// write side is shut first (a FIN after the answer), then whatever the client still
+/// sends is read and dropped for a moment. Closing a socket with unread input makes the
+/// kernel send a reset, which can reach the client before it has read the answer.
+fn refuse(client: &TcpStream, r: &mut ClientRead, w: &mut ClientWrite, response: &[u8]) {
+    if w.write_all(response).and_then(|()| w.flush()).is_err() {
+        return;
+    }
+    let _ = client.shutdown(Shutdown::Write);
+    let _ = client.set_read_timeout(Some(Duration::from_millis(200)));
+    let mut sink = [0u8; 1024];
+    for _ in 0..16 {
+        match r.read(&mut sink) {
+            Ok(n) if n > 0 => {}
+            _ => break,
+        }
+    }
+}
+
 /// Compares without an early exit, so the time taken does not tell how much matched.
 fn same_secret(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
@@ -392,7 +411,10 @@ impl Conn {
             let ok =
                 presented_token(&text).is_some_and(|t| same_secret(t.as_bytes(), token.as_bytes()));
             if !ok {
-                let _ = client_w.write_all(
+                refuse(
+                    &client,
+                    &mut client_r,
+                    &mut client_w,
                     b"HTTP/1.1 401 Unauthorized\r\nContent-Length: 0\r\nConnection: close\r\n\r\n",
                 );
                 return;
@@ -400,7 +422,10 @@ impl Conn {
         }
         if self.shared.clients.fetch_add(1, Ordering::Relaxed) >= self.opts.max_clients as u64 {
             self.shared.clients.fetch_sub(1, Ordering::Relaxed);
-            let _ = client_w.write_all(
+            refuse(
+                &client,
+                &mut client_r,
+                &mut client_w,
                 b"HTTP/1.1 503 Service Unavailable\r\nContent-Length: 0\r\nConnection: close\r\n\r\n",
             );
             return;
