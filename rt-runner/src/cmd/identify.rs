@@ -330,7 +330,9 @@ pub fn criteria(
 }
 
 /// "Order decided": with `--order auto`, the second order's residual over the first's is
-/// clear of the 0.5 threshold (below 0.35 or above 0.65); a forced order is decided.
+/// clear of the 0.5 threshold (below 0.35 or above 0.65); a forced order is decided. The
+/// criterion's value is the ratio's distance from the threshold, accepted from 0.15 up,
+/// so that its accepted range reads as one (in the table, the JSON and JUnit alike).
 fn order_criterion(plan: &IdentifyPlan, a: &AxleIdent) -> Criterion {
     let ratio = match a.by_order {
         [Some(one), Some(two)] => two.residual / one.residual,
@@ -341,11 +343,13 @@ fn order_criterion(plan: &IdentifyPlan, a: &AxleIdent) -> Criterion {
     let mut c = Criterion::new(
         "order_decided",
         a.axle,
-        ratio,
-        0.35,
-        0.65,
+        (ratio - 0.5).abs(),
+        0.15,
+        f64::INFINITY,
         "",
-        "second-order residual over first-order's; auto picks order 2 below 0.5, and the decision must be clear of it (≤ 0.35 or ≥ 0.65)".into(),
+        format!(
+            "|R − 0.5|, R = {ratio:.3} the second-order residual over the first-order's; auto picks order 2 below 0.5, and the decision must be clear of it (R ≤ 0.35 or ≥ 0.65)"
+        ),
     );
     c.pass = match plan.order {
         OrderChoice::Auto => ratio.is_finite() && !(0.35..0.65).contains(&ratio),
