@@ -74,6 +74,20 @@ fn run(cfg: &Path) -> Value {
     })
 }
 
+/// `rt-runner margins CFG --json ARGS`, which must succeed.
+fn margins_json(cfg: &Path, args: &[&str]) -> Value {
+    let mut all = vec!["margins", cfg.to_str().unwrap(), "--json"];
+    all.extend_from_slice(args);
+    let out = rt_runner(&all);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 fn trips(v: &Value) -> Vec<String> {
     v["trips"]
         .as_array()
@@ -164,14 +178,7 @@ fn an_included_model_file_is_the_inline_model_and_bad_ones_are_refused_naming_th
         ),
     );
     let margins = |p: &Path| {
-        let out = rt_runner(&["margins", p.to_str().unwrap(), "--json"]);
-        assert_eq!(
-            out.status.code(),
-            Some(0),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+        let v = margins_json(p, &[]);
         (v["laws"].clone(), v["actuator_model"].clone())
     };
     let (a, b) = (margins(&inline), margins(&included));
@@ -181,14 +188,7 @@ fn an_included_model_file_is_the_inline_model_and_bad_ones_are_refused_naming_th
     // unstable on 4 cycles of delay, and says so rather than refusing the table; the
     // LQG's loop is not modelled on an identified actuator, and says that.
     let shipped = configs_dir().join("identified-30hz-4ms.toml");
-    let out = rt_runner(&["margins", shipped.to_str().unwrap(), "--all-laws", "--json"]);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = margins_json(&shipped, &["--all-laws"]);
     assert_eq!(v["laws"].as_array().unwrap().len(), 1, "{v}");
     assert!(
         v["unstable"][0]
@@ -291,8 +291,7 @@ fn an_included_model_file_is_the_inline_model_and_bad_ones_are_refused_naming_th
 fn the_shipped_delay_margin_holds_on_the_real_time_path() {
     let dir = tmp("margin");
     let shipped = configs_dir().join("pothole-40kmh.toml");
-    let out = rt_runner(&["margins", shipped.to_str().unwrap(), "--json"]);
-    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = margins_json(&shipped, &[]);
     let margin_ms = v["laws"][0]["margins"]["delay_margin_ms"].as_f64().unwrap();
     let max_force_n = 5000.0;
     let with_delay = |cycles: f64| {

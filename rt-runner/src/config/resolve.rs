@@ -168,17 +168,18 @@ impl ModelSetup {
                     c_acc: wk.c_acc,
                     d_acc_per_n: wk.d_acc_per_n,
                 };
+                let wk_state = || {
+                    d.wk.as_ref()
+                        .map(|wk| controller::WkState::new(filter(wk), wk.k_wk))
+                };
+                let observer = |o: &plant::ObserverDesign| {
+                    controller::KalmanObserver::new(o.a, o.b, o.c, o.d, o.l)
+                };
                 if let Some(c) = &d.compensation {
                     return controller::CompensatedStateFeedback {
                         feedback,
-                        wk: d
-                            .wk
-                            .as_ref()
-                            .map(|wk| controller::WkState::new(filter(wk), wk.k_wk)),
-                        observer: self
-                            .observer
-                            .as_ref()
-                            .map(|o| controller::KalmanObserver::new(o.a, o.b, o.c, o.d, o.l)),
+                        wk: wk_state(),
+                        observer: self.observer.as_ref().map(observer),
                         compensator: controller::ActuatorCompensator::new(
                             &c.past_commands,
                             c.k_rate,
@@ -189,12 +190,10 @@ impl ModelSetup {
                     .into();
                 }
                 match (&self.observer, &d.wk) {
-                    (Some(o), wk) => controller::ObservedStateFeedback {
+                    (Some(o), _) => controller::ObservedStateFeedback {
                         feedback,
-                        observer: controller::KalmanObserver::new(o.a, o.b, o.c, o.d, o.l),
-                        wk: wk
-                            .as_ref()
-                            .map(|wk| controller::WkState::new(filter(wk), wk.k_wk)),
+                        observer: observer(o),
+                        wk: wk_state(),
                     }
                     .into(),
                     (None, Some(wk)) => {
